@@ -1,0 +1,139 @@
+"""Frames and attitude representations: the one module that converts between them.
+
+Conventions (SPEC §1):
+- World W: right-handed, z up, x/y the lab's horizontal axes. Body: FLU.
+- Attitude eta = (phi, theta, psi), ZYX Euler: R = Rz(psi) Ry(theta) Rx(phi),
+  body -> world. Quaternions are (w, x, y, z), Hamilton, body -> world.
+- MAVLink: NED world, FRD body. W/FLU and NED/FRD differ by a rotation of pi
+  about x applied to both frames: (x, y, z)_W -> (x, -y, -z)_NED, FLU -> FRD,
+  (phi, theta, psi) -> (phi, -theta, -psi).
+- Motion capture streaming y-up (OptiTrack Motive's default): the lab's floor
+  is the x_m/z_m plane. W = (x_m, -z_m, y_m): the same mapping ArduPilot's
+  OptiTrack guide uses to reach NED (x = x_m, y = z_m, z = -y_m) followed by
+  NED -> W.
+
+Functions here are plain numpy on small arrays, used on the wire (pose codec,
+MAVLink encoding); the compiled simulation keeps everything in W/FLU and never
+converts.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def wrap_angle(a: float) -> float:
+    """Angle in radians wrapped to [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def quat_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
+    """ZYX Euler (rad) -> unit quaternion (w, x, y, z) of R = Rz Ry Rx."""
+    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
+    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+    return np.array([
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ])
+
+
+def euler_from_quat(q: np.ndarray) -> tuple[float, float, float]:
+    """Unit quaternion (w, x, y, z) -> ZYX Euler (phi, theta, psi) in rad."""
+    w, x, y, z = (float(v) for v in q)
+    phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return phi, theta, psi
+
+
+def world_to_ned(v: np.ndarray) -> np.ndarray:
+    """A position or velocity vector from W (z up) to NED."""
+    return np.array([v[0], -v[1], -v[2]], dtype=float)
+
+
+def ned_to_world(v: np.ndarray) -> np.ndarray:
+    """A position or velocity vector from NED to W (z up)."""
+    return world_to_ned(v)  # the map is its own inverse
+
+
+def flu_to_frd(v: np.ndarray) -> np.ndarray:
+    """A body vector (rates, torques) from FLU to FRD."""
+    return world_to_ned(v)
+
+
+def frd_to_flu(v: np.ndarray) -> np.ndarray:
+    """A body vector from FRD to FLU."""
+    return world_to_ned(v)
+
+
+def euler_world_to_ned(phi: float, theta: float, psi: float) -> tuple[float, float, float]:
+    """Attitude of FLU in W -> attitude of FRD in NED (MAVLink's ATTITUDE)."""
+    return phi, -theta, -psi
+
+
+def euler_ned_to_world(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    """Attitude of FRD in NED -> attitude of FLU in W."""
+    return roll, -pitch, -yaw
+
+
+def quat_world_to_ned(q: np.ndarray) -> np.ndarray:
+    """Quaternion of FLU->W to quaternion of FRD->NED.
+
+    With P = diag(1, -1, -1) (a rotation of pi about x), R_ned = P R_w P.
+    Conjugating by a pi-rotation about x flips the sign of the y and z parts.
+    """
+    return np.array([q[0], q[1], -q[2], -q[3]], dtype=float)
+
+
+def quat_ned_to_world(q: np.ndarray) -> np.ndarray:
+    """Quaternion of FRD->NED to quaternion of FLU->W."""
+    return quat_world_to_ned(q)
+
+
+def mocap_yup_to_world(v: np.ndarray) -> np.ndarray:
+    """A position from a y-up motion-capture frame (x_m, y_m, z_m) to W."""
+    return np.array([v[0], -v[2], v[1]], dtype=float)
+
+
+def world_to_mocap_yup(v: np.ndarray) -> np.ndarray:
+    """A position from W to a y-up motion-capture frame."""
+    return np.array([v[0], v[2], -v[1]], dtype=float)
+
+
+def quat_mocap_yup_to_world(q: np.ndarray) -> np.ndarray:
+    """Orientation reported in a y-up mocap frame -> body (FLU) in W.
+
+    The mocap frame is W rotated by +pi/2 about x (W = A . m with A mapping
+    (x_m, y_m, z_m) -> (x_m, -z_m, y_m)); a body defined FLU in W whose mocap
+    rigid body was created aligned with the mocap axes at zero pose follows
+    q_w = q_A * q_m * q_A^-1.
+    """
+    s = math.sqrt(0.5)
+    qa = np.array([s, s, 0.0, 0.0])  # rotation of +pi/2 about x
+    return _qmul(_qmul(qa, np.asarray(q, dtype=float)), _qconj(qa))
+
+
+def quat_world_to_mocap_yup(q: np.ndarray) -> np.ndarray:
+    """Inverse of quat_mocap_yup_to_world."""
+    s = math.sqrt(0.5)
+    qa = np.array([s, s, 0.0, 0.0])
+    return _qmul(_qmul(_qconj(qa), np.asarray(q, dtype=float)), qa)
+
+
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ])
+
+
+def _qconj(q: np.ndarray) -> np.ndarray:
+    return np.array([q[0], -q[1], -q[2], -q[3]])

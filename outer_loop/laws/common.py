@@ -1,0 +1,43 @@
+"""Pieces every outer-loop law of the paper shares: errors (24) and the inverse of T(psi) K_u.
+
+The contract of a law (see outer_loop.laws): a compiled kernel
+    kernel(gains, memory, state, reference, dt, out) -> bool
+with state = estimator layout (float64[8]: x^w, x^w rate), reference = the
+references layout (float64[12]), dt the measured period [s], out the command
+(float64[4]); False means the output must not be flown (non-finite), and the
+caller substitutes its failsafe. Kernels never allocate, read a clock or draw
+random numbers.
+"""
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+NORMALIZED = 0   # out = u in [-1, 1]^4 for the embedded controller, (22)
+DIRECT = 1       # out = (F [N], tau_x, tau_y, tau_z [N m]) bypassing it (AMRC, ANNC)
+
+
+@njit(cache=True)
+def tracking_errors(state, ref, e, edot):
+    """(24): e = x^w - x^w_d and its rate; the yaw error is wrapped to [-pi, pi)."""
+    for i in range(4):
+        e[i] = state[i] - ref[i]
+        edot[i] = state[4 + i] - ref[4 + i]
+    e[3] = (e[3] + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True)
+def normalized_command(psi, k_u, v, u):
+    """u = (T(psi) K_u)^-1 v = K_u^-1 T(psi) v (T^-1 = T), clamped to [-1, 1]^4. False if non-finite."""
+    c, s = math.cos(psi), math.sin(psi)
+    u[0] = (c * v[0] + s * v[1]) / k_u[0]
+    u[1] = (s * v[0] - c * v[1]) / k_u[1]
+    u[2] = v[2] / k_u[2]
+    u[3] = v[3] / k_u[3]
+    ok = True
+    for i in range(4):
+        if not math.isfinite(u[i]):
+            ok = False
+        u[i] = min(1.0, max(-1.0, u[i]))
+    return ok

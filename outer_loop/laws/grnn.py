@@ -1,0 +1,182 @@
+"""GRNN: the paper's adaptive generalized-regression-network outer loop (SPEC §4.1).
+
+Law (25), (30), (34):
+    r = e' + alpha e
+    u = (T(psi) K_u)^-1 (x_d'' - b1 tanh(b2 r) - delta_hat - K_r sign(r))
+    delta_hat = Phi^T H(rbar),  rbar = [1, r, e, x^w']  (13 inputs)
+Activation (33), read as the normalized Gaussian (the OCR lost the minus sign
+and the squares): a_i = -|rbar - c_i|^2 / (2 rho_i^2), H = softmax(a),
+computed with the max subtracted so it never overflows.
+Adaptation (48)-(50), with g = Phi tanh(b2 r) (one entry per neuron):
+    dPhi[:, j]/dt = b3 H tanh(b2 r_j)
+    dc_i/dt      = b4 H_i (g_i - H.g) (rbar - c_i) / rho_i^2
+    drho_i/dt    = b5 H_i (g_i - H.g) |rbar - c_i|^2 / rho_i^3
+(the Jacobian sums of (49)-(50) collapsed through dH_k/da_i = H_k (d_ki - H_i)),
+integrated by explicit Euler with the measured dt. rho is kept above a floor
+(`rho_floor`, our safeguard: the paper has none) so a_i stays finite.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from bridge.config import Num, Text, load
+from outer_loop.laws.common import normalized_command, tracking_errors
+
+N_IN = 13  # [1, r (4), e (4), x^w' (4)]
+
+GAINS_SCHEMA = {
+    "law": Text(("grnn",)),
+    "name": Text(),
+    "source": Text(),
+    "k_u": Num(1e-3, 1e4, length=4),
+    "alpha": Num(1e-3, 1e3, length=4),
+    "k_r": Num(0.0, 1e3, length=4),
+    "b1": Num(0.0, 1e4),
+    "b2": Num(1e-6, 1e4),
+    "b3": Num(0.0, 1e4),
+    "b4": Num(0.0, 1e4),
+    "b5": Num(0.0, 1e4),
+    "neurons": Num(1, 1000, integer=True),
+    "init_weight_range": Num(0.0, 100.0),
+    "init_centre_range": Num(0.0, 100.0),
+    "init_rho": Num(1e-3, 1e3),
+    "rho_floor": Num(1e-6, 1e3),
+}
+
+
+class GrnnGains(NamedTuple):
+    k_u: np.ndarray
+    alpha: np.ndarray
+    k_r: np.ndarray
+    b1: float
+    b2: float
+    b3: float
+    b4: float
+    b5: float
+    rho_floor: float
+
+
+class GrnnMemory(NamedTuple):
+    phi: np.ndarray      # (m, 4) output weights Phi_hat
+    c: np.ndarray        # (m, 13) centres c_hat
+    rho: np.ndarray      # (m,) widths rho_hat
+    rbar: np.ndarray     # (13,) scratch
+    h: np.ndarray        # (m,) scratch: activations
+    g: np.ndarray        # (m,) scratch: Phi tanh(b2 r)
+    dc: np.ndarray       # (m, 13) scratch: Delta H_c^T g
+    drho: np.ndarray     # (m,) scratch: Delta H_rho^T g
+    vec: np.ndarray      # (5, 4) scratch: e, e', r, tanh(b2 r), v
+    delta_hat: np.ndarray  # (4,) the last disturbance estimate (for logs)
+
+
+def load_gains(path) -> tuple[GrnnGains, dict]:
+    v = load(path, GAINS_SCHEMA)
+    gains = GrnnGains(np.array(v["k_u"]), np.array(v["alpha"]), np.array(v["k_r"]),
+                      v["b1"], v["b2"], v["b3"], v["b4"], v["b5"], v["rho_floor"])
+    return gains, v
+
+
+def new_memory(gains: GrnnGains, rng: np.random.Generator, neurons: int = 5,
+               weight_range: float = 1.0, centre_range: float = 1.0, rho0: float = 1.0) -> GrnnMemory:
+    """Initial network: Phi, c uniform in [-range, range] from the caller's generator; rho = rho0."""
+    return GrnnMemory(
+        phi=rng.uniform(-weight_range, weight_range, (neurons, 4)),
+        c=rng.uniform(-centre_range, centre_range, (neurons, N_IN)),
+        rho=np.full(neurons, rho0),
+        rbar=np.zeros(N_IN), h=np.zeros(neurons), g=np.zeros(neurons),
+        dc=np.zeros((neurons, N_IN)), drho=np.zeros(neurons),
+        vec=np.zeros((5, 4)), delta_hat=np.zeros(4),
+    )
+
+
+def memory_from_file_values(gains: GrnnGains, values: dict, rng: np.random.Generator) -> GrnnMemory:
+    return new_memory(gains, rng, values["neurons"], values["init_weight_range"],
+                      values["init_centre_range"], values["init_rho"])
+
+
+@njit(cache=True)
+def activation(rbar, c, rho, h):
+    """(33) as a softmax of a_i = -|rbar - c_i|^2 / (2 rho_i^2) -> h."""
+    m = c.shape[0]
+    amax = -math.inf
+    for i in range(m):
+        d2 = 0.0
+        for k in range(rbar.shape[0]):
+            d = rbar[k] - c[i, k]
+            d2 += d * d
+        a = -d2 / (2.0 * rho[i] * rho[i])
+        h[i] = a
+        amax = max(amax, a)
+    total = 0.0
+    for i in range(m):
+        h[i] = math.exp(h[i] - amax)
+        total += h[i]
+    for i in range(m):
+        h[i] /= total
+
+
+@njit(cache=True)
+def jacobian_products(rbar, c, rho, h, g, dc, drho):
+    """(Delta H_c^T g) -> dc (m, 13) and (Delta H_rho^T g) -> drho (m,), in O(13 m)."""
+    m = c.shape[0]
+    hg = 0.0
+    for i in range(m):
+        hg += h[i] * g[i]
+    for i in range(m):
+        w = h[i] * (g[i] - hg)
+        inv2 = 1.0 / (rho[i] * rho[i])
+        d2 = 0.0
+        for k in range(rbar.shape[0]):
+            d = rbar[k] - c[i, k]
+            dc[i, k] = w * d * inv2
+            d2 += d * d
+        drho[i] = w * d2 * inv2 / rho[i]
+
+
+@njit(cache=True)
+def grnn_step(gains, mem, state, ref, dt, out):
+    e, edot, r, th, v = mem.vec[0], mem.vec[1], mem.vec[2], mem.vec[3], mem.vec[4]
+    tracking_errors(state, ref, e, edot)
+    rbar = mem.rbar
+    rbar[0] = 1.0
+    for j in range(4):
+        r[j] = edot[j] + gains.alpha[j] * e[j]
+        th[j] = math.tanh(gains.b2 * r[j])
+        rbar[1 + j] = r[j]
+        rbar[5 + j] = e[j]
+        rbar[9 + j] = state[4 + j]
+    m = mem.c.shape[0]
+    activation(rbar, mem.c, mem.rho, mem.h)
+    for j in range(4):
+        d = 0.0
+        for i in range(m):
+            d += mem.phi[i, j] * mem.h[i]
+        mem.delta_hat[j] = d
+        sgn = 0.0
+        if r[j] > 0.0:
+            sgn = 1.0
+        elif r[j] < 0.0:
+            sgn = -1.0
+        v[j] = ref[8 + j] - gains.b1 * th[j] - d - gains.k_r[j] * sgn
+    ok = normalized_command(state[3], gains.k_u, v, out)
+    if not ok:
+        return False  # do not adapt on garbage either
+
+    # Adaptation (48)-(50), from the values the command was computed with.
+    for i in range(m):
+        gi = 0.0
+        for j in range(4):
+            gi += mem.phi[i, j] * th[j]
+        mem.g[i] = gi
+    jacobian_products(rbar, mem.c, mem.rho, mem.h, mem.g, mem.dc, mem.drho)
+    for i in range(m):
+        for k in range(N_IN):
+            mem.c[i, k] += dt * gains.b4 * mem.dc[i, k]
+        mem.rho[i] = max(gains.rho_floor, mem.rho[i] + dt * gains.b5 * mem.drho[i])
+        for j in range(4):
+            mem.phi[i, j] += dt * gains.b3 * mem.h[i] * th[j]
+    return True

@@ -1,0 +1,261 @@
+"""One batch flight: the vehicle, its sensors and an outer-loop law composed in one compiled loop.
+
+The loop wires the same pure pieces the live processes use (sitl's rigid body,
+embedded controller, mixer and disturbances; outer_loop's estimator, reference
+and law kernels) with the sensor timing emulated:
+- physics and the embedded controller step at the profile's rate (500 Hz),
+  the rigid body integrated by RK4 with `substeps` per step;
+- motion capture captures the true pose every 1/rate s, adds noise, and
+  delivers it `latency` later (or drops it), to the estimator;
+- the outer loop runs every `control_divider` physics steps on the estimate
+  predicted to now, and its command is held until the next run.
+Until the first pose arrives the outer loop commands level attitude and zero
+climb, as the live process would before take-off.
+
+A seed fixes every random draw (gusts, sensor noise, dropouts, the GRNN's
+initial weights) through independent streams spawned from it, so a run repeats
+bit for bit.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from outer_loop.estimator import (EstimatorParams, estimator_output, estimator_update,
+                                  load_estimator, new_memory)
+from outer_loop.laws import Law
+from outer_loop.laws.common import NORMALIZED
+from outer_loop.references import Reference, reference_at
+from sitl.embedded_controller import attitude_control, mix, targets_from_normalized
+from sitl.rigid_body import N_STATE, euler_and_rates, euler_rates, hover_state, rk4_step
+from sitl.scenario import Scenario, external_inputs
+from sitl.sensors import draw_imu, draw_mocap
+from sitl.vehicle_profile import VehicleProfile
+from sitl.wind import DrydenWind
+
+# Log columns (one row every `log_divider` steps).
+LOG_COLUMNS = (
+    "t",
+    "x", "y", "z", "psi",                 # truth, W [m], [rad]
+    "x_d", "y_d", "z_d", "psi_d",         # reference
+    "phi", "theta",                       # truth attitude [rad]
+    "u0", "u1", "u2", "u3",               # outer-loop command (u, or F and tau when direct)
+    "F", "tau_x", "tau_y", "tau_z",       # thrust [N] and body torques [N m] asked of the rotors
+    "x_hat", "y_hat", "z_hat", "psi_hat",  # the estimator's output
+)
+COL = {name: i for i, name in enumerate(LOG_COLUMNS)}
+
+# Counter slots returned by the loop.
+COUNTERS = ("frames_captured", "frames_dropped", "frames_delivered", "frames_rejected",
+            "commands_invalid", "control_steps")
+RUNNING, DONE, DIVERGED = 0, 1, 2
+DIVERGENCE_M = 10.0  # a position error this large (or a non-finite state) ends the run
+
+_RING = 64  # pending mocap frames in flight; more than latency * rate ever needs
+
+
+@njit(cache=True)
+def _fly(law_kernel, law_gains, law_mem, command_kind,
+         plant, ep, dp, est_params, est_mem, ref,
+         x, n_steps, dt, substeps, control_divider, log_divider, mocap_period,
+         wind, imu_noise, mocap_latency, mocap_dropped, mocap_noise,
+         log, counters):
+    work = np.zeros((5, N_STATE))
+    eta = np.zeros(6)
+    eta_meas = np.zeros(6)
+    omega = np.zeros(3)
+    targets = np.zeros(4)
+    wrench = np.zeros(4)
+    rotor_cmd = np.zeros(4)
+    force_w = np.zeros(3)
+    torque_b = np.zeros(3)
+    est = np.zeros(8)
+    r12 = np.zeros(12)
+    cmd = np.zeros(4)
+    meas = np.zeros(4)
+    ring_arrive = np.zeros(_RING)
+    ring_capture = np.zeros(_RING)
+    ring_pose = np.zeros((_RING, 4))
+    ring_used = np.zeros(_RING, dtype=np.bool_)
+    frame = 0
+    n_frames = mocap_latency.shape[0]
+    h = dt / substeps
+    dt_control = dt * control_divider
+    status = DONE
+    for i in range(n_steps):
+        t = i * dt
+        euler_and_rates(x, eta)
+
+        # Motion capture: capture, then deliver what has arrived by now (in arrival order).
+        while frame < n_frames and t >= frame * mocap_period:
+            counters[0] += 1
+            if mocap_dropped[frame]:
+                counters[1] += 1
+            else:
+                slot = -1
+                for s in range(_RING):
+                    if not ring_used[s]:
+                        slot = s
+                        break
+                if slot >= 0:
+                    ring_used[slot] = True
+                    ring_arrive[slot] = t + mocap_latency[frame]
+                    ring_capture[slot] = t
+                    for k in range(3):
+                        ring_pose[slot, k] = x[k] + mocap_noise[frame, k]
+                    ring_pose[slot, 3] = eta[2] + mocap_noise[frame, 5]
+                else:
+                    counters[1] += 1
+            frame += 1
+        while True:
+            best = -1
+            for s in range(_RING):
+                if ring_used[s] and ring_arrive[s] <= t and (best < 0 or ring_arrive[s] < ring_arrive[best]):
+                    best = s
+            if best < 0:
+                break
+            ring_used[best] = False
+            counters[2] += 1
+            for k in range(4):
+                meas[k] = ring_pose[best, k]
+            if not estimator_update(est_params, est_mem, ring_capture[best], meas):
+                counters[3] += 1
+
+        # Outer loop.
+        if i % control_divider == 0:
+            counters[5] += 1
+            age = estimator_output(est_mem, t, est)
+            reference_at(ref, t, r12)
+            ok = False
+            if age < math.inf:
+                ok = law_kernel(law_gains, law_mem, est, r12, dt_control, cmd)
+                if not ok:
+                    counters[4] += 1
+            if not ok:  # failsafe: level, hold altitude (or hover thrust when direct)
+                for k in range(4):
+                    cmd[k] = 0.0
+                if command_kind != NORMALIZED:
+                    cmd[0] = ep.mass_kg * ep.gravity_m_s2
+
+        # Embedded controller on the IMU's view of the vehicle.
+        for k in range(3):
+            eta_meas[k] = eta[k] + imu_noise[i, k]
+            omega[k] = x[10 + k] + imu_noise[i, 3 + k]
+        # Euler rates from the measured body rates (what the firmware can compute).
+        euler_rates(eta_meas[0], eta_meas[1], omega[0], omega[1], omega[2], eta_meas)
+        zdot_meas = x[5] + imu_noise[i, 6]
+        if command_kind == NORMALIZED:
+            targets_from_normalized(cmd, ep, targets)
+            attitude_control(ep, eta_meas, omega, zdot_meas, targets, wrench)
+        else:
+            for k in range(4):
+                wrench[k] = cmd[k]
+        mix(ep, wrench, rotor_cmd)
+
+        if i % log_divider == 0:
+            row = log[i // log_divider]
+            row[0] = t
+            row[1], row[2], row[3], row[4] = x[0], x[1], x[2], eta[2]
+            row[5], row[6], row[7], row[8] = r12[0], r12[1], r12[2], r12[3]
+            row[9], row[10] = eta[0], eta[1]
+            for k in range(4):
+                row[11 + k] = cmd[k]
+                row[15 + k] = wrench[k]
+                row[19 + k] = est[k]
+
+        # Physics.
+        mass = external_inputs(dp, t, force_w, torque_b)
+        for _ in range(substeps):
+            rk4_step(x, rotor_cmd, plant, mass, wind[i], force_w, torque_b, h, work)
+
+        err = 0.0
+        for k in range(3):
+            err += (x[k] - r12[k]) ** 2
+        if not (err < DIVERGENCE_M * DIVERGENCE_M):  # also catches NaN
+            status = DIVERGED
+            return i + 1, status
+    return n_steps, status
+
+
+@dataclass
+class FlightSetup:
+    """Everything a batch flight needs; a seed fixes every random draw."""
+
+    profile: VehicleProfile
+    scenario: Scenario
+    gains_file: str
+    reference: Reference
+    seed: int = 0
+    duration_s: float = 35.0
+    control_rate_hz: float = 500.0
+    substeps: int = 1
+    log_rate_hz: float = 100.0
+    estimator: EstimatorParams = field(default_factory=load_estimator)
+
+
+@dataclass
+class FlightResult:
+    setup: FlightSetup
+    law_name: str
+    gain_set: str
+    status: int
+    steps: int
+    log: np.ndarray          # (rows, len(LOG_COLUMNS)), only rows actually flown
+    counters: dict[str, int]
+    law: Any                 # the law object, with its adapted memory
+
+    @property
+    def diverged(self) -> bool:
+        return self.status == DIVERGED
+
+    def column(self, name: str) -> np.ndarray:
+        return self.log[:, COL[name]]
+
+
+def _dividers(rate_hz: float, setup: FlightSetup) -> tuple[int, int]:
+    control = setup.control_rate_hz
+    log = setup.log_rate_hz
+    cdiv, ldiv = rate_hz / control, rate_hz / log
+    if abs(cdiv - round(cdiv)) > 1e-9 or abs(ldiv - round(ldiv)) > 1e-9:
+        raise ValueError(f"control ({control} Hz) and log ({log} Hz) rates must divide the "
+                         f"vehicle rate ({rate_hz} Hz)")
+    return int(round(cdiv)), int(round(ldiv))
+
+
+def fly(setup: FlightSetup) -> FlightResult:
+    """Fly one batch flight and return its log."""
+    profile, scenario = setup.profile, setup.scenario
+    rate = profile.rate_hz
+    dt = 1.0 / rate
+    control_div, log_div = _dividers(rate, setup)
+    n_steps = int(round(setup.duration_s * rate)) + 1
+    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(setup.seed).spawn(4)]
+    rng_wind, rng_mocap, rng_imu, rng_law = streams
+
+    plant = scenario.plant(profile)
+    ep = profile.embedded()
+    dp = scenario.disturbances(profile)
+    law = Law(setup.gains_file, rng_law)
+    wind = DrydenWind(scenario.wind, dt, rng_wind).series(n_steps)
+    imu = draw_imu(scenario.imu, rng_imu, n_steps)
+    mocap_period = 1.0 / scenario.mocap["rate_hz"]
+    n_frames = int(setup.duration_s / mocap_period) + 2
+    mocap = draw_mocap(scenario.mocap, rng_mocap, n_frames)
+
+    start = setup.reference.sample(0.0)
+    x = hover_state(start[0:3], start[3], plant)
+    est_mem = new_memory()
+    log = np.full(((n_steps - 1) // log_div + 1, len(LOG_COLUMNS)), np.nan)
+    counters = np.zeros(len(COUNTERS), dtype=np.int64)
+    steps, status = _fly(law.kernel, law.gains, law.memory, law.command_kind,
+                         plant, ep, dp, setup.estimator, est_mem, setup.reference,
+                         x, n_steps, dt, setup.substeps, control_div, log_div, mocap_period,
+                         wind, imu, mocap.latency_s, mocap.dropped, mocap.noise,
+                         log, counters)
+    rows = (steps - 1) // log_div + 1
+    return FlightResult(setup, law.name, law.gain_set, status, steps, log[:rows],
+                        dict(zip(COUNTERS, (int(c) for c in counters))), law)
