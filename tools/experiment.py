@@ -1,0 +1,206 @@
+"""Batch reproduction of the paper's experiments: schemes x experiments x scenario x seeds.
+
+Runs every flight in one process with the sensor timing emulated (tools.batch_flight),
+prints the RMS table in the paper's format (RMS over 10-35 s of x~, y~, z~ [m] and
+psi~ [deg], P_imp% against ECPD) beside the paper's measured values, writes every
+run's figures of merit as JSON and CSV, and draws the paper-style figures for the
+first seed.
+
+    experiment --scenario lab --experiments lemniscate,circle --gains ecpd_paper --gains grnn_stable
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from bridge.config import Num, check, load_toml
+from outer_loop.laws import Law, gains_path
+from outer_loop.references import by_name
+from sitl.scenario import load_scenario
+from sitl.vehicle_profile import load_profile
+from tools.batch_flight import FlightSetup, fly
+from tools.metrics import improvement_percent, tracking_rms
+
+PAPER_FILE = Path(__file__).parent / "paper_results.toml"
+_CELL = {"x": Num(0, 10), "y": Num(0, 10), "z": Num(0, 10), "psi_deg": Num(0, 100)}
+_PAPER_SCHEMA = {exp: {law: _CELL for law in ("ecpd", "amrc", "annc", "grnn")}
+                 for exp in ("lemniscate", "circle")}
+TABLE_KEYS = (("x", "x~ [m]"), ("y", "y~ [m]"), ("z", "z~ [m]"), ("psi_deg", "psi~ [deg]"))
+DEFAULT_GAINS = ("ecpd_paper", "grnn_stable")
+
+
+def paper_results() -> dict:
+    return check(load_toml(PAPER_FILE), _PAPER_SCHEMA, str(PAPER_FILE))
+
+
+@dataclass(frozen=True)
+class Scheme:
+    """A law with one gain set: what a table column stands for."""
+
+    law: str
+    gain_set: str
+    gains_file: str
+
+    @property
+    def label(self) -> str:
+        return f"{self.law.upper()}:{self.gain_set}"
+
+
+def scheme_of(gains: str) -> Scheme:
+    law = Law(gains, np.random.default_rng(0))  # validates the file before anything runs
+    return Scheme(law.name, law.gain_set, law.path)
+
+
+def run_all(schemes, experiments, scenario_name, seeds, vehicle="qball2", progress=True,
+            keep_results_for_seed=None, **setup_kw):
+    """Fly every combination; returns (rows, kept) where rows are per-run figure-of-merit dicts
+    and kept maps experiment -> [FlightResult] for the seed whose logs are kept (for figures)."""
+    profile, scenario = load_profile(vehicle), load_scenario(scenario_name)
+    jobs = [(exp, s, seed) for exp in experiments for s in schemes for seed in seeds]
+    rows, kept = [], {}
+    for exp, s, seed in tqdm(jobs, desc="flights", disable=not progress or len(jobs) < 2,
+                             file=sys.stderr):
+        r = fly(FlightSetup(profile, scenario, s.gains_file, by_name(exp), seed=seed, **setup_kw))
+        row = {"experiment": exp, "scheme": s.label, "law": s.law, "gain_set": s.gain_set,
+               "gains_file": s.gains_file, "scenario": scenario.name, "seed": seed,
+               "diverged": r.diverged, "flown_s": (r.steps - 1) / profile.rate_hz,
+               **tracking_rms(r), **{f"count_{k}": v for k, v in r.counters.items()}}
+        rows.append(row)
+        if seed == keep_results_for_seed:
+            kept.setdefault(exp, []).append(r)
+    return rows, kept
+
+
+def summarize(rows: list[dict]) -> dict:
+    """(experiment, scheme) -> key -> (mean, std, n); a diverged run makes the mean inf."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for row in rows:
+        groups.setdefault((row["experiment"], row["scheme"]), []).append(row)
+    out = {}
+    for k, rs in groups.items():
+        cell = {}
+        for key, _ in TABLE_KEYS:
+            v = np.array([r[key] for r in rs])
+            cell[key] = (float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 and np.isfinite(v).all() else 0.0,
+                         len(v))
+        cell["diverged"] = sum(r["diverged"] for r in rs)
+        out[k] = cell
+    return out
+
+
+def _fmt(mean: float, std: float, n: int) -> str:
+    if not math.isfinite(mean):
+        return "diverged"
+    return f"{mean:.4f}" + (f"±{std:.4f}" if n > 1 else "")
+
+
+def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario: str) -> str:
+    """One experiment's table: simulated columns, the paper's beside them, then P_imp%."""
+    paper = paper_results()[experiment]
+    lines = [f"Experiment {experiment} - scenario {scenario} - RMS over 10-35 s"
+             + (" (mean±std over seeds)" if any(summary[(experiment, s.label)]["x"][2] > 1 for s in schemes) else "")]
+    head = f"{'':12}" + "".join(f"{s.label:>24}" for s in schemes) + "".join(
+        f"{'paper ' + s.law.upper():>14}" for s in _unique_laws(schemes))
+    lines.append(head)
+    for key, name in TABLE_KEYS:
+        line = f"{name:12}" + "".join(f"{_fmt(*summary[(experiment, s.label)][key]):>24}" for s in schemes)
+        line += "".join(f"{paper[s.law][key]:>14.4f}" for s in _unique_laws(schemes))
+        lines.append(line)
+    base = next((s for s in schemes if s.law == "ecpd"), None)
+    if base is not None:
+        lines.append("P_imp% vs " + base.label + " (paper's P_imp% in brackets)")
+        for s in schemes:
+            if s is base:
+                continue
+            cells = []
+            for key, name in TABLE_KEYS:
+                sim = improvement_percent(summary[(experiment, base.label)][key][0],
+                                          summary[(experiment, s.label)][key][0])
+                pap = improvement_percent(paper["ecpd"][key], paper[s.law][key])
+                cells.append(f"{name.split()[0]} {sim:6.1f} ({pap:5.1f})")
+            lines.append(f"  {s.label:22} " + "   ".join(cells))
+    for s in schemes:
+        d = summary[(experiment, s.label)]["diverged"]
+        if d:
+            lines.append(f"  {s.label}: {d} of {summary[(experiment, s.label)]['x'][2]} runs diverged")
+    return "\n".join(lines)
+
+
+def _unique_laws(schemes: list[Scheme]) -> list[Scheme]:
+    seen, out = set(), []
+    for s in schemes:
+        if s.law not in seen:
+            seen.add(s.law)
+            out.append(s)
+    return out
+
+
+def write_results(rows: list[dict], out_dir: Path) -> tuple[Path, Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    jpath, cpath = out_dir / "results.json", out_dir / "results.csv"
+    # JSON has no inf: a diverged run's figures are written as null.
+    clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()}
+             for r in rows]
+    jpath.write_text(json.dumps(clean, indent=1))
+    with cpath.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return jpath, cpath
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="Batch reproduction of the paper's Tables 1-2.")
+    ap.add_argument("--gains", action="append",
+                    help=f"gain file or name, one table column each (default: {', '.join(DEFAULT_GAINS)})")
+    ap.add_argument("--experiments", default="lemniscate,circle")
+    ap.add_argument("--scenario", default="lab")
+    ap.add_argument("--vehicle", default="qball2")
+    ap.add_argument("--seeds", type=int, default=1, help="number of seeds")
+    ap.add_argument("--seed", type=int, default=0, help="first seed")
+    ap.add_argument("--duration", type=float, default=35.0, help="flight length [s]")
+    ap.add_argument("--control-rate", type=float, default=500.0, help="outer-loop rate [Hz]")
+    ap.add_argument("--out", default="results/experiment", help="directory for JSON, CSV and figures")
+    ap.add_argument("--no-figures", action="store_true")
+    args = ap.parse_args(argv)
+
+    try:
+        schemes = [scheme_of(g) for g in (args.gains or DEFAULT_GAINS)]
+        experiments = args.experiments.split(",")
+        for e in experiments:
+            by_name(e)
+        load_scenario(args.scenario)
+        load_profile(args.vehicle)
+    except (ValueError, OSError) as exc:
+        print(f"experiment: {exc}", file=sys.stderr)
+        return 2
+    seeds = list(range(args.seed, args.seed + args.seeds))
+    rows, kept = run_all(schemes, experiments, args.scenario, seeds, vehicle=args.vehicle,
+                         keep_results_for_seed=None if args.no_figures else seeds[0],
+                         duration_s=args.duration, control_rate_hz=args.control_rate)
+    summary = summarize(rows)
+    scenario_name = load_scenario(args.scenario).name
+    for exp in experiments:
+        print(format_table(summary, schemes, exp, scenario_name))
+        print()
+    out = Path(args.out)
+    jpath, cpath = write_results(rows, out)
+    print(f"results: {jpath} {cpath}")
+    if not args.no_figures:
+        from tools.figures import write_all
+        for exp, results in kept.items():
+            paths = write_all(results, exp, scenario_name, out)
+            print("figures: " + " ".join(str(p) for p in paths))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,50 @@
+"""Figures of merit of SPEC §6: RMS of the tracking errors over a window, and P_imp%."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from tools.batch_flight import COL, FlightResult
+
+AXES = ("x", "y", "z", "psi")
+WINDOW_S = (10.0, 35.0)
+
+
+def tracking_rms(result: FlightResult, window: tuple[float, float] = WINDOW_S) -> dict[str, float]:
+    """RMS of x~, y~, z~ [m] and psi~ [deg] over the window; inf for a diverged run.
+
+    Also the RMS of the thrust F [N] and the torques [N m] asked of the rotors.
+    """
+    keys = ("x", "y", "z", "psi_deg", "F", "tau_x", "tau_y", "tau_z")
+    if result.diverged:
+        return {k: math.inf for k in keys}
+    log = result.log
+    t = log[:, COL["t"]]
+    m = (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
+    if not m.any():
+        raise ValueError(f"no samples in the window {window} (flight lasted {t[-1]:.1f} s)")
+
+    def rms(v: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(v[m] ** 2)))
+
+    out = {a: rms(log[:, COL[a]] - log[:, COL[a + "_d"]]) for a in ("x", "y", "z")}
+    dpsi = (log[:, COL["psi"]] - log[:, COL["psi_d"]] + math.pi) % (2 * math.pi) - math.pi
+    out["psi_deg"] = math.degrees(rms(dpsi))
+    for k in ("F", "tau_x", "tau_y", "tau_z"):
+        out[k] = rms(log[:, COL[k]])
+    return out
+
+
+def position_rms(scores: dict[str, float]) -> float:
+    """One number for tuning: the mean of the x, y, z RMS [m]."""
+    return (scores["x"] + scores["y"] + scores["z"]) / 3.0
+
+
+def improvement_percent(baseline: float, scheme: float) -> float:
+    """P_imp% = (RMS_ECPD - RMS_scheme) / RMS_ECPD * 100."""
+    if not math.isfinite(baseline) or baseline == 0.0:
+        return math.nan
+    if not math.isfinite(scheme):
+        return -math.inf
+    return (baseline - scheme) / baseline * 100.0
