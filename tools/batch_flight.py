@@ -3,8 +3,8 @@
 The loop wires the same pure pieces the live processes use (sitl's rigid body,
 embedded controller, mixer and disturbances; outer_loop's estimator, reference
 and law kernels) with the sensor timing emulated:
-- physics and the embedded controller step at the profile's rate (500 Hz),
-  the rigid body integrated by RK4 with `substeps` per step;
+- the vehicle (sitl.vehicle.vehicle_step: IMU, embedded controller, mixer,
+  rigid body by RK4 with `substeps` per step) steps at the profile's rate (500 Hz);
 - motion capture captures the true pose every 1/rate s, adds noise, and
   delivers it `latency` later (or drops it), to the estimator;
 - the outer loop runs every `control_divider` physics steps on the estimate
@@ -30,10 +30,11 @@ from outer_loop.estimator import (EstimatorParams, estimator_output, estimator_u
 from outer_loop.laws import Law
 from outer_loop.laws.common import NORMALIZED
 from outer_loop.references import Reference, reference_at
-from sitl.embedded_controller import attitude_control, mix, targets_from_normalized
-from sitl.rigid_body import N_STATE, euler_and_rates, euler_rates, hover_state, rk4_step
-from sitl.scenario import Scenario, external_inputs
+from sitl.embedded_controller import targets_from_normalized
+from sitl.rigid_body import euler_and_rates, hover_state
+from sitl.scenario import Scenario
 from sitl.sensors import draw_imu, draw_mocap
+from sitl.vehicle import DIRECT, TARGETS, new_scratch, vehicle_step
 from sitl.vehicle_profile import VehicleProfile
 from sitl.wind import DrydenWind
 
@@ -52,7 +53,7 @@ COL = {name: i for i, name in enumerate(LOG_COLUMNS)}
 # Counter slots returned by the loop.
 COUNTERS = ("frames_captured", "frames_dropped", "frames_delivered", "frames_rejected",
             "commands_invalid", "control_steps")
-RUNNING, DONE, DIVERGED = 0, 1, 2
+DONE, DIVERGED = 1, 2
 DIVERGENCE_M = 10.0  # a position error this large (or a non-finite state) ends the run
 
 _RING = 64  # pending mocap frames in flight; more than latency * rate ever needs
@@ -63,19 +64,12 @@ def _fly(law_kernel, law_gains, law_mem, command_kind,
          plant, ep, dp, est_params, est_mem, ref,
          x, n_steps, dt, substeps, control_divider, log_divider, mocap_period,
          wind, imu_noise, mocap_latency, mocap_dropped, mocap_noise,
-         log, counters):
-    work = np.zeros((5, N_STATE))
+         s, log, counters):
     eta = np.zeros(6)
-    eta_meas = np.zeros(6)
-    omega = np.zeros(3)
-    targets = np.zeros(4)
-    wrench = np.zeros(4)
-    rotor_cmd = np.zeros(4)
-    force_w = np.zeros(3)
-    torque_b = np.zeros(3)
     est = np.zeros(8)
     r12 = np.zeros(12)
     cmd = np.zeros(4)
+    targets = np.zeros(4)
     meas = np.zeros(4)
     ring_arrive = np.zeros(_RING)
     ring_capture = np.zeros(_RING)
@@ -83,9 +77,8 @@ def _fly(law_kernel, law_gains, law_mem, command_kind,
     ring_used = np.zeros(_RING, dtype=np.bool_)
     frame = 0
     n_frames = mocap_latency.shape[0]
-    h = dt / substeps
     dt_control = dt * control_divider
-    status = DONE
+    vehicle_kind = TARGETS if command_kind == NORMALIZED else DIRECT
     for i in range(n_steps):
         t = i * dt
         euler_and_rates(x, eta)
@@ -93,29 +86,27 @@ def _fly(law_kernel, law_gains, law_mem, command_kind,
         # Motion capture: capture, then deliver what has arrived by now (in arrival order).
         while frame < n_frames and t >= frame * mocap_period:
             counters[0] += 1
-            if mocap_dropped[frame]:
+            slot = -1
+            if not mocap_dropped[frame]:
+                for k in range(_RING):
+                    if not ring_used[k]:
+                        slot = k
+                        break
+            if slot < 0:
                 counters[1] += 1
             else:
-                slot = -1
-                for s in range(_RING):
-                    if not ring_used[s]:
-                        slot = s
-                        break
-                if slot >= 0:
-                    ring_used[slot] = True
-                    ring_arrive[slot] = t + mocap_latency[frame]
-                    ring_capture[slot] = t
-                    for k in range(3):
-                        ring_pose[slot, k] = x[k] + mocap_noise[frame, k]
-                    ring_pose[slot, 3] = eta[2] + mocap_noise[frame, 5]
-                else:
-                    counters[1] += 1
+                ring_used[slot] = True
+                ring_arrive[slot] = t + mocap_latency[frame]
+                ring_capture[slot] = t
+                for k in range(3):
+                    ring_pose[slot, k] = x[k] + mocap_noise[frame, k]
+                ring_pose[slot, 3] = eta[2] + mocap_noise[frame, 5]
             frame += 1
         while True:
             best = -1
-            for s in range(_RING):
-                if ring_used[s] and ring_arrive[s] <= t and (best < 0 or ring_arrive[s] < ring_arrive[best]):
-                    best = s
+            for k in range(_RING):
+                if ring_used[k] and ring_arrive[k] <= t and (best < 0 or ring_arrive[k] < ring_arrive[best]):
+                    best = k
             if best < 0:
                 break
             ring_used[best] = False
@@ -140,45 +131,35 @@ def _fly(law_kernel, law_gains, law_mem, command_kind,
                     cmd[k] = 0.0
                 if command_kind != NORMALIZED:
                     cmd[0] = ep.mass_kg * ep.gravity_m_s2
+            if command_kind == NORMALIZED:
+                targets_from_normalized(cmd, ep, targets)
+            else:
+                for k in range(4):
+                    targets[k] = cmd[k]
 
-        # Embedded controller on the IMU's view of the vehicle.
-        for k in range(3):
-            eta_meas[k] = eta[k] + imu_noise[i, k]
-            omega[k] = x[10 + k] + imu_noise[i, 3 + k]
-        # Euler rates from the measured body rates (what the firmware can compute).
-        euler_rates(eta_meas[0], eta_meas[1], omega[0], omega[1], omega[2], eta_meas)
-        zdot_meas = x[5] + imu_noise[i, 6]
-        if command_kind == NORMALIZED:
-            targets_from_normalized(cmd, ep, targets)
-            attitude_control(ep, eta_meas, omega, zdot_meas, targets, wrench)
-        else:
-            for k in range(4):
-                wrench[k] = cmd[k]
-        mix(ep, wrench, rotor_cmd)
-
-        if i % log_divider == 0:
-            row = log[i // log_divider]
+        row_index = i // log_divider if i % log_divider == 0 else -1
+        if row_index >= 0:  # the state at t, before this step moves it
+            row = log[row_index]
             row[0] = t
             row[1], row[2], row[3], row[4] = x[0], x[1], x[2], eta[2]
-            row[5], row[6], row[7], row[8] = r12[0], r12[1], r12[2], r12[3]
             row[9], row[10] = eta[0], eta[1]
             for k in range(4):
+                row[5 + k] = r12[k]
                 row[11 + k] = cmd[k]
-                row[15 + k] = wrench[k]
                 row[19 + k] = est[k]
 
-        # Physics.
-        mass = external_inputs(dp, t, force_w, torque_b)
-        for _ in range(substeps):
-            rk4_step(x, rotor_cmd, plant, mass, wind[i], force_w, torque_b, h, work)
+        vehicle_step(plant, ep, dp, x, t, targets, vehicle_kind, imu_noise[i], wind[i], dt, substeps, s)
+
+        if row_index >= 0:  # what the embedded controller asked of the rotors at t
+            for k in range(4):
+                log[row_index, 15 + k] = s.wrench[k]
 
         err = 0.0
         for k in range(3):
             err += (x[k] - r12[k]) ** 2
         if not (err < DIVERGENCE_M * DIVERGENCE_M):  # also catches NaN
-            status = DIVERGED
-            return i + 1, status
-    return n_steps, status
+            return i + 1, DIVERGED
+    return n_steps, DONE
 
 
 @dataclass
@@ -255,7 +236,7 @@ def fly(setup: FlightSetup) -> FlightResult:
                          plant, ep, dp, setup.estimator, est_mem, setup.reference,
                          x, n_steps, dt, setup.substeps, control_div, log_div, mocap_period,
                          wind, imu, mocap.latency_s, mocap.dropped, mocap.noise,
-                         log, counters)
+                         new_scratch(), log, counters)
     rows = (steps - 1) // log_div + 1
     return FlightResult(setup, law.name, law.gain_set, status, steps, log[:rows],
                         dict(zip(COUNTERS, (int(c) for c in counters))), law)

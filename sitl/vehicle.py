@@ -1,0 +1,108 @@
+"""The simulated vehicle: rigid body + IMU + embedded controller + mixer, one step at a time.
+
+`vehicle_step` is the compiled step every caller shares (the batch flight, the
+live `sitl` process, the tests); `Vehicle` wraps it as an object with its own
+state. Inputs are either the embedded controller's targets (phi_d, theta_d,
+zdot_d, psidot_d), clamped to the profile's limits, or - for schemes that
+bypass the embedded controller - a direct thrust and body torques.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from sitl.embedded_controller import attitude_control, clamp_targets, mix
+from sitl.rigid_body import N_STATE, euler_and_rates, euler_rates, hover_state, rk4_step
+from sitl.scenario import external_inputs
+
+TARGETS = 0  # cmd = (phi_d, theta_d, zdot_d, psidot_d) for the embedded controller
+DIRECT = 1   # cmd = (F [N], tau_x, tau_y, tau_z [N m]) straight to the mixer
+
+
+class VehicleScratch(NamedTuple):
+    """Preallocated work arrays (the hot loop allocates nothing)."""
+
+    work: np.ndarray      # (5, 17) RK4 stages
+    eta: np.ndarray       # (6,) true Euler angles and rates
+    eta_meas: np.ndarray  # (6,) the IMU's
+    omega: np.ndarray     # (3,) measured body rates
+    targets: np.ndarray   # (4,) clamped targets flown
+    wrench: np.ndarray    # (4,) F and body torques asked of the rotors
+    rotor: np.ndarray     # (4,) normalized rotor inputs
+    force_w: np.ndarray   # (3,)
+    torque_b: np.ndarray  # (3,)
+
+
+def new_scratch() -> VehicleScratch:
+    return VehicleScratch(np.zeros((5, N_STATE)), np.zeros(6), np.zeros(6), np.zeros(3),
+                          np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(3), np.zeros(3))
+
+
+@njit(cache=True)
+def vehicle_step(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps, s):
+    """Advance the vehicle state x in place from t to t + dt under cmd.
+
+    imu_noise: (7,) angle, gyro and climb-rate noise for this step (sitl.sensors);
+    wind_w: (3,) air velocity in W. Returns the plant mass flown [kg].
+    """
+    euler_and_rates(x, s.eta)
+    for k in range(3):
+        s.eta_meas[k] = s.eta[k] + imu_noise[k]
+        s.omega[k] = x[10 + k] + imu_noise[3 + k]
+    # The firmware's Euler rates come from its own (noisy) gyro and attitude.
+    euler_rates(s.eta_meas[0], s.eta_meas[1], s.omega[0], s.omega[1], s.omega[2], s.eta_meas)
+    zdot_meas = x[5] + imu_noise[6]
+    if kind == TARGETS:
+        for k in range(4):
+            s.targets[k] = cmd[k]
+        clamp_targets(s.targets, ep)
+        attitude_control(ep, s.eta_meas, s.omega, zdot_meas, s.targets, s.wrench)
+    else:
+        for k in range(4):
+            s.wrench[k] = cmd[k]
+    mix(ep, s.wrench, s.rotor)
+    mass = external_inputs(dp, t, s.force_w, s.torque_b)
+    h = dt / substeps
+    for _ in range(substeps):
+        rk4_step(x, s.rotor, plant, mass, wind_w, s.force_w, s.torque_b, h, s.work)
+    return mass
+
+
+class Vehicle:
+    """A simulated vehicle with its own state; step() advances it by one period."""
+
+    def __init__(self, profile, scenario, position_w=(0.0, 0.0, 0.0), yaw_rad: float = 0.0,
+                 substeps: int = 1):
+        self.profile = profile
+        self.plant = scenario.plant(profile)
+        self.ep = profile.embedded()
+        self.dp = scenario.disturbances(profile)
+        self.dt = 1.0 / profile.rate_hz
+        self.substeps = substeps
+        self.x = hover_state(np.asarray(position_w, dtype=float), yaw_rad, self.plant)
+        self.t = 0.0
+        self.scratch = new_scratch()
+        self._quiet = np.zeros(7)
+        self._still = np.zeros(3)
+
+    def step(self, cmd, kind: int = TARGETS, imu_noise=None, wind_w=None) -> None:
+        vehicle_step(self.plant, self.ep, self.dp, self.x, self.t, np.asarray(cmd, dtype=float), kind,
+                     self._quiet if imu_noise is None else imu_noise,
+                     self._still if wind_w is None else wind_w, self.dt, self.substeps, self.scratch)
+        self.t += self.dt
+
+    def euler(self) -> np.ndarray:
+        """(phi, theta, psi, dphi, dtheta, dpsi) of the current state."""
+        out = np.zeros(6)
+        euler_and_rates(self.x, out)
+        return out
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.x[0:3].copy()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self.x[3:6].copy()
