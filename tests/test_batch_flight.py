@@ -1,0 +1,95 @@
+"""Closed-loop batch flights: hold hover, track, repeat exactly, and the printed GRNN gains."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from outer_loop.references import by_name, hover
+from sitl.scenario import load_scenario
+from sitl.vehicle_profile import load_profile
+from tools.batch_flight import FlightSetup, fly
+from tools.metrics import tracking_rms
+
+PROFILE = load_profile("qball2")
+
+
+def setup(gains, reference, scenario="nominal", seed=0, **kw):
+    return FlightSetup(PROFILE, load_scenario(scenario), gains, reference, seed=seed, **kw)
+
+
+def test_ecpd_holds_hover_exactly_under_nominal():
+    r = fly(setup("ecpd_paper", hover(0.3, -0.2, 1.0), duration_s=20.0))
+    s = tracking_rms(r, (0.0, 20.0))
+    assert max(s["x"], s["y"], s["z"]) < 1e-9  # nothing disturbs it
+    assert s["F"] == pytest.approx(1.79 * 9.81, rel=1e-9)
+
+
+def test_grnn_settles_into_hover_under_nominal():
+    """The random initial weights (Phi_hat in [-1, 1]) are a transient the adaptation removes."""
+    r = fly(setup("grnn_stable", hover(0.3, -0.2, 1.0), duration_s=60.0))
+    early, late = tracking_rms(r, (10.0, 20.0)), tracking_rms(r, (35.0, 60.0))
+    for axis in "xyz":
+        assert late[axis] < 1e-3
+        assert late[axis] < 0.2 * early[axis]  # measured ~0.01-0.02: decaying, not wandering
+    assert late["psi_deg"] < 0.02
+
+
+@pytest.mark.parametrize("gains", ["ecpd_paper", "grnn_stable"])
+def test_each_law_tracks_a_slow_circle_under_nominal(gains):
+    r = fly(setup(gains, by_name("slow_circle"), duration_s=35.0))
+    s = tracking_rms(r)
+    # 0.5 m radius, 20 s period (0.16 m/s): measured RMS is ~1 cm for ECPD, less for GRNN.
+    assert max(s["x"], s["y"]) < 0.02
+    assert s["z"] < 0.005
+
+
+def test_grnn_beats_ecpd_on_position_under_lab():
+    for exp in ("lemniscate", "circle"):
+        e = tracking_rms(fly(setup("ecpd_paper", by_name(exp), "lab")))
+        g = tracking_rms(fly(setup("grnn_stable", by_name(exp), "lab")))
+        for axis in "xyz":
+            assert g[axis] < e[axis], (exp, axis, g[axis], e[axis])
+
+
+def test_printed_grnn_gains_diverge_on_the_lemniscate():
+    """SPEC §4.1's caution, measured: (66) as printed loses the lemniscate under lab and under nominal."""
+    for scenario in ("lab", "nominal"):
+        r = fly(setup("grnn_paper", by_name("lemniscate"), scenario))
+        assert r.diverged, scenario
+        assert r.steps < 17501
+
+
+def test_a_seeded_run_repeats_bit_for_bit_and_another_seed_differs():
+    a = fly(setup("grnn_stable", by_name("lemniscate"), "gusty", seed=11, duration_s=12.0))
+    b = fly(setup("grnn_stable", by_name("lemniscate"), "gusty", seed=11, duration_s=12.0))
+    c = fly(setup("grnn_stable", by_name("lemniscate"), "gusty", seed=12, duration_s=12.0))
+    assert np.array_equal(a.log, b.log)
+    assert np.array_equal(a.law.memory.phi, b.law.memory.phi)
+    assert a.counters == b.counters
+    assert not np.array_equal(a.log, c.log)
+
+
+def test_mocap_timing_counters_are_consistent():
+    r = fly(setup("ecpd_paper", by_name("circle"), "lab", duration_s=35.0))
+    c = r.counters
+    assert c["frames_captured"] == int(35.0 * 30) + 1
+    # every captured frame is dropped, delivered, or still in flight at the end
+    in_flight = c["frames_captured"] - c["frames_dropped"] - c["frames_delivered"]
+    assert 0 <= in_flight <= 1
+    assert 0 < c["frames_dropped"] < 0.03 * c["frames_captured"]  # 1 % dropout
+    assert c["control_steps"] == 17501
+    assert c["commands_invalid"] == 0
+
+
+def test_payload_step_is_absorbed_by_grnn_but_not_by_ecpd():
+    """A 0.2 kg payload at 15 s: the integral-like GRNN recovers altitude, ECPD keeps an offset."""
+    e = fly(setup("ecpd_paper", hover(), "payload", duration_s=35.0))
+    g = fly(setup("grnn_stable", hover(), "payload", duration_s=35.0))
+    late = (30.0, 35.0)
+    assert tracking_rms(g, late)["z"] < 0.01
+    assert tracking_rms(e, late)["z"] > 2 * tracking_rms(e, (10.0, 14.0))["z"]
+
+
+def test_rates_that_do_not_divide_are_refused():
+    with pytest.raises(ValueError, match="must divide"):
+        fly(setup("ecpd_paper", hover(), control_rate_hz=300.0))

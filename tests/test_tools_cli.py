@@ -1,0 +1,74 @@
+"""The experiment, tuning and benchmark commands, run as a user runs them."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from bridge.config import load_toml
+from outer_loop.laws import Law
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
+def test_experiment_prints_the_table_beside_the_paper_and_writes_results(tmp_path):
+    p = run("tools.experiment", "--experiments", "lemniscate", "--seeds", "2", "--out", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    out = p.stdout
+    assert "Experiment lemniscate - scenario lab" in out
+    assert "ECPD:ecpd_paper" in out and "GRNN:grnn_stable" in out
+    assert "0.0981" in out and "0.0480" in out          # the paper's Table 1 beside ours
+    assert "P_imp% vs ECPD:ecpd_paper" in out
+    rows = json.loads((tmp_path / "results.json").read_text())
+    assert len(rows) == 4 and {r["seed"] for r in rows} == {0, 1}
+    assert {r["gain_set"] for r in rows} == {"ecpd_paper", "grnn_stable"}
+    for r in rows:
+        assert not r["diverged"] and 0 < r["x"] < 0.2
+    # the printed means are the means of the written runs
+    for scheme in ("ECPD:ecpd_paper", "GRNN:grnn_stable"):
+        mean_x = np.mean([r["x"] for r in rows if r["scheme"] == scheme])
+        assert f"{mean_x:.4f}" in out
+    assert (tmp_path / "results.csv").read_text().count("\n") == 5
+    for name in ("path", "errors", "controls"):
+        png = tmp_path / f"lemniscate_{name}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_experiment_reports_divergence_of_the_printed_gains(tmp_path):
+    p = run("tools.experiment", "--experiments", "circle", "--gains", "ecpd_paper", "--gains", "grnn_paper",
+            "--no-figures", "--out", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    assert "diverged" in p.stdout and "GRNN:grnn_paper: 1 of 1 runs diverged" in p.stdout
+    rows = json.loads((tmp_path / "results.json").read_text())
+    assert [r["x"] for r in rows if r["gain_set"] == "grnn_paper"] == [None]
+
+
+def test_experiment_refuses_a_bad_gain_file(tmp_path):
+    bad = tmp_path / "g.toml"
+    bad.write_text('law = "ecpd"\nname = "x"\nsource = "t"\nk_u = [1.0, 1.0, 1.0, 1.0]\n'
+                   'k_p = [1.0, 1.0, 1.0, nan]\nk_d = [1.0, 1.0, 1.0, 1.0]\n')
+    p = run("tools.experiment", "--gains", str(bad), "--out", str(tmp_path))
+    assert p.returncode == 2
+    assert f"{bad}: k_p[3] is not finite" in p.stderr
+
+
+def test_tuner_writes_a_loadable_gain_file_with_its_provenance(tmp_path):
+    out = tmp_path / "grnn_try.toml"
+    p = run("tools.tune_grnn", "--grid", "b1=2.5", "--grid", "b3=0.5,2", "--grid", "init_rho=3",
+            "--seeds", "1", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    values = load_toml(out)
+    assert values["name"] == "grnn_try" and values["b1"] == 2.5 and values["b3"] in (0.5, 2.0)
+    assert "tools.tune_grnn --grid b1=2.5" in values["source"]
+    assert "network off" in values["source"]
+    Law(out, np.random.default_rng(0))  # valid
+
+
+def test_benchmark_reports_median_and_real_time_factor():
+    p = run("tools.bench_batch", "--runs", "5", "--duration", "5")
+    assert p.returncode == 0, p.stderr
+    assert "median of 5:" in p.stdout and "real-time factor" in p.stdout
