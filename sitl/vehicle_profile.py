@@ -173,11 +173,9 @@ def resolve(name_or_path: str | Path, directory: Path, suffix: str = ".toml") ->
 def load_profile(name_or_path: str | Path) -> VehicleProfile:
     path = resolve(name_or_path, VEHICLES_DIR)
     values = load(path, PROFILE_SCHEMA)
-    lim = values["limits"]
-    # A limit above what the scale can ever ask for is harmless; a thrust too
-    # weak to hover is not a vehicle.
+    # Ranges are checked per key; this is the one cross-key check: a vehicle
+    # whose rotors cannot lift it is a typo, not a vehicle.
     hover = values["body"]["mass_kg"] * values["body"]["gravity_m_s2"]
     if 4 * values["rotors"]["force_max_n"] <= hover:
         raise ConfigError(f"{path}: rotors.force_max_n: four rotors cannot lift the mass")
-    del lim
     return VehicleProfile(str(path), values)

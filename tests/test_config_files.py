@@ -100,3 +100,9 @@ def test_every_shipped_file_is_valid():
 def test_profile_scale_reproduces_the_papers_k_u():
     # (21) with (66): K_u = diag(15.812, 15.812, 10.6, 2.38)
     assert np.allclose(load_profile("qball2").reduced_model_gain(), [15.812, 15.812, 10.6, 2.38], rtol=1e-6)
+
+
+def test_rotors_too_weak_to_hover(tmp_path):
+    path = variant(tmp_path, PROFILE, r"^force_max_n = .*$", "force_max_n = 4.0")
+    with pytest.raises(ConfigError, match=r"rotors.force_max_n: four rotors cannot lift the mass"):
+        load_profile(path)

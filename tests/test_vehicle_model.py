@@ -170,3 +170,19 @@ def _profile_with(tmp_path, **rotors):
     path = tmp_path / "variant.toml"
     path.write_text(text)
     return load_profile(path)
+
+
+def test_positive_u_theta_accelerates_toward_plus_x_and_u_phi_toward_minus_y():
+    """Through (7)-(10): u = (u_theta, u_phi, u_zdot, u_psidot) -> targets (phi_d, theta_d, ...)."""
+    from sitl.embedded_controller import targets_from_normalized
+
+    ep = PROFILE.embedded()
+    for u, axis, sign in (((0.02, 0.0, 0.0, 0.0), 0, +1), ((0.0, 0.02, 0.0, 0.0), 1, -1)):
+        targets = np.zeros(4)
+        targets_from_normalized(np.array(u), ep, targets)
+        # theta_max = phi_max = 15.812 / g: u = 0.02 asks for 0.0322 rad
+        assert max(abs(targets[0]), abs(targets[1])) == pytest.approx(0.02 * 15.812 / 9.81)
+        v = Vehicle(PROFILE, NOMINAL, position_w=(0, 0, 1))
+        _, _, vel, _ = fly(v, targets, 1.0)
+        assert sign * vel[-1, axis] > 0.2
+        assert abs(vel[-1, 1 - axis]) < 1e-6

@@ -33,15 +33,14 @@ def path_3d(results: list[FlightResult], title: str, out: Path) -> None:
     plt.close(fig)
 
 
-def errors(results: list[FlightResult], title: str, out: Path) -> None:
+def _panels(results: list[FlightResult], series, ylabels, title: str, out: Path) -> None:
+    """Four stacked panels against time; series(r) gives the four arrays of one run."""
     fig, axes = plt.subplots(4, 1, figsize=(7.5, 8), sharex=True)
     for r in results:
         t = r.column("t")
-        for ax, a in zip(axes[:3], "xyz"):
-            ax.plot(t, r.column(a) - r.column(a + "_d"), lw=0.8, label=_label(r))
-        dpsi = (r.column("psi") - r.column("psi_d") + math.pi) % (2 * math.pi) - math.pi
-        axes[3].plot(t, dpsi * 180 / math.pi, lw=0.8, label=_label(r))
-    for ax, name in zip(axes, ("x~ [m]", "y~ [m]", "z~ [m]", "psi~ [deg]")):
+        for ax, y in zip(axes, series(r)):
+            ax.plot(t, y, lw=0.8, label=_label(r))
+    for ax, name in zip(axes, ylabels):
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
     axes[0].set_title(title)
@@ -50,23 +49,20 @@ def errors(results: list[FlightResult], title: str, out: Path) -> None:
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)
+
+
+def _errors(r: FlightResult):
+    dpsi = (r.column("psi") - r.column("psi_d") + math.pi) % (2 * math.pi) - math.pi
+    return [r.column(a) - r.column(a + "_d") for a in "xyz"] + [dpsi * 180 / math.pi]
+
+
+def errors(results: list[FlightResult], title: str, out: Path) -> None:
+    _panels(results, _errors, ("x~ [m]", "y~ [m]", "z~ [m]", "psi~ [deg]"), title, out)
 
 
 def controls(results: list[FlightResult], title: str, out: Path) -> None:
-    fig, axes = plt.subplots(4, 1, figsize=(7.5, 8), sharex=True)
-    for r in results:
-        t = r.column("t")
-        for ax, k in zip(axes, ("F", "tau_x", "tau_y", "tau_z")):
-            ax.plot(t, r.column(k), lw=0.7, label=_label(r))
-    for ax, name in zip(axes, ("F [N]", "tau_x [N m]", "tau_y [N m]", "tau_z [N m]")):
-        ax.set_ylabel(name)
-        ax.grid(alpha=0.3)
-    axes[0].set_title(title)
-    axes[0].legend(fontsize=7)
-    axes[-1].set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
+    _panels(results, lambda r: [r.column(k) for k in ("F", "tau_x", "tau_y", "tau_z")],
+            ("F [N]", "tau_x [N m]", "tau_y [N m]", "tau_z [N m]"), title, out)
 
 
 def write_all(results: list[FlightResult], experiment: str, scenario: str, out_dir: Path) -> list[Path]:
