@@ -38,7 +38,7 @@ def test_grnn_settles_into_hover_under_nominal():
 def test_each_law_tracks_a_slow_circle_under_nominal(gains):
     r = fly(setup(gains, by_name("slow_circle"), duration_s=35.0))
     s = tracking_rms(r)
-    # 0.5 m radius, 20 s period (0.16 m/s): measured RMS is ~1 cm for ECPD, less for GRNN.
+    # 0.5 m radius, 20 s period (0.16 m/s). Measured x/y RMS: ECPD 7.1/10.2 mm, GRNN 6.1/5.0 mm.
     assert max(s["x"], s["y"]) < 0.02
     assert s["z"] < 0.005
 
