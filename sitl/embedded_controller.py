@@ -27,12 +27,15 @@ ROLL, PITCH, CLIMB, YAW_RATE = 0, 1, 2, 3
 
 @njit(cache=True)
 def targets_from_normalized(u, ep, out):
-    """(7)-(10): u = (u_theta, u_phi, u_zdot, u_psidot) -> out = (phi_d, theta_d, zdot_d, psidot_d), clamped."""
+    """(7)-(10): u = (u_theta, u_phi, u_zdot, u_psidot) -> out = (phi_d, theta_d, zdot_d, psidot_d).
+
+    Scale only: the vehicle (sitl.vehicle.vehicle_step) clamps every target it
+    flies to its physical limits, whatever the command's source.
+    """
     out[ROLL] = ep.scale[1] * u[1]
     out[PITCH] = ep.scale[0] * u[0]
     out[CLIMB] = ep.scale[2] * u[2]
     out[YAW_RATE] = ep.scale[3] * u[3]
-    clamp_targets(out, ep)
 
 
 @njit(cache=True)

@@ -177,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
         experiments = args.experiments.split(",")
         for e in experiments:
             by_name(e)
-        load_scenario(args.scenario)
+        scenario_name = load_scenario(args.scenario).name
         load_profile(args.vehicle)
     except (ValueError, OSError) as exc:
         print(f"experiment: {exc}", file=sys.stderr)
@@ -187,7 +187,6 @@ def main(argv: list[str] | None = None) -> int:
                          keep_results_for_seed=None if args.no_figures else seeds[0],
                          duration_s=args.duration, control_rate_hz=args.control_rate)
     summary = summarize(rows)
-    scenario_name = load_scenario(args.scenario).name
     for exp in experiments:
         print(format_table(summary, schemes, exp, scenario_name))
         print()
