@@ -114,17 +114,17 @@ def quat_mocap_yup_to_world(q: np.ndarray) -> np.ndarray:
     """
     s = math.sqrt(0.5)
     qa = np.array([s, s, 0.0, 0.0])  # rotation of +pi/2 about x
-    return _qmul(_qmul(qa, np.asarray(q, dtype=float)), _qconj(qa))
+    return quat_multiply(quat_multiply(qa, np.asarray(q, dtype=float)), _qconj(qa))
 
 
 def quat_world_to_mocap_yup(q: np.ndarray) -> np.ndarray:
     """Inverse of quat_mocap_yup_to_world."""
     s = math.sqrt(0.5)
     qa = np.array([s, s, 0.0, 0.0])
-    return _qmul(_qmul(_qconj(qa), np.asarray(q, dtype=float)), qa)
+    return quat_multiply(quat_multiply(_qconj(qa), np.asarray(q, dtype=float)), qa)
 
 
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     aw, ax, ay, az = a
     bw, bx, by, bz = b
     return np.array([
@@ -137,3 +137,22 @@ def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _qconj(q: np.ndarray) -> np.ndarray:
     return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
+# Local tangent plane <-> geodetic, for GLOBAL_POSITION_INT / HOME_POSITION around a
+# configured origin. A lab spans metres: the flat-earth form on the WGS84
+# ellipsoid's local radii is exact to well under a millimetre there.
+_WGS84_A = 6378137.0
+_WGS84_E2 = 6.69437999014e-3
+
+
+def ned_to_geodetic(origin_lat_deg: float, origin_lon_deg: float, origin_alt_m: float,
+                    ned: np.ndarray) -> tuple[float, float, float]:
+    """(lat deg, lon deg, alt m above the origin's datum) of a NED offset [m] from the origin."""
+    lat0 = math.radians(origin_lat_deg)
+    s = math.sin(lat0)
+    r_meridian = _WGS84_A * (1 - _WGS84_E2) / (1 - _WGS84_E2 * s * s) ** 1.5
+    r_normal = _WGS84_A / math.sqrt(1 - _WGS84_E2 * s * s)
+    lat = origin_lat_deg + math.degrees(float(ned[0]) / r_meridian)
+    lon = origin_lon_deg + math.degrees(float(ned[1]) / (r_normal * math.cos(lat0)))
+    return lat, lon, origin_alt_m - float(ned[2])

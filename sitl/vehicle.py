@@ -8,17 +8,20 @@ bypass the embedded controller - a direct thrust and body torques.
 """
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from sitl.embedded_controller import attitude_control, clamp_targets, mix
+from sitl.ground import ground_contact
 from sitl.rigid_body import N_STATE, euler_and_rates, euler_rates, hover_state, rk4_step
 from sitl.scenario import external_inputs
 
 TARGETS = 0  # cmd = (phi_d, theta_d, zdot_d, psidot_d) for the embedded controller
 DIRECT = 1   # cmd = (F [N], tau_x, tau_y, tau_z [N m]) straight to the mixer
+ATTITUDE_THRUST = 2  # cmd = (phi_d, theta_d, F [N], psidot_d): embedded attitude loop, collective thrust given
 
 
 class VehicleScratch(NamedTuple):
@@ -54,11 +57,16 @@ def vehicle_step(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps
     # The firmware's Euler rates come from its own (noisy) gyro and attitude.
     euler_rates(s.eta_meas[0], s.eta_meas[1], s.omega[0], s.omega[1], s.omega[2], s.eta_meas)
     zdot_meas = x[5] + imu_noise[6]
-    if kind == TARGETS:
+    if kind == TARGETS or kind == ATTITUDE_THRUST:
         for k in range(4):
             s.targets[k] = cmd[k]
+        if kind == ATTITUDE_THRUST:
+            s.targets[2] = 0.0
         clamp_targets(s.targets, ep)
         attitude_control(ep, s.eta_meas, s.omega, zdot_meas, s.targets, s.wrench)
+        if kind == ATTITUDE_THRUST:
+            f = cmd[2] if math.isfinite(cmd[2]) else 0.0
+            s.wrench[0] = min(4.0 * ep.rotor_force_max_n, max(0.0, f))
     else:
         for k in range(4):
             s.wrench[k] = cmd[k]
@@ -71,10 +79,14 @@ def vehicle_step(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps
 
 
 class Vehicle:
-    """A simulated vehicle with its own state; step() advances it by one period."""
+    """A simulated vehicle with its own state; step() advances it by one period.
+
+    With ground_z set there is a floor (sitl.ground): on_ground=True starts the
+    vehicle resting on it with its rotors stopped, as the live `sitl` does.
+    """
 
     def __init__(self, profile, scenario, position_w=(0.0, 0.0, 0.0), yaw_rad: float = 0.0,
-                 substeps: int = 1):
+                 substeps: int = 1, ground_z: float | None = None, on_ground: bool = False):
         self.profile = profile
         self.plant = scenario.plant(profile)
         self.ep = profile.embedded()
@@ -82,6 +94,14 @@ class Vehicle:
         self.dt = 1.0 / profile.rate_hz
         self.substeps = substeps
         self.x = hover_state(np.asarray(position_w, dtype=float), yaw_rad, self.plant)
+        self.ground_z = ground_z
+        self.landed = False
+        if on_ground:
+            if ground_z is None:
+                raise ValueError("on_ground needs a ground_z")
+            self.x[2] = ground_z
+            self.x[13:17] = 0.0
+            self.landed = True
         self.t = 0.0
         self.scratch = new_scratch()
         self._quiet = np.zeros(7)
@@ -91,6 +111,8 @@ class Vehicle:
         vehicle_step(self.plant, self.ep, self.dp, self.x, self.t, np.asarray(cmd, dtype=float), kind,
                      self._quiet if imu_noise is None else imu_noise,
                      self._still if wind_w is None else wind_w, self.dt, self.substeps, self.scratch)
+        if self.ground_z is not None:
+            self.landed = ground_contact(self.x, self.ground_z)
         self.t += self.dt
 
     def euler(self) -> np.ndarray:

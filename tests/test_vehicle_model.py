@@ -16,7 +16,7 @@ NOMINAL = load_scenario("nominal")
 OMEGA, XI = 13.944, 1.593           # (65)
 TAU_Z = 0.728                       # (65)
 D_ROT = 0.3                         # profile rot_damping_per_s (roll/pitch)
-D_Z = 0.3                           # profile drag_per_s (z)
+D_Z = 0.03                          # profile drag_per_s (z)
 BW = 15.0                           # profile rotor bandwidth [rad/s]
 
 
@@ -98,8 +98,8 @@ def test_climb_rate_follows_first_order_response():
     zdot_d = 0.5
     t, _, vel, _ = fly(v, (0.0, 0.0, zdot_d, 0.0), 4.0)
     # (17): z'' = zdot_d / tau - (1/tau + d_z) z'  ->  time constant and gain:
-    rate = 1.0 / TAU_Z + D_Z                     # 1.6736 1/s
-    final = zdot_d / TAU_Z / rate                # 0.4104 m/s
+    rate = 1.0 / TAU_Z + D_Z                     # 1.4036 1/s
+    final = zdot_d / TAU_Z / rate                # 0.4893 m/s
     _, lagged = signal.step(climb_with_rotor_lag(), T=t)
     assert np.abs(vel[:, 2] - zdot_d * lagged).max() < 0.005 * zdot_d
     assert np.abs(vel[:, 2] - final * (1.0 - np.exp(-rate * t))).max() < 0.08 * zdot_d

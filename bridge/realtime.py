@@ -1,0 +1,168 @@
+"""Fixed-rate loops on absolute deadlines, and how late they wake.
+
+Both processes (`sitl`, `outer-loop`) run a fixed-rate loop; this is the one
+module that owns that, so they measure lateness the same way. It lives in
+`bridge` because that is the one package both may import.
+
+- The wait is clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME): the deadline
+  is k * period from the start, so a late wake-up never shifts later ones
+  (sleep(period) would accumulate every delay). We never spin: under
+  SCHED_FIFO a spinning process on two cores starves everything else.
+- SCHED_FIFO is asked for when the process may have it (root or
+  CAP_SYS_NICE / RLIMIT_RTPRIO); the policy actually obtained is reported.
+- LatenessStats keeps a 1 us histogram (no allocation per sample), so
+  percentiles over an hour-long run cost the same as over a second.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import math
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+CLOCK_MONOTONIC = 1
+TIMER_ABSTIME = 1
+
+
+class _Timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+
+_libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+_clock_nanosleep = _libc.clock_nanosleep
+_clock_nanosleep.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec), ctypes.POINTER(_Timespec)]
+_clock_nanosleep.restype = ctypes.c_int
+_EINTR = 4
+
+
+def monotonic_ns() -> int:
+    return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
+
+
+def sleep_until_ns(deadline_ns: int) -> None:
+    """Sleep until CLOCK_MONOTONIC reaches deadline_ns (returns at once if it has)."""
+    ts = _Timespec(deadline_ns // 1_000_000_000, deadline_ns % 1_000_000_000)
+    while True:
+        # ctypes releases the GIL for the call, so other threads run meanwhile.
+        rc = _clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, ctypes.byref(ts), None)
+        if rc != _EINTR:  # absolute sleeps resume exactly after a signal
+            return
+
+
+@dataclass(frozen=True)
+class Scheduling:
+    policy: str     # "SCHED_FIFO" or "SCHED_OTHER"
+    priority: int
+    reason: str     # why we did not get SCHED_FIFO ("" when we did)
+
+    def describe(self) -> str:
+        if self.policy == "SCHED_FIFO":
+            return f"SCHED_FIFO priority {self.priority}"
+        return f"SCHED_OTHER ({self.reason})"
+
+
+def request_realtime(priority: int | None) -> Scheduling:
+    """Ask for SCHED_FIFO at `priority` (None: do not ask); report what we got."""
+    if priority is None:
+        return Scheduling("SCHED_OTHER", 0, "not requested")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError) as e:
+        return Scheduling("SCHED_OTHER", 0, f"SCHED_FIFO refused: {e.strerror or e}")
+    return Scheduling("SCHED_FIFO", priority, "")
+
+
+class LatenessStats:
+    """Wake-up lateness (wake - deadline) and period jitter of a fixed-rate loop."""
+
+    HIST_US = 20_000  # 1 us bins to 20 ms; later wakes fall in the overflow bin
+
+    def __init__(self, period_ns: int):
+        self.period_ns = period_ns
+        self.hist = np.zeros(self.HIST_US + 1, dtype=np.int64)
+        self.count = 0
+        self.max_ns = 0
+        self.misses = 0          # woke after the next deadline had already passed
+        self.over_1ms = 0
+        self._last_wake_ns: int | None = None
+        self._jitter_sum = 0.0   # of (period - nominal)^2, ns^2
+        self._jitter_max_ns = 0
+
+    def record(self, deadline_ns: int, wake_ns: int) -> None:
+        late = max(0, wake_ns - deadline_ns)
+        self.count += 1
+        self.hist[min(late // 1000, self.HIST_US)] += 1
+        self.max_ns = max(self.max_ns, late)
+        if late >= self.period_ns:
+            self.misses += 1
+        if late > 1_000_000:
+            self.over_1ms += 1
+        if self._last_wake_ns is not None:
+            dev = abs((wake_ns - self._last_wake_ns) - self.period_ns)
+            self._jitter_sum += float(dev) ** 2
+            self._jitter_max_ns = max(self._jitter_max_ns, dev)
+        self._last_wake_ns = wake_ns
+
+    def percentile_us(self, q: float) -> float:
+        """Upper edge of the 1 us bin holding the q-th percentile (q in [0, 100])."""
+        if self.count == 0:
+            return float("nan")
+        rank = max(1, math.ceil(q / 100.0 * self.count))
+        idx = int(np.searchsorted(np.cumsum(self.hist), rank, side="left"))
+        return self.max_ns / 1e3 if idx >= self.HIST_US else float(idx + 1)
+
+    def summary(self) -> dict:
+        n_periods = max(self.count - 1, 1)
+        return {
+            "samples": self.count,
+            "lateness_us": {f"p{q:g}": self.percentile_us(q) for q in (50, 90, 99, 99.9)}
+            | {"max": self.max_ns / 1e3},
+            "period_jitter_us": {"rms": (self._jitter_sum / n_periods) ** 0.5 / 1e3,
+                                 "max": self._jitter_max_ns / 1e3},
+            "misses": self.misses,
+            "over_1ms": self.over_1ms,
+        }
+
+    def one_line(self) -> str:
+        s = self.summary()
+        lat = s["lateness_us"]
+        return (f"lateness p50 {lat['p50']:.0f} p99 {lat['p99']:.0f} p99.9 {lat['p99.9']:.0f} "
+                f"max {lat['max']:.0f} us; misses {s['misses']}, >1ms {s['over_1ms']} of {s['samples']}")
+
+
+class DeadlineClock:
+    """Tick k is due at start + k * period; wait() sleeps to the next due tick.
+
+    The caller runs one step per tick. When it falls behind (a wake after the
+    next deadline), wait() returns at once for each missed tick, so simulated
+    time stays locked to the wall clock; beyond `max_catch_up` ticks behind it
+    gives up on the lost time and re-anchors (counted in `slips`).
+    """
+
+    def __init__(self, period_ns: int, max_catch_up: int = 50, start_ns: int | None = None):
+        self.period_ns = period_ns
+        self.max_catch_up = max_catch_up
+        self.start_ns = monotonic_ns() if start_ns is None else start_ns
+        self.tick = 0
+        self.slips = 0
+        self.stats = LatenessStats(period_ns)
+
+    def deadline_ns(self, tick: int) -> int:
+        return self.start_ns + tick * self.period_ns
+
+    def wait(self) -> int:
+        """Sleep until the next tick is due; return its number."""
+        self.tick += 1
+        deadline = self.deadline_ns(self.tick)
+        sleep_until_ns(deadline)
+        wake = monotonic_ns()
+        self.stats.record(deadline, wake)
+        behind = (wake - deadline) // self.period_ns
+        if behind > self.max_catch_up:
+            self.slips += 1
+            self.start_ns += behind * self.period_ns
+        return self.tick

@@ -1,0 +1,86 @@
+"""The live vehicle: model, autopilot behaviour, sensors and mocap, advanced one step at a time.
+
+Pure of I/O and of the wall clock: the `sitl` process (sitl.main) owns the
+deadlines, the sockets and Zenoh, and calls step() once per tick. Simulated
+time is tick * dt exactly, so a run at any --speed is the same simulation.
+The random streams (gusts, IMU noise, mocap noise/latency/drops) come from
+one seed, split so that changing one never shifts another.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from sitl.autopilot import Autopilot
+from sitl.guided_target import GuidedTranslator
+from sitl.mocap_emulator import MocapEmulator
+from sitl.params import GUID_OPTIONS_THRUST_AS_THRUST, ParamStore, climb_scale, direct_scale, vehicle_params
+from sitl.rigid_body import euler_and_rates
+from sitl.sensors import draw_imu
+from sitl.vehicle import Vehicle
+from sitl.wind import DrydenWind
+
+_BLOCK = 500  # steps of wind and IMU noise drawn at a time
+
+
+class LiveSim:
+    def __init__(self, profile, scenario, seed: int = 0, sysid: int = 1, direct_enabled: bool = False,
+                 warmup_s: float = 1.0, start_w=(0.0, 0.0, 0.0), start_yaw_rad: float = 0.0, source_id: int = 0):
+        rng_wind, rng_imu, rng_mocap = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
+        self.profile = profile
+        self.scenario = scenario
+        self.vehicle = Vehicle(profile, scenario, position_w=start_w, yaw_rad=start_yaw_rad,
+                               ground_z=float(start_w[2]), on_ground=True)
+        self.dt = self.vehicle.dt
+        self.dt_ns = int(round(self.dt * 1e9))
+        self.params = ParamStore(vehicle_params(profile, sysid, direct_enabled))
+        ep = self.vehicle.ep
+        self.thrust_max_n = 4.0 * ep.rotor_force_max_n
+        self.autopilot = Autopilot(self.params, GuidedTranslator(ep.tilt_max_rad, self.thrust_max_n), warmup_s)
+        self.mocap = MocapEmulator(scenario.mocap, rng_mocap, source_id)
+        self._wind = DrydenWind(scenario.wind, self.dt, rng_wind)
+        self._imu_cfg, self._rng_imu = scenario.imu, rng_imu
+        self._wind_block = self._imu_block = None
+        self._block_i = _BLOCK
+        self.tick = 0
+        self.cmd = np.zeros(4)
+        self.kind = 0
+        self.eta = np.zeros(6)
+        euler_and_rates(self.vehicle.x, self.eta)
+        # Set by the process each step, read by telemetry (SYS_STATUS).
+        self.bad_inputs = 0
+        self.load_permille = 0.0
+
+    @property
+    def t(self) -> float:
+        return self.tick * self.dt
+
+    @property
+    def t_ns(self) -> int:
+        return self.tick * self.dt_ns
+
+    @property
+    def flown(self) -> np.ndarray:
+        """The clamped embedded targets of the last step (phi_d, theta_d, zdot_d, psidot_d)."""
+        return self.vehicle.scratch.targets
+
+    def climb_scale(self):
+        return climb_scale(self.params)
+
+    def direct_scale(self):
+        return direct_scale(self.params)
+
+    def thrust_is_thrust(self) -> bool:
+        return bool(int(self.params["GUID_OPTIONS"]) & GUID_OPTIONS_THRUST_AS_THRUST)
+
+    def step(self) -> None:
+        if self._block_i >= _BLOCK:
+            self._wind_block = self._wind.series(_BLOCK)
+            self._imu_block = draw_imu(self._imu_cfg, self._rng_imu, _BLOCK)
+            self._block_i = 0
+        i = self._block_i
+        self._block_i += 1
+        self.kind = self.autopilot.step(self.t, self.dt, self.eta[2], self.vehicle.landed, self.cmd)
+        self.vehicle.step(self.cmd, self.kind, self._imu_block[i], self._wind_block[i])
+        self.tick += 1
+        euler_and_rates(self.vehicle.x, self.eta)
+        self.mocap.capture(self.t, self.vehicle.x)

@@ -1,0 +1,227 @@
+"""`sitl --vehicle qball2`: the simulated QBall 2 on MAVLink (an ArduCopter to its clients) and mocap on Zenoh.
+
+The process is wiring: a fixed-rate loop (bridge.realtime) steps the live
+simulation (sitl.live), serves MAVLink (bridge.mavlink_endpoint +
+sitl.mavlink_server) and publishes poses and status on Zenoh. Each step:
+read what arrived (within a time budget), step the vehicle, publish the
+mocap frames that are due, send telemetry, flush. SIGINT/SIGTERM end the run
+with a timing report (STATUSTEXT, the status key, and stdout).
+
+Several vehicles at once: --instance N moves the default MAVLink port to
+5760 + 10 N, the system id to N + 1 and the vehicle id to qball2_N, as
+ArduPilot's SITL -I does; --key-prefix separates runs sharing a router.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import signal
+import sys
+import time
+
+from bridge import pose_codec
+from bridge.config import ConfigError
+from bridge.keys import VehicleKeys
+from bridge.mavlink_endpoint import Endpoint, LinkUrlError
+from bridge.realtime import DeadlineClock, monotonic_ns, request_realtime
+from bridge.zenoh_session import add_zenoh_args, flags_from_args, open_session
+from sitl.autopilot import CRITICAL, INFO
+from sitl.live import LiveSim
+from sitl.mavlink_server import MavlinkServer
+from sitl.mocap_emulator import truth_pose
+from sitl.scenario import load_scenario
+from sitl.telemetry import Origin, Telemetry
+from sitl.vehicle_profile import load_profile
+
+# ArduPilot SITL's default home (CMAC, Canberra); any lab can set its own.
+DEFAULT_ORIGIN = (-35.363261, 149.165230, 584.0)
+READ_BUDGET_FRACTION = 0.4    # of a period, for parsing input: a flood cannot take the loop
+
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers") from None
+    if len(values) != n:
+        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers")
+    return values
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="sitl", description=__doc__.splitlines()[0])
+    ap.add_argument("--vehicle", default="qball2", help="vehicle profile: a name in sitl/vehicles or a file")
+    ap.add_argument("--scenario", default="lab", help="a name in sitl/scenarios or a file (default lab)")
+    ap.add_argument("--mavlink", action="append", metavar="URL",
+                    help="tcpin:/tcp:/udpin:/udpout:HOST:PORT, repeatable (default tcpin:127.0.0.1:5760+10*instance)")
+    ap.add_argument("--instance", type=int, default=0, help="vehicle instance: ports, system id, vehicle id")
+    ap.add_argument("--sysid", type=int, help="MAVLink system id (default instance + 1)")
+    ap.add_argument("--vehicle-id", help="Zenoh vehicle id (default qball2_<instance>)")
+    ap.add_argument("--key-prefix", default="qball", help="Zenoh key prefix")
+    ap.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
+    ap.add_argument("--tlog", metavar="FILE", help="record all MAVLink traffic (standard .tlog)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--direct", action="store_true",
+                    help="accept SET_ACTUATOR_CONTROL_TARGET (sets QB_DIRECT_ENABLE=1) for AMRC/ANNC")
+    ap.add_argument("--warmup", type=float, default=1.0, help="seconds after boot before arming is allowed")
+    ap.add_argument("--origin", type=lambda s: _floats(s, 3, "--origin"), default=DEFAULT_ORIGIN,
+                    metavar="LAT,LON,ALT", help="geodetic position of the lab origin (home)")
+    ap.add_argument("--start", type=lambda s: _floats(s, 4, "--start"), default=(0.0, 0.0, 0.0, 0.0),
+                    metavar="X,Y,Z,YAW", help="where the vehicle sits at boot, W frame [m, rad]")
+    ap.add_argument("--truth-rate", type=float, default=100.0, help="ground-truth pose rate [Hz], 0 = off")
+    ap.add_argument("--rt-priority", type=int, default=50,
+                    help="SCHED_FIFO priority to ask for (0 = do not ask)")
+    ap.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    ap.add_argument("--report", metavar="FILE", help="write the final status (timing, counters) as JSON")
+    add_zenoh_args(ap)
+    return ap
+
+
+class SitlProcess:
+    def __init__(self, args):
+        self.args = args
+        profile = load_profile(args.vehicle)
+        scenario = load_scenario(args.scenario)
+        if not args.speed > 0:
+            raise SystemExit("sitl: --speed must be positive")
+        self.sysid = args.sysid if args.sysid is not None else args.instance + 1
+        self.keys = VehicleKeys(args.vehicle_id or f"{profile.name}_{args.instance}", args.key_prefix)
+        x0, y0, z0, yaw0 = args.start
+        # Compile (or load from numba's cache) everything the step uses before the clock starts.
+        warm = LiveSim(profile, scenario, args.seed)
+        for _ in range(3):
+            warm.step()
+        self.sim = LiveSim(profile, scenario, args.seed, self.sysid, args.direct, args.warmup,
+                           (x0, y0, z0), yaw0, source_id=args.instance)
+        urls = args.mavlink or [f"tcpin:127.0.0.1:{5760 + 10 * args.instance}"]
+        self.endpoint = Endpoint(urls, self.sysid, 1, args.tlog)
+        self.telemetry = Telemetry(self.sim, Origin(*args.origin), uid=0x51B0_0000 + self.sysid)
+        self.server = MavlinkServer(self.sim, self.endpoint, self.telemetry, self.sysid)
+        self.session = open_session(flags_from_args(args))
+        self.pub_pose = self.session.declare_publisher(self.keys.mocap_pose)
+        self.pub_truth = self.session.declare_publisher(self.keys.truth_pose)
+        self.pub_status = self.session.declare_publisher(self.keys.sitl_status)
+        self.published = {"mocap": 0, "truth": 0, "encode_errors": 0}
+        self.scheduling = None
+        self.clock = None
+        self.busy_ns = 0
+        self.stop_reason: str | None = None
+
+    # -- status ------------------------------------------------------------------------
+    def bad_inputs(self) -> int:
+        c = self.endpoint.counters()
+        return (c["bad_prefix"] + c["bad_crc"] + c["bad_frame"] + c["unknown_msg"]
+                + sum(v for k, v in self.server.rejected.items() if k != "not_for_us"))
+
+    def status(self) -> dict:
+        sim, ap = self.sim, self.sim.autopilot
+        return {
+            "t_sim_s": sim.t,
+            "mode": ap.mode_name, "armed": ap.armed, "landed": sim.vehicle.landed,
+            "system_status": ap.system_status, "guided_timeout": ap.timed_out,
+            "position_w": [float(v) for v in sim.vehicle.x[0:3]],
+            "scheduling": self.scheduling.describe(),
+            "timing": self.clock.stats.summary() | {"slips": self.clock.slips},
+            "clock": {"speed": self.args.speed, "dt_s": sim.dt,
+                      "sim_zero_monotonic_ns": self.clock.start_ns},
+            "links": self.endpoint.counters(),
+            "mavlink": self.server.counters(),
+            "autopilot": dict(ap.counters),
+            "mocap": self.published | {"dropped": sim.mocap.dropped},
+            "bad_inputs": self.bad_inputs(),
+        }
+
+    def _put_status(self) -> None:
+        self.pub_status.put(json.dumps(self.status()).encode())
+
+    # -- the loop ----------------------------------------------------------------------
+    def _publish_poses(self) -> None:
+        sim = self.sim
+        for pose in sim.mocap.due(sim.t):
+            self._put(self.pub_pose, pose, "mocap")
+        rate = self.args.truth_rate
+        if rate > 0:
+            every = max(1, round(1.0 / (rate * sim.dt)))
+            if sim.tick % every == 0:
+                self._put(self.pub_truth, truth_pose(sim.tick // every, sim.t, sim.vehicle.x, self.args.instance),
+                          "truth")
+
+    def _put(self, pub, pose, what: str) -> None:
+        try:
+            payload = pose_codec.encode(dataclasses.replace(pose, publish_time_ns=time.time_ns()))
+        except ValueError:
+            self.published["encode_errors"] += 1   # a non-finite state is never put on the wire
+            return
+        pub.put(payload)
+        self.published[what] += 1
+
+    def run(self) -> int:
+        args, sim = self.args, self.sim
+        self.scheduling = request_realtime(args.rt_priority or None)
+        period_ns = int(round(sim.dt_ns / args.speed))
+        budget_ns = int(period_ns * READ_BUDGET_FRACTION)
+        print(f"sitl: {sim.profile.name} sysid {self.sysid} on {', '.join(l.url for l in self.endpoint.links)}; "
+              f"poses on {self.keys.mocap_pose}; scenario {sim.scenario.name}; {self.scheduling.describe()}",
+              flush=True)
+        self.server.statustext(INFO, f"QBall2 SITL {self.scheduling.describe()}")
+        self.clock = DeadlineClock(period_ns)
+        next_status_t = 0.0
+        end_tick = None if args.duration is None else int(round(args.duration / sim.dt))
+        while self.stop_reason is None:
+            self.clock.wait()
+            t0 = monotonic_ns()
+            for peer, msg in self.endpoint.poll(budget_ns):
+                self.server.handle(peer, msg)
+            sim.step()
+            self._publish_poses()
+            for ev in sim.autopilot.events:
+                self.server.statustext(ev.severity, ev.text)
+            sim.autopilot.events.clear()
+            self.server.send_heartbeat_if_due()
+            self.server.send_streams()
+            self.endpoint.flush()
+            if sim.t >= next_status_t:
+                next_status_t += 1.0
+                sim.bad_inputs = self.bad_inputs()
+                self._put_status()
+            busy = monotonic_ns() - t0
+            self.busy_ns += busy
+            sim.load_permille = 0.99 * sim.load_permille + 0.01 * (1000.0 * busy / period_ns)
+            if end_tick is not None and sim.tick >= end_tick:
+                self.stop_reason = "duration reached"
+        return self.shutdown()
+
+    def shutdown(self) -> int:
+        summary = self.clock.stats.one_line()
+        self.server.statustext(CRITICAL if self.clock.stats.misses else INFO, f"SITL stop: {summary}"[:50])
+        self.endpoint.flush()
+        status = self.status() | {"stop_reason": self.stop_reason}
+        self.pub_status.put(json.dumps(status).encode())
+        if self.args.report:
+            with open(self.args.report, "w", encoding="utf-8") as f:
+                json.dump(status, f, indent=2)
+        print(f"sitl: stopped ({self.stop_reason}) after {self.sim.t:.1f} s; {self.scheduling.describe()}; "
+              f"{summary}; slips {self.clock.slips}; bad inputs {status['bad_inputs']}", flush=True)
+        self.endpoint.close()
+        self.session.close()
+        return 0
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        proc = SitlProcess(args)
+    except (ConfigError, LinkUrlError, OSError) as e:
+        print(f"sitl: {e}", file=sys.stderr)
+        return 2
+
+    def stop(signum, _frame):
+        proc.stop_reason = signal.Signals(signum).name
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    return proc.run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,317 @@
+"""The vehicle's side of MAVLink: what it answers, what it streams, what it refuses.
+
+One handler per message type, as ArduCopter's GCS_MAVLINK does it:
+COMMAND_LONG / COMMAND_INT (ACKed when addressed to us or to component 0),
+SET_MODE, the parameter protocol, TIMESYNC, the (empty) mission protocol,
+REQUEST_DATA_STREAM, SET_ATTITUDE_TARGET and SET_ACTUATOR_CONTROL_TARGET.
+Message intervals are per peer, as ArduPilot's are per channel, and in
+simulation time. Everything refused is counted by reason (`rejected`); the
+link layer counts what never parsed (bridge.mavlink_endpoint).
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from bridge import actuator_target, attitude_target
+from sitl.autopilot import LAND, CommandRefused
+from sitl.guided_target import TargetOutOfRange, check_ranges
+from sitl.params import SetRefused
+from sitl.telemetry import ID, REQUESTABLE, STREAM_GROUPS, STREAMABLE
+
+M = mavlink
+_ENC = mavlink.MAVLink(None)
+MIN_INTERVAL_US = 2000           # 500 Hz: the loop rate, the fastest anything can stream
+PARAMS_PER_STEP = 8              # a PARAM_REQUEST_LIST is answered over a few steps, not in one burst
+ACCEPTED, DENIED, FAILED, UNSUPPORTED = (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_DENIED, M.MAV_RESULT_FAILED,
+                                         M.MAV_RESULT_UNSUPPORTED)
+
+
+class MavlinkServer:
+    def __init__(self, sim, endpoint, telemetry, sysid: int, compid: int = 1):
+        self.sim = sim
+        self.ep = endpoint
+        self.tm = telemetry
+        self.sysid = sysid
+        self.compid = compid
+        self.rejected: Counter = Counter()
+        self.handled: Counter = Counter()
+        self._param_queue: dict[int, tuple] = {}   # id(peer) -> (peer, next index)
+        self._last_heartbeat_t = -math.inf
+        self._handlers = {
+            "COMMAND_LONG": self._command_long, "COMMAND_INT": self._command_int,
+            "SET_MODE": self._set_mode, "PARAM_REQUEST_LIST": self._param_request_list,
+            "PARAM_REQUEST_READ": self._param_request_read, "PARAM_SET": self._param_set,
+            "TIMESYNC": self._timesync, "MISSION_REQUEST_LIST": self._mission_request_list,
+            "MISSION_COUNT": self._mission_count, "MISSION_CLEAR_ALL": self._mission_clear_all,
+            "REQUEST_DATA_STREAM": self._request_data_stream,
+            "SET_ATTITUDE_TARGET": self._set_attitude_target,
+            "SET_ACTUATOR_CONTROL_TARGET": self._set_actuator_control_target,
+        }
+
+    # -- addressing -------------------------------------------------------------------
+    def _for_us(self, msg, component_field: str | None = "target_component") -> bool:
+        ts = msg.target_system
+        tc = getattr(msg, component_field) if component_field else 0
+        return ts in (0, self.sysid) and tc in (0, self.compid)
+
+    def handle(self, peer, msg) -> None:
+        kind = msg.get_type()
+        handler = self._handlers.get(kind)
+        if handler is None:
+            self.handled["ignored"] += 1   # a message we do not act on (a GCS heartbeat, say)
+            return
+        self.handled[kind] += 1
+        handler(peer, msg)
+
+    def _send(self, peer, msg) -> None:
+        self.ep.send(peer, msg)
+
+    def _reject(self, reason: str) -> None:
+        self.rejected[reason] += 1
+
+    # -- commands ---------------------------------------------------------------------
+    def _command_long(self, peer, m) -> None:
+        if not self._for_us(m):
+            self._reject("not_for_us")
+            return
+        self._command(peer, m, m.command, (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7))
+
+    def _command_int(self, peer, m) -> None:
+        if not self._for_us(m):
+            self._reject("not_for_us")
+            return
+        self._command(peer, m, m.command, (m.param1, m.param2, m.param3, m.param4, m.x, m.y, m.z))
+
+    def _ack(self, peer, m, command: int, result: int) -> None:
+        self._send(peer, _ENC.command_ack_encode(command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
+
+    def _command(self, peer, m, command: int, p) -> None:
+        sim, ap = self.sim, self.sim.autopilot
+        used = {M.MAV_CMD_COMPONENT_ARM_DISARM: 2, M.MAV_CMD_DO_SET_MODE: 2, M.MAV_CMD_SET_MESSAGE_INTERVAL: 2,
+                M.MAV_CMD_REQUEST_MESSAGE: 1, M.MAV_CMD_GET_MESSAGE_INTERVAL: 1}.get(command, 0)
+        if not all(math.isfinite(v) for v in p[:used]):
+            self._reject("non_finite_field")
+            self._ack(peer, m, command, DENIED)
+            return
+        result = ACCEPTED
+        try:
+            if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
+                if p[0] == 1:
+                    ap.arm(sim.t, p[1])
+                elif p[0] == 0:
+                    ap.disarm(sim.t, sim.vehicle.landed, p[1])
+                else:
+                    result = DENIED
+            elif command == M.MAV_CMD_DO_SET_MODE:
+                if int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                    ap.set_mode(int(p[1]), sim.t)
+                else:
+                    result = DENIED
+            elif command == M.MAV_CMD_NAV_LAND:
+                ap.set_mode(LAND, sim.t)
+            elif command == M.MAV_CMD_NAV_TAKEOFF:
+                ap.refuse("Takeoff: needs a position controller; fly up in GUIDED_NOGPS with thrust > 0.5")
+            elif command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+                result = self._set_interval(peer, int(p[0]), p[1])
+            elif command == M.MAV_CMD_GET_MESSAGE_INTERVAL:
+                self._send_interval(peer, int(p[0]))
+            elif command == M.MAV_CMD_REQUEST_MESSAGE:
+                result = ACCEPTED if int(p[0]) in REQUESTABLE or int(p[0]) == ID["HEARTBEAT"] else DENIED
+                self._ack(peer, m, command, result)
+                if result == ACCEPTED:
+                    self._send(peer, self.tm.build(int(p[0])))
+                return
+            elif command == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+                self._ack(peer, m, command, ACCEPTED)
+                self._send(peer, self.tm.build(ID["AUTOPILOT_VERSION"]))
+                return
+            else:
+                self._reject("unsupported_command")
+                result = UNSUPPORTED
+        except CommandRefused:
+            result = FAILED
+        self._ack(peer, m, command, result)
+
+    def _set_mode(self, peer, m) -> None:
+        if m.target_system != self.sysid:
+            self._reject("not_for_us")
+            return
+        result = ACCEPTED
+        try:
+            ap = self.sim.autopilot
+            if m.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                ap.set_mode(m.custom_mode, self.sim.t)
+            else:
+                result = DENIED
+        except CommandRefused:
+            result = FAILED
+        self._ack(peer, m, M.MAV_CMD_DO_SET_MODE, result)
+
+    # -- streams ----------------------------------------------------------------------
+    def _set_interval(self, peer, msg_id: int, interval_us: float) -> int:
+        if msg_id not in STREAMABLE:
+            self._reject("unstreamable_message")
+            return DENIED
+        if interval_us < 0 or interval_us == 0:   # -1 off; 0 "default", which is off here
+            peer.streams.pop(msg_id, None)
+            return ACCEPTED
+        interval_ns = int(max(interval_us, MIN_INTERVAL_US) * 1000)
+        peer.streams[msg_id] = [interval_ns, self.sim.t_ns]
+        return ACCEPTED
+
+    def _send_interval(self, peer, msg_id: int) -> None:
+        s = peer.streams.get(msg_id)
+        interval = -1 if s is None else s[0] // 1000
+        self._send(peer, _ENC.message_interval_encode(msg_id, interval))
+
+    def _request_data_stream(self, peer, m) -> None:
+        if not self._for_us(m):
+            self._reject("not_for_us")
+            return
+        groups = STREAM_GROUPS.keys() if m.req_stream_id == M.MAV_DATA_STREAM_ALL else [m.req_stream_id]
+        for g in groups:
+            for msg_id in STREAM_GROUPS.get(g, ()):
+                if m.start_stop == 0 or m.req_message_rate == 0:
+                    peer.streams.pop(msg_id, None)
+                else:
+                    self._set_interval(peer, msg_id, 1e6 / m.req_message_rate)
+
+    def send_streams(self) -> None:
+        """Everything due on every peer, each message built at most once per step."""
+        now = self.sim.t_ns
+        built: dict[int, object] = {}
+        for peer in self.ep.peers():
+            for msg_id, s in peer.streams.items():
+                if now >= s[1]:
+                    # Keep the phase (next = due + interval) unless we fell a whole interval behind.
+                    s[1] = s[1] + s[0] if now - s[1] < s[0] else now + s[0]
+                    if msg_id not in built:
+                        built[msg_id] = self.tm.build(msg_id)
+                    self._send(peer, built[msg_id])
+            self._send_params(peer)
+
+    def send_heartbeat_if_due(self) -> None:
+        if self.sim.t - self._last_heartbeat_t >= 1.0:
+            self._last_heartbeat_t = self.sim.t
+            self.ep.broadcast(self.tm.heartbeat())
+
+    def statustext(self, severity: int, text: str) -> None:
+        # STATUSTEXT holds 50 characters; longer texts go out in chunks as ArduPilot does not, so trim.
+        self.ep.broadcast(_ENC.statustext_encode(severity, text[:50].encode()))
+
+    # -- parameters -------------------------------------------------------------------
+    def _param_value(self, name: str):
+        store = self.sim.params
+        spec = store.specs[name]
+        return _ENC.param_value_encode(name.encode(), store[name], spec.ptype, len(store), store.index(name))
+
+    def _param_request_list(self, peer, m) -> None:
+        if not self._for_us(m):
+            self._reject("not_for_us")
+            return
+        self._param_queue[id(peer)] = (peer, 0)
+
+    def _send_params(self, peer) -> None:
+        entry = self._param_queue.get(id(peer))
+        if entry is None:
+            return
+        _, i = entry
+        names = self.sim.params.names
+        for name in names[i:i + PARAMS_PER_STEP]:
+            self._send(peer, self._param_value(name))
+        i += PARAMS_PER_STEP
+        if i >= len(names):
+            del self._param_queue[id(peer)]
+        else:
+            self._param_queue[id(peer)] = (peer, i)
+
+    def _param_request_read(self, peer, m) -> None:
+        if not self._for_us(m):
+            self._reject("not_for_us")
+            return
+        store = self.sim.params
+        if m.param_index >= 0:
+            if m.param_index >= len(store):
+                self._reject("unknown_parameter")
+                return
+            name = store.names[m.param_index]
+        else:
+            name = m.param_id
+            if name not in store.specs:
+                self._reject("unknown_parameter")
+                return
+        self._send(peer, self._param_value(name))
+
+    def _param_set(self, peer, m) -> None:
+        if not self._for_us(m):
+            self._reject("not_for_us")
+            return
+        name = m.param_id
+        try:
+            self.sim.params.set(name, m.param_value)
+        except SetRefused as e:
+            self._reject("parameter_refused")
+            self.statustext(4, str(e))
+            if name in self.sim.params.specs:   # the unchanged value, so the client knows
+                self._send(peer, self._param_value(name))
+            return
+        self.ep.broadcast(self._param_value(name))
+
+    # -- time and missions ------------------------------------------------------------
+    def _timesync(self, peer, m) -> None:
+        if m.tc1 == 0:  # a request: answer with our time in tc1 and theirs in ts1
+            self._send(peer, _ENC.timesync_encode(self.sim.t_ns, m.ts1))
+
+    def _mission_request_list(self, peer, m) -> None:
+        if self._for_us(m):
+            self._send(peer, _ENC.mission_count_encode(m.get_srcSystem(), m.get_srcComponent(), 0,
+                                                       getattr(m, "mission_type", 0)))
+
+    def _mission_count(self, peer, m) -> None:
+        if self._for_us(m):  # an upload: this vehicle flies no missions
+            self._send(peer, _ENC.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(),
+                                                     M.MAV_MISSION_UNSUPPORTED, getattr(m, "mission_type", 0)))
+
+    def _mission_clear_all(self, peer, m) -> None:
+        if self._for_us(m):
+            self._send(peer, _ENC.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(),
+                                                     M.MAV_MISSION_ACCEPTED, getattr(m, "mission_type", 0)))
+
+    # -- setpoints --------------------------------------------------------------------
+    def _set_attitude_target(self, peer, m) -> None:
+        if not self._for_us(m):
+            self._reject("not_for_us")
+            return
+        ap = self.sim.autopilot
+        msg = attitude_target.AttitudeTarget(m.type_mask, tuple(m.q),
+                                             (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate), m.thrust)
+        try:
+            target = attitude_target.decode(msg, self.sim.climb_scale(), self.sim.thrust_is_thrust())
+            check_ranges(target)
+        except attitude_target.RejectedTarget as e:
+            self._reject("attitude_target_nonfinite" if "non-finite" in str(e) else "attitude_target_invalid")
+            ap.reject_target()
+            return
+        except TargetOutOfRange:
+            self._reject("attitude_target_out_of_range")
+            ap.reject_target()
+            return
+        ap.attitude_target(target, self.sim.t)
+
+    def _set_actuator_control_target(self, peer, m) -> None:
+        if not self._for_us(m):
+            self._reject("not_for_us")
+            return
+        try:
+            thrust, torque = actuator_target.decode(m.group_mlx, m.controls, self.sim.direct_scale())
+        except actuator_target.RejectedControls as e:
+            self._reject("actuator_target_nonfinite" if "non-finite" in str(e) else "actuator_target_invalid")
+            self.sim.autopilot.reject_target()
+            return
+        self.sim.autopilot.direct_target((thrust, *torque), self.sim.t)
+
+    def counters(self) -> dict:
+        return {"rejected": dict(self.rejected), "handled": dict(self.handled)}

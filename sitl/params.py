@@ -1,0 +1,131 @@
+"""The vehicle's parameters, as the MAVLink parameter protocol serves them.
+
+ArduPilot's names and units where ArduPilot has the concept (so a client or
+an outer loop written for ArduCopter reads the same thing here), QB_* names
+for what is this vehicle's own. Every parameter has a type, a range and a
+note; a PARAM_SET outside the range, of a read-only parameter, or non-finite
+is refused and answered with the unchanged value, as ArduPilot does.
+
+Values on the wire are floats: ArduPilot sends an integer parameter's value
+converted to float (not its bytes reinterpreted), and so do we.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from bridge.actuator_target import DirectScale
+from bridge.attitude_target import ClimbScale
+
+INT8 = mav.MAV_PARAM_TYPE_INT8
+INT16 = mav.MAV_PARAM_TYPE_INT16
+INT32 = mav.MAV_PARAM_TYPE_INT32
+REAL32 = mav.MAV_PARAM_TYPE_REAL32
+
+# GUID_OPTIONS bit 3 (value 8): SET_ATTITUDE_TARGET's thrust is collective thrust, not a climb rate.
+GUID_OPTIONS_THRUST_AS_THRUST = 1 << 3
+FORCE_ARM_MAGIC = 21196  # param2 of MAV_CMD_COMPONENT_ARM_DISARM that skips checks (ArduPilot)
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    name: str
+    default: float
+    ptype: int
+    lo: float
+    hi: float
+    note: str
+    read_only: bool = False
+
+
+class SetRefused(ValueError):
+    pass
+
+
+def vehicle_params(profile, sysid: int = 1, direct_enabled: bool = False) -> list[ParamSpec]:
+    """The parameter table of a vehicle built from its profile (sitl.vehicle_profile)."""
+    lim = profile.values["limits"]
+    scale = profile.values["command_scale"]
+    up_cm = lim["climb_up_max_m_s"] * 100.0
+    dn_cm = lim["climb_down_max_m_s"] * 100.0
+    fmax = profile.values["rotors"]["force_max_n"]
+    yaw_max = profile.values["rotors"]["yaw_torque_max_nm"]
+    arm = profile.values["body"]["arm_length_m"]
+    tilt_cdeg = math.degrees(lim["tilt_max_rad"]) * 100.0
+    return [
+        ParamSpec("SYSID_THISMAV", sysid, INT16, 1, 255, "MAVLink system id (takes effect at restart)", True),
+        ParamSpec("SYSID_MYGCS", 255, INT16, 1, 255, "ground station system id"),
+        ParamSpec("FRAME_CLASS", 1, INT8, 1, 1, "1 = quad", True),
+        ParamSpec("FRAME_TYPE", 0, INT8, 0, 0, "0 = plus", True),
+        ParamSpec("SCHED_LOOP_RATE", profile.rate_hz, INT16, 50, 2000, "embedded loop rate [Hz]", True),
+        ParamSpec("ANGLE_MAX", round(tilt_cdeg), INT16, 1000, 8000,
+                  "lean limit [cdeg]: the profile's physical limit; in GUIDED the sender clamps", True),
+        # The climb-rate scale of SET_ATTITUDE_TARGET's thrust. ArduPilot's range is
+        # 10..1000 cm/s; the vehicle still clamps what it flies to its physical limits.
+        ParamSpec("WPNAV_SPEED_UP", up_cm, REAL32, 10, 1000, "climb rate at thrust 1 [cm/s]"),
+        ParamSpec("WPNAV_SPEED_DN", dn_cm, REAL32, 10, 500, "descent rate at thrust 0 [cm/s]"),
+        ParamSpec("GUID_TIMEOUT", 3.0, REAL32, 0.1, 5.0, "no setpoint this long [s]: level, zero climb"),
+        ParamSpec("GUID_OPTIONS", 0, INT32, 0, 2 ** 16 - 1, "bit 3 (8): thrust is collective thrust"),
+        ParamSpec("LAND_SPEED", 50, INT16, 30, 200, "LAND descent rate [cm/s]"),
+        ParamSpec("DISARM_DELAY", 10, INT8, 0, 127, "disarm after this long landed without a climb [s]; 0 = never"),
+        ParamSpec("ARMING_CHECK", 1, INT32, 0, 2 ** 20, "0 = skip pre-arm checks"),
+        ParamSpec("QB_DIRECT_ENABLE", 1 if direct_enabled else 0, INT8, 0, 1,
+                  "1 = accept SET_ACTUATOR_CONTROL_TARGET (thrust and torques, no embedded controller)"),
+        # Full scale of SET_ACTUATOR_CONTROL_TARGET (bridge.actuator_target), from the rotors.
+        ParamSpec("QB_DIR_F_MAX", 4 * fmax, REAL32, 0, 1e4, "thrust at throttle 1 [N]", True),
+        ParamSpec("QB_DIR_TRP_MAX", arm * fmax, REAL32, 0, 1e3, "roll/pitch torque at control 1 [N m]", True),
+        ParamSpec("QB_DIR_TY_MAX", 2 * yaw_max, REAL32, 0, 1e3, "yaw torque at control 1 [N m]", True),
+        ParamSpec("QB_YAW_TC", 0.5, REAL32, 0.05, 10.0,
+                  "time constant [s] pulling the yaw target to SET_ATTITUDE_TARGET's absolute yaw"),
+        ParamSpec("QB_PITCH_MAX", scale["pitch_max_rad"], REAL32, 0, 10, "theta_max of (8) [rad]", True),
+        ParamSpec("QB_ROLL_MAX", scale["roll_max_rad"], REAL32, 0, 10, "phi_max of (7) [rad]", True),
+        ParamSpec("QB_CLIMB_MAX", scale["climb_max_m_s"], REAL32, 0, 100, "zdot_max of (9) [m/s]", True),
+        ParamSpec("QB_YAWRATE_MAX", scale["yaw_rate_max_rad_s"], REAL32, 0, 100, "psidot_max of (10) [rad/s]", True),
+    ]
+
+
+class ParamStore:
+    """Current values by name, in the table's order (the index of PARAM_VALUE)."""
+
+    def __init__(self, specs: list[ParamSpec]):
+        self.specs = {s.name: s for s in specs}
+        self.names = [s.name for s in specs]
+        self.values = {s.name: float(s.default) for s in specs}
+
+    def __getitem__(self, name: str) -> float:
+        return self.values[name]
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def index(self, name: str) -> int:
+        return self.names.index(name)
+
+    def set(self, name: str, value: float) -> float:
+        """Set name to value (rounded for integer types); SetRefused says why it is not."""
+        spec = self.specs.get(name)
+        if spec is None:
+            raise SetRefused(f"unknown parameter {name!r}")
+        if spec.read_only:
+            raise SetRefused(f"{name} is read-only")
+        if not math.isfinite(value):
+            raise SetRefused(f"{name}: non-finite value")
+        if spec.ptype != REAL32:
+            value = float(round(value))
+        if not spec.lo <= value <= spec.hi:
+            raise SetRefused(f"{name}: {value:g} outside [{spec.lo:g}, {spec.hi:g}]")
+        self.values[name] = float(value)
+        return self.values[name]
+
+
+def direct_scale(store: ParamStore) -> DirectScale:
+    """The full scale of direct commands, as the QB_DIR_* parameters state it."""
+    trp = store["QB_DIR_TRP_MAX"]
+    return DirectScale(store["QB_DIR_F_MAX"], (trp, trp, store["QB_DIR_TY_MAX"]))
+
+
+def climb_scale(store: ParamStore) -> ClimbScale:
+    """SET_ATTITUDE_TARGET's climb-rate scale from WPNAV_SPEED_UP / _DN (cm/s -> m/s)."""
+    return ClimbScale(store["WPNAV_SPEED_UP"] / 100.0, store["WPNAV_SPEED_DN"] / 100.0)

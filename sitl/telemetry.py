@@ -1,0 +1,168 @@
+"""The messages a client reads from the vehicle, built from its state (NED/FRD on the wire).
+
+The simulation is in W/FLU (bridge.frames); every conversion to MAVLink's
+NED/FRD happens here, through bridge.frames. W is north-west-up: NED north
+is W x, east is -W y. GLOBAL_POSITION_INT and HOME_POSITION place the lab at a
+configured geodetic origin (the home position).
+
+`STREAMABLE` lists what SET_MESSAGE_INTERVAL / REQUEST_DATA_STREAM can turn
+on; `STREAM_GROUPS` is ArduPilot's grouping of them for REQUEST_DATA_STREAM
+(the legacy request MAVProxy still sends).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from bridge import frames
+from bridge.attitude_target import climb_rate_to_thrust
+from sitl.autopilot import GUIDED_MODES
+
+_ENC = mavlink.MAVLink(None)  # message constructors only; packing is per peer
+
+ID = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
+    "HEARTBEAT", "SYS_STATUS", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED",
+    "GLOBAL_POSITION_INT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "EXTENDED_SYS_STATE",
+    "ATTITUDE_TARGET", "VFR_HUD", "SYSTEM_TIME", "AUTOPILOT_VERSION")}
+
+STREAMABLE = {ID[n] for n in ("HEARTBEAT", "SYS_STATUS", "ATTITUDE", "ATTITUDE_QUATERNION",
+                              "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HOME_POSITION",
+                              "EXTENDED_SYS_STATE", "ATTITUDE_TARGET", "VFR_HUD", "SYSTEM_TIME")}
+REQUESTABLE = STREAMABLE | {ID["AUTOPILOT_VERSION"], ID["GPS_GLOBAL_ORIGIN"]}
+
+STREAM_GROUPS = {
+    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: (ID["SYS_STATUS"], ID["EXTENDED_SYS_STATE"]),
+    mavlink.MAV_DATA_STREAM_POSITION: (ID["GLOBAL_POSITION_INT"], ID["LOCAL_POSITION_NED"]),
+    mavlink.MAV_DATA_STREAM_EXTRA1: (ID["ATTITUDE"],),
+    mavlink.MAV_DATA_STREAM_EXTRA2: (ID["VFR_HUD"],),
+    mavlink.MAV_DATA_STREAM_EXTRA3: (ID["SYSTEM_TIME"],),
+}
+
+S = mavlink  # sensor bits below
+_SENSORS = (S.MAV_SYS_STATUS_SENSOR_3D_GYRO | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | S.MAV_SYS_STATUS_SENSOR_3D_MAG | S.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+            | S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            | S.MAV_SYS_STATUS_SENSOR_YAW_POSITION | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+            | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | S.MAV_SYS_STATUS_AHRS
+            | S.MAV_SYS_STATUS_SENSOR_BATTERY)
+_PREARM = S.MAV_SYS_STATUS_PREARM_CHECK
+_CAPABILITIES = (S.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | S.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                 | S.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | S.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                 | S.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                 | S.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)  # values are cast to float, as ArduPilot
+FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (0 << 8) | 255  # reads as ArduCopter 4.5.0 (official)
+_SYSTEM_STATUS = {"STANDBY": S.MAV_STATE_STANDBY, "ACTIVE": S.MAV_STATE_ACTIVE, "CRITICAL": S.MAV_STATE_CRITICAL}
+BATTERY_MV = 12000  # no battery model: a constant, healthy 3S pack
+
+
+@dataclass(frozen=True)
+class Origin:
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+def _deg_e7(v: float) -> int:
+    return int(round(v * 1e7))
+
+
+class Telemetry:
+    """Builds messages from the live simulation (sitl.live.LiveSim) on request."""
+
+    def __init__(self, sim, origin: Origin, uid: int):
+        self.sim = sim
+        self.origin = origin
+        self.uid = uid
+
+    # A few derived quantities, shared by several messages.
+    def _boot_ms(self) -> int:
+        return int(self.sim.t * 1000.0) & 0xFFFFFFFF
+
+    def _ned(self):
+        x = self.sim.vehicle.x
+        return frames.world_to_ned(x[0:3]), frames.world_to_ned(x[3:6])
+
+    def _attitude_ned(self):
+        eta = self.sim.eta
+        roll, pitch, yaw = frames.euler_world_to_ned(eta[0], eta[1], eta[2])
+        rates = frames.flu_to_frd(self.sim.vehicle.x[10:13])
+        return roll, pitch, yaw, rates
+
+    def heartbeat(self):
+        ap = self.sim.autopilot
+        base = (S.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | S.MAV_MODE_FLAG_STABILIZE_ENABLED
+                | S.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
+        if ap.mode in GUIDED_MODES:
+            base |= S.MAV_MODE_FLAG_GUIDED_ENABLED
+        if ap.armed:
+            base |= S.MAV_MODE_FLAG_SAFETY_ARMED
+        return _ENC.heartbeat_encode(S.MAV_TYPE_QUADROTOR, S.MAV_AUTOPILOT_ARDUPILOTMEGA, base, ap.mode,
+                                     _SYSTEM_STATUS[ap.system_status], 3)
+
+    def build(self, msg_id: int):
+        """The message with this id, or None if the vehicle does not produce it."""
+        sim = self.sim
+        if msg_id == ID["HEARTBEAT"]:
+            return self.heartbeat()
+        if msg_id == ID["ATTITUDE"]:
+            roll, pitch, yaw, r = self._attitude_ned()
+            return _ENC.attitude_encode(self._boot_ms(), roll, pitch, yaw, r[0], r[1], r[2])
+        if msg_id == ID["ATTITUDE_QUATERNION"]:
+            q = frames.quat_world_to_ned(sim.vehicle.x[6:10])
+            r = frames.flu_to_frd(sim.vehicle.x[10:13])
+            return _ENC.attitude_quaternion_encode(self._boot_ms(), *q, r[0], r[1], r[2])
+        if msg_id == ID["LOCAL_POSITION_NED"]:
+            p, v = self._ned()
+            return _ENC.local_position_ned_encode(self._boot_ms(), p[0], p[1], p[2], v[0], v[1], v[2])
+        if msg_id == ID["GLOBAL_POSITION_INT"]:
+            p, v = self._ned()
+            lat, lon, alt = frames.ned_to_geodetic(self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m, p)
+            hdg = int(round(math.degrees(self._attitude_ned()[2]) * 100)) % 36000
+            return _ENC.global_position_int_encode(self._boot_ms(), _deg_e7(lat), _deg_e7(lon),
+                                                   int(round(alt * 1000)), int(round(-p[2] * 1000)),
+                                                   int(round(v[0] * 100)), int(round(v[1] * 100)),
+                                                   int(round(v[2] * 100)), hdg)
+        if msg_id == ID["HOME_POSITION"]:
+            o = self.origin
+            return _ENC.home_position_encode(_deg_e7(o.lat_deg), _deg_e7(o.lon_deg), int(round(o.alt_m * 1000)),
+                                             0.0, 0.0, 0.0, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0)
+        if msg_id == ID["GPS_GLOBAL_ORIGIN"]:
+            o = self.origin
+            return _ENC.gps_global_origin_encode(_deg_e7(o.lat_deg), _deg_e7(o.lon_deg), int(round(o.alt_m * 1000)))
+        if msg_id == ID["EXTENDED_SYS_STATE"]:
+            landed = S.MAV_LANDED_STATE_ON_GROUND if sim.vehicle.landed else S.MAV_LANDED_STATE_IN_AIR
+            return _ENC.extended_sys_state_encode(S.MAV_VTOL_STATE_UNDEFINED, landed)
+        if msg_id == ID["SYS_STATUS"]:
+            health = _SENSORS | (_PREARM if sim.autopilot.prearm_ok(sim.t) else 0)
+            errors = min(sim.bad_inputs, 65535)
+            return _ENC.sys_status_encode(_SENSORS | _PREARM, _SENSORS | _PREARM, health,
+                                          int(min(1000, sim.load_permille)), BATTERY_MV, -1, -1, 0, errors,
+                                          0, 0, 0, 0)
+        if msg_id == ID["ATTITUDE_TARGET"]:
+            return self.attitude_target()
+        if msg_id == ID["VFR_HUD"]:
+            p, v = self._ned()
+            heading = int(round(math.degrees(self._attitude_ned()[2]))) % 360
+            throttle = int(round(100 * float(np.sum(sim.vehicle.x[13:17])) / sim.thrust_max_n))
+            return _ENC.vfr_hud_encode(0.0, float(math.hypot(v[0], v[1])), heading, throttle,
+                                       float(self.origin.alt_m - p[2]), float(-v[2]))
+        if msg_id == ID["SYSTEM_TIME"]:
+            return _ENC.system_time_encode(int(time.time() * 1e6), self._boot_ms())
+        if msg_id == ID["AUTOPILOT_VERSION"]:
+            return _ENC.autopilot_version_encode(_CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8,
+                                                 [0] * 8, 0, 0, self.uid)
+        return None
+
+    def attitude_target(self):
+        """ATTITUDE_TARGET: what the embedded controller is tracking (roll, pitch, yaw target; climb as thrust)."""
+        sim = self.sim
+        tr = sim.autopilot.translator
+        q = frames.quat_world_to_ned(frames.quat_from_euler(tr.roll_t, tr.pitch_t, tr.yaw_t))
+        flown = sim.flown
+        rates = frames.flu_to_frd(np.array([0.0, 0.0, flown[3]]))
+        thrust = climb_rate_to_thrust(float(flown[2]), sim.climb_scale())
+        return _ENC.attitude_target_encode(self._boot_ms(), 0, q, rates[0], rates[1], rates[2], thrust)
