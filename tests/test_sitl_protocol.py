@@ -1,0 +1,266 @@
+"""The MAVLink surface of the live `sitl`, as an ArduCopter client sees it (pymavlink on loopback)."""
+from __future__ import annotations
+
+import json
+import math
+import signal
+import time
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from bridge import actuator_target, attitude_target, frames
+from bridge.keys import VehicleKeys
+from bridge.zenoh_session import ZenohFlags, open_session
+from tests.sitl_harness import arm_with_retries, command, report, set_interval, set_mode, set_param, sitl
+
+M = mavutil.mavlink
+
+
+@pytest.fixture(scope="module")
+def vehicle(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("sitl")
+    with sitl(tmp, "--warmup", "2", "--tlog", str(tmp / "run.tlog"), "--report", str(tmp / "report.json")) as v:
+        v.tmp = tmp
+        yield v
+
+
+@pytest.fixture
+def client(vehicle):
+    m = vehicle.connect()
+    yield m
+    m.close()
+
+
+def recv(m, kind: str, timeout: float = 3.0, cond=lambda msg: True):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        msg = m.recv_match(type=kind, blocking=True, timeout=max(0.01, t_end - time.monotonic()))
+        if msg is not None and cond(msg):
+            return msg
+    return None
+
+
+def latest(m, kind: str, timeout: float = 3.0):
+    """The newest message of a kind: what is queued is drained, so a stale one is never read."""
+    last = None
+    while (msg := m.recv_match(blocking=False)) is not None:
+        if msg.get_type() == kind:
+            last = msg
+    return last if last is not None else recv(m, kind, timeout)
+
+
+def test_heartbeat_reads_as_a_disarmed_arducopter_in_stabilize(client):
+    hb = client.messages["HEARTBEAT"]
+    assert (hb.type, hb.autopilot) == (M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA)
+    assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.custom_mode == 0 and client.flightmode == "STABILIZE"
+    assert hb.system_status == M.MAV_STATE_STANDBY
+
+
+def test_parameter_list_is_complete_and_indexed(client):
+    client.mav.param_request_list_send(client.target_system, 1)
+    seen = {}
+    t_end = time.monotonic() + 5
+    while time.monotonic() < t_end:
+        pv = recv(client, "PARAM_VALUE", 1.0)
+        if pv is None:
+            break
+        seen[pv.param_index] = pv
+        if len(seen) == pv.param_count:
+            break
+    count = next(iter(seen.values())).param_count
+    assert sorted(seen) == list(range(count))
+    names = {pv.param_id: pv.param_value for pv in seen.values()}
+    for name in ("ANGLE_MAX", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "GUID_TIMEOUT", "GUID_OPTIONS", "SYSID_THISMAV"):
+        assert name in names
+    assert names["WPNAV_SPEED_UP"] == 250.0 and names["SYSID_THISMAV"] == 1
+
+
+def test_parameter_set_is_echoed_and_bad_values_are_refused(client):
+    set_param(client, "WPNAV_SPEED_DN", 120.0)
+    set_param(client, "WPNAV_SPEED_DN", 150.0)
+    for name, value in (("WPNAV_SPEED_UP", 5000.0), ("WPNAV_SPEED_UP", float("nan")), ("SYSID_THISMAV", 7.0)):
+        client.mav.param_set_send(client.target_system, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
+        pv = recv(client, "PARAM_VALUE", cond=lambda p: p.param_id == name)
+        assert pv is not None and pv.param_value == {"WPNAV_SPEED_UP": 250.0, "SYSID_THISMAV": 1.0}[name]
+
+
+def test_commands_are_acked_when_addressed_to_us_or_component_zero(client):
+    ack = command(client, M.MAV_CMD_DO_SET_SERVO, 1, 1500)
+    assert ack is not None and ack.result == M.MAV_RESULT_UNSUPPORTED
+    client.mav.command_long_send(client.target_system, 0, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                 M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+    ack = recv(client, "COMMAND_ACK", cond=lambda a: a.command == M.MAV_CMD_REQUEST_MESSAGE)
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+    av = recv(client, "AUTOPILOT_VERSION")
+    assert av is not None and av.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    # Addressed to another system: not ours to answer.
+    client.mav.command_long_send(42, 1, M.MAV_CMD_DO_SET_SERVO, 0, 1, 1500, 0, 0, 0, 0, 0)
+    assert recv(client, "COMMAND_ACK", 1.0, cond=lambda a: a.command == M.MAV_CMD_DO_SET_SERVO) is None
+
+
+def test_message_interval_is_honoured_up_to_500_hz(client):
+    set_interval(client, "ATTITUDE", 500)
+    stamps = []
+    t_end = time.monotonic() + 2.5
+    while time.monotonic() < t_end:
+        msg = client.recv_match(type="ATTITUDE", blocking=True, timeout=0.5)
+        if msg is not None:
+            stamps.append(msg.time_boot_ms)
+    set_interval(client, "ATTITUDE", 10)
+    s = np.array(stamps[50:])   # skip the ones queued before the change
+    rate = (len(s) - 1) / ((s[-1] - s[0]) / 1e3)
+    assert rate == pytest.approx(500, rel=0.05)
+    client.mav.command_long_send(client.target_system, 1, M.MAV_CMD_GET_MESSAGE_INTERVAL, 0,
+                                 M.MAVLINK_MSG_ID_ATTITUDE, 0, 0, 0, 0, 0, 0)
+    mi = recv(client, "MESSAGE_INTERVAL", cond=lambda x: x.message_id == M.MAVLINK_MSG_ID_ATTITUDE)
+    assert mi is not None and mi.interval_us == 100_000
+
+
+def test_timesync_missions_home_and_health(client):
+    client.mav.timesync_send(0, 123456789)
+    ts = recv(client, "TIMESYNC", cond=lambda x: x.ts1 == 123456789)
+    assert ts is not None and ts.tc1 > 0
+    client.mav.mission_request_list_send(client.target_system, 1)
+    mc = recv(client, "MISSION_COUNT")
+    assert mc is not None and mc.count == 0
+    for name in ("HOME_POSITION", "SYS_STATUS", "GLOBAL_POSITION_INT"):
+        client.mav.command_long_send(client.target_system, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                     getattr(M, f"MAVLINK_MSG_ID_{name}"), 0, 0, 0, 0, 0, 0)
+    home = recv(client, "HOME_POSITION")
+    assert home is not None and (home.latitude, home.longitude) == (-353632610, 1491652300)
+    pos = recv(client, "GLOBAL_POSITION_INT")
+    assert pos is not None and abs(pos.lat - home.latitude) <= 1 and pos.relative_alt == 0
+    time.sleep(max(0.0, 2.2 - pos.time_boot_ms / 1e3))   # past the warm-up
+    client.mav.command_long_send(client.target_system, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                 M.MAVLINK_MSG_ID_SYS_STATUS, 0, 0, 0, 0, 0, 0)
+    st = recv(client, "SYS_STATUS", cond=lambda s: s.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK)
+    assert st is not None
+    assert st.onboard_control_sensors_health == st.onboard_control_sensors_present
+
+
+def test_arming_refused_in_land_then_accepted_and_disarmed(client):
+    set_mode(client, "LAND")
+    ack = command(client, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert ack.result == M.MAV_RESULT_FAILED
+    assert recv(client, "STATUSTEXT", cond=lambda s: "not armable" in s.text) is not None
+    set_mode(client, "STABILIZE")
+    arm_with_retries(client)
+    client.wait_heartbeat()
+    client.wait_heartbeat()
+    assert client.motors_armed()
+    assert command(client, M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == M.MAV_RESULT_ACCEPTED
+
+
+def _status(vehicle) -> dict:
+    """The live status, as published on Zenoh (sitl's status key), read from a second Zenoh peer."""
+    got = []
+    session = open_session(ZenohFlags(listen=(), connect=(vehicle.zenoh_endpoint,)))
+    try:
+        sub = session.declare_subscriber(VehicleKeys().sitl_status,
+                                         lambda sample: got.append(sample.payload.to_bytes()))
+        t_end = time.monotonic() + 5
+        while not got and time.monotonic() < t_end:
+            time.sleep(0.05)
+        sub.undeclare()
+    finally:
+        session.close()
+    assert got, "no status on Zenoh"
+    return json.loads(got[-1])
+
+
+def test_guided_targets_rejected_as_arducopter_does_level_the_vehicle(client, vehicle):
+    set_interval(client, "ATTITUDE", 50)
+    set_interval(client, "ATTITUDE_TARGET", 50)
+    set_mode(client, "GUIDED_NOGPS")
+    arm_with_retries(client)
+    q10 = [float(v) for v in frames.quat_from_euler(math.radians(10), 0, 0)]
+    scale = attitude_target.ClimbScale(2.5, 1.5)
+
+    def stream(seconds, mask, q, thrust, rates=(0.0, 0.0, 0.0)):
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            client.mav.set_attitude_target_send(0, client.target_system, 1, mask, q, *rates, thrust)
+            time.sleep(0.02)
+        return latest(client, "ATTITUDE")
+
+    stream(3.0, 7, q10, 0.62)           # lift off, tilted
+    assert stream(1.0, 7, q10, 0.5).roll == pytest.approx(math.radians(10), abs=math.radians(1))
+    for mask, q, why in ((7 | attitude_target.THROTTLE_IGNORE, q10, "THROTTLE_IGNORE"),
+                         (1, q10, "partial rate ignore"),
+                         (7, [v * 1.01 for v in q10], "quaternion norm")):
+        stream(1.0, 7, q10, 0.5)
+        att = stream(1.0, mask, q, 0.5)
+        assert abs(att.roll) < math.radians(1), why
+    # The outer loop's encoding: integrated yaw in the quaternion, its rate as feed-forward.
+    # The embedded controller then flies exactly psidot_d = psidot_max * u.
+    yaw_rate = 1.19 * 0.3
+    yaw = latest(client, "ATTITUDE").yaw * -1.0    # NED yaw -> W
+    t_end = time.monotonic() + 2.0
+    last = time.monotonic()
+    while time.monotonic() < t_end:
+        now = time.monotonic()
+        yaw += yaw_rate * (now - last)
+        last = now
+        tgt = attitude_target.encode(0.0, 0.0, yaw, yaw_rate, 0.0, scale)
+        client.mav.set_attitude_target_send(0, client.target_system, 1, tgt.type_mask, list(tgt.q),
+                                            *tgt.body_rates_frd, tgt.thrust)
+        time.sleep(0.01)
+    at = latest(client, "ATTITUDE_TARGET")
+    assert -at.body_yaw_rate == pytest.approx(yaw_rate, rel=0.02)   # FRD z is down
+    counters = _status(vehicle)["mavlink"]["rejected"]
+    assert counters["attitude_target_invalid"] >= 150
+    command(client, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)
+
+
+def test_direct_thrust_and_torque_only_when_enabled(tmp_path):
+    weight = 1.79 * 9.81
+    for enabled in (False, True):
+        extra = ("--direct",) if enabled else ()
+        with sitl(tmp_path, "--warmup", "0.5", *extra) as v:
+            m = v.connect()
+            set_interval(m, "LOCAL_POSITION_NED", 50)
+            set_interval(m, "ATTITUDE", 50)
+            set_param(m, "GUID_TIMEOUT", 0.5)
+            set_mode(m, "GUIDED_NOGPS")
+            arm_with_retries(m)
+            scale = actuator_target.DirectScale(48.0, (2.4, 2.4, 0.8))
+            t_end = time.monotonic() + 1.5
+            while time.monotonic() < t_end:
+                c = actuator_target.encode(1.15 * weight, (0.0, 0.0, 0.0), scale)
+                m.mav.set_actuator_control_target_send(0, 0, m.target_system, 1, c)
+                time.sleep(0.02)
+            z = latest(m, "LOCAL_POSITION_NED").z
+            if not enabled:
+                assert z == pytest.approx(0.0, abs=1e-6)   # ignored: still on the ground
+                continue
+            assert z < -0.1   # lifted off on thrust alone
+            c = actuator_target.encode(weight, (0.02, 0.0, 0.0), scale)
+            for _ in range(10):
+                m.mav.set_actuator_control_target_send(0, 0, m.target_system, 1, c)
+                time.sleep(0.02)
+            assert latest(m, "ATTITUDE").rollspeed > 0.05    # a positive roll torque rolls right (FLU x = FRD x)
+            time.sleep(2.0)   # GUID_TIMEOUT 0.5 s: back to the embedded controller, levelled
+            att = latest(m, "ATTITUDE")
+            assert abs(att.roll) < math.radians(2) and abs(att.pitch) < math.radians(2)
+
+
+def test_shutdown_reports_timing_and_the_tlog_holds_both_directions(vehicle):
+    m = vehicle.connect()
+    vehicle.proc.send_signal(signal.SIGTERM)
+    st = recv(m, "STATUSTEXT", 10, cond=lambda s: s.text.startswith("SITL stop"))
+    assert st is not None and "p99" in st.text
+    assert vehicle.proc.wait(10) == 0
+    out = vehicle.output()
+    assert "stopped (SIGTERM)" in out and "lateness p50" in out
+    rep = report(vehicle.tmp / "report.json")
+    assert rep["timing"]["samples"] > 1000 and rep["timing"]["lateness_us"]["p99"] > 0
+    log = mavutil.mavlink_connection(str(vehicle.tmp / "run.tlog"))
+    kinds = set()
+    while (msg := log.recv_match()) is not None:
+        kinds.add((msg.get_type(), msg.get_srcSystem()))
+    assert ("HEARTBEAT", 1) in kinds and ("COMMAND_LONG", 255) in kinds and ("SET_ATTITUDE_TARGET", 255) in kinds
