@@ -8,8 +8,8 @@ URLs are pymavlink-style:
     udpout:HOST:PORT  send to a fixed address (and hear its replies)
 Each peer has its own pymavlink parser (robust mode: bad bytes come back as
 BAD_DATA instead of an exception), its own sequence numbers, its own message
-intervals, and counters: bytes, frames, bad prefixes, bad CRCs, other bad
-frames, unknown message ids. Reading is bounded by a time budget the caller
+intervals, and counters: bytes, frames, junk bytes, bad CRCs, other bad
+frames, unknown message ids. Reading and handling are bounded by a time budget the caller
 gives, so a flood slows the flooder (TCP back-pressure, or the kernel
 dropping its datagrams) and never the loop; a budget used up is counted.
 pymavlink's own mavutil connections serve one client per TCP port and block
@@ -35,7 +35,9 @@ from bridge.realtime import monotonic_ns
 MAX_TCP_PEERS = 8
 MAX_UDP_PEERS = 8
 TX_BUFFER_LIMIT = 1 << 18     # a peer that stops reading loses messages past 256 KiB, counted
-RX_CHUNK = 512                # parse in chunks so the time budget is checked often
+# Read (and parse, and handle) this much at a time: ~10 frames, well under a
+# millisecond, so the time budget is checked often enough to hold.
+RX_CHUNK = 512
 _RECONNECT_S = 1.0
 
 
@@ -47,7 +49,7 @@ class LinkUrlError(ValueError):
 class PeerCounters:
     rx_bytes: int = 0
     rx_frames: int = 0
-    bad_prefix: int = 0       # runs of bytes that are no frame at all
+    bad_prefix_bytes: int = 0  # bytes that start no frame (junk between frames)
     bad_crc: int = 0
     bad_frame: int = 0        # wrong length, bad flags, unpack errors
     unknown_msg: int = 0      # valid framing, a message id the dialect does not know
@@ -186,8 +188,8 @@ class Link:
                 p.sock.close()
             self.peers.remove(p)
 
-    def read(self, deadline_ns: int, out: list) -> bool:
-        """Parse what has arrived into out as (peer, message), until deadline_ns; False if cut short."""
+    def read(self, deadline_ns: int, handle) -> bool:
+        """Parse what has arrived and handle(peer, message) each, until deadline_ns; False if cut short."""
         if self.kind in ("udpin", "udpout"):
             while monotonic_ns() < deadline_ns:
                 try:
@@ -198,14 +200,14 @@ class Link:
                     return True
                 peer = self._udp_peer(addr) if self.kind == "udpin" else self.peers[0]
                 if peer is not None:
-                    _parse(peer, data, out, deadline_ns)
+                    _parse(peer, data, handle)
             return False
         for peer in self.peers:
             while not peer.closed:
                 if monotonic_ns() >= deadline_ns:
                     return False
                 try:
-                    data = peer.sock.recv(4096)
+                    data = peer.sock.recv(RX_CHUNK)
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError:
@@ -214,7 +216,7 @@ class Link:
                 if not data:   # the client hung up
                     peer.closed = True
                     break
-                _parse(peer, data, out, deadline_ns)
+                _parse(peer, data, handle)
         return True
 
     def close(self) -> None:
@@ -226,29 +228,28 @@ class Link:
             self._sock.close()
 
 
-def _parse(peer: Peer, data: bytes, out: list, deadline_ns: int) -> None:
-    """Parse all of data (it is already read, so it is parsed even past the deadline)."""
+def _parse(peer: Peer, data: bytes, handle) -> None:
     c = peer.counters
     c.rx_bytes += len(data)
-    for i in range(0, len(data), RX_CHUNK):
-        msgs = peer.mav.parse_buffer(data[i:i + RX_CHUNK])
-        if not msgs:
-            continue
-        for m in msgs:
-            kind = m.get_type()
-            if kind == "BAD_DATA":
-                reason = m.reason
-                if reason == "Bad prefix":
-                    c.bad_prefix += 1
-                elif "CRC" in reason:
-                    c.bad_crc += 1
-                else:
-                    c.bad_frame += 1
-            elif kind.startswith("UNKNOWN_"):
-                c.unknown_msg += 1
+    msgs = peer.mav.parse_buffer(data)
+    if not msgs:
+        return
+    for m in msgs:
+        kind = m.get_type()
+        if kind == "BAD_DATA":
+            reason = m.reason
+            if reason == "Bad prefix":
+                # bytes, not runs: a run split across reads would count twice
+                c.bad_prefix_bytes += len(m.data)
+            elif "CRC" in reason:
+                c.bad_crc += 1
             else:
-                c.rx_frames += 1
-                out.append((peer, m))
+                c.bad_frame += 1
+        elif kind.startswith("UNKNOWN_"):
+            c.unknown_msg += 1
+        else:
+            c.rx_frames += 1
+            handle(peer, m)
 
 
 class Tlog:
@@ -283,22 +284,24 @@ class Endpoint:
     def peers(self) -> list[Peer]:
         return [p for link in self.links for p in link.peers if not p.closed]
 
-    def poll(self, budget_ns: int) -> list:
+    def poll(self, budget_ns: int, handle) -> None:
+        """Read every link for at most budget_ns, calling handle(peer, message) for each message."""
         deadline = monotonic_ns() + budget_ns
-        out: list = []
+        if self.tlog is not None:
+            inner = handle
+
+            def handle(peer, m):
+                self.tlog.write(bytes(m.get_msgbuf()))
+                inner(peer, m)
         n = len(self.links)
         self._rr = (self._rr + 1) % max(n, 1)  # a flooding link must not always go first
         complete = True
         for i in range(n):
             link = self.links[(self._rr + i) % n]
             link.service()
-            complete &= link.read(deadline, out)
+            complete &= link.read(deadline, handle)
         if not complete:
             self.budget_exhausted += 1
-        if self.tlog is not None:
-            for _, m in out:
-                self.tlog.write(bytes(m.get_msgbuf()))
-        return out
 
     def send(self, peer: Peer, msg) -> None:
         buf = msg.pack(peer.mav)
@@ -323,10 +326,9 @@ class Endpoint:
             for c in [link.retired] + [p.counters for p in link.peers]:
                 for k, v in vars(c).items():
                     setattr(total, k, getattr(total, k) + v)
-        d = vars(total) | {"rx_budget_exhausted": self.budget_exhausted,
-                           "refused_peers": sum(link.refused_peers for link in self.links),
-                           "peers": len(self.peers())}
-        return d
+        return vars(total) | {"rx_budget_exhausted": self.budget_exhausted,
+                              "refused_peers": sum(link.refused_peers for link in self.links),
+                              "peers": {p.name: vars(p.counters).copy() for p in self.peers()}}
 
     def close(self) -> None:
         for link in self.links:

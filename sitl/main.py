@@ -36,7 +36,7 @@ from sitl.vehicle_profile import load_profile
 
 # ArduPilot SITL's default home (CMAC, Canberra); any lab can set its own.
 DEFAULT_ORIGIN = (-35.363261, 149.165230, 584.0)
-READ_BUDGET_FRACTION = 0.4    # of a period, for parsing input: a flood cannot take the loop
+READ_BUDGET_FRACTION = 0.3    # of a period, for reading and handling input: a flood cannot take the loop
 
 
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
@@ -111,7 +111,7 @@ class SitlProcess:
     # -- status ------------------------------------------------------------------------
     def bad_inputs(self) -> int:
         c = self.endpoint.counters()
-        return (c["bad_prefix"] + c["bad_crc"] + c["bad_frame"] + c["unknown_msg"]
+        return (c["bad_prefix_bytes"] + c["bad_crc"] + c["bad_frame"] + c["unknown_msg"]
                 + sum(v for k, v in self.server.rejected.items() if k != "not_for_us"))
 
     def status(self) -> dict:
@@ -171,8 +171,7 @@ class SitlProcess:
         while self.stop_reason is None:
             self.clock.wait()
             t0 = monotonic_ns()
-            for peer, msg in self.endpoint.poll(budget_ns):
-                self.server.handle(peer, msg)
+            self.endpoint.poll(budget_ns, self.server.handle)
             sim.step()
             self._publish_poses()
             for ev in sim.autopilot.events:

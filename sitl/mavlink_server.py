@@ -252,9 +252,9 @@ class MavlinkServer:
         name = m.param_id
         try:
             self.sim.params.set(name, m.param_value)
-        except SetRefused as e:
+        except SetRefused:
+            # No STATUSTEXT: a flood of bad sets must not become a flood to every client.
             self._reject("parameter_refused")
-            self.statustext(4, str(e))
             if name in self.sim.params.specs:   # the unchanged value, so the client knows
                 self._send(peer, self._param_value(name))
             return

@@ -108,11 +108,15 @@ class Vehicle:
         self._still = np.zeros(3)
 
     def step(self, cmd, kind: int = TARGETS, imu_noise=None, wind_w=None) -> None:
+        xy = self.x[0:2].copy()
         vehicle_step(self.plant, self.ep, self.dp, self.x, self.t, np.asarray(cmd, dtype=float), kind,
                      self._quiet if imu_noise is None else imu_noise,
                      self._still if wind_w is None else wind_w, self.dt, self.substeps, self.scratch)
         if self.ground_z is not None:
+            was_landed = self.landed
             self.landed = ground_contact(self.x, self.ground_z)
+            if was_landed and self.landed:
+                self.x[0:2] = xy   # static friction: resting skids do not creep
         self.t += self.dt
 
     def euler(self) -> np.ndarray:
