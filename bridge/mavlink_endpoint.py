@@ -35,9 +35,9 @@ from bridge.realtime import monotonic_ns
 MAX_TCP_PEERS = 8
 MAX_UDP_PEERS = 8
 TX_BUFFER_LIMIT = 1 << 18     # a peer that stops reading loses messages past 256 KiB, counted
-# Read (and parse, and handle) this much at a time: ~10 frames, well under a
-# millisecond, so the time budget is checked often enough to hold.
-RX_CHUNK = 512
+# Read (and parse, and handle) this much at a time: a few frames, ~0.2 ms at
+# worst, so the time budget is checked often enough to hold.
+RX_CHUNK = 256
 _RECONNECT_S = 1.0
 
 

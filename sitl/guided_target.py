@@ -9,10 +9,13 @@ ArduCopter's rules, becomes the embedded controller's inputs
   loop, so the absolute yaw of the quaternion is reached through a yaw target
   psi_t kept here (as ArduPilot keeps an attitude target): it moves at
   psidot_d = psidot_ff + wrap(psi_q - psi_t) / QB_YAW_TC, where psidot_ff is
-  the Euler yaw rate of the body-rate feed-forward (0 when rates are ignored).
+  the Euler yaw rate of the body-rate feed-forward (0 when rates are ignored),
+  and psi_q is carried forward at psidot_ff between messages (as ArduCopter's
+  guided mode integrates its attitude target with the rate feed-forward).
   A client that integrates its own yaw target and sends its rate as
   feed-forward (the outer loop, bridge.attitude_target.encode) keeps
-  psi_q - psi_t at zero, so psidot_d is exactly its yaw rate psidot_max u_psidot;
+  psi_q - psi_t constant, so it decays (time constant QB_YAW_TC) and
+  psidot_d becomes exactly its yaw rate psidot_max u_psidot;
 - body rates alone (attitude ignored) integrate the attitude target;
 - thrust is a climb rate zdot_d, or with GUID_OPTIONS bit 3 a collective thrust
   (fraction of the rotors' total), flown through the attitude loop;
@@ -64,6 +67,7 @@ class GuidedTranslator:
         self.roll_t = 0.0
         self.pitch_t = 0.0
         self.yaw_t = 0.0
+        self._yaw_goal = 0.0   # psi_q, carried forward at the feed-forward rate
 
     def hold(self) -> None:
         """Drop the target: level, zero climb, zero yaw rate until the next one."""
@@ -71,6 +75,8 @@ class GuidedTranslator:
 
     def set(self, target: DecodedTarget) -> None:
         self.target = target
+        if target.euler_w is not None:
+            self._yaw_goal = target.euler_w[2]
 
     def inputs(self, dt: float, yaw_now: float, yaw_tc_s: float, out: np.ndarray) -> int:
         """Write this step's embedded inputs into out[4]; return the vehicle_step kind."""
@@ -83,7 +89,8 @@ class GuidedTranslator:
         if t.euler_w is not None:
             self.roll_t, self.pitch_t = t.euler_w[0], t.euler_w[1]
             ff = euler_rates_of(self.roll_t, self.pitch_t, t.body_rates_flu) if t.body_rates_flu else (0, 0, 0)
-            yaw_rate = ff[2] + wrap_angle(t.euler_w[2] - self.yaw_t) / yaw_tc_s
+            yaw_rate = ff[2] + wrap_angle(self._yaw_goal - self.yaw_t) / yaw_tc_s
+            self._yaw_goal = wrap_angle(self._yaw_goal + ff[2] * dt)
         else:
             ff = euler_rates_of(self.roll_t, self.pitch_t, t.body_rates_flu)
             self.roll_t += ff[0] * dt

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import json
 import signal
 import sys
@@ -165,6 +166,10 @@ class SitlProcess:
               f"poses on {self.keys.mocap_pose}; scenario {sim.scenario.name}; {self.scheduling.describe()}",
               flush=True)
         self.server.statustext(INFO, f"QBall2 SITL {self.scheduling.describe()}")
+        # Everything built so far lives for the whole run: keep it out of the
+        # collector's generations, so a collection costs less inside the loop.
+        gc.collect()
+        gc.freeze()
         self.clock = DeadlineClock(period_ns)
         next_status_t = 0.0
         end_tick = None if args.duration is None else int(round(args.duration / sim.dt))

@@ -132,4 +132,6 @@ def test_hostile_frames_are_counted_and_the_hover_holds(tmp_path):
             pilot.join()
         assert v.stop() == 0
     rep = report(tmp_path / "r.json")
-    assert rep["timing"]["misses"] <= 5, rep["timing"]   # the loop kept its rate
+    # The loop kept its rate: never behind by a slip, a miss (one step late) rare.
+    t = rep["timing"]
+    assert t["slips"] == 0 and t["misses"] <= 0.005 * t["samples"], t

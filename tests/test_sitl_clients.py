@@ -1,0 +1,133 @@
+"""Ground-station software against the live `sitl`, used as a new user would: MAVProxy and MAVSDK."""
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.sitl_harness import sitl
+
+MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
+
+
+class Console:
+    """MAVProxy's console over a pipe: type a line, read what it prints."""
+
+    def __init__(self, cmd: list[str], cwd: Path):
+        self.proc = subprocess.Popen(cmd, cwd=cwd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, text=True, bufsize=1)
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self.lines.append(line)
+
+    @property
+    def text(self) -> str:
+        return "".join(self.lines)
+
+    def wait_for(self, needle: str, timeout: float = 20.0) -> str:
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            if needle in self.text:
+                return self.text
+            time.sleep(0.1)
+        raise AssertionError(f"MAVProxy never printed {needle!r}:\n{self.text[-3000:]}")
+
+    def type(self, line: str) -> None:
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                self.type("exit")
+                self.proc.wait(10)
+            except (OSError, subprocess.TimeoutExpired):
+                self.proc.kill()
+                self.proc.wait()
+
+
+def test_mavproxy_shows_mode_armed_state_and_attitude_and_commands_the_vehicle(tmp_path):
+    with sitl(tmp_path, "--warmup", "1") as v:
+        con = Console([str(MAVPROXY), "--master", v.url, "--state-basedir", str(tmp_path)], tmp_path)
+        try:
+            con.wait_for("Detected vehicle 1:1")
+            con.wait_for("STABILIZE>")                 # the prompt is the mode, by ArduCopter's table
+            con.wait_for("Received 22 parameters")
+            con.type("set streamrate 10")              # MAVProxy's REQUEST_DATA_STREAM
+            time.sleep(1.5)
+            con.type("status ATTITUDE")
+            con.wait_for("ATTITUDE {time_boot_ms")
+            con.type("mode GUIDED_NOGPS")
+            con.wait_for("GUIDED_NOGPS>")
+            con.type("arm throttle")
+            con.wait_for("ARMED")
+            con.type("mode LAND")
+            con.wait_for("LAND>")
+            # LAND on the ground: ArduCopter's landing detector disarms about a second later.
+            con.wait_for("DISARMED", timeout=10)
+        finally:
+            con.close()
+        assert "COMPONENT_ARM_DISARM: ACCEPTED" in con.text and "DO_SET_MODE: ACCEPTED" in con.text
+
+
+mavsdk = pytest.importorskip("mavsdk")
+
+
+def until(pred, timeout: float = 5.0) -> bool:
+    """pred() becomes true within timeout (the vehicle's state reaches MAVSDK with its 1 Hz heartbeat)."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(0.1)
+    return pred()
+
+
+def test_mavsdk_connects_arms_changes_mode_and_flies_attitude_setpoints(tmp_path):
+    from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.offboard import Attitude, Offboard
+    from mavsdk.plugins.telemetry import FlightMode, Telemetry
+
+    with sitl(tmp_path, "--warmup", "1") as v:
+        sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        try:
+            assert sdk.add_any_connection(f"tcpout://127.0.0.1:{v.mavlink_port}") == ConnectionResult.SUCCESS
+            system = None
+            t_end = time.monotonic() + 15
+            while system is None and time.monotonic() < t_end:
+                system = sdk.first_autopilot(1.0)
+            assert system is not None, "MAVSDK found no autopilot"
+            telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
+            telemetry.set_rate_attitude_euler(20.0)
+            assert until(lambda: telemetry.flight_mode() == FlightMode.STABILIZED)
+            assert telemetry.armed() is False
+            action.arm()
+            assert until(lambda: telemetry.armed() is True)
+            offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.62))   # roll, pitch, yaw [deg], thrust
+            offboard.start()                                       # ArduPilot: GUIDED
+            t_end = time.monotonic() + 3.0
+            while time.monotonic() < t_end:
+                offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.62))
+                time.sleep(0.05)
+            assert until(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD)   # MAVSDK's name for GUIDED
+            t_end = time.monotonic() + 2.5
+            while time.monotonic() < t_end:
+                offboard.set_attitude(Attitude(10.0, 0.0, 0.0, 0.5))
+                time.sleep(0.05)
+            att = telemetry.attitude_euler()
+            assert att.roll_deg == pytest.approx(10.0, abs=1.0)
+            assert abs(att.pitch_deg) < 1.0
+        finally:
+            sdk.destroy()
+    assert math.isfinite(att.yaw_deg) and os.path.exists(v.log_path)

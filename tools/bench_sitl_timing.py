@@ -1,0 +1,106 @@
+"""How late the live `sitl` loop wakes: 60 s runs with and without SCHED_FIFO, under a client's load.
+
+Each run starts `sitl` as its own process (loopback ports picked free), connects
+a pymavlink client that arms it in GUIDED_NOGPS, streams hover setpoints at
+100 Hz and takes ATTITUDE and LOCAL_POSITION_NED at 50 Hz (the load a real
+outer loop and ground station put on it), and at the end reads the report sitl
+writes on exit: lateness percentiles, period jitter, misses, loop slips.
+
+    .venv/bin/python -m tools.bench_sitl_timing              # 60 s each, FIFO then OTHER
+    .venv/bin/python -m tools.bench_sitl_timing --seconds 10 --policies other
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _load(url: str, stop: threading.Event) -> None:
+    m = mavutil.mavlink_connection(url, source_system=255)
+    m.wait_heartbeat(timeout=10)
+    for msg_id in (mavutil.mavlink.MAVLINK_MSG_ID_ATTITUDE, mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+        m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 20000, 0, 0, 0, 0, 0)
+    m.set_mode("GUIDED_NOGPS")
+    t_arm = time.monotonic() + 10
+    while not m.motors_armed() and time.monotonic() < t_arm and not stop.is_set():
+        m.arducopter_arm()
+        m.wait_heartbeat(timeout=1.5)
+    thrust = 0.6
+    t0 = time.monotonic()
+    while not stop.is_set():
+        if time.monotonic() - t0 > 2.0:
+            thrust = 0.5
+        m.mav.set_attitude_target_send(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, thrust)
+        while m.recv_match(blocking=False) is not None:
+            pass
+        time.sleep(0.01)
+    m.close()
+
+
+def run(seconds: float, fifo: bool) -> dict:
+    port, zport = _free_port(), _free_port()
+    with tempfile.TemporaryDirectory() as tmp:
+        rep = Path(tmp) / "report.json"
+        cmd = [sys.executable, "-m", "sitl.main", "--scenario", "lab", "--duration", str(seconds),
+               "--mavlink", f"tcpin:127.0.0.1:{port}", "--zenoh-listen", f"tcp/127.0.0.1:{zport}",
+               "--rt-priority", "50" if fifo else "0", "--report", str(rep)]
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        stop = threading.Event()
+        try:
+            first = proc.stdout.readline()
+            if not first.startswith("sitl:"):
+                raise RuntimeError(f"sitl did not start: {first}{proc.stdout.read()}")
+            client = threading.Thread(target=_load, args=(f"tcp:127.0.0.1:{port}", stop), daemon=True)
+            client.start()
+            out = proc.communicate(timeout=seconds * 3 + 60)[0]
+        finally:
+            stop.set()
+            if proc.poll() is None:
+                proc.terminate()
+                proc.wait(10)
+        report = json.loads(rep.read_text())
+    return {"scheduling": report["scheduling"], "timing": report["timing"], "stdout": first + out,
+            "setpoints": report["autopilot"]["setpoints"]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--policies", default="fifo,other", help="comma list of fifo, other")
+    ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    args = ap.parse_args(argv)
+    results = {}
+    print(f"{'scheduling':34s} {'p50':>6s} {'p90':>6s} {'p99':>6s} {'p99.9':>7s} {'max':>8s} us "
+          f"{'misses':>7s} {'>1ms':>5s} {'samples':>8s}")
+    for policy in args.policies.split(","):
+        r = run(args.seconds, policy == "fifo")
+        results[policy] = r
+        t, lat = r["timing"], r["timing"]["lateness_us"]
+        print(f"{r['scheduling']:34s} {lat['p50']:6.0f} {lat['p90']:6.0f} {lat['p99']:6.0f} {lat['p99.9']:7.0f} "
+              f"{lat['max']:8.0f}    {t['misses']:7d} {t['over_1ms']:5d} {t['samples']:8d}", flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
