@@ -264,3 +264,67 @@ def test_shutdown_reports_timing_and_the_tlog_holds_both_directions(vehicle):
     while (msg := log.recv_match()) is not None:
         kinds.add((msg.get_type(), msg.get_srcSystem()))
     assert ("HEARTBEAT", 1) in kinds and ("COMMAND_LONG", 255) in kinds and ("SET_ATTITUDE_TARGET", 255) in kinds
+
+
+def test_every_streamable_message_is_served_and_sane(client):
+    for name in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "EXTENDED_SYS_STATE", "VFR_HUD", "SYSTEM_TIME",
+                 "ATTITUDE_TARGET", "GPS_GLOBAL_ORIGIN"):
+        client.mav.command_long_send(client.target_system, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                     getattr(M, f"MAVLINK_MSG_ID_{name}"), 0, 0, 0, 0, 0, 0)
+        msg = recv(client, name)
+        assert msg is not None, name
+        if name == "ATTITUDE_QUATERNION":
+            assert math.isclose(math.sqrt(msg.q1 ** 2 + msg.q2 ** 2 + msg.q3 ** 2 + msg.q4 ** 2), 1.0, rel_tol=1e-6)
+        if name == "EXTENDED_SYS_STATE":
+            assert msg.landed_state in (M.MAV_LANDED_STATE_ON_GROUND, M.MAV_LANDED_STATE_IN_AIR)
+        if name == "SYSTEM_TIME":
+            assert abs(msg.time_unix_usec / 1e6 - time.time()) < 5
+
+
+def test_every_link_gets_telemetry_and_may_command(tmp_path):
+    from tests.sitl_harness import free_port
+    udp = free_port()
+    with sitl(tmp_path, "--mavlink", f"udpin:127.0.0.1:{udp}") as v:
+        tcp_client = v.connect()
+        udp_client = mavutil.mavlink_connection(f"udpout:127.0.0.1:{udp}", source_system=254)
+        t_end = time.monotonic() + 5
+        hb = None
+        while hb is None and time.monotonic() < t_end:
+            udp_client.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            hb = udp_client.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+        assert hb is not None and hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
+        udp_client.target_system = 1
+        set_mode(udp_client, "GUIDED_NOGPS")
+        assert recv(tcp_client, "HEARTBEAT", 3, cond=lambda h: h.custom_mode == 20) is not None
+        udp_client.close()
+
+
+def test_speed_factor_runs_simulated_time_faster_than_the_wall(tmp_path):
+    t0 = time.monotonic()
+    with sitl(tmp_path, "--speed", "4", "--duration", "12", "--report", str(tmp_path / "r.json")) as v:
+        assert v.proc.wait(30) == 0
+    wall = time.monotonic() - t0
+    rep = report(tmp_path / "r.json")
+    assert rep["t_sim_s"] == pytest.approx(12.0) and rep["clock"]["speed"] == 4.0
+    assert wall < 12.0 and rep["timing"]["slips"] == 0
+
+
+def test_guid_options_bit_3_makes_thrust_collective_thrust(tmp_path):
+    with sitl(tmp_path, "--warmup", "0.5") as v:
+        m = v.connect()
+        set_interval(m, "LOCAL_POSITION_NED", 50)
+        set_param(m, "GUID_OPTIONS", 8)
+        set_mode(m, "GUIDED_NOGPS")
+        arm_with_retries(m)
+
+        def stream(seconds, thrust):
+            t_end = time.monotonic() + seconds
+            while time.monotonic() < t_end:
+                m.mav.set_attitude_target_send(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, thrust)
+                time.sleep(0.02)
+            return latest(m, "LOCAL_POSITION_NED")
+        weight_fraction = 1.79 * 9.81 / 48.0        # 0.366 of the four rotors' 48 N
+        # As a climb rate 0.3 would descend; as thrust below the weight it stays on the floor.
+        assert stream(1.5, weight_fraction - 0.06).z == 0.0
+        # 0.5 would hold altitude as a climb rate; as thrust above the weight it climbs.
+        assert stream(1.5, weight_fraction + 0.06).vz < -0.3
