@@ -108,6 +108,7 @@ class SitlProcess:
         self.clock = None
         self.busy_ns = 0
         self.stop_reason: str | None = None
+        self._realtime_offset_ns = time.time_ns() - monotonic_ns()
 
     # -- status ------------------------------------------------------------------------
     def bad_inputs(self) -> int:
@@ -124,8 +125,11 @@ class SitlProcess:
             "position_w": [float(v) for v in sim.vehicle.x[0:3]],
             "scheduling": self.scheduling.describe(),
             "timing": self.clock.stats.summary() | {"slips": self.clock.slips},
+            # Poses carry sim time; this maps it to this host's clocks:
+            # wall = zero + t_sim / speed (a slip moves the zero).
             "clock": {"speed": self.args.speed, "dt_s": sim.dt,
-                      "sim_zero_monotonic_ns": self.clock.start_ns},
+                      "sim_zero_monotonic_ns": self.clock.start_ns,
+                      "sim_zero_realtime_ns": self.clock.start_ns + self._realtime_offset_ns},
             "links": self.endpoint.counters(),
             "mavlink": self.server.counters(),
             "autopilot": dict(ap.counters),

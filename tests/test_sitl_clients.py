@@ -93,6 +93,15 @@ def until(pred, timeout: float = 5.0) -> bool:
     return pred()
 
 
+def _try(call) -> bool:
+    from mavsdk.plugins.action import ActionError
+    try:
+        call()
+        return True
+    except ActionError:
+        return False
+
+
 def test_mavsdk_connects_arms_changes_mode_and_flies_attitude_setpoints(tmp_path):
     from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
     from mavsdk.plugins.action import Action
@@ -112,7 +121,8 @@ def test_mavsdk_connects_arms_changes_mode_and_flies_attitude_setpoints(tmp_path
             telemetry.set_rate_attitude_euler(20.0)
             assert until(lambda: telemetry.flight_mode() == FlightMode.STABILIZED)
             assert telemetry.armed() is False
-            action.arm()
+            # As against a real ArduPilot: arming is refused until its checks pass, so retry.
+            assert until(lambda: _try(action.arm), timeout=10)
             assert until(lambda: telemetry.armed() is True)
             offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.62))   # roll, pitch, yaw [deg], thrust
             offboard.start()                                       # ArduPilot: GUIDED

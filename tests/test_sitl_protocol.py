@@ -249,23 +249,6 @@ def test_direct_thrust_and_torque_only_when_enabled(tmp_path):
             assert abs(att.roll) < math.radians(2) and abs(att.pitch) < math.radians(2)
 
 
-def test_shutdown_reports_timing_and_the_tlog_holds_both_directions(vehicle):
-    m = vehicle.connect()
-    vehicle.proc.send_signal(signal.SIGTERM)
-    st = recv(m, "STATUSTEXT", 10, cond=lambda s: s.text.startswith("SITL stop"))
-    assert st is not None and "p99" in st.text
-    assert vehicle.proc.wait(10) == 0
-    out = vehicle.output()
-    assert "stopped (SIGTERM)" in out and "lateness p50" in out
-    rep = report(vehicle.tmp / "report.json")
-    assert rep["timing"]["samples"] > 1000 and rep["timing"]["lateness_us"]["p99"] > 0
-    log = mavutil.mavlink_connection(str(vehicle.tmp / "run.tlog"))
-    kinds = set()
-    while (msg := log.recv_match()) is not None:
-        kinds.add((msg.get_type(), msg.get_srcSystem()))
-    assert ("HEARTBEAT", 1) in kinds and ("COMMAND_LONG", 255) in kinds and ("SET_ATTITUDE_TARGET", 255) in kinds
-
-
 def test_every_streamable_message_is_served_and_sane(client):
     for name in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "EXTENDED_SYS_STATE", "VFR_HUD", "SYSTEM_TIME",
                  "ATTITUDE_TARGET", "GPS_GLOBAL_ORIGIN"):
@@ -328,3 +311,21 @@ def test_guid_options_bit_3_makes_thrust_collective_thrust(tmp_path):
         assert stream(1.5, weight_fraction - 0.06).z == 0.0
         # 0.5 would hold altitude as a climb rate; as thrust above the weight it climbs.
         assert stream(1.5, weight_fraction + 0.06).vz < -0.3
+
+
+# Last: it stops the module's vehicle.
+def test_shutdown_reports_timing_and_the_tlog_holds_both_directions(vehicle):
+    m = vehicle.connect()
+    vehicle.proc.send_signal(signal.SIGTERM)
+    st = recv(m, "STATUSTEXT", 10, cond=lambda s: s.text.startswith("SITL stop"))
+    assert st is not None and "p99" in st.text
+    assert vehicle.proc.wait(10) == 0
+    out = vehicle.output()
+    assert "stopped (SIGTERM)" in out and "lateness p50" in out
+    rep = report(vehicle.tmp / "report.json")
+    assert rep["timing"]["samples"] > 1000 and rep["timing"]["lateness_us"]["p99"] > 0
+    log = mavutil.mavlink_connection(str(vehicle.tmp / "run.tlog"))
+    kinds = set()
+    while (msg := log.recv_match()) is not None:
+        kinds.add((msg.get_type(), msg.get_srcSystem()))
+    assert ("HEARTBEAT", 1) in kinds and ("COMMAND_LONG", 255) in kinds and ("SET_ATTITUDE_TARGET", 255) in kinds
