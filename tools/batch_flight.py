@@ -28,7 +28,7 @@ from numba import njit
 from outer_loop.estimator import (EstimatorParams, estimator_output, estimator_update,
                                   load_estimator, new_memory)
 from outer_loop.laws import Law
-from outer_loop.laws.common import NORMALIZED
+from outer_loop.laws.common import NORMALIZED, STATE_SIZE
 from outer_loop.references import Reference, reference_at
 from sitl.embedded_controller import targets_from_normalized
 from sitl.rigid_body import euler_and_rates, hover_state
@@ -66,7 +66,7 @@ def _fly(law_kernel, law_gains, law_mem, command_kind,
          wind, imu_noise, mocap_latency, mocap_dropped, mocap_noise,
          s, log, counters):
     eta = np.zeros(6)
-    est = np.zeros(8)
+    est = np.zeros(STATE_SIZE)
     r12 = np.zeros(12)
     cmd = np.zeros(4)
     targets = np.zeros(4)
@@ -120,6 +120,8 @@ def _fly(law_kernel, law_gains, law_mem, command_kind,
         if i % control_divider == 0:
             counters[5] += 1
             age = estimator_output(est_mem, t, est)
+            for k in range(6):   # the attitude the vehicle's IMU measured at its last step
+                est[8 + k] = s.eta_meas[k]
             reference_at(ref, t, r12)
             ok = False
             if age < math.inf:

@@ -14,7 +14,7 @@ from typing import Any, Callable, NamedTuple
 import numpy as np
 
 from bridge.config import ConfigError, load_toml
-from outer_loop.laws import ecpd, grnn
+from outer_loop.laws import amrc, annc, ecpd, grnn
 from outer_loop.laws.common import DIRECT, NORMALIZED
 
 GAINS_DIR = Path(__file__).resolve().parent.parent / "gains"
@@ -34,6 +34,8 @@ LAWS: dict[str, LawSpec] = {
                     lambda g, v, rng: ecpd.new_memory(g)),
     "grnn": LawSpec("grnn", grnn.grnn_step, NORMALIZED, grnn.load_gains,
                     grnn.memory_from_file_values),
+    "amrc": LawSpec("amrc", amrc.amrc_step, DIRECT, amrc.load_gains, amrc.new_memory),
+    "annc": LawSpec("annc", annc.annc_step, DIRECT, annc.load_gains, annc.new_memory),
 }
 
 

@@ -2,8 +2,10 @@
 
 The contract of a law (see outer_loop.laws): a compiled kernel
     kernel(gains, memory, state, reference, dt, out) -> bool
-with state = estimator layout (float64[8]: x^w, x^w rate), reference = the
-references layout (float64[12]), dt the measured period [s], out the command
+with state = float64[14]: the estimator's x^w and its rate (0:8), then the
+vehicle's own attitude (phi, theta, psi) and Euler rates (8:14) from its IMU
+(laws that only command u read 0:8), reference = the references layout
+(float64[12]), dt the measured period [s], out the command
 (float64[4]); False means the output must not be flown (non-finite), and the
 caller substitutes its failsafe. Kernels never allocate, read a clock or draw
 random numbers.
@@ -15,7 +17,8 @@ import math
 from numba import njit
 
 NORMALIZED = 0   # out = u in [-1, 1]^4 for the embedded controller, (22)
-DIRECT = 1       # out = (F [N], tau_x, tau_y, tau_z [N m]) bypassing it (AMRC, ANNC)
+DIRECT = 1       # out = (F [N], tau_x, tau_y, tau_z [N m], FLU body) bypassing it (AMRC, ANNC)
+STATE_SIZE = 14
 
 
 @njit(cache=True)
@@ -41,3 +44,15 @@ def normalized_command(psi, k_u, v, u):
             ok = False
         u[i] = min(1.0, max(-1.0, u[i]))
     return ok
+
+
+@njit(cache=True)
+def inputs_finite(state, ref):
+    """A kernel checks this first: a non-finite input must neither be flown nor reach the law's memory."""
+    for i in range(state.shape[0]):
+        if not math.isfinite(state[i]):
+            return False
+    for i in range(ref.shape[0]):
+        if not math.isfinite(ref[i]):
+            return False
+    return True

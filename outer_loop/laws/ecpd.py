@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 from bridge.config import Num, Text, load
-from outer_loop.laws.common import normalized_command, tracking_errors
+from outer_loop.laws.common import normalized_command, tracking_errors, inputs_finite
 
 GAINS_SCHEMA = {
     "law": Text(("ecpd",)),
@@ -44,6 +44,8 @@ def new_memory(gains: EcpdGains, rng: np.random.Generator | None = None) -> Ecpd
 
 @njit(cache=True)
 def ecpd_step(gains, mem, state, ref, dt, out):
+    if not inputs_finite(state, ref):
+        return False
     e, edot, v = mem.scratch[0], mem.scratch[1], mem.scratch[2]
     tracking_errors(state, ref, e, edot)
     for i in range(4):

@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 from bridge.config import Num, Text, load
-from outer_loop.laws.common import normalized_command, tracking_errors
+from outer_loop.laws.common import normalized_command, tracking_errors, inputs_finite
 
 N_IN = 13  # [1, r (4), e (4), x^w' (4)]
 
@@ -139,6 +139,8 @@ def jacobian_products(rbar, c, rho, h, g, dc, drho):
 
 @njit(cache=True)
 def grnn_step(gains, mem, state, ref, dt, out):
+    if not inputs_finite(state, ref):
+        return False
     e, edot, r, th, v = mem.vec[0], mem.vec[1], mem.vec[2], mem.vec[3], mem.vec[4]
     tracking_errors(state, ref, e, edot)
     rbar = mem.rbar

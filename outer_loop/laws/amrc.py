@@ -1,0 +1,198 @@
+"""AMRC: adaptive model-regressor control, (69)-(71) (the paper's [14]); thrust and body torques.
+
+Position loop (69), p~ = p_d - p (the paper's sign):
+    f = m^ (p_d'' + g e_z) + K_p p~ + K_d p~',   F = f_z / (c_phi c_theta),
+    theta_d = atan((f_y s_psid + f_x c_psid) / f_z),
+    phi_d = atan(c_thetad (f_x s_psid - f_y c_psid) / f_z),
+    m^' = gamma_p Y_p^T p~' + gamma_p eps Y_p^T p~,  Y_p = p_d'' + g e_z.
+(The OCR prints the first term's error as a second derivative; p~' is what
+makes the Lyapunov argument of [14] close, and what we use.)
+
+Attitude loop (70): tau = Y_eta chi^ + K_s s. The paper references the
+regressor without printing it. We write the Slotine-Li form in body rates,
+the one whose proof closes for a rigid body with rotational damping (2):
+    J omega' + omega x J omega + J D omega = tau,  J = diag(Jx, Jy, Jz), D = diag(c)
+is linear in chi = (Jx, Jy, Jz, Jx cx, Jy cy, Jz cz) (six parameters, as
+chi^ in R^6). With eta_r' = eta_d' + Lambda eta~ (eta~ = eta_d - eta),
+omega_r = W(eta) eta_r', s = omega_r - omega = W(eta) (eta~' + Lambda eta~):
+    Y(omega, omega_r, omega_r') chi = J omega_r' - (J omega) x omega_r + J D omega_r,
+    tau = Y chi^ + K_s s,   chi^' = Gamma Y^T s.
+Then J s' = Y chi~ - (K_s + J D) s + (J omega) x s and, since
+s^T ((J omega) x s) = 0, V = s^T J s / 2 + chi~^T Gamma^-1 chi~ / 2 has
+V' = -s^T (K_s + J D) s <= 0. With omega_r = omega, Y chi is exactly the
+left side of (2) (tested against the model).
+
+Reconstructed where the paper is silent (documented in the gain file too):
+eta_d' of the commanded roll and pitch comes from a dirty derivative
+(time constant `derivative_tc_s`), eta_d'' is taken as zero, psi_d' is the
+reference's; Gamma prints five entries for six parameters, so all six get
+the printed 1.5e-3; chi^(0) and m^(0) are the nominal model's; m^ and the
+inertias are kept inside bounds (a projection; the paper has none).
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from bridge.config import ConfigError, Num, Text, load
+from outer_loop.laws.attitude import w_times, w_times_derivative, wrap
+from outer_loop.laws.common import inputs_finite
+
+GAINS_SCHEMA = {
+    "law": Text(("amrc",)),
+    "name": Text(),
+    "source": Text(),
+    "mass_kg": Num(0.1, 100.0),                # m^(0), the nominal model
+    "gravity_m_s2": Num(0.0, 20.0),
+    "inertia_kg_m2": Num(1e-5, 10.0, length=3),   # chi^(0) part 1
+    "damping_per_s": Num(0.0, 100.0, length=3),   # chi^(0) part 2 (J c)
+    "k_p": Num(0.0, 1e4, length=3),
+    "k_d": Num(0.0, 1e4, length=3),
+    "k_s": Num(0.0, 1e3, length=3),
+    "lambda": Num(0.0, 1e3, length=3),
+    "gamma_p": Num(0.0, 1e3),
+    "epsilon": Num(0.0, 1e3),
+    "gamma_eta": Num(0.0, 1e3, length=6),
+    "mass_bounds_kg": Num(0.01, 100.0, length=2),
+    "inertia_floor_kg_m2": Num(1e-7, 1.0),
+    "thrust_max_n": Num(0.1, 1e4),
+    "tilt_max_rad": Num(0.01, 1.5),
+    "derivative_tc_s": Num(1e-4, 1.0),
+}
+
+
+class AmrcGains(NamedTuple):
+    g: float
+    k_p: np.ndarray
+    k_d: np.ndarray
+    k_s: np.ndarray
+    lam: np.ndarray
+    gamma_p: float
+    epsilon: float
+    gamma_eta: np.ndarray
+    mass_lo: float
+    mass_hi: float
+    inertia_floor: float
+    thrust_max: float
+    tilt_max: float
+    derivative_tc: float
+
+
+class AmrcMemory(NamedTuple):
+    m_hat: np.ndarray      # (1,)
+    chi_hat: np.ndarray    # (6,)
+    att_d: np.ndarray      # (3,) last commanded (phi_d, theta_d) and a started flag
+    att_d_dot: np.ndarray  # (2,) their filtered rates
+    scratch: np.ndarray    # (8, 6)
+    y: np.ndarray          # (3, 6) the regressor, kept so the step allocates nothing
+
+
+def load_gains(path) -> tuple[AmrcGains, dict]:
+    v = load(path, GAINS_SCHEMA)
+    lo, hi = v["mass_bounds_kg"]
+    if not lo < v["mass_kg"] < hi:
+        raise ConfigError(f"{path}: mass_kg must lie inside mass_bounds_kg")
+    return AmrcGains(v["gravity_m_s2"], np.array(v["k_p"]), np.array(v["k_d"]), np.array(v["k_s"]),
+                     np.array(v["lambda"]), v["gamma_p"], v["epsilon"], np.array(v["gamma_eta"]),
+                     lo, hi, v["inertia_floor_kg_m2"], v["thrust_max_n"], v["tilt_max_rad"],
+                     v["derivative_tc_s"]), v
+
+
+def new_memory(gains: AmrcGains, values: dict, rng=None) -> AmrcMemory:
+    j = np.array(values["inertia_kg_m2"])
+    chi = np.concatenate([j, j * np.array(values["damping_per_s"])])
+    return AmrcMemory(np.array([values["mass_kg"]]), chi, np.zeros(3), np.zeros(2), np.zeros((8, 6)),
+                      np.zeros((3, 6)))
+
+
+@njit(cache=True)
+def regressor(omega, omega_r, omega_r_dot, y):
+    """Y (3x6) with Y chi = J omega_r' - (J omega) x omega_r + J D omega_r, chi = (J, J c)."""
+    wx, wy, wz = omega[0], omega[1], omega[2]
+    rx, ry, rz = omega_r[0], omega_r[1], omega_r[2]
+    for i in range(3):
+        for k in range(6):
+            y[i, k] = 0.0
+    y[0, 0], y[0, 1], y[0, 2], y[0, 3] = omega_r_dot[0], -wy * rz, wz * ry, rx
+    y[1, 0], y[1, 1], y[1, 2], y[1, 4] = wx * rz, omega_r_dot[1], -wz * rx, ry
+    y[2, 0], y[2, 1], y[2, 2], y[2, 5] = -wx * ry, wy * rx, omega_r_dot[2], rz
+
+
+@njit(cache=True)
+def amrc_step(gains, mem, state, ref, dt, out):
+    if not inputs_finite(state, ref):
+        return False
+    g = gains.g
+    sc = mem.scratch
+    f, eta_d, eta_d_dot, eta_r_dot, eta_r_ddot = sc[0, :3], sc[1, :3], sc[2, :3], sc[3, :3], sc[4, :3]
+    omega, omega_r, omega_r_dot = sc[5, :3], sc[6, :3], sc[7, :3]
+    eta = state[8:11]
+    eta_dot = state[11:14]
+    psi_d = ref[3]
+
+    # Position loop (69) and the mass adaptation.
+    m = mem.m_hat[0]
+    yp_ptd, yp_pt = 0.0, 0.0
+    for i in range(3):
+        yp = ref[8 + i] + (g if i == 2 else 0.0)
+        pt = ref[i] - state[i]
+        ptd = ref[4 + i] - state[4 + i]
+        f[i] = m * yp + gains.k_p[i] * pt + gains.k_d[i] * ptd
+        yp_ptd += yp * ptd
+        yp_pt += yp * pt
+    m += dt * gains.gamma_p * (yp_ptd + gains.epsilon * yp_pt)
+    mem.m_hat[0] = min(gains.mass_hi, max(gains.mass_lo, m))
+    fz = max(f[2], 0.1 * mem.m_hat[0] * g)  # never ask to fly upside down
+    spd, cpd = math.sin(psi_d), math.cos(psi_d)
+    lim = gains.tilt_max
+    theta_d = min(lim, max(-lim, math.atan((f[1] * spd + f[0] * cpd) / fz)))
+    phi_d = min(lim, max(-lim, math.atan(math.cos(theta_d) * (f[0] * spd - f[1] * cpd) / fz)))
+    cc = max(math.cos(eta[0]) * math.cos(eta[1]), 0.5)
+    thrust = min(gains.thrust_max, fz / cc)
+
+    # Commanded roll/pitch rates by a dirty derivative; yaw rate from the reference.
+    eta_d[0], eta_d[1], eta_d[2] = phi_d, theta_d, psi_d
+    if mem.att_d[2] == 0.0:
+        mem.att_d[0], mem.att_d[1], mem.att_d[2] = phi_d, theta_d, 1.0
+    a = dt / (gains.derivative_tc + dt)
+    for i in range(2):
+        raw = (eta_d[i] - mem.att_d[i]) / dt
+        mem.att_d_dot[i] += a * (raw - mem.att_d_dot[i])
+        mem.att_d[i] = eta_d[i]
+        eta_d_dot[i] = mem.att_d_dot[i]
+    eta_d_dot[2] = ref[7]
+
+    # Attitude loop (70), Slotine-Li in body rates.
+    for i in range(3):
+        err = wrap(eta_d[i] - eta[i]) if i == 2 else eta_d[i] - eta[i]
+        err_dot = eta_d_dot[i] - eta_dot[i]
+        eta_r_dot[i] = eta_d_dot[i] + gains.lam[i] * err
+        eta_r_ddot[i] = gains.lam[i] * err_dot     # eta_d'' taken as zero
+    w_times(eta, eta_dot, omega)
+    w_times(eta, eta_r_dot, omega_r)
+    w_times_derivative(eta, eta_dot, eta_r_dot, eta_r_ddot, omega_r_dot)
+    y = mem.y
+    regressor(omega, omega_r, omega_r_dot, y)
+    chi = mem.chi_hat
+    out[0] = thrust
+    for i in range(3):
+        s_i = omega_r[i] - omega[i]
+        tau = gains.k_s[i] * s_i
+        for k in range(6):
+            tau += y[i, k] * chi[k]
+        out[1 + i] = tau
+    for k in range(6):
+        grad = 0.0
+        for i in range(3):
+            grad += y[i, k] * (omega_r[i] - omega[i])
+        chi[k] += dt * gains.gamma_eta[k] * grad
+        if k < 3:
+            chi[k] = max(gains.inertia_floor, chi[k])
+    ok = True
+    for i in range(4):
+        if not math.isfinite(out[i]):
+            ok = False
+    return ok
