@@ -16,7 +16,8 @@ def run(*args, cwd=None):
 
 
 def test_experiment_prints_the_table_beside_the_paper_and_writes_results(tmp_path):
-    p = run("tools.experiment", "--experiments", "lemniscate", "--seeds", "2", "--out", str(tmp_path))
+    p = run("tools.experiment", "--experiments", "lemniscate", "--seeds", "2", "--out", str(tmp_path),
+            "--gains", "ecpd_paper", "--gains", "grnn_stable")
     assert p.returncode == 0, p.stderr
     out = p.stdout
     assert "Experiment lemniscate - scenario lab" in out
@@ -33,6 +34,7 @@ def test_experiment_prints_the_table_beside_the_paper_and_writes_results(tmp_pat
         mean_x = np.mean([r["x"] for r in rows if r["scheme"] == scheme])
         assert f"{mean_x:.4f}" in out
     assert (tmp_path / "results.csv").read_text().count("\n") == 5
+    assert "ranking by pos~: GRNN:grnn_stable < ECPD:ecpd_paper" in out
     for name in ("path", "errors", "controls"):
         png = tmp_path / f"lemniscate_{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -72,3 +74,19 @@ def test_benchmark_reports_median_and_real_time_factor():
     p = run("tools.bench_batch", "--runs", "5", "--duration", "5")
     assert p.returncode == 0, p.stderr
     assert "median of 5:" in p.stdout and "real-time factor" in p.stdout
+
+
+def test_monte_carlo_reports_95_percent_intervals_that_match_the_runs(tmp_path):
+    from scipy import stats
+
+    p = run("tools.experiment", "--experiments", "circle", "--seeds", "5", "--no-figures", "--workers", "2",
+            "--out", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    rows = json.loads((tmp_path / "results.json").read_text())
+    assert len(rows) == 4 * 5 and {r["law"] for r in rows} == {"ecpd", "amrc", "annc", "grnn"}
+    assert "mean ± 95 % CI over 5 seeds" in p.stdout
+    for scheme in {r["scheme"] for r in rows}:
+        x = np.array([r["x"] for r in rows if r["scheme"] == scheme])
+        half = stats.t.ppf(0.975, 4) * x.std(ddof=1) / np.sqrt(5)
+        assert f"{x.mean():.4f}±{half:.4f}" in p.stdout
+        assert len(set(x)) == 5          # the seeds really vary the runs

@@ -28,6 +28,7 @@ from numba import njit
 from outer_loop.estimator import (EstimatorParams, estimator_output, estimator_update,
                                   load_estimator, new_memory)
 from outer_loop.laws import Law
+from outer_loop.laws.dispatch import law_step
 from outer_loop.laws.common import NORMALIZED, STATE_SIZE
 from outer_loop.references import Reference, reference_at
 from sitl.embedded_controller import targets_from_normalized
@@ -60,7 +61,7 @@ _RING = 64  # pending mocap frames in flight; more than latency * rate ever need
 
 
 @njit(cache=True)
-def _fly(law_kernel, law_gains, law_mem, command_kind,
+def _fly(law_gains, law_mem, command_kind,
          plant, ep, dp, est_params, est_mem, ref,
          x, n_steps, dt, substeps, control_divider, log_divider, mocap_period,
          wind, imu_noise, mocap_latency, mocap_dropped, mocap_noise,
@@ -125,7 +126,7 @@ def _fly(law_kernel, law_gains, law_mem, command_kind,
             reference_at(ref, t, r12)
             ok = False
             if age < math.inf:
-                ok = law_kernel(law_gains, law_mem, est, r12, dt_control, cmd)
+                ok = law_step(law_gains, law_mem, est, r12, dt_control, cmd)
                 if not ok:
                     counters[4] += 1
             if not ok:  # failsafe: level, hold altitude (or hover thrust when direct)
@@ -234,7 +235,7 @@ def fly(setup: FlightSetup) -> FlightResult:
     est_mem = new_memory()
     log = np.full(((n_steps - 1) // log_div + 1, len(LOG_COLUMNS)), np.nan)
     counters = np.zeros(len(COUNTERS), dtype=np.int64)
-    steps, status = _fly(law.kernel, law.gains, law.memory, law.command_kind,
+    steps, status = _fly(law.gains, law.memory, law.command_kind,
                          plant, ep, dp, setup.estimator, est_mem, setup.reference,
                          x, n_steps, dt, setup.substeps, control_div, log_div, mocap_period,
                          wind, imu, mocap.latency_s, mocap.dropped, mocap.noise,

@@ -14,7 +14,10 @@ import argparse
 import csv
 import json
 import math
+import multiprocessing
+import os
 import sys
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,14 +30,15 @@ from outer_loop.references import by_name
 from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile
 from tools.batch_flight import FlightSetup, fly
-from tools.metrics import improvement_percent, tracking_rms
+from tools.metrics import improvement_percent, mean_ci95, position_error_rms, tracking_rms
 
 PAPER_FILE = Path(__file__).parent / "paper_results.toml"
 _CELL = {"x": Num(0, 10), "y": Num(0, 10), "z": Num(0, 10), "psi_deg": Num(0, 100)}
 _PAPER_SCHEMA = {exp: {law: _CELL for law in ("ecpd", "amrc", "annc", "grnn")}
                  for exp in ("lemniscate", "circle")}
 TABLE_KEYS = (("x", "x~ [m]"), ("y", "y~ [m]"), ("z", "z~ [m]"), ("psi_deg", "psi~ [deg]"))
-DEFAULT_GAINS = ("ecpd_paper", "grnn_stable")
+DEFAULT_GAINS = ("ecpd_paper", "amrc_paper", "annc_paper", "grnn_stable")
+SUMMARY_KEYS = ("x", "y", "z", "psi_deg", "pos", "F", "tau_x", "tau_y", "tau_z")
 
 
 def paper_results() -> dict:
@@ -59,60 +63,108 @@ def scheme_of(gains: str) -> Scheme:
     return Scheme(law.name, law.gain_set, law.path)
 
 
+def _fly_one(job) -> dict:
+    """One flight's figures of merit (runs in a worker process)."""
+    exp, s, seed, vehicle, scenario_name, setup_kw = job
+    profile, scenario = _loaded(vehicle, scenario_name)
+    r = fly(FlightSetup(profile, scenario, s.gains_file, by_name(exp), seed=seed, **setup_kw))
+    rms = tracking_rms(r)
+    return {"experiment": exp, "scheme": s.label, "law": s.law, "gain_set": s.gain_set,
+            "gains_file": s.gains_file, "scenario": scenario.name, "seed": seed,
+            "diverged": r.diverged, "flown_s": (r.steps - 1) / profile.rate_hz,
+            **rms, "pos": position_error_rms(rms), **{f"count_{k}": v for k, v in r.counters.items()}}
+
+
+_CACHE: dict = {}
+
+
+def _loaded(vehicle: str, scenario_name: str):
+    key = (vehicle, scenario_name)
+    if key not in _CACHE:
+        _CACHE[key] = (load_profile(vehicle), load_scenario(scenario_name))
+    return _CACHE[key]
+
+
 def run_all(schemes, experiments, scenario_name, seeds, vehicle="qball2", progress=True,
-            keep_results_for_seed=None, **setup_kw):
-    """Fly every combination; returns (rows, kept) where rows are per-run figure-of-merit dicts
-    and kept maps experiment -> [FlightResult] for the seed whose logs are kept (for figures)."""
-    profile, scenario = load_profile(vehicle), load_scenario(scenario_name)
-    jobs = [(exp, s, seed) for exp in experiments for s in schemes for seed in seeds]
-    rows, kept = [], {}
-    for exp, s, seed in tqdm(jobs, desc="flights", disable=not progress or len(jobs) < 2,
-                             file=sys.stderr):
-        r = fly(FlightSetup(profile, scenario, s.gains_file, by_name(exp), seed=seed, **setup_kw))
-        row = {"experiment": exp, "scheme": s.label, "law": s.law, "gain_set": s.gain_set,
-               "gains_file": s.gains_file, "scenario": scenario.name, "seed": seed,
-               "diverged": r.diverged, "flown_s": (r.steps - 1) / profile.rate_hz,
-               **tracking_rms(r), **{f"count_{k}": v for k, v in r.counters.items()}}
-        rows.append(row)
-        if seed == keep_results_for_seed:
-            kept.setdefault(exp, []).append(r)
+            keep_results_for_seed=None, workers: int | None = None, **setup_kw):
+    """Fly every combination, spread over `workers` processes (default: every core).
+
+    Returns (rows, kept): rows are per-run figure-of-merit dicts in job order;
+    kept maps experiment -> [FlightResult] for the seed whose logs are kept (for
+    figures), flown again here (a seed repeats bit for bit, and logs are too big
+    to ship back from the workers)."""
+    jobs = [(exp, s, seed, vehicle, scenario_name, setup_kw) for exp in experiments for s in schemes
+            for seed in seeds]
+    workers = workers or os.cpu_count() or 1
+    bar = tqdm(total=len(jobs), desc="flights", disable=not progress or len(jobs) < 2, file=sys.stderr)
+    if workers > 1 and len(jobs) > 1:
+        # spawn, not fork: the parent may hold Zenoh or numba threads that fork would copy half-alive.
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            rows = []
+            for row in pool.map(_fly_one, jobs, chunksize=max(1, len(jobs) // (8 * workers))):
+                rows.append(row)
+                bar.update()
+    else:
+        rows = []
+        for job in jobs:
+            rows.append(_fly_one(job))
+            bar.update()
+    bar.close()
+    kept = {}
+    if keep_results_for_seed is not None:
+        profile, scenario = _loaded(vehicle, scenario_name)
+        for exp in experiments:
+            kept[exp] = [fly(FlightSetup(profile, scenario, s.gains_file, by_name(exp),
+                                         seed=keep_results_for_seed, **setup_kw)) for s in schemes]
     return rows, kept
 
 
 def summarize(rows: list[dict]) -> dict:
-    """(experiment, scheme) -> key -> (mean, std, n); a diverged run makes the mean inf."""
+    """(experiment, scheme) -> key -> (mean, 95 % CI half-width, n); a diverged run makes the mean inf."""
     groups: dict[tuple[str, str], list[dict]] = {}
     for row in rows:
         groups.setdefault((row["experiment"], row["scheme"]), []).append(row)
     out = {}
     for k, rs in groups.items():
         cell = {}
-        for key, _ in TABLE_KEYS:
-            v = np.array([r[key] for r in rs])
-            cell[key] = (float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 and np.isfinite(v).all() else 0.0,
-                         len(v))
+        for key in SUMMARY_KEYS:
+            mean, half = mean_ci95([r[key] for r in rs])
+            cell[key] = (mean, half, len(rs))
         cell["diverged"] = sum(r["diverged"] for r in rs)
         out[k] = cell
     return out
 
 
-def _fmt(mean: float, std: float, n: int) -> str:
+def ranking(summary: dict, schemes: list, experiment: str, key: str = "pos") -> tuple[list, bool]:
+    """Schemes from best to worst on `key`, and whether neighbouring 95 % intervals are all disjoint."""
+    cells = sorted(((summary[(experiment, s.label)][key], s) for s in schemes), key=lambda c: c[0][0])
+    separate = all(a[0][0] + a[0][1] < b[0][0] - b[0][1] for a, b in zip(cells, cells[1:]))
+    return [s for _, s in cells], separate
+
+
+def _fmt(mean: float, half: float, n: int) -> str:
     if not math.isfinite(mean):
         return "diverged"
-    return f"{mean:.4f}" + (f"±{std:.4f}" if n > 1 else "")
+    return f"{mean:.4f}" + (f"±{half:.4f}" if n > 1 else "")
 
 
 def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario: str) -> str:
-    """One experiment's table: simulated columns, the paper's beside them, then P_imp%."""
+    """One experiment's table: simulated columns, the paper's beside them, P_imp%, the ranking."""
     paper = paper_results()[experiment]
+    n = summary[(experiment, schemes[0].label)]["x"][2]
     lines = [f"Experiment {experiment} - scenario {scenario} - RMS over 10-35 s"
-             + (" (mean±std over seeds)" if any(summary[(experiment, s.label)]["x"][2] > 1 for s in schemes) else "")]
-    head = f"{'':12}" + "".join(f"{s.label:>24}" for s in schemes) + "".join(
-        f"{'paper ' + s.law.upper():>14}" for s in _unique_laws(schemes))
+             + (f" (mean ± 95 % CI over {n} seeds)" if n > 1 else "")]
+    w = 20
+    head = f"{'':12}" + "".join(f"{s.label:>{w}}" for s in schemes) + "".join(
+        f"{'paper ' + s.law.upper():>12}" for s in _unique_laws(schemes))
     lines.append(head)
-    for key, name in TABLE_KEYS:
-        line = f"{name:12}" + "".join(f"{_fmt(*summary[(experiment, s.label)][key]):>24}" for s in schemes)
-        line += "".join(f"{paper[s.law][key]:>14.4f}" for s in _unique_laws(schemes))
+    for key, name in TABLE_KEYS + (("pos", "pos~ [m]"),):
+        line = f"{name:12}" + "".join(f"{_fmt(*summary[(experiment, s.label)][key]):>{w}}" for s in schemes)
+        if key != "pos":
+            line += "".join(f"{paper[s.law][key]:>12.4f}" for s in _unique_laws(schemes))
+        else:
+            line += "".join(f"{math.sqrt(sum(paper[s.law][a] ** 2 for a in 'xyz')):>12.4f}"
+                            for s in _unique_laws(schemes))
         lines.append(line)
     base = next((s for s in schemes if s.law == "ecpd"), None)
     if base is not None:
@@ -127,6 +179,9 @@ def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario
                 pap = improvement_percent(paper["ecpd"][key], paper[s.law][key])
                 cells.append(f"{name.split()[0]} {sim:6.1f} ({pap:5.1f})")
             lines.append(f"  {s.label:22} " + "   ".join(cells))
+    order, separate = ranking(summary, schemes, experiment)
+    lines.append("ranking by pos~: " + " < ".join(s.label for s in order)
+                 + ("" if n < 2 else ("  (95 % intervals disjoint)" if separate else "  (some 95 % intervals overlap)")))
     for s in schemes:
         d = summary[(experiment, s.label)]["diverged"]
         if d:
@@ -170,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--control-rate", type=float, default=500.0, help="outer-loop rate [Hz]")
     ap.add_argument("--out", default="results/experiment", help="directory for JSON, CSV and figures")
     ap.add_argument("--no-figures", action="store_true")
+    ap.add_argument("--workers", type=int, help="processes to fly in (default: every core)")
     args = ap.parse_args(argv)
 
     try:
@@ -185,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = list(range(args.seed, args.seed + args.seeds))
     rows, kept = run_all(schemes, experiments, args.scenario, seeds, vehicle=args.vehicle,
                          keep_results_for_seed=None if args.no_figures else seeds[0],
-                         duration_s=args.duration, control_rate_hz=args.control_rate)
+                         workers=args.workers, duration_s=args.duration, control_rate_hz=args.control_rate)
     summary = summarize(rows)
     for exp in experiments:
         print(format_table(summary, schemes, exp, scenario_name))

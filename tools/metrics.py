@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.stats import t as student_t
 
 from tools.batch_flight import COL, FlightResult
 
@@ -34,6 +35,22 @@ def tracking_rms(result: FlightResult, window: tuple[float, float] = WINDOW_S) -
     for k in ("F", "tau_x", "tau_y", "tau_z"):
         out[k] = rms(log[:, COL[k]])
     return out
+
+
+def position_error_rms(scores: dict[str, float]) -> float:
+    """RMS of the 3-D position error vector [m]: sqrt(x~^2 + y~^2 + z~^2) of the per-axis RMS."""
+    return math.sqrt(scores["x"] ** 2 + scores["y"] ** 2 + scores["z"] ** 2)
+
+
+def mean_ci95(values) -> tuple[float, float]:
+    """Mean and the half-width of its 95 % confidence interval (Student t; 0 for one value)."""
+    v = np.asarray(values, dtype=float)
+    if not np.isfinite(v).all():
+        return math.inf, 0.0
+    if len(v) < 2:
+        return float(v.mean()), 0.0
+    half = float(student_t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / math.sqrt(len(v)))
+    return float(v.mean()), half
 
 
 def position_rms(scores: dict[str, float]) -> float:
