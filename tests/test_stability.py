@@ -1,0 +1,80 @@
+"""The stability command's verdicts agree with batch simulation, for the printed and the stable gain sets
+of every scheme, and for a variant of each that it calls unstable."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from bridge.config import load_toml
+from outer_loop.laws import gains_path
+from outer_loop.references import by_name
+from sitl.scenario import load_scenario
+from sitl.vehicle_profile import load_profile
+from tools.batch_flight import FlightSetup, fly
+from tools.metrics import position_error_rms, tracking_rms
+from tools.stability import condition_51, is_stable, pade
+from tools.tune import dump_gains
+
+PROFILE, LAB = load_profile("qball2"), load_scenario("lab")
+UNSETTLED_M = 1.0   # a run that does not diverge but whose position RMS exceeds this is a limit cycle, not tracking
+
+
+def flies_stably(gains: str) -> bool:
+    for exp in ("lemniscate", "circle"):
+        r = fly(FlightSetup(PROFILE, LAB, gains, by_name(exp), seed=0))
+        if r.diverged or position_error_rms(tracking_rms(r)) > UNSETTLED_M:
+            return False
+    return True
+
+
+def variant(tmp_path, base: str, **changes) -> str:
+    values = load_toml(gains_path(base))
+    order = list(values)
+    values.update(changes, name=f"{base}_variant")
+    path = tmp_path / f"{base}_variant.toml"
+    path.write_text(dump_gains(values, order))
+    return str(path)
+
+
+@pytest.mark.parametrize("gains, stable", [
+    ("ecpd_paper", True), ("grnn_paper", False), ("grnn_stable", True),
+    ("amrc_paper", True), ("amrc_tuned", True), ("annc_paper", True),
+])
+def test_verdict_of_named_gain_sets_matches_simulation(gains, stable):
+    assert is_stable(gains) is stable
+    assert flies_stably(gains) is stable
+
+
+@pytest.mark.parametrize("base, changes", [
+    ("ecpd_paper", {"k_p": [20.0, 20.0, 7.5, 3.0]}),
+    ("amrc_paper", {"k_p": [80.0, 80.0, 6.5]}),
+    ("annc_paper", {"k_v": 8.0}),
+    ("annc_paper", {"k_v": 0.3}),
+])
+def test_sets_it_calls_unstable_do_not_settle_in_simulation(tmp_path, base, changes):
+    g = variant(tmp_path, base, **changes)
+    assert not is_stable(g)
+    assert not flies_stably(g)
+
+
+def test_condition_51_fails_for_the_printed_gains_as_spec_says():
+    assert condition_51(load_toml(gains_path("grnn_paper"))) == [False] * 4   # alpha = 3 gives -72 on x
+
+
+def test_pade_matches_the_delay_at_low_frequency():
+    import numpy as np
+
+    num, den = pade(0.03)
+    w = np.array([0.1, 1.0, 10.0])
+    approx = num(1j * w) / den(1j * w)
+    assert np.allclose(approx, np.exp(-1j * w * 0.03), atol=1e-6)
+
+
+def test_command_prints_poles_margins_and_the_verdict():
+    p = subprocess.run([sys.executable, "-m", "tools.stability", "--gains", "grnn_paper", "--gains", "ecpd_paper"],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "GRNN:grnn_paper" in p.stdout and "verdict: UNSTABLE" in p.stdout and "verdict: stable" in p.stdout
+    assert "delay margin" in p.stdout and "(51)" in p.stdout

@@ -1,0 +1,339 @@
+"""Linear stability of each axis of a law + vehicle + sensing loop: closed-loop poles, delay margin, (51).
+
+For a gain file, the vehicle profile, a scenario (for the mocap rate and
+latency) and the controller rate, every axis is linearized about hover on the
+reference (small angles, psi = 0, adaptive parameters frozen at their true or
+typical values) and written as a loop transfer function L(s) = C(s) P(s) e^{-sD}:
+
+- plant, from the profile: rotors as a first-order lag 1/(tau_r s + 1); the
+  embedded controller's tilt loop (6) with rotational damping, its climb (5)
+  and yaw-rate loops, for the normalized laws; the bare rigid body (2) with
+  rotational damping and (1) with drag, for the direct-torque laws, whose
+  attitude loop is closed here (IMU one step old);
+- sensing: D = mocap latency + half a mocap period (sample and hold) + half a
+  control period; a Pade approximant (order 3) stands in for e^{-sD};
+- laws: ECPD as PD; GRNN as r = e' + alpha e through b1 b2 plus the network's
+  integral action b3 b2 h int r, h = |H|^2 in [1/m, 1] (both ends checked);
+  AMRC's PD on position with the Slotine-Li attitude loop at the true
+  parameters; ANNC's PD (k_v, Lambda) with the RBF network's integral action
+  A |P(0)|^2 and its attitude loop (k_w, k_eta), sign terms dropped.
+
+Reported per axis: the closed-loop poles' largest real part (stable if < 0),
+the delay margin (extra delay before instability: phase margin / crossover
+frequency, the smallest over crossovers) and, for GRNN, condition (51)
+alpha_i (2 b1 - alpha_i^3) > 1 / b2^2. Tests check these verdicts against
+batch simulation (tests/test_stability.py).
+
+    python -m tools.stability --gains grnn_paper --gains grnn_stable --scenario lab
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import dataclass
+from math import factorial
+
+import numpy as np
+
+from outer_loop.laws import Law
+from sitl.scenario import load_scenario
+from sitl.vehicle_profile import load_profile
+
+P = np.poly1d
+S = P([1.0, 0.0])
+ONE = P([1.0])
+
+
+def pade(delay: float, order: int = 3) -> tuple[P, P]:
+    """(num, den) of the Pade approximant of exp(-s delay)."""
+    if delay <= 0:
+        return ONE, ONE
+    c = [factorial(2 * order - k) * factorial(order) / (factorial(2 * order) * factorial(k) * factorial(order - k))
+         for k in range(order + 1)]
+    num = P([c[k] * (-delay) ** k for k in range(order, -1, -1)])
+    den = P([c[k] * delay ** k for k in range(order, -1, -1)])
+    return num, den
+
+
+@dataclass
+class Tf:
+    num: P
+    den: P
+
+    def __mul__(self, other: "Tf") -> "Tf":
+        return Tf(self.num * other.num, self.den * other.den)
+
+    def feedback(self) -> "Tf":
+        """Closed loop y/r of unity negative feedback around self."""
+        return Tf(self.num, self.den + self.num)
+
+    def at(self, w: np.ndarray) -> np.ndarray:
+        s = 1j * w
+        return self.num(s) / self.den(s)
+
+
+def delay(d: float) -> Tf:
+    return Tf(*pade(d))
+
+
+@dataclass(frozen=True)
+class Timing:
+    mocap_delay_s: float     # latency + half a mocap period + half a control period
+    inner_delay_s: float     # IMU one step old + half a control period (direct laws' attitude loop)
+
+
+def timing_of(scenario, profile, control_rate_hz: float) -> Timing:
+    mc = scenario.mocap
+    dt = 1.0 / profile.rate_hz
+    half_ctl = 0.5 / control_rate_hz
+    return Timing(mc["latency_s"] + 0.5 / mc["rate_hz"] + half_ctl, dt + half_ctl)
+
+
+# -- plants -------------------------------------------------------------------------------
+
+class Vehicle:
+    def __init__(self, profile, scenario):
+        pl = scenario.plant(profile)
+        self.m = pl.mass_kg
+        self.g = pl.gravity_m_s2
+        self.j = pl.inertia_kg_m2
+        self.c = pl.rot_damping_per_s
+        self.d = pl.drag_per_s
+        self.rotor = Tf(ONE, P([1.0 / pl.rotor_bandwidth_rad_s, 1.0]))
+        e = profile.values["embedded"]
+        self.omega = (e["omega_roll_rad_s"], e["omega_pitch_rad_s"])
+        self.xi = (e["xi_roll"], e["xi_pitch"])
+        self.tau_climb = e["tau_climb_s"]
+        self.tau_yaw = e["tau_yaw_rate_s"]
+        self.scale = profile.values["command_scale"]
+        self.j_nominal = np.array(e["inertia_kg_m2"])
+        self.m_nominal = e["mass_kg"]
+
+    def embedded_tilt(self, axis: int) -> Tf:
+        """theta/theta_d of the embedded loop (6) through the rotor lag, with rotational damping."""
+        w, xi, c = self.omega[axis], self.xi[axis], self.c[axis]
+        tr = self.rotor.den
+        # J theta'' = R(s) J (w^2 (theta_d - theta) - 2 xi w theta') - J c theta'  (nominal J = plant J to first order)
+        ratio = self.j_nominal[axis] / self.j[axis]
+        den = (S * S + c * S) * tr + ratio * (w * w + 2 * xi * w * S)
+        return Tf(P([ratio * w * w]), den)
+
+    def translation(self, axis: int) -> Tf:
+        """x / theta (or -y / phi): g / (s^2 + d s) (thrust = weight to first order)."""
+        return Tf(P([self.g]), S * S + self.d[axis] * S)
+
+    def normalized_plant(self, axis: str) -> Tf:
+        """Position (or yaw) per unit normalized command u, with the embedded controller in the loop."""
+        tr = self.rotor.den
+        if axis in ("x", "y"):
+            i = 1 if axis == "x" else 0
+            gain = self.scale["pitch_max_rad"] if axis == "x" else self.scale["roll_max_rad"]
+            return Tf(P([gain]), ONE) * self.embedded_tilt(i) * self.translation(0 if axis == "x" else 1)
+        if axis == "z":
+            k = self.scale["climb_max_m_s"] / self.tau_climb * self.m_nominal / self.m
+            return Tf(P([k]), S * ((S + self.d[2]) * tr + self.m_nominal / self.m / self.tau_climb))
+        k = self.scale["yaw_rate_max_rad_s"] / self.tau_yaw * self.j_nominal[2] / self.j[2]
+        return Tf(P([k]), S * ((S + self.c[2]) * tr + self.j_nominal[2] / self.j[2] / self.tau_yaw))
+
+
+# -- laws -----------------------------------------------------------------------------------
+
+AXES = ("x", "y", "z", "psi")
+
+
+def loops(law: Law, veh: Vehicle, timing: Timing) -> dict[str, list[tuple[str, Tf]]]:
+    """axis -> [(case label, loop transfer function L(s) including the sensing delay)]."""
+    v = law.values
+    meas = delay(timing.mocap_delay_s)
+    out: dict[str, list[tuple[str, Tf]]] = {}
+    if law.name in ("ecpd", "grnn"):
+        k_u = np.array(v["k_u"])
+        for i, axis in enumerate(AXES):
+            plant = veh.normalized_plant(axis)
+            if law.name == "ecpd":
+                c = Tf(P([v["k_d"][i], v["k_p"][i]]) * (1.0 / k_u[i]), ONE)
+                out[axis] = [("", c * plant * meas)]
+            else:
+                cases = []
+                kb = v["b1"] * v["b2"]
+                h_typ = grnn_typical_h(v)
+                for h_name, h in ((TYPICAL, h_typ), ("h=1/m", 1.0 / v["neurons"]), ("h=1", 1.0)):
+                    ki = v["b3"] * v["b2"] * h
+                    # (b1 b2 + ki / s) (s + alpha) / K_u
+                    c = Tf((kb * S + ki) * P([1.0, v["alpha"][i]]) * (1.0 / k_u[i]), S)
+                    cases.append((h_name, c * plant * meas))
+                out[axis] = cases
+        return out
+    inner = delay(timing.inner_delay_s)
+    for i, axis in enumerate(AXES[:3]):
+        att = 1 if axis == "x" else 0       # x is driven by pitch, y by roll
+        if axis == "z":
+            body = Tf(ONE, (S + veh.d[2]) * S * veh.m) * veh.rotor
+            if law.name == "amrc":
+                c = Tf(P([v["k_d"][2], v["k_p"][2]]), ONE)
+            else:
+                h = _annc_h(law)
+                c = Tf((v["k_v"] * S + v["adapt_gain"] * h) * P([1.0, v["lambda"][2]]) * law.values["mass_kg"], S)
+            out[axis] = [("", c * body * meas)]
+            continue
+        g_att = _attitude_closed_loop(law, veh, att, inner)
+        if law.name == "amrc":
+            c = Tf(P([v["k_d"][i], v["k_p"][i]]) * (1.0 / (v["mass_kg"] * veh.g)), ONE)
+        else:
+            h = _annc_h(law)
+            c = Tf((v["k_v"] * S + v["adapt_gain"] * h) * P([1.0, v["lambda"][i]]) * (1.0 / veh.g), S)
+        out[axis] = [("", c * g_att * veh.translation(i) * meas)]
+    out["psi"] = [("attitude loop", _attitude_open_loop(law, veh, 2, inner))]
+    return out
+
+
+TYPICAL = "h typical"
+
+
+def grnn_typical_h(values: dict, draws: int = 200) -> float:
+    """Mean |H|^2 of the GRNN at its initialization (the file's centre range and rho(0)), on the reference.
+
+    The network's integral gain is b3 b2 |H|^2; |H|^2 lies in [1/m, 1] (uniform to one
+    neuron winning). Its value where the flight starts (r-bar = (1, 0, ..., 0), the
+    centres drawn as the law draws them, a fixed generator) is what the
+    linearization uses for the verdict; both bounds are reported beside it."""
+    from outer_loop.laws.grnn import N_IN
+
+    rng = np.random.default_rng(0)
+    m = int(values["neurons"])
+    rbar = np.zeros(N_IN)
+    rbar[0] = 1.0
+    total = 0.0
+    for _ in range(draws):
+        c = rng.uniform(-values["init_centre_range"], values["init_centre_range"], (m, N_IN))
+        a = -np.sum((rbar - c) ** 2, axis=1) / (2.0 * values["init_rho"] ** 2)
+        h = np.exp(a - a.max())
+        h /= h.sum()
+        total += float(h @ h)
+    return total / draws
+
+
+def _annc_h(law: Law) -> float:
+    """|P(0)|^2 of the RBF network at zero error (the operating point of the linearization)."""
+    c = np.array(law.values["centres"])
+    inv_s2 = 1.0 / np.array(law.values["sigma"]) ** 2
+    p = np.exp(-np.outer(c ** 2, inv_s2).sum(axis=1))
+    return float(p @ p)
+
+
+def _attitude_parts(law: Law, veh: Vehicle, i: int):
+    """(feedback polynomial on the angle F(s), feed-forward polynomial on the target G(s)):
+    torque = G(s) eta_d - F(s) eta, before the rotors; plant J s^2 + J c s."""
+    v = law.values
+    j = np.array(law.values["inertia_kg_m2"])[i]
+    if law.name == "amrc":
+        lam, ks = v["lambda"][i], v["k_s"][i]
+        jc = j * v["damping_per_s"][i]
+        # tau = J lam (eta_d' - eta') + J c (eta_d' + lam eta~) + K_s (eta_d' + lam eta~ - eta')
+        tc = v["derivative_tc_s"] if i < 2 else 0.0
+        deriv = Tf(S, P([tc, 1.0]))
+        feedback = P([j * lam + ks, jc * lam + ks * lam])
+        ff_num = (P([j * lam + jc + ks, 0.0]) + P([(jc + ks) * lam]) * deriv.den)
+        return feedback, Tf(ff_num, deriv.den)
+    kw, ke = v["k_w"], v["k_eta"]
+    # tau = J (k_w (eta_d' - eta') + k_eta (eta_d' + k_w eta~ - eta'))
+    tc = v["derivative_tc_s"] if i < 2 else 0.0
+    deriv_den = P([tc, 1.0])
+    feedback = P([j * (kw + ke), j * ke * kw])
+    ff_num = P([j * (kw + ke), 0.0]) + P([j * ke * kw]) * deriv_den
+    return feedback, Tf(ff_num, deriv_den)
+
+
+def _attitude_open_loop(law: Law, veh: Vehicle, i: int, inner: Tf) -> Tf:
+    fb, _ = _attitude_parts(law, veh, i)
+    plant = Tf(ONE, P([veh.j[i], veh.j[i] * veh.c[i], 0.0])) * veh.rotor
+    return Tf(fb, ONE) * plant * inner
+
+
+def _attitude_closed_loop(law: Law, veh: Vehicle, i: int, inner: Tf) -> Tf:
+    """eta / eta_d of the direct law's attitude loop."""
+    _, ff = _attitude_parts(law, veh, i)
+    loop = _attitude_open_loop(law, veh, i, inner)   # fb * plant: the plant's numerator is the delay's
+    # eta = plant (ff eta_d - fb eta)  ->  eta/eta_d = plant ff / (1 + fb plant)
+    return Tf(inner.num * ff.num, ff.den * (loop.den + loop.num))
+
+
+# -- margins ---------------------------------------------------------------------------------
+
+@dataclass
+class AxisVerdict:
+    axis: str
+    case: str
+    max_real_pole: float
+    delay_margin_s: float
+
+    @property
+    def stable(self) -> bool:
+        return self.max_real_pole < 0.0
+
+
+def analyse(loop: Tf) -> tuple[float, float]:
+    """(largest real part of the closed-loop poles, delay margin [s])."""
+    poles = (loop.den + loop.num).roots
+    worst = float(np.max(poles.real))
+    w = np.logspace(-2, 3, 20000)
+    mag = np.abs(loop.at(w))
+    phase = np.unwrap(np.angle(loop.at(w)))
+    margins = []
+    for k in np.nonzero(np.diff(np.sign(mag - 1.0)))[0]:
+        wc = w[k]
+        pm = math.pi + phase[k]
+        pm = (pm + math.pi) % (2 * math.pi) - math.pi
+        margins.append(pm / wc if pm > 0 else 0.0)
+    return worst, (min(margins) if margins else math.inf)
+
+
+def condition_51(values: dict) -> list[bool]:
+    """(51): alpha_i (2 b1 - alpha_i^3) > 1 / b2^2, per axis."""
+    return [a * (2 * values["b1"] - a ** 3) > 1.0 / values["b2"] ** 2 for a in values["alpha"]]
+
+
+def verdicts(gains: str, scenario: str = "lab", vehicle: str = "qball2", control_rate_hz: float = 500.0):
+    law = Law(gains, np.random.default_rng(0))
+    profile, sc = load_profile(vehicle), load_scenario(scenario)
+    veh = Vehicle(profile, sc)
+    t = timing_of(sc, profile, control_rate_hz)
+    out = []
+    for axis, cases in loops(law, veh, t).items():
+        for case, loop in cases:
+            out.append(AxisVerdict(axis, case, *analyse(loop)))
+    return law, out, t
+
+
+def is_stable(gains: str, **kw) -> bool:
+    """The verdict: every axis stable (for GRNN, at its typical |H|^2; the bounds are information)."""
+    return all(v.stable for v in verdicts(gains, **kw)[1] if v.case in ("", TYPICAL, "attitude loop"))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--gains", action="append", required=True)
+    ap.add_argument("--scenario", default="lab")
+    ap.add_argument("--vehicle", default="qball2")
+    ap.add_argument("--control-rate", type=float, default=500.0)
+    args = ap.parse_args(argv)
+    for g in args.gains:
+        law, vs, t = verdicts(g, args.scenario, args.vehicle, args.control_rate)
+        print(f"{law.name.upper()}:{law.gain_set} - scenario {args.scenario}; sensing delay "
+              f"{t.mocap_delay_s * 1e3:.1f} ms, attitude-loop delay {t.inner_delay_s * 1e3:.1f} ms")
+        for v in vs:
+            dm = "inf" if math.isinf(v.delay_margin_s) else f"{v.delay_margin_s * 1e3:7.1f} ms"
+            print(f"  {v.axis:4s} {v.case:14s} max Re(pole) {v.max_real_pole:+9.3f} 1/s   delay margin {dm:>10}"
+                  f"   {'stable' if v.stable else 'UNSTABLE'}")
+        if law.name == "grnn":
+            ok = condition_51(law.values)
+            print("  (51) alpha_i (2 b1 - alpha_i^3) > 1/b2^2: "
+                  + ", ".join(f"{a}: {'holds' if o else 'violated'}" for a, o in zip(AXES, ok)))
+        print(f"  verdict: {'stable' if is_stable(g, scenario=args.scenario, vehicle=args.vehicle, control_rate_hz=args.control_rate) else 'UNSTABLE'}")
+        print()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
