@@ -90,3 +90,29 @@ def test_monte_carlo_reports_95_percent_intervals_that_match_the_runs(tmp_path):
         half = stats.t.ppf(0.975, 4) * x.std(ddof=1) / np.sqrt(5)
         assert f"{x.mean():.4f}±{half:.4f}" in p.stdout
         assert len(set(x)) == 5          # the seeds really vary the runs
+
+
+def test_generic_tuner_applies_its_robustness_rule_and_records_it(tmp_path):
+    out = tmp_path / "annc_try.toml"
+    p = run("tools.tune", "--base", "annc_paper", "--grid", "k_v=1.257,8", "--seeds", "1",
+            "--experiments", "hover", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    values = load_toml(out)
+    # k_v = 8 is unstable by the linear analysis (and in simulation): never chosen
+    assert values["k_v"] == 1.257 and values["name"] == "annc_try"
+    assert "delay margin >= 35 ms" in values["source"] and "tools.tune --base annc_paper" in values["source"]
+    lines = [line for line in p.stdout.splitlines() if line.strip().startswith("8 ")]
+    assert lines and "inf" in lines[0]
+    Law(out, np.random.default_rng(0))
+
+
+def test_report_regenerates_tables_stability_and_figures(tmp_path):
+    p = run("tools.report", "--seeds", "2", "--out", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    md = (tmp_path / "REPRODUCTION.md").read_text()
+    for needle in ("## The printed gain sets", "## Every scheme tuned by the same rule", "## Stability analysis",
+                   "`grnn_paper` 2 of 2 per experiment", "Ranking by pos~", "| paper GRNN |", "(51)"):
+        assert needle in md, needle
+    for sub in ("printed", "tuned"):
+        for exp in ("lemniscate", "circle"):
+            assert (tmp_path / "figures" / sub / f"{exp}_errors.png").read_bytes()[:4] == b"\x89PNG"

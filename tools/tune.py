@@ -6,8 +6,13 @@ Procedure:
    together); every other gain stays as in the base.
 2. Fly every candidate on the experiments under the scenario for each seed
    (candidates spread over every core).
-3. Feasible: no flight diverges, and - if `--margin-key` is given - none
-   diverges either with that gain multiplied by `--margin` (a gain margin).
+3. Feasible: the linear analysis (tools.stability) calls the set stable with
+   a delay margin of at least `--min-delay-margin` on every axis (default
+   35 ms: one more 30 Hz mocap frame of age), no flight diverges, and - if
+   `--margin-key` is given - none diverges either with that gain multiplied
+   by `--margin` (a gain margin). The same rule for every law keeps the
+   comparison fair: without a robustness floor the tuner just stiffens every
+   loop until the simulation's idealizations stop it.
 4. Objective: the mean over experiments and seeds of the mean x/y/z RMS over
    10-35 s (tools.metrics.position_rms). The feasible candidate with the
    lowest objective wins; ties go to the earlier grid point.
@@ -117,6 +122,7 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
     ap.add_argument("--grid", action="append", help="KEY=v1,v2 or KEY[i,j]=v1,v2 (repeatable)")
     ap.add_argument("--margin-key", default=default_margin_key, help="a gain that must also be stable at --margin x")
     ap.add_argument("--margin", type=float, default=2.0)
+    ap.add_argument("--min-delay-margin", type=float, default=35.0, help="ms, every axis (tools.stability)")
     ap.add_argument("--workers", type=int)
     ap.add_argument("--out", required=True)
     ap.add_argument("--name", default=None, help="gain-set name (default: the output file's stem)")
@@ -135,15 +141,19 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
     if args.margin_key:
         texts += [dump_gains(dict(v, **{args.margin_key: _scaled(v[args.margin_key], args.margin)}), order)
                   for v in candidates]
-    scores = score_all(texts, args.vehicle, args.scenario, experiments, seeds, args.workers)
+    margins = [robust_margin(t, args.scenario, args.vehicle) for t in texts[:len(combos)]]
+    robust = [m >= args.min_delay_margin / 1e3 for m in margins]
+    todo = [t for i, t in enumerate(texts) if robust[i % len(combos)]]
+    flown = iter(score_all(todo, args.vehicle, args.scenario, experiments, seeds, args.workers) if todo else [])
+    scores = [next(flown) if robust[i % len(combos)] else (math.inf, True) for i in range(len(texts))]
     plain = scores[:len(combos)]
     stressed = scores[len(combos):] if args.margin_key else [(0.0, False)] * len(combos)
 
     names = [k + (f"[{','.join(map(str, i))}]" if i else "") for k, i, _ in grid]
-    print("  ".join(f"{n:>12}" for n in names) + f"  {'objective [m]':>13}  diverged"
+    print("  ".join(f"{n:>12}" for n in names) + f"  {'delay margin':>12}  {'objective [m]':>13}  diverged"
           + (f"  at {args.margin:g}x {args.margin_key}" if args.margin_key else ""))
-    for combo, (j, div), (_, sdiv) in zip(combos, plain, stressed):
-        print("  ".join(f"{v:12.4g}" for v in combo) + f"  {j:13.5f}  {str(div):>8}"
+    for combo, dm, (j, div), (_, sdiv) in zip(combos, margins, plain, stressed):
+        print("  ".join(f"{v:12.4g}" for v in combo) + f"  {dm * 1e3:9.1f} ms  {j:13.5f}  {str(div):>8}"
               + (f"  {str(sdiv):>8}" if args.margin_key else ""))
     feasible = [i for i, ((_, d), (_, sd)) in enumerate(zip(plain, stressed)) if not d and not sd]
     if not feasible:
@@ -157,7 +167,8 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
     values = dict(candidates[best], name=args.name or out.stem)
     values["source"] = (
         f"Found by `{command.strip()}`: grid {dict(zip(names, (g[2] for g in grid)))} over {args.base}, "
-        f"scenario {args.scenario}, experiments {experiments}, seeds {seeds}; feasible = no divergence"
+        f"scenario {args.scenario}, experiments {experiments}, seeds {seeds}; feasible = linear delay margin "
+        f">= {args.min_delay_margin:g} ms on every axis (tools.stability), no divergence"
         + (f", also at {args.margin:g}x {args.margin_key}" if args.margin_key else "")
         + f"; objective (mean x/y/z RMS over 10-35 s) = {plain[best][0]:.5f} m. "
         f"Chosen {chosen}; every other gain as in {args.base}.")
@@ -167,6 +178,18 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
     Law(out, np.random.default_rng(0))   # the file it wrote must load
     print(f"chosen {chosen}, objective {plain[best][0]:.5f} m -> {out}")
     return 0
+
+
+def robust_margin(text: str, scenario: str, vehicle: str) -> float:
+    """The smallest delay margin [s] over the axes (0 if any axis is unstable), by tools.stability."""
+    from tools.stability import TYPICAL, verdicts
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "candidate.toml"
+        path.write_text(text)
+        _, vs, _ = verdicts(str(path), scenario, vehicle)
+    vs = [v for v in vs if v.case in ("", TYPICAL, "attitude loop")]
+    return 0.0 if not all(v.stable for v in vs) else min(v.delay_margin_s for v in vs)
 
 
 def _scaled(v, k: float):
