@@ -9,7 +9,7 @@ Layout, version 1 (little-endian, 88 bytes):
     6      2    u16   flags: bit 0 truth (not a measurement), bit 1 tracking valid
     8      4    u32   sequence number (wraps at 2^32), per publisher
     12     4    u32   source id (vehicle instance or mocap rigid-body id)
-    16     8    f64   capture time [s] on the source's timebase (sim time for sitl)
+    16     8    f64   capture time [s], CLOCK_REALTIME of the source (sitl maps sim time onto it)
     24     8    u64   publish time [ns], CLOCK_REALTIME of the publisher (transport age)
     32     24   3f64  position [m] in `frame`
     56     32   4f64  orientation quaternion (w, x, y, z), body -> world, in `frame`

@@ -152,9 +152,15 @@ class SitlProcess:
                 self._put(self.pub_truth, truth_pose(sim.tick // every, sim.t, sim.vehicle.x, self.args.instance),
                           "truth")
 
+    def realtime_of(self, t_sim: float) -> float:
+        """The CLOCK_REALTIME instant [s] at which the simulation reaches t_sim (poses are stamped with it,
+        as a real mocap system stamps its frames, so a client compares them with its own clock)."""
+        return (self.clock.start_ns + self._realtime_offset_ns) / 1e9 + t_sim / self.args.speed
+
     def _put(self, pub, pose, what: str) -> None:
         try:
-            payload = pose_codec.encode(dataclasses.replace(pose, publish_time_ns=time.time_ns()))
+            payload = pose_codec.encode(dataclasses.replace(
+                pose, capture_time_s=self.realtime_of(pose.capture_time_s), publish_time_ns=time.time_ns()))
         except ValueError:
             self.published["encode_errors"] += 1   # a non-finite state is never put on the wire
             return

@@ -45,8 +45,10 @@ def test_poses_arrive_at_the_scenario_rate_with_rising_sequence_numbers(tmp_path
     seq = np.array([p.seq for p in poses])
     cap = np.array([p.capture_time_s for p in poses])
     assert np.all(np.diff(seq) > 0)   # 1 ms jitter cannot reorder 33 ms frames
-    # Frame k is captured at the first 2 ms step at or after k / rate.
-    assert np.all((cap - seq / lab["rate_hz"] >= -1e-9) & (cap - seq / lab["rate_hz"] < 0.002 + 1e-9))
+    # Frame k is captured at the first 2 ms step at or after k / rate, stamped on the realtime clock.
+    offset = cap - seq / lab["rate_hz"]
+    assert np.ptp(offset) < 0.002 + 1e-6
+    assert abs(cap[-1] - time.time()) < 10.0
     span = cap[-1] - cap[0]
     rate = (seq[-1] - seq[0]) / span            # frames captured per second, drops included
     received = (len(poses) - 1) / span

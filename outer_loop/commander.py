@@ -1,0 +1,196 @@
+"""The outer loop's MAVLink side: what a real ArduCopter in GUIDED_NOGPS needs from a companion computer.
+
+Its own heartbeat (1 Hz, as an onboard controller); waiting for the vehicle's;
+asking for the streams it uses (nothing is streamed unasked); reading the
+parameters that set the command scale; modes by ArduCopter's table; arming
+with retries (a real autopilot refuses until its checks pass); setpoints;
+landing. The vehicle counts as lost when it has been silent for
+`link_timeout_s` (its streams run at >= 20 Hz, so that is many missed
+messages), when no HEARTBEAT came for 3 s, or when the TCP link closed.
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numpy as np
+
+from bridge import frames
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402  (MAVLINK20 first)
+
+M = mavutil.mavlink
+GUIDED_NOGPS, LAND = 20, 9
+MY_COMPONENT = M.MAV_COMP_ID_ONBOARD_COMPUTER
+HEARTBEAT_LOST_S = 3.0
+
+
+class VehicleLost(RuntimeError):
+    pass
+
+
+class Refused(RuntimeError):
+    pass
+
+
+class Commander:
+    def __init__(self, url: str, link_timeout_s: float = 0.5, source_system: int = 255):
+        self.url = url
+        self.link_timeout_s = link_timeout_s
+        self.conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=MY_COMPONENT,
+                                               autoreconnect=False)
+        self.target = 1
+        self.last_rx = 0.0
+        self.last_heartbeat = 0.0
+        self.custom_mode = -1
+        self.armed = False
+        self.landed: bool | None = None
+        self.attitude = None          # (t_rx_monotonic, ATTITUDE message)
+        self.params: dict[str, float] = {}
+        self.texts: list[str] = []
+        self._next_heartbeat = 0.0
+
+    # -- link ------------------------------------------------------------------------------
+    def wait_vehicle(self, timeout_s: float) -> None:
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            self.send_heartbeat_if_due()
+            self.poll()
+            if self.last_heartbeat:
+                return
+            time.sleep(0.05)
+        raise VehicleLost(f"no HEARTBEAT from a vehicle on {self.url} within {timeout_s:g} s")
+
+    def send_heartbeat_if_due(self) -> None:
+        now = time.monotonic()
+        if now >= self._next_heartbeat:
+            self._next_heartbeat = now + 1.0
+            self.conn.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                                         M.MAV_STATE_ACTIVE)
+
+    def poll(self) -> list:
+        """Read everything that has arrived; return it (the caller may look for ACKs)."""
+        got = []
+        while True:
+            try:
+                msg = self.conn.recv_match(blocking=False)
+            except (OSError, AttributeError):   # the TCP link is gone (pymavlink drops its socket on EOF)
+                msg = None
+            if msg is None:
+                break
+            if msg.get_srcSystem() != self.target and self.last_heartbeat:
+                continue
+            now = time.monotonic()
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
+                continue
+            self.last_rx = now
+            if kind == "HEARTBEAT" and msg.get_srcComponent() == 1 and msg.autopilot != M.MAV_AUTOPILOT_INVALID:
+                self.target = msg.get_srcSystem()
+                self.last_heartbeat = now
+                self.custom_mode = msg.custom_mode
+                self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+            elif kind == "ATTITUDE":
+                self.attitude = (now, msg)
+            elif kind == "EXTENDED_SYS_STATE":
+                self.landed = msg.landed_state == M.MAV_LANDED_STATE_ON_GROUND
+            elif kind == "PARAM_VALUE":
+                self.params[msg.param_id] = msg.param_value
+            elif kind == "STATUSTEXT":
+                self.texts.append(msg.text)
+            got.append(msg)
+        return got
+
+    def check_link(self) -> None:
+        now = time.monotonic()
+        if getattr(self.conn, "port", True) is None:
+            raise VehicleLost(f"vehicle link {self.url} closed")
+        if now - self.last_rx > self.link_timeout_s:
+            raise VehicleLost(f"vehicle silent for {now - self.last_rx:.2f} s on {self.url}")
+        if now - self.last_heartbeat > HEARTBEAT_LOST_S:
+            raise VehicleLost(f"no vehicle HEARTBEAT for {now - self.last_heartbeat:.1f} s on {self.url}")
+
+    # -- set-up ------------------------------------------------------------------------------
+    def request_stream(self, name: str, hz: float) -> None:
+        msg_id = getattr(M, f"MAVLINK_MSG_ID_{name}")
+        self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+
+    def read_params(self, names: list[str], timeout_s: float = 5.0) -> dict[str, float]:
+        """The parameters that exist on the vehicle among names (absent ones are simply missing)."""
+        t_end = time.monotonic() + timeout_s
+        pending = set(names) - set(self.params)
+        next_ask = 0.0
+        while pending and time.monotonic() < t_end:
+            if time.monotonic() >= next_ask:
+                for n in pending:
+                    self.conn.mav.param_request_read_send(self.target, 1, n.encode(), -1)
+                next_ask = time.monotonic() + 1.0
+            self.send_heartbeat_if_due()
+            self.poll()
+            pending -= set(self.params)
+            time.sleep(0.01)
+        return {n: self.params[n] for n in names if n in self.params}
+
+    def command(self, cmd: int, *params: float, timeout_s: float = 2.0) -> int:
+        """COMMAND_LONG, waiting for its ACK; returns MAV_RESULT (or -1 on no answer)."""
+        p = list(params) + [0.0] * (7 - len(params))
+        self.conn.mav.command_long_send(self.target, 1, cmd, 0, *p)
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            for msg in self.poll():
+                if msg.get_type() == "COMMAND_ACK" and msg.command == cmd:
+                    return msg.result
+            time.sleep(0.005)
+        return -1
+
+    def set_mode(self, custom_mode: int) -> None:
+        result = self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
+        if result != M.MAV_RESULT_ACCEPTED:
+            raise Refused(f"mode {custom_mode} refused (MAV_RESULT {result})")
+        self.custom_mode = custom_mode
+
+    def arm(self, timeout_s: float) -> int:
+        """Arm, retrying as a real autopilot needs until accepted or timeout; returns the attempts."""
+        t_end = time.monotonic() + timeout_s
+        attempts = 0
+        while time.monotonic() < t_end:
+            attempts += 1
+            if self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED:
+                self.armed = True
+                return attempts
+            time.sleep(0.5)
+        raise Refused(f"arming refused for {timeout_s:g} s ({attempts} attempts): "
+                      f"{self.texts[-1] if self.texts else 'no reason given'}")
+
+    # -- setpoints ---------------------------------------------------------------------------
+    def send_attitude_target(self, t) -> None:
+        self.conn.mav.set_attitude_target_send(0, self.target, 1, t.type_mask, list(t.q), *t.body_rates_frd,
+                                               t.thrust)
+
+    def send_direct(self, controls) -> None:
+        self.conn.mav.set_actuator_control_target_send(0, 0, self.target, 1, list(controls))
+
+    def land(self) -> None:
+        self.conn.mav.command_long_send(self.target, 1, M.MAV_CMD_DO_SET_MODE, 0,
+                                        M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LAND, 0, 0, 0, 0, 0)
+
+    def attitude_w(self):
+        """(phi, theta, psi, dphi, dtheta, dpsi) in W from the newest ATTITUDE, or None."""
+        if self.attitude is None:
+            return None
+        a = self.attitude[1]
+        phi, theta, psi = frames.euler_ned_to_world(a.roll, a.pitch, a.yaw)
+        wx, wy, wz = frames.frd_to_flu(np.array([a.rollspeed, a.pitchspeed, a.yawspeed]))
+        sphi, cphi = math.sin(phi), math.cos(phi)
+        cth = max(math.cos(theta), 1e-6)
+        tth = math.sin(theta) / cth
+        return (phi, theta, psi, wx + sphi * tth * wy + cphi * tth * wz, cphi * wy - sphi * wz,
+                (sphi * wy + cphi * wz) / cth)
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        except OSError:
+            pass

@@ -1,0 +1,55 @@
+"""The outer loop's per-cycle log: one fixed-size record per cycle, written straight to the kernel.
+
+Format: a first line `QBLOG1 {json}\\n` (the column names and the run's
+metadata), then one record of float64 per cycle, little-endian. Each record is
+one os.write on an unbuffered file, so once write returns the bytes belong to
+the kernel: a SIGKILL loses at most the cycle being written. The reader drops
+a torn last record.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+MAGIC = b"QBLOG1 "
+COLUMNS = ("t_plan", "t_traj", "realtime", "phase",
+           "x_hat", "y_hat", "z_hat", "psi_hat", "vx_hat", "vy_hat", "vz_hat", "psidot_hat",
+           "x_d", "y_d", "z_d", "psi_d",
+           "kind", "c0", "c1", "c2", "c3",
+           "pose_age_ms", "pose_seq", "in_out_us", "lateness_us", "failsafe")
+COL = {c: i for i, c in enumerate(COLUMNS)}
+PHASES = ("wait", "takeoff", "settle", "track", "hold", "land", "done")
+FAILSAFES = ("none", "stale_pose", "pose_lost", "invalid_command", "signal")
+
+
+class FlightLogWriter:
+    def __init__(self, path: str | Path, meta: dict):
+        self.path = Path(path)
+        self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        os.write(self.fd, MAGIC + json.dumps({"columns": COLUMNS, **meta}).encode() + b"\n")
+        self.row = np.zeros(len(COLUMNS))
+        self.records = 0
+
+    def write(self) -> None:
+        os.write(self.fd, self.row.tobytes())
+        self.records += 1
+
+    def close(self) -> None:
+        os.fsync(self.fd)
+        os.close(self.fd)
+
+
+def read_log(path: str | Path) -> tuple[dict, np.ndarray]:
+    """(metadata, records (n, len(columns))) of a log, a torn last record dropped."""
+    data = Path(path).read_bytes()
+    if not data.startswith(MAGIC):
+        raise ValueError(f"{path}: not an outer-loop log (no {MAGIC!r} header)")
+    nl = data.index(b"\n")
+    meta = json.loads(data[len(MAGIC):nl])
+    width = len(meta["columns"]) * 8
+    body = data[nl + 1:]
+    n = len(body) // width
+    return meta, np.frombuffer(body[:n * width], dtype="<f8").reshape(n, len(meta["columns"]))

@@ -1,0 +1,342 @@
+"""`outer-loop --scheme grnn`: fly a vehicle from Zenoh mocap poses over MAVLink, against sitl or a real ArduCopter.
+
+Wiring around tested parts: poses (outer_loop.pose_input) -> estimator ->
+flight plan (take-off, settle, trajectory, hold, land) -> law -> command
+encoding (bridge.command_encoding) -> MAVLink (outer_loop.commander), on a
+fixed-rate loop with absolute deadlines (bridge.realtime). Failsafes belong
+to this process, not to the law:
+- newest pose older than --stale-pose-s: level, zero climb, yaw held (alarm);
+- older than --lost-pose-s: LAND;
+- vehicle silent (--link-timeout-s) or its heartbeat gone: stop commanding,
+  exit 3 with the reason;
+- SIGINT/SIGTERM: LAND, wait for the disarm, exit 0;
+- a law output that is not finite is never sent: the level setpoint is.
+Each cycle goes to the log (outer_loop.flight_log; a SIGKILL loses at most
+that cycle); a status JSON goes to Zenoh at 5 Hz. Exit codes: 0 flown,
+2 refused to fly (parameters, arming), 3 vehicle lost, 4 no poses.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from bridge.actuator_target import DirectScale
+from bridge.attitude_target import ClimbScale
+from bridge.command_encoding import CommandScale, NonFiniteCommand, NormalizedEncoder, encode_direct
+from bridge.config import Num, check, load_toml
+from bridge.keys import VehicleKeys
+from bridge.realtime import DeadlineClock, monotonic_ns, request_realtime
+from bridge.zenoh_session import DEFAULT_LISTEN, add_zenoh_args, flags_from_args, open_session
+from outer_loop.commander import GUIDED_NOGPS, LAND as LAND_MODE, Commander, Refused, VehicleLost
+from outer_loop.estimator import PoseEstimator, load_estimator
+from outer_loop.flight_log import FAILSAFES, PHASES, FlightLogWriter
+from outer_loop.flight_plan import LAND, FlightPlan
+from outer_loop.laws import NORMALIZED, Law
+from outer_loop.laws.common import STATE_SIZE
+from outer_loop.pose_input import PoseInput, percentiles
+from outer_loop.references import by_name
+
+DEFAULT_GAINS = {"grnn": "grnn_stable", "ecpd": "ecpd_paper", "amrc": "amrc_paper", "annc": "annc_paper"}
+SCALE_PARAMS = ("QB_PITCH_MAX", "QB_ROLL_MAX", "QB_CLIMB_MAX", "QB_YAWRATE_MAX")
+DIRECT_PARAMS = ("QB_DIRECT_ENABLE", "QB_DIR_F_MAX", "QB_DIR_TRP_MAX", "QB_DIR_TY_MAX")
+LAND_WAIT_S = 30.0
+
+
+class FlightRefused(RuntimeError):
+    pass
+
+
+_PROFILE_PART = {"command_scale": {k: Num(0.0, 100.0) for k in
+                                   ("pitch_max_rad", "roll_max_rad", "climb_max_m_s", "yaw_rate_max_rad_s")},
+                 "limits": {"tilt_max_rad": Num(0.01, 1.5)}}
+
+
+@dataclass(frozen=True)
+class VehicleScale:
+    path: str
+    values: dict
+
+
+def load_vehicle_scale(name_or_path: str) -> VehicleScale:
+    """The command scale and tilt limit of a vehicle profile (the file sitl flies), checked, nothing else read.
+
+    A bare name is a profile shipped with the sitl package (read as data: the outer
+    loop imports no simulator code)."""
+    path = Path(name_or_path)
+    if "/" not in name_or_path and not name_or_path.endswith(".toml"):
+        path = Path(str(resources.files("sitl") / "vehicles" / f"{name_or_path}.toml"))
+    raw = load_toml(path)
+    part = {k: {kk: raw.get(k, {}).get(kk) for kk in v} for k, v in _PROFILE_PART.items()}
+    return VehicleScale(str(path), check(part, _PROFILE_PART, str(path)))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="outer-loop", description=__doc__.splitlines()[0])
+    ap.add_argument("--scheme", choices=sorted(DEFAULT_GAINS), default="grnn")
+    ap.add_argument("--gains", help="gain file or name (default per scheme: " +
+                    ", ".join(f"{k} {v}" for k, v in DEFAULT_GAINS.items()) + ")")
+    ap.add_argument("--trajectory", default="lemniscate", help="lemniscate, circle, hover, slow_circle")
+    ap.add_argument("--vehicle", default="tcp:127.0.0.1:5760", help="pymavlink URL of the vehicle")
+    ap.add_argument("--profile", default="qball2", help="vehicle profile the command scale comes from")
+    ap.add_argument("--pose-key", help="Zenoh key of the poses (default: the vehicle id's mocap key)")
+    ap.add_argument("--vehicle-id", default="qball2_0")
+    ap.add_argument("--key-prefix", default="qball")
+    ap.add_argument("--rate", type=float, default=500.0, help="controller rate [Hz]")
+    ap.add_argument("--duration", type=float, default=35.0, help="trajectory length [s]")
+    ap.add_argument("--settle", type=float, default=4.0, help="hover at the start point before it [s]")
+    ap.add_argument("--log", default="outer-loop.qblog", help="per-cycle log file")
+    ap.add_argument("--seed", type=int, default=0, help="the law's random initialization (GRNN)")
+    ap.add_argument("--stale-pose-s", type=float, default=0.2)
+    ap.add_argument("--lost-pose-s", type=float, default=1.0)
+    ap.add_argument("--link-timeout-s", type=float, default=0.5)
+    ap.add_argument("--arm-timeout-s", type=float, default=30.0)
+    ap.add_argument("--rt-priority", type=int, default=40, help="SCHED_FIFO priority to ask for (0 = do not)")
+    add_zenoh_args(ap, default_listen=())
+    return ap
+
+
+class OuterLoop:
+    def __init__(self, args):
+        self.args = args
+        self.profile = load_vehicle_scale(args.profile)
+        self.law = Law(args.gains or DEFAULT_GAINS[args.scheme], np.random.default_rng(args.seed))
+        if self.law.name != args.scheme:
+            raise FlightRefused(f"gain file {self.law.path} is for {self.law.name}, not {args.scheme}")
+        self.trajectory = by_name(args.trajectory)
+        self.keys = VehicleKeys(args.vehicle_id, args.key_prefix)
+        flags = flags_from_args(args)
+        if not flags.listen and not flags.connect:
+            flags = type(flags)(flags.mode, (), (DEFAULT_LISTEN,), flags.config_file)
+        self.session = open_session(flags)
+        self.poses = PoseInput()
+        self.sub = self.session.declare_subscriber(args.pose_key or self.keys.mocap_pose, self.poses.on_sample)
+        self.pub_status = self.session.declare_publisher(self.keys.outer_loop_status)
+        self.estimator = PoseEstimator(load_estimator())
+        self.commander = Commander(args.vehicle, args.link_timeout_s)
+        self.stop_signal: str | None = None
+        self.failsafe_events: dict[str, int] = {}
+        self.in_out_us: deque = deque(maxlen=200_000)
+        self.latest_seq = -1
+        self.last_capture = -math.inf
+        self.sent = 0
+
+    # -- before take-off ----------------------------------------------------------------------
+    def prepare(self) -> None:
+        c = self.commander
+        c.wait_vehicle(30.0)
+        direct = self.law.command_kind != NORMALIZED
+        c.request_stream("ATTITUDE", 500.0 if direct else 50.0)
+        c.request_stream("EXTENDED_SYS_STATE", 10.0)
+        wanted = ["WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "ANGLE_MAX", *SCALE_PARAMS, *(DIRECT_PARAMS if direct else ())]
+        p = c.read_params(wanted)
+        for need in ("WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "ANGLE_MAX"):
+            if need not in p:
+                raise FlightRefused(f"the vehicle did not report {need}: cannot scale the thrust/tilt command")
+        prof = self.profile.values
+        scale = CommandScale(**{k: prof["command_scale"][k] for k in
+                                ("pitch_max_rad", "roll_max_rad", "climb_max_m_s", "yaw_rate_max_rad_s")})
+        for name, mine in zip(SCALE_PARAMS, (scale.pitch_max_rad, scale.roll_max_rad, scale.climb_max_m_s,
+                                             scale.yaw_rate_max_rad_s)):
+            if name in p and abs(p[name] - mine) > 1e-4 * max(1.0, abs(mine)):
+                raise FlightRefused(f"the vehicle's {name} = {p[name]:.6g} but profile {self.profile.path} says "
+                                    f"{mine:.6g}: the command scale disagrees, refusing to fly")
+        tilt = min(math.radians(p["ANGLE_MAX"] / 100.0), prof["limits"]["tilt_max_rad"])
+        self.encoder = NormalizedEncoder(scale, ClimbScale(p["WPNAV_SPEED_UP"] / 100.0, p["WPNAV_SPEED_DN"] / 100.0),
+                                         tilt)
+        if direct:
+            missing = [n for n in DIRECT_PARAMS if n not in p]
+            if missing or p["QB_DIRECT_ENABLE"] != 1:
+                raise FlightRefused(f"{self.law.name.upper()} needs direct thrust/torque (SET_ACTUATOR_CONTROL_TARGET)"
+                                    f": the vehicle reports {', '.join(missing) or 'QB_DIRECT_ENABLE = 0'}")
+            self.direct_scale = DirectScale(p["QB_DIR_F_MAX"], (p["QB_DIR_TRP_MAX"],) * 2 + (p["QB_DIR_TY_MAX"],))
+        # The first poses: where the vehicle rests is where the plan starts.
+        t_end = time.monotonic() + 10.0
+        while time.monotonic() < t_end and self.estimator.mem.meta[1] == 0.0:
+            c.send_heartbeat_if_due()
+            c.poll()
+            self._feed_poses()
+            time.sleep(0.02)
+        est, age = self.estimator.output(time.time())
+        if not math.isfinite(age):
+            raise TimeoutError(f"no mocap pose on {self.args.pose_key or self.keys.mocap_pose} within 10 s")
+        self.start_w = est[0:4].copy()
+        self.encoder.reset_yaw(float(est[3]))
+        c.set_mode(GUIDED_NOGPS)
+        attempts = c.arm(self.args.arm_timeout_s)
+        print(f"outer-loop: armed after {attempts} attempt(s); {self.law.name.upper()}:{self.law.gain_set} on "
+              f"{self.trajectory.name}; start ({', '.join(f'{v:.2f}' for v in self.start_w)})", flush=True)
+
+    def _feed_poses(self) -> None:
+        for capture, pose, seq, _ in self.poses.take():
+            if self.estimator.update(capture, np.array(pose)):
+                self.latest_seq = seq
+                self.last_capture = capture
+
+    # -- the loop --------------------------------------------------------------------------------
+    def fly(self) -> int:
+        args = self.args
+        plan = FlightPlan(self.trajectory, self.start_w, args.duration, args.settle)
+        log = FlightLogWriter(args.log, {"scheme": self.law.name, "gain_set": self.law.gain_set,
+                                         "trajectory": self.trajectory.name, "rate_hz": args.rate,
+                                         "track_start_s": plan.track_start_s, "duration_s": args.duration,
+                                         "phases": PHASES, "failsafes": FAILSAFES})
+        sched = request_realtime(args.rt_priority or None)
+        period_ns = int(round(1e9 / args.rate))
+        clock = DeadlineClock(period_ns)
+        t_plan0 = clock.start_ns
+        state = np.zeros(STATE_SIZE)
+        last_ns = clock.start_ns
+        landing_since = None
+        next_land_command = 0.0
+        next_status = 0.0
+        c = self.commander
+        row = log.row
+        try:
+            while True:
+                clock.wait()
+                t0 = monotonic_ns()
+                dt = min(5.0, max(0.5, (t0 - last_ns) / period_ns)) / args.rate
+                last_ns = t0
+                c.send_heartbeat_if_due()
+                c.poll()
+                c.check_link()
+                self._feed_poses()
+                now = time.time()
+                est, age = self.estimator.output(now)
+                t = (t0 - t_plan0) / 1e9
+                phase = plan.phase(t)
+                failsafe = "none"
+                if self.stop_signal:
+                    phase, failsafe = LAND, "signal"
+                elif age > args.lost_pose_s:
+                    phase, failsafe = LAND, "pose_lost"
+                if phase == LAND:
+                    mono = time.monotonic()
+                    if landing_since is None:
+                        landing_since = mono
+                        self._count(failsafe if failsafe != "none" else "planned_land")
+                    if not c.armed:
+                        break
+                    if mono - landing_since > LAND_WAIT_S:
+                        raise VehicleLost(f"still armed {LAND_WAIT_S:g} s after LAND")
+                    if mono >= next_land_command and c.custom_mode != LAND_MODE:
+                        c.land()   # repeated each second until the heartbeat says LAND: a command can be lost
+                        next_land_command = mono + 1.0
+                    kind, values = -1, (0.0, 0.0, 0.0, 0.0)
+                else:
+                    ref = plan.reference(t)
+                    state[0:8] = est
+                    att = c.attitude_w()
+                    if att is not None:
+                        state[8:14] = att
+                    cmd = self.law.step(state, ref, dt)
+                    stale = age > args.stale_pose_s
+                    if stale or not cmd.valid:
+                        failsafe = "stale_pose" if stale else "invalid_command"
+                        self._count(failsafe)
+                        kind, values = self._send_level()
+                    else:
+                        kind, values = self._send(cmd)
+                t_out = monotonic_ns()
+                self.in_out_us.append((t_out - t0) / 1e3)
+                ref_now = plan.reference(t) if phase != LAND else np.zeros(12)
+                row[:] = (t, plan.trajectory_time(t), now, PHASES.index(phase), *est, *ref_now[0:4], kind,
+                          *values, age * 1e3 if math.isfinite(age) else -1.0, self.latest_seq,
+                          (t_out - t0) / 1e3, (t0 - clock.deadline_ns(clock.tick)) / 1e3,
+                          FAILSAFES.index(failsafe))
+                log.write()
+                if t >= next_status:
+                    next_status = t + 0.2
+                    self._status(phase, failsafe, est, ref_now, clock, sched)
+        finally:
+            log.close()
+            self.final = {"timing": clock.stats.summary(), "scheduling": sched.describe()}
+        self._status("done", "none", est, np.zeros(12), clock, sched)
+        return 0
+
+    def _send(self, cmd) -> tuple[int, tuple]:
+        try:
+            if cmd.kind == NORMALIZED:
+                self.commander.send_attitude_target(self.encoder.encode(cmd.values, 1.0 / self.args.rate))
+            else:
+                self.commander.send_direct(encode_direct(cmd.values, self.direct_scale))
+        except NonFiniteCommand:
+            self._count("invalid_command")
+            return self._send_level()
+        self.sent += 1
+        return cmd.kind, tuple(float(v) for v in cmd.values)
+
+    def _send_level(self) -> tuple[int, tuple]:
+        self.commander.send_attitude_target(self.encoder.level())
+        return -2, (0.0, 0.0, 0.0, 0.0)
+
+    def _count(self, what: str) -> None:
+        if self.failsafe_events.get(what, 0) == 0:
+            print(f"outer-loop: failsafe {what}", file=sys.stderr, flush=True)
+        self.failsafe_events[what] = self.failsafe_events.get(what, 0) + 1
+
+    def _status(self, phase, failsafe, est, ref, clock, sched) -> None:
+        status = {"phase": phase, "failsafe": failsafe, "armed": self.commander.armed,
+                  "mode": self.commander.custom_mode, "estimate": [float(v) for v in est],
+                  "reference": [float(v) for v in ref[0:4]], "sent": self.sent,
+                  "failsafe_events": self.failsafe_events, "poses": self.poses.counters(),
+                  "estimator_rejected": self.estimator.rejected,
+                  "timing": clock.stats.summary() | {"in_out_us": percentiles(list(self.in_out_us)[-5000:])},
+                  "scheduling": sched.describe()}
+        self.pub_status.put(json.dumps(status).encode())
+
+    def close(self) -> None:
+        self.commander.close()
+        try:
+            self.sub.undeclare()
+            self.session.close()
+        except Exception:  # noqa: BLE001 - closing a session whose peer died must not mask the exit code
+            pass
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        loop = OuterLoop(args)
+    except (FlightRefused, ValueError, OSError) as e:
+        print(f"outer-loop: {e}", file=sys.stderr)
+        return 2
+
+    def stop(signum, _frame):
+        loop.stop_signal = signal.Signals(signum).name
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    code = 0
+    try:
+        loop.prepare()
+        code = loop.fly()
+        t = loop.final["timing"]["lateness_us"]
+        print(f"outer-loop: landed and disarmed; {loop.final['scheduling']}; lateness p99 {t['p99']:.0f} us; "
+              f"in->out p99 {percentiles(loop.in_out_us)['p99']:.0f} us; failsafes {loop.failsafe_events or 'none'}; "
+              f"poses {loop.poses.counters()}", flush=True)
+    except (FlightRefused, Refused) as e:
+        print(f"outer-loop: refusing to fly: {e}", file=sys.stderr)
+        code = 2
+    except VehicleLost as e:
+        print(f"outer-loop: vehicle lost: {e}; stopped commanding", file=sys.stderr)
+        code = 3
+    except TimeoutError as e:
+        print(f"outer-loop: {e}", file=sys.stderr)
+        code = 4
+    finally:
+        loop.close()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

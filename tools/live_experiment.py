@@ -1,0 +1,216 @@
+"""Fly the paper's experiment live: `sitl` and `outer-loop` as processes, the table from what they recorded.
+
+    live-experiment --scheme grnn --trajectory lemniscate            # 35 s of trajectory, ~50 s in all
+    live-experiment --scheme ecpd --trajectory circle --scenario lab --seed 1
+
+Starts `sitl` (loopback, free ports) and `outer-loop` against it, records the
+simulator's ground truth from Zenoh while they fly (take-off, settle, the
+trajectory, landing), then scores the flight exactly as the batch experiment
+does: RMS of x~, y~, z~ [m] and psi~ [deg] over 10-35 s of the trajectory's
+own time, truth against the reference. The batch result for the same scheme,
+scenario and seed is printed beside it; figures go to --out.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bridge import frames, pose_codec
+from bridge.keys import VehicleKeys
+from bridge.zenoh_session import ZenohFlags, open_session
+from outer_loop.flight_log import COL, read_log
+from outer_loop.references import by_name
+from tools.metrics import WINDOW_S, position_error_rms
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_GAINS = {"grnn": "grnn_stable", "ecpd": "ecpd_paper", "amrc": "amrc_paper", "annc": "annc_paper"}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class TruthRecorder:
+    """The simulator's truth poses from Zenoh: (capture realtime [s], x, y, z, psi)."""
+
+    def __init__(self, endpoint: str):
+        self.rows: list[tuple] = []
+        self._lock = threading.Lock()
+        self.session = open_session(ZenohFlags(listen=(), connect=(endpoint,)))
+        self.sub = self.session.declare_subscriber(VehicleKeys().truth_pose, self._on)
+
+    def _on(self, sample) -> None:
+        p = pose_codec.decode(bytes(sample.payload.to_bytes()))
+        yaw = frames.euler_from_quat(p.quaternion)[2]
+        with self._lock:
+            self.rows.append((p.capture_time_s, *p.position, yaw))
+
+    def array(self) -> np.ndarray:
+        with self._lock:
+            return np.array(sorted(self.rows))
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
+def score(truth: np.ndarray, log: np.ndarray, trajectory: str, window=WINDOW_S) -> dict:
+    """RMS over the window of the trajectory's own time, truth against the analytic reference."""
+    ref = by_name(trajectory)
+    rt, t_traj = log[:, COL["realtime"]], log[:, COL["t_traj"]]
+    # Each truth sample's trajectory time, from the log's realtime -> trajectory-time map.
+    tt = np.interp(truth[:, 0], rt, t_traj)
+    m = (tt >= window[0]) & (tt <= window[1])
+    if m.sum() < 10:
+        raise ValueError(f"only {int(m.sum())} truth samples in the window {window}")
+    refs = np.array([ref.sample(t) for t in tt[m]])
+    err = truth[m, 1:5] - refs[:, 0:4]
+    err[:, 3] = (err[:, 3] + math.pi) % (2 * math.pi) - math.pi
+    out = {a: float(np.sqrt(np.mean(err[:, i] ** 2))) for i, a in enumerate(("x", "y", "z"))}
+    out["psi_deg"] = math.degrees(float(np.sqrt(np.mean(err[:, 3] ** 2))))
+    out["pos"] = position_error_rms(out)
+    out["samples"] = int(m.sum())
+    return out
+
+
+def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int) -> dict:
+    from sitl.scenario import load_scenario
+    from sitl.vehicle_profile import load_profile
+    from tools.batch_flight import FlightSetup, fly
+    from tools.metrics import tracking_rms
+
+    r = fly(FlightSetup(load_profile("qball2"), load_scenario(scenario), scheme_gains, by_name(trajectory), seed=seed))
+    rms = tracking_rms(r)
+    return rms | {"pos": position_error_rms(rms), "diverged": r.diverged}
+
+
+def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, gains: str | None = None,
+             duration: float = 35.0, extra_outer: tuple = (), extra_sitl: tuple = ()) -> dict:
+    """One live flight; returns the score, the outer loop's exit code and where the logs are."""
+    out.mkdir(parents=True, exist_ok=True)
+    mav, zen = free_port(), free_port()
+    endpoint = f"tcp/127.0.0.1:{zen}"
+    direct = ("--direct",) if scheme in ("amrc", "annc") else ()
+    sitl_log = open(out / f"sitl-{scheme}-{trajectory}.log", "w")
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl.main", "--scenario", scenario, "--seed", str(seed),
+                             "--mavlink", f"tcpin:127.0.0.1:{mav}", "--zenoh-listen", endpoint,
+                             "--report", str(out / f"sitl-{scheme}-{trajectory}.json"), *direct, *extra_sitl],
+                            cwd=ROOT, stdout=sitl_log, stderr=subprocess.STDOUT)
+    truth = None
+    log_path = out / f"outer-{scheme}-{trajectory}.qblog"
+    try:
+        _wait_port(mav, sitl)
+        truth = TruthRecorder(endpoint)
+        outer = subprocess.run([sys.executable, "-m", "outer_loop.main", "--scheme", scheme, "--trajectory", trajectory,
+                                "--vehicle", f"tcp:127.0.0.1:{mav}", "--zenoh-connect", endpoint,
+                                "--duration", str(duration), "--log", str(log_path), "--seed", str(seed),
+                                *(("--gains", gains) if gains else ()), *extra_outer],
+                               cwd=ROOT, capture_output=True, text=True, timeout=duration + 120)
+        samples = truth.array()
+    finally:
+        if truth is not None:
+            truth.close()
+        sitl.terminate()
+        try:
+            sitl.wait(15)
+        except subprocess.TimeoutExpired:
+            sitl.kill()
+            sitl.wait()
+        sitl_log.close()
+    result = {"returncode": outer.returncode, "stdout": outer.stdout, "stderr": outer.stderr,
+              "log": str(log_path), "truth": samples}
+    if outer.returncode == 0:
+        _, log = read_log(log_path)
+        result["score"] = score(samples, log, trajectory)
+    return result
+
+
+def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if proc.poll() is not None:
+            raise RuntimeError(f"sitl exited with {proc.returncode}")
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.1)
+    raise RuntimeError(f"sitl did not open port {port}")
+
+
+def figure(result: dict, trajectory: str, out: Path, title: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    _, log = read_log(result["log"])
+    truth = result["truth"]
+    tt = np.interp(truth[:, 0], log[:, COL["realtime"]], log[:, COL["t_traj"]])
+    ref = by_name(trajectory)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    m = (tt >= 0) & (tt <= 35)
+    d = np.array([ref.sample(t) for t in np.linspace(0, 35, 700)])
+    axes[0].plot(d[:, 0], d[:, 1], "k--", lw=1, label="reference")
+    axes[0].plot(truth[:, 1], truth[:, 2], lw=0.8, label="live (truth), take-off and landing included")
+    axes[0].set_xlabel("x [m]")
+    axes[0].set_ylabel("y [m]")
+    axes[0].axis("equal")
+    axes[0].legend(fontsize=7)
+    refs = np.array([ref.sample(t) for t in tt[m]])
+    for i, a in enumerate(("x", "y", "z")):
+        axes[1].plot(tt[m], truth[m, 1 + i] - refs[:, i], lw=0.8, label=f"{a}~")
+    axes[1].set_xlabel("trajectory time [s]")
+    axes[1].set_ylabel("error [m]")
+    axes[1].legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    path = out / f"live_{trajectory}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scheme", default="grnn", choices=sorted(DEFAULT_GAINS))
+    ap.add_argument("--gains")
+    ap.add_argument("--trajectory", default="lemniscate")
+    ap.add_argument("--scenario", default="lab")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--duration", type=float, default=35.0)
+    ap.add_argument("--out", default="results/live")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    gains = args.gains or DEFAULT_GAINS[args.scheme]
+    print(f"live flight: {args.scheme.upper()}:{gains} on {args.trajectory}, scenario {args.scenario}, "
+          f"seed {args.seed} (take-off, settle, {args.duration:g} s of trajectory, landing) ...", flush=True)
+    r = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, out, args.gains, args.duration)
+    print(r["stdout"].strip())
+    if r["returncode"] != 0:
+        print(r["stderr"].strip(), file=sys.stderr)
+        return r["returncode"]
+    live = r["score"]
+    batch = batch_score(gains, args.trajectory, args.scenario, args.seed)
+    print(f"\nExperiment {args.trajectory} - scenario {args.scenario} - seed {args.seed} - RMS over 10-35 s")
+    print(f"{'':12}{'live':>12}{'batch':>12}{'live/batch':>12}")
+    for key, name in (("x", "x~ [m]"), ("y", "y~ [m]"), ("z", "z~ [m]"), ("psi_deg", "psi~ [deg]"),
+                      ("pos", "pos~ [m]")):
+        print(f"{name:12}{live[key]:12.4f}{batch[key]:12.4f}{live[key] / batch[key]:12.2f}")
+    path = figure(r, args.trajectory, out, f"{args.scheme.upper()} ({gains}) live, {args.trajectory}, {args.scenario}")
+    print(f"\nlogs: {r['log']}  figure: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
