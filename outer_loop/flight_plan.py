@@ -15,7 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from outer_loop.references import Reference
+from outer_loop.references import Reference, reference_at
+
+# The live loop samples the reference once per cycle from Python: the plain-Python
+# body of the compiled function (same code) avoids numba's per-call argument typing.
+_sample = reference_at.py_func
 
 TAKEOFF, SETTLE, TRACK, HOLD, LAND = "takeoff", "settle", "track", "hold", "land"
 TAKEOFF_SPEED_M_S = 0.4   # mean speed of the move to the start point
@@ -32,6 +36,7 @@ class FlightPlan:
     def __post_init__(self):
         self.first = self.trajectory.sample(0.0)
         self.last = self.trajectory.sample(self.duration_s)
+        self._out = np.zeros(12)
         dist = float(np.linalg.norm(self.first[0:3] - self.start_w[0:3]))
         self.takeoff_s = max(3.0, dist / TAKEOFF_SPEED_M_S)
         self.track_start_s = self.takeoff_s + self.settle_s
@@ -56,7 +61,8 @@ class FlightPlan:
         """The 12-vector (x^w_d, its rate, its acceleration) at plan time t."""
         ph = self.phase(t)
         if ph == TRACK:
-            return self.trajectory.sample(self.trajectory_time(t))
+            _sample(self.trajectory, self.trajectory_time(t), self._out)
+            return self._out.copy()
         if ph in (HOLD, LAND):
             out = np.zeros(12)
             out[0:4] = self.last[0:4]

@@ -50,6 +50,7 @@ DEFAULT_GAINS = {"grnn": "grnn_stable", "ecpd": "ecpd_paper", "amrc": "amrc_pape
 SCALE_PARAMS = ("QB_PITCH_MAX", "QB_ROLL_MAX", "QB_CLIMB_MAX", "QB_YAWRATE_MAX")
 DIRECT_PARAMS = ("QB_DIRECT_ENABLE", "QB_DIR_F_MAX", "QB_DIR_TRP_MAX", "QB_DIR_TY_MAX")
 LAND_WAIT_S = 30.0
+_NO_REFERENCE = np.zeros(12)
 
 
 class FlightRefused(RuntimeError):
@@ -101,6 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--link-timeout-s", type=float, default=0.5)
     ap.add_argument("--arm-timeout-s", type=float, default=30.0)
     ap.add_argument("--rt-priority", type=int, default=40, help="SCHED_FIFO priority to ask for (0 = do not)")
+    ap.add_argument("--report", metavar="FILE", help="write the run's figures (timing, latencies, failsafes) as JSON")
     add_zenoh_args(ap, default_listen=())
     return ap
 
@@ -129,6 +131,7 @@ class OuterLoop:
         self.latest_seq = -1
         self.last_capture = -math.inf
         self.sent = 0
+        self.final: dict = {}
 
     # -- before take-off ----------------------------------------------------------------------
     def prepare(self) -> None:
@@ -233,8 +236,9 @@ class OuterLoop:
                         c.land()   # repeated each second until the heartbeat says LAND: a command can be lost
                         next_land_command = mono + 1.0
                     kind, values = -1, (0.0, 0.0, 0.0, 0.0)
+                    ref_now = _NO_REFERENCE
                 else:
-                    ref = plan.reference(t)
+                    ref = ref_now = plan.reference(t)
                     state[0:8] = est
                     att = c.attitude_w()
                     if att is not None:
@@ -249,7 +253,6 @@ class OuterLoop:
                         kind, values = self._send(cmd)
                 t_out = monotonic_ns()
                 self.in_out_us.append((t_out - t0) / 1e3)
-                ref_now = plan.reference(t) if phase != LAND else np.zeros(12)
                 row[:] = (t, plan.trajectory_time(t), now, PHASES.index(phase), *est, *ref_now[0:4], kind,
                           *values, age * 1e3 if math.isfinite(age) else -1.0, self.latest_seq,
                           (t_out - t0) / 1e3, (t0 - clock.deadline_ns(clock.tick)) / 1e3,
@@ -335,6 +338,11 @@ def main(argv=None) -> int:
         code = 4
     finally:
         loop.close()
+        if args.report:
+            Path(args.report).write_text(json.dumps(loop.final | {
+                "exit_code": code, "sent": loop.sent, "failsafe_events": loop.failsafe_events,
+                "poses": loop.poses.counters(), "in_out_us": percentiles(loop.in_out_us),
+                "publish_to_decode_ms": percentiles(loop.poses.transport_ms)}, indent=2))
     return code
 
 

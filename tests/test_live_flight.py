@@ -1,0 +1,157 @@
+"""End to end on loopback: `outer-loop` flies `sitl` live, and both survive the other's death and bad input."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from bridge.keys import VehicleKeys
+from bridge.zenoh_session import ZenohFlags, open_session
+from outer_loop.flight_log import COL, PHASES, read_log
+from tests.sitl_harness import ROOT, free_port, mavutil, sitl
+from tools.live_experiment import batch_score, fly_live
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    """GRNN and ECPD on the lemniscate, 35 s of trajectory each (the flights the tests below read)."""
+    out = tmp_path_factory.mktemp("live")
+    return {s: fly_live(s, "lemniscate", "lab", 0, out, extra_outer=("--report", str(out / f"{s}.json")))
+            for s in ("grnn", "ecpd")} | {"out": out}
+
+
+@pytest.mark.parametrize("scheme", ["grnn", "ecpd"])
+def test_live_lemniscate_lands_disarms_and_matches_the_batch_run(live, scheme):
+    r = live[scheme]
+    assert r["returncode"] == 0, r["stderr"]
+    assert "landed and disarmed" in r["stdout"]
+    meta, log = read_log(r["log"])
+    assert meta["scheme"] == scheme
+    phases = {PHASES[int(p)] for p in log[:, COL["phase"]]}
+    assert {"takeoff", "settle", "track", "hold", "land"} <= phases
+    assert log[:, COL["t_traj"]].max() >= 35.0
+    rep = json.loads((live["out"] / f"{scheme}.json").read_text())
+    assert rep["exit_code"] == 0 and rep["failsafe_events"] == {"planned_land": 1}
+    batch = batch_score({"grnn": "grnn_stable", "ecpd": "ecpd_paper"}[scheme], "lemniscate", "lab", 0)
+    assert r["score"]["pos"] == pytest.approx(batch["pos"], rel=0.25)
+
+
+def test_grnn_beats_ecpd_live(live):
+    assert live["grnn"]["score"]["pos"] < live["ecpd"]["score"]["pos"]
+
+
+def _outer(tmp_path, v, *extra, report=None):
+    log = tmp_path / "outer.qblog"
+    cmd = [sys.executable, "-m", "outer_loop.main", "--scheme", "ecpd", "--trajectory", "hover",
+           "--vehicle", v.url, "--zenoh-connect", v.zenoh_endpoint, "--log", str(log), *extra]
+    if report:
+        cmd += ["--report", str(report)]
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), log
+
+
+def _wait_phase(log, phase: str, timeout: float = 40.0) -> None:
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if log.exists() and log.stat().st_size > 1000:
+            _, rows = read_log(log)
+            if len(rows) and PHASES[int(rows[-1, COL["phase"]])] == phase:
+                return
+        time.sleep(0.1)
+    raise AssertionError(f"outer-loop never reached {phase}")
+
+
+def test_killing_sitl_mid_flight_is_noticed_within_a_second(tmp_path):
+    with sitl(tmp_path, "--warmup", "0.5") as v:
+        proc, log = _outer(tmp_path, v, "--duration", "30")
+        try:
+            _wait_phase(log, "track")
+            v.proc.kill()
+            t_kill = time.monotonic()
+            code = proc.wait(10)
+            noticed = time.monotonic() - t_kill
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        err = proc.stderr.read()
+    assert code == 3 and "vehicle lost" in err, err
+    assert noticed < 1.0 + 0.3   # the link timeout is 0.5 s; the rest is process exit
+    meta, rows = read_log(log)
+    assert len(rows) > 1000 and np.isfinite(rows).all()
+    assert PHASES[int(rows[-1, COL["phase"]])] == "track"
+
+
+def test_killing_outer_loop_leaves_sitl_level_and_holding(tmp_path):
+    with sitl(tmp_path, "--warmup", "0.5") as v:
+        watch = v.connect(source_system=250)
+        watch.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                    mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20000, 0, 0, 0, 0, 0)
+        watch.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                    mavutil.mavlink.MAVLINK_MSG_ID_ATTITUDE, 20000, 0, 0, 0, 0, 0)
+        proc, log = _outer(tmp_path, v, "--duration", "30")
+        _wait_phase(log, "track")
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        samples, texts = [], []
+        t_end = time.monotonic() + 6.0
+        while time.monotonic() < t_end:
+            msg = watch.recv_match(blocking=True, timeout=0.5)
+            if msg is None:
+                continue
+            if msg.get_type() == "STATUSTEXT":
+                texts.append((time.monotonic(), msg.text))
+            elif msg.get_type() == "LOCAL_POSITION_NED":
+                samples.append((time.monotonic(), msg.z))
+            elif msg.get_type() == "ATTITUDE":
+                samples.append((time.monotonic(), None, msg.roll, msg.pitch))
+        assert any("no setpoint" in t for _, t in texts), texts
+        t_timeout = next(t for t, text in texts if "no setpoint" in text)
+        late = [s for s in samples if s[0] > t_timeout + 1.0]
+        atts = [s for s in late if s[1] is None]
+        zs = [s[1] for s in late if s[1] is not None]
+        assert atts and max(max(abs(s[2]), abs(s[3])) for s in atts) < np.radians(1.0)
+        assert zs and np.ptp(zs) < 0.1 and -max(zs) > 0.5     # still flying, holding altitude
+    _, rows = read_log(log)
+    assert len(rows) > 500 and np.isfinite(rows).all()    # SIGKILL lost at most the cycle being written
+
+
+def test_malformed_pose_payloads_are_counted_and_the_flight_goes_on(tmp_path):
+    report = tmp_path / "outer.json"
+    own = f"tcp/127.0.0.1:{free_port()}"   # the outer loop listens too, so the bad publisher reaches it directly
+    with sitl(tmp_path, "--warmup", "0.5") as v:
+        proc, log = _outer(tmp_path, v, "--duration", "8", "--settle", "1", "--zenoh-listen", own, report=report)
+        _wait_phase(log, "takeoff")
+        session = open_session(ZenohFlags(listen=(), connect=(own,)))
+        stop = threading.Event()
+        sent = [0]
+
+        def garbage():
+            pub = session.declare_publisher(VehicleKeys().mocap_pose)
+            rng = np.random.default_rng(0)
+            while not stop.is_set():
+                n = int(rng.integers(0, 120))
+                pub.put(rng.integers(0, 256, n, dtype=np.uint8).tobytes())
+                sent[0] += 1
+                time.sleep(0.02)
+        t = threading.Thread(target=garbage, daemon=True)
+        try:
+            t.start()
+            code = proc.wait(90)
+        finally:
+            stop.set()
+            t.join()
+            session.close()
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert code == 0, proc.stderr.read()
+    rep = json.loads(report.read_text())
+    assert sent[0] > 100 and rep["poses"]["rejected_total"] >= 0.95 * sent[0]
+    assert rep["failsafe_events"] == {"planned_land": 1}
