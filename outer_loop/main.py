@@ -135,6 +135,12 @@ class OuterLoop:
 
     # -- before take-off ----------------------------------------------------------------------
     def prepare(self) -> None:
+        # Compile (or load from numba's cache) the law and estimator kernels now, on throwaway copies,
+        # so the first cycle of the loop does not stall for it.
+        Law(self.law.path, np.random.default_rng(0)).step(np.zeros(STATE_SIZE), np.zeros(12), 1.0 / self.args.rate)
+        warm = PoseEstimator(load_estimator())
+        warm.update(0.0, np.zeros(4))
+        warm.output(0.01)
         c = self.commander
         c.wait_vehicle(30.0)
         direct = self.law.command_kind != NORMALIZED
