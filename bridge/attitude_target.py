@@ -115,10 +115,8 @@ def encode(roll_w: float, pitch_w: float, yaw_w: float, yaw_rate_w: float, climb
     The feed-forward body rates are omega = W(eta) (0, 0, yaw_rate): the rates of
     a vehicle holding roll and pitch while turning at yaw_rate.
     """
-    q = frames.quat_world_to_ned(frames.quat_from_euler(roll_w, pitch_w, yaw_w))
+    q = frames.quat_ned_of_euler_world(roll_w, pitch_w, yaw_w)
     sphi, cphi = math.sin(roll_w), math.cos(roll_w)
     sth, cth = math.sin(pitch_w), math.cos(pitch_w)
-    omega_flu = np.array([-sth, sphi * cth, cphi * cth]) * yaw_rate_w
-    rates = frames.flu_to_frd(omega_flu)
-    return AttitudeTarget(0, tuple(float(v) for v in q), tuple(float(v) for v in rates),
-                          climb_rate_to_thrust(climb_rate_m_s, climb))
+    rates = frames.frd_of_flu(-sth * yaw_rate_w, sphi * cth * yaw_rate_w, cphi * cth * yaw_rate_w)
+    return AttitudeTarget(0, q, rates, climb_rate_to_thrust(climb_rate_m_s, climb))

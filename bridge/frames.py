@@ -70,6 +70,26 @@ def frd_to_flu(v: np.ndarray) -> np.ndarray:
     return world_to_ned(v)
 
 
+def frd_of_flu(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """flu_to_frd for three floats, without numpy (the 500 Hz command path)."""
+    return x, -y, -z
+
+
+def quat_ned_of_euler_world(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
+    """The quaternion of FRD in NED for an attitude of FLU in W, as floats, without numpy.
+
+    Same as quat_world_to_ned(quat_from_euler(phi, theta, psi)): the pi rotation about x
+    maps (w, x, y, z) to (w, x, -y, -z), i.e. the NED Euler angles (phi, -theta, -psi)."""
+    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
+    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+    w = cr * cp * cy + sr * sp * sy
+    x = sr * cp * cy - cr * sp * sy
+    y = cr * sp * cy + sr * cp * sy
+    z = cr * cp * sy - sr * sp * cy
+    return w, x, -y, -z
+
+
 def euler_world_to_ned(phi: float, theta: float, psi: float) -> tuple[float, float, float]:
     """Attitude of FLU in W -> attitude of FRD in NED (MAVLink's ATTITUDE)."""
     return phi, -theta, -psi

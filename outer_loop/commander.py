@@ -51,6 +51,8 @@ class Commander:
         self.params: dict[str, float] = {}
         self.texts: list[str] = []
         self._next_heartbeat = 0.0
+        self.closed = False
+        self.idle = lambda: None      # called while waiting for answers (the loop drains its poses there)
 
     # -- link ------------------------------------------------------------------------------
     def wait_vehicle(self, timeout_s: float) -> None:
@@ -70,16 +72,31 @@ class Commander:
             self.conn.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
                                          M.MAV_STATE_ACTIVE)
 
+    def _read(self) -> list:
+        """Every message that has arrived, with one non-blocking read (pymavlink's recv_match reads a
+        frame in pieces, a system call each: too slow for a 500 Hz loop)."""
+        port = getattr(self.conn, "port", None)
+        if port is None or not hasattr(port, "recv"):
+            out = []
+            while (msg := self.conn.recv_match(blocking=False)) is not None:
+                out.append(msg)
+            return out
+        try:
+            data = port.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return []
+        except OSError:
+            self.closed = True
+            return []
+        if not data:
+            self.closed = True   # the peer hung up
+            return []
+        return self.conn.mav.parse_buffer(data) or []
+
     def poll(self) -> list:
         """Read everything that has arrived; return it (the caller may look for ACKs)."""
         got = []
-        while True:
-            try:
-                msg = self.conn.recv_match(blocking=False)
-            except (OSError, AttributeError):   # the TCP link is gone (pymavlink drops its socket on EOF)
-                msg = None
-            if msg is None:
-                break
+        for msg in self._read():
             if msg.get_srcSystem() != self.target and self.last_heartbeat:
                 continue
             now = time.monotonic()
@@ -105,7 +122,7 @@ class Commander:
 
     def check_link(self) -> None:
         now = time.monotonic()
-        if getattr(self.conn, "port", True) is None:
+        if self.closed:
             raise VehicleLost(f"vehicle link {self.url} closed")
         if now - self.last_rx > self.link_timeout_s:
             raise VehicleLost(f"vehicle silent for {now - self.last_rx:.2f} s on {self.url}")
@@ -129,6 +146,7 @@ class Commander:
                 next_ask = time.monotonic() + 1.0
             self.send_heartbeat_if_due()
             self.poll()
+            self.idle()
             pending -= set(self.params)
             time.sleep(0.01)
         return {n: self.params[n] for n in names if n in self.params}
@@ -142,6 +160,7 @@ class Commander:
             for msg in self.poll():
                 if msg.get_type() == "COMMAND_ACK" and msg.command == cmd:
                     return msg.result
+            self.idle()
             time.sleep(0.005)
         return -1
 

@@ -127,6 +127,7 @@ class PoseEstimator:
         self.params = params
         self.mem = new_memory()
         self.rejected = 0
+        self._output = None
 
     def reset(self) -> None:
         estimator_reset(self.mem)
@@ -139,5 +140,12 @@ class PoseEstimator:
 
     def output(self, t_now: float) -> tuple[np.ndarray, float]:
         out = np.zeros(8)
-        age = estimator_output(self.mem, float(t_now), out)
+        if self._output is None:
+            age = estimator_output(self.mem, float(t_now), out)
+            # Call the compiled specialization directly from now on (the live loop runs this at 500 Hz;
+            # the dispatcher's per-call argument typing costs more than the filter).
+            sig = tuple(estimator_output.typeof_pyval(a) for a in (self.mem, float(t_now), out))
+            self._output = estimator_output.overloads[sig].entry_point
+        else:
+            age = self._output(self.mem, float(t_now), out)
         return out, age

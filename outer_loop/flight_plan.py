@@ -31,7 +31,7 @@ class FlightPlan:
     start_w: np.ndarray          # (4,) where the vehicle rests: x, y, z, psi
     duration_s: float = 35.0
     settle_s: float = 4.0
-    hold_s: float = 1.0
+    hold_s: float = 3.0   # long enough to stop: LAND itself holds no position
 
     def __post_init__(self):
         self.first = self.trajectory.sample(0.0)

@@ -125,6 +125,7 @@ class OuterLoop:
         self.pub_status = self.session.declare_publisher(self.keys.outer_loop_status)
         self.estimator = PoseEstimator(load_estimator())
         self.commander = Commander(args.vehicle, args.link_timeout_s)
+        self.commander.idle = self._feed_poses
         self.stop_signal: str | None = None
         self.failsafe_events: dict[str, int] = {}
         self.in_out_us: deque = deque(maxlen=200_000)
@@ -200,6 +201,8 @@ class OuterLoop:
                                          "track_start_s": plan.track_start_s, "duration_s": args.duration,
                                          "phases": PHASES, "failsafes": FAILSAFES})
         sched = request_realtime(args.rt_priority or None)
+        # The Zenoh callback thread needs the GIL to hand over a pose: let it in sooner than Python's 5 ms.
+        sys.setswitchinterval(2e-4)
         period_ns = int(round(1e9 / args.rate))
         clock = DeadlineClock(period_ns)
         t_plan0 = clock.start_ns

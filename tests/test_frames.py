@@ -78,3 +78,16 @@ def test_mocap_orientation_round_trip_and_rotates_vectors_consistently(eta):
 def test_wrap_angle():
     assert frames.wrap_angle(math.pi + 0.1) == pytest.approx(-math.pi + 0.1)
     assert frames.wrap_angle(-0.2) == pytest.approx(-0.2)
+
+
+def test_scalar_ned_quaternion_matches_the_array_form():
+    import numpy as np
+
+    from bridge import frames
+    rng = np.random.default_rng(4)
+    for _ in range(100):
+        phi, theta, psi = rng.uniform(-1.5, 1.5, 3)
+        a = frames.quat_world_to_ned(frames.quat_from_euler(phi, theta, psi))
+        assert np.allclose(frames.quat_ned_of_euler_world(phi, theta, psi), a)
+        v = rng.standard_normal(3)
+        assert np.allclose(frames.frd_of_flu(*v), frames.flu_to_frd(v))

@@ -64,6 +64,7 @@ class Law:
         self.path = str(path)
         self.gains, self.values = self.spec.load_gains(path)
         self.memory = self.spec.new_memory(self.gains, self.values, rng)
+        self._entry = None
 
     @property
     def name(self) -> str:
@@ -86,8 +87,16 @@ class Law:
 
     def step(self, state: np.ndarray, reference: np.ndarray, dt: float) -> Command:
         out = np.zeros(4)
-        ok = self.spec.kernel(self.gains, self.memory, np.asarray(state, dtype=float),
-                              np.asarray(reference, dtype=float), float(dt), out)
+        args = (self.gains, self.memory, np.asarray(state, dtype=float), np.asarray(reference, dtype=float),
+                float(dt), out)
+        if self._entry is None:
+            ok = self.spec.kernel(*args)
+            # numba's dispatcher re-types every argument on every call (tens of microseconds for these
+            # named tuples of arrays); the live loop calls the compiled specialization directly.
+            sig = tuple(self.spec.kernel.typeof_pyval(a) for a in args)
+            self._entry = self.spec.kernel.overloads[sig].entry_point
+        else:
+            ok = self._entry(*args)
         return Command(self.command_kind, out, bool(ok))
 
 
