@@ -207,6 +207,7 @@ class OuterLoop:
         clock = DeadlineClock(period_ns)
         t_plan0 = clock.start_ns
         state = np.zeros(STATE_SIZE)
+        direct = self.law.command_kind != NORMALIZED
         last_ns = clock.start_ns
         landing_since = None
         next_land_command = 0.0
@@ -249,9 +250,10 @@ class OuterLoop:
                 else:
                     ref = ref_now = plan.reference(t)
                     state[0:8] = est
-                    att = c.attitude_w()
-                    if att is not None:
-                        state[8:14] = att
+                    if direct:   # only the direct-torque laws close an attitude loop here
+                        att = c.attitude_w()
+                        if att is not None:
+                            state[8:14] = att
                     cmd = self.law.step(state, ref, dt)
                     stale = age > args.stale_pose_s
                     if stale or not cmd.valid:

@@ -100,8 +100,13 @@ class SitlProcess:
         self.telemetry = Telemetry(self.sim, Origin(*args.origin), uid=0x51B0_0000 + self.sysid)
         self.server = MavlinkServer(self.sim, self.endpoint, self.telemetry, self.sysid)
         self.session = open_session(flags_from_args(args))
-        self.pub_pose = self.session.declare_publisher(self.keys.mocap_pose)
-        self.pub_truth = self.session.declare_publisher(self.keys.truth_pose)
+        # Poses are control data: sent at once (express: no batching with other traffic), at real-time
+        # priority, and dropped rather than queued when the network backs up (a late pose is a stale pose).
+        import zenoh
+
+        pose_qos = dict(express=True, priority=zenoh.Priority.REAL_TIME, congestion_control=zenoh.CongestionControl.DROP)
+        self.pub_pose = self.session.declare_publisher(self.keys.mocap_pose, **pose_qos)
+        self.pub_truth = self.session.declare_publisher(self.keys.truth_pose, **pose_qos)
         self.pub_status = self.session.declare_publisher(self.keys.sitl_status)
         self.published = {"mocap": 0, "truth": 0, "encode_errors": 0}
         self.scheduling = None
