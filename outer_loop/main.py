@@ -145,8 +145,10 @@ class OuterLoop:
         c = self.commander
         c.wait_vehicle(30.0)
         direct = self.law.command_kind != NORMALIZED
-        c.request_stream("ATTITUDE", 500.0 if direct else 50.0)
-        c.request_stream("EXTENDED_SYS_STATE", 10.0)
+        # The direct laws close their attitude loop on ATTITUDE; the others only need enough traffic
+        # to notice a silent vehicle (--link-timeout-s): every message parsed costs the loop time.
+        c.request_stream("ATTITUDE", 500.0 if direct else 20.0)
+        c.request_stream("EXTENDED_SYS_STATE", 4.0)
         wanted = ["WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "ANGLE_MAX", *SCALE_PARAMS, *(DIRECT_PARAMS if direct else ())]
         p = c.read_params(wanted)
         for need in ("WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "ANGLE_MAX"):
