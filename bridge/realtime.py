@@ -19,6 +19,7 @@ import ctypes
 import ctypes.util
 import math
 import os
+import signal
 import time
 from dataclasses import dataclass
 
@@ -166,3 +167,11 @@ class DeadlineClock:
             self.slips += 1
             self.start_ns += behind * self.period_ns
         return self.tick
+
+
+def on_stop_signals(callback) -> None:
+    """SIGINT and SIGTERM call callback(signal name): the process ends its loop its own way."""
+    def handler(signum, _frame):
+        callback(signal.Signals(signum).name)
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)

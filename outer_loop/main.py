@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import signal
 import sys
 import time
 from collections import deque
@@ -35,7 +34,7 @@ from bridge.attitude_target import ClimbScale
 from bridge.command_encoding import CommandScale, NonFiniteCommand, NormalizedEncoder, encode_direct
 from bridge.config import Num, check, load_toml
 from bridge.keys import VehicleKeys
-from bridge.realtime import DeadlineClock, monotonic_ns, request_realtime
+from bridge.realtime import DeadlineClock, monotonic_ns, on_stop_signals, request_realtime
 from bridge.zenoh_session import DEFAULT_LISTEN, add_zenoh_args, flags_from_args, open_session
 from outer_loop.commander import GUIDED_NOGPS, LAND as LAND_MODE, Commander, Refused, VehicleLost
 from outer_loop.estimator import PoseEstimator, load_estimator
@@ -328,10 +327,7 @@ def main(argv=None) -> int:
         print(f"outer-loop: {e}", file=sys.stderr)
         return 2
 
-    def stop(signum, _frame):
-        loop.stop_signal = signal.Signals(signum).name
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
+    on_stop_signals(lambda name: setattr(loop, "stop_signal", name))
     code = 0
     try:
         loop.prepare()

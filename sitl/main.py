@@ -17,7 +17,6 @@ import argparse
 import dataclasses
 import gc
 import json
-import signal
 import sys
 import time
 
@@ -25,7 +24,7 @@ from bridge import pose_codec
 from bridge.config import ConfigError
 from bridge.keys import VehicleKeys
 from bridge.mavlink_endpoint import Endpoint, LinkUrlError
-from bridge.realtime import DeadlineClock, monotonic_ns, request_realtime
+from bridge.realtime import DeadlineClock, monotonic_ns, on_stop_signals, request_realtime
 from bridge.zenoh_session import add_zenoh_args, flags_from_args, open_session
 from sitl.autopilot import CRITICAL, INFO
 from sitl.live import LiveSim
@@ -235,10 +234,7 @@ def main(argv=None) -> int:
         print(f"sitl: {e}", file=sys.stderr)
         return 2
 
-    def stop(signum, _frame):
-        proc.stop_reason = signal.Signals(signum).name
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
+    on_stop_signals(lambda name: setattr(proc, "stop_reason", name))
     return proc.run()
 
 

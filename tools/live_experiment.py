@@ -27,11 +27,11 @@ from bridge import frames, pose_codec
 from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, open_session
 from outer_loop.flight_log import COL, read_log
+from outer_loop.main import DEFAULT_GAINS
 from outer_loop.references import by_name
 from tools.metrics import WINDOW_S, position_error_rms
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_GAINS = {"grnn": "grnn_stable", "ecpd": "ecpd_paper", "amrc": "amrc_paper", "annc": "annc_paper"}
 
 
 def free_port() -> int:

@@ -38,7 +38,7 @@ import numpy as np
 from numba import njit
 
 from bridge.config import ConfigError, Num, Text, load
-from outer_loop.laws.attitude import w_times, w_times_derivative, wrap
+from outer_loop.laws.attitude import commanded_attitude, w_times, w_times_derivative, wrap
 from outer_loop.laws.common import inputs_finite
 
 GAINS_SCHEMA = {
@@ -153,17 +153,8 @@ def amrc_step(gains, mem, state, ref, dt, out):
     cc = max(math.cos(eta[0]) * math.cos(eta[1]), 0.5)
     thrust = min(gains.thrust_max, fz / cc)
 
-    # Commanded roll/pitch rates by a dirty derivative; yaw rate from the reference.
-    eta_d[0], eta_d[1], eta_d[2] = phi_d, theta_d, psi_d
-    if mem.att_d[2] == 0.0:
-        mem.att_d[0], mem.att_d[1], mem.att_d[2] = phi_d, theta_d, 1.0
-    a = dt / (gains.derivative_tc + dt)
-    for i in range(2):
-        raw = (eta_d[i] - mem.att_d[i]) / dt
-        mem.att_d_dot[i] += a * (raw - mem.att_d_dot[i])
-        mem.att_d[i] = eta_d[i]
-        eta_d_dot[i] = mem.att_d_dot[i]
-    eta_d_dot[2] = ref[7]
+    commanded_attitude(phi_d, theta_d, psi_d, ref[7], dt, gains.derivative_tc, mem.att_d, mem.att_d_dot,
+                       eta_d, eta_d_dot)
 
     # Attitude loop (70), Slotine-Li in body rates.
     for i in range(3):

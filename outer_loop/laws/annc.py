@@ -33,7 +33,8 @@ import numpy as np
 from numba import njit
 
 from bridge.config import Num, Text, load
-from outer_loop.laws.attitude import w_inverse_transpose_times, w_times, w_times_derivative, wrap
+from outer_loop.laws.attitude import (commanded_attitude, w_inverse_transpose_times, w_times,
+                                      w_times_derivative, wrap)
 from outer_loop.laws.common import inputs_finite
 
 GAINS_SCHEMA = {
@@ -160,16 +161,8 @@ def annc_step(gains, mem, state, ref, dt, out):
     sth = min(slim, max(-slim, (u1 * cpsi + u2 * spsi) / math.cos(phi_d)))
     theta_d = math.asin(sth)
 
-    eta_d[0], eta_d[1], eta_d[2] = phi_d, theta_d, ref[3]
-    if mem.att_d[2] == 0.0:
-        mem.att_d[0], mem.att_d[1], mem.att_d[2] = phi_d, theta_d, 1.0
-    alpha = dt / (gains.derivative_tc + dt)
-    for i in range(2):
-        raw = (eta_d[i] - mem.att_d[i]) / dt
-        mem.att_d_dot[i] += alpha * (raw - mem.att_d_dot[i])
-        mem.att_d[i] = eta_d[i]
-        eta_d_dot[i] = mem.att_d_dot[i]
-    eta_d_dot[2] = ref[7]
+    commanded_attitude(phi_d, theta_d, ref[3], ref[7], dt, gains.derivative_tc, mem.att_d, mem.att_d_dot,
+                       eta_d, eta_d_dot)
 
     # Attitude loop (73), integral sliding mode, applied in body torques.
     lim = gains.int_max

@@ -52,3 +52,22 @@ def w_inverse_transpose_times(eta, v, out):
 @njit(cache=True)
 def wrap(a):
     return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True)
+def commanded_attitude(phi_d, theta_d, psi_d, psi_d_dot, dt, tc, last, rates, eta_d, eta_d_dot):
+    """eta_d and eta_d' of the commanded attitude, for the direct laws' attitude loops.
+
+    Roll and pitch come from the position loop: their rates by a dirty derivative
+    (first-order filter, time constant tc) kept in last = (phi_d, theta_d, started)
+    and rates = (their filtered rates); yaw and its rate are the reference's."""
+    eta_d[0], eta_d[1], eta_d[2] = phi_d, theta_d, psi_d
+    if last[2] == 0.0:
+        last[0], last[1], last[2] = phi_d, theta_d, 1.0
+    a = dt / (tc + dt)
+    for i in range(2):
+        raw = (eta_d[i] - last[i]) / dt
+        rates[i] += a * (raw - rates[i])
+        last[i] = eta_d[i]
+        eta_d_dot[i] = rates[i]
+    eta_d_dot[2] = psi_d_dot
