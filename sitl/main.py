@@ -20,6 +20,8 @@ import json
 import sys
 import time
 
+import zenoh
+
 from bridge import pose_codec
 from bridge.config import ConfigError
 from bridge.keys import VehicleKeys
@@ -101,8 +103,6 @@ class SitlProcess:
         self.session = open_session(flags_from_args(args))
         # Poses are control data: sent at once (express: no batching with other traffic), at real-time
         # priority, and dropped rather than queued when the network backs up (a late pose is a stale pose).
-        import zenoh
-
         pose_qos = dict(express=True, priority=zenoh.Priority.REAL_TIME, congestion_control=zenoh.CongestionControl.DROP)
         self.pub_pose = self.session.declare_publisher(self.keys.mocap_pose, **pose_qos)
         self.pub_truth = self.session.declare_publisher(self.keys.truth_pose, **pose_qos)
