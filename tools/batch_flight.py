@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from bridge.impairment import Impairment, LinkImpairment, rate_capped
 from outer_loop.estimator import (EstimatorParams, estimator_output, estimator_update,
                                   load_estimator, new_memory)
 from outer_loop.laws import Law
@@ -34,7 +35,7 @@ from outer_loop.references import Reference, reference_at
 from sitl.embedded_controller import targets_from_normalized
 from sitl.rigid_body import euler_and_rates, hover_state
 from sitl.scenario import Scenario
-from sitl.sensors import draw_imu, draw_mocap
+from sitl.sensors import MocapDraws, draw_imu, draw_mocap
 from sitl.vehicle import DIRECT, TARGETS, new_scratch, vehicle_step
 from sitl.vehicle_profile import VehicleProfile
 from sitl.wind import DrydenWind
@@ -179,6 +180,7 @@ class FlightSetup:
     substeps: int = 1
     log_rate_hz: float = 100.0
     estimator: EstimatorParams = field(default_factory=load_estimator)
+    impairment: Impairment | None = None   # link impairment on top of the scenario (bridge.impairment)
 
 
 @dataclass
@@ -217,8 +219,9 @@ def fly(setup: FlightSetup) -> FlightResult:
     dt = 1.0 / rate
     control_div, log_div = _dividers(rate, setup)
     n_steps = int(round(setup.duration_s * rate)) + 1
-    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(setup.seed).spawn(4)]
-    rng_wind, rng_mocap, rng_imu, rng_law = streams
+    # A fifth stream for the impairment: spawn(5)[:4] equals spawn(4), so runs without one are unchanged.
+    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(setup.seed).spawn(5)]
+    rng_wind, rng_mocap, rng_imu, rng_law, rng_link = streams
 
     plant = scenario.plant(profile)
     ep = profile.embedded()
@@ -229,6 +232,9 @@ def fly(setup: FlightSetup) -> FlightResult:
     mocap_period = 1.0 / scenario.mocap["rate_hz"]
     n_frames = int(setup.duration_s / mocap_period) + 2
     mocap = draw_mocap(scenario.mocap, rng_mocap, n_frames)
+    duplicated = 0
+    if setup.impairment is not None and not setup.impairment.mocap.is_clean:
+        mocap, duplicated = impair_mocap(mocap, setup.impairment.mocap, mocap_period, rng_link)
 
     start = setup.reference.sample(0.0)
     x = hover_state(start[0:3], start[3], plant)
@@ -242,4 +248,18 @@ def fly(setup: FlightSetup) -> FlightResult:
                          new_scratch(), log, counters)
     rows = (steps - 1) // log_div + 1
     return FlightResult(setup, law.name, law.gain_set, status, steps, log[:rows],
-                        dict(zip(COUNTERS, (int(c) for c in counters))), law)
+                        dict(zip(COUNTERS, (int(c) for c in counters))) | {"frames_duplicated": duplicated}, law)
+
+
+def impair_mocap(mocap: MocapDraws, link: LinkImpairment, period_s: float, rng: np.random.Generator):
+    """The pose link's impairment applied to the scenario's mocap draws: more latency, more loss, a rate cap.
+
+    A duplicate arrives after its original with the same capture time, so the
+    estimator refuses it as not newer: it changes nothing flown and is only
+    counted (returned), as the live bridge's duplicates are."""
+    n = len(mocap.latency_s)
+    d = link.draw(rng, n)
+    keep = rate_capped(np.arange(n) * period_s, link.rate_cap_hz)
+    dropped = mocap.dropped | d.lost | ~keep
+    return (MocapDraws(mocap.latency_s + d.added_latency_s, dropped, mocap.noise),
+            int(np.sum(d.duplicated & ~dropped)))

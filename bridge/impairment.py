@@ -1,0 +1,156 @@
+"""Link and process impairment as data: what a real lab does to timing, in a file both batch and live read.
+
+A file (impairments/*.toml, strict: an unknown key, a wrong type or an
+out-of-range value stops with "FILE: key ...") names, per link - `mocap`
+(poses on Zenoh), `command` (setpoints on MAVLink), `telemetry` (the
+vehicle's messages) - an added latency (a constant plus jitter drawn from a
+named distribution), loss (independent, plus bursts by a Gilbert-Elliott
+chain), duplication and a rate cap; and per process the loop-period jitter
+and a CPU load (workers and duty cycle) to start beside it.
+
+Reordering is not a separate knob: it is what jitter larger than the
+sample spacing does, as on a real network. An impairment never alters what
+a sample carries (capture time, sequence number): only when, whether and
+how often it arrives.
+
+`LinkImpairment.draw` makes the per-sample decisions from the caller's
+generator, so the batch emulation and the live bridge (one seed) apply the
+same sequence.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from bridge.config import Num, Text, load
+
+IMPAIRMENTS_DIR = Path(__file__).resolve().parent / "impairments"
+DISTRIBUTIONS = ("normal", "uniform", "exponential")
+
+_LINK = {
+    "latency_s": Num(0.0, 10.0),
+    "jitter_s": Num(0.0, 10.0),
+    "jitter_distribution": Text(DISTRIBUTIONS),
+    "loss": Num(0.0, 1.0),
+    "burst_enter": Num(0.0, 1.0),    # Gilbert-Elliott: P(good -> bad) per sample
+    "burst_exit": Num(0.0, 1.0),     # P(bad -> good) per sample
+    "burst_loss": Num(0.0, 1.0),     # loss probability while bad
+    "duplicate": Num(0.0, 1.0),
+    "rate_cap_hz": Num(0.0, 1e5),    # 0: no cap
+}
+SCHEMA = {
+    "description": Text(),
+    "mocap": _LINK,
+    "command": _LINK,
+    "telemetry": _LINK,
+    "process": {
+        "loop_jitter_s": Num(0.0, 1.0),
+        "cpu_load_workers": Num(0, 64, integer=True),
+        "cpu_load_duty": Num(0.0, 1.0),
+    },
+}
+
+
+class LinkDraws(NamedTuple):
+    added_latency_s: np.ndarray  # (n,) >= 0
+    lost: np.ndarray             # (n,) bool
+    duplicated: np.ndarray       # (n,) bool
+
+
+@dataclass(frozen=True)
+class LinkImpairment:
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+    jitter_distribution: str = "normal"
+    loss: float = 0.0
+    burst_enter: float = 0.0
+    burst_exit: float = 1.0
+    burst_loss: float = 1.0
+    duplicate: float = 0.0
+    rate_cap_hz: float = 0.0
+
+    @property
+    def is_clean(self) -> bool:
+        return (self.latency_s == 0 and self.jitter_s == 0 and self.loss == 0 and self.burst_enter == 0
+                and self.duplicate == 0 and self.rate_cap_hz == 0)
+
+    def jitter(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """Zero-mean jitter with standard deviation jitter_s (exponential: shifted to zero mean)."""
+        if self.jitter_s == 0:
+            return np.zeros(n)
+        if self.jitter_distribution == "normal":
+            return self.jitter_s * rng.standard_normal(n)
+        if self.jitter_distribution == "uniform":
+            return self.jitter_s * np.sqrt(3.0) * rng.uniform(-1.0, 1.0, n)
+        return self.jitter_s * (rng.standard_exponential(n) - 1.0)
+
+    def draw(self, rng: np.random.Generator, n: int) -> LinkDraws:
+        """Per-sample decisions for n successive samples; added latency is clipped at zero."""
+        latency = np.maximum(self.latency_s + self.jitter(rng, n), 0.0)
+        lost = rng.random(n) < self.loss
+        if self.burst_enter > 0:
+            u_state, u_loss = rng.random(n), rng.random(n)
+            bad = False
+            for i in range(n):   # the chain is sequential by nature
+                bad = (u_state[i] >= self.burst_exit) if bad else (u_state[i] < self.burst_enter)
+                if bad and u_loss[i] < self.burst_loss:
+                    lost[i] = True
+        duplicated = rng.random(n) < self.duplicate
+        return LinkDraws(latency, lost, duplicated)
+
+    def mean_loss(self) -> float:
+        """Expected loss fraction: independent loss combined with the chain's stationary bad share."""
+        if self.burst_enter == 0:
+            return self.loss
+        bad = self.burst_enter / (self.burst_enter + self.burst_exit)
+        return 1.0 - (1.0 - self.loss) * (1.0 - bad * self.burst_loss)
+
+
+def rate_capped(send_times_s: np.ndarray, cap_hz: float) -> np.ndarray:
+    """Which samples a rate cap lets through (a sample closer than 1/cap to the last one passed is dropped)."""
+    keep = np.ones(len(send_times_s), dtype=bool)
+    if cap_hz <= 0:
+        return keep
+    gap = 1.0 / cap_hz
+    last = -np.inf
+    for i, t in enumerate(send_times_s):
+        if t - last + 1e-12 < gap:
+            keep[i] = False
+        else:
+            last = t
+    return keep
+
+
+@dataclass(frozen=True)
+class Impairment:
+    path: str
+    description: str
+    mocap: LinkImpairment
+    command: LinkImpairment
+    telemetry: LinkImpairment
+    loop_jitter_s: float
+    cpu_load_workers: int
+    cpu_load_duty: float
+
+    @property
+    def name(self) -> str:
+        return Path(self.path).stem
+
+    def with_mocap(self, **changes) -> "Impairment":
+        """A copy with some mocap-link fields changed (the sweep's grid points)."""
+        return replace(self, mocap=replace(self.mocap, **changes))
+
+
+def load_impairment(name_or_path: str | Path) -> Impairment:
+    text = str(name_or_path)
+    path = IMPAIRMENTS_DIR / f"{text}.toml" if "/" not in text and not text.endswith(".toml") else Path(text)
+    v = load(path, SCHEMA)
+    p = v["process"]
+    return Impairment(str(path), v["description"], *(LinkImpairment(**v[k]) for k in ("mocap", "command", "telemetry")),
+                      p["loop_jitter_s"], int(p["cpu_load_workers"]), p["cpu_load_duty"])
+
+
+CLEAN = Impairment("clean", "no impairment", LinkImpairment(), LinkImpairment(), LinkImpairment(), 0.0, 0, 0.0)

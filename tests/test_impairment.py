@@ -1,0 +1,74 @@
+"""Impairment files: validated before anything starts; the draws match what they ask for; batch applies them."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from bridge.config import ConfigError
+from bridge.impairment import LinkImpairment, load_impairment, rate_capped
+from outer_loop.references import by_name
+from sitl.scenario import load_scenario
+from sitl.vehicle_profile import load_profile
+from tools.batch_flight import FlightSetup, fly
+from tools.metrics import tracking_rms
+
+N = 20_000
+
+
+@pytest.mark.parametrize("name", ["clean_lab", "poor_wifi", "mocap_outage", "loaded_cpu"])
+def test_shipped_profiles_load(name):
+    imp = load_impairment(name)
+    assert imp.name == name and imp.description
+
+
+@pytest.mark.parametrize("dist", ["normal", "uniform", "exponential"])
+def test_drawn_latency_and_loss_match_the_request(dist):
+    link = LinkImpairment(latency_s=0.040, jitter_s=0.008, jitter_distribution=dist, loss=0.05)
+    d = link.draw(np.random.default_rng(1), N)
+    assert abs(d.added_latency_s.mean() - 0.040) < 0.001
+    assert d.added_latency_s.std() == pytest.approx(0.008, rel=0.10)
+    assert abs(d.lost.mean() - 0.05) < 0.01
+
+
+def test_gilbert_elliott_bursts_give_the_stationary_loss_in_runs():
+    link = LinkImpairment(burst_enter=0.01, burst_exit=0.1, burst_loss=1.0)
+    d = link.draw(np.random.default_rng(2), 200_000)
+    assert abs(d.lost.mean() - link.mean_loss()) < 0.01
+    runs = np.diff(np.flatnonzero(np.diff(np.r_[0, d.lost.astype(int), 0])))[::2]
+    assert runs.mean() == pytest.approx(1 / 0.1, rel=0.15)        # mean burst length 1 / p_exit
+
+
+def test_rate_cap_keeps_at_most_the_cap():
+    t = np.arange(0, 10, 1 / 120)
+    keep = rate_capped(t, 30.0)
+    assert keep.sum() == pytest.approx(300, abs=1)
+    assert np.diff(t[keep]).min() >= 1 / 30 - 1e-9
+
+
+def test_a_malformed_file_names_the_file_and_the_key(tmp_path):
+    text = (load_impairment("poor_wifi").path and open(load_impairment("poor_wifi").path).read())
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("loss = 0.03", "loss = 1.7", 1))
+    with pytest.raises(ConfigError, match=r"bad.toml: mocap.loss"):
+        load_impairment(str(bad))
+    p = subprocess.run([sys.executable, "-m", "tools.sweep", "--base", str(bad), "--x", "mocap.latency_s=0,0.1"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode != 0 and "bad.toml: mocap.loss" in p.stderr
+
+
+def test_batch_flies_the_impairment_and_more_latency_costs_tracking():
+    prof, lab = load_profile("qball2"), load_scenario("lab")
+    clean = load_impairment("clean_lab")
+    base = fly(FlightSetup(prof, lab, "ecpd_paper", by_name("lemniscate"), seed=0))
+    same = fly(FlightSetup(prof, lab, "ecpd_paper", by_name("lemniscate"), seed=0, impairment=clean))
+    assert np.array_equal(base.log, same.log)        # a clean file changes nothing
+    slow = fly(FlightSetup(prof, lab, "ecpd_paper", by_name("lemniscate"), seed=0,
+                           impairment=clean.with_mocap(latency_s=0.06)))
+    lossy = fly(FlightSetup(prof, lab, "ecpd_paper", by_name("lemniscate"), seed=0,
+                            impairment=clean.with_mocap(loss=0.3)))
+    # the estimator predicts across latency, so 60 ms costs x tracking ~17 %, not more
+    assert tracking_rms(slow)["x"] > 1.1 * tracking_rms(base)["x"]
+    assert lossy.counters["frames_delivered"] < 0.75 * base.counters["frames_delivered"]

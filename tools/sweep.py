@@ -1,0 +1,201 @@
+"""Robustness maps: a grid over one or two impairment dimensions x schemes x experiments x seeds (batch).
+
+    python -m tools.sweep --schemes ecpd_paper,grnn_stable --x mocap.latency_s=0:0.15:8 --y mocap.loss=0:0.3:6 --seeds 5
+
+Each grid point is the base impairment file (default clean_lab) with the swept
+fields changed; every flight is the batch emulation (tools.batch_flight) under
+the scenario, spread over every core with a progress bar. Results are appended
+to results.jsonl as they finish, so an interrupted sweep resumes where it
+stopped (points already there are not flown again). Then per scheme and
+experiment: a heat map of the position RMS (PNG; diverged cells marked), the
+RMS against the x dimension at the first y value with the stability tool's
+predicted delay margin drawn on it (when x is the mocap latency), and a
+summary of where the RMS doubles and where flights diverge.
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import multiprocessing
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from bridge.impairment import LinkImpairment, load_impairment
+from outer_loop.references import by_name
+from tools.metrics import position_error_rms, tracking_rms
+
+_MOCAP_FIELDS = {f.name for f in fields(LinkImpairment)}
+
+
+def parse_dim(text: str) -> tuple[str, np.ndarray]:
+    """'mocap.latency_s=0:0.15:8' -> ('latency_s', 8 values from 0 to 0.15); or a list 'a=0,0.1,0.2'."""
+    key, _, spec = text.partition("=")
+    link, _, field_name = key.partition(".")
+    if link != "mocap" or field_name not in _MOCAP_FIELDS or field_name == "jitter_distribution":
+        raise SystemExit(f"sweep: {key!r}: only mocap.<field> dimensions (one of {sorted(_MOCAP_FIELDS)}) for now")
+    if ":" in spec:
+        lo, hi, n = spec.split(":")
+        values = np.linspace(float(lo), float(hi), int(n))
+    else:
+        values = np.array([float(v) for v in spec.split(",")])
+    return field_name, values
+
+
+def _fly(job) -> dict:
+    gains, exp, seed, point, base, scenario_name = job
+    from sitl.scenario import load_scenario
+    from sitl.vehicle_profile import load_profile
+    from tools.batch_flight import FlightSetup, fly
+
+    imp = load_impairment(base).with_mocap(**point)
+    r = fly(FlightSetup(load_profile("qball2"), load_scenario(scenario_name), gains, by_name(exp), seed=seed,
+                        impairment=imp))
+    rms = tracking_rms(r)
+    return {"gains": gains, "experiment": exp, "seed": seed, "point": point, "diverged": r.diverged,
+            "pos": position_error_rms(rms) if not r.diverged else None,
+            **{k: (rms[k] if not r.diverged else None) for k in ("x", "y", "z", "psi_deg")},
+            "frames_delivered": r.counters["frames_delivered"], "frames_dropped": r.counters["frames_dropped"]}
+
+
+def _key(gains, exp, seed, point) -> str:
+    return json.dumps([gains, exp, seed, sorted(point.items())])
+
+
+def predicted_margin_s(gains: str, scenario: str) -> float:
+    """The stability tool's smallest delay margin over the horizontal axes (extra latency it tolerates)."""
+    from tools.stability import TYPICAL, verdicts
+
+    _, vs, _ = verdicts(gains, scenario)
+    xy = [v for v in vs if v.axis in ("x", "y") and v.case in ("", TYPICAL)]
+    return 0.0 if not all(v.stable for v in xy) else min(v.delay_margin_s for v in xy)
+
+
+def summarize(rows, gains, exp, xkey, xs, ykey, ys):
+    """grid (len(ys), len(xs)) of mean pos (nan where any seed diverged) and the diverged fraction."""
+    pos = np.full((len(ys), len(xs)), np.nan)
+    div = np.zeros((len(ys), len(xs)))
+    for j, yv in enumerate(ys):
+        for i, xv in enumerate(xs):
+            rs = [r for r in rows if r["gains"] == gains and r["experiment"] == exp
+                  and math.isclose(r["point"][xkey], xv) and (ykey is None or math.isclose(r["point"][ykey], yv))]
+            if not rs:
+                continue
+            div[j, i] = np.mean([r["diverged"] for r in rs])
+            if div[j, i] == 0:
+                pos[j, i] = np.mean([r["pos"] for r in rs])
+    return pos, div
+
+
+def thresholds(values: np.ndarray, pos: np.ndarray, div: np.ndarray) -> tuple[float, float]:
+    """(first value where the RMS doubles from the first point, first value where half the seeds diverge)."""
+    doubled = next((v for v, p, d in zip(values, pos, div) if d > 0 or p >= 2 * pos[0]), math.nan)
+    diverges = next((v for v, d in zip(values, div) if d >= 0.5), math.nan)
+    return doubled, diverges
+
+
+def draw(rows, schemes, experiments, xkey, xs, ykey, ys, scenario, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for exp in experiments:
+        fig, axes = plt.subplots(1, len(schemes) + 1, figsize=(5 * (len(schemes) + 1), 4.2), squeeze=False)
+        for k, g in enumerate(schemes):
+            pos, div = summarize(rows, g, exp, xkey, xs, ykey, ys)
+            ax = axes[0, k]
+            if ykey is not None:
+                im = ax.imshow(np.log10(pos), origin="lower", aspect="auto", cmap="viridis",
+                               extent=(xs[0], xs[-1], ys[0], ys[-1]) if len(xs) > 1 and len(ys) > 1 else None)
+                for j, yv in enumerate(ys):
+                    for i, xv in enumerate(xs):
+                        if div[j, i] > 0:
+                            ax.plot(xv, yv, "rx", ms=6)
+                fig.colorbar(im, ax=ax, label="log10 pos~ RMS [m]")
+                ax.set_ylabel(ykey)
+            ax.set_xlabel(xkey)
+            ax.set_title(f"{g} - {exp} (x: diverged)")
+            line = axes[0, -1]
+            row0, div0 = pos[0], div[0]
+            line.plot(xs, row0, "o-", label=g)
+            if xkey == "latency_s":
+                m = predicted_margin_s(g, scenario)
+                line.axvline(m, ls="--", color=line.lines[-1].get_color(), lw=1,
+                             label=f"{g}: predicted delay margin {m * 1e3:.0f} ms")
+            for xv, d in zip(xs, div0):
+                if d > 0:
+                    line.plot(xv, np.nanmax(row0[np.isfinite(row0)]) if np.isfinite(row0).any() else 0, "rx")
+        axes[0, -1].set_yscale("log")
+        axes[0, -1].set_xlabel(xkey + (f" ({ykey} = {ys[0]:g})" if ykey else ""))
+        axes[0, -1].set_ylabel("pos~ RMS [m]")
+        axes[0, -1].legend(fontsize=7)
+        fig.suptitle(f"Robustness, {exp}, scenario {scenario}")
+        fig.tight_layout()
+        p = out / f"sweep_{exp}.png"
+        fig.savefig(p, dpi=100)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--schemes", default="ecpd_paper,grnn_stable", help="gain files, comma-separated")
+    ap.add_argument("--experiments", default="lemniscate,circle")
+    ap.add_argument("--x", required=True, help="mocap.FIELD=lo:hi:n or =v1,v2,...")
+    ap.add_argument("--y", help="a second dimension (a heat map)")
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--base", default="clean_lab", help="impairment file the grid starts from")
+    ap.add_argument("--scenario", default="lab")
+    ap.add_argument("--workers", type=int)
+    ap.add_argument("--out", default="results/sweep")
+    args = ap.parse_args(argv)
+    load_impairment(args.base)   # a malformed file stops here, before anything flies
+    xkey, xs = parse_dim(args.x)
+    ykey, ys = parse_dim(args.y) if args.y else (None, np.array([0.0]))
+    schemes, experiments = args.schemes.split(","), args.experiments.split(",")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    store = out / "results.jsonl"
+    rows = [json.loads(line) for line in store.read_text().splitlines() if line.strip()] if store.exists() else []
+    done = {_key(r["gains"], r["experiment"], r["seed"], r["point"]) for r in rows}
+    points = [dict({xkey: float(x)}, **({ykey: float(y)} if ykey else {})) for y in ys for x in xs]
+    jobs = [(g, e, s, p, args.base, args.scenario) for g in schemes for e in experiments for p in points
+            for s in range(args.seeds) if _key(g, e, s, p) not in done]
+    print(f"sweep: {len(jobs)} flights to fly ({len(done)} already in {store})", file=sys.stderr)
+    if jobs:
+        with ProcessPoolExecutor(args.workers or os.cpu_count(), mp_context=multiprocessing.get_context("spawn")) as pool, \
+                store.open("a") as f:
+            futures = [pool.submit(_fly, j) for j in jobs]
+            for fut in tqdm(as_completed(futures), total=len(futures), desc="flights", file=sys.stderr):
+                row = fut.result()
+                rows.append(row)
+                f.write(json.dumps(row) + "\n")
+                f.flush()
+    paths = draw(rows, schemes, experiments, xkey, xs, ykey, ys, args.scenario, out)
+    for exp in experiments:
+        for g in schemes:
+            pos, div = summarize(rows, g, exp, xkey, xs, ykey, ys)
+            dx, vx = thresholds(xs, pos[0], div[0])
+            line = f"{exp:11s} {g:14s} {xkey}: RMS doubles at {dx:g}, diverges at {vx:g}"
+            if ykey is not None:
+                dy, vy = thresholds(ys, pos[:, 0], div[:, 0])
+                line += f"; {ykey}: RMS doubles at {dy:g}, diverges at {vy:g}"
+            if xkey == "latency_s":
+                line += f"; predicted delay margin {predicted_margin_s(g, args.scenario):.3f} s"
+            print(line)
+    print("maps: " + " ".join(str(p) for p in paths))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
