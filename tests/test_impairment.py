@@ -72,3 +72,17 @@ def test_batch_flies_the_impairment_and_more_latency_costs_tracking():
     # the estimator predicts across latency, so 60 ms costs x tracking ~17 %, not more
     assert tracking_rms(slow)["x"] > 1.1 * tracking_rms(base)["x"]
     assert lossy.counters["frames_delivered"] < 0.75 * base.counters["frames_delivered"]
+
+
+def test_sweep_writes_maps_and_resumes_from_its_results(tmp_path):
+    args = [sys.executable, "-m", "tools.sweep", "--schemes", "ecpd_paper", "--experiments", "circle",
+            "--x", "mocap.latency_s=0,0.1", "--y", "mocap.loss=0,0.2", "--seeds", "2", "--out", str(tmp_path)]
+    p = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "8 flights to fly" in p.stderr
+    rows = (tmp_path / "results.jsonl").read_text().splitlines()
+    assert len(rows) == 8
+    assert (tmp_path / "sweep_circle.png").read_bytes()[:4] == b"\x89PNG"
+    assert "predicted delay margin" in p.stdout and "RMS doubles at" in p.stdout
+    again = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and "0 flights to fly (8 already" in again.stderr
