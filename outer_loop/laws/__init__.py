@@ -87,8 +87,9 @@ class Law:
 
     def step(self, state: np.ndarray, reference: np.ndarray, dt: float) -> Command:
         out = np.zeros(4)
-        args = (self.gains, self.memory, np.asarray(state, dtype=float), np.asarray(reference, dtype=float),
-                float(dt), out)
+        # Contiguous float64 always: the cached specialization below was compiled for exactly that.
+        args = (self.gains, self.memory, np.ascontiguousarray(state, dtype=float),
+                np.ascontiguousarray(reference, dtype=float), float(dt), out)
         if self._entry is None:
             ok = self.spec.kernel(*args)
             # numba's dispatcher re-types every argument on every call (tens of microseconds for these
