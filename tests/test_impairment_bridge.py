@@ -1,0 +1,64 @@
+"""The live pose-path impairment: over 10^4 samples, what it applied matches what the file asked for."""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+
+from bridge import pose_codec
+from bridge.impairment import load_impairment
+from bridge.impairment_bridge import applied_summary
+from bridge.zenoh_session import ZenohFlags, open_session
+from tests.sitl_harness import ROOT, free_port
+
+N = 10_000
+
+
+def test_applied_latency_jitter_and_loss_match_the_request(tmp_path):
+    text = open(load_impairment("clean_lab").path).read()
+    mocap_part = text.split("[mocap]")[1].split("[command]")[0]
+    wanted = (mocap_part.replace("latency_s = 0.0", "latency_s = 0.02").replace("jitter_s = 0.0", "jitter_s = 0.005")
+              .replace("loss = 0.0", "loss = 0.05"))
+    imp_file = tmp_path / "bench.toml"
+    imp_file.write_text(text.replace(mocap_part, wanted))
+    link = load_impairment(str(imp_file)).mocap
+    assert (link.latency_s, link.jitter_s, link.loss) == (0.02, 0.005, 0.05)
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    record = tmp_path / "applied.jsonl"
+    bridge = subprocess.Popen([sys.executable, "-m", "bridge.impairment_bridge", "--impairment", str(imp_file),
+                               "--seed", "3", "--pose-in", "t/in", "--pose-out", "t/out", "--record", str(record),
+                               "--zenoh-listen", endpoint], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    got = []
+    session = None
+    try:
+        assert bridge.stdout.readline().startswith("impairment-bridge:")
+        session = open_session(ZenohFlags(listen=(), connect=(endpoint,)))
+        sub = session.declare_subscriber("t/out", lambda s: got.append(pose_codec.decode(bytes(s.payload.to_bytes())).seq))
+        pub = session.declare_publisher("t/in")
+        time.sleep(1.0)
+        q = np.array([1.0, 0.0, 0.0, 0.0])
+        for k in range(N):
+            pub.put(pose_codec.encode(pose_codec.Pose(k, float(k), np.zeros(3), q)))
+            time.sleep(0.0004)
+        time.sleep(1.0)
+        sub.undeclare()
+    finally:
+        bridge.send_signal(signal.SIGTERM)
+        bridge.wait(20)
+        if session is not None:
+            session.close()
+    entries = [json.loads(line) for line in record.read_text().splitlines()]
+    s = applied_summary(entries)
+    assert s["samples"] >= N - 10               # every sample was seen and decided on
+    assert abs(s["delay_mean_s"] - 0.02) < 0.001
+    assert abs(s["delay_std_s"] - 0.005) < 0.1 * 0.005
+    assert abs(s["loss"] - 0.05) < 0.01
+    assert abs(len(set(got)) / N - (1 - s["loss"])) < 0.01   # what came out is what it says it let through
+    seqs = [e["seq"] for e in entries if e["released"] is not None]
+    assert sorted(set(got)) == sorted(seqs)       # payloads republished unaltered (sequence numbers intact)
