@@ -28,7 +28,7 @@ import numpy as np
 from bridge import pose_codec
 from bridge.impairment import LinkImpairment, load_impairment
 from bridge.realtime import on_stop_signals
-from bridge.zenoh_session import add_zenoh_args, flags_from_args, open_session
+from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
 
 _BLOCK = 4096
 
@@ -134,10 +134,10 @@ def main(argv=None) -> int:
     ap.add_argument("--pose-out", required=True)
     ap.add_argument("--record", help="JSON lines of every decision and when it was carried out")
     ap.add_argument("--duration", type=float, help="stop after this many seconds")
-    add_zenoh_args(ap)
+    add_zenoh_args(ap, default_listen=())
     args = ap.parse_args(argv)
     imp = load_impairment(args.impairment)   # a malformed file stops here, naming file and key
-    session = open_session(flags_from_args(args))
+    session = open_session(client_flags_from_args(args))
     pub = session.declare_publisher(args.pose_out, express=True)
     out = open(args.record, "w") if args.record else None
     lock = threading.Lock()

@@ -40,6 +40,15 @@ def flags_from_args(args: argparse.Namespace) -> ZenohFlags:
     return ZenohFlags(args.zenoh_mode, tuple(listen), tuple(args.zenoh_connect or ()), args.zenoh_config)
 
 
+def client_flags_from_args(args: argparse.Namespace) -> ZenohFlags:
+    """flags_from_args for a program that joins a running system (add_zenoh_args(ap, default_listen=())):
+    with no endpoint given it connects to the default one (where sitl listens)."""
+    flags = flags_from_args(args)
+    if not flags.listen and not flags.connect:
+        return ZenohFlags(flags.mode, (), (DEFAULT_LISTEN,), flags.config_file, flags.extra)
+    return flags
+
+
 def zenoh_config(flags: ZenohFlags):
     """A zenoh.Config for these flags (imported lazily: pure tools need not load zenoh)."""
     import zenoh

@@ -35,7 +35,7 @@ from bridge.command_encoding import CommandScale, NonFiniteCommand, NormalizedEn
 from bridge.config import Num, check, load_toml
 from bridge.keys import VehicleKeys
 from bridge.realtime import DeadlineClock, monotonic_ns, on_stop_signals, request_realtime
-from bridge.zenoh_session import DEFAULT_LISTEN, add_zenoh_args, flags_from_args, open_session
+from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
 from outer_loop.commander import GUIDED_NOGPS, LAND as LAND_MODE, Commander, Refused, VehicleLost
 from outer_loop.estimator import PoseEstimator, load_estimator
 from outer_loop.flight_log import FAILSAFES, PHASES, FlightLogWriter
@@ -115,10 +115,7 @@ class OuterLoop:
             raise FlightRefused(f"gain file {self.law.path} is for {self.law.name}, not {args.scheme}")
         self.trajectory = by_name(args.trajectory)
         self.keys = VehicleKeys(args.vehicle_id, args.key_prefix)
-        flags = flags_from_args(args)
-        if not flags.listen and not flags.connect:
-            flags = type(flags)(flags.mode, (), (DEFAULT_LISTEN,), flags.config_file)
-        self.session = open_session(flags)
+        self.session = open_session(client_flags_from_args(args))
         self.poses = PoseInput()
         self.sub = self.session.declare_subscriber(args.pose_key or self.keys.mocap_pose, self.poses.on_sample)
         self.pub_status = self.session.declare_publisher(self.keys.outer_loop_status)

@@ -155,3 +155,35 @@ def test_malformed_pose_payloads_are_counted_and_the_flight_goes_on(tmp_path):
     rep = json.loads(report.read_text())
     assert sent[0] > 100 and rep["poses"]["rejected_total"] >= 0.95 * sent[0]
     assert rep["failsafe_events"] == {"planned_land": 1}
+
+
+def test_a_flight_through_the_poor_wifi_pose_path_under_cpu_load_stays_bounded(tmp_path):
+    """Poses through the impairment bridge (poor_wifi), two busy workers beside: the flight completes,
+    every logged value is finite, every failsafe taken is in the report."""
+    report = tmp_path / "outer.json"
+    record = tmp_path / "applied.jsonl"
+    own = f"tcp/127.0.0.1:{free_port()}"   # the bridge listens; the outer loop hears only the impaired poses
+    with sitl(tmp_path, "--warmup", "0.5") as v:
+        bridge = subprocess.Popen([sys.executable, "-m", "bridge.impairment_bridge", "--impairment", "poor_wifi",
+                                   "--pose-in", VehicleKeys().mocap_pose, "--pose-out", "impaired/qball2_0/mocap/pose",
+                                   "--record", str(record), "--zenoh-connect", v.zenoh_endpoint,
+                                   "--zenoh-listen", own],
+                                  cwd=ROOT, stdout=subprocess.PIPE, text=True)
+        load = subprocess.Popen([sys.executable, "-m", "tools.cpu_load", "--impairment", "loaded_cpu",
+                                 "--seconds", "120"], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+        try:
+            assert bridge.stdout.readline().startswith("impairment-bridge:")
+            proc, log = _outer(tmp_path, v, "--duration", "10", "--settle", "2", "--zenoh-connect", own,
+                               "--pose-key", "impaired/qball2_0/mocap/pose", report=report)
+            code = proc.wait(120)
+        finally:
+            for p in (bridge, load):
+                p.send_signal(signal.SIGTERM)
+                p.wait(20)
+    assert code == 0, proc.stderr.read()
+    _, rows = read_log(log)
+    assert np.isfinite(rows).all() and len(rows) > 5000
+    rep = json.loads(report.read_text())
+    assert "planned_land" in rep["failsafe_events"]
+    applied = [json.loads(line) for line in record.read_text().splitlines()]
+    assert len(applied) > 300 and 0.02 < np.mean([e["lost"] for e in applied]) < 0.12
