@@ -187,3 +187,14 @@ def test_a_flight_through_the_poor_wifi_pose_path_under_cpu_load_stays_bounded(t
     assert "planned_land" in rep["failsafe_events"]
     applied = [json.loads(line) for line in record.read_text().splitlines()]
     assert len(applied) > 300 and 0.02 < np.mean([e["lost"] for e in applied]) < 0.12
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("impairment", ["clean_lab", "pose_moderate", "pose_edge"])
+def test_live_flight_through_the_impaired_pose_path_matches_batch(tmp_path, impairment):
+    """Batch maps stand for live flights: three points of the pose-link map, flown live (about 50 s each;
+    run by hand with -m slow)."""
+    r = fly_live("grnn", "lemniscate", "lab", 0, tmp_path, impairment=impairment)
+    assert r["returncode"] == 0, r["stderr"]
+    batch = batch_score("grnn_stable", "lemniscate", "lab", 0, impairment)
+    assert r["score"]["pos"] == pytest.approx(batch["pos"], rel=0.25)

@@ -32,6 +32,7 @@ from outer_loop.references import by_name
 from tools.metrics import WINDOW_S, position_error_rms
 
 ROOT = Path(__file__).resolve().parents[1]
+IMPAIRED_KEY = "impaired/qball2_0/mocap/pose"
 
 
 def free_port() -> int:
@@ -83,23 +84,31 @@ def score(truth: np.ndarray, log: np.ndarray, trajectory: str, window=WINDOW_S) 
     return out
 
 
-def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int) -> dict:
+def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int, impairment: str | None = None) -> dict:
     from sitl.scenario import load_scenario
     from sitl.vehicle_profile import load_profile
     from tools.batch_flight import FlightSetup, fly
     from tools.metrics import tracking_rms
 
-    r = fly(FlightSetup(load_profile("qball2"), load_scenario(scenario), scheme_gains, by_name(trajectory), seed=seed))
+    from bridge.impairment import load_impairment
+
+    r = fly(FlightSetup(load_profile("qball2"), load_scenario(scenario), scheme_gains, by_name(trajectory), seed=seed,
+                        impairment=load_impairment(impairment) if impairment else None))
     rms = tracking_rms(r)
     return rms | {"pos": position_error_rms(rms), "diverged": r.diverged}
 
 
 def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, gains: str | None = None,
-             duration: float = 35.0, extra_outer: tuple = (), extra_sitl: tuple = ()) -> dict:
-    """One live flight; returns the score, the outer loop's exit code and where the logs are."""
+             duration: float = 35.0, extra_outer: tuple = (), extra_sitl: tuple = (),
+             impairment: str | None = None) -> dict:
+    """One live flight; returns the score, the outer loop's exit code and where the logs are.
+
+    With an impairment file, the poses reach the outer loop through bridge.impairment_bridge
+    (which listens on its own endpoint: the outer loop hears only the impaired poses)."""
     out.mkdir(parents=True, exist_ok=True)
     mav, zen = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{zen}"
+    bridge = None
     direct = ("--direct",) if scheme in ("amrc", "annc") else ()
     sitl_log = open(out / f"sitl-{scheme}-{trajectory}.log", "w")
     sitl = subprocess.Popen([sys.executable, "-m", "sitl.main", "--scenario", scenario, "--seed", str(seed),
@@ -111,13 +120,26 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     try:
         _wait_port(mav, sitl)
         truth = TruthRecorder(endpoint)
+        pose_args: tuple = ("--zenoh-connect", endpoint)
+        if impairment:
+            own = f"tcp/127.0.0.1:{free_port()}"
+            bridge = subprocess.Popen([sys.executable, "-m", "bridge.impairment_bridge", "--impairment", impairment,
+                                       "--seed", str(seed), "--pose-in", VehicleKeys().mocap_pose,
+                                       "--pose-out", IMPAIRED_KEY, "--record", str(out / "applied.jsonl"),
+                                       "--zenoh-connect", endpoint, "--zenoh-listen", own],
+                                      cwd=ROOT, stdout=subprocess.PIPE, text=True)
+            bridge.stdout.readline()
+            pose_args = ("--zenoh-connect", endpoint, "--zenoh-connect", own, "--pose-key", IMPAIRED_KEY)
         outer = subprocess.run([sys.executable, "-m", "outer_loop.main", "--scheme", scheme, "--trajectory", trajectory,
-                                "--vehicle", f"tcp:127.0.0.1:{mav}", "--zenoh-connect", endpoint,
+                                "--vehicle", f"tcp:127.0.0.1:{mav}", *pose_args,
                                 "--duration", str(duration), "--log", str(log_path), "--seed", str(seed),
                                 *(("--gains", gains) if gains else ()), *extra_outer],
                                cwd=ROOT, capture_output=True, text=True, timeout=duration + 120)
         samples = truth.array()
     finally:
+        if bridge is not None:
+            bridge.terminate()
+            bridge.wait(15)
         if truth is not None:
             truth.close()
         sitl.terminate()
@@ -189,19 +211,21 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="lab")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--duration", type=float, default=35.0)
+    ap.add_argument("--impairment", help="an impairment file for the pose path (bridge/impairments)")
     ap.add_argument("--out", default="results/live")
     args = ap.parse_args(argv)
     out = Path(args.out)
     gains = args.gains or DEFAULT_GAINS[args.scheme]
     print(f"live flight: {args.scheme.upper()}:{gains} on {args.trajectory}, scenario {args.scenario}, "
           f"seed {args.seed} (take-off, settle, {args.duration:g} s of trajectory, landing) ...", flush=True)
-    r = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, out, args.gains, args.duration)
+    r = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, out, args.gains, args.duration,
+                 impairment=args.impairment)
     print(r["stdout"].strip())
     if r["returncode"] != 0:
         print(r["stderr"].strip(), file=sys.stderr)
         return r["returncode"]
     live = r["score"]
-    batch = batch_score(gains, args.trajectory, args.scenario, args.seed)
+    batch = batch_score(gains, args.trajectory, args.scenario, args.seed, args.impairment)
     print(f"\nExperiment {args.trajectory} - scenario {args.scenario} - seed {args.seed} - RMS over 10-35 s")
     print(f"{'':12}{'live':>12}{'batch':>12}{'live/batch':>12}")
     for key, name in (("x", "x~ [m]"), ("y", "y~ [m]"), ("z", "z~ [m]"), ("psi_deg", "psi~ [deg]"),
