@@ -12,7 +12,7 @@ import pytest
 from bridge import attitude_target, pose_codec
 from bridge.command_encoding import CommandScale, NonFiniteCommand, NormalizedEncoder, encode_direct
 from bridge.actuator_target import DirectScale
-from outer_loop.flight_log import COLUMNS, FlightLogWriter, read_log
+from outer_loop.flight_log import COLUMNS, read_log
 from outer_loop.flight_plan import HOLD, LAND, SETTLE, TAKEOFF, TRACK, FlightPlan
 from outer_loop.pose_input import PoseInput
 from outer_loop.references import by_name

@@ -25,7 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from bridge.config import Num, check, load_toml
-from outer_loop.laws import Law, gains_path
+from outer_loop.laws import Law
 from outer_loop.references import by_name
 from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile

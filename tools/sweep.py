@@ -15,7 +15,6 @@ summary of where the RMS doubles and where flights diverge.
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import math
 import multiprocessing
