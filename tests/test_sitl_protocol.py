@@ -181,10 +181,13 @@ def test_guided_targets_rejected_as_arducopter_does_level_the_vehicle(client, ve
     q10 = [float(v) for v in frames.quat_from_euler(math.radians(10), 0, 0)]
     scale = attitude_target.ClimbScale(2.5, 1.5)
 
+    sent = {"invalid": 0}
+
     def stream(seconds, mask, q, thrust, rates=(0.0, 0.0, 0.0)):
         t_end = time.monotonic() + seconds
         while time.monotonic() < t_end:
             client.mav.set_attitude_target_send(0, client.target_system, 1, mask, q, *rates, thrust)
+            sent["invalid"] += mask != 7 or abs(sum(v * v for v in q) - 1.0) > 1e-3
             time.sleep(0.02)
         return latest(client, "ATTITUDE")
 
@@ -212,8 +215,13 @@ def test_guided_targets_rejected_as_arducopter_does_level_the_vehicle(client, ve
         time.sleep(0.01)
     at = latest(client, "ATTITUDE_TARGET")
     assert -at.body_yaw_rate == pytest.approx(yaw_rate, rel=0.02)   # FRD z is down
-    counters = _status(vehicle)["mavlink"]["rejected"]
-    assert counters["attitude_target_invalid"] >= 150
+    # Every invalid target sent was counted (the status is published at 1 Hz: wait for it to catch up).
+    t_end = time.monotonic() + 5
+    while True:
+        counted = _status(vehicle)["mavlink"]["rejected"].get("attitude_target_invalid", 0)
+        if counted >= sent["invalid"] or time.monotonic() > t_end:
+            break
+    assert sent["invalid"] > 100 and counted == sent["invalid"]
     command(client, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)
 
 
