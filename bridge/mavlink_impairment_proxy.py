@@ -15,105 +15,42 @@ contents are untouched; every decision and when it was carried out go to
 from __future__ import annotations
 
 import argparse
-import heapq
 import json
 import socket
 import sys
 import threading
-import time
 
-import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from bridge.impaired_relay import ImpairedRelay
 from bridge.impairment import LinkImpairment, load_impairment
 from bridge.realtime import on_stop_signals
 
-_BLOCK = 4096
 
 
 class Direction:
-    """One direction of the link: frames in, each decided on, forwarded on a thread when due."""
+    """One direction of the link: bytes in, cut into frames, each frame through an ImpairedRelay."""
 
     def __init__(self, name: str, link: LinkImpairment, seed: int, out_sock: socket.socket, record):
         self.name = name
-        self.link = link
-        self.rng = np.random.default_rng(seed)
-        self.out = out_sock
-        self.record = record
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
-        self._draws, self._i = None, _BLOCK
-        self._heap: list = []
-        self._order = 0
-        self._cv = threading.Condition()
-        self._stop = False
-        self._last = -np.inf
-        self.counts = {"frames": 0, "lost": 0, "duplicated": 0, "capped": 0, "forwarded": 0}
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
+        self.relay = ImpairedRelay(link, seed, out_sock.sendall, record)
 
-    def _next(self):
-        if self._i >= _BLOCK:
-            self._draws, self._i = self.link.draw(self.rng, _BLOCK), 0
-        d, i = self._draws, self._i
-        self._i += 1
-        return float(d.added_latency_s[i]), bool(d.lost[i]), bool(d.duplicated[i])
+    @property
+    def counts(self) -> dict:
+        return self.relay.counts
 
     def feed(self, data: bytes) -> None:
         for msg in self.parser.parse_buffer(data) or []:
             frame = bytes(msg.get_msgbuf())
-            t_rx = time.monotonic()
-            if msg.get_type() == "BAD_DATA":   # not ours to judge: pass it on untouched, undelayed
-                self._push(t_rx, frame, None)
-                continue
-            delay, lost, dup = self._next()
-            self.counts["frames"] += 1
-            entry = {"dir": self.name, "type": msg.get_type(), "seq": msg.get_seq(), "t_rx": t_rx, "delay": delay,
-                     "lost": lost, "dup": dup}
-            if lost:
-                self.counts["lost"] += 1
-                self.record(entry | {"sent": None})
-                continue
-            self.counts["duplicated"] += dup
-            self._push(t_rx + delay, frame, entry)
-            if dup:
-                self._push(t_rx + delay + 1e-4, frame, None)
-
-    def _push(self, due: float, frame: bytes, entry) -> None:
-        with self._cv:
-            self._order += 1
-            heapq.heappush(self._heap, (due, self._order, frame, entry))
-            self._cv.notify()
-
-    def _run(self) -> None:
-        while True:
-            with self._cv:
-                while not self._stop and (not self._heap or self._heap[0][0] > time.monotonic()):
-                    self._cv.wait(None if not self._heap else max(0.0, self._heap[0][0] - time.monotonic()))
-                if self._stop:
-                    return
-                _, _, frame, entry = heapq.heappop(self._heap)
-            now = time.monotonic()
-            cap = self.link.rate_cap_hz
-            if entry is not None and cap > 0 and now - self._last < 1.0 / cap:
-                self.counts["capped"] += 1
-                self.record(entry | {"sent": None, "capped": True})
-                continue
-            if entry is not None:
-                self._last = now
-            try:
-                self.out.sendall(frame)
-            except OSError:
-                return
-            self.counts["forwarded"] += 1
-            if entry is not None:
-                self.record(entry | {"sent": now, "applied": now - entry["t_rx"]})
+            if msg.get_type() == "BAD_DATA":   # not ours to judge: passed on untouched, undelayed
+                self.relay.pass_through(frame)
+            else:
+                self.relay.submit(frame, {"dir": self.name, "type": msg.get_type(), "seq": msg.get_seq()})
 
     def close(self) -> None:
-        with self._cv:
-            self._stop = True
-            self._cv.notify()
-        self._thread.join(2.0)
+        self.relay.close()
 
 
 def _pump(src: socket.socket, direction: Direction, done: threading.Event) -> None:

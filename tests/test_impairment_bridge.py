@@ -11,7 +11,7 @@ import numpy as np
 
 from bridge import pose_codec
 from bridge.impairment import load_impairment
-from bridge.impairment_bridge import applied_summary
+from bridge.impaired_relay import applied_summary
 from bridge.zenoh_session import ZenohFlags, open_session
 from tests.sitl_harness import ROOT, free_port
 
@@ -58,6 +58,7 @@ def test_applied_latency_jitter_and_loss_match_the_request(tmp_path):
     assert abs(s["delay_mean_s"] - 0.02) < 0.001
     assert abs(s["delay_std_s"] - 0.005) < 0.1 * 0.005
     assert abs(s["loss"] - 0.05) < 0.01
-    assert abs(len(set(got)) / N - (1 - s["loss"])) < 0.01   # what came out is what it says it let through
-    seqs = [e["seq"] for e in entries if e["released"] is not None]
-    assert sorted(set(got)) == sorted(seqs)       # payloads republished unaltered (sequence numbers intact)
+    seqs = set(e["seq"] for e in entries if e["sent"] is not None)
+    # Payloads republished unaltered (sequence numbers intact); nothing it dropped arrives. Zenoh itself
+    # may drop a few under this 2.5 kHz burst (its default congestion control for puts), never add any.
+    assert set(got) <= seqs and len(set(got)) >= 0.995 * len(seqs)

@@ -1,0 +1,112 @@
+"""The mechanism both live impairment programs share: decide per sample, hold it, send it when due, record.
+
+Each submitted payload gets its draw from the link's seeded generator
+(bridge.impairment.LinkImpairment.draw, taken in blocks): lost, or held for
+its added latency and then sent - twice when duplicated - by one sender
+thread that sleeps until the earliest due time. The rate cap applies at
+sending. Every decision and the time it was really carried out go to
+`record` (a callable taking a dict), so a run can report what it applied
+next to what it asked for. Payloads are never altered.
+"""
+from __future__ import annotations
+
+import heapq
+import threading
+import time
+
+import numpy as np
+
+from bridge.impairment import LinkImpairment
+
+_BLOCK = 4096
+DUPLICATE_GAP_S = 1e-4
+
+
+class ImpairedRelay:
+    def __init__(self, link: LinkImpairment, seed: int, send, record=None):
+        self.link = link
+        self.rng = np.random.default_rng(seed)
+        self.send = send
+        self.record = record or (lambda entry: None)
+        self._draws, self._i = None, _BLOCK
+        self._heap: list = []
+        self._order = 0
+        self._cv = threading.Condition()
+        self._stop = False
+        self._last_sent = -np.inf
+        self.counts = {"received": 0, "lost": 0, "duplicated": 0, "capped": 0, "sent": 0}
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _draw(self) -> tuple[float, bool, bool]:
+        if self._i >= _BLOCK:
+            self._draws, self._i = self.link.draw(self.rng, _BLOCK), 0
+        d, i = self._draws, self._i
+        self._i += 1
+        return float(d.added_latency_s[i]), bool(d.lost[i]), bool(d.duplicated[i])
+
+    def submit(self, payload: bytes, meta: dict) -> None:
+        """A sample to impair; meta (e.g. its sequence number) goes into its record."""
+        t_rx = time.monotonic()
+        delay, lost, dup = self._draw()
+        self.counts["received"] += 1
+        entry = meta | {"t_rx": t_rx, "delay": delay, "lost": lost, "dup": dup}
+        if lost:
+            self.counts["lost"] += 1
+            self.record(entry | {"sent": None})
+            return
+        self.counts["duplicated"] += dup
+        self._push(t_rx + delay, payload, entry)
+        if dup:
+            self._push(t_rx + delay + DUPLICATE_GAP_S, payload, None)
+
+    def pass_through(self, payload: bytes) -> None:
+        """Send at once, undecided (bytes that are not a sample: junk between frames)."""
+        self._push(time.monotonic(), payload, None)
+
+    def _push(self, due: float, payload: bytes, entry) -> None:
+        with self._cv:
+            self._order += 1
+            heapq.heappush(self._heap, (due, self._order, payload, entry))
+            self._cv.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while not self._stop and (not self._heap or self._heap[0][0] > time.monotonic()):
+                    self._cv.wait(None if not self._heap else max(0.0, self._heap[0][0] - time.monotonic()))
+                if self._stop:
+                    return
+                _, _, payload, entry = heapq.heappop(self._heap)
+            now = time.monotonic()
+            cap = self.link.rate_cap_hz
+            if entry is not None and cap > 0 and now - self._last_sent < 1.0 / cap:
+                self.counts["capped"] += 1
+                self.record(entry | {"sent": None, "capped": True})
+                continue
+            if entry is not None:
+                self._last_sent = now
+            try:
+                self.send(payload)
+            except OSError:
+                return   # the other side is gone; the program notices and ends
+            self.counts["sent"] += 1
+            if entry is not None:
+                self.record(entry | {"sent": now, "applied": now - entry["t_rx"]})
+
+    def close(self) -> None:
+        with self._cv:
+            self._stop = True
+            self._cv.notify()
+        self._thread.join(2.0)
+
+
+def applied_summary(entries: list[dict]) -> dict:
+    """What a relay really did: mean and std of the applied delay, the loss fraction, duplicates."""
+    a = np.array([e["applied"] for e in entries if e.get("sent") is not None])
+    return {"samples": len(entries), "loss": float(np.mean([e["lost"] for e in entries])) if entries else 0.0,
+            "delay_mean_s": float(a.mean()) if a.size else float("nan"),
+            "delay_std_s": float(a.std()) if a.size else float("nan"),
+            "requested_delay_mean_s": float(np.mean([e["delay"] for e in entries if not e["lost"]]))
+            if entries else float("nan"),
+            "duplicated": int(sum(e["dup"] for e in entries))}
