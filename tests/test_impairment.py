@@ -86,3 +86,15 @@ def test_sweep_writes_maps_and_resumes_from_its_results(tmp_path):
     assert "predicted delay margin" in p.stdout and "RMS doubles at" in p.stdout
     again = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and "0 flights to fly (8 already" in again.stderr
+
+
+def test_batch_command_link_delay_and_loss_reach_the_vehicle():
+    prof, lab = load_profile("qball2"), load_scenario("lab")
+    clean = load_impairment("clean_lab")
+    base = fly(FlightSetup(prof, lab, "ecpd_paper", by_name("lemniscate"), seed=0))
+    from dataclasses import replace
+    late = replace(clean, command=replace(clean.command, latency_s=0.08, loss=0.2))
+    r = fly(FlightSetup(prof, lab, "ecpd_paper", by_name("lemniscate"), seed=0, impairment=late))
+    assert 0.15 < r.counters["commands_lost"] / r.counters["control_steps"] < 0.25
+    assert tracking_rms(r)["x"] > 1.1 * tracking_rms(base)["x"]
+    assert base.counters["commands_lost"] == 0

@@ -8,7 +8,9 @@ and law kernels) with the sensor timing emulated:
 - motion capture captures the true pose every 1/rate s, adds noise, and
   delivers it `latency` later (or drops it), to the estimator;
 - the outer loop runs every `control_divider` physics steps on the estimate
-  predicted to now, and its command is held until the next run.
+  predicted to now; its command reaches the vehicle after the command link's
+  delay, or never (an impairment file's `command` link; none by default), and
+  the vehicle flies the last command to arrive until the next one does.
 Until the first pose arrives the outer loop commands level attitude and zero
 climb, as the live process would before take-off.
 
@@ -54,7 +56,7 @@ COL = {name: i for i, name in enumerate(LOG_COLUMNS)}
 
 # Counter slots returned by the loop.
 COUNTERS = ("frames_captured", "frames_dropped", "frames_delivered", "frames_rejected",
-            "commands_invalid", "control_steps")
+            "commands_invalid", "control_steps", "commands_lost")
 DONE, DIVERGED = 1, 2
 DIVERGENCE_M = 10.0  # a position error this large (or a non-finite state) ends the run
 
@@ -65,7 +67,7 @@ _RING = 64  # pending mocap frames in flight; more than latency * rate ever need
 def _fly(law_gains, law_mem, command_kind,
          plant, ep, dp, est_params, est_mem, ref,
          x, n_steps, dt, substeps, control_divider, log_divider, mocap_period,
-         wind, imu_noise, mocap_latency, mocap_dropped, mocap_noise,
+         wind, imu_noise, mocap_latency, mocap_dropped, mocap_noise, cmd_delay, cmd_lost,
          s, log, counters):
     eta = np.zeros(6)
     est = np.zeros(STATE_SIZE)
@@ -77,6 +79,10 @@ def _fly(law_gains, law_mem, command_kind,
     ring_capture = np.zeros(_RING)
     ring_pose = np.zeros((_RING, 4))
     ring_used = np.zeros(_RING, dtype=np.bool_)
+    sent = np.zeros(4)
+    cmd_arrive = np.zeros(_RING)
+    cmd_vals = np.zeros((_RING, 4))
+    cmd_used = np.zeros(_RING, dtype=np.bool_)
     frame = 0
     n_frames = mocap_latency.shape[0]
     dt_control = dt * control_divider
@@ -136,10 +142,36 @@ def _fly(law_gains, law_mem, command_kind,
                 if command_kind != NORMALIZED:
                     cmd[0] = ep.mass_kg * ep.gravity_m_s2
             if command_kind == NORMALIZED:
-                targets_from_normalized(cmd, ep, targets)
+                targets_from_normalized(cmd, ep, sent)
             else:
                 for k in range(4):
-                    targets[k] = cmd[k]
+                    sent[k] = cmd[k]
+            # The command link: the setpoint reaches the vehicle cmd_delay later, or never.
+            j = counters[5] - 1
+            slot = -1
+            if not cmd_lost[j]:
+                for k in range(_RING):
+                    if not cmd_used[k]:
+                        slot = k
+                        break
+            if slot < 0:
+                counters[6] += 1
+            else:
+                cmd_used[slot] = True
+                cmd_arrive[slot] = t + cmd_delay[j]
+                for k in range(4):
+                    cmd_vals[slot, k] = sent[k]
+        # What has arrived by now, in arrival order (the vehicle flies the last one to arrive).
+        while True:
+            best = -1
+            for k in range(_RING):
+                if cmd_used[k] and cmd_arrive[k] <= t and (best < 0 or cmd_arrive[k] < cmd_arrive[best]):
+                    best = k
+            if best < 0:
+                break
+            cmd_used[best] = False
+            for k in range(4):
+                targets[k] = cmd_vals[best, k]
 
         row_index = i // log_divider if i % log_divider == 0 else -1
         if row_index >= 0:  # the state at t, before this step moves it
@@ -233,8 +265,16 @@ def fly(setup: FlightSetup) -> FlightResult:
     n_frames = int(setup.duration_s / mocap_period) + 2
     mocap = draw_mocap(scenario.mocap, rng_mocap, n_frames)
     duplicated = 0
+    n_control = (n_steps - 1) // control_div + 1
+    cmd_delay, cmd_lost = np.zeros(n_control), np.zeros(n_control, dtype=np.bool_)
     if setup.impairment is not None and not setup.impairment.mocap.is_clean:
         mocap, duplicated = impair_mocap(mocap, setup.impairment.mocap, mocap_period, rng_link)
+    if setup.impairment is not None and not setup.impairment.command.is_clean:
+        # The command link's own stream, so impairing one link never reshuffles the other's draws.
+        rng_cmd = np.random.default_rng(np.random.SeedSequence(setup.seed).spawn(6)[5])
+        d = setup.impairment.command.draw(rng_cmd, n_control)
+        keep = rate_capped(np.arange(n_control) * dt * control_div, setup.impairment.command.rate_cap_hz)
+        cmd_delay, cmd_lost = d.added_latency_s, d.lost | ~keep
 
     start = setup.reference.sample(0.0)
     x = hover_state(start[0:3], start[3], plant)
@@ -244,7 +284,7 @@ def fly(setup: FlightSetup) -> FlightResult:
     steps, status = _fly(law.gains, law.memory, law.command_kind,
                          plant, ep, dp, setup.estimator, est_mem, setup.reference,
                          x, n_steps, dt, setup.substeps, control_div, log_div, mocap_period,
-                         wind, imu, mocap.latency_s, mocap.dropped, mocap.noise,
+                         wind, imu, mocap.latency_s, mocap.dropped, mocap.noise, cmd_delay, cmd_lost,
                          new_scratch(), log, counters)
     rows = (steps - 1) // log_div + 1
     return FlightResult(setup, law.name, law.gain_set, status, steps, log[:rows],
