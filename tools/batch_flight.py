@@ -64,6 +64,26 @@ _RING = 64  # pending mocap frames in flight; more than latency * rate ever need
 
 
 @njit(cache=True)
+def _free_slot(used, wanted):
+    """A free slot of a delay ring (-1 if the sample is not wanted or the ring is full)."""
+    if wanted:
+        for k in range(used.shape[0]):
+            if not used[k]:
+                return k
+    return -1
+
+
+@njit(cache=True)
+def _earliest_arrived(used, arrive, t):
+    """The slot whose sample arrived first by time t (-1 if none has)."""
+    best = -1
+    for k in range(used.shape[0]):
+        if used[k] and arrive[k] <= t and (best < 0 or arrive[k] < arrive[best]):
+            best = k
+    return best
+
+
+@njit(cache=True)
 def _fly(law_gains, law_mem, command_kind,
          plant, ep, dp, est_params, est_mem, ref,
          x, n_steps, dt, substeps, control_divider, log_divider, mocap_period,
@@ -94,12 +114,7 @@ def _fly(law_gains, law_mem, command_kind,
         # Motion capture: capture, then deliver what has arrived by now (in arrival order).
         while frame < n_frames and t >= frame * mocap_period:
             counters[0] += 1
-            slot = -1
-            if not mocap_dropped[frame]:
-                for k in range(_RING):
-                    if not ring_used[k]:
-                        slot = k
-                        break
+            slot = _free_slot(ring_used, not mocap_dropped[frame])
             if slot < 0:
                 counters[1] += 1
             else:
@@ -111,10 +126,7 @@ def _fly(law_gains, law_mem, command_kind,
                 ring_pose[slot, 3] = eta[2] + mocap_noise[frame, 5]
             frame += 1
         while True:
-            best = -1
-            for k in range(_RING):
-                if ring_used[k] and ring_arrive[k] <= t and (best < 0 or ring_arrive[k] < ring_arrive[best]):
-                    best = k
+            best = _earliest_arrived(ring_used, ring_arrive, t)
             if best < 0:
                 break
             ring_used[best] = False
@@ -148,12 +160,7 @@ def _fly(law_gains, law_mem, command_kind,
                     sent[k] = cmd[k]
             # The command link: the setpoint reaches the vehicle cmd_delay later, or never.
             j = counters[5] - 1
-            slot = -1
-            if not cmd_lost[j]:
-                for k in range(_RING):
-                    if not cmd_used[k]:
-                        slot = k
-                        break
+            slot = _free_slot(cmd_used, not cmd_lost[j])
             if slot < 0:
                 counters[6] += 1
             else:
@@ -163,10 +170,7 @@ def _fly(law_gains, law_mem, command_kind,
                     cmd_vals[slot, k] = sent[k]
         # What has arrived by now, in arrival order (the vehicle flies the last one to arrive).
         while True:
-            best = -1
-            for k in range(_RING):
-                if cmd_used[k] and cmd_arrive[k] <= t and (best < 0 or cmd_arrive[k] < cmd_arrive[best]):
-                    best = k
+            best = _earliest_arrived(cmd_used, cmd_arrive, t)
             if best < 0:
                 break
             cmd_used[best] = False
