@@ -108,19 +108,21 @@ class LatenessStats:
             self._jitter_max_ns = max(self._jitter_max_ns, dev)
         self._last_wake_ns = wake_ns
 
-    def percentile_us(self, q: float) -> float:
+    def percentile_us(self, q: float, cumulative: np.ndarray | None = None) -> float:
         """Upper edge of the 1 us bin holding the q-th percentile (q in [0, 100])."""
         if self.count == 0:
             return float("nan")
         rank = max(1, math.ceil(q / 100.0 * self.count))
-        idx = int(np.searchsorted(np.cumsum(self.hist), rank, side="left"))
+        cum = np.cumsum(self.hist) if cumulative is None else cumulative
+        idx = int(np.searchsorted(cum, rank, side="left"))
         return self.max_ns / 1e3 if idx >= self.HIST_US else float(idx + 1)
 
     def summary(self) -> dict:
         n_periods = max(self.count - 1, 1)
+        cum = np.cumsum(self.hist)
         return {
             "samples": self.count,
-            "lateness_us": {f"p{q:g}": self.percentile_us(q) for q in (50, 90, 99, 99.9)}
+            "lateness_us": {f"p{q:g}": self.percentile_us(q, cum) for q in (50, 90, 99, 99.9)}
             | {"max": self.max_ns / 1e3},
             "period_jitter_us": {"rms": (self._jitter_sum / n_periods) ** 0.5 / 1e3,
                                  "max": self._jitter_max_ns / 1e3},

@@ -125,6 +125,7 @@ class OuterLoop:
         self.stop_signal: str | None = None
         self.failsafe_events: dict[str, int] = {}
         self.in_out_us: deque = deque(maxlen=200_000)
+        self.recent_in_out_us: deque = deque(maxlen=5000)   # the status's window, kept apart: no copy per status
         self.latest_seq = -1
         self.last_capture = -math.inf
         self.sent = 0
@@ -262,6 +263,7 @@ class OuterLoop:
                         kind, values = self._send(cmd)
                 t_out = monotonic_ns()
                 self.in_out_us.append((t_out - t0) / 1e3)
+                self.recent_in_out_us.append(self.in_out_us[-1])
                 row[:] = (t, plan.trajectory_time(t), now, PHASES.index(phase), *est, *ref_now[0:4], kind,
                           *values, age * 1e3 if math.isfinite(age) else -1.0, self.latest_seq,
                           (t_out - t0) / 1e3, (t0 - clock.deadline_ns(clock.tick)) / 1e3,
@@ -303,7 +305,7 @@ class OuterLoop:
                   "reference": [float(v) for v in ref[0:4]], "sent": self.sent,
                   "failsafe_events": self.failsafe_events, "poses": self.poses.counters(),
                   "estimator_rejected": self.estimator.rejected,
-                  "timing": clock.stats.summary() | {"in_out_us": percentiles(list(self.in_out_us)[-5000:])},
+                  "timing": clock.stats.summary() | {"in_out_us": percentiles(self.recent_in_out_us)},
                   "scheduling": sched.describe()}
         self.pub_status.put(json.dumps(status).encode())
 

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import struct
 import threading
 import time
@@ -14,6 +13,7 @@ import pytest
 from bridge import pose_codec as pc
 from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, add_zenoh_args, flags_from_args, open_session, zenoh_config
+from tools.live_experiment import free_port
 
 
 def pose(seq=7, t=12.5):
@@ -109,12 +109,6 @@ def test_flags_default_to_loopback_and_multicast_off():
     assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
     flags = flags_from_args(ap.parse_args(["--zenoh-connect", "tcp/127.0.0.1:9000", "--zenoh-listen", "tcp/127.0.0.1:9001"]))
     assert flags.connect == ("tcp/127.0.0.1:9000",) and flags.listen == ("tcp/127.0.0.1:9001",)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_two_peers_on_loopback_exchange_every_pose_in_order():

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -25,13 +24,9 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from tools.live_experiment import free_port  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _load(url: str, stop: threading.Event) -> None:
@@ -57,7 +52,7 @@ def _load(url: str, stop: threading.Event) -> None:
 
 
 def run(seconds: float, fifo: bool) -> dict:
-    port, zport = _free_port(), _free_port()
+    port, zport = free_port(), free_port()
     with tempfile.TemporaryDirectory() as tmp:
         rep = Path(tmp) / "report.json"
         cmd = [sys.executable, "-m", "sitl.main", "--scenario", "lab", "--duration", str(seconds),
