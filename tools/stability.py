@@ -306,9 +306,14 @@ def verdicts(gains: str, scenario: str = "lab", vehicle: str = "qball2", control
     return law, out, t
 
 
+def deciding(vs: list[AxisVerdict]) -> list[AxisVerdict]:
+    """The cases the verdict rests on: GRNN at its typical |H|^2 (its bounds are information only)."""
+    return [v for v in vs if v.case in ("", TYPICAL, "attitude loop")]
+
+
 def is_stable(gains: str, **kw) -> bool:
-    """The verdict: every axis stable (for GRNN, at its typical |H|^2; the bounds are information)."""
-    return all(v.stable for v in verdicts(gains, **kw)[1] if v.case in ("", TYPICAL, "attitude loop"))
+    """The verdict: every axis stable."""
+    return all(v.stable for v in deciding(verdicts(gains, **kw)[1]))
 
 
 def main(argv=None) -> int:

@@ -70,10 +70,10 @@ def _key(gains, exp, seed, point) -> str:
 
 def predicted_margin_s(gains: str, scenario: str) -> float:
     """The stability tool's smallest delay margin over the horizontal axes (extra latency it tolerates)."""
-    from tools.stability import TYPICAL, verdicts
+    from tools.stability import deciding, verdicts
 
     _, vs, _ = verdicts(gains, scenario)
-    xy = [v for v in vs if v.axis in ("x", "y") and v.case in ("", TYPICAL)]
+    xy = [v for v in deciding(vs) if v.axis in ("x", "y")]
     return 0.0 if not all(v.stable for v in xy) else min(v.delay_margin_s for v in xy)
 
 
