@@ -15,7 +15,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numba import njit
 
-from bridge.config import Num, Text, load
+from bridge.config import ConfigError, Num, Text, check, load
 from sitl.vehicle_profile import VehicleProfile, resolve
 
 SCENARIOS_DIR = Path(__file__).parent / "scenarios"
@@ -99,10 +99,27 @@ def external_inputs(dp, t, force_w, torque_b):
 class Scenario:
     path: str
     values: dict[str, Any]
+    variant: str = ""      # the changes made to the file's values, e.g. "wind.gust_sigma_m_s=[0.1, 0.1, 0.2]"
 
     @property
     def name(self) -> str:
-        return Path(self.path).stem
+        return Path(self.path).stem + (f"[{self.variant}]" if self.variant else "")
+
+    def with_changes(self, changes: dict[str, Any]) -> "Scenario":
+        """A copy with some fields changed ({"section.field": value}), checked against the same schema.
+
+        For measurements that vary one disturbance at a time (the report's
+        sensitivity tables); a bad key or value is a ConfigError naming it."""
+        table = {sec: {k: list(v) if isinstance(v, tuple) else v for k, v in fields.items()}
+                 if isinstance(fields, dict) else fields for sec, fields in self.values.items()}
+        for key, value in changes.items():
+            sec, _, field = key.partition(".")
+            if sec not in table or not isinstance(table[sec], dict) or field not in table[sec]:
+                raise ConfigError(f"{self.path}: no scenario key {key}")
+            table[sec][field] = list(value) if isinstance(value, tuple) else value
+        label = ", ".join(f"{k}={list(v) if isinstance(v, tuple) else v}" for k, v in changes.items())
+        return Scenario(self.path, check(table, SCENARIO_SCHEMA, f"{self.path} ({label})"),
+                        ", ".join(x for x in (self.variant, label) if x))
 
     @property
     def mocap(self) -> dict[str, float]:

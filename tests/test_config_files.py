@@ -106,3 +106,19 @@ def test_rotors_too_weak_to_hover(tmp_path):
     path = variant(tmp_path, PROFILE, r"^force_max_n = .*$", "force_max_n = 4.0")
     with pytest.raises(ConfigError, match=r"rotors.force_max_n: four rotors cannot lift the mass"):
         load_profile(path)
+
+
+def test_scenario_variant_changes_one_field_and_is_checked():
+    lab = load_scenario("lab")
+    heavier = lab.with_changes({"plant.mass_scale": 1.08})
+    assert heavier.values["plant"]["mass_scale"] == 1.08
+    assert heavier.values["mocap"] == lab.values["mocap"]
+    assert lab.values["plant"]["mass_scale"] == 1.04          # the original is untouched
+    assert heavier.name == "lab[plant.mass_scale=1.08]"
+    assert heavier.with_changes({"bias.torque_nm": [0.0, 0.0, 0.001]}).values["bias"]["torque_nm"] == (0.0, 0.0, 0.001)
+    with pytest.raises(ConfigError, match="no scenario key plant.mass"):
+        lab.with_changes({"plant.mass": 1.0})
+    with pytest.raises(ConfigError, match=r"plant.mass_scale = 9.0 is outside"):
+        lab.with_changes({"plant.mass_scale": 9.0})
+    with pytest.raises(ConfigError, match="bias.torque_nm must be a list of 3"):
+        lab.with_changes({"bias.torque_nm": [0.0, 0.0]})

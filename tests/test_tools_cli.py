@@ -107,10 +107,16 @@ def test_generic_tuner_applies_its_robustness_rule_and_records_it(tmp_path):
 
 
 def test_report_regenerates_tables_stability_and_figures(tmp_path):
-    p = run("tools.report", "--seeds", "2", "--out", str(tmp_path))
+    p = run("tools.report", "--seeds", "2", "--sensitivity-seeds", "1", "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
     md = (tmp_path / "REPRODUCTION.md").read_text()
+    # The mass-mismatch variants: with the firmware's own mass ECPD's integrator-less climb loop does not
+    # sag, so GRNN cannot improve z; 8 % heavier, ECPD sags and GRNN's z P_imp is large.
+    mass_rows = md.split("(`plant.mass_scale`)")[1].split("\n\n")[1].splitlines()[2:]
+    z_lemniscate = {row.split("|")[1].strip(" *"): float(row.split("|")[4]) for row in mass_rows}
+    assert z_lemniscate["1.0"] < 0 < 80 < z_lemniscate["1.08"]
     for needle in ("## The printed gain sets", "## Every scheme tuned by the same rule", "## Stability analysis",
+                   "## What sets GRNN's P_imp% (measured)", "- lemniscate x~: ", "paper 51.1 %",
                    "`grnn_paper` 2 of 2 per experiment", "Ranking by pos~", "| paper GRNN |", "(51)"):
         assert needle in md, needle
     for sub in ("printed", "tuned"):

@@ -27,7 +27,7 @@ from tqdm import tqdm
 from bridge.config import Num, check, load_toml
 from outer_loop.laws import Law
 from outer_loop.references import by_name
-from sitl.scenario import load_scenario
+from sitl.scenario import Scenario, load_scenario
 from sitl.vehicle_profile import load_profile
 from tools.batch_flight import FlightSetup, fly
 from tools.metrics import improvement_percent, mean_ci95, position_error_rms, tracking_rms
@@ -65,8 +65,8 @@ def scheme_of(gains: str) -> Scheme:
 
 def _fly_one(job) -> dict:
     """One flight's figures of merit (runs in a worker process)."""
-    exp, s, seed, vehicle, scenario_name, setup_kw = job
-    profile, scenario = _loaded(vehicle, scenario_name)
+    exp, s, seed, vehicle, scenario_arg, setup_kw = job
+    profile, scenario = _loaded(vehicle, scenario_arg)
     r = fly(FlightSetup(profile, scenario, s.gains_file, by_name(exp), seed=seed, **setup_kw))
     rms = tracking_rms(r)
     return {"experiment": exp, "scheme": s.label, "law": s.law, "gain_set": s.gain_set,
@@ -78,14 +78,17 @@ def _fly_one(job) -> dict:
 _CACHE: dict = {}
 
 
-def _loaded(vehicle: str, scenario_name: str):
-    key = (vehicle, scenario_name)
+def _loaded(vehicle: str, scenario):
+    """(profile, scenario) for a scenario name or file, or a Scenario already built (a variant)."""
+    if isinstance(scenario, Scenario):
+        return _loaded(vehicle, scenario.path)[0], scenario
+    key = (vehicle, scenario)
     if key not in _CACHE:
-        _CACHE[key] = (load_profile(vehicle), load_scenario(scenario_name))
+        _CACHE[key] = (load_profile(vehicle), load_scenario(scenario))
     return _CACHE[key]
 
 
-def run_all(schemes, experiments, scenario_name, seeds, vehicle="qball2", progress=True,
+def run_all(schemes, experiments, scenario, seeds, vehicle="qball2", progress=True,
             keep_results_for_seed=None, workers: int | None = None, **setup_kw):
     """Fly every combination, spread over `workers` processes (default: every core).
 
@@ -93,7 +96,7 @@ def run_all(schemes, experiments, scenario_name, seeds, vehicle="qball2", progre
     kept maps experiment -> [FlightResult] for the seed whose logs are kept (for
     figures), flown again here (a seed repeats bit for bit, and logs are too big
     to ship back from the workers)."""
-    jobs = [(exp, s, seed, vehicle, scenario_name, setup_kw) for exp in experiments for s in schemes
+    jobs = [(exp, s, seed, vehicle, scenario, setup_kw) for exp in experiments for s in schemes
             for seed in seeds]
     workers = workers or os.cpu_count() or 1
     bar = tqdm(total=len(jobs), desc="flights", disable=not progress or len(jobs) < 2, file=sys.stderr)
@@ -112,9 +115,9 @@ def run_all(schemes, experiments, scenario_name, seeds, vehicle="qball2", progre
     bar.close()
     kept = {}
     if keep_results_for_seed is not None:
-        profile, scenario = _loaded(vehicle, scenario_name)
+        profile, loaded = _loaded(vehicle, scenario)
         for exp in experiments:
-            kept[exp] = [fly(FlightSetup(profile, scenario, s.gains_file, by_name(exp),
+            kept[exp] = [fly(FlightSetup(profile, loaded, s.gains_file, by_name(exp),
                                          seed=keep_results_for_seed, **setup_kw)) for s in schemes]
     return rows, kept
 

@@ -88,6 +88,54 @@ def grnn_p_imp_check(summary, schemes, exp: str) -> list[str]:
     return out
 
 
+# One disturbance at a time, the rest as in the scenario: what sets each GRNN P_imp% cell. The
+# paper reports none of these for its lab, so each is a range of plausible values around ours.
+SENSITIVITY = (
+    ("bias.torque_nm", "centre-of-mass offset (roll, pitch torque) x0 / x0.5 / x1 / x2, yaw torque as in lab",
+     ([0.0, 0.0, 0.002], [-0.018, -0.0265, 0.002], [-0.036, -0.053, 0.002], [-0.072, -0.106, 0.002])),
+    ("bias.torque_nm", "yaw torque from unequal rotors [N m], roll/pitch as in lab",
+     ([-0.036, -0.053, 0.0], [-0.036, -0.053, 0.001], [-0.036, -0.053, 0.002], [-0.036, -0.053, 0.004])),
+    ("plant.mass_scale", "plant mass / the firmware's", (1.0, 1.02, 1.04, 1.08)),
+    ("mocap.position_noise_m", "mocap position noise [m]", (0.0005, 0.002, 0.005, 0.01)),
+)
+def sensitivity_lines(scenario_name: str, n_seeds: int, workers) -> list[str]:
+    """P_imp% of GRNN against ECPD as one disturbance varies; then each cell's span against the paper's."""
+    from sitl.scenario import load_scenario
+    base_scenario = load_scenario(scenario_name)
+    ecpd, grnn = scheme_of("ecpd_paper"), scheme_of("grnn_stable")
+    paper = paper_results()
+    cells = [(exp, key) for exp in EXPERIMENTS for key, _ in AXES]
+    spans: dict = {c: [] for c in cells}
+    head = ("| value | " + " | ".join(f"{exp[:4]} {name.split()[0]}" for exp, key in cells
+                                    for k, name in AXES if k == key) + " |")
+    lines = [f"GRNN (`grnn_stable`) P_imp% against ECPD (`ecpd_paper`), {n_seeds} seeds, one "
+             f"disturbance of `{scenario_name}` changed at a time (bold: the `{scenario_name}` value).", ""]
+    for key, what, values in SENSITIVITY:
+        lines += [f"**{what}** (`{key}`)", "", head, "|" + "---|" * (1 + len(cells))]
+        for v in values:
+            variant = base_scenario.with_changes({key: v})
+            rows, _ = run_all([ecpd, grnn], list(EXPERIMENTS), variant, list(range(n_seeds)),
+                              progress=False, workers=workers)
+            sm = summarize(rows)
+            row = []
+            for exp, k in cells:
+                p = improvement_percent(sm[(exp, ecpd.label)][k][0], sm[(exp, grnn.label)][k][0])
+                spans[(exp, k)].append(p)
+                row.append(f"{p:.0f}")
+            is_base = variant.values == base_scenario.values
+            label = f"**{v}**" if is_base else f"{v}"
+            lines.append(f"| {label} | " + " | ".join(row) + " |")
+        lines.append("")
+    lines += ["Each cell's range over these variants against the paper's value:", ""]
+    for exp, k in cells:
+        lo, hi = min(spans[(exp, k)]), max(spans[(exp, k)])
+        pap = improvement_percent(paper[exp]["ecpd"][k], paper[exp]["grnn"][k])
+        where = "inside" if lo <= pap <= hi else ("above" if pap > hi else "below")
+        name = dict(AXES)[k].split()[0]
+        lines.append(f"- {exp} {name}: {lo:.0f} to {hi:.0f} %, paper {pap:.1f} % ({where} the range)")
+    return lines
+
+
 def stability_lines(gain_sets, scenario: str) -> list[str]:
     lines = ["| gain set | axis | case | max Re(pole) [1/s] | delay margin [ms] | |", "|---|---|---|---|---|---|"]
     for g in gain_sets:
@@ -106,6 +154,7 @@ def stability_lines(gain_sets, scenario: str) -> list[str]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--sensitivity-seeds", type=int, default=5, help="seeds per variant of the P_imp% tables")
     ap.add_argument("--scenario", default="lab")
     ap.add_argument("--out", default="docs")
     ap.add_argument("--workers", type=int)
@@ -147,7 +196,13 @@ def main(argv=None) -> int:
             md += ["Diverged runs: " + ", ".join(f"`{k}` {v} of {args.seeds} per experiment" for k, v in
                                                  diverged.items()) + ".", ""]
 
-    md += ["## Stability analysis (tools.stability)", "",
+    md += ["## What sets GRNN's P_imp% (measured)", "",
+           "P_imp% is the ratio of two errors, and each error is set by disturbances the paper does not "
+           "report for its lab (centre-of-mass offset, rotor inequality, mass mismatch, mocap noise). Moving "
+           "one of them over a plausible range moves the cells by more than the 20 pp tolerance, so agreement "
+           "within 20 pp is a statement about the scenario, not about the law:", ""]
+    md += sensitivity_lines(args.scenario, args.sensitivity_seeds, args.workers)
+    md += ["", "## Stability analysis (tools.stability)", "",
            "Each axis linearized about hover on the reference with the inner loops, rotor lag and the sensing "
            "delays of the scenario; verdicts checked against simulation by tests/test_stability.py.", ""]
     md += stability_lines(sorted(set(PRINTED) | set(TUNED)), args.scenario)
@@ -179,6 +234,13 @@ DEPARTURES = [
     "rates, six parameters), Gamma_eta's sixth entry, the derivative of the commanded attitude; ANNC's network "
     "input X_in = (xi~, xi~'), its centres in R^6, the body-torque form of (73); documented in "
     "outer_loop/laws/amrc.py and annc.py.",
+    "- **GRNN's z error is the simulation's floor**: the model's only vertical air forces are body drag "
+    "(0.03 /s) and the scenario's constant bias, so vertical gusts barely act on it; the rotors' heave damping "
+    "(thrust falling with inflow), battery sag and ground effect are not modelled. The real vehicle's GRNN z "
+    "error in the paper is several times ours, which is why its z P_imp% is lower (see the mocap-noise "
+    "variants: only an unrealistic noise level brings ours down to the paper's).",
+    "- **x/y and psi P_imp% follow the centre-of-mass offset and the rotors' yaw torque**, neither of which "
+    "the paper gives; the `lab` values are physically motivated guesses, not fits (see the tables above).",
     "- **AMRC under `lab` with the printed gains**: the centre-of-mass torque has no integral in AMRC's "
     "attitude loop (its parameters are inertia and damping), so the vehicle flies a steady tilt offset that "
     "the position PD must hold: most of its x/y error.",
