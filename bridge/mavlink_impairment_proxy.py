@@ -1,10 +1,16 @@
-"""Impair the MAVLink links live, in user space: a TCP proxy that delays, drops and duplicates whole frames.
+"""Impair the MAVLink links live, in user space: a TCP or UDP proxy that delays, drops and duplicates whole frames.
 
     python -m bridge.mavlink_impairment_proxy --impairment poor_wifi --listen 127.0.0.1:5770 \\
         --vehicle 127.0.0.1:5760 --record mavlink_applied.jsonl
+    python -m bridge.mavlink_impairment_proxy --transport udp --impairment poor_wifi \\
+        --listen 127.0.0.1:14560 --vehicle 127.0.0.1:14550
 
-The outer loop (or any client) connects to --listen; the proxy connects to
-the vehicle. Bytes are cut into MAVLink frames by pymavlink's parser (robust
+TCP: the outer loop (or any client) connects to --listen; the proxy connects
+to the vehicle (its tcpin server). UDP: the client sends to --listen (the
+proxy answers to wherever the client's datagrams last came from, as a udpin
+endpoint does) and the proxy sends to --vehicle from its own port (the
+vehicle's udpin endpoint answers there). Both as ArduPilot's SITL and
+MAVProxy name them. Bytes are cut into MAVLink frames by pymavlink's parser (robust
 mode: junk passes through as it came); client -> vehicle frames get the
 impairment file's `command` link, vehicle -> client frames its `telemetry`
 link, each from its own seeded generator (bridge.impairment). A frame is
@@ -31,11 +37,11 @@ from bridge.realtime import on_stop_signals
 class Direction:
     """One direction of the link: bytes in, cut into frames, each frame through an ImpairedRelay."""
 
-    def __init__(self, name: str, link: LinkImpairment, seed: int, out_sock: socket.socket, record):
+    def __init__(self, name: str, link: LinkImpairment, seed: int, send, record):
         self.name = name
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
-        self.relay = ImpairedRelay(link, seed, out_sock.sendall, record)
+        self.relay = ImpairedRelay(link, seed, send, record)
 
     @property
     def counts(self) -> dict:
@@ -79,8 +85,8 @@ def serve_one(listener: socket.socket, vehicle: tuple[str, int], imp, seed: int,
     upstream = socket.create_connection(vehicle)
     for s in (client, upstream):
         s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-    cmd = Direction("command", imp.command, seed, upstream, record)
-    tel = Direction("telemetry", imp.telemetry, seed + 1, client, record)
+    cmd = Direction("command", imp.command, seed, upstream.sendall, record)
+    tel = Direction("telemetry", imp.telemetry, seed + 1, client.sendall, record)
     done = threading.Event()
     threads = [threading.Thread(target=_pump, args=(client, cmd, done), daemon=True),
                threading.Thread(target=_pump, args=(upstream, tel, done), daemon=True)]
@@ -95,21 +101,68 @@ def serve_one(listener: socket.socket, vehicle: tuple[str, int], imp, seed: int,
     return {"command": cmd.counts, "telemetry": tel.counts}
 
 
+def serve_udp(listen: tuple[str, int], vehicle: tuple[str, int], imp, seed: int, record, stop: threading.Event):
+    """Proxy datagrams between the client (whoever last sent to `listen`) and the vehicle until stop."""
+    csock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    csock.bind(listen)
+    vsock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vsock.bind((listen[0], 0))
+    client: list = [None]          # the client's address, learned from its datagrams
+
+    def to_client(frame: bytes) -> None:
+        if client[0] is not None:
+            csock.sendto(frame, client[0])
+
+    def to_vehicle(frame: bytes) -> None:
+        vsock.sendto(frame, vehicle)
+
+    cmd = Direction("command", imp.command, seed, to_vehicle, record)
+    tel = Direction("telemetry", imp.telemetry, seed + 1, to_client, record)
+
+    def pump(sock: socket.socket, direction: Direction, learn: bool) -> None:
+        sock.settimeout(0.2)
+        while not stop.is_set():
+            try:
+                data, addr = sock.recvfrom(65536)
+            except socket.timeout:
+                continue
+            except OSError:
+                break
+            if learn:
+                client[0] = addr
+            direction.feed(data)
+
+    threads = [threading.Thread(target=pump, args=(csock, cmd, True), daemon=True),
+               threading.Thread(target=pump, args=(vsock, tel, False), daemon=True)]
+    for t in threads:
+        t.start()
+    while not stop.is_set():
+        stop.wait(0.2)
+    for t in threads:
+        t.join(1.0)
+    for d in (cmd, tel):
+        d.close()
+    for s in (csock, vsock):
+        s.close()
+    return {"command": cmd.counts, "telemetry": tel.counts}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--impairment", required=True)
-    ap.add_argument("--listen", default="127.0.0.1:5770", help="HOST:PORT the client connects to")
-    ap.add_argument("--vehicle", default="127.0.0.1:5760", help="HOST:PORT of the vehicle's TCP server")
+    ap.add_argument("--transport", choices=("tcp", "udp"), default="tcp")
+    ap.add_argument("--listen", default="127.0.0.1:5770", help="HOST:PORT the client connects (or sends) to")
+    ap.add_argument("--vehicle", default="127.0.0.1:5760", help="HOST:PORT of the vehicle's tcpin (or udpin) endpoint")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--record", help="JSON lines of every frame's decision and when it was carried out")
     args = ap.parse_args(argv)
-    imp = load_impairment(args.impairment)
+    try:
+        imp = load_impairment(args.impairment)
+    except ValueError as exc:   # a malformed file stops here, before any socket opens
+        print(f"mavlink-impairment-proxy: {exc}", file=sys.stderr)
+        return 2
     host, port = args.listen.rsplit(":", 1)
     vhost, vport = args.vehicle.rsplit(":", 1)
-    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    listener.bind((host, int(port)))
-    listener.listen(1)
     out = open(args.record, "w") if args.record else None
     lock = threading.Lock()
 
@@ -119,6 +172,17 @@ def main(argv=None) -> int:
                 out.write(json.dumps(entry) + "\n")
     stop = threading.Event()
     on_stop_signals(lambda _n: stop.set())
+    if args.transport == "udp":
+        print(f"mavlink-impairment-proxy: udp {args.listen} -> {args.vehicle} under {imp.name}", flush=True)
+        counts = serve_udp((host, int(port)), (vhost, int(vport)), imp, args.seed, record, stop)
+        print(f"mavlink-impairment-proxy: stopped; {counts}", flush=True)
+        if out:
+            out.close()
+        return 0
+    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    listener.bind((host, int(port)))
+    listener.listen(1)
     print(f"mavlink-impairment-proxy: {args.listen} -> {args.vehicle} under {imp.name}", flush=True)
     while not stop.is_set():
         counts = serve_one(listener, (vhost, int(vport)), imp, args.seed, record, stop)

@@ -1,4 +1,5 @@
-"""The live MAVLink impairment: over 10^4 telemetry frames, what the proxy applied matches the request."""
+"""The live MAVLink impairment: over 10^4 frames per link (telemetry over TCP, commands over UDP), what the
+proxy applied matches the request."""
 from __future__ import annotations
 
 import json
@@ -15,12 +16,26 @@ from tests.sitl_harness import ROOT, free_port, mavutil, set_interval, sitl
 STREAMS = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "VFR_HUD", "GLOBAL_POSITION_INT")
 
 
-def test_telemetry_frames_get_the_requested_latency_jitter_and_loss(tmp_path):
+def impaired_link_file(tmp_path, link: str, following: str):
+    """clean_lab with 20 ms +- 5 ms (normal) and 5 % loss on one link."""
     text = open(load_impairment("clean_lab").path).read()
-    tel = text.split("[telemetry]")[1].split("[process]")[0]
-    imp_file = tmp_path / "tel.toml"
-    imp_file.write_text(text.replace(tel, tel.replace("latency_s = 0.0", "latency_s = 0.02")
-                                     .replace("jitter_s = 0.0", "jitter_s = 0.005").replace("loss = 0.0", "loss = 0.05")))
+    section = text.split(f"[{link}]")[1].split(f"[{following}]")[0]
+    path = tmp_path / f"{link}.toml"
+    path.write_text(text.replace(section, section.replace("latency_s = 0.0", "latency_s = 0.02")
+                                 .replace("jitter_s = 0.0", "jitter_s = 0.005").replace("loss = 0.0", "loss = 0.05")))
+    return path
+
+
+def assert_applied_matches_request(entries):
+    applied = np.array([e["applied"] for e in entries if e.get("sent") is not None])
+    assert len(entries) >= 10_000
+    assert abs(applied.mean() - 0.02) < 0.001
+    assert abs(applied.std() - 0.005) < 0.1 * 0.005
+    assert abs(np.mean([e["lost"] for e in entries]) - 0.05) < 0.01
+
+
+def test_telemetry_frames_get_the_requested_latency_jitter_and_loss(tmp_path):
+    imp_file = impaired_link_file(tmp_path, "telemetry", "process")
     record = tmp_path / "applied.jsonl"
     port = free_port()
     with sitl(tmp_path) as v:
@@ -43,11 +58,43 @@ def test_telemetry_frames_get_the_requested_latency_jitter_and_loss(tmp_path):
             proxy.send_signal(signal.SIGTERM)
             proxy.wait(20)
     entries = [json.loads(line) for line in record.read_text().splitlines()]
-    tele = [e for e in entries if e["dir"] == "telemetry"]
-    applied = np.array([e["applied"] for e in tele if e.get("sent") is not None])
-    assert len(tele) >= 10_000
-    assert abs(applied.mean() - 0.02) < 0.001
-    assert abs(applied.std() - 0.005) < 0.1 * 0.005
-    assert abs(np.mean([e["lost"] for e in tele]) - 0.05) < 0.01
+    assert_applied_matches_request([e for e in entries if e["dir"] == "telemetry"])
     cmd = [e for e in entries if e["dir"] == "command"]
     assert cmd and not any(e["lost"] for e in cmd)            # the command link was left clean
+
+
+def test_command_frames_over_udp_get_the_requested_latency_jitter_and_loss(tmp_path):
+    """A client streams 1 kHz attitude setpoints to the vehicle's udpin endpoint through the proxy; the
+    proxy's record of those frames matches the request, the vehicle answers through it, and the
+    telemetry link (left clean) loses nothing."""
+    imp_file = impaired_link_file(tmp_path, "command", "telemetry")
+    record = tmp_path / "applied.jsonl"
+    udp_vehicle, udp_proxy = free_port(), free_port()
+    with sitl(tmp_path, "--mavlink", f"udpin:127.0.0.1:{udp_vehicle}") as v:
+        proxy = subprocess.Popen([sys.executable, "-m", "bridge.mavlink_impairment_proxy", "--transport", "udp",
+                                  "--impairment", str(imp_file), "--listen", f"127.0.0.1:{udp_proxy}",
+                                  "--vehicle", f"127.0.0.1:{udp_vehicle}", "--seed", "7", "--record", str(record)],
+                                 cwd=ROOT, stdout=subprocess.PIPE, text=True)
+        try:
+            assert proxy.stdout.readline().startswith("mavlink-impairment-proxy: udp")
+            m = mavutil.mavlink_connection(f"udpout:127.0.0.1:{udp_proxy}", source_system=255)
+            m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            assert m.wait_heartbeat(timeout=10) is not None     # the vehicle answers through the proxy
+            t0 = time.monotonic()
+            for k in range(11_000):
+                while time.monotonic() < t0 + k * 1e-3:
+                    time.sleep(2e-4)
+                m.mav.set_attitude_target_send(k, 1, 1, 0b00000111, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.5)
+                while m.recv_msg() is not None:               # keep the client's socket drained
+                    pass
+            time.sleep(0.5)
+            m.close()
+        finally:
+            proxy.send_signal(signal.SIGTERM)
+            proxy.wait(20)
+        assert v.proc.poll() is None                          # the vehicle took it all and is still running
+    entries = [json.loads(line) for line in record.read_text().splitlines()]
+    setpoints = [e for e in entries if e["dir"] == "command" and e["type"] == "SET_ATTITUDE_TARGET"]
+    assert_applied_matches_request(setpoints)
+    tele = [e for e in entries if e["dir"] == "telemetry"]
+    assert tele and not any(e["lost"] for e in tele)

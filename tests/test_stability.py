@@ -78,3 +78,59 @@ def test_command_prints_poles_margins_and_the_verdict():
     assert p.returncode == 0, p.stderr
     assert "GRNN:grnn_paper" in p.stdout and "verdict: UNSTABLE" in p.stdout and "verdict: stable" in p.stdout
     assert "delay margin" in p.stdout and "(51)" in p.stdout
+
+
+@pytest.mark.parametrize("latency, w", [(0.012, 2.5), (0.15, 2.5), (0.3, 5.0)])
+def test_sensing_model_matches_the_estimator_as_it_runs(latency, w):
+    """The linear model of the estimator (Kalman filter + extrapolation, behind the delays) against the
+    real estimator fed a sinusoid sampled at 30 Hz with the latency: the same gain and phase."""
+    import numpy as np
+
+    from outer_loop.estimator import PoseEstimator, estimator_output, load_estimator
+    from tools.stability import Timing, estimator_sensing
+
+    est = load_estimator()
+    period, control = 1 / 30, 1 / 500
+    pe, out = PoseEstimator(est), np.zeros(8)
+    ts = np.arange(0.0, 40.0, control)
+    frames = np.arange(0.0, 40.0, period)
+    k, pos, vel = 0, [], []
+    for t in ts:
+        while k < len(frames) and frames[k] + latency <= t:
+            pe.update(frames[k], np.array([np.sin(w * frames[k]), 0.0, 0.0, 0.0]))
+            k += 1
+        estimator_output(pe.mem, t, out)
+        pos.append(out[0])
+        vel.append(out[4])
+    m = ts > 15.0
+    basis = np.c_[np.sin(w * ts[m]), np.cos(w * ts[m])]
+
+    def phasor(v):
+        a, b = np.linalg.lstsq(basis, np.asarray(v)[m], rcond=None)[0]
+        return complex(a, b)
+
+    timing = Timing(latency, period, control, 1 / 500)
+    # The model includes the command's half control period of hold; the estimator's output does not.
+    hold = np.exp(1j * w * 0.5 * control)
+    for sim, (a1, a0) in ((phasor(pos), (0.0, 1.0)), (phasor(vel), (1.0, 0.0))):
+        model = estimator_sensing(timing, est.q[0], est.r[0], a1, a0).at(np.array([w]))[0] * hold
+        assert abs(model - sim) < 0.02 * abs(sim), (sim, model)
+
+
+@pytest.mark.parametrize("gains", ["ecpd_paper", "grnn_stable"])
+def test_kick_probe_loses_stability_within_20_percent_of_the_predicted_delay_margin(gains):
+    """Hover, one small push (tools.kick_probe): the oscillation decays at 0.8x the predicted x/y delay
+    margin of added mocap latency and does not at 1.2x."""
+    from bridge.impairment import load_impairment
+    from tools import kick_probe
+    from tools.sweep import predicted_margin_s
+
+    margin = predicted_margin_s(gains, "lab")
+    assert 0.035 < margin < 0.5
+    probe = kick_probe.probe_scenario(LAB)
+    ratios = {}
+    for k in (0.8, 1.2):
+        imp = load_impairment("clean_lab").with_mocap(latency_s=k * margin)
+        r = fly(FlightSetup(PROFILE, probe, gains, by_name("hover"), seed=0, impairment=imp))
+        ratios[k] = max(kick_probe.decay_ratio(r, a) for a in ("x", "y"))
+    assert ratios[0.8] < kick_probe.SUSTAINED_RATIO < ratios[1.2], ratios

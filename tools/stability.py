@@ -10,8 +10,12 @@ typical values) and written as a loop transfer function L(s) = C(s) P(s) e^{-sD}
   and yaw-rate loops, for the normalized laws; the bare rigid body (2) with
   rotational damping and (1) with drag, for the direct-torque laws, whose
   attitude loop is closed here (IMU one step old);
-- sensing: D = mocap latency + half a mocap period (sample and hold) + half a
-  control period; a Pade approximant (order 3) stands in for e^{-sD};
+- sensing: the pose estimator as it runs (outer_loop/estimator.py): its
+  steady-state Kalman filter on the 30 Hz samples, extrapolated with its
+  velocity over the samples' mean age (latency + half a mocap period), behind
+  a delay D = latency + half a mocap period (sample and hold) + half a
+  control period; Pade approximants stand in for e^{-sD} and the filter's
+  one-frame delays;
 - laws: ECPD as PD; GRNN as r = e' + alpha e through b1 b2 plus the network's
   integral action b3 b2 h int r, h = |H|^2 in [1/m, 1] (both ends checked);
   AMRC's PD on position with the Slotine-Li attitude loop at the true
@@ -19,8 +23,10 @@ typical values) and written as a loop transfer function L(s) = C(s) P(s) e^{-sD}
   A |P(0)|^2 and its attitude loop (k_w, k_eta), sign terms dropped.
 
 Reported per axis: the closed-loop poles' largest real part (stable if < 0),
-the delay margin (extra delay before instability: phase margin / crossover
-frequency, the smallest over crossovers) and, for GRNN, condition (51)
+the delay margin (for the mocap loops: the extra mocap latency at which the
+closed loop first goes unstable, the estimator still compensating it as it
+does in flight, since capture times travel with the samples; for the direct
+laws' yaw attitude loop on the IMU: phase margin / crossover frequency) and, for GRNN, condition (51)
 alpha_i (2 b1 - alpha_i^3) > 1 / b2^2. Tests check these verdicts against
 batch simulation (tests/test_stability.py).
 
@@ -31,11 +37,14 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import lru_cache
 from math import factorial
 
 import numpy as np
+from scipy.linalg import solve_discrete_are
 
+from outer_loop.estimator import load_estimator
 from outer_loop.laws import Law
 from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile
@@ -45,10 +54,16 @@ S = P([1.0, 0.0])
 ONE = P([1.0])
 
 
-def pade(delay: float, order: int = 3) -> tuple[P, P]:
-    """(num, den) of the Pade approximant of exp(-s delay)."""
+def pade(delay: float, order: int | None = None) -> tuple[P, P]:
+    """(num, den) of the Pade approximant of exp(-s delay).
+
+    The default order grows with the delay (3 up to 40 ms, one more per 40 ms, at most 10) so the
+    approximant stays good to w delay ~ 4 or more over the loops' crossover band even at the long
+    latencies the delay-margin search visits."""
     if delay <= 0:
         return ONE, ONE
+    if order is None:
+        order = min(10, 3 + int(delay / 0.04))
     c = [factorial(2 * order - k) * factorial(order) / (factorial(2 * order) * factorial(k) * factorial(order - k))
          for k in range(order + 1)]
     num = P([c[k] * (-delay) ** k for k in range(order, -1, -1)])
@@ -79,15 +94,74 @@ def delay(d: float) -> Tf:
 
 @dataclass(frozen=True)
 class Timing:
-    mocap_delay_s: float     # latency + half a mocap period + half a control period
-    inner_delay_s: float     # IMU one step old + half a control period (direct laws' attitude loop)
+    mocap_latency_s: float
+    mocap_period_s: float
+    control_period_s: float
+    imu_period_s: float
+
+    @property
+    def mocap_delay_s(self) -> float:
+        """latency + half a mocap period (sample and hold) + half a control period."""
+        return self.mocap_latency_s + 0.5 * self.mocap_period_s + 0.5 * self.control_period_s
+
+    @property
+    def mocap_age_s(self) -> float:
+        """The mean age of the newest sample, over which the estimator extrapolates."""
+        return self.mocap_latency_s + 0.5 * self.mocap_period_s
+
+    @property
+    def inner_delay_s(self) -> float:
+        """IMU one step old + half a control period (the direct laws' attitude loop)."""
+        return self.imu_period_s + 0.5 * self.control_period_s
+
+    def with_extra_latency(self, extra_s: float) -> "Timing":
+        return replace(self, mocap_latency_s=self.mocap_latency_s + extra_s)
 
 
 def timing_of(scenario, profile, control_rate_hz: float) -> Timing:
     mc = scenario.mocap
-    dt = 1.0 / profile.rate_hz
-    half_ctl = 0.5 / control_rate_hz
-    return Timing(mc["latency_s"] + 0.5 / mc["rate_hz"] + half_ctl, dt + half_ctl)
+    return Timing(mc["latency_s"], 1.0 / mc["rate_hz"], 1.0 / control_rate_hz, 1.0 / profile.rate_hz)
+
+
+def _in_w(coeffs: list[float], w: tuple[P, P], degree: int) -> P:
+    """sum_k c_k w^k with w = n/d, times d^degree (a polynomial in s)."""
+    n, d = w
+    out = P([0.0])
+    for k, c in enumerate(coeffs):
+        out = out + c * n ** k * d ** (degree - k)
+    return out
+
+
+@lru_cache(maxsize=None)
+def _steady_filter(t: float, q: float, r: float) -> tuple[P, P, P]:
+    """(p numerator, v numerator, common denominator) in s of the steady-state filter (see below);
+    independent of the latency, so the delay-margin search computes it once."""
+    f = np.array([[1.0, t], [0.0, 1.0]])
+    h = np.array([[1.0, 0.0]])
+    qd = q * np.array([[t ** 3 / 3.0, t * t / 2.0], [t * t / 2.0, t]])
+    pp = solve_discrete_are(f.T, h.T, qd, np.array([[r]]))
+    k = (pp @ h.T / (h @ pp @ h.T + r)).ravel()
+    a = (np.eye(2) - np.outer(k, h)) @ f
+    w = pade(t)
+    det = _in_w([1.0, -np.trace(a), np.linalg.det(a)], w, 2)
+    p_num = _in_w([k[0], a[0, 1] * k[1] - a[1, 1] * k[0]], w, 2)
+    v_num = _in_w([k[1], a[1, 0] * k[0] - a[0, 0] * k[1]], w, 2)
+    return p_num, v_num, det
+
+
+def estimator_sensing(timing: Timing, q: float, r: float, a1: float, a0: float) -> Tf:
+    """(a1 v_hat + a0 x_hat(now)) / x: what a law's first-order term a1 s + a0 on one coordinate
+    sees through the estimator, per unit of the true coordinate, delays included.
+
+    The estimator hands the law a position extrapolated to now but a velocity as filtered at
+    the newest sample: a PD's derivative part is not latency-compensated, its proportional part is.
+
+    The constant-velocity Kalman filter runs on samples one mocap period T apart; in steady state
+    its state obeys x_k = A x_{k-1} + K y_k with A = (I - K H) F, so with w = z^-1
+    p/y = ((1 - A22 w) K1 + A12 w K2) / det(I - A w),  v/y = (A21 w K1 + (1 - A11 w) K2) / det(I - A w).
+    The output extrapolates p + v age; w becomes the Pade approximant of e^{-sT}."""
+    p_num, v_num, det = _steady_filter(timing.mocap_period_s, float(q), float(r))
+    return Tf(a0 * (p_num + timing.mocap_age_s * v_num) + a1 * v_num, det) * delay(timing.mocap_delay_s)
 
 
 # -- plants -------------------------------------------------------------------------------
@@ -142,27 +216,29 @@ class Vehicle:
 AXES = ("x", "y", "z", "psi")
 
 
-def loops(law: Law, veh: Vehicle, timing: Timing) -> dict[str, list[tuple[str, Tf]]]:
-    """axis -> [(case label, loop transfer function L(s) including the sensing delay)]."""
+def loops(law: Law, veh: Vehicle, timing: Timing, est) -> dict[str, list[tuple[str, Tf]]]:
+    """axis -> [(case label, loop transfer function L(s) including the sensing path)]."""
     v = law.values
-    meas = delay(timing.mocap_delay_s)
+
+    def sensed(i: int, a1: float, a0: float) -> Tf:
+        return estimator_sensing(timing, est.q[i], est.r[i], a1, a0)
     out: dict[str, list[tuple[str, Tf]]] = {}
     if law.name in ("ecpd", "grnn"):
         k_u = np.array(v["k_u"])
         for i, axis in enumerate(AXES):
             plant = veh.normalized_plant(axis)
             if law.name == "ecpd":
-                c = Tf(P([v["k_d"][i], v["k_p"][i]]) * (1.0 / k_u[i]), ONE)
-                out[axis] = [("", c * plant * meas)]
+                c = Tf(P([1.0 / k_u[i]]), ONE) * sensed(i, v["k_d"][i], v["k_p"][i])
+                out[axis] = [("", c * plant)]
             else:
                 cases = []
                 kb = v["b1"] * v["b2"]
                 h_typ = grnn_typical_h(v)
                 for h_name, h in ((TYPICAL, h_typ), ("h=1/m", 1.0 / v["neurons"]), ("h=1", 1.0)):
                     ki = v["b3"] * v["b2"] * h
-                    # (b1 b2 + ki / s) (s + alpha) / K_u
-                    c = Tf((kb * S + ki) * P([1.0, v["alpha"][i]]) * (1.0 / k_u[i]), S)
-                    cases.append((h_name, c * plant * meas))
+                    # (b1 b2 + ki / s) r / K_u with r = e' + alpha e
+                    c = Tf((kb * S + ki) * (1.0 / k_u[i]), S) * sensed(i, 1.0, v["alpha"][i])
+                    cases.append((h_name, c * plant))
                 out[axis] = cases
         return out
     inner = delay(timing.inner_delay_s)
@@ -171,21 +247,24 @@ def loops(law: Law, veh: Vehicle, timing: Timing) -> dict[str, list[tuple[str, T
         if axis == "z":
             body = Tf(ONE, (S + veh.d[2]) * S * veh.m) * veh.rotor
             if law.name == "amrc":
-                c = Tf(P([v["k_d"][2], v["k_p"][2]]), ONE)
+                c = sensed(2, v["k_d"][2], v["k_p"][2])
             else:
                 h = _annc_h(law)
-                c = Tf((v["k_v"] * S + v["adapt_gain"] * h) * P([1.0, v["lambda"][2]]) * law.values["mass_kg"], S)
-            out[axis] = [("", c * body * meas)]
+                c = Tf((v["k_v"] * S + v["adapt_gain"] * h) * law.values["mass_kg"], S) * sensed(2, 1.0, v["lambda"][2])
+            out[axis] = [("", c * body)]
             continue
         g_att = _attitude_closed_loop(law, veh, att, inner)
         if law.name == "amrc":
-            c = Tf(P([v["k_d"][i], v["k_p"][i]]) * (1.0 / (v["mass_kg"] * veh.g)), ONE)
+            c = Tf(P([1.0 / (v["mass_kg"] * veh.g)]), ONE) * sensed(i, v["k_d"][i], v["k_p"][i])
         else:
             h = _annc_h(law)
-            c = Tf((v["k_v"] * S + v["adapt_gain"] * h) * P([1.0, v["lambda"][i]]) * (1.0 / veh.g), S)
-        out[axis] = [("", c * g_att * veh.translation(i) * meas)]
-    out["psi"] = [("attitude loop", _attitude_open_loop(law, veh, 2, inner))]
+            c = Tf((v["k_v"] * S + v["adapt_gain"] * h) * (1.0 / veh.g), S) * sensed(i, 1.0, v["lambda"][i])
+        out[axis] = [("", c * g_att * veh.translation(i))]
+    out["psi"] = [(IMU_LOOP, _attitude_open_loop(law, veh, 2, inner))]
     return out
+
+
+IMU_LOOP = "attitude loop"   # closed on the IMU, not on the mocap: its margin is a phase margin
 
 
 TYPICAL = "h typical"
@@ -273,10 +352,12 @@ class AxisVerdict:
         return self.max_real_pole < 0.0
 
 
-def analyse(loop: Tf) -> tuple[float, float]:
-    """(largest real part of the closed-loop poles, delay margin [s])."""
-    poles = (loop.den + loop.num).roots
-    worst = float(np.max(poles.real))
+def max_real_pole(loop: Tf) -> float:
+    return float(np.max((loop.den + loop.num).roots.real))
+
+
+def phase_delay_margin(loop: Tf) -> float:
+    """Phase margin / crossover frequency, the smallest over crossovers [s]."""
     w = np.logspace(-2, 3, 20000)
     mag = np.abs(loop.at(w))
     phase = np.unwrap(np.angle(loop.at(w)))
@@ -286,7 +367,39 @@ def analyse(loop: Tf) -> tuple[float, float]:
         pm = math.pi + phase[k]
         pm = (pm + math.pi) % (2 * math.pi) - math.pi
         margins.append(pm / wc if pm > 0 else 0.0)
-    return worst, (min(margins) if margins else math.inf)
+    return min(margins) if margins else math.inf
+
+
+MARGIN_STEP_S = 0.005
+MARGIN_LIMIT_S = 0.5
+
+
+def latency_margins(law: Law, veh: Vehicle, timing: Timing, est) -> dict[tuple[str, str], float]:
+    """(axis, case) -> the extra mocap latency [s] at which that loop first goes unstable (inf beyond
+    MARGIN_LIMIT_S): stepped in MARGIN_STEP_S, then bisected to 0.1 ms. The estimator keeps
+    compensating the latency it is given, as it does in flight."""
+    def unstable_at(extra):
+        return {(axis, case): max_real_pole(loop) >= 0.0
+                for axis, cases in loops(law, veh, timing.with_extra_latency(extra), est).items()
+                for case, loop in cases if case != IMU_LOOP}
+
+    first = unstable_at(0.0)
+    out = {k: 0.0 for k, bad in first.items() if bad}
+    pending = {k for k, bad in first.items() if not bad}
+    lo = 0.0
+    while pending and lo < MARGIN_LIMIT_S:
+        hi = lo + MARGIN_STEP_S
+        now = unstable_at(hi)
+        for k in [k for k in pending if now[k]]:
+            a, b = lo, hi
+            while b - a > 1e-4:
+                mid = 0.5 * (a + b)
+                a, b = (a, mid) if unstable_at(mid)[k] else (mid, b)
+            out[k] = b
+            pending.discard(k)
+        lo = hi
+    out.update({k: math.inf for k in pending})
+    return out
 
 
 def condition_51(values: dict) -> list[bool]:
@@ -299,16 +412,19 @@ def verdicts(gains: str, scenario: str = "lab", vehicle: str = "qball2", control
     profile, sc = load_profile(vehicle), load_scenario(scenario)
     veh = Vehicle(profile, sc)
     t = timing_of(sc, profile, control_rate_hz)
+    est = load_estimator()
+    margins = latency_margins(law, veh, t, est)
     out = []
-    for axis, cases in loops(law, veh, t).items():
+    for axis, cases in loops(law, veh, t, est).items():
         for case, loop in cases:
-            out.append(AxisVerdict(axis, case, *analyse(loop)))
+            margin = phase_delay_margin(loop) if case == IMU_LOOP else margins[(axis, case)]
+            out.append(AxisVerdict(axis, case, max_real_pole(loop), margin))
     return law, out, t
 
 
 def deciding(vs: list[AxisVerdict]) -> list[AxisVerdict]:
     """The cases the verdict rests on: GRNN at its typical |H|^2 (its bounds are information only)."""
-    return [v for v in vs if v.case in ("", TYPICAL, "attitude loop")]
+    return [v for v in vs if v.case in ("", TYPICAL, IMU_LOOP)]
 
 
 def is_stable(gains: str, **kw) -> bool:

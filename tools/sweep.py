@@ -10,7 +10,12 @@ stopped (points already there are not flown again). Then per scheme and
 experiment: a heat map of the position RMS (PNG; diverged cells marked), the
 RMS against the x dimension at the first y value with the stability tool's
 predicted delay margin drawn on it (when x is the mocap latency), and a
-summary of where the RMS doubles and where flights diverge.
+summary of where the RMS doubles and where flights go unstable. The experiment
+`kick` is the stability probe (tools.kick_probe: hover, one small push, does
+the oscillation decay?), which is where the measured loss of stability is
+compared with the predicted delay margin.
+
+    python -m tools.sweep --experiments kick --x mocap.latency_s=0:0.25:51 --seeds 3
 """
 from __future__ import annotations
 
@@ -29,6 +34,7 @@ from tqdm import tqdm
 
 from bridge.impairment import LinkImpairment, load_impairment
 from outer_loop.references import by_name
+from tools import kick_probe
 from tools.metrics import position_error_rms, tracking_rms
 
 _MOCAP_FIELDS = {f.name for f in fields(LinkImpairment)}
@@ -55,10 +61,18 @@ def _fly(job) -> dict:
     from tools.batch_flight import FlightSetup, fly
 
     imp = load_impairment(base).with_mocap(**point)
-    r = fly(FlightSetup(load_profile("qball2"), load_scenario(scenario_name), gains, by_name(exp), seed=seed,
-                        impairment=imp))
+    scenario = load_scenario(scenario_name)
+    if exp == kick_probe.NAME:
+        reference, scenario = by_name("hover"), kick_probe.probe_scenario(scenario)
+    else:
+        reference = by_name(exp)
+    r = fly(FlightSetup(load_profile("qball2"), scenario, gains, reference, seed=seed, impairment=imp))
     rms = tracking_rms(r)
+    decay = {a: kick_probe.decay_ratio(r, a) for a in ("x", "y")} if exp == kick_probe.NAME else {}
+    # A trajectory's loss of stability shows as divergence; the probe's as an oscillation that does not decay.
+    unstable = r.diverged or any(d > kick_probe.SUSTAINED_RATIO for d in decay.values())
     return {"gains": gains, "experiment": exp, "seed": seed, "point": point, "diverged": r.diverged,
+            "unstable": bool(unstable), **{f"decay_{a}": (d if math.isfinite(d) else None) for a, d in decay.items()},
             "pos": position_error_rms(rms) if not r.diverged else None,
             **{k: (rms[k] if not r.diverged else None) for k in ("x", "y", "z", "psi_deg")},
             "frames_delivered": r.counters["frames_delivered"], "frames_dropped": r.counters["frames_dropped"]}
@@ -68,17 +82,18 @@ def _key(gains, exp, seed, point) -> str:
     return json.dumps([gains, exp, seed, sorted(point.items())])
 
 
-def predicted_margin_s(gains: str, scenario: str) -> float:
-    """The stability tool's smallest delay margin over the horizontal axes (extra latency it tolerates)."""
+def predicted_margin_s(gains: str, scenario: str, axes=("x", "y")) -> float:
+    """The stability tool's smallest delay margin over `axes` (the extra latency it tolerates)."""
     from tools.stability import deciding, verdicts
 
     _, vs, _ = verdicts(gains, scenario)
-    xy = [v for v in deciding(vs) if v.axis in ("x", "y")]
-    return 0.0 if not all(v.stable for v in xy) else min(v.delay_margin_s for v in xy)
+    sel = [v for v in deciding(vs) if v.axis in axes]
+    return 0.0 if not all(v.stable for v in sel) else min(v.delay_margin_s for v in sel)
 
 
 def summarize(rows, gains, exp, xkey, xs, ykey, ys):
-    """grid (len(ys), len(xs)) of mean pos (nan where any seed diverged) and the diverged fraction."""
+    """grid (len(ys), len(xs)) of mean pos (nan where any seed diverged) and the unstable fraction
+    (diverged, or for the kick probe an oscillation that does not decay)."""
     pos = np.full((len(ys), len(xs)), np.nan)
     div = np.zeros((len(ys), len(xs)))
     for j, yv in enumerate(ys):
@@ -87,15 +102,16 @@ def summarize(rows, gains, exp, xkey, xs, ykey, ys):
                   and math.isclose(r["point"][xkey], xv) and (ykey is None or math.isclose(r["point"][ykey], yv))]
             if not rs:
                 continue
-            div[j, i] = np.mean([r["diverged"] for r in rs])
-            if div[j, i] == 0:
+            div[j, i] = np.mean([r.get("unstable", r["diverged"]) for r in rs])
+            if not any(r["diverged"] for r in rs):
                 pos[j, i] = np.mean([r["pos"] for r in rs])
     return pos, div
 
 
 def thresholds(values: np.ndarray, pos: np.ndarray, div: np.ndarray) -> tuple[float, float]:
-    """(first value where the RMS doubles from the first point, first value where half the seeds diverge)."""
-    doubled = next((v for v, p, d in zip(values, pos, div) if d > 0 or p >= 2 * pos[0]), math.nan)
+    """(first value where the RMS doubles from the first point, first value where half the seeds are
+    unstable)."""
+    doubled = next((v for v, p, d in zip(values, pos, div) if not np.isfinite(p) or p >= 2 * pos[0]), math.nan)
     diverges = next((v for v, d in zip(values, div) if d >= 0.5), math.nan)
     return doubled, diverges
 
@@ -146,10 +162,56 @@ def draw(rows, schemes, experiments, xkey, xs, ykey, ys, scenario, out: Path) ->
     return paths
 
 
+def run_sweep(schemes, experiments, x: str, y: str | None, seeds: int, base: str, scenario: str, out: Path,
+              workers: int | None = None):
+    """Fly every grid point not yet in out/results.jsonl (appending as flights finish); return
+    (rows, xkey, xs, ykey, ys) with every row of the store."""
+    load_impairment(base)   # a malformed file stops here, before anything flies
+    xkey, xs = parse_dim(x)
+    ykey, ys = parse_dim(y) if y else (None, np.array([0.0]))
+    out.mkdir(parents=True, exist_ok=True)
+    store = out / "results.jsonl"
+    rows = [json.loads(line) for line in store.read_text().splitlines() if line.strip()] if store.exists() else []
+    done = {_key(r["gains"], r["experiment"], r["seed"], r["point"]) for r in rows}
+    points = [dict({xkey: float(v)}, **({ykey: float(w)} if ykey else {})) for w in ys for v in xs]
+    jobs = [(g, e, s, p, base, scenario) for g in schemes for e in experiments for p in points
+            for s in range(seeds) if _key(g, e, s, p) not in done]
+    print(f"sweep: {len(jobs)} flights to fly ({len(done)} already in {store})", file=sys.stderr)
+    if jobs:
+        with ProcessPoolExecutor(workers or os.cpu_count(), mp_context=multiprocessing.get_context("spawn")) as pool, \
+                store.open("a") as f:
+            futures = [pool.submit(_fly, j) for j in jobs]
+            for fut in tqdm(as_completed(futures), total=len(futures), desc="flights", file=sys.stderr):
+                row = fut.result()
+                rows.append(row)
+                f.write(json.dumps(row) + "\n")
+                f.flush()
+    return rows, xkey, xs, ykey, ys
+
+
+def threshold_lines(rows, schemes, experiments, xkey, xs, ykey, ys, scenario: str) -> list[str]:
+    """Per experiment and scheme: where the RMS doubles and where flights go unstable, beside the
+    stability tool's predicted delay margin when x is the mocap latency."""
+    lines = []
+    for exp in experiments:
+        for g in schemes:
+            pos, div = summarize(rows, g, exp, xkey, xs, ykey, ys)
+            dx, vx = thresholds(xs, pos[0], div[0])
+            line = f"{exp:11s} {g:14s} {xkey}: RMS doubles at {dx:g}, unstable at {vx:g}"
+            if ykey is not None:
+                dy, vy = thresholds(ys, pos[:, 0], div[:, 0])
+                line += f"; {ykey}: RMS doubles at {dy:g}, unstable at {vy:g}"
+            if xkey == "latency_s":
+                line += f"; predicted delay margin {predicted_margin_s(g, scenario):.3f} s"
+            lines.append(line)
+    return lines
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--schemes", default="ecpd_paper,grnn_stable", help="gain files, comma-separated")
-    ap.add_argument("--experiments", default="lemniscate,circle")
+    ap.add_argument("--experiments", default="lemniscate,circle",
+                    help=f"trajectories, and/or {kick_probe.NAME!r} (the stability probe, tools.kick_probe)")
     ap.add_argument("--x", required=True, help="mocap.FIELD=lo:hi:n or =v1,v2,...")
     ap.add_argument("--y", help="a second dimension (a heat map)")
     ap.add_argument("--seeds", type=int, default=5)
@@ -158,40 +220,12 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int)
     ap.add_argument("--out", default="results/sweep")
     args = ap.parse_args(argv)
-    load_impairment(args.base)   # a malformed file stops here, before anything flies
-    xkey, xs = parse_dim(args.x)
-    ykey, ys = parse_dim(args.y) if args.y else (None, np.array([0.0]))
     schemes, experiments = args.schemes.split(","), args.experiments.split(",")
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    store = out / "results.jsonl"
-    rows = [json.loads(line) for line in store.read_text().splitlines() if line.strip()] if store.exists() else []
-    done = {_key(r["gains"], r["experiment"], r["seed"], r["point"]) for r in rows}
-    points = [dict({xkey: float(x)}, **({ykey: float(y)} if ykey else {})) for y in ys for x in xs]
-    jobs = [(g, e, s, p, args.base, args.scenario) for g in schemes for e in experiments for p in points
-            for s in range(args.seeds) if _key(g, e, s, p) not in done]
-    print(f"sweep: {len(jobs)} flights to fly ({len(done)} already in {store})", file=sys.stderr)
-    if jobs:
-        with ProcessPoolExecutor(args.workers or os.cpu_count(), mp_context=multiprocessing.get_context("spawn")) as pool, \
-                store.open("a") as f:
-            futures = [pool.submit(_fly, j) for j in jobs]
-            for fut in tqdm(as_completed(futures), total=len(futures), desc="flights", file=sys.stderr):
-                row = fut.result()
-                rows.append(row)
-                f.write(json.dumps(row) + "\n")
-                f.flush()
+    rows, xkey, xs, ykey, ys = run_sweep(schemes, experiments, args.x, args.y, args.seeds, args.base,
+                                         args.scenario, out, args.workers)
     paths = draw(rows, schemes, experiments, xkey, xs, ykey, ys, args.scenario, out)
-    for exp in experiments:
-        for g in schemes:
-            pos, div = summarize(rows, g, exp, xkey, xs, ykey, ys)
-            dx, vx = thresholds(xs, pos[0], div[0])
-            line = f"{exp:11s} {g:14s} {xkey}: RMS doubles at {dx:g}, diverges at {vx:g}"
-            if ykey is not None:
-                dy, vy = thresholds(ys, pos[:, 0], div[:, 0])
-                line += f"; {ykey}: RMS doubles at {dy:g}, diverges at {vy:g}"
-            if xkey == "latency_s":
-                line += f"; predicted delay margin {predicted_margin_s(g, args.scenario):.3f} s"
-            print(line)
+    print("\n".join(threshold_lines(rows, schemes, experiments, xkey, xs, ykey, ys, args.scenario)))
     print("maps: " + " ".join(str(p) for p in paths))
     return 0
 
