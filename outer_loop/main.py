@@ -38,6 +38,7 @@ from bridge.realtime import DeadlineClock, monotonic_ns, on_stop_signals, reques
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
 from outer_loop.commander import GUIDED_NOGPS, LAND as LAND_MODE, Commander, Refused, VehicleLost
 from outer_loop.estimator import PoseEstimator, load_estimator
+from outer_loop.failsafes import LOST_POSE_S, STALE_POSE_S
 from outer_loop.flight_log import FAILSAFES, PHASES, FlightLogWriter
 from outer_loop.flight_plan import LAND, FlightPlan
 from outer_loop.laws import NORMALIZED, Law
@@ -96,8 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--settle", type=float, default=4.0, help="hover at the start point before it [s]")
     ap.add_argument("--log", default="outer-loop.qblog", help="per-cycle log file")
     ap.add_argument("--seed", type=int, default=0, help="the law's random initialization (GRNN)")
-    ap.add_argument("--stale-pose-s", type=float, default=0.2)
-    ap.add_argument("--lost-pose-s", type=float, default=1.0)
+    ap.add_argument("--stale-pose-s", type=float, default=STALE_POSE_S)
+    ap.add_argument("--lost-pose-s", type=float, default=LOST_POSE_S)
     ap.add_argument("--link-timeout-s", type=float, default=0.5)
     ap.add_argument("--arm-timeout-s", type=float, default=30.0)
     ap.add_argument("--rt-priority", type=int, default=40, help="SCHED_FIFO priority to ask for (0 = do not)")

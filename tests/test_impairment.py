@@ -98,3 +98,27 @@ def test_batch_command_link_delay_and_loss_reach_the_vehicle():
     assert 0.15 < r.counters["commands_lost"] / r.counters["control_steps"] < 0.25
     assert tracking_rms(r)["x"] > 1.1 * tracking_rms(base)["x"]
     assert base.counters["commands_lost"] == 0
+
+
+def test_batch_flies_the_live_pose_failsafes():
+    """Cycles whose newest pose is older than the stale limit get the level setpoint (counted); a pose older
+    than LOST_POSE_S ends the flight as LAND would. For a direct law too, whose failsafe goes through
+    the vehicle's own attitude loop (as live)."""
+    from dataclasses import replace
+
+    from outer_loop.failsafes import LOST_POSE_S, STALE_POSE_S
+
+    prof, lab = load_profile("qball2"), load_scenario("lab")
+    clean = load_impairment("clean_lab")
+    for gains in ("grnn_stable", "annc_paper"):
+        calm = fly(FlightSetup(prof, lab, gains, by_name("lemniscate"), seed=0))
+        assert calm.counters["stale_pose_cycles"] == 0 and not calm.failsafe_taken
+        # A 10 ms stale limit: with 12 ms latency at 30 Hz nearly every cycle's pose is too old.
+        short = fly(FlightSetup(prof, lab, gains, by_name("lemniscate"), seed=0, impairment=clean,
+                                stale_pose_s=0.01))
+        frac = short.counters["stale_pose_cycles"] / short.counters["control_steps"]
+        assert 0.5 < frac < 1.0 and short.failsafe_taken and not short.pose_lost
+        lost = fly(FlightSetup(prof, lab, gains, by_name("lemniscate"), seed=0,
+                               impairment=replace(clean, mocap=replace(clean.mocap, latency_s=LOST_POSE_S))))
+        assert lost.pose_lost and lost.steps < calm.steps and tracking_rms(lost)["x"] == float("inf")
+    assert STALE_POSE_S < LOST_POSE_S

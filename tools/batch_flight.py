@@ -12,7 +12,9 @@ and law kernels) with the sensor timing emulated:
   delay, or never (an impairment file's `command` link; none by default), and
   the vehicle flies the last command to arrive until the next one does.
 Until the first pose arrives the outer loop commands level attitude and zero
-climb, as the live process would before take-off.
+climb, as the live process would before take-off; the live process's pose
+failsafes (outer_loop.failsafes) are flown too: a stale pose gets the level
+setpoint, a lost one ends the flight as LAND would (status POSE_LOST).
 
 A seed fixes every random draw (gusts, sensor noise, dropouts, the GRNN's
 initial weights) through independent streams spawned from it, so a run repeats
@@ -30,6 +32,7 @@ from numba import njit
 from bridge.impairment import Impairment, LinkImpairment, rate_capped
 from outer_loop.estimator import (EstimatorParams, estimator_output, estimator_update,
                                   load_estimator, new_memory)
+from outer_loop.failsafes import LOST_POSE_S, STALE_POSE_S
 from outer_loop.laws import Law
 from outer_loop.laws.dispatch import law_step
 from outer_loop.laws.common import NORMALIZED, STATE_SIZE
@@ -56,8 +59,8 @@ COL = {name: i for i, name in enumerate(LOG_COLUMNS)}
 
 # Counter slots returned by the loop.
 COUNTERS = ("frames_captured", "frames_dropped", "frames_delivered", "frames_rejected",
-            "commands_invalid", "control_steps", "commands_lost")
-DONE, DIVERGED = 1, 2
+            "commands_invalid", "control_steps", "commands_lost", "stale_pose_cycles")
+DONE, DIVERGED, POSE_LOST = 1, 2, 3   # POSE_LOST: the outer loop's LAND failsafe took over (outer_loop.failsafes)
 DIVERGENCE_M = 10.0  # a position error this large (or a non-finite state) ends the run
 
 _RING = 64  # pending mocap frames in flight; more than latency * rate ever needs
@@ -88,7 +91,7 @@ def _fly(law_gains, law_mem, command_kind,
          plant, ep, dp, est_params, est_mem, ref,
          x, n_steps, dt, substeps, control_divider, log_divider, mocap_period,
          wind, imu_noise, mocap_latency, mocap_dropped, mocap_noise, cmd_delay, cmd_lost,
-         s, log, counters):
+         stale_pose_s, lost_pose_s, s, log, counters):
     eta = np.zeros(6)
     est = np.zeros(STATE_SIZE)
     r12 = np.zeros(12)
@@ -103,10 +106,12 @@ def _fly(law_gains, law_mem, command_kind,
     cmd_arrive = np.zeros(_RING)
     cmd_vals = np.zeros((_RING, 4))
     cmd_used = np.zeros(_RING, dtype=np.bool_)
+    cmd_kind = np.zeros(_RING, dtype=np.int64)
+    sent_kind = TARGETS
     frame = 0
     n_frames = mocap_latency.shape[0]
     dt_control = dt * control_divider
-    vehicle_kind = TARGETS if command_kind == NORMALIZED else DIRECT
+    vehicle_kind = TARGETS   # until the first command arrives the vehicle holds level (as live)
     for i in range(n_steps):
         t = i * dt
         euler_and_rates(x, eta)
@@ -148,16 +153,23 @@ def _fly(law_gains, law_mem, command_kind,
                 ok = law_step(law_gains, law_mem, est, r12, dt_control, cmd)
                 if not ok:
                     counters[4] += 1
-            if not ok:  # failsafe: level, hold altitude (or hover thrust when direct)
+            if age > lost_pose_s and age < math.inf:   # LAND takes over: the flight is over
+                return i + 1, POSE_LOST
+            if age > stale_pose_s and age < math.inf:
+                counters[7] += 1
+                ok = False
+            if not ok:  # failsafe: a level setpoint through the vehicle's own attitude loop, any law
                 for k in range(4):
                     cmd[k] = 0.0
-                if command_kind != NORMALIZED:
-                    cmd[0] = ep.mass_kg * ep.gravity_m_s2
-            if command_kind == NORMALIZED:
                 targets_from_normalized(cmd, ep, sent)
+                sent_kind = TARGETS
+            elif command_kind == NORMALIZED:
+                targets_from_normalized(cmd, ep, sent)
+                sent_kind = TARGETS
             else:
                 for k in range(4):
                     sent[k] = cmd[k]
+                sent_kind = DIRECT
             # The command link: the setpoint reaches the vehicle cmd_delay later, or never.
             j = counters[5] - 1
             slot = _free_slot(cmd_used, not cmd_lost[j])
@@ -166,6 +178,7 @@ def _fly(law_gains, law_mem, command_kind,
             else:
                 cmd_used[slot] = True
                 cmd_arrive[slot] = t + cmd_delay[j]
+                cmd_kind[slot] = sent_kind
                 for k in range(4):
                     cmd_vals[slot, k] = sent[k]
         # What has arrived by now, in arrival order (the vehicle flies the last one to arrive).
@@ -174,6 +187,7 @@ def _fly(law_gains, law_mem, command_kind,
             if best < 0:
                 break
             cmd_used[best] = False
+            vehicle_kind = cmd_kind[best]
             for k in range(4):
                 targets[k] = cmd_vals[best, k]
 
@@ -217,6 +231,8 @@ class FlightSetup:
     log_rate_hz: float = 100.0
     estimator: EstimatorParams = field(default_factory=load_estimator)
     impairment: Impairment | None = None   # link impairment on top of the scenario (bridge.impairment)
+    stale_pose_s: float = STALE_POSE_S     # the outer loop's pose failsafes, as live (outer_loop.failsafes)
+    lost_pose_s: float = LOST_POSE_S
 
 
 @dataclass
@@ -233,6 +249,16 @@ class FlightResult:
     @property
     def diverged(self) -> bool:
         return self.status == DIVERGED
+
+    @property
+    def pose_lost(self) -> bool:
+        """The LAND failsafe took over before the end (the pose was older than lost_pose_s)."""
+        return self.status == POSE_LOST
+
+    @property
+    def failsafe_taken(self) -> bool:
+        """Any pose failsafe: LAND, or at least one cycle of the stale-pose level setpoint."""
+        return self.pose_lost or self.counters["stale_pose_cycles"] > 0
 
     def column(self, name: str) -> np.ndarray:
         return self.log[:, COL[name]]
@@ -289,7 +315,7 @@ def fly(setup: FlightSetup) -> FlightResult:
                          plant, ep, dp, setup.estimator, est_mem, setup.reference,
                          x, n_steps, dt, setup.substeps, control_div, log_div, mocap_period,
                          wind, imu, mocap.latency_s, mocap.dropped, mocap.noise, cmd_delay, cmd_lost,
-                         new_scratch(), log, counters)
+                         setup.stale_pose_s, setup.lost_pose_s, new_scratch(), log, counters)
     rows = (steps - 1) // log_div + 1
     return FlightResult(setup, law.name, law.gain_set, status, steps, log[:rows],
                         dict(zip(COUNTERS, (int(c) for c in counters))) | {"frames_duplicated": duplicated}, law)

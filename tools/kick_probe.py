@@ -44,7 +44,7 @@ def decay_ratio(result: FlightResult, axis: str) -> float:
 
     About the late mean: a law without integral action (ECPD) hovers with a steady offset under a
     constant bias, which is not an oscillation."""
-    if result.diverged:
+    if result.diverged or result.pose_lost:
         return float("inf")
     t = result.log[:, COL["t"]]
     e = result.log[:, COL[axis]] - result.log[:, COL[axis + "_d"]]

@@ -72,9 +72,11 @@ def _fly(job) -> dict:
     # A trajectory's loss of stability shows as divergence; the probe's as an oscillation that does not decay.
     unstable = r.diverged or any(d > kick_probe.SUSTAINED_RATIO for d in decay.values())
     return {"gains": gains, "experiment": exp, "seed": seed, "point": point, "diverged": r.diverged,
-            "unstable": bool(unstable), **{f"decay_{a}": (d if math.isfinite(d) else None) for a, d in decay.items()},
-            "pos": position_error_rms(rms) if not r.diverged else None,
-            **{k: (rms[k] if not r.diverged else None) for k in ("x", "y", "z", "psi_deg")},
+            "unstable": bool(unstable), "failsafe": r.failsafe_taken, "pose_lost": r.pose_lost,
+            "stale_pose_cycles": r.counters["stale_pose_cycles"],
+            **{f"decay_{a}": (d if math.isfinite(d) else None) for a, d in decay.items()},
+            "pos": position_error_rms(rms) if math.isfinite(rms["x"]) else None,
+            **{k: (rms[k] if math.isfinite(rms[k]) else None) for k in ("x", "y", "z", "psi_deg")},
             "frames_delivered": r.counters["frames_delivered"], "frames_dropped": r.counters["frames_dropped"]}
 
 
@@ -92,28 +94,32 @@ def predicted_margin_s(gains: str, scenario: str, axes=("x", "y")) -> float:
 
 
 def summarize(rows, gains, exp, xkey, xs, ykey, ys):
-    """grid (len(ys), len(xs)) of mean pos (nan where any seed diverged) and the unstable fraction
-    (diverged, or for the kick probe an oscillation that does not decay)."""
+    """Grids (len(ys), len(xs)): mean pos (nan where a flight has no score: diverged or landed by the
+    failsafe), the unstable fraction (diverged, or for the kick probe an oscillation that does not
+    decay) and the fraction of flights in which a pose failsafe took over."""
     pos = np.full((len(ys), len(xs)), np.nan)
-    div = np.zeros((len(ys), len(xs)))
+    unstable = np.zeros((len(ys), len(xs)))
+    failsafe = np.zeros((len(ys), len(xs)))
     for j, yv in enumerate(ys):
         for i, xv in enumerate(xs):
             rs = [r for r in rows if r["gains"] == gains and r["experiment"] == exp
                   and math.isclose(r["point"][xkey], xv) and (ykey is None or math.isclose(r["point"][ykey], yv))]
             if not rs:
                 continue
-            div[j, i] = np.mean([r.get("unstable", r["diverged"]) for r in rs])
-            if not any(r["diverged"] for r in rs):
+            unstable[j, i] = np.mean([r.get("unstable", r["diverged"]) for r in rs])
+            failsafe[j, i] = np.mean([r.get("failsafe", False) for r in rs])
+            if all(r["pos"] is not None for r in rs):
                 pos[j, i] = np.mean([r["pos"] for r in rs])
-    return pos, div
+    return pos, unstable, failsafe
 
 
-def thresholds(values: np.ndarray, pos: np.ndarray, div: np.ndarray) -> tuple[float, float]:
-    """(first value where the RMS doubles from the first point, first value where half the seeds are
-    unstable)."""
-    doubled = next((v for v, p, d in zip(values, pos, div) if not np.isfinite(p) or p >= 2 * pos[0]), math.nan)
-    diverges = next((v for v, d in zip(values, div) if d >= 0.5), math.nan)
-    return doubled, diverges
+def thresholds(values: np.ndarray, pos: np.ndarray, unstable: np.ndarray, failsafe: np.ndarray):
+    """(first value where the RMS doubles from the first point, first where half the seeds are
+    unstable, first where a failsafe takes over in half the seeds); nan: not within the grid."""
+    doubled = next((v for v, p in zip(values, pos) if not np.isfinite(p) or p >= 2 * pos[0]), math.nan)
+    lost = next((v for v, d in zip(values, unstable) if d >= 0.5), math.nan)
+    taken = next((v for v, f in zip(values, failsafe) if f >= 0.5), math.nan)
+    return doubled, lost, taken
 
 
 def draw(rows, schemes, experiments, xkey, xs, ykey, ys, scenario, out: Path) -> list[Path]:
@@ -126,19 +132,21 @@ def draw(rows, schemes, experiments, xkey, xs, ykey, ys, scenario, out: Path) ->
     for exp in experiments:
         fig, axes = plt.subplots(1, len(schemes) + 1, figsize=(5 * (len(schemes) + 1), 4.2), squeeze=False)
         for k, g in enumerate(schemes):
-            pos, div = summarize(rows, g, exp, xkey, xs, ykey, ys)
+            pos, div, fs = summarize(rows, g, exp, xkey, xs, ykey, ys)
             ax = axes[0, k]
             if ykey is not None:
                 im = ax.imshow(np.log10(pos), origin="lower", aspect="auto", cmap="viridis",
                                extent=(xs[0], xs[-1], ys[0], ys[-1]) if len(xs) > 1 and len(ys) > 1 else None)
                 for j, yv in enumerate(ys):
                     for i, xv in enumerate(xs):
+                        if fs[j, i] > 0:
+                            ax.plot(xv, yv, "wo", ms=7, mfc="none")
                         if div[j, i] > 0:
                             ax.plot(xv, yv, "rx", ms=6)
                 fig.colorbar(im, ax=ax, label="log10 pos~ RMS [m]")
                 ax.set_ylabel(ykey)
             ax.set_xlabel(xkey)
-            ax.set_title(f"{g} - {exp} (x: diverged)")
+            ax.set_title(f"{g} - {exp} (x: unstable, o: failsafe)", fontsize=9)
             line = axes[0, -1]
             row0, div0 = pos[0], div[0]
             line.plot(xs, row0, "o-", label=g)
@@ -195,12 +203,12 @@ def threshold_lines(rows, schemes, experiments, xkey, xs, ykey, ys, scenario: st
     lines = []
     for exp in experiments:
         for g in schemes:
-            pos, div = summarize(rows, g, exp, xkey, xs, ykey, ys)
-            dx, vx = thresholds(xs, pos[0], div[0])
-            line = f"{exp:11s} {g:14s} {xkey}: RMS doubles at {dx:g}, unstable at {vx:g}"
+            pos, unstable, failsafe = summarize(rows, g, exp, xkey, xs, ykey, ys)
+            dx, vx, fx = thresholds(xs, pos[0], unstable[0], failsafe[0])
+            line = f"{exp:11s} {g:14s} {xkey}: RMS doubles at {dx:g}, unstable at {vx:g}, failsafe at {fx:g}"
             if ykey is not None:
-                dy, vy = thresholds(ys, pos[:, 0], div[:, 0])
-                line += f"; {ykey}: RMS doubles at {dy:g}, unstable at {vy:g}"
+                dy, vy, fy = thresholds(ys, pos[:, 0], unstable[:, 0], failsafe[:, 0])
+                line += f"; {ykey}: RMS doubles at {dy:g}, unstable at {vy:g}, failsafe at {fy:g}"
             if xkey == "latency_s":
                 line += f"; predicted delay margin {predicted_margin_s(g, scenario):.3f} s"
             lines.append(line)
