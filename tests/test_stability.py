@@ -127,10 +127,9 @@ def test_kick_probe_loses_stability_within_20_percent_of_the_predicted_delay_mar
 
     margin = predicted_margin_s(gains, "lab")
     assert 0.035 < margin < 0.5
-    probe = kick_probe.probe_scenario(LAB)
     ratios = {}
     for k in (0.8, 1.2):
         imp = load_impairment("clean_lab").with_mocap(latency_s=k * margin)
-        r = fly(FlightSetup(PROFILE, probe, gains, by_name("hover"), seed=0, impairment=imp))
+        r = fly(kick_probe.setup(PROFILE, LAB, gains, seed=0, impairment=imp))
         ratios[k] = max(kick_probe.decay_ratio(r, a) for a in ("x", "y"))
     assert ratios[0.8] < kick_probe.SUSTAINED_RATIO < ratios[1.2], ratios

@@ -107,7 +107,8 @@ def test_generic_tuner_applies_its_robustness_rule_and_records_it(tmp_path):
 
 
 def test_report_regenerates_tables_stability_and_figures(tmp_path):
-    p = run("tools.report", "--seeds", "2", "--sensitivity-seeds", "1", "--out", str(tmp_path))
+    p = run("tools.report", "--seeds", "2", "--sensitivity-seeds", "1", "--map-seeds", "1", "--probe-seeds", "1",
+            "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
     md = (tmp_path / "REPRODUCTION.md").read_text()
     # The mass-mismatch variants: with the firmware's own mass ECPD's integrator-less climb loop does not
@@ -116,9 +117,17 @@ def test_report_regenerates_tables_stability_and_figures(tmp_path):
     z_lemniscate = {row.split("|")[1].strip(" *"): float(row.split("|")[4]) for row in mass_rows}
     assert z_lemniscate["1.0"] < 0 < 80 < z_lemniscate["1.08"]
     for needle in ("## The printed gain sets", "## Every scheme tuned by the same rule", "## Stability analysis",
-                   "## What sets GRNN's P_imp% (measured)", "- lemniscate x~: ", "paper 51.1 %",
+                   "## What sets GRNN's P_imp% (measured)", "## Robustness to the timing of a real lab",
+                   "| `grnn_stable` | lemniscate |", "kick probe: stability lost at", "- lemniscate x~: ", "paper 51.1 %",
                    "`grnn_paper` 2 of 2 per experiment", "Ranking by pos~", "| paper GRNN |", "(51)"):
         assert needle in md, needle
     for sub in ("printed", "tuned"):
         for exp in ("lemniscate", "circle"):
             assert (tmp_path / "figures" / sub / f"{exp}_errors.png").read_bytes()[:4] == b"\x89PNG"
+    for name in ("sweep_lemniscate", "sweep_circle", "sweep_kick"):
+        assert (tmp_path / "figures" / "robustness" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+    # The probe's measured loss of stability is within 20 % of the predicted margin for both schemes.
+    probe_rows = [r for r in md.splitlines() if r.startswith("| `") and r.count("ms |") >= 2]
+    assert len(probe_rows) == 2, probe_rows
+    for r in probe_rows:
+        assert abs(float(r.split("|")[4].strip(" %+"))) <= 20, r

@@ -17,9 +17,12 @@ predicts.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from tools.batch_flight import COL, FlightResult
+from outer_loop.references import by_name
+from tools.batch_flight import COL, FlightResult, FlightSetup
 
 NAME = "kick"                      # the experiment's name in tools.sweep
 KICK_TIME_S = 12.0
@@ -37,6 +40,15 @@ SUSTAINED_RATIO = 1.0   # late / early RMS above this: the oscillation does not 
 def probe_scenario(scenario):
     """The scenario with its random parts off and the kick added."""
     return scenario.with_changes({**QUIET, **KICK})
+
+
+def setup(profile, scenario, gains: str, seed: int = 0, impairment=None) -> FlightSetup:
+    """The probe's flight: hover at 1 m, the probe scenario, the pose failsafes off.
+
+    Off because at long latencies the stale-pose failsafe's level setpoints would step in between
+    frames and damp the loop: the probe measures the law's loop, not the failsafe's."""
+    return FlightSetup(profile, probe_scenario(scenario), gains, by_name("hover"), seed=seed, impairment=impairment,
+                       stale_pose_s=math.inf, lost_pose_s=math.inf)
 
 
 def decay_ratio(result: FlightResult, axis: str) -> float:

@@ -61,12 +61,11 @@ def _fly(job) -> dict:
     from tools.batch_flight import FlightSetup, fly
 
     imp = load_impairment(base).with_mocap(**point)
-    scenario = load_scenario(scenario_name)
+    profile, scenario = load_profile("qball2"), load_scenario(scenario_name)
     if exp == kick_probe.NAME:
-        reference, scenario = by_name("hover"), kick_probe.probe_scenario(scenario)
+        r = fly(kick_probe.setup(profile, scenario, gains, seed, imp))
     else:
-        reference = by_name(exp)
-    r = fly(FlightSetup(load_profile("qball2"), scenario, gains, reference, seed=seed, impairment=imp))
+        r = fly(FlightSetup(profile, scenario, gains, by_name(exp), seed=seed, impairment=imp))
     rms = tracking_rms(r)
     decay = {a: kick_probe.decay_ratio(r, a) for a in ("x", "y")} if exp == kick_probe.NAME else {}
     # A trajectory's loss of stability shows as divergence; the probe's as an oscillation that does not decay.
@@ -122,6 +121,19 @@ def thresholds(values: np.ndarray, pos: np.ndarray, unstable: np.ndarray, failsa
     return doubled, lost, taken
 
 
+def decay_series(rows, gains, xkey, xs) -> np.ndarray:
+    """The kick probe's decay ratio (the worse of x and y, mean over seeds) at each x value."""
+    out = np.full(len(xs), np.nan)
+    for i, xv in enumerate(xs):
+        rs = [r for r in rows if r["gains"] == gains and r["experiment"] == kick_probe.NAME
+              and math.isclose(r["point"][xkey], xv)]
+        vals = [max(r["decay_x"] if r["decay_x"] is not None else math.inf,
+                    r["decay_y"] if r["decay_y"] is not None else math.inf) for r in rs]
+        if vals and all(math.isfinite(v) for v in vals):
+            out[i] = np.mean(vals)
+    return out
+
+
 def draw(rows, schemes, experiments, xkey, xs, ykey, ys, scenario, out: Path) -> list[Path]:
     import matplotlib
 
@@ -148,7 +160,7 @@ def draw(rows, schemes, experiments, xkey, xs, ykey, ys, scenario, out: Path) ->
             ax.set_xlabel(xkey)
             ax.set_title(f"{g} - {exp} (x: unstable, o: failsafe)", fontsize=9)
             line = axes[0, -1]
-            row0, div0 = pos[0], div[0]
+            row0, div0 = (decay_series(rows, g, xkey, xs) if exp == kick_probe.NAME else pos[0]), div[0]
             line.plot(xs, row0, "o-", label=g)
             if xkey == "latency_s":
                 m = predicted_margin_s(g, scenario)
@@ -159,7 +171,11 @@ def draw(rows, schemes, experiments, xkey, xs, ykey, ys, scenario, out: Path) ->
                     line.plot(xv, np.nanmax(row0[np.isfinite(row0)]) if np.isfinite(row0).any() else 0, "rx")
         axes[0, -1].set_yscale("log")
         axes[0, -1].set_xlabel(xkey + (f" ({ykey} = {ys[0]:g})" if ykey else ""))
-        axes[0, -1].set_ylabel("pos~ RMS [m]")
+        if exp == kick_probe.NAME:
+            axes[0, -1].axhline(kick_probe.SUSTAINED_RATIO, color="k", lw=0.8, label="no decay")
+            axes[0, -1].set_ylabel("decay ratio, late / early RMS (max of x, y)")
+        else:
+            axes[0, -1].set_ylabel("pos~ RMS [m]")
         axes[0, -1].legend(fontsize=7)
         fig.suptitle(f"Robustness, {exp}, scenario {scenario}")
         fig.tight_layout()
