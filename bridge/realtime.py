@@ -137,6 +137,9 @@ class LatenessStats:
                 f"max {lat['max']:.0f} us; misses {s['misses']}, >1ms {s['over_1ms']} of {s['samples']}")
 
 
+LOOP_JITTER_STREAM = 7   # the loop jitter's own generator, seeded [seed, this]: no other draw moves with it
+
+
 class DeadlineClock:
     """Tick k is due at start + k * period; wait() sleeps to the next due tick.
 
@@ -144,15 +147,25 @@ class DeadlineClock:
     next deadline), wait() returns at once for each missed tick, so simulated
     time stays locked to the wall clock; beyond `max_catch_up` ticks behind it
     gives up on the lost time and re-anchors (counted in `slips`).
+
+    Loop-period jitter (an impairment file's process.loop_jitter_s): with
+    `jitter_s` > 0 each wake is put off by |N(0, jitter_s)| (a scheduler can
+    only be late), drawn from `rng`, so the loop's own lateness statistics
+    show the jitter applied on top of the machine's.
     """
 
-    def __init__(self, period_ns: int, max_catch_up: int = 50, start_ns: int | None = None):
+    def __init__(self, period_ns: int, max_catch_up: int = 50, start_ns: int | None = None,
+                 jitter_s: float = 0.0, rng=None):
         self.period_ns = period_ns
         self.max_catch_up = max_catch_up
         self.start_ns = monotonic_ns() if start_ns is None else start_ns
         self.tick = 0
         self.slips = 0
         self.stats = LatenessStats(period_ns)
+        if jitter_s < 0 or (jitter_s > 0 and rng is None):
+            raise ValueError("loop jitter needs jitter_s >= 0 and a generator")
+        self.jitter_ns = jitter_s * 1e9
+        self.rng = rng
 
     def deadline_ns(self, tick: int) -> int:
         return self.start_ns + tick * self.period_ns
@@ -161,7 +174,10 @@ class DeadlineClock:
         """Sleep until the next tick is due; return its number."""
         self.tick += 1
         deadline = self.deadline_ns(self.tick)
-        sleep_until_ns(deadline)
+        if self.jitter_ns > 0:
+            sleep_until_ns(deadline + int(abs(self.rng.normal(0.0, self.jitter_ns))))
+        else:
+            sleep_until_ns(deadline)
         wake = monotonic_ns()
         self.stats.record(deadline, wake)
         behind = (wake - deadline) // self.period_ns

@@ -34,7 +34,7 @@ from bridge.attitude_target import ClimbScale
 from bridge.command_encoding import CommandScale, NonFiniteCommand, NormalizedEncoder, encode_direct
 from bridge.config import Num, check, load_toml
 from bridge.keys import VehicleKeys
-from bridge.realtime import DeadlineClock, monotonic_ns, on_stop_signals, request_realtime
+from bridge.realtime import LOOP_JITTER_STREAM, DeadlineClock, monotonic_ns, on_stop_signals, request_realtime
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
 from outer_loop.commander import GUIDED_NOGPS, LAND as LAND_MODE, Commander, Refused, VehicleLost
 from outer_loop.estimator import PoseEstimator, load_estimator
@@ -101,6 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--lost-pose-s", type=float, default=LOST_POSE_S)
     ap.add_argument("--link-timeout-s", type=float, default=0.5)
     ap.add_argument("--arm-timeout-s", type=float, default=30.0)
+    ap.add_argument("--loop-jitter-s", type=float, default=0.0,
+                    help="put each loop wake off by |N(0, this)| (an impairment file's process.loop_jitter_s)")
     ap.add_argument("--rt-priority", type=int, default=40, help="SCHED_FIFO priority to ask for (0 = do not)")
     ap.add_argument("--report", metavar="FILE", help="write the run's figures (timing, latencies, failsafes) as JSON")
     add_zenoh_args(ap, default_listen=())
@@ -204,7 +206,8 @@ class OuterLoop:
         # The Zenoh callback thread needs the GIL to hand over a pose: let it in sooner than Python's 5 ms.
         sys.setswitchinterval(2e-4)
         period_ns = int(round(1e9 / args.rate))
-        clock = DeadlineClock(period_ns)
+        clock = DeadlineClock(period_ns, jitter_s=args.loop_jitter_s,
+                              rng=np.random.default_rng([args.seed, LOOP_JITTER_STREAM]))
         t_plan0 = clock.start_ns
         state = np.zeros(STATE_SIZE)
         direct = self.law.command_kind != NORMALIZED

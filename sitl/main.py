@@ -20,13 +20,14 @@ import json
 import sys
 import time
 
+import numpy as np
 import zenoh
 
 from bridge import pose_codec
 from bridge.config import ConfigError
 from bridge.keys import VehicleKeys
 from bridge.mavlink_endpoint import Endpoint, LinkUrlError
-from bridge.realtime import DeadlineClock, monotonic_ns, on_stop_signals, request_realtime
+from bridge.realtime import LOOP_JITTER_STREAM, DeadlineClock, monotonic_ns, on_stop_signals, request_realtime
 from bridge.zenoh_session import add_zenoh_args, flags_from_args, open_session
 from sitl.autopilot import CRITICAL, INFO
 from sitl.live import LiveSim
@@ -72,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--start", type=lambda s: _floats(s, 4, "--start"), default=(0.0, 0.0, 0.0, 0.0),
                     metavar="X,Y,Z,YAW", help="where the vehicle sits at boot, W frame [m, rad]")
     ap.add_argument("--truth-rate", type=float, default=100.0, help="ground-truth pose rate [Hz], 0 = off")
+    ap.add_argument("--loop-jitter-s", type=float, default=0.0,
+                    help="put each loop wake off by |N(0, this)| (an impairment file's process.loop_jitter_s)")
     ap.add_argument("--rt-priority", type=int, default=50,
                     help="SCHED_FIFO priority to ask for (0 = do not ask)")
     ap.add_argument("--duration", type=float, help="stop after this many simulated seconds")
@@ -184,7 +187,8 @@ class SitlProcess:
         # collector's generations, so a collection costs less inside the loop.
         gc.collect()
         gc.freeze()
-        self.clock = DeadlineClock(period_ns)
+        self.clock = DeadlineClock(period_ns, jitter_s=args.loop_jitter_s,
+                                   rng=np.random.default_rng([args.seed, LOOP_JITTER_STREAM]))
         next_status_t = 0.0
         end_tick = None if args.duration is None else int(round(args.duration / sim.dt))
         while self.stop_reason is None:

@@ -78,8 +78,14 @@ def test_command_frames_over_udp_get_the_requested_latency_jitter_and_loss(tmp_p
         try:
             assert proxy.stdout.readline().startswith("mavlink-impairment-proxy: udp")
             m = mavutil.mavlink_connection(f"udpout:127.0.0.1:{udp_proxy}", source_system=255)
-            m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-            assert m.wait_heartbeat(timeout=10) is not None     # the vehicle answers through the proxy
+            # As a ground station does: heartbeats at 1 Hz until the vehicle answers (the impaired command
+            # link loses 5 % of them, and the vehicle's udpin learns where to answer from what arrives).
+            for _ in range(10):
+                m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                if m.wait_heartbeat(timeout=1) is not None:
+                    break
+            else:
+                raise AssertionError("no HEARTBEAT from the vehicle through the proxy in 10 s")
             t0 = time.monotonic()
             for k in range(11_000):
                 while time.monotonic() < t0 + k * 1e-3:

@@ -127,7 +127,8 @@ def test_report_regenerates_tables_stability_and_figures(tmp_path):
     for name in ("sweep_lemniscate", "sweep_circle", "sweep_kick"):
         assert (tmp_path / "figures" / "robustness" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
     # The probe's measured loss of stability is within 20 % of the predicted margin for both schemes.
-    probe_rows = [r for r in md.splitlines() if r.startswith("| `") and r.count("ms |") >= 2]
+    probe = md.split("kick probe: stability lost at")[1].split("![")[0]
+    probe_rows = [r for r in probe.splitlines() if r.startswith("| `")]
     assert len(probe_rows) == 2, probe_rows
     for r in probe_rows:
         assert abs(float(r.split("|")[4].strip(" %+"))) <= 20, r

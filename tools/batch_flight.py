@@ -305,6 +305,12 @@ def fly(setup: FlightSetup) -> FlightResult:
         d = setup.impairment.command.draw(rng_cmd, n_control)
         keep = rate_capped(np.arange(n_control) * dt * control_div, setup.impairment.command.rate_cap_hz)
         cmd_delay, cmd_lost = d.added_latency_s, d.lost | ~keep
+    if setup.impairment is not None and setup.impairment.loop_jitter_s > 0:
+        # Loop-period jitter (bridge.realtime.DeadlineClock puts each wake off by |N(0, s)|): the outer
+        # loop's cycle runs late, so its command reaches the vehicle that much later. The late
+        # estimate it would have computed is the same prediction a little further on (second order).
+        rng_jit = np.random.default_rng(np.random.SeedSequence(setup.seed).spawn(7)[6])
+        cmd_delay = cmd_delay + np.abs(rng_jit.normal(0.0, setup.impairment.loop_jitter_s, n_control))
 
     start = setup.reference.sample(0.0)
     x = hover_state(start[0:3], start[3], plant)

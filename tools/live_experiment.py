@@ -103,24 +103,47 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
              impairment: str | None = None) -> dict:
     """One live flight; returns the score, the outer loop's exit code and where the logs are.
 
-    With an impairment file, the poses reach the outer loop through bridge.impairment_bridge
-    (which listens on its own endpoint: the outer loop hears only the impaired poses)."""
+    With an impairment file the whole file is applied, as the batch run applies it: the poses
+    reach the outer loop through bridge.impairment_bridge (which listens on its own endpoint:
+    the outer loop hears only the impaired poses); when the command or telemetry link is
+    impaired the outer loop talks to the vehicle through bridge.mavlink_impairment_proxy; the
+    process section's loop jitter goes to both loops and its busy workers (tools.cpu_load) run
+    beside them. What each relay applied is recorded in out/applied*.jsonl."""
+    from bridge.impairment import load_impairment
+
     out.mkdir(parents=True, exist_ok=True)
+    imp = load_impairment(impairment) if impairment else None   # a malformed file stops here
     mav, zen = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{zen}"
-    bridge = None
+    helpers: list[subprocess.Popen] = []     # bridge, proxy, load: stopped by PID in the end
     direct = ("--direct",) if scheme in ("amrc", "annc") else ()
+    jitter = ("--loop-jitter-s", str(imp.loop_jitter_s)) if imp is not None and imp.loop_jitter_s > 0 else ()
     sitl_log = open(out / f"sitl-{scheme}-{trajectory}.log", "w")
     sitl = subprocess.Popen([sys.executable, "-m", "sitl.main", "--scenario", scenario, "--seed", str(seed),
                              "--mavlink", f"tcpin:127.0.0.1:{mav}", "--zenoh-listen", endpoint,
-                             "--report", str(out / f"sitl-{scheme}-{trajectory}.json"), *direct, *extra_sitl],
+                             "--report", str(out / f"sitl-{scheme}-{trajectory}.json"), *direct, *jitter,
+                             *extra_sitl],
                             cwd=ROOT, stdout=sitl_log, stderr=subprocess.STDOUT)
     truth = None
     log_path = out / f"outer-{scheme}-{trajectory}.qblog"
+    vehicle_url = f"tcp:127.0.0.1:{mav}"
     try:
         _wait_port(mav, sitl)
         truth = TruthRecorder(endpoint)
         pose_args: tuple = ("--zenoh-connect", endpoint)
+        if imp is not None and not (imp.command.is_clean and imp.telemetry.is_clean):
+            proxy_port = free_port()
+            proxy = subprocess.Popen([sys.executable, "-m", "bridge.mavlink_impairment_proxy", "--impairment",
+                                      impairment, "--seed", str(seed), "--listen", f"127.0.0.1:{proxy_port}",
+                                      "--vehicle", f"127.0.0.1:{mav}", "--record", str(out / "applied_mavlink.jsonl")],
+                                     cwd=ROOT, stdout=subprocess.PIPE, text=True)
+            helpers.append(proxy)
+            proxy.stdout.readline()
+            vehicle_url = f"tcp:127.0.0.1:{proxy_port}"
+        if imp is not None and imp.cpu_load_workers > 0:
+            helpers.append(subprocess.Popen([sys.executable, "-m", "tools.cpu_load", "--impairment", impairment,
+                                             "--seconds", str(duration + 120)], cwd=ROOT,
+                                            stdout=subprocess.DEVNULL))
         if impairment:
             own = f"tcp/127.0.0.1:{free_port()}"
             bridge = subprocess.Popen([sys.executable, "-m", "bridge.impairment_bridge", "--impairment", impairment,
@@ -128,18 +151,23 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
                                        "--pose-out", IMPAIRED_KEY, "--record", str(out / "applied.jsonl"),
                                        "--zenoh-connect", endpoint, "--zenoh-listen", own],
                                       cwd=ROOT, stdout=subprocess.PIPE, text=True)
+            helpers.append(bridge)
             bridge.stdout.readline()
             pose_args = ("--zenoh-connect", endpoint, "--zenoh-connect", own, "--pose-key", IMPAIRED_KEY)
         outer = subprocess.run([sys.executable, "-m", "outer_loop.main", "--scheme", scheme, "--trajectory", trajectory,
-                                "--vehicle", f"tcp:127.0.0.1:{mav}", *pose_args,
+                                "--vehicle", vehicle_url, *pose_args, *jitter,
                                 "--duration", str(duration), "--log", str(log_path), "--seed", str(seed),
                                 *(("--gains", gains) if gains else ()), *extra_outer],
                                cwd=ROOT, capture_output=True, text=True, timeout=duration + 120)
         samples = truth.array()
     finally:
-        if bridge is not None:
-            bridge.terminate()
-            bridge.wait(15)
+        for h in helpers:
+            h.terminate()
+            try:
+                h.wait(15)
+            except subprocess.TimeoutExpired:
+                h.kill()
+                h.wait()
         if truth is not None:
             truth.close()
         sitl.terminate()
@@ -151,7 +179,7 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         sitl_log.close()
     result = {"returncode": outer.returncode, "stdout": outer.stdout, "stderr": outer.stderr,
               "log": str(log_path), "truth": samples}
-    if outer.returncode == 0:
+    if outer.returncode == 0 and duration >= WINDOW_S[1]:   # shorter flights (stress tests) are not scored
         _, log = read_log(log_path)
         result["score"] = score(samples, log, trajectory)
     return result
@@ -211,7 +239,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="lab")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--duration", type=float, default=35.0)
-    ap.add_argument("--impairment", help="an impairment file for the pose path (bridge/impairments)")
+    ap.add_argument("--impairment", help="an impairment file (bridge/impairments), applied whole: pose link, "
+                    "command and telemetry links, loop jitter and CPU load")
     ap.add_argument("--out", default="results/live")
     args = ap.parse_args(argv)
     out = Path(args.out)

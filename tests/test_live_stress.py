@@ -1,0 +1,48 @@
+"""Stress tests, flown live under every named impairment profile (bridge/impairments), the whole file applied
+(pose link, MAVLink links, loop jitter, CPU load: tools.live_experiment.fly_live): the vehicle stays near
+its reference or a failsafe takes over cleanly, no non-finite command reaches the vehicle, nothing
+crashes, and every failsafe the outer loop took is both in its report and in its per-cycle log.
+
+About 25 s per profile, so run by hand: pytest -m slow tests/test_live_stress.py. (CI flies one
+impaired flight: tests/test_live_flight.py, poor_wifi under CPU load.)"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bridge.impairment import IMPAIRMENTS_DIR
+from outer_loop.flight_log import COL, FAILSAFES, read_log
+from outer_loop.references import by_name
+from tools.live_experiment import fly_live
+
+PROFILES = sorted(p.stem for p in IMPAIRMENTS_DIR.glob("*.toml"))
+BOUND_M = 0.5    # the lab's cage is about 3 m across; an excursion this large from the reference is a failure
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("profile", PROFILES)
+def test_live_flight_under_a_named_profile_stays_bounded_or_fails_safe(tmp_path, profile):
+    report = tmp_path / "outer.json"
+    r = fly_live("grnn", "lemniscate", "lab", 0, tmp_path, duration=12.0, impairment=profile,
+                 extra_outer=("--settle", "1", "--report", str(report)))
+    assert r["returncode"] == 0, r["stderr"]                       # ended by its own LAND, not a crash
+    rep = json.loads(report.read_text())
+    meta, log = read_log(r["log"])
+    assert len(log) > 5000 and np.isfinite(log).all()
+    logged = {FAILSAFES[int(f)] for f in log[:, COL["failsafe"]]} - {"none"}
+    reported = set(rep["failsafe_events"]) - {"planned_land"}
+    assert logged == reported, (logged, reported)
+    assert "invalid_command" not in reported
+    sitl = json.loads((tmp_path / "sitl-grnn-lemniscate.json").read_text())
+    refused = {k: v for k, v in sitl["mavlink"]["rejected"].items() if "nonfinite" in k or "non_finite" in k}
+    assert not any(refused.values()), refused
+    # Truth against the reference while tracking, unless a failsafe was flying the vehicle.
+    truth = r["truth"]
+    tt = np.interp(truth[:, 0], log[:, COL["realtime"]], log[:, COL["t_traj"]])
+    ref = by_name("lemniscate")
+    track = (tt > 2.0) & (tt < 12.0)
+    err = np.array([np.linalg.norm(truth[i, 1:4] - ref.sample(t)[0:3]) for i, t in zip(np.nonzero(track)[0], tt[track])])
+    assert err.size > 500
+    assert err.max() < BOUND_M or reported, f"{profile}: {err.max():.2f} m off with no failsafe"
