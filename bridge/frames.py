@@ -144,6 +144,33 @@ def quat_world_to_mocap_yup(q: np.ndarray) -> np.ndarray:
     return quat_multiply(quat_multiply(_qconj(qa), np.asarray(q, dtype=float)), qa)
 
 
+MOCAP_AXES = ("y-up", "z-up")
+
+
+def mocap_to_world(axes: str, position, quat_xyzw) -> tuple[np.ndarray, np.ndarray]:
+    """A rigid body's pose as a motion-capture system streams it -> (position in W, quaternion (w, x, y, z)
+    of FLU -> W). `axes`: "y-up" (Motive's default, see above) or "z-up" (x, y the lab's horizontal axes,
+    z up: W itself). NatNet sends quaternions as (x, y, z, w); the reorder happens here too."""
+    q = np.array([quat_xyzw[3], quat_xyzw[0], quat_xyzw[1], quat_xyzw[2]], dtype=float)
+    p = np.asarray(position, dtype=float)
+    if axes == "y-up":
+        return mocap_yup_to_world(p), quat_mocap_yup_to_world(q)
+    if axes == "z-up":
+        return p.copy(), q
+    raise ValueError(f"mocap axes {axes!r}: not one of {MOCAP_AXES}")
+
+
+def world_to_mocap(axes: str, position, quat_wxyz) -> tuple[np.ndarray, tuple[float, float, float, float]]:
+    """Inverse of mocap_to_world: (position in the mocap axes, quaternion (x, y, z, w))."""
+    p = np.asarray(position, dtype=float)
+    q = np.asarray(quat_wxyz, dtype=float)
+    if axes == "y-up":
+        p, q = world_to_mocap_yup(p), quat_world_to_mocap_yup(q)
+    elif axes != "z-up":
+        raise ValueError(f"mocap axes {axes!r}: not one of {MOCAP_AXES}")
+    return p, (float(q[1]), float(q[2]), float(q[3]), float(q[0]))
+
+
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     aw, ax, ay, az = a
     bw, bx, by, bz = b

@@ -42,6 +42,7 @@ class Direction:
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
         self.relay = ImpairedRelay(link, seed, send, record)
+        self.errors = 0
 
     @property
     def counts(self) -> dict:
@@ -67,7 +68,12 @@ def _pump(src: socket.socket, direction: Direction, done: threading.Event) -> No
             break
         if not data:
             break
-        direction.feed(data)
+        try:
+            direction.feed(data)
+        except Exception as exc:   # never let one bad chunk end the link silently: say so and go on
+            direction.errors += 1
+            print(f"mavlink-impairment-proxy: {direction.name}: {type(exc).__name__}: {exc}", file=sys.stderr,
+                  flush=True)
     done.set()
 
 

@@ -4,9 +4,11 @@ Its own heartbeat (1 Hz, as an onboard controller); waiting for the vehicle's;
 asking for the streams it uses (nothing is streamed unasked); reading the
 parameters that set the command scale; modes by ArduCopter's table; arming
 with retries (a real autopilot refuses until its checks pass); setpoints;
-landing. The vehicle counts as lost when it has been silent for
-`link_timeout_s` (its streams run at >= 20 Hz, so that is many missed
-messages), when no HEARTBEAT came for 3 s, or when the TCP link closed.
+landing. The vehicle counts as lost when no HEARTBEAT came for 3 s or when
+the TCP link closed. Silence shorter than that (nothing at all for more than
+`link_timeout_s`, while its streams run at >= 20 Hz) is a telemetry gap, not
+a lost vehicle: a lossy radio link drops bursts of frames, and setpoints may
+still get through; the caller decides what a gap means for its law.
 """
 from __future__ import annotations
 
@@ -121,13 +123,16 @@ class Commander:
         return got
 
     def check_link(self) -> None:
+        """Raise VehicleLost if the link closed or the vehicle's HEARTBEAT is gone."""
         now = time.monotonic()
         if self.closed:
             raise VehicleLost(f"vehicle link {self.url} closed")
-        if now - self.last_rx > self.link_timeout_s:
-            raise VehicleLost(f"vehicle silent for {now - self.last_rx:.2f} s on {self.url}")
         if now - self.last_heartbeat > HEARTBEAT_LOST_S:
             raise VehicleLost(f"no vehicle HEARTBEAT for {now - self.last_heartbeat:.1f} s on {self.url}")
+
+    def telemetry_gap(self) -> bool:
+        """Nothing heard from the vehicle for more than link_timeout_s (but not yet lost)."""
+        return time.monotonic() - self.last_rx > self.link_timeout_s
 
     # -- set-up ------------------------------------------------------------------------------
     def request_stream(self, name: str, hz: float) -> None:

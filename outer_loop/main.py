@@ -7,8 +7,12 @@ fixed-rate loop with absolute deadlines (bridge.realtime). Failsafes belong
 to this process, not to the law:
 - newest pose older than --stale-pose-s: level, zero climb, yaw held (alarm);
 - older than --lost-pose-s: LAND;
-- vehicle silent (--link-timeout-s) or its heartbeat gone: stop commanding,
-  exit 3 with the reason;
+- vehicle silent for --link-timeout-s (a telemetry gap): the normalized laws
+  fly on (they need only the poses; setpoints may still get through), the
+  direct laws, which close their attitude loop on the vehicle's ATTITUDE,
+  get the level setpoint until telemetry returns;
+- the vehicle's heartbeat gone for 3 s or its TCP link closed: stop
+  commanding (the vehicle's GUID_TIMEOUT levels it), exit 3 with the reason;
 - SIGINT/SIGTERM: LAND, wait for the disarm, exit 0;
 - a law output that is not finite is never sent: the level setpoint is.
 Each cycle goes to the log (outer_loop.flight_log; a SIGKILL loses at most
@@ -259,11 +263,15 @@ class OuterLoop:
                             state[8:14] = att
                     cmd = self.law.step(state, ref, dt)
                     stale = age > args.stale_pose_s
-                    if stale or not cmd.valid:
-                        failsafe = "stale_pose" if stale else "invalid_command"
+                    gap = c.telemetry_gap()
+                    if stale or not cmd.valid or (gap and direct):
+                        failsafe = "stale_pose" if stale else "invalid_command" if not cmd.valid else "telemetry_gap"
                         self._count(failsafe)
                         kind, values = self._send_level()
                     else:
+                        if gap:
+                            failsafe = "telemetry_gap"
+                            self._count(failsafe)
                         kind, values = self._send(cmd)
                 t_out = monotonic_ns()
                 self.in_out_us.append((t_out - t0) / 1e3)

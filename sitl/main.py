@@ -23,10 +23,11 @@ import time
 import numpy as np
 import zenoh
 
-from bridge import pose_codec
+from bridge import frames, pose_codec
 from bridge.config import ConfigError
 from bridge.keys import VehicleKeys
 from bridge.mavlink_endpoint import Endpoint, LinkUrlError
+from bridge.natnet_server import BodySample, NatNetServer, frame_of_data
 from bridge.realtime import LOOP_JITTER_STREAM, DeadlineClock, monotonic_ns, on_stop_signals, request_realtime
 from bridge.zenoh_session import add_zenoh_args, flags_from_args, open_session
 from sitl.autopilot import CRITICAL, INFO
@@ -39,6 +40,7 @@ from sitl.vehicle_profile import load_profile
 
 # ArduPilot SITL's default home (CMAC, Canberra); any lab can set its own.
 DEFAULT_ORIGIN = (-35.363261, 149.165230, 584.0)
+NATNET_BODY_ID = 1
 READ_BUDGET_FRACTION = 0.3    # of a period, for reading and handling input: a flood cannot take the loop
 
 
@@ -73,6 +75,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--start", type=lambda s: _floats(s, 4, "--start"), default=(0.0, 0.0, 0.0, 0.0),
                     metavar="X,Y,Z,YAW", help="where the vehicle sits at boot, W frame [m, rad]")
     ap.add_argument("--truth-rate", type=float, default=100.0, help="ground-truth pose rate [Hz], 0 = off")
+    ap.add_argument("--natnet", metavar="HOST:PORT",
+                    help="also serve the emulated mocap as an OptiTrack NatNet server (unicast) on this command port")
+    ap.add_argument("--natnet-body", default="qball2", help="the rigid body's name in the NatNet stream")
+    ap.add_argument("--natnet-axes", choices=frames.MOCAP_AXES, default="y-up",
+                    help="the NatNet stream's axes (Motive streams y-up by default)")
+    ap.add_argument("--no-zenoh-poses", action="store_true",
+                    help="do not publish mocap poses on Zenoh (the hardware layout: a mocap bridge does)")
     ap.add_argument("--loop-jitter-s", type=float, default=0.0,
                     help="put each loop wake off by |N(0, this)| (an impairment file's process.loop_jitter_s)")
     ap.add_argument("--rt-priority", type=int, default=50,
@@ -110,7 +119,11 @@ class SitlProcess:
         self.pub_pose = self.session.declare_publisher(self.keys.mocap_pose, **pose_qos)
         self.pub_truth = self.session.declare_publisher(self.keys.truth_pose, **pose_qos)
         self.pub_status = self.session.declare_publisher(self.keys.sitl_status)
-        self.published = {"mocap": 0, "truth": 0, "encode_errors": 0}
+        self.published = {"mocap": 0, "truth": 0, "encode_errors": 0, "natnet": 0}
+        self.natnet = None
+        if args.natnet:
+            host, port = args.natnet.rsplit(":", 1)
+            self.natnet = NatNetServer(host, int(port), [(args.natnet_body, NATNET_BODY_ID)], time.monotonic)
         self.scheduling = None
         self.clock = None
         self.busy_ns = 0
@@ -141,6 +154,7 @@ class SitlProcess:
             "mavlink": self.server.counters(),
             "autopilot": dict(ap.counters),
             "mocap": self.published | {"dropped": sim.mocap.dropped},
+            "natnet": None if self.natnet is None else self.natnet.counts | {"clients": len(self.natnet.clients)},
             "bad_inputs": self.bad_inputs(),
         }
 
@@ -150,8 +164,13 @@ class SitlProcess:
     # -- the loop ----------------------------------------------------------------------
     def _publish_poses(self) -> None:
         sim = self.sim
+        if self.natnet is not None:
+            self.natnet.poll()
         for pose in sim.mocap.due(sim.t):
-            self._put(self.pub_pose, pose, "mocap")
+            if not self.args.no_zenoh_poses:
+                self._put(self.pub_pose, pose, "mocap")
+            if self.natnet is not None:
+                self._serve_natnet(pose)
         rate = self.args.truth_rate
         if rate > 0:
             every = max(1, round(1.0 / (rate * sim.dt)))
@@ -163,6 +182,19 @@ class SitlProcess:
         """The CLOCK_REALTIME instant [s] at which the simulation reaches t_sim (poses are stamped with it,
         as a real mocap system stamps its frames, so a client compares them with its own clock)."""
         return (self.clock.start_ns + self._realtime_offset_ns) / 1e9 + t_sim / self.args.speed
+
+    def _serve_natnet(self, pose) -> None:
+        """One frame to the NatNet clients: mocap axes, stamped as Motive stamps (mid-exposure = capture,
+        transmit = now, on this host's monotonic clock in ns), frame number = the pose's sequence."""
+        if not (np.all(np.isfinite(pose.position)) and np.all(np.isfinite(pose.quaternion))):
+            self.published["encode_errors"] += 1
+            return
+        p_m, q_m = frames.world_to_mocap(self.args.natnet_axes, pose.position, pose.quaternion)
+        now = monotonic_ns()
+        captured = self.clock.start_ns + int(round(pose.capture_time_s / self.args.speed * 1e9))
+        body = BodySample(NATNET_BODY_ID, tuple(float(v) for v in p_m), q_m)
+        self.natnet.send_frame(frame_of_data(pose.seq, [body], pose.capture_time_s, captured, now, now))
+        self.published["natnet"] += 1
 
     def _put(self, pub, pose, what: str) -> None:
         try:
@@ -226,6 +258,8 @@ class SitlProcess:
         print(f"sitl: stopped ({self.stop_reason}) after {self.sim.t:.1f} s; {self.scheduling.describe()}; "
               f"{summary}; slips {self.clock.slips}; bad inputs {status['bad_inputs']}", flush=True)
         self.endpoint.close()
+        if self.natnet is not None:
+            self.natnet.close()
         self.session.close()
         return 0
 

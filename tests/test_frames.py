@@ -91,3 +91,16 @@ def test_scalar_ned_quaternion_matches_the_array_form():
         assert np.allclose(frames.quat_ned_of_euler_world(phi, theta, psi), a)
         v = rng.standard_normal(3)
         assert np.allclose(frames.frd_of_flu(*v), frames.flu_to_frd(v))
+
+
+@pytest.mark.parametrize("axes", ["y-up", "z-up"])
+def test_mocap_axes_round_trip_and_the_lab_up_axis(axes):
+    q_w = frames.quat_from_euler(0.1, -0.2, 2.5)
+    p_w = np.array([1.0, -2.0, 0.75])
+    p_m, q_m = frames.world_to_mocap(axes, p_w, q_w)
+    # the height is the mocap system's up axis
+    assert p_m[1 if axes == "y-up" else 2] == pytest.approx(0.75)
+    p_back, q_back = frames.mocap_to_world(axes, p_m, q_m)
+    assert np.allclose(p_back, p_w) and np.allclose(q_back, q_w)
+    with pytest.raises(ValueError, match="mocap axes"):
+        frames.mocap_to_world("x-up", p_m, q_m)

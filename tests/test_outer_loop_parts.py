@@ -89,3 +89,31 @@ def test_pose_input_orders_counts_and_refuses():
     assert got[0][1] == pytest.approx((1.0, 2.0, 3.0, 0.4))
     c = pi.counters()
     assert c["received"] == 2 and c["rejected_total"] == 2
+
+
+def test_a_telemetry_gap_is_not_a_lost_vehicle_but_a_missing_heartbeat_is():
+    """Silence past the link timeout is a gap (the caller flies on or levels); only a HEARTBEAT gone for
+    HEARTBEAT_LOST_S (or a closed link) is a lost vehicle."""
+    import time
+
+    from outer_loop.commander import HEARTBEAT_LOST_S, Commander, VehicleLost
+    from tests.sitl_harness import free_port
+
+    c = Commander(f"udpin:127.0.0.1:{free_port()}", link_timeout_s=0.5)
+    try:
+        now = time.monotonic()
+        c.last_rx = c.last_heartbeat = now
+        assert not c.telemetry_gap()
+        c.check_link()
+        c.last_rx = now - 0.6
+        c.last_heartbeat = now - 0.6
+        assert c.telemetry_gap()
+        c.check_link()                                    # a gap: no exception
+        c.last_heartbeat = now - HEARTBEAT_LOST_S - 0.1
+        with pytest.raises(VehicleLost, match="no vehicle HEARTBEAT"):
+            c.check_link()
+        c.last_heartbeat, c.closed = now, True
+        with pytest.raises(VehicleLost, match="closed"):
+            c.check_link()
+    finally:
+        c.conn.close()
