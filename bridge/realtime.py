@@ -193,3 +193,10 @@ def on_stop_signals(callback) -> None:
         callback(signal.Signals(signum).name)
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
+
+
+def percentiles(values, qs=(50, 90, 99, 99.9)) -> dict:
+    v = np.asarray(list(values), dtype=float)
+    if v.size == 0:
+        return {f"p{q:g}": math.nan for q in qs}
+    return {f"p{q:g}": float(np.percentile(v, q)) for q in qs} | {"max": float(v.max()), "n": int(v.size)}

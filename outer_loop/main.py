@@ -38,7 +38,8 @@ from bridge.attitude_target import ClimbScale
 from bridge.command_encoding import CommandScale, NonFiniteCommand, NormalizedEncoder, encode_direct
 from bridge.config import Num, check, load_toml
 from bridge.keys import VehicleKeys
-from bridge.realtime import LOOP_JITTER_STREAM, DeadlineClock, monotonic_ns, on_stop_signals, request_realtime
+from bridge.realtime import (LOOP_JITTER_STREAM, DeadlineClock, monotonic_ns, on_stop_signals, percentiles,
+                             request_realtime)
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
 from outer_loop.commander import GUIDED_NOGPS, LAND as LAND_MODE, Commander, Refused, VehicleLost
 from outer_loop.estimator import PoseEstimator, load_estimator
@@ -47,7 +48,7 @@ from outer_loop.flight_log import FAILSAFES, PHASES, FlightLogWriter
 from outer_loop.flight_plan import LAND, FlightPlan
 from outer_loop.laws import NORMALIZED, Law
 from outer_loop.laws.common import STATE_SIZE
-from outer_loop.pose_input import PoseInput, percentiles
+from outer_loop.pose_input import PoseInput
 from outer_loop.references import by_name
 
 DEFAULT_GAINS = {"grnn": "grnn_stable", "ecpd": "ecpd_paper", "amrc": "amrc_paper", "annc": "annc_paper"}

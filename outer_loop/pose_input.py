@@ -9,11 +9,8 @@ Malformed payloads are counted by reason and never reach the estimator.
 """
 from __future__ import annotations
 
-import math
 import time
 from collections import Counter, deque
-
-import numpy as np
 
 from bridge import frames, pose_codec
 
@@ -67,8 +64,3 @@ class PoseInput:
                 "rejected_total": sum(self.rejected.values())}
 
 
-def percentiles(values, qs=(50, 90, 99, 99.9)) -> dict:
-    v = np.asarray(list(values), dtype=float)
-    if v.size == 0:
-        return {f"p{q:g}": math.nan for q in qs}
-    return {f"p{q:g}": float(np.percentile(v, q)) for q in qs} | {"max": float(v.max()), "n": int(v.size)}
