@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from sitl.autopilot import Autopilot
+from sitl.external_nav_monitor import ExternalNavMonitor, TruthHistory
 from sitl.guided_target import GuidedTranslator
 from sitl.mocap_emulator import MocapEmulator
 from sitl.params import GUID_OPTIONS_THRUST_AS_THRUST, ParamStore, climb_scale, direct_scale, vehicle_params
@@ -37,6 +38,8 @@ class LiveSim:
         self.thrust_max_n = 4.0 * ep.rotor_force_max_n
         self.autopilot = Autopilot(self.params, GuidedTranslator(ep.tilt_max_rad, self.thrust_max_n), warmup_s)
         self.mocap = MocapEmulator(scenario.mocap, rng_mocap, source_id)
+        self.truth_history = TruthHistory(self.dt)
+        self.external_nav = ExternalNavMonitor(self.truth_history)
         self._wind = DrydenWind(scenario.wind, self.dt, rng_wind)
         self._imu_cfg, self._rng_imu = scenario.imu, rng_imu
         self._wind_block = self._imu_block = None
@@ -84,3 +87,4 @@ class LiveSim:
         self.tick += 1
         euler_and_rates(self.vehicle.x, self.eta)
         self.mocap.capture(self.t, self.vehicle.x)
+        self.truth_history.record(self.t, self.vehicle.x[0:3], self.eta[2])

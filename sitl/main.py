@@ -112,6 +112,7 @@ class SitlProcess:
         self.endpoint = Endpoint(urls, self.sysid, 1, args.tlog)
         self.telemetry = Telemetry(self.sim, Origin(*args.origin), uid=0x51B0_0000 + self.sysid)
         self.server = MavlinkServer(self.sim, self.endpoint, self.telemetry, self.sysid)
+        self.server.sim_time_of_realtime = self.sim_time_of_realtime
         self.session = open_session(flags_from_args(args))
         # Poses are control data: sent at once (express: no batching with other traffic), at real-time
         # priority, and dropped rather than queued when the network backs up (a late pose is a stale pose).
@@ -154,6 +155,7 @@ class SitlProcess:
             "mavlink": self.server.counters(),
             "autopilot": dict(ap.counters),
             "mocap": self.published | {"dropped": sim.mocap.dropped},
+            "external_nav": sim.external_nav.summary(),
             "natnet": None if self.natnet is None else self.natnet.counts | {"clients": len(self.natnet.clients)},
             "bad_inputs": self.bad_inputs(),
         }
@@ -195,6 +197,12 @@ class SitlProcess:
         body = BodySample(NATNET_BODY_ID, tuple(float(v) for v in p_m), q_m)
         self.natnet.send_frame(frame_of_data(pose.seq, [body], pose.capture_time_s, captured, now, now))
         self.published["natnet"] += 1
+
+    def sim_time_of_realtime(self, t_rt: float) -> float:
+        """Inverse of realtime_of (an external pose's capture time -> simulation time)."""
+        if self.clock is None:
+            return float("nan")
+        return (t_rt - (self.clock.start_ns + self._realtime_offset_ns) / 1e9) * self.args.speed
 
     def _put(self, pub, pose, what: str) -> None:
         try:

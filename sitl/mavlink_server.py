@@ -13,9 +13,11 @@ from __future__ import annotations
 import math
 from collections import Counter
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from bridge import actuator_target, attitude_target
+from bridge.external_nav import pose_of_message
 from sitl.autopilot import LAND, CommandRefused
 from sitl.guided_target import TargetOutOfRange, check_ranges
 from sitl.params import SetRefused
@@ -49,7 +51,11 @@ class MavlinkServer:
             "REQUEST_DATA_STREAM": self._request_data_stream,
             "SET_ATTITUDE_TARGET": self._set_attitude_target,
             "SET_ACTUATOR_CONTROL_TARGET": self._set_actuator_control_target,
+            "VISION_POSITION_ESTIMATE": self._external_nav, "ATT_POS_MOCAP": self._external_nav,
         }
+        # CLOCK_REALTIME [s] -> simulation time; set by the process (it owns the clock). External
+        # navigation poses are stamped on the realtime clock, as sitl stamps its mocap poses.
+        self.sim_time_of_realtime = lambda t_rt: math.nan
 
     # -- addressing -------------------------------------------------------------------
     def _for_us(self, msg, component_field: str | None = "target_component") -> bool:
@@ -71,6 +77,18 @@ class MavlinkServer:
 
     def _reject(self, reason: str) -> None:
         self.rejected[reason] += 1
+
+    # -- external navigation ------------------------------------------------------------
+    def _external_nav(self, peer, m) -> None:
+        try:
+            t_rt, p_w, yaw = pose_of_message(m)
+        except ValueError:
+            self._reject("external_nav_invalid")
+            return
+        if not (math.isfinite(t_rt) and np.all(np.isfinite(p_w)) and math.isfinite(yaw)):
+            self._reject("external_nav_nonfinite")
+            return
+        self.sim.external_nav.receive(m.get_type(), self.sim_time_of_realtime(t_rt), p_w, yaw, self.sim.t)
 
     # -- commands ---------------------------------------------------------------------
     def _command_long(self, peer, m) -> None:

@@ -71,6 +71,18 @@ def vehicle_params(profile, sysid: int = 1, direct_enabled: bool = False) -> lis
         ParamSpec("LAND_SPEED", 50, INT16, 30, 200, "LAND descent rate [cm/s]"),
         ParamSpec("DISARM_DELAY", 10, INT8, 0, 127, "disarm after this long landed without a climb [s]; 0 = never"),
         ParamSpec("ARMING_CHECK", 1, INT32, 0, 2 ** 20, "0 = skip pre-arm checks"),
+        # External navigation as ArduPilot sets it up for motion capture (bridge.external_nav checks these
+        # on a real autopilot). The simulated autopilot flies on the simulator's state whatever they say;
+        # it counts external poses and measures them against its truth.
+        ParamSpec("AHRS_EKF_TYPE", 3, INT8, 0, 11, "3 = EKF3"),
+        ParamSpec("EK3_ENABLE", 1, INT8, 0, 1, "EKF3 on"),
+        ParamSpec("EK3_SRC1_POSXY", 6, INT8, 0, 6, "horizontal position source: 6 = ExternalNAV"),
+        ParamSpec("EK3_SRC1_POSZ", 6, INT8, 0, 6, "height source: 1 = baro, 6 = ExternalNAV"),
+        ParamSpec("EK3_SRC1_VELXY", 6, INT8, 0, 6, "horizontal velocity source: 0 = none, 6 = ExternalNAV"),
+        ParamSpec("EK3_SRC1_VELZ", 6, INT8, 0, 6, "vertical velocity source: 0 = none, 6 = ExternalNAV"),
+        ParamSpec("EK3_SRC1_YAW", 6, INT8, 0, 8, "yaw source: 6 = ExternalNAV"),
+        ParamSpec("VISO_TYPE", 1, INT8, 0, 3, "visual odometry: 1 = MAVLink"),
+        ParamSpec("GPS1_TYPE", 0, INT8, 0, 26, "0 = no GPS"),
         ParamSpec("QB_DIRECT_ENABLE", 1 if direct_enabled else 0, INT8, 0, 1,
                   "1 = accept SET_ACTUATOR_CONTROL_TARGET (thrust and torques, no embedded controller)"),
         # Full scale of SET_ACTUATOR_CONTROL_TARGET (bridge.actuator_target), from the rotors.

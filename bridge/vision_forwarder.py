@@ -1,0 +1,157 @@
+"""`vision-forwarder`: the mocap pose from Zenoh -> the autopilot's estimator over MAVLink.
+
+    vision-forwarder --vehicle tcp:127.0.0.1:5760 --message vision_position_estimate --rate-hz 30 \\
+        --zenoh-connect tcp/127.0.0.1:7447
+
+Subscribes to the pose key (`{prefix}/{vehicle}/mocap/pose`, what `sitl` or
+`mocap-bridge` publishes), and at most --rate-hz (at least 4 Hz, as ArduPilot
+asks of an external navigation source; 30-50 Hz typical) sends the newest pose
+not yet sent as VISION_POSITION_ESTIMATE or ATT_POS_MOCAP (bridge.external_nav:
+NED/FRD, the capture time as the timestamp, a reset counter, the covariance
+from --position-sigma-m / --attitude-sigma-rad or "unknown"). At start it reads
+the parameters an ArduPilot external-navigation set-up needs and warns, by
+name, about each that disagrees (it never writes them: that is the operator's
+call). Only HEARTBEAT, PARAM_REQUEST_READ and the pose messages leave it.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import threading
+import time
+
+from bridge import pose_codec
+from bridge.external_nav import (EXPECTED_PARAMETERS, MESSAGES, VISION_POSITION_ESTIMATE, ResetCounter,
+                                 check_parameters, covariance, message_fields)
+from bridge.keys import DEFAULT_PREFIX, VehicleKeys
+from bridge.realtime import on_stop_signals
+from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402  (MAVLINK20 first)
+
+M = mavutil.mavlink
+MIN_RATE_HZ = 4.0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="vision-forwarder", description=__doc__.splitlines()[0])
+    ap.add_argument("--vehicle", default="tcp:127.0.0.1:5760", help="the autopilot's MAVLink URL (pymavlink form)")
+    ap.add_argument("--message", choices=MESSAGES, default=VISION_POSITION_ESTIMATE)
+    ap.add_argument("--rate-hz", type=float, default=30.0)
+    ap.add_argument("--position-sigma-m", type=float, help="pose covariance (default: unknown)")
+    ap.add_argument("--attitude-sigma-rad", type=float)
+    ap.add_argument("--vehicle-id", default="qball2_0")
+    ap.add_argument("--key-prefix", default=DEFAULT_PREFIX)
+    ap.add_argument("--pose-key", help="default {prefix}/{vehicle}/mocap/pose")
+    ap.add_argument("--source-system", type=int, default=255)
+    ap.add_argument("--duration", type=float)
+    ap.add_argument("--report", metavar="FILE")
+    add_zenoh_args(ap, default_listen=())
+    return ap
+
+
+class Forwarder:
+    def __init__(self, args):
+        if not args.rate_hz >= MIN_RATE_HZ:
+            raise SystemExit(f"vision-forwarder: --rate-hz {args.rate_hz:g}: an external navigation source needs "
+                             f">= {MIN_RATE_HZ:g} Hz")
+        self.args = args
+        self.key = args.pose_key or VehicleKeys(args.vehicle_id, args.key_prefix).mocap_pose
+        self.cov = covariance(args.position_sigma_m, args.attitude_sigma_rad)
+        self.resets = ResetCounter()
+        self.lock = threading.Lock()
+        self.newest = None
+        self.counts = {"received": 0, "refused": 0, "sent": 0, "truth_ignored": 0}
+        self.conn = mavutil.mavlink_connection(args.vehicle, source_system=args.source_system,
+                                               source_component=M.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY,
+                                               autoreconnect=False)
+        self.session = open_session(client_flags_from_args(args))
+        self.sub = self.session.declare_subscriber(self.key, self._on_pose)
+
+    def _on_pose(self, sample) -> None:
+        try:
+            pose = pose_codec.decode(bytes(sample.payload.to_bytes()))
+        except pose_codec.PoseDecodeError:
+            self.counts["refused"] += 1
+            return
+        if pose.is_truth or pose.frame != pose_codec.FRAME_WORLD_FLU:
+            self.counts["truth_ignored"] += 1
+            return
+        with self.lock:
+            self.counts["received"] += 1
+            if self.newest is None or pose.seq != self.newest.seq:
+                self.newest = pose
+
+    def check_parameters(self, timeout_s: float = 5.0) -> list[str]:
+        """Read the external-navigation parameters; return the warnings (also printed)."""
+        read: dict[str, float | None] = {}
+        t_end = time.monotonic() + timeout_s
+        next_ask = 0.0
+        while time.monotonic() < t_end and len(read) < len(EXPECTED_PARAMETERS):
+            if time.monotonic() >= next_ask:
+                for name in EXPECTED_PARAMETERS:
+                    if name not in read:
+                        self.conn.mav.param_request_read_send(self.conn.target_system or 1, 1, name.encode(), -1)
+                next_ask = time.monotonic() + 1.0
+            msg = self.conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+            if msg is not None and msg.param_id in EXPECTED_PARAMETERS:
+                read[msg.param_id] = float(msg.param_value)
+        warnings = check_parameters(read)
+        for w in warnings:
+            print(f"vision-forwarder: WARNING {w}", file=sys.stderr, flush=True)
+        return warnings
+
+    def run(self) -> int:
+        args = self.args
+        stop = threading.Event()
+        on_stop_signals(lambda _n: stop.set())
+        hb = self.conn.wait_heartbeat(timeout=10)
+        if hb is None:
+            print(f"vision-forwarder: no HEARTBEAT on {args.vehicle}", file=sys.stderr)
+            return 3
+        warnings = self.check_parameters()
+        print(f"vision-forwarder: {self.key} -> {args.message.upper()} at {args.rate_hz:g} Hz to system "
+              f"{self.conn.target_system}; {len(warnings)} parameter warning(s)", flush=True)
+        send = getattr(self.conn.mav, f"{args.message}_send")
+        period = 1.0 / args.rate_hz
+        next_tick = time.monotonic()
+        next_hb = 0.0
+        last_seq = None
+        t_end = None if args.duration is None else time.monotonic() + args.duration
+        while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
+            now = time.monotonic()
+            if now >= next_hb:
+                self.conn.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                                             M.MAV_STATE_ACTIVE)
+                next_hb = now + 1.0
+            with self.lock:
+                pose = self.newest
+            if pose is not None and pose.seq != last_seq and all(map(math.isfinite, pose.position)):
+                send(**message_fields(pose, args.message, self.cov, self.resets.update(pose)))
+                self.counts["sent"] += 1
+                last_seq = pose.seq
+            while self.conn.recv_msg() is not None:     # keep the link drained (we read nothing from it)
+                pass
+            next_tick += period
+            stop.wait(max(0.0, next_tick - time.monotonic()))
+        self.sub.undeclare()
+        self.session.close()
+        report = {"counts": self.counts, "resets": self.resets.count, "parameter_warnings": warnings,
+                  "message": args.message, "rate_hz": args.rate_hz}
+        if args.report:
+            with open(args.report, "w", encoding="utf-8") as f:
+                json.dump(report, f, indent=2)
+        print(f"vision-forwarder: stopped; {self.counts}", flush=True)
+        return 0
+
+
+def main(argv=None) -> int:
+    return Forwarder(build_parser().parse_args(argv)).run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
