@@ -1,0 +1,161 @@
+"""`telemetry-bridge`: the vehicle's MAVLink telemetry -> Zenoh, so loggers and dashboards subscribe without
+a second MAVLink client.
+
+    telemetry-bridge --vehicle tcp:127.0.0.1:5760 --vehicle-id qball2_0 --zenoh-listen tcp/127.0.0.1:7450
+
+It asks the vehicle for ATTITUDE and LOCAL_POSITION_NED (--rate-hz) and
+SYS_STATUS (2 Hz), and publishes JSON on `{prefix}/{vehicle}/telemetry/<topic>`,
+in this project's frames (converted by bridge.frames), every field named with
+its unit:
+
+- attitude:   {"t": CLOCK_REALTIME s, "frame": "W/FLU", "phi_rad", "theta_rad", "psi_rad",
+               "p_rad_s", "q_rad_s", "r_rad_s"} (body rates FLU)
+- position:   {"t", "frame": "W", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s"}
+- mode:       {"t", "custom_mode", "name"} (ArduCopter's table), with each HEARTBEAT (1 Hz)
+- armed:      {"t", "armed"}, with each HEARTBEAT
+- battery:    {"t", "voltage_v", "current_a", "remaining_pct"} (null where the vehicle reports unknown)
+- statustext: {"t", "severity", "text"}
+
+Commands are never bridged back unless --allow-commands: then raw MAVLink
+frames put on `{prefix}/{vehicle}/command/mavlink` are written to the vehicle
+as they are (counted; anything that is not a whole valid frame is refused).
+Without the flag nothing subscribes to that key.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import threading
+import time
+
+from bridge import frames
+from bridge.keys import DEFAULT_PREFIX, VehicleKeys
+from bridge.realtime import on_stop_signals
+from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402  (MAVLINK20 first)
+
+M = mavutil.mavlink
+TOPICS = ("attitude", "position", "mode", "armed", "battery", "statustext")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="telemetry-bridge", description=__doc__.splitlines()[0])
+    ap.add_argument("--vehicle", default="tcp:127.0.0.1:5760", help="the vehicle's MAVLink URL (pymavlink form)")
+    ap.add_argument("--rate-hz", type=float, default=50.0, help="ATTITUDE and LOCAL_POSITION_NED rate")
+    ap.add_argument("--vehicle-id", default="qball2_0")
+    ap.add_argument("--key-prefix", default=DEFAULT_PREFIX)
+    ap.add_argument("--allow-commands", action="store_true",
+                    help="forward raw MAVLink frames from {prefix}/{vehicle}/command/mavlink to the vehicle")
+    ap.add_argument("--source-system", type=int, default=254)
+    ap.add_argument("--duration", type=float)
+    ap.add_argument("--report", metavar="FILE")
+    add_zenoh_args(ap, default_listen=())
+    return ap
+
+
+def topic_payloads(msg) -> list[tuple[str, dict]]:
+    """The (topic, JSON-able dict) a MAVLink message becomes (pure; most become none)."""
+    t = time.time()
+    kind = msg.get_type()
+    if kind == "ATTITUDE":
+        phi, theta, psi = frames.euler_ned_to_world(msg.roll, msg.pitch, msg.yaw)
+        p, q, r = frames.frd_to_flu([msg.rollspeed, msg.pitchspeed, msg.yawspeed])
+        return [("attitude", {"t": t, "frame": "W/FLU", "phi_rad": phi, "theta_rad": theta, "psi_rad": psi,
+                              "p_rad_s": float(p), "q_rad_s": float(q), "r_rad_s": float(r)})]
+    if kind == "LOCAL_POSITION_NED":
+        x, y, z = frames.ned_to_world([msg.x, msg.y, msg.z])
+        vx, vy, vz = frames.ned_to_world([msg.vx, msg.vy, msg.vz])
+        return [("position", {"t": t, "frame": "W", "x_m": float(x), "y_m": float(y), "z_m": float(z),
+                              "vx_m_s": float(vx), "vy_m_s": float(vy), "vz_m_s": float(vz)})]
+    if kind == "HEARTBEAT":
+        return [("mode", {"t": t, "custom_mode": msg.custom_mode,
+                          "name": mavutil.mode_mapping_acm.get(msg.custom_mode, str(msg.custom_mode))}),
+                ("armed", {"t": t, "armed": bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)})]
+    if kind == "SYS_STATUS":
+        return [("battery", {"t": t, "voltage_v": None if msg.voltage_battery == 65535 else msg.voltage_battery / 1e3,
+                             "current_a": None if msg.current_battery == -1 else msg.current_battery / 100.0,
+                             "remaining_pct": None if msg.battery_remaining == -1 else msg.battery_remaining})]
+    if kind == "STATUSTEXT":
+        return [("statustext", {"t": t, "severity": msg.severity, "text": msg.text})]
+    return []
+
+
+class TelemetryBridge:
+    def __init__(self, args):
+        self.args = args
+        self.keys = VehicleKeys(args.vehicle_id, args.key_prefix)
+        self.conn = mavutil.mavlink_connection(args.vehicle, source_system=args.source_system,
+                                               source_component=M.MAV_COMP_ID_ONBOARD_COMPUTER2, autoreconnect=False)
+        self.session = open_session(client_flags_from_args(args))
+        self.pubs = {t: self.session.declare_publisher(self.keys.telemetry(t)) for t in TOPICS}
+        self.counts = {t: 0 for t in TOPICS} | {"commands_forwarded": 0, "commands_refused": 0}
+        self.write_lock = threading.Lock()
+        self.cmd_sub = None
+        if args.allow_commands:
+            self._checker = mavutil.mavlink.MAVLink(None)
+            self.cmd_sub = self.session.declare_subscriber(f"{self.keys.root}/command/mavlink", self._on_command)
+
+    def _on_command(self, sample) -> None:
+        frame = bytes(sample.payload.to_bytes())
+        try:
+            msgs = self._checker.parse_buffer(frame) or []
+        except Exception:   # pymavlink raises its own error types for a bad frame
+            msgs = []
+        if len(msgs) != 1 or msgs[0].get_type() == "BAD_DATA":
+            self.counts["commands_refused"] += 1
+            return
+        with self.write_lock:
+            self.conn.write(frame)
+        self.counts["commands_forwarded"] += 1
+
+    def _request(self, msg_id: int, hz: float) -> None:
+        with self.write_lock:
+            self.conn.mav.command_long_send(self.conn.target_system, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                            msg_id, 1e6 / hz, 0, 0, 0, 0, 0)
+
+    def run(self) -> int:
+        args = self.args
+        stop = threading.Event()
+        on_stop_signals(lambda _n: stop.set())
+        if self.conn.wait_heartbeat(timeout=10) is None:
+            print(f"telemetry-bridge: no HEARTBEAT on {args.vehicle}", file=sys.stderr)
+            return 3
+        for msg_id, hz in ((M.MAVLINK_MSG_ID_ATTITUDE, args.rate_hz), (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, args.rate_hz),
+                           (M.MAVLINK_MSG_ID_SYS_STATUS, 2.0)):
+            self._request(msg_id, hz)
+        print(f"telemetry-bridge: {args.vehicle} -> {self.keys.root}/telemetry/{{{','.join(TOPICS)}}}"
+              f"{'; commands from ' + self.keys.root + '/command/mavlink' if args.allow_commands else ''}", flush=True)
+        t_end = None if args.duration is None else time.monotonic() + args.duration
+        next_hb = 0.0
+        while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
+            if time.monotonic() >= next_hb:
+                with self.write_lock:
+                    self.conn.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                 M.MAV_STATE_ACTIVE)
+                next_hb = time.monotonic() + 1.0
+            msg = self.conn.recv_match(blocking=True, timeout=0.1)
+            if msg is None or msg.get_srcSystem() != self.conn.target_system:
+                continue
+            for topic, payload in topic_payloads(msg):
+                self.pubs[topic].put(json.dumps(payload).encode())
+                self.counts[topic] += 1
+        if self.cmd_sub is not None:
+            self.cmd_sub.undeclare()
+        self.session.close()
+        if args.report:
+            with open(args.report, "w", encoding="utf-8") as f:
+                json.dump({"counts": self.counts}, f, indent=2)
+        print(f"telemetry-bridge: stopped; {self.counts}", flush=True)
+        return 0
+
+
+def main(argv=None) -> int:
+    return TelemetryBridge(build_parser().parse_args(argv)).run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
