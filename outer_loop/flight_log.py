@@ -22,7 +22,8 @@ COLUMNS = ("t_plan", "t_traj", "realtime", "phase",
            "pose_age_ms", "pose_seq", "in_out_us", "lateness_us", "failsafe")
 COL = {c: i for i, c in enumerate(COLUMNS)}
 PHASES = ("wait", "takeoff", "settle", "track", "hold", "land", "done")
-FAILSAFES = ("none", "stale_pose", "pose_lost", "invalid_command", "signal", "telemetry_gap")  # append only
+FAILSAFES = ("none", "stale_pose", "pose_lost", "invalid_command", "signal", "telemetry_gap",
+             "mode_changed")  # append only: the log stores the index
 
 
 class FlightLogWriter:

@@ -16,8 +16,10 @@ to this process, not to the law:
 - SIGINT/SIGTERM: LAND, wait for the disarm, exit 0;
 - a law output that is not finite is never sent: the level setpoint is.
 Each cycle goes to the log (outer_loop.flight_log; a SIGKILL loses at most
-that cycle); a status JSON goes to Zenoh at 5 Hz. Exit codes: 0 flown,
-2 refused to fly (parameters, arming), 3 vehicle lost, 4 no poses.
+that cycle); a status JSON goes to Zenoh at 5 Hz. If the vehicle leaves
+GUIDED_NOGPS for anything but LAND (the safety pilot's switch), the process
+stops commanding and exits 5. Exit codes: 0 flown,
+2 refused to fly (parameters, arming), 3 vehicle lost, 4 no poses, 5 mode taken over.
 """
 from __future__ import annotations
 
@@ -218,6 +220,8 @@ class OuterLoop:
         direct = self.law.command_kind != NORMALIZED
         last_ns = clock.start_ns
         landing_since = None
+        seen_guided = False
+        taken_over = None     # why, once someone else has the vehicle: one last log row, then stop
         next_land_command = 0.0
         next_status = 0.0
         c = self.commander
@@ -231,17 +235,31 @@ class OuterLoop:
                 c.send_heartbeat_if_due()
                 c.poll()
                 c.check_link()
+                # Someone else (the safety pilot's mode switch, a ground station) took the vehicle out of
+                # GUIDED_NOGPS: its setpoints are no longer ours to send. The mode we set is confirmed by a
+                # heartbeat first, so the one still showing the old mode does not count.
+                if c.custom_mode == GUIDED_NOGPS:
+                    seen_guided = True
+                elif seen_guided and c.custom_mode != LAND_MODE and taken_over is None:
+                    taken_over = f"the vehicle left GUIDED_NOGPS (now mode {c.custom_mode})"
                 self._feed_poses()
                 now = time.time()
                 est, age = self.estimator.output(now)
                 t = (t0 - t_plan0) / 1e9
                 phase = plan.phase(t)
                 failsafe = "none"
-                if self.stop_signal:
+                if taken_over is not None:
+                    failsafe = "mode_changed"
+                    self._count(failsafe)
+                    ref_now = _NO_REFERENCE
+                    kind, values = -1, (0.0, 0.0, 0.0, 0.0)
+                elif self.stop_signal:
                     phase, failsafe = LAND, "signal"
                 elif age > args.lost_pose_s:
                     phase, failsafe = LAND, "pose_lost"
-                if phase == LAND:
+                if taken_over is not None:
+                    pass   # nothing more is sent; this cycle is logged, then the process stops
+                elif phase == LAND:
                     mono = time.monotonic()
                     if landing_since is None:
                         landing_since = mono
@@ -282,6 +300,8 @@ class OuterLoop:
                           (t_out - t0) / 1e3, (t0 - clock.deadline_ns(clock.tick)) / 1e3,
                           FAILSAFES.index(failsafe))
                 log.write()
+                if taken_over is not None:
+                    raise ModeTakenOver(taken_over)
                 if t >= next_status:
                     next_status = t + 0.2
                     self._status(phase, failsafe, est, ref_now, clock, sched)
@@ -331,6 +351,10 @@ class OuterLoop:
             pass
 
 
+class ModeTakenOver(RuntimeError):
+    """The vehicle left the mode this process flies it in."""
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -357,6 +381,9 @@ def main(argv=None) -> int:
     except TimeoutError as e:
         print(f"outer-loop: {e}", file=sys.stderr)
         code = 4
+    except ModeTakenOver as e:
+        print(f"outer-loop: {e}; stopped commanding", file=sys.stderr)
+        code = 5
     finally:
         loop.close()
         if args.report:

@@ -80,6 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--natnet-body", default="qball2", help="the rigid body's name in the NatNet stream")
     ap.add_argument("--natnet-axes", choices=frames.MOCAP_AXES, default="y-up",
                     help="the NatNet stream's axes (Motive streams y-up by default)")
+    ap.add_argument("--natnet-stop-s", type=float,
+                    help="stop streaming NatNet frames after this many simulated seconds (a mocap outage)")
     ap.add_argument("--no-zenoh-poses", action="store_true",
                     help="do not publish mocap poses on Zenoh (the hardware layout: a mocap bridge does)")
     ap.add_argument("--loop-jitter-s", type=float, default=0.0,
@@ -171,7 +173,7 @@ class SitlProcess:
         for pose in sim.mocap.due(sim.t):
             if not self.args.no_zenoh_poses:
                 self._put(self.pub_pose, pose, "mocap")
-            if self.natnet is not None:
+            if self.natnet is not None and (self.args.natnet_stop_s is None or sim.t < self.args.natnet_stop_s):
                 self._serve_natnet(pose)
         rate = self.args.truth_rate
         if rate > 0:

@@ -14,7 +14,7 @@ import pytest
 
 from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, open_session
-from outer_loop.flight_log import COL, PHASES, read_log
+from outer_loop.flight_log import COL, FAILSAFES, PHASES, read_log
 from tests.sitl_harness import ROOT, free_port, mavutil, sitl
 from tools.live_experiment import batch_score, fly_live
 
@@ -198,3 +198,27 @@ def test_live_flight_through_the_impaired_pose_path_matches_batch(tmp_path, impa
     assert r["returncode"] == 0, r["stderr"]
     batch = batch_score("grnn_stable", "lemniscate", "lab", 0, impairment)
     assert r["score"]["pos"] == pytest.approx(batch["pos"], rel=0.25)
+
+
+def test_a_mode_switch_by_someone_else_stops_the_outer_loop(tmp_path):
+    """The safety pilot's switch (here a second client setting STABILIZE) mid-flight: outer-loop stops
+    commanding and exits 5 with the reason; the event is in its report and its log."""
+    report = tmp_path / "outer.json"
+    with sitl(tmp_path, "--warmup", "0.5") as v:
+        proc, log = _outer(tmp_path, v, "--duration", "20", report=report)
+        try:
+            _wait_phase(log, "track")
+            pilot = v.connect(source_system=200)
+            pilot.set_mode(0)                                  # STABILIZE
+            code = proc.wait(15)
+            pilot.close()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    err = proc.stderr.read()
+    assert code == 5 and "left GUIDED_NOGPS" in err, err
+    assert json.loads(report.read_text())["failsafe_events"].get("mode_changed") == 1
+    _, rows = read_log(log)
+    assert PHASES[int(rows[-1, COL["phase"]])] == "track" and np.isfinite(rows).all()
+    assert FAILSAFES[int(rows[-1, COL["failsafe"]])] == "mode_changed"

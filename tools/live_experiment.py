@@ -13,6 +13,7 @@ scenario and seed is printed beside it; figures go to --out.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import socket
 import subprocess
@@ -100,7 +101,7 @@ def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int, im
 
 def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, gains: str | None = None,
              duration: float = 35.0, extra_outer: tuple = (), extra_sitl: tuple = (),
-             impairment: str | None = None) -> dict:
+             impairment: str | None = None, layout: str = "direct") -> dict:
     """One live flight; returns the score, the outer loop's exit code and where the logs are.
 
     With an impairment file the whole file is applied, as the batch run applies it: the poses
@@ -108,8 +109,19 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     the outer loop hears only the impaired poses); when the command or telemetry link is
     impaired the outer loop talks to the vehicle through bridge.mavlink_impairment_proxy; the
     process section's loop jitter goes to both loops and its busy workers (tools.cpu_load) run
-    beside them. What each relay applied is recorded in out/applied*.jsonl."""
+    beside them. What each relay applied is recorded in out/applied*.jsonl.
+
+    layout "hardware" wires the processes as a real lab would be: sitl stands for the autopilot
+    and serves its mocap only as an OptiTrack NatNet server (no Zenoh poses of its own), which
+    bridge.mocap_bridge reads and puts on Zenoh for the outer loop; bridge.vision_forwarder sends
+    those poses to the autopilot as VISION_POSITION_ESTIMATE; bridge.telemetry_bridge puts the
+    telemetry on Zenoh. What each of them counted is returned under "hardware"."""
     from bridge.impairment import load_impairment
+
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout {layout!r}: not one of {LAYOUTS}")
+    if layout == "hardware" and impairment:
+        raise ValueError("the hardware layout takes no impairment file (yet)")
 
     out.mkdir(parents=True, exist_ok=True)
     imp = load_impairment(impairment) if impairment else None   # a malformed file stops here
@@ -118,11 +130,13 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     helpers: list[subprocess.Popen] = []     # bridge, proxy, load: stopped by PID in the end
     direct = ("--direct",) if scheme in ("amrc", "annc") else ()
     jitter = ("--loop-jitter-s", str(imp.loop_jitter_s)) if imp is not None and imp.loop_jitter_s > 0 else ()
+    natnet = free_port()
+    hardware = ("--natnet", f"127.0.0.1:{natnet}", "--no-zenoh-poses") if layout == "hardware" else ()
     sitl_log = open(out / f"sitl-{scheme}-{trajectory}.log", "w")
     sitl = subprocess.Popen([sys.executable, "-m", "sitl.main", "--scenario", scenario, "--seed", str(seed),
                              "--mavlink", f"tcpin:127.0.0.1:{mav}", "--zenoh-listen", endpoint,
                              "--report", str(out / f"sitl-{scheme}-{trajectory}.json"), *direct, *jitter,
-                             *extra_sitl],
+                             *hardware, *extra_sitl],
                             cwd=ROOT, stdout=sitl_log, stderr=subprocess.STDOUT)
     truth = None
     log_path = out / f"outer-{scheme}-{trajectory}.qblog"
@@ -131,6 +145,8 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         _wait_port(mav, sitl)
         truth = TruthRecorder(endpoint)
         pose_args: tuple = ("--zenoh-connect", endpoint)
+        if layout == "hardware":
+            pose_args = _start_hardware_layout(helpers, out, natnet, vehicle_url, endpoint)
         if imp is not None and not (imp.command.is_clean and imp.telemetry.is_clean):
             proxy_port = free_port()
             proxy = subprocess.Popen([sys.executable, "-m", "bridge.mavlink_impairment_proxy", "--impairment",
@@ -179,10 +195,43 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         sitl_log.close()
     result = {"returncode": outer.returncode, "stdout": outer.stdout, "stderr": outer.stderr,
               "log": str(log_path), "truth": samples}
+    if layout == "hardware":
+        sitl_report = json.loads((out / f"sitl-{scheme}-{trajectory}.json").read_text())
+        result["hardware"] = {"external_nav": sitl_report["external_nav"], "natnet": sitl_report["natnet"]} | {
+            name: json.loads((out / f"{name}.json").read_text()) for name in HARDWARE_PROGRAMS
+            if (out / f"{name}.json").exists()}
     if outer.returncode == 0 and duration >= WINDOW_S[1]:   # shorter flights (stress tests) are not scored
         _, log = read_log(log_path)
-        result["score"] = score(samples, log, trajectory)
+        try:
+            result["score"] = score(samples, log, trajectory)
+        except ValueError as exc:     # a flight a failsafe ended before the window: no score, and why
+            result["score"], result["score_error"] = None, str(exc)
     return result
+
+
+LAYOUTS = ("direct", "hardware")
+HARDWARE_PROGRAMS = ("mocap_bridge", "vision_forwarder", "telemetry_bridge")
+
+
+def _start_hardware_layout(helpers: list, out: Path, natnet_port: int, vehicle_url: str, sitl_endpoint: str):
+    """Start the lab's programs around sitl (see fly_live); return the outer loop's pose flags."""
+    bridge_endpoint = f"tcp/127.0.0.1:{free_port()}"
+    commands = {
+        "mocap_bridge": ["bridge.mocap_bridge", "--natnet", f"127.0.0.1:{natnet_port}", "--rigid-body", "qball2",
+                         "--axes", "y-up", "--zenoh-listen", bridge_endpoint],
+        "vision_forwarder": ["bridge.vision_forwarder", "--vehicle", vehicle_url, "--rate-hz", "30",
+                             "--zenoh-connect", bridge_endpoint],
+        "telemetry_bridge": ["bridge.telemetry_bridge", "--vehicle", vehicle_url, "--zenoh-connect", sitl_endpoint],
+    }
+    for name, cmd in commands.items():
+        log = open(out / f"{name}.log", "w")
+        p = subprocess.Popen([sys.executable, "-m", *cmd, "--report", str(out / f"{name}.json")], cwd=ROOT,
+                             stdout=subprocess.PIPE, stderr=log, text=True)
+        helpers.append(p)
+        first = p.stdout.readline()
+        if not first:
+            raise RuntimeError(f"{name} did not start: {(out / f'{name}.log').read_text()}")
+    return ("--zenoh-connect", bridge_endpoint)
 
 
 def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 60.0) -> None:
@@ -241,6 +290,8 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=35.0)
     ap.add_argument("--impairment", help="an impairment file (bridge/impairments), applied whole: pose link, "
                     "command and telemetry links, loop jitter and CPU load")
+    ap.add_argument("--layout", choices=LAYOUTS, default="direct",
+                    help="hardware: sitl as the autopilot with a NatNet mocap server, and the lab's bridges")
     ap.add_argument("--out", default="results/live")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -248,12 +299,15 @@ def main(argv=None) -> int:
     print(f"live flight: {args.scheme.upper()}:{gains} on {args.trajectory}, scenario {args.scenario}, "
           f"seed {args.seed} (take-off, settle, {args.duration:g} s of trajectory, landing) ...", flush=True)
     r = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, out, args.gains, args.duration,
-                 impairment=args.impairment)
+                 impairment=args.impairment, layout=args.layout)
     print(r["stdout"].strip())
     if r["returncode"] != 0:
         print(r["stderr"].strip(), file=sys.stderr)
         return r["returncode"]
     live = r["score"]
+    if live is None:
+        print(f"live-experiment: no score: {r['score_error']}", file=sys.stderr)
+        return 1
     batch = batch_score(gains, args.trajectory, args.scenario, args.seed, args.impairment)
     print(f"\nExperiment {args.trajectory} - scenario {args.scenario} - seed {args.seed} - RMS over 10-35 s")
     print(f"{'':12}{'live':>12}{'batch':>12}{'live/batch':>12}")
