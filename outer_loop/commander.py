@@ -37,6 +37,10 @@ class Refused(RuntimeError):
     pass
 
 
+class ReadOnlyViolation(RuntimeError):
+    """A command asked of a read-only (shadow) link."""
+
+
 class Commander:
     def __init__(self, url: str, link_timeout_s: float = 0.5, source_system: int = 255):
         self.url = url
@@ -54,6 +58,9 @@ class Commander:
         self.texts: list[str] = []
         self._next_heartbeat = 0.0
         self.closed = False
+        # Shadow mode: HEARTBEAT and parameter reads only. Every path that would command the vehicle
+        # goes through _may_command, so a bug in the caller fails loudly instead of flying.
+        self.read_only = False
         self.idle = lambda: None      # called while waiting for answers (the loop drains its poses there)
 
     # -- link ------------------------------------------------------------------------------
@@ -156,8 +163,13 @@ class Commander:
             time.sleep(0.01)
         return {n: self.params[n] for n in names if n in self.params}
 
+    def _may_command(self, what: str) -> None:
+        if self.read_only:
+            raise ReadOnlyViolation(f"read-only (shadow) link: refused to send {what}")
+
     def command(self, cmd: int, *params: float, timeout_s: float = 2.0) -> int:
         """COMMAND_LONG, waiting for its ACK; returns MAV_RESULT (or -1 on no answer)."""
+        self._may_command(f"COMMAND_LONG {cmd}")
         p = list(params) + [0.0] * (7 - len(params))
         self.conn.mav.command_long_send(self.target, 1, cmd, 0, *p)
         t_end = time.monotonic() + timeout_s
@@ -190,13 +202,16 @@ class Commander:
 
     # -- setpoints ---------------------------------------------------------------------------
     def send_attitude_target(self, t) -> None:
+        self._may_command("SET_ATTITUDE_TARGET")
         self.conn.mav.set_attitude_target_send(0, self.target, 1, t.type_mask, list(t.q), *t.body_rates_frd,
                                                t.thrust)
 
     def send_direct(self, controls) -> None:
+        self._may_command("SET_ACTUATOR_CONTROL_TARGET")
         self.conn.mav.set_actuator_control_target_send(0, 0, self.target, 1, list(controls))
 
     def land(self) -> None:
+        self._may_command("LAND")
         self.conn.mav.command_long_send(self.target, 1, M.MAV_CMD_DO_SET_MODE, 0,
                                         M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LAND, 0, 0, 0, 0, 0)
 

@@ -22,6 +22,7 @@ from outer_loop.references import Reference, reference_at
 _sample = reference_at.py_func
 
 TAKEOFF, SETTLE, TRACK, HOLD, LAND = "takeoff", "settle", "track", "hold", "land"
+WAIT = "wait"   # before the plan starts (a shadow run lined up with a replay)
 TAKEOFF_SPEED_M_S = 0.4   # mean speed of the move to the start point
 
 

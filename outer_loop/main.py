@@ -47,7 +47,7 @@ from outer_loop.commander import GUIDED_NOGPS, LAND as LAND_MODE, Commander, Ref
 from outer_loop.estimator import PoseEstimator, load_estimator
 from outer_loop.failsafes import LOST_POSE_S, STALE_POSE_S
 from outer_loop.flight_log import FAILSAFES, PHASES, FlightLogWriter
-from outer_loop.flight_plan import LAND, FlightPlan
+from outer_loop.flight_plan import LAND, WAIT, FlightPlan
 from outer_loop.laws import NORMALIZED, Law
 from outer_loop.laws.common import STATE_SIZE
 from outer_loop.pose_input import PoseInput
@@ -101,6 +101,15 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--key-prefix", default="qball")
     ap.add_argument("--rate", type=float, default=500.0, help="controller rate [Hz]")
     ap.add_argument("--duration", type=float, default=35.0, help="trajectory length [s]")
+    ap.add_argument("--shadow", action="store_true",
+                    help="run everything on the real poses and log every command it would send, sending none "
+                         "(HEARTBEAT and parameter reads only): for a hand-held or manually flown vehicle")
+    ap.add_argument("--plan-start-realtime", type=float, metavar="UNIX_S",
+                    help="(shadow) the CLOCK_REALTIME instant the plan starts at (default: at once), e.g. to "
+                         "line a replay of recorded poses up with the run that recorded them")
+    ap.add_argument("--plan-start-pose", metavar="X,Y,Z,YAW",
+                    help="(shadow) the pose the plan starts from (default: where the first poses put the vehicle); "
+                         "with --plan-start-realtime, the recorded run's own plan")
     ap.add_argument("--settle", type=float, default=4.0, help="hover at the start point before it [s]")
     ap.add_argument("--log", default="outer-loop.qblog", help="per-cycle log file")
     ap.add_argument("--seed", type=int, default=0, help="the law's random initialization (GRNN)")
@@ -131,6 +140,17 @@ class OuterLoop:
         self.pub_status = self.session.declare_publisher(self.keys.outer_loop_status)
         self.estimator = PoseEstimator(load_estimator())
         self.commander = Commander(args.vehicle, args.link_timeout_s)
+        self.commander.read_only = args.shadow
+        if (args.plan_start_realtime is not None or args.plan_start_pose) and not args.shadow:
+            raise FlightRefused("--plan-start-realtime and --plan-start-pose are for --shadow runs")
+        self.plan_start_pose = None
+        if args.plan_start_pose:
+            try:
+                self.plan_start_pose = np.array([float(v) for v in args.plan_start_pose.split(",")])
+            except ValueError:
+                raise FlightRefused(f"--plan-start-pose {args.plan_start_pose!r}: four numbers X,Y,Z,YAW") from None
+            if self.plan_start_pose.shape != (4,) or not np.all(np.isfinite(self.plan_start_pose)):
+                raise FlightRefused(f"--plan-start-pose {args.plan_start_pose!r}: four finite numbers X,Y,Z,YAW")
         self.commander.idle = self._feed_poses
         self.stop_signal: str | None = None
         self.failsafe_events: dict[str, int] = {}
@@ -152,10 +172,11 @@ class OuterLoop:
         c = self.commander
         c.wait_vehicle(30.0)
         direct = self.law.command_kind != NORMALIZED
-        # The direct laws close their attitude loop on ATTITUDE; the others only need enough traffic
-        # to notice a silent vehicle (--link-timeout-s): every message parsed costs the loop time.
-        c.request_stream("ATTITUDE", 500.0 if direct else 20.0)
-        c.request_stream("EXTENDED_SYS_STATE", 4.0)
+        if not self.args.shadow:   # a shadow run asks for nothing: it takes what the vehicle streams anyway
+            # The direct laws close their attitude loop on ATTITUDE; the others only need enough traffic
+            # to notice a silent vehicle (--link-timeout-s): every message parsed costs the loop time.
+            c.request_stream("ATTITUDE", 500.0 if direct else 20.0)
+            c.request_stream("EXTENDED_SYS_STATE", 4.0)
         wanted = ["WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "ANGLE_MAX", *SCALE_PARAMS, *(DIRECT_PARAMS if direct else ())]
         p = c.read_params(wanted)
         for need in ("WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "ANGLE_MAX"):
@@ -188,8 +209,12 @@ class OuterLoop:
         est, age = self.estimator.output(time.time())
         if not math.isfinite(age):
             raise TimeoutError(f"no mocap pose on {self.args.pose_key or self.keys.mocap_pose} within 10 s")
-        self.start_w = est[0:4].copy()
-        self.encoder.reset_yaw(float(est[3]))
+        self.start_w = est[0:4].copy() if self.plan_start_pose is None else self.plan_start_pose
+        self.encoder.reset_yaw(float(self.start_w[3]))
+        if self.args.shadow:
+            print(f"outer-loop: SHADOW run, nothing is sent; {self.law.name.upper()}:{self.law.gain_set} on "
+                  f"{self.trajectory.name}; start ({', '.join(f'{v:.2f}' for v in self.start_w)})", flush=True)
+            return
         c.set_mode(GUIDED_NOGPS)
         attempts = c.arm(self.args.arm_timeout_s)
         print(f"outer-loop: armed after {attempts} attempt(s); {self.law.name.upper()}:{self.law.gain_set} on "
@@ -208,7 +233,7 @@ class OuterLoop:
         log = FlightLogWriter(args.log, {"scheme": self.law.name, "gain_set": self.law.gain_set,
                                          "trajectory": self.trajectory.name, "rate_hz": args.rate,
                                          "track_start_s": plan.track_start_s, "duration_s": args.duration,
-                                         "phases": PHASES, "failsafes": FAILSAFES})
+                                         "phases": PHASES, "failsafes": FAILSAFES, "shadow": args.shadow})
         sched = request_realtime(args.rt_priority or None)
         # The Zenoh callback thread needs the GIL to hand over a pose: let it in sooner than Python's 5 ms.
         sys.setswitchinterval(2e-4)
@@ -216,6 +241,8 @@ class OuterLoop:
         clock = DeadlineClock(period_ns, jitter_s=args.loop_jitter_s,
                               rng=np.random.default_rng([args.seed, LOOP_JITTER_STREAM]))
         t_plan0 = clock.start_ns
+        if args.plan_start_realtime is not None:   # shadow: the plan's zero on the realtime clock
+            t_plan0 -= int(round((time.time() - args.plan_start_realtime) * 1e9))
         state = np.zeros(STATE_SIZE)
         direct = self.law.command_kind != NORMALIZED
         last_ns = clock.start_ns
@@ -240,15 +267,22 @@ class OuterLoop:
                 # heartbeat first, so the one still showing the old mode does not count.
                 if c.custom_mode == GUIDED_NOGPS:
                     seen_guided = True
-                elif seen_guided and c.custom_mode != LAND_MODE and taken_over is None:
+                elif seen_guided and c.custom_mode != LAND_MODE and taken_over is None and not args.shadow:
                     taken_over = f"the vehicle left GUIDED_NOGPS (now mode {c.custom_mode})"
                 self._feed_poses()
                 now = time.time()
                 est, age = self.estimator.output(now)
                 t = (t0 - t_plan0) / 1e9
-                phase = plan.phase(t)
+                phase = plan.phase(t) if t >= 0.0 else WAIT
                 failsafe = "none"
-                if taken_over is not None:
+                if phase == WAIT or (args.shadow and phase == LAND):
+                    # (shadow) before the plan's zero nothing runs; at the landing the run is over: the
+                    # vehicle is someone else's to land.
+                    kind, values, ref_now = -1, (0.0, 0.0, 0.0, 0.0), _NO_REFERENCE
+                    if phase == LAND:
+                        self._count("planned_land")
+                        break
+                elif taken_over is not None:
                     failsafe = "mode_changed"
                     self._count(failsafe)
                     ref_now = _NO_REFERENCE
@@ -257,8 +291,8 @@ class OuterLoop:
                     phase, failsafe = LAND, "signal"
                 elif age > args.lost_pose_s:
                     phase, failsafe = LAND, "pose_lost"
-                if taken_over is not None:
-                    pass   # nothing more is sent; this cycle is logged, then the process stops
+                if taken_over is not None or phase == WAIT:
+                    pass   # nothing runs or is sent: taken over (logged, then stop), or before the plan's zero
                 elif phase == LAND:
                     mono = time.monotonic()
                     if landing_since is None:
@@ -282,7 +316,7 @@ class OuterLoop:
                             state[8:14] = att
                     cmd = self.law.step(state, ref, dt)
                     stale = age > args.stale_pose_s
-                    gap = c.telemetry_gap()
+                    gap = c.telemetry_gap() and not args.shadow   # a shadow run asks for no telemetry
                     if stale or not cmd.valid or (gap and direct):
                         failsafe = "stale_pose" if stale else "invalid_command" if not cmd.valid else "telemetry_gap"
                         self._count(failsafe)
@@ -312,19 +346,26 @@ class OuterLoop:
         return 0
 
     def _send(self, cmd) -> tuple[int, tuple]:
+        """Encode and send (in shadow: encode only, so the encoder's state runs as it would)."""
         try:
             if cmd.kind == NORMALIZED:
-                self.commander.send_attitude_target(self.encoder.encode(cmd.values, 1.0 / self.args.rate))
+                msg = self.encoder.encode(cmd.values, 1.0 / self.args.rate)
+                if not self.args.shadow:
+                    self.commander.send_attitude_target(msg)
             else:
-                self.commander.send_direct(encode_direct(cmd.values, self.direct_scale))
+                controls = encode_direct(cmd.values, self.direct_scale)
+                if not self.args.shadow:
+                    self.commander.send_direct(controls)
         except NonFiniteCommand:
             self._count("invalid_command")
             return self._send_level()
-        self.sent += 1
+        self.sent += not self.args.shadow
         return cmd.kind, tuple(float(v) for v in cmd.values)
 
     def _send_level(self) -> tuple[int, tuple]:
-        self.commander.send_attitude_target(self.encoder.level())
+        level = self.encoder.level()
+        if not self.args.shadow:
+            self.commander.send_attitude_target(level)
         return -2, (0.0, 0.0, 0.0, 0.0)
 
     def _count(self, what: str) -> None:

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from sitl.params import vehicle_params
+from sitl.vehicle_profile import load_profile
 from tests.sitl_harness import sitl
 
 MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
@@ -62,7 +64,7 @@ def test_mavproxy_shows_mode_armed_state_and_attitude_and_commands_the_vehicle(t
         try:
             con.wait_for("Detected vehicle 1:1")
             con.wait_for("STABILIZE>")                 # the prompt is the mode, by ArduCopter's table
-            con.wait_for("Received 22 parameters")
+            con.wait_for(f"Received {len(vehicle_params(load_profile('qball2')))} parameters")
             con.type("set streamrate 10")              # MAVProxy's REQUEST_DATA_STREAM
             time.sleep(1.5)
             con.type("status ATTITUDE")
