@@ -19,11 +19,15 @@ from tests.sitl_harness import ROOT, free_port, mavutil, sitl
 from tools.live_experiment import batch_score, fly_live
 
 
+LIVE_S = 20.0   # of trajectory: scored over 10-20 s, live and batch alike (the README's flight does the full 35 s)
+
+
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    """GRNN and ECPD on the lemniscate, 35 s of trajectory each (the flights the tests below read)."""
+    """GRNN and ECPD on the lemniscate (the flights the tests below read)."""
     out = tmp_path_factory.mktemp("live")
-    return {s: fly_live(s, "lemniscate", "lab", 0, out, extra_outer=("--report", str(out / f"{s}.json")))
+    return {s: fly_live(s, "lemniscate", "lab", 0, out, duration=LIVE_S,
+                        extra_outer=("--report", str(out / f"{s}.json")))
             for s in ("grnn", "ecpd")} | {"out": out}
 
 
@@ -36,10 +40,10 @@ def test_live_lemniscate_lands_disarms_and_matches_the_batch_run(live, scheme):
     assert meta["scheme"] == scheme
     phases = {PHASES[int(p)] for p in log[:, COL["phase"]]}
     assert {"takeoff", "settle", "track", "hold", "land"} <= phases
-    assert log[:, COL["t_traj"]].max() >= 35.0
+    assert log[:, COL["t_traj"]].max() >= LIVE_S
     rep = json.loads((live["out"] / f"{scheme}.json").read_text())
     assert rep["exit_code"] == 0 and rep["failsafe_events"] == {"planned_land": 1}
-    batch = batch_score({"grnn": "grnn_stable", "ecpd": "ecpd_paper"}[scheme], "lemniscate", "lab", 0)
+    batch = batch_score({"grnn": "grnn_stable", "ecpd": "ecpd_paper"}[scheme], "lemniscate", "lab", 0, duration=LIVE_S)
     assert r["score"]["pos"] == pytest.approx(batch["pos"], rel=0.25)
 
 
@@ -157,6 +161,7 @@ def test_malformed_pose_payloads_are_counted_and_the_flight_goes_on(tmp_path):
     assert rep["failsafe_events"] == {"planned_land": 1}
 
 
+@pytest.mark.slow   # the stress tests (tests/test_live_stress.py) fly every profile; this one is their ancestor
 def test_a_flight_through_the_poor_wifi_pose_path_under_cpu_load_stays_bounded(tmp_path):
     """Poses through the impairment bridge (poor_wifi), two busy workers beside: the flight completes,
     every logged value is finite, every failsafe taken is in the report."""

@@ -3,8 +3,8 @@
 its reference or a failsafe takes over cleanly, no non-finite command reaches the vehicle, nothing
 crashes, and every failsafe the outer loop took is both in its report and in its per-cycle log.
 
-About 25 s per profile, so run by hand: pytest -m slow tests/test_live_stress.py. (CI flies one
-impaired flight: tests/test_live_flight.py, poor_wifi under CPU load.)"""
+About 25 s per profile: CI flies poor_wifi (the pose bridge, the MAVLink proxy both ways, telemetry gaps);
+the others run by hand: pytest -m slow tests/test_live_stress.py."""
 from __future__ import annotations
 
 import json
@@ -17,11 +17,12 @@ from outer_loop.flight_log import COL, FAILSAFES, read_log
 from outer_loop.references import by_name
 from tools.live_experiment import fly_live
 
-PROFILES = sorted(p.stem for p in IMPAIRMENTS_DIR.glob("*.toml"))
+CI_PROFILE = "poor_wifi"
+PROFILES = [pytest.param(p, marks=() if p == CI_PROFILE else pytest.mark.slow)
+            for p in sorted(p.stem for p in IMPAIRMENTS_DIR.glob("*.toml"))]
 BOUND_M = 0.5    # the lab's cage is about 3 m across; an excursion this large from the reference is a failure
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("profile", PROFILES)
 def test_live_flight_under_a_named_profile_stays_bounded_or_fails_safe(tmp_path, profile):
     report = tmp_path / "outer.json"

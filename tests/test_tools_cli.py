@@ -108,7 +108,7 @@ def test_generic_tuner_applies_its_robustness_rule_and_records_it(tmp_path):
 
 def test_report_regenerates_tables_stability_and_figures(tmp_path):
     p = run("tools.report", "--seeds", "2", "--sensitivity-seeds", "1", "--map-seeds", "1", "--probe-seeds", "1",
-            "--out", str(tmp_path))
+            "--map-x", "mocap.latency_s=0:0.15:4", "--map-y", "mocap.loss=0:0.3:3", "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
     md = (tmp_path / "REPRODUCTION.md").read_text()
     # The mass-mismatch variants: with the firmware's own mass ECPD's integrator-less climb loop does not

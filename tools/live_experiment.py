@@ -85,7 +85,13 @@ def score(truth: np.ndarray, log: np.ndarray, trajectory: str, window=WINDOW_S) 
     return out
 
 
-def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int, impairment: str | None = None) -> dict:
+def score_window(duration: float) -> tuple[float, float]:
+    """The paper's 10-35 s, cut at the end of a shorter trajectory (a shorter test flight)."""
+    return WINDOW_S[0], min(WINDOW_S[1], duration)
+
+
+def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int, impairment: str | None = None,
+                duration: float = WINDOW_S[1]) -> dict:
     from sitl.scenario import load_scenario
     from sitl.vehicle_profile import load_profile
     from tools.batch_flight import FlightSetup, fly
@@ -94,8 +100,8 @@ def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int, im
     from bridge.impairment import load_impairment
 
     r = fly(FlightSetup(load_profile("qball2"), load_scenario(scenario), scheme_gains, by_name(trajectory), seed=seed,
-                        impairment=load_impairment(impairment) if impairment else None))
-    rms = tracking_rms(r)
+                        duration_s=duration, impairment=load_impairment(impairment) if impairment else None))
+    rms = tracking_rms(r, score_window(duration))
     return rms | {"pos": position_error_rms(rms), "diverged": r.diverged}
 
 
@@ -200,10 +206,10 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         result["hardware"] = {"external_nav": sitl_report["external_nav"], "natnet": sitl_report["natnet"]} | {
             name: json.loads((out / f"{name}.json").read_text()) for name in HARDWARE_PROGRAMS
             if (out / f"{name}.json").exists()}
-    if outer.returncode == 0 and duration >= WINDOW_S[1]:   # shorter flights (stress tests) are not scored
+    if outer.returncode == 0 and duration >= WINDOW_S[0] + 5.0:   # shorter flights (stress tests): no score
         _, log = read_log(log_path)
         try:
-            result["score"] = score(samples, log, trajectory)
+            result["score"] = score(samples, log, trajectory, score_window(duration))
         except ValueError as exc:     # a flight a failsafe ended before the window: no score, and why
             result["score"], result["score_error"] = None, str(exc)
     return result
