@@ -160,7 +160,10 @@ class MocapBridge:
                     next_status = now + 1.0
                 stop.wait(0.005 if state == OK else 0.02)
         finally:
-            self.client.shutdown()
+            # The library joins its socket threads; one stuck on a dead server must not hold the exit.
+            closer = threading.Thread(target=self.client.shutdown, daemon=True)
+            closer.start()
+            closer.join(2.0)
             final = self.status()
             self._put_status()
             self.session.close()

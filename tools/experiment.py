@@ -88,6 +88,11 @@ def _loaded(vehicle: str, scenario):
     return _CACHE[key]
 
 
+def flight_jobs(schemes, experiments, scenario, seeds, vehicle="qball2", **setup_kw) -> list[tuple]:
+    """The jobs run_all flies: one per experiment x scheme x seed (for several scenarios, add lists)."""
+    return [(exp, s, seed, vehicle, scenario, setup_kw) for exp in experiments for s in schemes for seed in seeds]
+
+
 def run_all(schemes, experiments, scenario, seeds, vehicle="qball2", progress=True,
             keep_results_for_seed=None, workers: int | None = None, **setup_kw):
     """Fly every combination, spread over `workers` processes (default: every core).
@@ -96,8 +101,18 @@ def run_all(schemes, experiments, scenario, seeds, vehicle="qball2", progress=Tr
     kept maps experiment -> [FlightResult] for the seed whose logs are kept (for
     figures), flown again here (a seed repeats bit for bit, and logs are too big
     to ship back from the workers)."""
-    jobs = [(exp, s, seed, vehicle, scenario, setup_kw) for exp in experiments for s in schemes
-            for seed in seeds]
+    rows = run_jobs(flight_jobs(schemes, experiments, scenario, seeds, vehicle, **setup_kw), progress, workers)
+    kept = {}
+    if keep_results_for_seed is not None:
+        profile, loaded = _loaded(vehicle, scenario)
+        for exp in experiments:
+            kept[exp] = [fly(FlightSetup(profile, loaded, s.gains_file, by_name(exp),
+                                         seed=keep_results_for_seed, **setup_kw)) for s in schemes]
+    return rows, kept
+
+
+def run_jobs(jobs: list[tuple], progress=True, workers: int | None = None) -> list[dict]:
+    """Fly the jobs (flight_jobs) in one pool of worker processes; rows in job order."""
     workers = workers or os.cpu_count() or 1
     bar = tqdm(total=len(jobs), desc="flights", disable=not progress or len(jobs) < 2, file=sys.stderr)
     if workers > 1 and len(jobs) > 1:
@@ -113,13 +128,7 @@ def run_all(schemes, experiments, scenario, seeds, vehicle="qball2", progress=Tr
             rows.append(_fly_one(job))
             bar.update()
     bar.close()
-    kept = {}
-    if keep_results_for_seed is not None:
-        profile, loaded = _loaded(vehicle, scenario)
-        for exp in experiments:
-            kept[exp] = [fly(FlightSetup(profile, loaded, s.gains_file, by_name(exp),
-                                         seed=keep_results_for_seed, **setup_kw)) for s in schemes]
-    return rows, kept
+    return rows
 
 
 def summarize(rows: list[dict]) -> dict:

@@ -184,20 +184,10 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         samples = truth.array()
     finally:
         for h in helpers:
-            h.terminate()
-            try:
-                h.wait(15)
-            except subprocess.TimeoutExpired:
-                h.kill()
-                h.wait()
+            stop_process(h)
         if truth is not None:
             truth.close()
-        sitl.terminate()
-        try:
-            sitl.wait(15)
-        except subprocess.TimeoutExpired:
-            sitl.kill()
-            sitl.wait()
+        stop_process(sitl)
         sitl_log.close()
     result = {"returncode": outer.returncode, "stdout": outer.stdout, "stderr": outer.stderr,
               "log": str(log_path), "truth": samples}
@@ -213,6 +203,16 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         except ValueError as exc:     # a flight a failsafe ended before the window: no score, and why
             result["score"], result["score_error"] = None, str(exc)
     return result
+
+
+def stop_process(p: subprocess.Popen, timeout_s: float = 15.0) -> None:
+    """SIGTERM by PID, then SIGKILL if it has not gone in timeout_s."""
+    p.terminate()
+    try:
+        p.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait()
 
 
 LAYOUTS = ("direct", "hardware")

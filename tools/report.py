@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 
 from tools import stability
-from tools.experiment import paper_results, ranking, run_all, scheme_of, summarize
+from tools.experiment import flight_jobs, paper_results, ranking, run_all, run_jobs, scheme_of, summarize
 from tools.metrics import improvement_percent
 
 PRINTED = ("ecpd_paper", "amrc_paper", "annc_paper", "grnn_paper", "grnn_stable")
@@ -113,13 +113,15 @@ def sensitivity_lines(scenario_name: str, n_seeds: int, workers) -> list[str]:
                                     for k, name in AXES if k == key) + " |")
     lines = [f"GRNN (`grnn_stable`) P_imp% against ECPD (`ecpd_paper`), {n_seeds} seeds, one "
              f"disturbance of `{scenario_name}` changed at a time (bold: the `{scenario_name}` value).", ""]
-    for key, what, values in SENSITIVITY:
+    # every variant's flights in one pool (a pool per variant would spend its time starting workers)
+    variants = [(key, what, [base_scenario.with_changes({key: v}) for v in values]) for key, what, values in SENSITIVITY]
+    jobs = [j for _, _, vs in variants for sc in vs
+            for j in flight_jobs([ecpd, grnn], list(EXPERIMENTS), sc, list(range(n_seeds)))]
+    rows_all = run_jobs(jobs, progress=False, workers=workers)
+    for (key, what, vs), (_, _, values) in zip(variants, SENSITIVITY):
         lines += [f"**{what}** (`{key}`)", "", head, "|" + "---|" * (1 + len(cells))]
-        for v in values:
-            variant = base_scenario.with_changes({key: v})
-            rows, _ = run_all([ecpd, grnn], list(EXPERIMENTS), variant, list(range(n_seeds)),
-                              progress=False, workers=workers)
-            sm = summarize(rows)
+        for v, variant in zip(values, vs):
+            sm = summarize([r for r in rows_all if r["scenario"] == variant.name])
             row = []
             for exp, k in cells:
                 p = improvement_percent(sm[(exp, ecpd.label)][k][0], sm[(exp, grnn.label)][k][0])
