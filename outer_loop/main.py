@@ -275,24 +275,20 @@ class OuterLoop:
                 t = (t0 - t_plan0) / 1e9
                 phase = plan.phase(t) if t >= 0.0 else WAIT
                 failsafe = "none"
-                if phase == WAIT or (args.shadow and phase == LAND):
-                    # (shadow) before the plan's zero nothing runs; at the landing the run is over: the
-                    # vehicle is someone else's to land.
-                    kind, values, ref_now = -1, (0.0, 0.0, 0.0, 0.0), _NO_REFERENCE
-                    if phase == LAND:
-                        self._count("planned_land")
-                        break
-                elif taken_over is not None:
+                if taken_over is not None:
                     failsafe = "mode_changed"
-                    self._count(failsafe)
-                    ref_now = _NO_REFERENCE
-                    kind, values = -1, (0.0, 0.0, 0.0, 0.0)
                 elif self.stop_signal:
                     phase, failsafe = LAND, "signal"
                 elif age > args.lost_pose_s:
                     phase, failsafe = LAND, "pose_lost"
+                if args.shadow and phase == LAND:    # a shadow run ends at the landing: not ours to fly
+                    self._count(failsafe if failsafe != "none" else "planned_land")
+                    break
                 if taken_over is not None or phase == WAIT:
-                    pass   # nothing runs or is sent: taken over (logged, then stop), or before the plan's zero
+                    # nothing runs or is sent: taken over (this cycle logged, then stop) or before the plan's zero
+                    if taken_over is not None:
+                        self._count(failsafe)
+                    kind, values, ref_now = -1, (0.0, 0.0, 0.0, 0.0), _NO_REFERENCE
                 elif phase == LAND:
                     mono = time.monotonic()
                     if landing_since is None:
