@@ -27,7 +27,7 @@ def live(tmp_path_factory):
     """GRNN and ECPD on the lemniscate (the flights the tests below read)."""
     out = tmp_path_factory.mktemp("live")
     return {s: fly_live(s, "lemniscate", "lab", 0, out, duration=LIVE_S,
-                        extra_outer=("--report", str(out / f"{s}.json")))
+                        extra_outer=("--settle", "2", "--report", str(out / f"{s}.json")))
             for s in ("grnn", "ecpd")} | {"out": out}
 
 
