@@ -427,6 +427,12 @@ def deciding(vs: list[AxisVerdict]) -> list[AxisVerdict]:
     return [v for v in vs if v.case in ("", TYPICAL, IMU_LOOP)]
 
 
+def smallest_margin(vs: list[AxisVerdict], axes=AXES) -> float:
+    """The deciding cases' smallest delay margin over `axes` [s]; 0 if any of them is unstable."""
+    sel = [v for v in deciding(vs) if v.axis in axes]
+    return 0.0 if not all(v.stable for v in sel) else min(v.delay_margin_s for v in sel)
+
+
 def is_stable(gains: str, **kw) -> bool:
     """The verdict: every axis stable."""
     return all(v.stable for v in deciding(verdicts(gains, **kw)[1]))

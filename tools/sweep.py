@@ -85,11 +85,9 @@ def _key(gains, exp, seed, point) -> str:
 
 def predicted_margin_s(gains: str, scenario: str, axes=("x", "y")) -> float:
     """The stability tool's smallest delay margin over `axes` (the extra latency it tolerates)."""
-    from tools.stability import deciding, verdicts
+    from tools.stability import smallest_margin, verdicts
 
-    _, vs, _ = verdicts(gains, scenario)
-    sel = [v for v in deciding(vs) if v.axis in axes]
-    return 0.0 if not all(v.stable for v in sel) else min(v.delay_margin_s for v in sel)
+    return smallest_margin(verdicts(gains, scenario)[1], axes)
 
 
 def summarize(rows, gains, exp, xkey, xs, ykey, ys):

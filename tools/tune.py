@@ -182,14 +182,13 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
 
 def robust_margin(text: str, scenario: str, vehicle: str) -> float:
     """The smallest delay margin [s] over the axes (0 if any axis is unstable), by tools.stability."""
-    from tools.stability import deciding, verdicts
+    from tools.stability import smallest_margin, verdicts
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "candidate.toml"
         path.write_text(text)
         _, vs, _ = verdicts(str(path), scenario, vehicle)
-    vs = deciding(vs)
-    return 0.0 if not all(v.stable for v in vs) else min(v.delay_margin_s for v in vs)
+    return smallest_margin(vs)
 
 
 def _scaled(v, k: float):
