@@ -20,9 +20,10 @@ HISTORY_S = 2.0
 
 
 class TruthHistory:
-    """Ring of (t, x, y, z, yaw) at every step."""
+    """Ring of (t, x, y, z, yaw) at every step (steps are dt apart, so a time maps to a slot directly)."""
 
     def __init__(self, dt: float, span_s: float = HISTORY_S):
+        self.dt = dt
         self.n = int(math.ceil(span_s / dt)) + 1
         self.buf = np.full((self.n, 5), np.nan)
         self.i = 0
@@ -35,21 +36,21 @@ class TruthHistory:
         self.i += 1
 
     def at(self, t: float) -> np.ndarray | None:
-        """(x, y, z, yaw) at t, linearly interpolated (yaw along the short way); None outside the span."""
+        """(x, y, z, yaw) at t, linearly interpolated (yaw along the short way); None outside the span.
+        O(1): it runs inside sitl's loop for every external pose."""
         if self.i == 0:
             return None
-        newest = (self.i - 1) % self.n
-        oldest = 0 if self.i < self.n else self.i % self.n
-        t_new, t_old = self.buf[newest, 0], self.buf[oldest, 0]
-        if not t_old <= t <= t_new:
+        kept = min(self.i, self.n)
+        t_new = self.buf[(self.i - 1) % self.n, 0]
+        back = (t_new - t) / self.dt          # steps before the newest
+        if not 0.0 <= back <= kept - 1:
             return None
-        ts = np.roll(self.buf[:, 0], -oldest)[: min(self.i, self.n)]
-        rows = np.roll(self.buf, -oldest, axis=0)[: min(self.i, self.n)]
-        k = int(np.searchsorted(ts, t))
-        if k == 0:
-            return rows[0, 1:5].copy()
-        a, b = rows[k - 1], rows[k]
-        w = (t - a[0]) / (b[0] - a[0]) if b[0] > a[0] else 0.0
+        k = int(math.floor(back))
+        b = self.buf[(self.i - 1 - k) % self.n]
+        if back == k:
+            return b[1:5].copy()
+        a = self.buf[(self.i - 2 - k) % self.n]    # one step older
+        w = (t - a[0]) / (b[0] - a[0])
         out = a[1:5] + w * (b[1:5] - a[1:5])
         out[3] = a[4] + w * wrap_angle(b[4] - a[4])
         return out
