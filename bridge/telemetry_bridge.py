@@ -57,9 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def topic_payloads(msg) -> list[tuple[str, dict]]:
-    """The (topic, JSON-able dict) a MAVLink message becomes (pure; most become none)."""
-    t = time.time()
+def topic_payloads(msg, t: float) -> list[tuple[str, dict]]:
+    """The (topic, JSON-able dict) a MAVLink message received at t (CLOCK_REALTIME s) becomes (pure; most
+    become none)."""
     kind = msg.get_type()
     if kind == "ATTITUDE":
         phi, theta, psi = frames.euler_ned_to_world(msg.roll, msg.pitch, msg.yaw)
@@ -140,7 +140,7 @@ class TelemetryBridge:
             msg = self.conn.recv_match(blocking=True, timeout=0.1)
             if msg is None or msg.get_srcSystem() != self.conn.target_system:
                 continue
-            for topic, payload in topic_payloads(msg):
+            for topic, payload in topic_payloads(msg, time.time()):
                 self.pubs[topic].put(json.dumps(payload).encode())
                 self.counts[topic] += 1
         if self.cmd_sub is not None:

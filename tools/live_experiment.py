@@ -136,8 +136,8 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     helpers: list[subprocess.Popen] = []     # bridge, proxy, load: stopped by PID in the end
     direct = ("--direct",) if scheme in ("amrc", "annc") else ()
     jitter = ("--loop-jitter-s", str(imp.loop_jitter_s)) if imp is not None and imp.loop_jitter_s > 0 else ()
-    natnet = free_port()
-    hardware = ("--natnet", f"127.0.0.1:{natnet}", "--no-zenoh-poses") if layout == "hardware" else ()
+    natnet = free_port() if layout == "hardware" else None
+    hardware = ("--natnet", f"127.0.0.1:{natnet}", "--no-zenoh-poses") if natnet else ()
     sitl_log = open(out / f"sitl-{scheme}-{trajectory}.log", "w")
     sitl = subprocess.Popen([sys.executable, "-m", "sitl.main", "--scenario", scenario, "--seed", str(seed),
                              "--mavlink", f"tcpin:127.0.0.1:{mav}", "--zenoh-listen", endpoint,
@@ -230,9 +230,9 @@ def _start_hardware_layout(helpers: list, out: Path, natnet_port: int, vehicle_u
         "telemetry_bridge": ["bridge.telemetry_bridge", "--vehicle", vehicle_url, "--zenoh-connect", sitl_endpoint],
     }
     for name, cmd in commands.items():
-        log = open(out / f"{name}.log", "w")
-        p = subprocess.Popen([sys.executable, "-m", *cmd, "--report", str(out / f"{name}.json")], cwd=ROOT,
-                             stdout=subprocess.PIPE, stderr=log, text=True)
+        with open(out / f"{name}.log", "w") as log:   # the child keeps its own copy of the descriptor
+            p = subprocess.Popen([sys.executable, "-m", *cmd, "--report", str(out / f"{name}.json")], cwd=ROOT,
+                                 stdout=subprocess.PIPE, stderr=log, text=True)
         helpers.append(p)
         first = p.stdout.readline()
         if not first:
