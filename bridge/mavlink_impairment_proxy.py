@@ -77,6 +77,15 @@ def _pump(src: socket.socket, direction: Direction, done: threading.Event) -> No
     done.set()
 
 
+def _close(cmd: Direction, tel: Direction, sockets) -> dict:
+    """Flush both directions' relays, close the sockets; what each direction did."""
+    for d in (cmd, tel):
+        d.close()
+    for s in sockets:
+        s.close()
+    return {"command": cmd.counts, "telemetry": tel.counts}
+
+
 def serve_one(listener: socket.socket, vehicle: tuple[str, int], imp, seed: int, record, stop: threading.Event):
     """Proxy one client connection until either side hangs up (or stop)."""
     listener.settimeout(0.5)
@@ -100,11 +109,7 @@ def serve_one(listener: socket.socket, vehicle: tuple[str, int], imp, seed: int,
         t.start()
     while not done.is_set() and not stop.is_set():
         done.wait(0.2)
-    for d in (cmd, tel):
-        d.close()
-    for s in (client, upstream):
-        s.close()
-    return {"command": cmd.counts, "telemetry": tel.counts}
+    return _close(cmd, tel, (client, upstream))
 
 
 def serve_udp(listen: tuple[str, int], vehicle: tuple[str, int], imp, seed: int, record, stop: threading.Event):
@@ -146,11 +151,7 @@ def serve_udp(listen: tuple[str, int], vehicle: tuple[str, int], imp, seed: int,
         stop.wait(0.2)
     for t in threads:
         t.join(1.0)
-    for d in (cmd, tel):
-        d.close()
-    for s in (csock, vsock):
-        s.close()
-    return {"command": cmd.counts, "telemetry": tel.counts}
+    return _close(cmd, tel, (csock, vsock))
 
 
 def main(argv=None) -> int:
