@@ -27,6 +27,7 @@ import os
 import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import fields
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -83,8 +84,10 @@ def _key(gains, exp, seed, point) -> str:
     return json.dumps([gains, exp, seed, sorted(point.items())])
 
 
+@lru_cache(maxsize=None)
 def predicted_margin_s(gains: str, scenario: str, axes=("x", "y")) -> float:
-    """The stability tool's smallest delay margin over `axes` (the extra latency it tolerates)."""
+    """The stability tool's smallest delay margin over `axes` (the extra latency it tolerates); cached:
+    every figure and table of a sweep or report asks for it again, and the analysis takes seconds."""
     from tools.stability import smallest_margin, verdicts
 
     return smallest_margin(verdicts(gains, scenario)[1], axes)
