@@ -12,6 +12,11 @@ intervals, and counters: bytes, frames, junk bytes, bad CRCs, other bad
 frames, unknown message ids. Reading and handling are bounded by a time budget the caller
 gives, so a flood slows the flooder (TCP back-pressure, or the kernel
 dropping its datagrams) and never the loop; a budget used up is counted.
+The budget is shared fairly: TCP peers are read round-robin, one chunk each
+per turn, so a client that floods gets its turn and no more while the others
+are served; a UDP peer may have at most UDP_PEER_BYTES_PER_POLL parsed per
+poll, its datagrams beyond that dropped. Both count `rx_throttled` on the
+flooder.
 pymavlink's own mavutil connections serve one client per TCP port and block
 on a dead peer, which is why the sockets are ours and the parsing is theirs.
 
@@ -38,6 +43,7 @@ TX_BUFFER_LIMIT = 1 << 18     # a peer that stops reading loses messages past 25
 # Read (and parse, and handle) this much at a time: a few frames, ~0.2 ms at
 # worst, so the time budget is checked often enough to hold.
 RX_CHUNK = 256
+UDP_PEER_BYTES_PER_POLL = 4096   # ~80 setpoints per loop step: far above any honest client's rate
 _RECONNECT_S = 1.0
 
 
@@ -55,6 +61,7 @@ class PeerCounters:
     unknown_msg: int = 0      # valid framing, a message id the dialect does not know
     tx_frames: int = 0
     tx_dropped: int = 0
+    rx_throttled: int = 0     # turns (TCP) or datagrams (UDP) this peer was cut off for its fair share
 
 
 @dataclass
@@ -191,33 +198,50 @@ class Link:
     def read(self, deadline_ns: int, handle) -> bool:
         """Parse what has arrived and handle(peer, message) each, until deadline_ns; False if cut short."""
         if self.kind in ("udpin", "udpout"):
-            while monotonic_ns() < deadline_ns:
-                try:
-                    data, addr = self._sock.recvfrom(65536)
-                except (BlockingIOError, InterruptedError):
-                    return True
-                except OSError:   # e.g. ICMP port unreachable on udpout
-                    return True
-                peer = self._udp_peer(addr) if self.kind == "udpin" else self.peers[0]
-                if peer is not None:
-                    _parse(peer, data, handle)
-            return False
-        for peer in self.peers:
-            while not peer.closed:
+            return self._read_udp(deadline_ns, handle)
+        # Round-robin, a chunk per peer per turn, until every peer is drained or the time is up.
+        pending = [p for p in self.peers if not p.closed]
+        while pending:
+            still = []
+            for i, peer in enumerate(pending):
                 if monotonic_ns() >= deadline_ns:
+                    for p in still + pending[i:]:   # each had data on its last turn: cut off with more waiting
+                        p.counters.rx_throttled += 1
                     return False
                 try:
                     data = peer.sock.recv(RX_CHUNK)
                 except (BlockingIOError, InterruptedError):
-                    break
+                    continue
                 except OSError:
                     peer.closed = True
-                    break
+                    continue
                 if not data:   # the client hung up
                     peer.closed = True
-                    break
+                    continue
                 _parse(peer, data, handle)
+                still.append(peer)
+            pending = still
         return True
+
+    def _read_udp(self, deadline_ns: int, handle) -> bool:
+        parsed: dict[int, int] = {}   # id(peer) -> bytes parsed this poll
+        while monotonic_ns() < deadline_ns:
+            try:
+                data, addr = self._sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return True
+            except OSError:   # e.g. ICMP port unreachable on udpout
+                return True
+            peer = self._udp_peer(addr) if self.kind == "udpin" else self.peers[0]
+            if peer is None:
+                continue
+            used = parsed.get(id(peer), 0)
+            if used >= UDP_PEER_BYTES_PER_POLL:
+                peer.counters.rx_throttled += 1
+                continue
+            parsed[id(peer)] = used + len(data)
+            _parse(peer, data, handle)
+        return False
 
     def close(self) -> None:
         for p in self.peers:

@@ -7,6 +7,12 @@ REQUEST_DATA_STREAM, SET_ATTITUDE_TARGET and SET_ACTUATOR_CONTROL_TARGET.
 Message intervals are per peer, as ArduPilot's are per channel, and in
 simulation time. Everything refused is counted by reason (`rejected`); the
 link layer counts what never parsed (bridge.mavlink_endpoint).
+
+Every field a handler uses is range-checked before use (a message id must fit
+the uint16 of MESSAGE_INTERVAL, an interval the int32 it is answered in), and
+refused with the ACK ArduPilot would send. Behind those checks, a handler that
+still raises is counted as `handler_error` with the message's name and the
+frame is dropped: one hostile frame never stops the vehicle.
 """
 from __future__ import annotations
 
@@ -26,6 +32,8 @@ from sitl.telemetry import ID, REQUESTABLE, STREAM_GROUPS, STREAMABLE
 M = mavlink
 _ENC = mavlink.MAVLink(None)
 MIN_INTERVAL_US = 2000           # 500 Hz: the loop rate, the fastest anything can stream
+MAX_INTERVAL_US = 60_000_000     # ArduPilot caps a requested interval at 60 s
+MAX_MESSAGE_INTERVAL_ID = 0xFFFF  # MESSAGE_INTERVAL carries the id as uint16 (ArduPilot refuses larger ids)
 PARAMS_PER_STEP = 8              # a PARAM_REQUEST_LIST is answered over a few steps, not in one burst
 ACCEPTED, DENIED, FAILED, UNSUPPORTED = (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_DENIED, M.MAV_RESULT_FAILED,
                                          M.MAV_RESULT_UNSUPPORTED)
@@ -70,7 +78,10 @@ class MavlinkServer:
             self.handled["ignored"] += 1   # a message we do not act on (a GCS heartbeat, say)
             return
         self.handled[kind] += 1
-        handler(peer, msg)
+        try:
+            handler(peer, msg)
+        except Exception:  # noqa: BLE001 - a bug met by a hostile frame must not stop the vehicle
+            self._reject(f"handler_error:{kind}")
 
     def _send(self, peer, msg) -> None:
         self.ep.send(peer, msg)
@@ -133,14 +144,23 @@ class MavlinkServer:
             elif command == M.MAV_CMD_NAV_TAKEOFF:
                 ap.refuse("Takeoff: needs a position controller; fly up in GUIDED_NOGPS with thrust > 0.5")
             elif command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-                result = self._set_interval(peer, int(p[0]), p[1])
+                msg_id = _message_id(p[0])
+                result = DENIED if msg_id is None else self._set_interval(peer, msg_id, p[1])
+                if msg_id is None:
+                    self._reject("message_id_out_of_range")
             elif command == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-                self._send_interval(peer, int(p[0]))
+                msg_id = _message_id(p[0])
+                if msg_id is None:   # ArduPilot: FAILED, and no MESSAGE_INTERVAL it could not encode
+                    self._reject("message_id_out_of_range")
+                    result = FAILED
+                else:
+                    self._send_interval(peer, msg_id)
             elif command == M.MAV_CMD_REQUEST_MESSAGE:
-                result = ACCEPTED if int(p[0]) in REQUESTABLE or int(p[0]) == ID["HEARTBEAT"] else DENIED
+                msg_id = _message_id(p[0])
+                result = ACCEPTED if msg_id in REQUESTABLE or msg_id == ID["HEARTBEAT"] else DENIED
                 self._ack(peer, m, command, result)
                 if result == ACCEPTED:
-                    self._send(peer, self.tm.build(int(p[0])))
+                    self._send(peer, self.tm.build(msg_id))
                 return
             elif command == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
                 self._ack(peer, m, command, ACCEPTED)
@@ -173,10 +193,13 @@ class MavlinkServer:
         if msg_id not in STREAMABLE:
             self._reject("unstreamable_message")
             return DENIED
-        if interval_us < 0 or interval_us == 0:   # -1 off; 0 "default", which is off here
+        if interval_us == -1 or interval_us == 0:   # -1 off; 0 "default", which is off here
             peer.streams.pop(msg_id, None)
             return ACCEPTED
-        interval_ns = int(max(interval_us, MIN_INTERVAL_US) * 1000)
+        if interval_us < 0:
+            self._reject("interval_out_of_range")
+            return DENIED
+        interval_ns = int(min(max(interval_us, MIN_INTERVAL_US), MAX_INTERVAL_US) * 1000)
         peer.streams[msg_id] = [interval_ns, self.sim.t_ns]
         return ACCEPTED
 
@@ -333,3 +356,10 @@ class MavlinkServer:
 
     def counters(self) -> dict:
         return {"rejected": dict(self.rejected), "handled": dict(self.handled)}
+
+
+def _message_id(value: float) -> int | None:
+    """A command parameter that names a message: an integer id MESSAGE_INTERVAL can carry, or None."""
+    if not (math.isfinite(value) and value == int(value) and 0 <= value <= MAX_MESSAGE_INTERVAL_ID):
+        return None
+    return int(value)
