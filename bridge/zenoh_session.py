@@ -13,6 +13,8 @@ import argparse
 import json
 from dataclasses import dataclass, field
 
+from bridge import cli
+
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
 
@@ -28,10 +30,11 @@ class ZenohFlags:
 def add_zenoh_args(ap: argparse.ArgumentParser, default_listen: tuple[str, ...] = (DEFAULT_LISTEN,)) -> None:
     g = ap.add_argument_group("zenoh")
     g.add_argument("--zenoh-mode", choices=("peer", "client", "router"), default="peer")
-    g.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
+    g.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", type=cli.zenoh_endpoint,
                    help=f"endpoint to listen on, repeatable (default {' '.join(default_listen) or 'none'})")
-    g.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="endpoint to connect to, repeatable")
-    g.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 config file, applied first")
+    g.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", type=cli.zenoh_endpoint,
+                   help="endpoint to connect to, repeatable")
+    g.add_argument("--zenoh-config", metavar="FILE", type=cli.in_file, help="a zenoh JSON5 config file, applied first")
     ap.set_defaults(_zenoh_default_listen=default_listen)
 
 
@@ -71,10 +74,19 @@ def zenoh_config(flags: ZenohFlags):
     return cfg
 
 
+class ZenohSetupError(ValueError):
+    """The session could not be opened as configured (a port in use, a bad endpoint or config file)."""
+
+
 def open_session(flags: ZenohFlags):
     import zenoh
 
-    return zenoh.open(zenoh_config(flags))
+    where = f"listen {list(flags.listen) or 'none'}, connect {list(flags.connect) or 'none'}"
+    try:
+        return zenoh.open(zenoh_config(flags))
+    except (zenoh.ZError, UnicodeDecodeError) as e:
+        hint = f" (config {flags.config_file})" if flags.config_file else ""
+        raise ZenohSetupError(f"cannot open the Zenoh session ({where}){hint}: {e}") from None
 
 
 def _file_mentions_multicast(path: str) -> bool:

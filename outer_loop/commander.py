@@ -55,6 +55,10 @@ class Commander:
         self.landed: bool | None = None
         self.attitude = None          # (t_rx_monotonic, ATTITUDE message)
         self.params: dict[str, float] = {}
+        # Parameters the command encoding was built on, and what changed since (ArduPilot broadcasts a
+        # PARAM_VALUE whenever a parameter is set, by anyone).
+        self.watched: dict[str, float] = {}
+        self.changed_params: dict[str, float] = {}
         self.texts: list[str] = []
         self._next_heartbeat = 0.0
         self.closed = False
@@ -124,6 +128,9 @@ class Commander:
                 self.landed = msg.landed_state == M.MAV_LANDED_STATE_ON_GROUND
             elif kind == "PARAM_VALUE":
                 self.params[msg.param_id] = msg.param_value
+                was = self.watched.get(msg.param_id)
+                if was is not None and not _same(msg.param_value, was):
+                    self.changed_params[msg.param_id] = msg.param_value
             elif kind == "STATUSTEXT":
                 self.texts.append(msg.text)
             got.append(msg)
@@ -228,8 +235,18 @@ class Commander:
         return (phi, theta, psi, wx + sphi * tth * wy + cphi * tth * wz, cphi * wy - sphi * wz,
                 (sphi * wy + cphi * wz) / cth)
 
+    def watch(self, values: dict[str, float]) -> None:
+        """From now on, any PARAM_VALUE that differs from these values is recorded in changed_params."""
+        self.watched = dict(values)
+        self.changed_params = {}
+
     def close(self) -> None:
         try:
             self.conn.close()
         except OSError:
             pass
+
+
+def _same(a: float, b: float) -> bool:
+    """Equal as a float32 parameter can be (the wire carries float32)."""
+    return abs(a - b) <= 1e-6 * max(1.0, abs(b))

@@ -8,19 +8,28 @@ and a sample that arrives late never rewinds the filter. A sample older than
 the newest one accepted is rejected (counted by the caller); yaw innovations
 are wrapped, so the yaw estimate is continuous (unwrapped) through +-pi.
 
+Innovation gate: a sample is refused, whole, when on any axis its innovation
+exceeds gate_sigma innovation standard deviations plus what the vehicle's
+largest acceleration could add over the time since the last accepted sample
+(1/2 a_max h^2; a_max from the vehicle profile: thrust over mass, yaw torque
+over inertia). A pose the vehicle cannot have reached (a second publisher
+0.3 m off, a glitch 9 km away) never moves the estimate; after a gap the gate
+widens with h, so a real stream is taken up again.
+
 State layout (float64[8]) handed to the laws: [0:4] x^w = (x, y, z, psi),
 [4:8] its rate.
 """
 from __future__ import annotations
 
 import math
+from importlib import resources
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
-from bridge.config import Num, Text, load
+from bridge.config import Num, Text, load, load_toml
 
 DEFAULT_FILE = Path(__file__).parent / "estimator.toml"
 
@@ -29,6 +38,7 @@ ESTIMATOR_SCHEMA = {
     "accel_psd": Num(1e-6, 1e6, length=4),
     "measurement_sigma": Num(1e-7, 10.0, length=4),
     "initial_velocity_sigma": Num(1e-6, 100.0, length=4),
+    "gate_sigma": Num(3.0, 100.0),
 }
 
 
@@ -36,6 +46,13 @@ class EstimatorParams(NamedTuple):
     q: np.ndarray      # (4,) acceleration PSD per axis [m^2/s^3 or rad^2/s^3]
     r: np.ndarray      # (4,) measurement variance per axis
     p0_vel: np.ndarray  # (4,) initial velocity variance
+    gate_sigma: float  # innovation gate [innovation standard deviations]
+    accel_max: np.ndarray  # (4,) the vehicle's largest acceleration per axis [m/s^2, rad/s^2]
+
+
+# estimator_update's answers (the caller counts the refusals by reason).
+ACCEPTED, NON_FINITE, NOT_NEWER, INNOVATION = 0, 1, 2, 3
+REFUSAL_NAMES = {NON_FINITE: "non_finite", NOT_NEWER: "not_newer", INNOVATION: "innovation_gate"}
 
 
 class EstimatorMemory(NamedTuple):
@@ -46,10 +63,26 @@ class EstimatorMemory(NamedTuple):
     meta: np.ndarray   # (2,) t_state [s], initialized (0/1)
 
 
-def load_estimator(path: str | Path = DEFAULT_FILE) -> EstimatorParams:
+def accel_bound(profile: dict) -> np.ndarray:
+    """The largest acceleration a vehicle can have on (x, y, z, psi), from its profile's values (the
+    file sitl flies, read as data): all four rotors' thrust over the mass, all their yaw torque over
+    the yaw inertia."""
+    body, rotors = profile["body"], profile["rotors"]
+    a = 4.0 * rotors["force_max_n"] / body["mass_kg"]
+    return np.array([a, a, a, 4.0 * rotors["yaw_torque_max_nm"] / body["inertia_kg_m2"][2]])
+
+
+def _default_profile() -> dict:
+    return load_toml(resources.files("sitl") / "vehicles" / "qball2.toml")
+
+
+def load_estimator(path: str | Path = DEFAULT_FILE, profile: dict | None = None) -> EstimatorParams:
+    """The filter of `path`, its gate sized for `profile`'s vehicle (default: the QBall 2's)."""
     v = load(path, ESTIMATOR_SCHEMA)
+    accel_max = accel_bound(profile if profile is not None else _default_profile())
     return EstimatorParams(np.array(v["accel_psd"]), np.array(v["measurement_sigma"]) ** 2,
-                           np.array(v["initial_velocity_sigma"]) ** 2)
+                           np.array(v["initial_velocity_sigma"]) ** 2, float(v["gate_sigma"]),
+                           np.asarray(accel_max, dtype=float))
 
 
 def new_memory() -> EstimatorMemory:
@@ -65,12 +98,12 @@ def estimator_reset(mem):
 
 @njit(cache=True)
 def estimator_update(ep, mem, t_capture, z):
-    """Fuse one sample z = (x, y, z, psi) captured at t_capture. False if rejected (stale/non-finite)."""
+    """Fuse one sample z = (x, y, z, psi) captured at t_capture: ACCEPTED, or why not (nothing changes then)."""
     for i in range(4):
         if not math.isfinite(z[i]):
-            return False
+            return NON_FINITE
     if not math.isfinite(t_capture):
-        return False
+        return NON_FINITE
     if mem.meta[1] == 0.0:
         for i in range(4):
             mem.x[i, 0] = z[i]
@@ -80,10 +113,17 @@ def estimator_update(ep, mem, t_capture, z):
             mem.p[i, 2] = ep.p0_vel[i]
         mem.meta[0] = t_capture
         mem.meta[1] = 1.0
-        return True
+        return ACCEPTED
     dt = t_capture - mem.meta[0]
     if dt <= 0.0:
-        return False
+        return NOT_NEWER
+    for i in range(4):   # the gate first: a refused sample changes nothing
+        a1 = mem.p[i, 0] + 2.0 * dt * mem.p[i, 1] + dt * dt * mem.p[i, 2] + ep.q[i] * dt ** 3 / 3.0
+        innov = z[i] - (mem.x[i, 0] + mem.x[i, 1] * dt)
+        if i == 3:
+            innov = (innov + math.pi) % (2.0 * math.pi) - math.pi
+        if abs(innov) > ep.gate_sigma * math.sqrt(a1 + ep.r[i]) + 0.5 * ep.accel_max[i] * dt * dt:
+            return INNOVATION
     for i in range(4):
         # predict
         p0, v0 = mem.x[i, 0], mem.x[i, 1]
@@ -105,7 +145,7 @@ def estimator_update(ep, mem, t_capture, z):
         mem.p[i, 1] = (1.0 - k0) * b1
         mem.p[i, 2] = c1 - k1 * b1
     mem.meta[0] = t_capture
-    return True
+    return ACCEPTED
 
 
 @njit(cache=True)
@@ -127,16 +167,20 @@ class PoseEstimator:
         self.params = params
         self.mem = new_memory()
         self.rejected = 0
+        self.refusals = {name: 0 for name in REFUSAL_NAMES.values()}
         self._output = None
 
     def reset(self) -> None:
         estimator_reset(self.mem)
         self.rejected = 0
+        self.refusals = {name: 0 for name in REFUSAL_NAMES.values()}
 
     def update(self, t_capture: float, pose: np.ndarray) -> bool:
-        ok = estimator_update(self.params, self.mem, float(t_capture), np.asarray(pose, dtype=float))
-        self.rejected += not ok
-        return ok
+        code = estimator_update(self.params, self.mem, float(t_capture), np.asarray(pose, dtype=float))
+        if code != ACCEPTED:
+            self.rejected += 1
+            self.refusals[REFUSAL_NAMES[code]] += 1
+        return code == ACCEPTED
 
     def output(self, t_now: float) -> tuple[np.ndarray, float]:
         out = np.zeros(8)

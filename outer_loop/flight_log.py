@@ -22,8 +22,9 @@ COLUMNS = ("t_plan", "t_traj", "realtime", "phase",
            "pose_age_ms", "pose_seq", "in_out_us", "lateness_us", "failsafe")
 COL = {c: i for i, c in enumerate(COLUMNS)}
 PHASES = ("wait", "takeoff", "settle", "track", "hold", "land", "done")
+# Indexed by outer_loop.cycle's numbers; append only: the log stores the index.
 FAILSAFES = ("none", "stale_pose", "pose_lost", "invalid_command", "signal", "telemetry_gap",
-             "mode_changed")  # append only: the log stores the index
+             "mode_changed", "disarmed", "param_changed", "planned_land")
 
 
 class FlightLogWriter:

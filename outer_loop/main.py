@@ -3,23 +3,33 @@
 Wiring around tested parts: poses (outer_loop.pose_input) -> estimator ->
 flight plan (take-off, settle, trajectory, hold, land) -> law -> command
 encoding (bridge.command_encoding) -> MAVLink (outer_loop.commander), on a
-fixed-rate loop with absolute deadlines (bridge.realtime). Failsafes belong
-to this process, not to the law:
+fixed-rate loop with absolute deadlines (bridge.realtime). What each cycle
+does - its phase, its failsafe, what it sends - is decided in one place,
+outer_loop.cycle.decide (the batch loop flies the same function); its table
+of facts and priorities is the reference. In short:
 - newest pose older than --stale-pose-s: level, zero climb, yaw held (alarm);
-- older than --lost-pose-s: LAND;
+- pose age not finite, negative or older than --lost-pose-s: LAND;
 - vehicle silent for --link-timeout-s (a telemetry gap): the normalized laws
-  fly on (they need only the poses; setpoints may still get through), the
-  direct laws, which close their attitude loop on the vehicle's ATTITUDE,
-  get the level setpoint until telemetry returns;
+  fly on (they need only the poses), the direct laws get the level setpoint;
+- a parameter the command encoding was built on changes (PARAM_VALUE from
+  anyone: WPNAV_SPEED_UP/DN, ANGLE_MAX, GUID_OPTIONS, the scale): LAND, exit 7;
+- the vehicle disarmed by someone else: stop commanding, exit 6;
+- the vehicle taken out of GUIDED_NOGPS for anything but LAND (the safety
+  pilot's switch): stop commanding, exit 5;
 - the vehicle's heartbeat gone for 3 s or its TCP link closed: stop
-  commanding (the vehicle's GUID_TIMEOUT levels it), exit 3 with the reason;
+  commanding (the vehicle's GUID_TIMEOUT levels it), exit 3;
 - SIGINT/SIGTERM: LAND, wait for the disarm, exit 0;
-- a law output that is not finite is never sent: the level setpoint is.
-Each cycle goes to the log (outer_loop.flight_log; a SIGKILL loses at most
-that cycle); a status JSON goes to Zenoh at 5 Hz. If the vehicle leaves
-GUIDED_NOGPS for anything but LAND (the safety pilot's switch), the process
-stops commanding and exits 5. Exit codes: 0 flown,
-2 refused to fly (parameters, arming), 3 vehicle lost, 4 no poses, 5 mode taken over.
+- a law output that is not finite is never sent: the level setpoint is;
+- anything unexpected after arming: the level setpoint and LAND are sent
+  before the process exits 8.
+Every flag is checked before anything connects (bridge.cli; exit 2), and
+everything that can fail - the vehicle, its parameters, the poses, the log
+file - is checked or opened before arming. Each cycle goes to the log
+(outer_loop.flight_log; a SIGKILL loses at most that cycle); a status JSON
+goes to Zenoh at 5 Hz. Exit codes: 0 flown, 2 refused to fly (flags,
+parameters, poses, arming), 3 vehicle lost, 4 no poses, 5 mode taken over,
+6 disarmed by someone else, 7 a parameter changed under it (landed),
+8 failed after arming (level + LAND sent).
 """
 from __future__ import annotations
 
@@ -28,6 +38,7 @@ import json
 import math
 import sys
 import time
+import traceback
 from collections import deque
 from dataclasses import dataclass
 from importlib import resources
@@ -35,19 +46,23 @@ from pathlib import Path
 
 import numpy as np
 
+from bridge import cli
 from bridge.actuator_target import DirectScale
 from bridge.attitude_target import ClimbScale
 from bridge.command_encoding import CommandScale, NonFiniteCommand, NormalizedEncoder, encode_direct
-from bridge.config import Num, check, load_toml
+from bridge.config import ConfigError, Num, check, load_toml
 from bridge.keys import VehicleKeys
 from bridge.realtime import (LOOP_JITTER_STREAM, DeadlineClock, monotonic_ns, on_stop_signals, percentiles,
                              request_realtime)
-from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
+from bridge.zenoh_session import ZenohSetupError, add_zenoh_args, client_flags_from_args, open_session
 from outer_loop.commander import GUIDED_NOGPS, LAND as LAND_MODE, Commander, Refused, VehicleLost
+from outer_loop.cycle import (DISARMED, DONE, EXIT_DISARMED, EXIT_FAILED_AFTER_ARMING, EXIT_FLOWN,
+                              EXIT_MODE_TAKEN, EXIT_NO_POSES, EXIT_REFUSED, EXIT_VEHICLE_LOST,
+                              HOLD, LAND_NOW, LAW, LEVEL, LOST_POSE_S, MODE_CHANGED, NONE, PARAM_CHANGED, STALE_POSE_S,
+                              STOP, TAKEOFF, TRACK, WAIT, decide, exit_code, pose_usable)
 from outer_loop.estimator import PoseEstimator, load_estimator
-from outer_loop.failsafes import LOST_POSE_S, STALE_POSE_S
 from outer_loop.flight_log import FAILSAFES, PHASES, FlightLogWriter
-from outer_loop.flight_plan import LAND, WAIT, FlightPlan
+from outer_loop.flight_plan import FlightPlan
 from outer_loop.laws import NORMALIZED, Law
 from outer_loop.laws.common import STATE_SIZE
 from outer_loop.pose_input import PoseInput
@@ -56,7 +71,13 @@ from outer_loop.references import by_name
 DEFAULT_GAINS = {"grnn": "grnn_stable", "ecpd": "ecpd_paper", "amrc": "amrc_paper", "annc": "annc_paper"}
 SCALE_PARAMS = ("QB_PITCH_MAX", "QB_ROLL_MAX", "QB_CLIMB_MAX", "QB_YAWRATE_MAX")
 DIRECT_PARAMS = ("QB_DIRECT_ENABLE", "QB_DIR_F_MAX", "QB_DIR_TRP_MAX", "QB_DIR_TY_MAX")
+# The parameters the normalized command's meaning depends on (watched in flight: a change lands the vehicle).
+ENCODING_PARAMS = ("WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "ANGLE_MAX", "GUID_OPTIONS")
+GUID_OPTIONS_THRUST_IS_THRUST = 1 << 3
 LAND_WAIT_S = 30.0
+POSE_RING = 64              # poses zenoh keeps for the loop between cycles (the newest)
+START_POSES = 10            # consistent poses needed before arming
+START_POSE_TIMEOUT_S = 10.0
 _NO_REFERENCE = np.zeros(12)
 
 
@@ -66,7 +87,10 @@ class FlightRefused(RuntimeError):
 
 _PROFILE_PART = {"command_scale": {k: Num(0.0, 100.0) for k in
                                    ("pitch_max_rad", "roll_max_rad", "climb_max_m_s", "yaw_rate_max_rad_s")},
-                 "limits": {"tilt_max_rad": Num(0.01, 1.5)}}
+                 "limits": {"tilt_max_rad": Num(0.01, 1.5)},
+                 # what the estimator's innovation gate needs: the largest acceleration the vehicle can have
+                 "body": {"mass_kg": Num(0.01, 1000.0), "inertia_kg_m2": Num(1e-6, 1e3, length=3)},
+                 "rotors": {"force_max_n": Num(0.01, 1e4), "yaw_torque_max_nm": Num(1e-4, 1e3)}}
 
 
 @dataclass(frozen=True)
@@ -76,7 +100,8 @@ class VehicleScale:
 
 
 def load_vehicle_scale(name_or_path: str) -> VehicleScale:
-    """The command scale and tilt limit of a vehicle profile (the file sitl flies), checked, nothing else read.
+    """The command scale, tilt limit and acceleration bound of a vehicle profile (the file sitl flies),
+    checked, nothing else read.
 
     A bare name is a profile shipped with the sitl package (read as data: the outer
     loop imports no simulator code)."""
@@ -94,39 +119,62 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--gains", help="gain file or name (default per scheme: " +
                     ", ".join(f"{k} {v}" for k, v in DEFAULT_GAINS.items()) + ")")
     ap.add_argument("--trajectory", default="lemniscate", help="lemniscate, circle, hover, slow_circle")
-    ap.add_argument("--vehicle", default="tcp:127.0.0.1:5760", help="pymavlink URL of the vehicle")
+    ap.add_argument("--vehicle", default="tcp:127.0.0.1:5760", type=cli.mavlink_url,
+                    help="pymavlink URL of the vehicle")
     ap.add_argument("--profile", default="qball2", help="vehicle profile the command scale comes from")
-    ap.add_argument("--pose-key", help="Zenoh key of the poses (default: the vehicle id's mocap key)")
-    ap.add_argument("--vehicle-id", default="qball2_0")
-    ap.add_argument("--key-prefix", default="qball")
-    ap.add_argument("--rate", type=float, default=500.0, help="controller rate [Hz]")
-    ap.add_argument("--duration", type=float, default=35.0, help="trajectory length [s]")
+    ap.add_argument("--pose-key", type=cli.key_expr, help="Zenoh key of the poses (default: the vehicle id's mocap key)")
+    ap.add_argument("--pose-source", type=cli.integer(0, 2**32 - 1),
+                    help="the source id poses must carry (default: the first one seen; any other is refused)")
+    ap.add_argument("--pose-clock-offset-s", type=cli.number(-1e6, 1e6), default=0.0,
+                    help="add this to every capture time to put it on this host's clock (a mocap host whose clock "
+                         "differs; measure it with chrony/PTP, or from the refusals the run reports)")
+    ap.add_argument("--vehicle-id", type=cli.key_chunk, default="qball2_0")
+    ap.add_argument("--key-prefix", type=cli.key_chunk, default="qball")
+    ap.add_argument("--rate", type=cli.number(50.0, 2000.0), default=500.0, help="controller rate [Hz]")
+    ap.add_argument("--duration", type=cli.number(0.0, 3600.0, above=True), default=35.0,
+                    help="trajectory length [s]")
     ap.add_argument("--shadow", action="store_true",
                     help="run everything on the real poses and log every command it would send, sending none "
                          "(HEARTBEAT and parameter reads only): for a hand-held or manually flown vehicle")
-    ap.add_argument("--plan-start-realtime", type=float, metavar="UNIX_S",
+    ap.add_argument("--plan-start-realtime", type=cli.number(0.0, 1e11), metavar="UNIX_S",
                     help="(shadow) the CLOCK_REALTIME instant the plan starts at (default: at once), e.g. to "
                          "line a replay of recorded poses up with the run that recorded them")
-    ap.add_argument("--plan-start-pose", metavar="X,Y,Z,YAW",
+    ap.add_argument("--plan-start-pose", metavar="X,Y,Z,YAW", type=cli.numbers(4, "--plan-start-pose", -1e4, 1e4),
                     help="(shadow) the pose the plan starts from (default: where the first poses put the vehicle); "
                          "with --plan-start-realtime, the recorded run's own plan")
-    ap.add_argument("--settle", type=float, default=4.0, help="hover at the start point before it [s]")
-    ap.add_argument("--log", default="outer-loop.qblog", help="per-cycle log file")
-    ap.add_argument("--seed", type=int, default=0, help="the law's random initialization (GRNN)")
-    ap.add_argument("--stale-pose-s", type=float, default=STALE_POSE_S)
-    ap.add_argument("--lost-pose-s", type=float, default=LOST_POSE_S)
-    ap.add_argument("--link-timeout-s", type=float, default=0.5)
-    ap.add_argument("--arm-timeout-s", type=float, default=30.0)
-    ap.add_argument("--loop-jitter-s", type=float, default=0.0,
+    ap.add_argument("--settle", type=cli.number(0.0, 600.0), default=4.0, help="hover at the start point before it [s]")
+    ap.add_argument("--log", default="outer-loop.qblog", type=cli.out_file, help="per-cycle log file")
+    ap.add_argument("--seed", type=cli.integer(0, 2**63 - 1), default=0, help="the law's random initialization (GRNN)")
+    ap.add_argument("--stale-pose-s", type=cli.number(0.0, 10.0, above=True), default=STALE_POSE_S)
+    ap.add_argument("--lost-pose-s", type=cli.number(0.0, 30.0, above=True), default=LOST_POSE_S)
+    ap.add_argument("--link-timeout-s", type=cli.number(0.0, 10.0, above=True), default=0.5)
+    ap.add_argument("--arm-timeout-s", type=cli.number(0.0, 600.0, above=True), default=30.0)
+    ap.add_argument("--loop-jitter-s", type=cli.number(0.0, 0.1), default=0.0,
                     help="put each loop wake off by |N(0, this)| (an impairment file's process.loop_jitter_s)")
-    ap.add_argument("--rt-priority", type=int, default=40, help="SCHED_FIFO priority to ask for (0 = do not)")
-    ap.add_argument("--report", metavar="FILE", help="write the run's figures (timing, latencies, failsafes) as JSON")
+    ap.add_argument("--rt-priority", type=cli.integer(0, 99), default=40, help="SCHED_FIFO priority to ask for (0 = do not)")
+    ap.add_argument("--report", metavar="FILE", type=cli.out_file,
+                    help="write the run's figures (timing, latencies, failsafes) as JSON")
     add_zenoh_args(ap, default_listen=())
     return ap
 
 
+def parse_args(argv=None) -> argparse.Namespace:
+    """The flags, each checked, and the checks between them (argparse's error: a message and exit 2)."""
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    if args.stale_pose_s >= args.lost_pose_s:
+        ap.error(f"--stale-pose-s ({args.stale_pose_s:g}) must be below --lost-pose-s ({args.lost_pose_s:g})")
+    if (args.plan_start_realtime is not None or args.plan_start_pose) and not args.shadow:
+        ap.error("--plan-start-realtime and --plan-start-pose are for --shadow runs")
+    if args.log == args.report:
+        ap.error("--log and --report must be different files")
+    return args
+
+
 class OuterLoop:
     def __init__(self, args):
+        import zenoh
+
         self.args = args
         self.profile = load_vehicle_scale(args.profile)
         self.law = Law(args.gains or DEFAULT_GAINS[args.scheme], np.random.default_rng(args.seed))
@@ -134,41 +182,36 @@ class OuterLoop:
             raise FlightRefused(f"gain file {self.law.path} is for {self.law.name}, not {args.scheme}")
         self.trajectory = by_name(args.trajectory)
         self.keys = VehicleKeys(args.vehicle_id, args.key_prefix)
+        self.estimator = PoseEstimator(load_estimator(profile=self.profile.values))
+        self.poses = PoseInput(args.pose_source, max_age_s=args.lost_pose_s, clock_offset_s=args.pose_clock_offset_s)
         self.session = open_session(client_flags_from_args(args))
-        self.poses = PoseInput()
-        self.sub = self.session.declare_subscriber(args.pose_key or self.keys.mocap_pose, self.poses.on_sample)
+        # Poses wait in a ring inside zenoh (no Python per sample); the loop takes a bounded number each cycle.
+        self.sub = self.session.declare_subscriber(args.pose_key or self.keys.mocap_pose,
+                                                   zenoh.handlers.RingChannel(POSE_RING))
         self.pub_status = self.session.declare_publisher(self.keys.outer_loop_status)
-        self.estimator = PoseEstimator(load_estimator())
         self.commander = Commander(args.vehicle, args.link_timeout_s)
         self.commander.read_only = args.shadow
-        if (args.plan_start_realtime is not None or args.plan_start_pose) and not args.shadow:
-            raise FlightRefused("--plan-start-realtime and --plan-start-pose are for --shadow runs")
-        self.plan_start_pose = None
-        if args.plan_start_pose:
-            try:
-                self.plan_start_pose = np.array([float(v) for v in args.plan_start_pose.split(",")])
-            except ValueError:
-                raise FlightRefused(f"--plan-start-pose {args.plan_start_pose!r}: four numbers X,Y,Z,YAW") from None
-            if self.plan_start_pose.shape != (4,) or not np.all(np.isfinite(self.plan_start_pose)):
-                raise FlightRefused(f"--plan-start-pose {args.plan_start_pose!r}: four finite numbers X,Y,Z,YAW")
+        self.plan_start_pose = None if not args.plan_start_pose else np.array(args.plan_start_pose)
         self.commander.idle = self._feed_poses
         self.stop_signal: str | None = None
         self.failsafe_events: dict[str, int] = {}
         self.in_out_us: deque = deque(maxlen=200_000)
         self.recent_in_out_us: deque = deque(maxlen=5000)   # the status's window, kept apart: no copy per status
         self.latest_seq = -1
-        self.last_capture = -math.inf
         self.sent = 0
+        self.armed_by_us = False
+        self.log: FlightLogWriter | None = None
         self.final: dict = {}
 
-    # -- before take-off ----------------------------------------------------------------------
+    # -- before take-off: everything that can fail fails here, before arming ---------------------
     def prepare(self) -> None:
         # Compile (or load from numba's cache) the law and estimator kernels now, on throwaway copies,
         # so the first cycle of the loop does not stall for it.
         Law(self.law.path, np.random.default_rng(0)).step(np.zeros(STATE_SIZE), np.zeros(12), 1.0 / self.args.rate)
-        warm = PoseEstimator(load_estimator())
+        warm = PoseEstimator(self.estimator.params)
         warm.update(0.0, np.zeros(4))
         warm.output(0.01)
+        decide(TRACK, 0.0, 0.2, 1.0, True, False, False, True, -1, False, False, False, False)
         c = self.commander
         c.wait_vehicle(30.0)
         direct = self.law.command_kind != NORMALIZED
@@ -177,11 +220,43 @@ class OuterLoop:
             # to notice a silent vehicle (--link-timeout-s): every message parsed costs the loop time.
             c.request_stream("ATTITUDE", 500.0 if direct else 20.0)
             c.request_stream("EXTENDED_SYS_STATE", 4.0)
-        wanted = ["WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "ANGLE_MAX", *SCALE_PARAMS, *(DIRECT_PARAMS if direct else ())]
-        p = c.read_params(wanted)
-        for need in ("WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "ANGLE_MAX"):
+        self._build_encoding(direct)
+        self._wait_start_poses()
+        self.start_w = est_start = self.estimator.output(time.time())[0][0:4].copy()
+        if self.plan_start_pose is not None:
+            self.start_w = self.plan_start_pose
+        self.encoder.reset_yaw(float(self.start_w[3]))
+        self.plan = FlightPlan(self.trajectory, self.start_w, self.args.duration, self.args.settle)
+        self.log = FlightLogWriter(self.args.log, {
+            "scheme": self.law.name, "gain_set": self.law.gain_set, "trajectory": self.trajectory.name,
+            "rate_hz": self.args.rate, "track_start_s": self.plan.track_start_s, "duration_s": self.args.duration,
+            "phases": PHASES, "failsafes": FAILSAFES, "shadow": self.args.shadow})
+        where = ", ".join(f"{v:.2f}" for v in est_start)
+        if self.args.shadow:
+            print(f"outer-loop: SHADOW run, nothing is sent; {self.law.name.upper()}:{self.law.gain_set} on "
+                  f"{self.trajectory.name}; start ({where})", flush=True)
+            return
+        c.set_mode(GUIDED_NOGPS)
+        attempts = c.arm(self.args.arm_timeout_s)
+        self.armed_by_us = True
+        # From here on a change of any parameter the encoding was built on is a failsafe.
+        c.watch(self.flown_params)
+        print(f"outer-loop: armed after {attempts} attempt(s); {self.law.name.upper()}:{self.law.gain_set} on "
+              f"{self.trajectory.name}; start ({where})", flush=True)
+
+    def _build_encoding(self, direct: bool) -> None:
+        """The command encoding from the vehicle's parameters, each checked against the profile."""
+        wanted = [*ENCODING_PARAMS, *SCALE_PARAMS, *(DIRECT_PARAMS if direct else ())]
+        p = self.commander.read_params(wanted)
+        for need in ENCODING_PARAMS:
             if need not in p:
                 raise FlightRefused(f"the vehicle did not report {need}: cannot scale the thrust/tilt command")
+        if int(p["GUID_OPTIONS"]) & GUID_OPTIONS_THRUST_IS_THRUST:
+            raise FlightRefused(f"GUID_OPTIONS = {int(p['GUID_OPTIONS'])} has bit 3 set (thrust is collective thrust):"
+                                " this outer loop sends thrust as a climb rate; clear the bit")
+        for name in ("WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "ANGLE_MAX"):
+            if not p[name] > 0:
+                raise FlightRefused(f"the vehicle's {name} = {p[name]:g}: must be positive to scale the command")
         prof = self.profile.values
         scale = CommandScale(**{k: prof["command_scale"][k] for k in
                                 ("pitch_max_rad", "roll_max_rad", "climb_max_m_s", "yaw_rate_max_rad_s")})
@@ -199,43 +274,39 @@ class OuterLoop:
                 raise FlightRefused(f"{self.law.name.upper()} needs direct thrust/torque (SET_ACTUATOR_CONTROL_TARGET)"
                                     f": the vehicle reports {', '.join(missing) or 'QB_DIRECT_ENABLE = 0'}")
             self.direct_scale = DirectScale(p["QB_DIR_F_MAX"], (p["QB_DIR_TRP_MAX"],) * 2 + (p["QB_DIR_TY_MAX"],))
-        # The first poses: where the vehicle rests is where the plan starts.
-        t_end = time.monotonic() + 10.0
-        while time.monotonic() < t_end and self.estimator.mem.meta[1] == 0.0:
+        self.flown_params = {n: v for n, v in p.items()}
+
+    def _wait_start_poses(self) -> None:
+        """The first poses: enough of them, consistent with each other (where the vehicle rests is where the
+        plan starts; a stream the innovation gate already refuses at rest is not one to take off on)."""
+        t_end = time.monotonic() + START_POSE_TIMEOUT_S
+        c = self.commander
+        while time.monotonic() < t_end and self.poses.accepted < START_POSES:
             c.send_heartbeat_if_due()
             c.poll()
             self._feed_poses()
             time.sleep(0.02)
-        est, age = self.estimator.output(time.time())
-        if not math.isfinite(age):
-            raise TimeoutError(f"no mocap pose on {self.args.pose_key or self.keys.mocap_pose} within 10 s")
-        self.start_w = est[0:4].copy() if self.plan_start_pose is None else self.plan_start_pose
-        self.encoder.reset_yaw(float(self.start_w[3]))
-        if self.args.shadow:
-            print(f"outer-loop: SHADOW run, nothing is sent; {self.law.name.upper()}:{self.law.gain_set} on "
-                  f"{self.trajectory.name}; start ({', '.join(f'{v:.2f}' for v in self.start_w)})", flush=True)
-            return
-        c.set_mode(GUIDED_NOGPS)
-        attempts = c.arm(self.args.arm_timeout_s)
-        print(f"outer-loop: armed after {attempts} attempt(s); {self.law.name.upper()}:{self.law.gain_set} on "
-              f"{self.trajectory.name}; start ({', '.join(f'{v:.2f}' for v in self.start_w)})", flush=True)
+        key = self.args.pose_key or self.keys.mocap_pose
+        if self.poses.accepted == 0:
+            refused = self.poses.counters()["rejected"]
+            raise TimeoutError(f"no usable mocap pose on {key} within {START_POSE_TIMEOUT_S:g} s"
+                               + (f" (refused: {refused})" if refused else ""))
+        gated = self.estimator.refusals["innovation_gate"]
+        if self.poses.accepted < START_POSES or gated:
+            raise FlightRefused(f"the pose stream on {key} is not fit to take off on: {self.poses.accepted} poses "
+                                f"passed the checks, {gated} refused by the innovation gate at rest "
+                                f"({self.poses.counters()['rejected'] or 'no other refusals'})")
 
     def _feed_poses(self) -> None:
-        for capture, pose, seq, _ in self.poses.take():
+        for capture, pose, seq in self.poses.take(self.sub.try_recv):
             if self.estimator.update(capture, np.array(pose)):
                 self.latest_seq = seq
-                self.last_capture = capture
 
     # -- the loop --------------------------------------------------------------------------------
     def fly(self) -> int:
-        args = self.args
-        plan = FlightPlan(self.trajectory, self.start_w, args.duration, args.settle)
-        log = FlightLogWriter(args.log, {"scheme": self.law.name, "gain_set": self.law.gain_set,
-                                         "trajectory": self.trajectory.name, "rate_hz": args.rate,
-                                         "track_start_s": plan.track_start_s, "duration_s": args.duration,
-                                         "phases": PHASES, "failsafes": FAILSAFES, "shadow": args.shadow})
+        args, plan, c = self.args, self.plan, self.commander
         sched = request_realtime(args.rt_priority or None)
-        # The Zenoh callback thread needs the GIL to hand over a pose: let it in sooner than Python's 5 ms.
+        # The Zenoh callback thread needs the GIL to hand over a status put: let it in sooner than Python's 5 ms.
         sys.setswitchinterval(2e-4)
         period_ns = int(round(1e9 / args.rate))
         clock = DeadlineClock(period_ns, jitter_s=args.loop_jitter_s,
@@ -246,13 +317,13 @@ class OuterLoop:
         state = np.zeros(STATE_SIZE)
         direct = self.law.command_kind != NORMALIZED
         last_ns = clock.start_ns
-        landing_since = None
+        landing_cause, landing_since = -1, 0.0
         seen_guided = False
-        taken_over = None     # why, once someone else has the vehicle: one last log row, then stop
         next_land_command = 0.0
         next_status = 0.0
-        c = self.commander
-        row = log.row
+        est = np.zeros(8)
+        row = self.log.row
+        code = EXIT_FLOWN
         try:
             while True:
                 clock.wait()
@@ -262,84 +333,74 @@ class OuterLoop:
                 c.send_heartbeat_if_due()
                 c.poll()
                 c.check_link()
-                # Someone else (the safety pilot's mode switch, a ground station) took the vehicle out of
-                # GUIDED_NOGPS: its setpoints are no longer ours to send. The mode we set is confirmed by a
-                # heartbeat first, so the one still showing the old mode does not count.
-                if c.custom_mode == GUIDED_NOGPS:
-                    seen_guided = True
-                elif seen_guided and c.custom_mode != LAND_MODE and taken_over is None and not args.shadow:
-                    taken_over = f"the vehicle left GUIDED_NOGPS (now mode {c.custom_mode})"
+                # The mode we set is confirmed by a heartbeat first, so the one still showing the old mode does
+                # not count as someone else's switch; LAND is ours (or the vehicle's own failsafe's).
+                seen_guided |= c.custom_mode == GUIDED_NOGPS
+                taken_over = seen_guided and c.custom_mode not in (GUIDED_NOGPS, LAND_MODE)
                 self._feed_poses()
                 now = time.time()
                 est, age = self.estimator.output(now)
                 t = (t0 - t_plan0) / 1e9
-                phase = plan.phase(t) if t >= 0.0 else WAIT
-                failsafe = "none"
-                if taken_over is not None:
-                    failsafe = "mode_changed"
-                elif self.stop_signal:
-                    phase, failsafe = LAND, "signal"
-                elif age > args.lost_pose_s:
-                    phase, failsafe = LAND, "pose_lost"
-                if args.shadow and phase == LAND:    # a shadow run ends at the landing: not ours to fly
-                    self._count(failsafe if failsafe != "none" else "planned_land")
-                    break
-                if taken_over is not None or phase == WAIT:
-                    # nothing runs or is sent: taken over (this cycle logged, then stop) or before the plan's zero
-                    if taken_over is not None:
-                        self._count(failsafe)
-                    kind, values, ref_now = -1, (0.0, 0.0, 0.0, 0.0), _NO_REFERENCE
-                elif phase == LAND:
-                    mono = time.monotonic()
-                    if landing_since is None:
-                        landing_since = mono
-                        self._count(failsafe if failsafe != "none" else "planned_land")
-                    if not c.armed:
-                        break
-                    if mono - landing_since > LAND_WAIT_S:
-                        raise VehicleLost(f"still armed {LAND_WAIT_S:g} s after LAND")
-                    if mono >= next_land_command and c.custom_mode != LAND_MODE:
-                        c.land()   # repeated each second until the heartbeat says LAND: a command can be lost
-                        next_land_command = mono + 1.0
-                    kind, values = -1, (0.0, 0.0, 0.0, 0.0)
-                    ref_now = _NO_REFERENCE
-                else:
-                    ref = ref_now = plan.reference(t)
+                plan_phase = PHASES.index(plan.phase(t)) if t >= 0.0 else WAIT
+                cmd = None
+                if landing_cause < 0 and TAKEOFF <= plan_phase <= HOLD and pose_usable(age, args.lost_pose_s):
+                    ref_now = plan.reference(t)
                     state[0:8] = est
                     if direct:   # only the direct-torque laws close an attitude loop here
                         att = c.attitude_w()
                         if att is not None:
                             state[8:14] = att
-                    cmd = self.law.step(state, ref, dt)
-                    stale = age > args.stale_pose_s
-                    gap = c.telemetry_gap() and not args.shadow   # a shadow run asks for no telemetry
-                    if stale or not cmd.valid or (gap and direct):
-                        failsafe = "stale_pose" if stale else "invalid_command" if not cmd.valid else "telemetry_gap"
-                        self._count(failsafe)
-                        kind, values = self._send_level()
-                    else:
-                        if gap:
-                            failsafe = "telemetry_gap"
-                            self._count(failsafe)
-                        kind, values = self._send(cmd)
+                    cmd = self.law.step(state, ref_now, dt)
+                else:
+                    ref_now = _NO_REFERENCE
+                phase, failsafe, action = decide(
+                    plan_phase, age, args.stale_pose_s, args.lost_pose_s, cmd is None or cmd.valid,
+                    c.telemetry_gap(), direct, c.armed, landing_cause, taken_over, bool(c.changed_params),
+                    self.stop_signal is not None, args.shadow)
+                kind, values = -1, (0.0, 0.0, 0.0, 0.0)
+                if action == LAND_NOW:
+                    mono = time.monotonic()
+                    if landing_cause < 0:
+                        landing_cause, landing_since = failsafe, mono
+                        self._count(FAILSAFES[failsafe])
+                        if failsafe == PARAM_CHANGED:
+                            self._say(f"parameters changed under the flight: {c.changed_params}; landing")
+                    if mono - landing_since > LAND_WAIT_S:
+                        raise VehicleLost(f"still armed {LAND_WAIT_S:g} s after LAND")
+                    if mono >= next_land_command and c.custom_mode != LAND_MODE:
+                        c.land()   # repeated each second until the heartbeat says LAND: a command can be lost
+                        next_land_command = mono + 1.0
+                elif action == LEVEL:
+                    self._count(FAILSAFES[failsafe])
+                    kind, values = self._send_level()
+                elif action == LAW:
+                    if failsafe != NONE:
+                        self._count(FAILSAFES[failsafe])
+                    kind, values = self._send(cmd)
+                elif action == STOP and landing_cause < 0 and failsafe != NONE:
+                    self._count(FAILSAFES[failsafe])
                 t_out = monotonic_ns()
                 self.in_out_us.append((t_out - t0) / 1e3)
                 self.recent_in_out_us.append(self.in_out_us[-1])
-                row[:] = (t, plan.trajectory_time(t), now, PHASES.index(phase), *est, *ref_now[0:4], kind,
+                row[:] = (t, plan.trajectory_time(t), now, phase, *est, *ref_now[0:4], kind,
                           *values, age * 1e3 if math.isfinite(age) else -1.0, self.latest_seq,
-                          (t_out - t0) / 1e3, (t0 - clock.deadline_ns(clock.tick)) / 1e3,
-                          FAILSAFES.index(failsafe))
-                log.write()
-                if taken_over is not None:
-                    raise ModeTakenOver(taken_over)
+                          (t_out - t0) / 1e3, (t0 - clock.deadline_ns(clock.tick)) / 1e3, failsafe)
+                self.log.write()
+                if action in (STOP, DONE):
+                    code = exit_code(action, failsafe)
+                    if failsafe == MODE_CHANGED:
+                        raise ModeTakenOver(f"the vehicle left GUIDED_NOGPS (now mode {c.custom_mode})")
+                    if failsafe == DISARMED:
+                        raise Disarmed("the vehicle was disarmed by someone else while flying")
+                    break
                 if t >= next_status:
                     next_status = t + 0.2
-                    self._status(phase, failsafe, est, ref_now, clock, sched)
+                    self._status(PHASES[phase], FAILSAFES[failsafe], est, ref_now, clock, sched)
         finally:
-            log.close()
+            self.log.close()
             self.final = {"timing": clock.stats.summary(), "scheduling": sched.describe()}
         self._status("done", "none", est, np.zeros(12), clock, sched)
-        return 0
+        return code
 
     def _send(self, cmd) -> tuple[int, tuple]:
         """Encode and send (in shadow: encode only, so the encoder's state runs as it would)."""
@@ -364,9 +425,25 @@ class OuterLoop:
             self.commander.send_attitude_target(level)
         return -2, (0.0, 0.0, 0.0, 0.0)
 
+    def emergency_land(self, why: str) -> None:
+        """After arming, on anything unexpected: the level setpoint, then LAND, a few times (a frame can be
+        lost); never raises (it runs while another exception is on its way out)."""
+        self._say(f"FAILED after arming ({why}): sending level and LAND")
+        c = self.commander
+        for _ in range(3):
+            try:
+                c.send_attitude_target(self.encoder.level())
+                c.land()
+            except Exception:  # noqa: BLE001 - best effort on a link that may itself be the failure
+                return
+            time.sleep(0.05)
+
+    def _say(self, text: str) -> None:
+        print(f"outer-loop: {text}", file=sys.stderr, flush=True)
+
     def _count(self, what: str) -> None:
         if self.failsafe_events.get(what, 0) == 0:
-            print(f"outer-loop: failsafe {what}", file=sys.stderr, flush=True)
+            self._say(f"failsafe {what}")
         self.failsafe_events[what] = self.failsafe_events.get(what, 0) + 1
 
     def _status(self, phase, failsafe, est, ref, clock, sched) -> None:
@@ -374,7 +451,7 @@ class OuterLoop:
                   "mode": self.commander.custom_mode, "estimate": [float(v) for v in est],
                   "reference": [float(v) for v in ref[0:4]], "sent": self.sent,
                   "failsafe_events": self.failsafe_events, "poses": self.poses.counters(),
-                  "estimator_rejected": self.estimator.rejected,
+                  "estimator_rejected": self.estimator.refusals,
                   "timing": clock.stats.summary() | {"in_out_us": percentiles(self.recent_in_out_us)},
                   "scheduling": sched.describe()}
         self.pub_status.put(json.dumps(status).encode())
@@ -392,16 +469,20 @@ class ModeTakenOver(RuntimeError):
     """The vehicle left the mode this process flies it in."""
 
 
+class Disarmed(RuntimeError):
+    """The vehicle was disarmed while this process flew it (not by its own landing)."""
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_args(argv)
     try:
         loop = OuterLoop(args)
-    except (FlightRefused, ValueError, OSError) as e:
+    except (FlightRefused, ConfigError, ValueError, ZenohSetupError, OSError) as e:
         print(f"outer-loop: {e}", file=sys.stderr)
-        return 2
+        return EXIT_REFUSED
 
     on_stop_signals(lambda name: setattr(loop, "stop_signal", name))
-    code = 0
+    code = EXIT_FLOWN
     try:
         loop.prepare()
         code = loop.fly()
@@ -411,22 +492,34 @@ def main(argv=None) -> int:
               f"poses {loop.poses.counters()}", flush=True)
     except (FlightRefused, Refused) as e:
         print(f"outer-loop: refusing to fly: {e}", file=sys.stderr)
-        code = 2
+        code = EXIT_REFUSED
     except VehicleLost as e:
         print(f"outer-loop: vehicle lost: {e}; stopped commanding", file=sys.stderr)
-        code = 3
+        code = EXIT_VEHICLE_LOST
     except TimeoutError as e:
         print(f"outer-loop: {e}", file=sys.stderr)
-        code = 4
+        code = EXIT_NO_POSES
     except ModeTakenOver as e:
         print(f"outer-loop: {e}; stopped commanding", file=sys.stderr)
-        code = 5
+        code = EXIT_MODE_TAKEN
+    except Disarmed as e:
+        print(f"outer-loop: {e}; stopped commanding", file=sys.stderr)
+        code = EXIT_DISARMED
+    except Exception as e:  # noqa: BLE001 - anything else: if the vehicle is ours and armed, level and land it
+        traceback.print_exc()
+        if loop.armed_by_us and not args.shadow:
+            loop.emergency_land(f"{type(e).__name__}: {e}")
+            code = EXIT_FAILED_AFTER_ARMING
+        else:
+            print(f"outer-loop: failed before arming: {type(e).__name__}: {e}", file=sys.stderr)
+            code = EXIT_REFUSED
     finally:
         loop.close()
         if args.report:
             Path(args.report).write_text(json.dumps(loop.final | {
                 "exit_code": code, "sent": loop.sent, "failsafe_events": loop.failsafe_events,
-                "poses": loop.poses.counters(), "in_out_us": percentiles(loop.in_out_us),
+                "poses": loop.poses.counters(), "estimator_refusals": loop.estimator.refusals,
+                "in_out_us": percentiles(loop.in_out_us),
                 "publish_to_decode_ms": percentiles(loop.poses.transport_ms)}, indent=2))
     return code
 

@@ -1,42 +1,99 @@
-"""Mocap poses from Zenoh into the loop: decoded in the subscriber's thread, handed over without blocking.
+"""Mocap poses from Zenoh into the loop: bounded work per cycle, every sample checked before the estimator.
 
-Zenoh calls `on_sample` on its own thread. A valid pose is appended to a
-short deque (appends and pops are atomic in CPython, so no lock); the loop
-takes what has arrived each cycle, feeds every sample to the estimator in
-capture order and keeps the newest as "latest". A full deque drops its
-oldest sample (counted): a stalled loop must never make memory grow.
-Malformed payloads are counted by reason and never reach the estimator.
+The subscriber hands samples to a ring in zenoh's own (Rust) thread: no
+Python runs per arriving sample, so a flood costs the loop nothing but the
+ring's overwriting of old samples. Each cycle the loop takes at most
+`max_per_cycle` samples from the ring (`take`); a cycle that reaches the cap
+is counted as `flood_cycles`. Every sample taken is checked in this order,
+each refusal counted by reason, and only what passes reaches the estimator:
+
+1. the codec (bridge.pose_codec: size, magic, version, frame, finite fields,
+   position range, unit quaternion);
+2. it is a measurement (not a truth pose) and the source says tracking is valid;
+3. its source id is the pinned one: `source_id` if configured, else the first
+   one seen; any other is refused and reported once per id on stderr;
+4. its capture time, moved onto this host's clock (+ `clock_offset_s`), is
+   not ahead of its arrival by more than `future_s`, nor older than `max_age_s`:
+   a sample stamped in the future never reaches the estimator, so it can
+   neither lock the real stream out (the estimator refuses samples older than
+   its newest) nor make the pose age negative.
+
+What passes goes to the estimator as (capture time on this host's clock,
+(x, y, z, psi), seq), in capture order; the estimator's own innovation gate
+(outer_loop.estimator) then refuses what the vehicle cannot physically have
+done. Persistent refusal leaves the pose to go stale, and the failsafes take over.
 """
 from __future__ import annotations
 
+import sys
 import time
 from collections import Counter, deque
 
 from bridge import frames, pose_codec
 
-QUEUE = 64
+RING = 64              # samples zenoh keeps for the loop (the newest; older ones are overwritten)
+MAX_PER_CYCLE = 8      # 30-240 Hz mocap at a 500 Hz loop needs 1; the rest is slack for bursts
+FUTURE_S = 0.02        # a capture ahead of its arrival by more than this is refused (clocks disagree)
 
 
 class PoseInput:
-    def __init__(self, source_id: int | None = None):
-        self.queue: deque = deque(maxlen=QUEUE)
-        self.source_id = source_id
+    def __init__(self, source_id: int | None = None, max_age_s: float = 1.0, future_s: float = FUTURE_S,
+                 clock_offset_s: float = 0.0, max_per_cycle: int = MAX_PER_CYCLE, report=None):
+        self.source_id = source_id           # None: pin the first source seen
+        self.max_age_s = max_age_s
+        self.future_s = future_s
+        self.clock_offset_s = clock_offset_s
+        self.max_per_cycle = max_per_cycle
+        self.report = report or (lambda text: print(f"outer-loop: {text}", file=sys.stderr, flush=True))
         self.received = 0
+        self.accepted = 0
         self.rejected: Counter = Counter()
-        self.transport_ms: deque = deque(maxlen=100_000)   # publish -> decode here, per pose
-        self.overflow = 0
+        self.flood_cycles = 0
+        self.transport_ms: deque = deque(maxlen=100_000)   # publish -> taken here, per accepted pose
+        self._other_sources: set[int] = set()
 
-    def on_sample(self, sample) -> None:
-        now_ns = time.time_ns()
-        t_mono = time.monotonic()
+    def take(self, receive, now_rt: float | None = None) -> list:
+        """At most max_per_cycle samples from receive() (None when empty), checked, in capture order."""
+        now_rt = time.time() if now_rt is None else now_rt
+        out = []
+        for _ in range(self.max_per_cycle):
+            sample = receive()
+            if sample is None:
+                break
+            got = self.admit(bytes(sample.payload.to_bytes()), now_rt)
+            if got is not None:
+                out.append(got)
+        else:
+            self.flood_cycles += 1
+        out.sort(key=lambda p: p[0])
+        return out
+
+    def admit(self, payload: bytes, t_rx: float):
+        """One payload received at t_rx (this host's CLOCK_REALTIME [s]): (capture, pose4, seq) or None."""
+        self.received += 1
         try:
-            pose = pose_codec.decode(bytes(sample.payload.to_bytes()))
+            pose = pose_codec.decode(payload)
         except pose_codec.PoseDecodeError as e:
-            self.rejected[" ".join(str(e).split()[:3])] += 1
-            return
-        if pose.is_truth or (self.source_id is not None and pose.source_id != self.source_id):
-            self.rejected["not_a_measurement_for_us"] += 1
-            return
+            return self._refuse(" ".join(str(e).split()[:3]))
+        if pose.is_truth:
+            return self._refuse("truth_pose")
+        if not pose.flags & pose_codec.FLAG_TRACKING_VALID:
+            return self._refuse("tracking_invalid")
+        if self.source_id is None:
+            self.source_id = pose.source_id
+            self.report(f"poses pinned to source id {pose.source_id}")
+        if pose.source_id != self.source_id:
+            if pose.source_id not in self._other_sources:
+                self._other_sources.add(pose.source_id)
+                self.report(f"REFUSING poses from source id {pose.source_id} (pinned to {self.source_id}): "
+                            "a second publisher on the pose key")
+            return self._refuse("other_source")
+        capture = pose.capture_time_s + self.clock_offset_s
+        if capture > t_rx + self.future_s:
+            return self._refuse("capture_in_future")
+        if t_rx - capture > self.max_age_s:
+            return self._refuse("too_old")
+        capture = min(capture, t_rx)   # within the tolerance: never younger than its arrival
         if pose.frame != pose_codec.FRAME_WORLD_FLU:
             # NED/FRD sources are converted here, the one place the outer loop meets their frame.
             position = frames.ned_to_world(pose.position)
@@ -44,23 +101,16 @@ class PoseInput:
         else:
             position, quat = pose.position, pose.quaternion
         yaw = frames.euler_from_quat(quat)[2]
-        if len(self.queue) == QUEUE:
-            self.overflow += 1
-        self.queue.append((pose.capture_time_s, (float(position[0]), float(position[1]), float(position[2]), yaw),
-                           pose.seq, t_mono))
-        self.received += 1
+        self.accepted += 1
         if pose.publish_time_ns:
-            self.transport_ms.append((now_ns - pose.publish_time_ns) / 1e6)
+            self.transport_ms.append(t_rx * 1e3 - pose.publish_time_ns / 1e6)
+        return capture, (float(position[0]), float(position[1]), float(position[2]), yaw), pose.seq
 
-    def take(self) -> list:
-        out = []
-        while self.queue:
-            out.append(self.queue.popleft())
-        out.sort(key=lambda p: p[0])
-        return out
+    def _refuse(self, reason: str) -> None:
+        self.rejected[reason] += 1
+        return None
 
     def counters(self) -> dict:
-        return {"received": self.received, "rejected": dict(self.rejected), "overflow": self.overflow,
-                "rejected_total": sum(self.rejected.values())}
-
-
+        return {"received": self.received, "accepted": self.accepted, "rejected": dict(self.rejected),
+                "rejected_total": sum(self.rejected.values()), "flood_cycles": self.flood_cycles,
+                "source_id": self.source_id}

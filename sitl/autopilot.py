@@ -10,8 +10,9 @@ the vehicle flies this step, and the events a ground station should hear
   attitude estimate of a real autopilot settling), and in LAND; forced
   arming (param2 21196) skips the checks; disarming in flight needs force;
 - armed on the ground with no climb asked for DISARM_DELAY seconds: disarm;
-- no setpoint for GUID_TIMEOUT seconds in a guided mode: level, zero climb,
-  a STATUSTEXT, no mode change; the next setpoint takes over again;
+- no setpoint for GUID_TIMEOUT seconds in a guided mode: level, hold the
+  altitude (sitl.guided_target), a STATUSTEXT, no mode change; the next
+  setpoint takes over again;
 - STABILIZE has no pilot here: its sticks read centred, throttle down on the
   ground (it stays there) and at hover in the air (level, zero climb).
 Direct thrust/torque targets (SET_ACTUATOR_CONTROL_TARGET) are accepted in the
@@ -156,7 +157,8 @@ class Autopilot:
             self._say(NOTICE, "Guided: setpoints resumed")
 
     # -- the step -------------------------------------------------------------------
-    def step(self, t: float, dt: float, yaw_now: float, landed: bool, out: np.ndarray) -> int:
+    def step(self, t: float, dt: float, yaw_now: float, z_now: float, zdot_now: float, landed: bool,
+             out: np.ndarray) -> int:
         """This step's vehicle input into out[4]; returns the vehicle_step kind."""
         self._check_timeout(t)
         if not self.armed:
@@ -167,7 +169,7 @@ class Autopilot:
             out[:] = self.direct
             kind = DIRECT
         elif self.mode in GUIDED_MODES:
-            kind = self.translator.inputs(dt, yaw_now, self.params["QB_YAW_TC"], out)
+            kind = self.translator.inputs(dt, yaw_now, z_now, zdot_now, landed, self.params["QB_YAW_TC"], out)
         elif self.mode == LAND:
             out[:] = (0.0, 0.0, -self.params["LAND_SPEED"] / 100.0, 0.0)
             kind = TARGETS

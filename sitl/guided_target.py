@@ -19,9 +19,12 @@ ArduCopter's rules, becomes the embedded controller's inputs
 - body rates alone (attitude ignored) integrate the attitude target;
 - thrust is a climb rate zdot_d, or with GUID_OPTIONS bit 3 a collective thrust
   (fraction of the rotors' total), flown through the attitude loop;
-- no target (none yet, rejected, or timed out): level, zero climb, zero yaw
-  rate, with the yaw target following the vehicle, so the next target turns
-  it from where it is.
+- no target (none yet, rejected, or timed out): level, zero yaw rate, with
+  the yaw target following the vehicle, so the next target turns it from
+  where it is; in the air, the altitude at that moment is held, as
+  ArduCopter's position controller holds it: the climb rate asked of the
+  embedded loop is a PI on the altitude error (the embedded climb loop has no
+  integrator, so a zero climb alone lets a heavier-than-nominal vehicle sink).
 
 The vehicle clamps the tilt and climb it flies to its physical limits
 (sitl.embedded_controller.clamp_targets); the attitude target integrated
@@ -38,6 +41,14 @@ from bridge.frames import wrap_angle
 from sitl.vehicle import ATTITUDE_THRUST, TARGETS
 
 MAX_BODY_RATE_RAD_S = 100.0  # beyond any airframe: a field this large is an error, not a command
+# Altitude hold without a target (the role of ArduCopter's PSC_POSZ/PSC_VELZ loops): climb rate =
+# KP e + KI integral(e) - KD zdot, e the altitude error. With the embedded first-order climb loop
+# (tau 0.728 s) the closed loop tau s^3 + (1 + KD) s^2 + KP s + KI has its poles at -1.43 +- 1.10j and
+# -1.27 /s (damping 0.79); the integral, bounded at ALT_HOLD_I_MAX_M_S, cancels a sink of up to that rate.
+ALT_HOLD_KP_PER_S = 5.0
+ALT_HOLD_KI_PER_S2 = 3.0
+ALT_HOLD_KD = 2.0
+ALT_HOLD_I_MAX_M_S = 1.5
 
 
 class TargetOutOfRange(ValueError):
@@ -68,24 +79,29 @@ class GuidedTranslator:
         self.pitch_t = 0.0
         self.yaw_t = 0.0
         self._yaw_goal = 0.0   # psi_q, carried forward at the feed-forward rate
+        self._z_hold: float | None = None   # the altitude held without a target (None: take the next one)
+        self._z_integral = 0.0
 
     def hold(self) -> None:
-        """Drop the target: level, zero climb, zero yaw rate until the next one."""
+        """Drop the target: level, zero yaw rate, this altitude held, until the next one."""
         self.target = None
+        self._z_hold = None
 
     def set(self, target: DecodedTarget) -> None:
         self.target = target
         if target.euler_w is not None:
             self._yaw_goal = target.euler_w[2]
 
-    def inputs(self, dt: float, yaw_now: float, yaw_tc_s: float, out: np.ndarray) -> int:
+    def inputs(self, dt: float, yaw_now: float, z_now: float, zdot_now: float, landed: bool, yaw_tc_s: float,
+               out: np.ndarray) -> int:
         """Write this step's embedded inputs into out[4]; return the vehicle_step kind."""
         t = self.target
         if t is None:
             self.roll_t = self.pitch_t = 0.0
             self.yaw_t = yaw_now
-            out[:] = (0.0, 0.0, 0.0, 0.0)
+            out[:] = (0.0, 0.0, self._hold_climb(dt, z_now, zdot_now, landed), 0.0)
             return TARGETS
+        self._z_hold = None
         if t.euler_w is not None:
             self.roll_t, self.pitch_t = t.euler_w[0], t.euler_w[1]
             ff = euler_rates_of(self.roll_t, self.pitch_t, t.body_rates_flu) if t.body_rates_flu else (0, 0, 0)
@@ -106,3 +122,14 @@ class GuidedTranslator:
             return TARGETS
         out[:] = (self.roll_t, self.pitch_t, max(0.0, t.thrust) * self.thrust_max_n, yaw_rate)
         return ATTITUDE_THRUST
+
+    def _hold_climb(self, dt: float, z_now: float, zdot_now: float, landed: bool) -> float:
+        if landed:   # on the ground: nothing to hold (and no climb, so the landing checks can disarm)
+            self._z_hold = None
+            return 0.0
+        if self._z_hold is None:
+            self._z_hold, self._z_integral = z_now, 0.0
+        e = self._z_hold - z_now
+        self._z_integral = min(ALT_HOLD_I_MAX_M_S / ALT_HOLD_KI_PER_S2,
+                               max(-ALT_HOLD_I_MAX_M_S / ALT_HOLD_KI_PER_S2, self._z_integral + e * dt))
+        return ALT_HOLD_KP_PER_S * e + ALT_HOLD_KI_PER_S2 * self._z_integral - ALT_HOLD_KD * zdot_now

@@ -82,7 +82,9 @@ class LiveSim:
             self._block_i = 0
         i = self._block_i
         self._block_i += 1
-        self.kind = self.autopilot.step(self.t, self.dt, self.eta[2], self.vehicle.landed, self.cmd)
+        x = self.vehicle.x
+        self.kind = self.autopilot.step(self.t, self.dt, self.eta[2], float(x[2]), float(x[5]), self.vehicle.landed,
+                                        self.cmd)
         self.vehicle.step(self.cmd, self.kind, self._imu_block[i], self._wind_block[i])
         self.tick += 1
         euler_and_rates(self.vehicle.x, self.eta)

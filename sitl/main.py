@@ -23,13 +23,13 @@ import time
 import numpy as np
 import zenoh
 
-from bridge import frames, pose_codec
+from bridge import cli, frames, pose_codec
 from bridge.config import ConfigError
 from bridge.keys import VehicleKeys
 from bridge.mavlink_endpoint import Endpoint, LinkUrlError
 from bridge.natnet_server import BodySample, NatNetServer, frame_of_data
 from bridge.realtime import LOOP_JITTER_STREAM, DeadlineClock, monotonic_ns, on_stop_signals, request_realtime
-from bridge.zenoh_session import add_zenoh_args, flags_from_args, open_session
+from bridge.zenoh_session import ZenohSetupError, add_zenoh_args, flags_from_args, open_session
 from sitl.autopilot import CRITICAL, INFO
 from sitl.live import LiveSim
 from sitl.mavlink_server import MavlinkServer
@@ -44,52 +44,55 @@ NATNET_BODY_ID = 1
 READ_BUDGET_FRACTION = 0.3    # of a period, for reading and handling input: a flood cannot take the loop
 
 
-def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers") from None
-    if len(values) != n:
-        raise argparse.ArgumentTypeError(f"{what}: expected {n} comma-separated numbers")
-    return values
+def _origin(text: str) -> tuple[float, float, float]:
+    lat, lon, alt = cli.numbers(3, "--origin")(text)
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and -1000.0 <= alt <= 10000.0):
+        raise argparse.ArgumentTypeError(f"--origin {text!r}: latitude in [-90, 90], longitude in [-180, 180], "
+                                         "altitude in [-1000, 10000] m")
+    return lat, lon, alt
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="sitl", description=__doc__.splitlines()[0])
     ap.add_argument("--vehicle", default="qball2", help="vehicle profile: a name in sitl/vehicles or a file")
     ap.add_argument("--scenario", default="lab", help="a name in sitl/scenarios or a file (default lab)")
-    ap.add_argument("--mavlink", action="append", metavar="URL",
+    ap.add_argument("--mavlink", action="append", metavar="URL", type=cli.mavlink_url,
                     help="tcpin:/tcp:/udpin:/udpout:HOST:PORT, repeatable (default tcpin:127.0.0.1:5760+10*instance)")
-    ap.add_argument("--instance", type=int, default=0, help="vehicle instance: ports, system id, vehicle id")
-    ap.add_argument("--sysid", type=int, help="MAVLink system id (default instance + 1)")
-    ap.add_argument("--vehicle-id", help="Zenoh vehicle id (default qball2_<instance>)")
-    ap.add_argument("--key-prefix", default="qball", help="Zenoh key prefix")
-    ap.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
-    ap.add_argument("--tlog", metavar="FILE", help="record all MAVLink traffic (standard .tlog)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--instance", type=cli.integer(0, 253), default=0,
+                    help="vehicle instance: ports, system id, vehicle id")
+    ap.add_argument("--sysid", type=cli.integer(1, 254), help="MAVLink system id (default instance + 1)")
+    ap.add_argument("--vehicle-id", type=cli.key_chunk, help="Zenoh vehicle id (default qball2_<instance>)")
+    ap.add_argument("--key-prefix", type=cli.key_chunk, default="qball", help="Zenoh key prefix")
+    # Above ~50 the 500 Hz step no longer fits its period on any machine; below 0.01 a run never ends.
+    ap.add_argument("--speed", type=cli.number(0.01, 50.0), default=1.0, help="simulated seconds per wall second")
+    ap.add_argument("--tlog", metavar="FILE", type=cli.out_file, help="record all MAVLink traffic (standard .tlog)")
+    ap.add_argument("--seed", type=cli.integer(0, 2**63 - 1), default=0)
     ap.add_argument("--direct", action="store_true",
                     help="accept SET_ACTUATOR_CONTROL_TARGET (sets QB_DIRECT_ENABLE=1) for AMRC/ANNC")
-    ap.add_argument("--warmup", type=float, default=1.0, help="seconds after boot before arming is allowed")
-    ap.add_argument("--origin", type=lambda s: _floats(s, 3, "--origin"), default=DEFAULT_ORIGIN,
+    ap.add_argument("--warmup", type=cli.number(0.0, 600.0), default=1.0,
+                    help="seconds after boot before arming is allowed")
+    ap.add_argument("--origin", type=_origin, default=DEFAULT_ORIGIN,
                     metavar="LAT,LON,ALT", help="geodetic position of the lab origin (home)")
-    ap.add_argument("--start", type=lambda s: _floats(s, 4, "--start"), default=(0.0, 0.0, 0.0, 0.0),
+    ap.add_argument("--start", type=cli.numbers(4, "--start", -1e4, 1e4), default=(0.0, 0.0, 0.0, 0.0),
                     metavar="X,Y,Z,YAW", help="where the vehicle sits at boot, W frame [m, rad]")
-    ap.add_argument("--truth-rate", type=float, default=100.0, help="ground-truth pose rate [Hz], 0 = off")
-    ap.add_argument("--natnet", metavar="HOST:PORT",
+    ap.add_argument("--truth-rate", type=cli.number(0.0, 500.0), default=100.0,
+                    help="ground-truth pose rate [Hz], 0 = off")
+    ap.add_argument("--natnet", metavar="HOST:PORT", type=cli.host_port,
                     help="also serve the emulated mocap as an OptiTrack NatNet server (unicast) on this command port")
     ap.add_argument("--natnet-body", default="qball2", help="the rigid body's name in the NatNet stream")
     ap.add_argument("--natnet-axes", choices=frames.MOCAP_AXES, default="y-up",
                     help="the NatNet stream's axes (Motive streams y-up by default)")
-    ap.add_argument("--natnet-stop-s", type=float,
+    ap.add_argument("--natnet-stop-s", type=cli.number(0.0),
                     help="stop streaming NatNet frames after this many simulated seconds (a mocap outage)")
     ap.add_argument("--no-zenoh-poses", action="store_true",
                     help="do not publish mocap poses on Zenoh (the hardware layout: a mocap bridge does)")
-    ap.add_argument("--loop-jitter-s", type=float, default=0.0,
+    ap.add_argument("--loop-jitter-s", type=cli.number(0.0, 0.1), default=0.0,
                     help="put each loop wake off by |N(0, this)| (an impairment file's process.loop_jitter_s)")
-    ap.add_argument("--rt-priority", type=int, default=50,
+    ap.add_argument("--rt-priority", type=cli.integer(0, 99), default=50,
                     help="SCHED_FIFO priority to ask for (0 = do not ask)")
-    ap.add_argument("--duration", type=float, help="stop after this many simulated seconds")
-    ap.add_argument("--report", metavar="FILE", help="write the final status (timing, counters) as JSON")
+    ap.add_argument("--duration", type=cli.number(0.0, 1e7, above=True), help="stop after this many simulated seconds")
+    ap.add_argument("--report", metavar="FILE", type=cli.out_file,
+                    help="write the final status (timing, counters) as JSON")
     add_zenoh_args(ap)
     return ap
 
@@ -99,8 +102,6 @@ class SitlProcess:
         self.args = args
         profile = load_profile(args.vehicle)
         scenario = load_scenario(args.scenario)
-        if not args.speed > 0:
-            raise SystemExit("sitl: --speed must be positive")
         self.sysid = args.sysid if args.sysid is not None else args.instance + 1
         self.keys = VehicleKeys(args.vehicle_id or f"{profile.name}_{args.instance}", args.key_prefix)
         x0, y0, z0, yaw0 = args.start
@@ -125,8 +126,8 @@ class SitlProcess:
         self.published = {"mocap": 0, "truth": 0, "encode_errors": 0, "natnet": 0}
         self.natnet = None
         if args.natnet:
-            host, port = args.natnet.rsplit(":", 1)
-            self.natnet = NatNetServer(host, int(port), [(args.natnet_body, NATNET_BODY_ID)], time.monotonic)
+            host, port = args.natnet
+            self.natnet = NatNetServer(host, port, [(args.natnet_body, NATNET_BODY_ID)], time.monotonic)
         self.scheduling = None
         self.clock = None
         self.busy_ns = 0
@@ -278,7 +279,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         proc = SitlProcess(args)
-    except (ConfigError, LinkUrlError, OSError) as e:
+    except (ConfigError, LinkUrlError, ZenohSetupError, OSError) as e:
         print(f"sitl: {e}", file=sys.stderr)
         return 2
 

@@ -106,7 +106,7 @@ def test_batch_flies_the_live_pose_failsafes():
     the vehicle's own attitude loop (as live)."""
     from dataclasses import replace
 
-    from outer_loop.failsafes import LOST_POSE_S, STALE_POSE_S
+    from outer_loop.cycle import LOST_POSE_S, STALE_POSE_S
 
     prof, lab = load_profile("qball2"), load_scenario("lab")
     clean = load_impairment("clean_lab")

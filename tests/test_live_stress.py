@@ -33,7 +33,7 @@ def test_live_flight_under_a_named_profile_stays_bounded_or_fails_safe(tmp_path,
     meta, log = read_log(r["log"])
     assert len(log) > 5000 and np.isfinite(log).all()
     logged = {FAILSAFES[int(f)] for f in log[:, COL["failsafe"]]} - {"none"}
-    reported = set(rep["failsafe_events"]) - {"planned_land"}
+    reported = set(rep["failsafe_events"])
     assert logged == reported, (logged, reported)
     assert "invalid_command" not in reported
     sitl = json.loads((tmp_path / "sitl-grnn-lemniscate.json").read_text())

@@ -77,20 +77,23 @@ class _Sample:
         self.payload = type("P", (), {"to_bytes": lambda _self: payload})()
 
 
+def _ring(payloads):
+    """A stand-in for the subscriber's try_recv over these payloads."""
+    it = iter([_Sample(p) for p in payloads])
+    return lambda: next(it, None)
+
+
 def test_pose_input_orders_counts_and_refuses():
     pi = PoseInput()
     q = np.array([math.cos(0.2), 0, 0, math.sin(0.2)])
-    for seq, t in ((2, 10.2), (1, 10.1)):
-        pi.on_sample(_Sample(pose_codec.encode(pose_codec.Pose(seq, t, np.array([1.0, 2.0, 3.0]), q))))
-    pi.on_sample(_Sample(b"garbage"))
-    pi.on_sample(_Sample(pose_codec.encode(pose_codec.Pose(3, 10.3, np.zeros(3), q, flags=pose_codec.FLAG_TRUTH))))
-    got = pi.take()
+    payloads = [pose_codec.encode(pose_codec.Pose(seq, t, np.array([1.0, 2.0, 3.0]), q))
+                for seq, t in ((2, 10.2), (1, 10.1))]
+    payloads += [b"garbage", pose_codec.encode(pose_codec.Pose(3, 10.3, np.zeros(3), q, flags=pose_codec.FLAG_TRUTH))]
+    got = pi.take(_ring(payloads), now_rt=10.35)
     assert [g[2] for g in got] == [1, 2]                 # capture order
     assert got[0][1] == pytest.approx((1.0, 2.0, 3.0, 0.4))
     c = pi.counters()
-    assert c["received"] == 2 and c["rejected_total"] == 2
-
-
+    assert c["received"] == 4 and c["accepted"] == 2 and c["rejected_total"] == 2
 def test_a_telemetry_gap_is_not_a_lost_vehicle_but_a_missing_heartbeat_is():
     """Silence past the link timeout is a gap (the caller flies on or levels); only a HEARTBEAT gone for
     HEARTBEAT_LOST_S (or a closed link) is a lost vehicle."""

@@ -58,7 +58,7 @@ def test_armed_on_the_ground_without_a_climb_disarms_after_disarm_delay():
     out = np.zeros(4)
     t = 0.0
     while ap.armed and t < 20.0:
-        ap.step(t, DT, 0.0, landed=True, out=out)
+        ap.step(t, DT, 0.0, 1.0, 0.0, landed=True, out=out)
         t += DT
     assert t == pytest.approx(ap.params["DISARM_DELAY"], abs=0.01)
     assert any("Auto disarm" in e.text for e in ap.events)
@@ -69,11 +69,11 @@ def test_land_descends_at_land_speed_and_disarms_a_second_after_touchdown():
     ap.arm(0.0)
     ap.set_mode(LAND, 0.0)
     out = np.zeros(4)
-    assert ap.step(0.0, DT, 0.0, landed=False, out=out) == TARGETS
+    assert ap.step(0.0, DT, 0.0, 1.0, 0.0, landed=False, out=out) == TARGETS
     assert tuple(out) == (0.0, 0.0, -0.5, 0.0)
     t = 1.0
     while ap.armed:
-        ap.step(t, DT, 0.0, landed=True, out=out)
+        ap.step(t, DT, 0.0, 1.0, 0.0, landed=True, out=out)
         t += DT
     assert t - 1.0 == pytest.approx(1.0, abs=0.01)
 
@@ -85,13 +85,13 @@ def test_guided_timeout_levels_says_so_keeps_the_mode_and_setpoints_resume():
     tilt = DecodedTarget((0.2, 0.0, 0.0), None, 0.3, None)
     ap.attitude_target(tilt, 0.0)
     out = np.zeros(4)
-    ap.step(2.9, DT, 0.0, False, out)
+    ap.step(2.9, DT, 0.0, 1.0, 0.0, False, out)
     assert out[0] == 0.2 and not ap.timed_out
-    ap.step(3.01, DT, 0.0, False, out)
+    ap.step(3.01, DT, 0.0, 1.0, 0.0, False, out)
     assert ap.timed_out and tuple(out[:3]) == (0.0, 0.0, 0.0) and ap.mode == GUIDED_NOGPS
     assert ap.system_status == "CRITICAL"
     ap.attitude_target(tilt, 4.0)
-    ap.step(4.0, DT, 0.0, False, out)
+    ap.step(4.0, DT, 0.0, 1.0, 0.0, False, out)
     assert out[0] == 0.2 and not ap.timed_out
     assert [e.text for e in ap.events][-1] == "Guided: setpoints resumed"
 
@@ -101,13 +101,13 @@ def test_setpoints_outside_guided_and_direct_without_the_setting_are_ignored():
     ap.arm(0.0)
     ap.attitude_target(DecodedTarget((0.3, 0.0, 0.0), None, 1.0, None), 0.0)   # STABILIZE
     out = np.zeros(4)
-    assert ap.step(0.0, DT, 0.0, True, out) == DIRECT and not out.any()
+    assert ap.step(0.0, DT, 0.0, 1.0, 0.0, True, out) == DIRECT and not out.any()
     ap.set_mode(GUIDED_NOGPS, 0.0)
     ap.direct_target(np.array([30.0, 0.1, 0.0, 0.0]), 0.0)
     assert ap.direct is None and ap.counters["refused_commands"] == 2
     ap.params.set("QB_DIRECT_ENABLE", 1)
     ap.direct_target(np.array([30.0, 0.1, 0.0, 0.0]), 0.0)
-    assert ap.step(0.0, DT, 0.0, False, out) == DIRECT and tuple(out) == (30.0, 0.1, 0.0, 0.0)
+    assert ap.step(0.0, DT, 0.0, 1.0, 0.0, False, out) == DIRECT and tuple(out) == (30.0, 0.1, 0.0, 0.0)
 
 
 def test_outer_loop_encoding_gives_exactly_its_yaw_rate():
@@ -120,14 +120,14 @@ def test_outer_loop_encoding_gives_exactly_its_yaw_rate():
     for sender_every in (1, 5):
         tr = GuidedTranslator(0.61, 48.0)
         out = np.zeros(4)
-        tr.inputs(DT, 0.4, 0.5, out)        # held: the yaw target follows the vehicle (0.4 rad)
+        tr.inputs(DT, 0.4, 1.0, 0.0, False, 0.5, out)        # held: the yaw target follows the vehicle (0.4 rad)
         yaw, rate = 0.4, 1.19 * 0.7
         flown = []
         for k in range(5000):
             if k % sender_every == 0:
                 yaw += rate * DT * sender_every
                 tr.set(attitude_target.decode(attitude_target.encode(0.1, -0.05, yaw, rate, 0.2, scale), scale))
-            tr.inputs(DT, 0.0, 0.5, out)
+            tr.inputs(DT, 0.0, 1.0, 0.0, False, 0.5, out)
             flown.append(out[3])
         assert abs(flown[0] - rate) < rate * DT * sender_every / 0.5 + 1e-12
         assert np.abs(np.array(flown[-1000:]) - rate).max() < 1e-6 * rate
@@ -137,14 +137,14 @@ def test_outer_loop_encoding_gives_exactly_its_yaw_rate():
 def test_absolute_yaw_is_reached_through_the_yaw_target_and_rates_alone_integrate_tilt():
     tr = GuidedTranslator(0.61, 48.0)
     out = np.zeros(4)
-    tr.inputs(DT, 1.0, 0.5, out)
+    tr.inputs(DT, 1.0, 1.0, 0.0, False, 0.5, out)
     tr.set(DecodedTarget((0.0, 0.0, 0.0), None, 0.0, None))   # identity: nose north
     for _ in range(2500):
-        tr.inputs(DT, 1.0, 0.5, out)
+        tr.inputs(DT, 1.0, 1.0, 0.0, False, 0.5, out)
     assert tr.yaw_t == pytest.approx(0.0, abs=1e-3)
     tr.set(DecodedTarget(None, (1.0, 0.0, 0.0), None, 0.5))      # roll at 1 rad/s, thrust as thrust
     for _ in range(1000):
-        kind = tr.inputs(DT, 0.0, 0.5, out)
+        kind = tr.inputs(DT, 0.0, 1.0, 0.0, False, 0.5, out)
     assert kind == ATTITUDE_THRUST and out[2] == pytest.approx(24.0)
     assert out[0] == pytest.approx(0.61)                        # clamped: no wind-up past the tilt limit
 

@@ -13,7 +13,7 @@ and law kernels) with the sensor timing emulated:
   the vehicle flies the last command to arrive until the next one does.
 Until the first pose arrives the outer loop commands level attitude and zero
 climb, as the live process would before take-off; the live process's pose
-failsafes (outer_loop.failsafes) are flown too: a stale pose gets the level
+failsafes (outer_loop.cycle) are flown too: a stale pose gets the level
 setpoint, a lost one ends the flight as LAND would (status POSE_LOST).
 
 A seed fixes every random draw (gusts, sensor noise, dropouts, the GRNN's
@@ -30,9 +30,9 @@ import numpy as np
 from numba import njit
 
 from bridge.impairment import Impairment, LinkImpairment, rate_capped
-from outer_loop.estimator import (EstimatorParams, estimator_output, estimator_update,
+from outer_loop.estimator import (ACCEPTED, EstimatorParams, accel_bound, estimator_output, estimator_update,
                                   load_estimator, new_memory)
-from outer_loop.failsafes import LOST_POSE_S, STALE_POSE_S
+from outer_loop.cycle import LAND_NOW, LEVEL, LOST_POSE_S, STALE_POSE, STALE_POSE_S, TRACK, decide
 from outer_loop.laws import Law
 from outer_loop.laws.dispatch import law_step
 from outer_loop.laws.common import NORMALIZED, STATE_SIZE
@@ -60,7 +60,7 @@ COL = {name: i for i, name in enumerate(LOG_COLUMNS)}
 # Counter slots returned by the loop.
 COUNTERS = ("frames_captured", "frames_dropped", "frames_delivered", "frames_rejected",
             "commands_invalid", "control_steps", "commands_lost", "stale_pose_cycles")
-DONE, DIVERGED, POSE_LOST = 1, 2, 3   # POSE_LOST: the outer loop's LAND failsafe took over (outer_loop.failsafes)
+DONE, DIVERGED, POSE_LOST = 1, 2, 3   # POSE_LOST: the outer loop's LAND failsafe took over (outer_loop.cycle)
 DIVERGENCE_M = 10.0  # a position error this large (or a non-finite state) ends the run
 
 _RING = 64  # pending mocap frames in flight; more than latency * rate ever needs
@@ -138,7 +138,7 @@ def _fly(law_gains, law_mem, command_kind,
             counters[2] += 1
             for k in range(4):
                 meas[k] = ring_pose[best, k]
-            if not estimator_update(est_params, est_mem, ring_capture[best], meas):
+            if estimator_update(est_params, est_mem, ring_capture[best], meas) != ACCEPTED:
                 counters[3] += 1
 
         # Outer loop.
@@ -148,17 +148,19 @@ def _fly(law_gains, law_mem, command_kind,
             for k in range(6):   # the attitude the vehicle's IMU measured at its last step
                 est[8 + k] = s.eta_meas[k]
             reference_at(ref, t, r12)
-            ok = False
+            action = LEVEL   # before the first pose: level, as the live process holds before take-off
             if age < math.inf:
                 ok = law_step(law_gains, law_mem, est, r12, dt_control, cmd)
                 if not ok:
                     counters[4] += 1
-            if age > lost_pose_s and age < math.inf:   # LAND takes over: the flight is over
-                return i + 1, POSE_LOST
-            if age > stale_pose_s and age < math.inf:
-                counters[7] += 1
-                ok = False
-            if not ok:  # failsafe: a level setpoint through the vehicle's own attitude loop, any law
+                # The live process's decision (outer_loop.cycle), on the facts a batch flight has.
+                _, failsafe, action = decide(TRACK, age, stale_pose_s, lost_pose_s, ok, False,
+                                             command_kind != NORMALIZED, True, -1, False, False, False, False)
+                if action == LAND_NOW:   # LAND takes over: the flight is over
+                    return i + 1, POSE_LOST
+                if failsafe == STALE_POSE:
+                    counters[7] += 1
+            if action == LEVEL:  # failsafe: a level setpoint through the vehicle's own attitude loop, any law
                 for k in range(4):
                     cmd[k] = 0.0
                 targets_from_normalized(cmd, ep, sent)
@@ -231,7 +233,7 @@ class FlightSetup:
     log_rate_hz: float = 100.0
     estimator: EstimatorParams = field(default_factory=load_estimator)
     impairment: Impairment | None = None   # link impairment on top of the scenario (bridge.impairment)
-    stale_pose_s: float = STALE_POSE_S     # the outer loop's pose failsafes, as live (outer_loop.failsafes)
+    stale_pose_s: float = STALE_POSE_S     # the outer loop's pose failsafes, as live (outer_loop.cycle)
     lost_pose_s: float = LOST_POSE_S
 
 
@@ -318,7 +320,8 @@ def fly(setup: FlightSetup) -> FlightResult:
     log = np.full(((n_steps - 1) // log_div + 1, len(LOG_COLUMNS)), np.nan)
     counters = np.zeros(len(COUNTERS), dtype=np.int64)
     steps, status = _fly(law.gains, law.memory, law.command_kind,
-                         plant, ep, dp, setup.estimator, est_mem, setup.reference,
+                         plant, ep, dp, setup.estimator._replace(accel_max=accel_bound(profile.values)),
+                         est_mem, setup.reference,
                          x, n_steps, dt, setup.substeps, control_div, log_div, mocap_period,
                          wind, imu, mocap.latency_s, mocap.dropped, mocap.noise, cmd_delay, cmd_lost,
                          setup.stale_pose_s, setup.lost_pose_s, new_scratch(), log, counters)
