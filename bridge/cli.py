@@ -14,6 +14,7 @@ import argparse
 import math
 import os
 import re
+import sys
 from pathlib import Path
 
 Err = argparse.ArgumentTypeError
@@ -76,6 +77,16 @@ def host_port(text: str) -> tuple[str, int]:
     if not sep or not host or not re.fullmatch(r"[A-Za-z0-9.\-]+", host):
         raise Err(f"{text!r}: expected HOST:PORT")
     return host, port(p)
+
+
+def ipv4(text: str) -> str:
+    """A dotted IPv4 address."""
+    import ipaddress
+
+    try:
+        return str(ipaddress.IPv4Address(text))
+    except ValueError:
+        raise Err(f"{text!r} is not an IPv4 address") from None
 
 
 _MAVLINK_KINDS = ("tcp", "tcpin", "udp", "udpin", "udpout", "udpbcast")
@@ -142,3 +153,17 @@ def out_file(text: str) -> str:
     if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
         raise Err(f"{text}: not writable")
     return text
+
+
+# What a program's set-up raises for a bad file, endpoint or peer (ConfigError, LinkUrlError and
+# ZenohSetupError are ValueErrors; a port in use or a missing file is an OSError).
+SETUP_ERRORS = (ValueError, OSError)
+
+
+def start(prog: str, build):
+    """build() the program's object; a set-up error becomes a one-line message and exit 2, not a traceback."""
+    try:
+        return build()
+    except SETUP_ERRORS as e:
+        print(f"{prog}: {e}", file=sys.stderr)
+        raise SystemExit(2) from None

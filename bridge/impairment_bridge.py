@@ -22,7 +22,7 @@ import sys
 import threading
 import time
 
-from bridge import pose_codec
+from bridge import cli, pose_codec
 from bridge.impaired_relay import ImpairedRelay
 from bridge.impairment import load_impairment
 from bridge.realtime import on_stop_signals
@@ -42,15 +42,15 @@ def pose_meta(payload: bytes) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--impairment", required=True, help="a name in bridge/impairments or a file")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--pose-in", required=True)
-    ap.add_argument("--pose-out", required=True)
-    ap.add_argument("--record", help="JSON lines of every decision and when it was carried out")
-    ap.add_argument("--duration", type=float, help="stop after this many seconds")
+    ap.add_argument("--seed", type=cli.integer(0, 2**63 - 1), default=0)
+    ap.add_argument("--pose-in", required=True, type=cli.key_expr)
+    ap.add_argument("--pose-out", required=True, type=cli.key_expr)
+    ap.add_argument("--record", type=cli.out_file, help="JSON lines of every decision and when it was carried out")
+    ap.add_argument("--duration", type=cli.number(0.0, 1e7, above=True), help="stop after this many seconds")
     add_zenoh_args(ap, default_listen=())
     args = ap.parse_args(argv)
-    imp = load_impairment(args.impairment)   # a malformed file stops here, naming file and key
-    session = open_session(client_flags_from_args(args))
+    imp = cli.start("impairment-bridge", lambda: load_impairment(args.impairment))   # names file and key
+    session = cli.start("impairment-bridge", lambda: open_session(client_flags_from_args(args)))
     pub = session.declare_publisher(args.pose_out, express=True)
     out = open(args.record, "w") if args.record else None
     lock = threading.Lock()

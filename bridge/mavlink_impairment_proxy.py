@@ -28,6 +28,7 @@ import threading
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from bridge import cli
 from bridge.impaired_relay import ImpairedRelay
 from bridge.impairment import LinkImpairment, load_impairment
 from bridge.realtime import on_stop_signals
@@ -154,22 +155,27 @@ def serve_udp(listen: tuple[str, int], vehicle: tuple[str, int], imp, seed: int,
     return _close(cmd, tel, (csock, vsock))
 
 
+def _listen(host: str, port: int) -> socket.socket:
+    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    listener.bind((host, port))
+    listener.listen(1)
+    return listener
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--impairment", required=True)
     ap.add_argument("--transport", choices=("tcp", "udp"), default="tcp")
-    ap.add_argument("--listen", default="127.0.0.1:5770", help="HOST:PORT the client connects (or sends) to")
-    ap.add_argument("--vehicle", default="127.0.0.1:5760", help="HOST:PORT of the vehicle's tcpin (or udpin) endpoint")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--record", help="JSON lines of every frame's decision and when it was carried out")
+    ap.add_argument("--listen", default="127.0.0.1:5770", type=cli.host_port,
+                    help="HOST:PORT the client connects (or sends) to")
+    ap.add_argument("--vehicle", default="127.0.0.1:5760", type=cli.host_port,
+                    help="HOST:PORT of the vehicle's tcpin (or udpin) endpoint")
+    ap.add_argument("--seed", type=cli.integer(0, 2**63 - 1), default=0)
+    ap.add_argument("--record", type=cli.out_file, help="JSON lines of every frame's decision and when it was carried out")
     args = ap.parse_args(argv)
-    try:
-        imp = load_impairment(args.impairment)
-    except ValueError as exc:   # a malformed file stops here, before any socket opens
-        print(f"mavlink-impairment-proxy: {exc}", file=sys.stderr)
-        return 2
-    host, port = args.listen.rsplit(":", 1)
-    vhost, vport = args.vehicle.rsplit(":", 1)
+    imp = cli.start("mavlink-impairment-proxy", lambda: load_impairment(args.impairment))   # before any socket
+    (host, port), (vhost, vport) = args.listen, args.vehicle
     out = open(args.record, "w") if args.record else None
     lock = threading.Lock()
 
@@ -180,17 +186,14 @@ def main(argv=None) -> int:
     stop = threading.Event()
     on_stop_signals(lambda _n: stop.set())
     if args.transport == "udp":
-        print(f"mavlink-impairment-proxy: udp {args.listen} -> {args.vehicle} under {imp.name}", flush=True)
+        print(f"mavlink-impairment-proxy: udp {host}:{port} -> {vhost}:{vport} under {imp.name}", flush=True)
         counts = serve_udp((host, int(port)), (vhost, int(vport)), imp, args.seed, record, stop)
         print(f"mavlink-impairment-proxy: stopped; {counts}", flush=True)
         if out:
             out.close()
         return 0
-    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    listener.bind((host, int(port)))
-    listener.listen(1)
-    print(f"mavlink-impairment-proxy: {args.listen} -> {args.vehicle} under {imp.name}", flush=True)
+    listener = cli.start("mavlink-impairment-proxy", lambda: _listen(host, port))
+    print(f"mavlink-impairment-proxy: {host}:{port} -> {vhost}:{vport} under {imp.name}", flush=True)
     while not stop.is_set():
         counts = serve_one(listener, (vhost, int(vport)), imp, args.seed, record, stop)
         if counts:

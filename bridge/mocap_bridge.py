@@ -28,7 +28,7 @@ from collections import deque
 
 import zenoh
 
-from bridge import pose_codec
+from bridge import cli, pose_codec
 from bridge.keys import DEFAULT_PREFIX, VehicleKeys
 from bridge.mocap_stream import OK, BodyFrame, MocapConverter, StreamWatch
 from bridge.realtime import on_stop_signals, percentiles
@@ -37,19 +37,23 @@ from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_se
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mocap-bridge", description=__doc__.splitlines()[0])
-    ap.add_argument("--natnet", default="127.0.0.1:1510", metavar="HOST:PORT", help="the NatNet server's command port")
-    ap.add_argument("--local-ip", default="127.0.0.1", help="this host's address on the mocap network")
+    ap.add_argument("--natnet", default="127.0.0.1:1510", metavar="HOST:PORT", type=cli.host_port,
+                    help="the NatNet server's command port")
+    ap.add_argument("--local-ip", default="127.0.0.1", type=cli.ipv4, help="this host's address on the mocap network")
     ap.add_argument("--rigid-body", required=True, help="the rigid body's name in the mocap system")
     ap.add_argument("--axes", choices=("y-up", "z-up"), default="y-up", help="the stream's up axis (Motive's setting)")
-    ap.add_argument("--clock-hz", type=float, help="the server's stamp clock rate (default: measured from the stream)")
-    ap.add_argument("--vehicle-id", default="qball2_0")
-    ap.add_argument("--key-prefix", default=DEFAULT_PREFIX)
-    ap.add_argument("--source-id", type=int, default=0, help="the source id the poses carry")
-    ap.add_argument("--stale-s", type=float, default=0.1, help="no frame for this long: status stale")
-    ap.add_argument("--lost-s", type=float, default=1.0, help="no frame for this long: status lost")
-    ap.add_argument("--connect-timeout-s", type=float, default=10.0)
-    ap.add_argument("--duration", type=float, help="stop after this many seconds")
-    ap.add_argument("--report", metavar="FILE", help="write the final status as JSON")
+    ap.add_argument("--clock-hz", type=cli.number(1.0, 1e12), help="the server's stamp clock rate (default: measured "
+                    "from the stream)")
+    ap.add_argument("--vehicle-id", type=cli.key_chunk, default="qball2_0")
+    ap.add_argument("--key-prefix", type=cli.key_chunk, default=DEFAULT_PREFIX)
+    ap.add_argument("--source-id", type=cli.integer(0, 2**32 - 1), default=0, help="the source id the poses carry")
+    ap.add_argument("--stale-s", type=cli.number(0.0, 10.0, above=True), default=0.1,
+                    help="no frame for this long: status stale")
+    ap.add_argument("--lost-s", type=cli.number(0.0, 60.0, above=True), default=1.0,
+                    help="no frame for this long: status lost")
+    ap.add_argument("--connect-timeout-s", type=cli.number(0.0, 600.0, above=True), default=10.0)
+    ap.add_argument("--duration", type=cli.number(0.0, 1e7, above=True), help="stop after this many seconds")
+    ap.add_argument("--report", metavar="FILE", type=cli.out_file, help="write the final status as JSON")
     add_zenoh_args(ap, default_listen=())
     return ap
 
@@ -59,7 +63,7 @@ class MocapBridge:
         import natnet   # the vendor protocol is the library's; imported here so --help needs no socket
 
         self.args = args
-        host, port = args.natnet.rsplit(":", 1)
+        host, port = args.natnet
         self.keys = VehicleKeys(args.vehicle_id, args.key_prefix)
         self.converter = MocapConverter(args.axes, args.source_id, args.clock_hz)
         self.watch = StreamWatch(args.stale_s, args.lost_s)
@@ -177,7 +181,7 @@ class MocapBridge:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    return MocapBridge(args).run()
+    return cli.start("mocap-bridge", lambda: MocapBridge(args)).run()
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ import sys
 import threading
 import time
 
-from bridge import frames
+from bridge import cli, frames
 from bridge.keys import DEFAULT_PREFIX, VehicleKeys
 from bridge.realtime import on_stop_signals
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
@@ -44,15 +44,16 @@ TOPICS = ("attitude", "position", "mode", "armed", "battery", "statustext")
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="telemetry-bridge", description=__doc__.splitlines()[0])
-    ap.add_argument("--vehicle", default="tcp:127.0.0.1:5760", help="the vehicle's MAVLink URL (pymavlink form)")
-    ap.add_argument("--rate-hz", type=float, default=50.0, help="ATTITUDE and LOCAL_POSITION_NED rate")
-    ap.add_argument("--vehicle-id", default="qball2_0")
-    ap.add_argument("--key-prefix", default=DEFAULT_PREFIX)
+    ap.add_argument("--vehicle", default="tcp:127.0.0.1:5760", type=cli.mavlink_url,
+                    help="the vehicle's MAVLink URL (pymavlink form)")
+    ap.add_argument("--rate-hz", type=cli.number(0.1, 500.0), default=50.0, help="ATTITUDE and LOCAL_POSITION_NED rate")
+    ap.add_argument("--vehicle-id", type=cli.key_chunk, default="qball2_0")
+    ap.add_argument("--key-prefix", type=cli.key_chunk, default=DEFAULT_PREFIX)
     ap.add_argument("--allow-commands", action="store_true",
                     help="forward raw MAVLink frames from {prefix}/{vehicle}/command/mavlink to the vehicle")
-    ap.add_argument("--source-system", type=int, default=254)
-    ap.add_argument("--duration", type=float)
-    ap.add_argument("--report", metavar="FILE")
+    ap.add_argument("--source-system", type=cli.integer(1, 255), default=254)
+    ap.add_argument("--duration", type=cli.number(0.0, 1e7, above=True))
+    ap.add_argument("--report", metavar="FILE", type=cli.out_file)
     add_zenoh_args(ap, default_listen=())
     return ap
 
@@ -154,7 +155,8 @@ class TelemetryBridge:
 
 
 def main(argv=None) -> int:
-    return TelemetryBridge(build_parser().parse_args(argv)).run()
+    args = build_parser().parse_args(argv)
+    return cli.start("telemetry-bridge", lambda: TelemetryBridge(args)).run()
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ import sys
 import threading
 import time
 
-from bridge import pose_codec
+from bridge import cli, pose_codec
 from bridge.external_nav import (EXPECTED_PARAMETERS, MESSAGES, VISION_POSITION_ESTIMATE, ResetCounter,
                                  check_parameters, covariance, message_fields)
 from bridge.keys import DEFAULT_PREFIX, VehicleKeys
@@ -39,26 +39,26 @@ MIN_RATE_HZ = 4.0
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vision-forwarder", description=__doc__.splitlines()[0])
-    ap.add_argument("--vehicle", default="tcp:127.0.0.1:5760", help="the autopilot's MAVLink URL (pymavlink form)")
+    ap.add_argument("--vehicle", default="tcp:127.0.0.1:5760", type=cli.mavlink_url,
+                    help="the autopilot's MAVLink URL (pymavlink form)")
     ap.add_argument("--message", choices=MESSAGES, default=VISION_POSITION_ESTIMATE)
-    ap.add_argument("--rate-hz", type=float, default=30.0)
-    ap.add_argument("--position-sigma-m", type=float, help="pose covariance (default: unknown)")
-    ap.add_argument("--attitude-sigma-rad", type=float)
-    ap.add_argument("--vehicle-id", default="qball2_0")
-    ap.add_argument("--key-prefix", default=DEFAULT_PREFIX)
-    ap.add_argument("--pose-key", help="default {prefix}/{vehicle}/mocap/pose")
-    ap.add_argument("--source-system", type=int, default=255)
-    ap.add_argument("--duration", type=float)
-    ap.add_argument("--report", metavar="FILE")
+    ap.add_argument("--rate-hz", type=cli.number(MIN_RATE_HZ, 500.0), default=30.0,
+                    help=f"an external navigation source needs >= {MIN_RATE_HZ:g} Hz")
+    ap.add_argument("--position-sigma-m", type=cli.number(0.0, 100.0, above=True),
+                    help="pose covariance (default: unknown)")
+    ap.add_argument("--attitude-sigma-rad", type=cli.number(0.0, 10.0, above=True))
+    ap.add_argument("--vehicle-id", type=cli.key_chunk, default="qball2_0")
+    ap.add_argument("--key-prefix", type=cli.key_chunk, default=DEFAULT_PREFIX)
+    ap.add_argument("--pose-key", type=cli.key_expr, help="default {prefix}/{vehicle}/mocap/pose")
+    ap.add_argument("--source-system", type=cli.integer(1, 255), default=255)
+    ap.add_argument("--duration", type=cli.number(0.0, 1e7, above=True))
+    ap.add_argument("--report", metavar="FILE", type=cli.out_file)
     add_zenoh_args(ap, default_listen=())
     return ap
 
 
 class Forwarder:
     def __init__(self, args):
-        if not args.rate_hz >= MIN_RATE_HZ:
-            raise SystemExit(f"vision-forwarder: --rate-hz {args.rate_hz:g}: an external navigation source needs "
-                             f">= {MIN_RATE_HZ:g} Hz")
         self.args = args
         self.key = args.pose_key or VehicleKeys(args.vehicle_id, args.key_prefix).mocap_pose
         self.cov = covariance(args.position_sigma_m, args.attitude_sigma_rad)
@@ -150,7 +150,8 @@ class Forwarder:
 
 
 def main(argv=None) -> int:
-    return Forwarder(build_parser().parse_args(argv)).run()
+    args = build_parser().parse_args(argv)
+    return cli.start("vision-forwarder", lambda: Forwarder(args)).run()
 
 
 if __name__ == "__main__":

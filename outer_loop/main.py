@@ -50,11 +50,11 @@ from bridge import cli
 from bridge.actuator_target import DirectScale
 from bridge.attitude_target import ClimbScale
 from bridge.command_encoding import CommandScale, NonFiniteCommand, NormalizedEncoder, encode_direct
-from bridge.config import ConfigError, Num, check, load_toml
+from bridge.config import Num, check, load_toml
 from bridge.keys import VehicleKeys
 from bridge.realtime import (LOOP_JITTER_STREAM, DeadlineClock, monotonic_ns, on_stop_signals, percentiles,
                              request_realtime)
-from bridge.zenoh_session import ZenohSetupError, add_zenoh_args, client_flags_from_args, open_session
+from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
 from outer_loop.commander import GUIDED_NOGPS, LAND as LAND_MODE, Commander, Refused, VehicleLost
 from outer_loop.cycle import (DISARMED, DONE, EXIT_DISARMED, EXIT_FAILED_AFTER_ARMING, EXIT_FLOWN,
                               EXIT_MODE_TAKEN, EXIT_NO_POSES, EXIT_REFUSED, EXIT_VEHICLE_LOST,
@@ -477,7 +477,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     try:
         loop = OuterLoop(args)
-    except (FlightRefused, ConfigError, ValueError, ZenohSetupError, OSError) as e:
+    except (FlightRefused, *cli.SETUP_ERRORS) as e:
         print(f"outer-loop: {e}", file=sys.stderr)
         return EXIT_REFUSED
 

@@ -24,12 +24,11 @@ import numpy as np
 import zenoh
 
 from bridge import cli, frames, pose_codec
-from bridge.config import ConfigError
 from bridge.keys import VehicleKeys
-from bridge.mavlink_endpoint import Endpoint, LinkUrlError
+from bridge.mavlink_endpoint import Endpoint
 from bridge.natnet_server import BodySample, NatNetServer, frame_of_data
 from bridge.realtime import LOOP_JITTER_STREAM, DeadlineClock, monotonic_ns, on_stop_signals, request_realtime
-from bridge.zenoh_session import ZenohSetupError, add_zenoh_args, flags_from_args, open_session
+from bridge.zenoh_session import add_zenoh_args, flags_from_args, open_session
 from sitl.autopilot import CRITICAL, INFO
 from sitl.live import LiveSim
 from sitl.mavlink_server import MavlinkServer
@@ -279,7 +278,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         proc = SitlProcess(args)
-    except (ConfigError, LinkUrlError, ZenohSetupError, OSError) as e:
+    except cli.SETUP_ERRORS as e:
         print(f"sitl: {e}", file=sys.stderr)
         return 2
 
