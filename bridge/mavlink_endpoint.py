@@ -9,7 +9,9 @@ URLs are pymavlink-style:
 Each peer has its own pymavlink parser (robust mode: bad bytes come back as
 BAD_DATA instead of an exception), its own sequence numbers, its own message
 intervals, and counters: bytes, frames, junk bytes, bad CRCs, other bad
-frames, unknown message ids. Reading and handling are bounded by a time budget the caller
+frames, unknown message ids, refused signatures (with a signing key: every
+peer's frames signed, unsigned or badly signed ones refused; bridge.mavlink_signing).
+Reading and handling are bounded by a time budget the caller
 gives, so a flood slows the flooder (TCP back-pressure, or the kernel
 dropping its datagrams) and never the loop; a budget used up is counted.
 The budget is shared fairly: TCP peers are read round-robin, one chunk each
@@ -35,6 +37,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from bridge import mavlink_signing
 from bridge.realtime import monotonic_ns
 
 MAX_TCP_PEERS = 8
@@ -59,6 +62,7 @@ class PeerCounters:
     bad_crc: int = 0
     bad_frame: int = 0        # wrong length, bad flags, unpack errors
     unknown_msg: int = 0      # valid framing, a message id the dialect does not know
+    bad_signature: int = 0    # signing on: unsigned (but for ArduPilot's exceptions), badly signed or replayed
     tx_frames: int = 0
     tx_dropped: int = 0
     rx_throttled: int = 0     # turns (TCP) or datagrams (UDP) this peer was cut off for its fair share
@@ -102,9 +106,11 @@ class Peer:
         del self.outbuf[:n]
 
 
-def _new_parser(sysid: int, compid: int) -> mavlink.MAVLink:
+def _new_parser(sysid: int, compid: int, signing_key: bytes | None = None) -> mavlink.MAVLink:
     mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
     mav.robust_parsing = True
+    if signing_key is not None:
+        mavlink_signing.sign(mav, signing_key, mavlink_signing.LINK_IDS["sitl"])
     return mav
 
 
@@ -124,10 +130,11 @@ def parse_url(url: str) -> tuple[str, str, int]:
 class Link:
     """One URL; it holds the peers that came through it."""
 
-    def __init__(self, url: str, sysid: int, compid: int):
+    def __init__(self, url: str, sysid: int, compid: int, signing_key: bytes | None = None):
         self.url = url
         self.kind, self.host, self.port = parse_url(url)
         self.sysid, self.compid = sysid, compid
+        self.signing_key = signing_key
         self.peers: list[Peer] = []
         self.retired = PeerCounters()   # what peers that have gone had counted
         self.refused_peers = 0
@@ -148,7 +155,7 @@ class Link:
                 self._udp_peer((self.host, self.port))
 
     def _peer(self, name: str, **kw) -> Peer:
-        p = Peer(name, _new_parser(self.sysid, self.compid), **kw)
+        p = Peer(name, _new_parser(self.sysid, self.compid, self.signing_key), **kw)
         self.peers.append(p)
         return p
 
@@ -262,7 +269,9 @@ def _parse(peer: Peer, data: bytes, handle) -> None:
         kind = m.get_type()
         if kind == "BAD_DATA":
             reason = m.reason
-            if reason == "Bad prefix":
+            if reason == "Invalid signature":
+                c.bad_signature += 1
+            elif reason == "Bad prefix":
                 # bytes, not runs: a run split across reads would count twice
                 c.bad_prefix_bytes += len(m.data)
             elif "CRC" in reason:
@@ -299,8 +308,9 @@ class Tlog:
 class Endpoint:
     """All links of a vehicle: read with a time budget, send to one peer or all."""
 
-    def __init__(self, urls: list[str], sysid: int, compid: int, tlog_path: str | None = None):
-        self.links = [Link(u, sysid, compid) for u in urls]
+    def __init__(self, urls: list[str], sysid: int, compid: int, tlog_path: str | None = None,
+                 signing_key: bytes | None = None):
+        self.links = [Link(u, sysid, compid, signing_key) for u in urls]
         self.tlog = Tlog(tlog_path) if tlog_path else None
         self.budget_exhausted = 0
         self._rr = 0

@@ -17,9 +17,15 @@ its unit:
 - statustext: {"t", "severity", "text"}
 
 Commands are never bridged back unless --allow-commands: then raw MAVLink
-frames put on `{prefix}/{vehicle}/command/mavlink` are written to the vehicle
-as they are (counted; anything that is not a whole valid frame is refused).
-Without the flag nothing subscribes to that key.
+frames put on `{prefix}/{vehicle}/command/mavlink` are decoded, checked against
+an allow-list (`command_verdict`) and sent on as this bridge's own frames (its
+system id, its signature with --signing-key), each refusal counted by reason.
+The default list lets through requests that change nothing a vehicle flies
+(parameter and message reads, stream rates, COMMAND_LONG/INT for
+SET/GET_MESSAGE_INTERVAL and REQUEST_MESSAGE); arming, mode changes, landing,
+parameter writes and setpoints are denied unless named with --allow-message /
+--allow-command. A frame must be one whole valid frame addressed to the
+vehicle. Without --allow-commands nothing subscribes to that key.
 """
 from __future__ import annotations
 
@@ -30,7 +36,7 @@ import sys
 import threading
 import time
 
-from bridge import cli, frames
+from bridge import cli, frames, mavlink_signing
 from bridge.keys import DEFAULT_PREFIX, VehicleKeys
 from bridge.realtime import on_stop_signals
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
@@ -50,12 +56,55 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--vehicle-id", type=cli.key_chunk, default="qball2_0")
     ap.add_argument("--key-prefix", type=cli.key_chunk, default=DEFAULT_PREFIX)
     ap.add_argument("--allow-commands", action="store_true",
-                    help="forward raw MAVLink frames from {prefix}/{vehicle}/command/mavlink to the vehicle")
+                    help="forward MAVLink frames from {prefix}/{vehicle}/command/mavlink to the vehicle, "
+                         "those the allow-list lets through")
+    ap.add_argument("--allow-message", action="append", default=[], type=_message_name, metavar="NAME",
+                    help="also let this message through (e.g. PARAM_SET, SET_MODE), repeatable")
+    ap.add_argument("--allow-command", action="append", default=[], type=_command_name, metavar="NAME",
+                    help="also let this MAV_CMD through in COMMAND_LONG/INT (e.g. COMPONENT_ARM_DISARM, DO_SET_MODE, "
+                         "NAV_LAND), repeatable")
+    mavlink_signing.key_file_arg(ap, "telemetry-bridge")
     ap.add_argument("--source-system", type=cli.integer(1, 255), default=254)
     ap.add_argument("--duration", type=cli.number(0.0, 1e7, above=True))
     ap.add_argument("--report", metavar="FILE", type=cli.out_file)
     add_zenoh_args(ap, default_listen=())
     return ap
+
+
+# What --allow-commands lets through unless told more: reads and stream requests, nothing that flies.
+DEFAULT_MESSAGES = frozenset({"COMMAND_LONG", "COMMAND_INT", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST",
+                              "REQUEST_DATA_STREAM", "MISSION_REQUEST_LIST", "TIMESYNC"})
+DEFAULT_COMMANDS = frozenset({M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAV_CMD_REQUEST_MESSAGE,
+                              M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES})
+
+
+def _message_name(text: str) -> str:
+    name = text.upper()
+    if not hasattr(M, f"MAVLINK_MSG_ID_{name}"):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a MAVLink message name")
+    return name
+
+
+def _command_name(text: str) -> int:
+    name = text.upper().removeprefix("MAV_CMD_")
+    value = getattr(M, f"MAV_CMD_{name}", None)
+    if value is None:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a MAV_CMD name")
+    return value
+
+
+def command_verdict(msg, target_system: int, messages=DEFAULT_MESSAGES, commands=DEFAULT_COMMANDS) -> str | None:
+    """None if the decoded frame may go to the vehicle, else why not (pure)."""
+    kind = msg.get_type()
+    if kind == "BAD_DATA" or kind.startswith("UNKNOWN"):
+        return "not_a_frame"
+    if kind not in messages:
+        return "message_denied"
+    if getattr(msg, "target_system", target_system) not in (0, target_system):
+        return "not_for_the_vehicle"
+    if kind in ("COMMAND_LONG", "COMMAND_INT") and msg.command not in commands:
+        return "command_denied"
+    return None
 
 
 def topic_payloads(msg, t: float) -> list[tuple[str, dict]]:
@@ -89,11 +138,17 @@ class TelemetryBridge:
     def __init__(self, args):
         self.args = args
         self.keys = VehicleKeys(args.vehicle_id, args.key_prefix)
+        key = None if args.signing_key is None else mavlink_signing.load_key(args.signing_key)
         self.conn = mavutil.mavlink_connection(args.vehicle, source_system=args.source_system,
                                                source_component=M.MAV_COMP_ID_ONBOARD_COMPUTER2, autoreconnect=False)
+        if key is not None:
+            mavlink_signing.sign_connection(self.conn, key, mavlink_signing.LINK_IDS["telemetry-bridge"])
         self.session = open_session(client_flags_from_args(args))
         self.pubs = {t: self.session.declare_publisher(self.keys.telemetry(t)) for t in TOPICS}
         self.counts = {t: 0 for t in TOPICS} | {"commands_forwarded": 0, "commands_refused": 0}
+        self.refused: dict[str, int] = {}
+        self.allowed_messages = DEFAULT_MESSAGES | set(args.allow_message)
+        self.allowed_commands = DEFAULT_COMMANDS | set(args.allow_command)
         self.write_lock = threading.Lock()
         self.cmd_sub = None
         if args.allow_commands:
@@ -106,11 +161,14 @@ class TelemetryBridge:
             msgs = self._checker.parse_buffer(frame) or []
         except Exception:   # pymavlink raises its own error types for a bad frame
             msgs = []
-        if len(msgs) != 1 or msgs[0].get_type() == "BAD_DATA":
+        why = "not_a_frame" if len(msgs) != 1 else command_verdict(
+            msgs[0], self.conn.target_system or 1, self.allowed_messages, self.allowed_commands)
+        if why is not None:
             self.counts["commands_refused"] += 1
+            self.refused[why] = self.refused.get(why, 0) + 1
             return
         with self.write_lock:
-            self.conn.write(frame)
+            self.conn.mav.send(msgs[0])   # as this bridge's own frame: its ids, its sequence, its signature
         self.counts["commands_forwarded"] += 1
 
     def _request(self, msg_id: int, hz: float) -> None:
@@ -149,7 +207,8 @@ class TelemetryBridge:
         self.session.close()
         if args.report:
             with open(args.report, "w", encoding="utf-8") as f:
-                json.dump({"counts": self.counts}, f, indent=2)
+                json.dump({"counts": self.counts, "refused": self.refused,
+                           "signing": mavlink_signing.counters(self.conn.mav)}, f, indent=2)
         print(f"telemetry-bridge: stopped; {self.counts}", flush=True)
         return 0
 

@@ -23,7 +23,7 @@ import sys
 import threading
 import time
 
-from bridge import cli, pose_codec
+from bridge import cli, mavlink_signing, pose_codec
 from bridge.external_nav import (EXPECTED_PARAMETERS, MESSAGES, VISION_POSITION_ESTIMATE, ResetCounter,
                                  check_parameters, covariance, message_fields)
 from bridge.keys import DEFAULT_PREFIX, VehicleKeys
@@ -53,6 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--source-system", type=cli.integer(1, 255), default=255)
     ap.add_argument("--duration", type=cli.number(0.0, 1e7, above=True))
     ap.add_argument("--report", metavar="FILE", type=cli.out_file)
+    mavlink_signing.key_file_arg(ap, "vision-forwarder")
     add_zenoh_args(ap, default_listen=())
     return ap
 
@@ -66,9 +67,12 @@ class Forwarder:
         self.lock = threading.Lock()
         self.newest = None
         self.counts = {"received": 0, "refused": 0, "sent": 0, "truth_ignored": 0}
+        key = None if args.signing_key is None else mavlink_signing.load_key(args.signing_key)
         self.conn = mavutil.mavlink_connection(args.vehicle, source_system=args.source_system,
                                                source_component=M.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY,
                                                autoreconnect=False)
+        if key is not None:
+            mavlink_signing.sign_connection(self.conn, key, mavlink_signing.LINK_IDS["vision-forwarder"])
         self.session = open_session(client_flags_from_args(args))
         self.sub = self.session.declare_subscriber(self.key, self._on_pose)
 

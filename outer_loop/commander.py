@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from bridge import frames
+from bridge import frames, mavlink_signing
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 first)
@@ -42,11 +42,15 @@ class ReadOnlyViolation(RuntimeError):
 
 
 class Commander:
-    def __init__(self, url: str, link_timeout_s: float = 0.5, source_system: int = 255):
+    def __init__(self, url: str, link_timeout_s: float = 0.5, source_system: int = 255,
+                 signing_key: bytes | None = None):
         self.url = url
         self.link_timeout_s = link_timeout_s
         self.conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=MY_COMPONENT,
                                                autoreconnect=False)
+        if signing_key is not None:
+            mavlink_signing.sign_connection(self.conn, signing_key, mavlink_signing.LINK_IDS["outer-loop"])
+        self.refused_frames = 0       # BAD_DATA: corrupt, or (signing on) unsigned / badly signed
         self.target = 1
         self.last_rx = 0.0
         self.last_heartbeat = 0.0
@@ -115,6 +119,7 @@ class Commander:
             now = time.monotonic()
             kind = msg.get_type()
             if kind == "BAD_DATA":
+                self.refused_frames += 1
                 continue
             self.last_rx = now
             if kind == "HEARTBEAT" and msg.get_srcComponent() == 1 and msg.autopilot != M.MAV_AUTOPILOT_INVALID:

@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge import cli
+from bridge import cli, mavlink_signing
 from bridge.actuator_target import DirectScale
 from bridge.attitude_target import ClimbScale
 from bridge.command_encoding import CommandScale, NonFiniteCommand, NormalizedEncoder, encode_direct
@@ -154,6 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--rt-priority", type=cli.integer(0, 99), default=40, help="SCHED_FIFO priority to ask for (0 = do not)")
     ap.add_argument("--report", metavar="FILE", type=cli.out_file,
                     help="write the run's figures (timing, latencies, failsafes) as JSON")
+    mavlink_signing.key_file_arg(ap, "outer-loop")
     add_zenoh_args(ap, default_listen=())
     return ap
 
@@ -176,6 +177,7 @@ class OuterLoop:
         import zenoh
 
         self.args = args
+        key = None if args.signing_key is None else mavlink_signing.load_key(args.signing_key)
         self.profile = load_vehicle_scale(args.profile)
         self.law = Law(args.gains or DEFAULT_GAINS[args.scheme], np.random.default_rng(args.seed))
         if self.law.name != args.scheme:
@@ -189,7 +191,7 @@ class OuterLoop:
         self.sub = self.session.declare_subscriber(args.pose_key or self.keys.mocap_pose,
                                                    zenoh.handlers.RingChannel(POSE_RING))
         self.pub_status = self.session.declare_publisher(self.keys.outer_loop_status)
-        self.commander = Commander(args.vehicle, args.link_timeout_s)
+        self.commander = Commander(args.vehicle, args.link_timeout_s, signing_key=key)
         self.commander.read_only = args.shadow
         self.plan_start_pose = None if not args.plan_start_pose else np.array(args.plan_start_pose)
         self.commander.idle = self._feed_poses
@@ -519,6 +521,7 @@ def main(argv=None) -> int:
             Path(args.report).write_text(json.dumps(loop.final | {
                 "exit_code": code, "sent": loop.sent, "failsafe_events": loop.failsafe_events,
                 "poses": loop.poses.counters(), "estimator_refusals": loop.estimator.refusals,
+                "refused_frames": loop.commander.refused_frames,
                 "in_out_us": percentiles(loop.in_out_us),
                 "publish_to_decode_ms": percentiles(loop.poses.transport_ms)}, indent=2))
     return code

@@ -23,7 +23,7 @@ import time
 import numpy as np
 import zenoh
 
-from bridge import cli, frames, pose_codec
+from bridge import cli, frames, mavlink_signing, pose_codec
 from bridge.keys import VehicleKeys
 from bridge.mavlink_endpoint import Endpoint
 from bridge.natnet_server import BodySample, NatNetServer, frame_of_data
@@ -92,6 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--duration", type=cli.number(0.0, 1e7, above=True), help="stop after this many simulated seconds")
     ap.add_argument("--report", metavar="FILE", type=cli.out_file,
                     help="write the final status (timing, counters) as JSON")
+    mavlink_signing.key_file_arg(ap, "sitl")
     add_zenoh_args(ap)
     return ap
 
@@ -111,7 +112,8 @@ class SitlProcess:
         self.sim = LiveSim(profile, scenario, args.seed, self.sysid, args.direct, args.warmup,
                            (x0, y0, z0), yaw0, source_id=args.instance)
         urls = args.mavlink or [f"tcpin:127.0.0.1:{5760 + 10 * args.instance}"]
-        self.endpoint = Endpoint(urls, self.sysid, 1, args.tlog)
+        key = None if args.signing_key is None else mavlink_signing.load_key(args.signing_key)
+        self.endpoint = Endpoint(urls, self.sysid, 1, args.tlog, signing_key=key)
         self.telemetry = Telemetry(self.sim, Origin(*args.origin), uid=0x51B0_0000 + self.sysid)
         self.server = MavlinkServer(self.sim, self.endpoint, self.telemetry, self.sysid)
         self.server.sim_time_of_realtime = self.sim_time_of_realtime
@@ -154,6 +156,7 @@ class SitlProcess:
                       "sim_zero_monotonic_ns": self.clock.start_ns,
                       "sim_zero_realtime_ns": self.clock.start_ns + self._realtime_offset_ns},
             "links": self.endpoint.counters(),
+            "signing": self.args.signing_key is not None,
             "mavlink": self.server.counters(),
             "autopilot": dict(ap.counters),
             "mocap": self.published | {"dropped": sim.mocap.dropped},

@@ -69,6 +69,8 @@ def test_a_zenoh_port_in_use_is_a_message(tmp_path, capsys):
 
 
 class _RecordingCommander:
+    refused_frames = 0
+
     def __init__(self):
         self.sent = []
 

@@ -1,0 +1,113 @@
+"""MAVLink 2 message signing: one key file for every program that commands a vehicle or is commanded.
+
+With a key, a link signs every frame it sends and accepts only frames signed
+with the same key, newer than the last one seen on their stream (link id,
+system, component): an unsigned frame, a bad signature or a replay is
+refused (pymavlink raises, the parser returns BAD_DATA "Invalid signature",
+the link layer counts it). ArduPilot's exception is kept: RADIO_STATUS and
+RADIO, which a SiK telemetry radio injects unsigned, are accepted unsigned.
+
+The key file holds either the 32-byte key as 64 hex digits, or a passphrase
+whose SHA-256 is the key (as MAVProxy's `signing setup PASSPHRASE` and
+ArduPilot's ground stations derive it). It should be readable by its owner
+only; a file others can read is refused.
+
+pymavlink's own check records a stream's timestamp before it compares the
+signature, so one forged frame with a timestamp far ahead would lock that
+stream out (every genuine frame after it looks like a replay); the check
+installed here compares the signature first, as the MAVLink C library does.
+"""
+from __future__ import annotations
+
+import hashlib
+import hmac
+import stat
+import time
+import types
+from pathlib import Path
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from bridge.config import ConfigError
+
+SIGNING_EPOCH_S = 1420070400   # 2015-01-01 UTC: signing timestamps count 10 us from here
+NEW_STREAM_MAX_AGE = 6_000_000  # a new stream's first frame may be at most 60 s behind our clock (10 us units)
+UNSIGNED_ALLOWED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS, mavlink.MAVLINK_MSG_ID_RADIO})
+
+# Link ids, one per program, so each program's frames are a stream of their own.
+LINK_IDS = {"sitl": 0, "outer-loop": 1, "vision-forwarder": 2, "telemetry-bridge": 3}
+
+
+def load_key(path: str | Path) -> bytes:
+    p = Path(path)
+    try:
+        mode = p.stat().st_mode
+        text = p.read_text(encoding="utf-8").strip()
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: signing key file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{p}: signing key file cannot be read: {e}") from None
+    if mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise ConfigError(f"{p}: signing key file is readable by others (chmod 600 it)")
+    if not text:
+        raise ConfigError(f"{p}: signing key file is empty")
+    if len(text) == 64 and all(c in "0123456789abcdefABCDEF" for c in text):
+        return bytes.fromhex(text)
+    return hashlib.sha256(text.encode("utf-8")).digest()
+
+
+def now_timestamp() -> int:
+    return int(max(0.0, time.time() - SIGNING_EPOCH_S) * 1e5)
+
+
+def _allow_unsigned(mav, msg_id: int) -> bool:
+    return msg_id in UNSIGNED_ALLOWED
+
+
+def _check_signature(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+    """The signature first, then the stream's timestamp (see the module's note)."""
+    digest = hashlib.sha256(self.signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+    if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
+        return False
+    link_id = msgbuf[-13]
+    tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+    timestamp = tlow + (thigh << 32)
+    key = (link_id, src_system, src_component)
+    last = self.signing.stream_timestamps.get(key)
+    if last is not None and timestamp <= last:
+        return False   # a replay, or an old frame
+    if last is None and timestamp + NEW_STREAM_MAX_AGE < self.signing.timestamp:
+        return False   # a new stream that starts more than a minute in the past
+    self.signing.stream_timestamps[key] = timestamp
+    self.signing.timestamp = max(self.signing.timestamp, timestamp)
+    return True
+
+
+def sign(mav: mavlink.MAVLink, key: bytes, link_id: int) -> None:
+    """Sign what this parser/packer sends and refuse what it receives unsigned or badly signed."""
+    s = mav.signing
+    s.secret_key = key
+    s.link_id = link_id
+    s.sign_outgoing = True
+    s.timestamp = now_timestamp()
+    s.allow_unsigned_callback = _allow_unsigned
+    mav.check_signature = types.MethodType(_check_signature, mav)
+
+
+def sign_connection(conn, key: bytes, link_id: int) -> None:
+    """The same for a pymavlink mavutil connection."""
+    sign(conn.mav, key, link_id)
+
+
+def counters(mav: mavlink.MAVLink) -> dict:
+    s = mav.signing
+    return {"good": s.goodsig_count, "bad": s.badsig_count, "unsigned_accepted": s.unsigned_count,
+            "refused": s.reject_count}
+
+
+def key_file_arg(ap, prog: str) -> None:
+    """The --signing-key flag, the same for every program."""
+    ap.add_argument("--signing-key", metavar="FILE",
+                    help="MAVLink 2 signing: sign every frame sent and refuse every frame received that is not signed "
+                         "with this key (64 hex digits, or a passphrase hashed with SHA-256 as MAVProxy does; mode 600)"
+                         f"; {prog} uses link id {LINK_IDS.get(prog, 0)}")
