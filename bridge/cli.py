@@ -128,10 +128,13 @@ def key_expr(text: str) -> str:
 
 
 def key_chunk(text: str) -> str:
-    """One chunk of a key (a vehicle id, a prefix): no '/', no wildcards."""
-    if not re.fullmatch(r"[A-Za-z0-9_.\-]+", text):
-        raise Err(f"{text!r}: expected letters, digits, '_', '-', '.'")
-    return text
+    """A vehicle id or key prefix, as bridge.keys allows them (letters, digits, '_', '-'; '/' between chunks)."""
+    from bridge.keys import _check
+
+    try:
+        return _check(text, "name")
+    except ValueError as e:
+        raise Err(str(e)) from None
 
 
 def in_file(text: str) -> str:

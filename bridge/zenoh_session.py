@@ -5,7 +5,10 @@ network that finds (and talks to) whatever else is running. Every program here
 builds its config through `zenoh_config`: multicast scouting is off, and the
 endpoints are exactly the ones given (default: listen on 127.0.0.1). A config
 file (`--zenoh-config`, JSON5) is loaded first; explicit flags then override
-it, and multicast stays off unless that file turns it on deliberately.
+it, and multicast stays off unless that file turns it on deliberately. With
+a file, what the flags leave unsaid (the mode, the endpoints) is the file's:
+a lab's generated client configs (bridge.zenoh_lab) carry their router's
+endpoint, mode, credentials and CA.
 """
 from __future__ import annotations
 
@@ -20,7 +23,7 @@ DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
 @dataclass(frozen=True)
 class ZenohFlags:
-    mode: str = "peer"
+    mode: str | None = None        # None: the config file's, else peer
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
     config_file: str | None = None
@@ -29,9 +32,11 @@ class ZenohFlags:
 
 def add_zenoh_args(ap: argparse.ArgumentParser, default_listen: tuple[str, ...] = (DEFAULT_LISTEN,)) -> None:
     g = ap.add_argument_group("zenoh")
-    g.add_argument("--zenoh-mode", choices=("peer", "client", "router"), default="peer")
+    g.add_argument("--zenoh-mode", choices=("peer", "client", "router"),
+                   help="default: the config file's, else peer")
     g.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", type=cli.zenoh_endpoint,
-                   help=f"endpoint to listen on, repeatable (default {' '.join(default_listen) or 'none'})")
+                   help=f"endpoint to listen on, repeatable (default: the config file's, else "
+                        f"{' '.join(default_listen) or 'none'})")
     g.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", type=cli.zenoh_endpoint,
                    help="endpoint to connect to, repeatable")
     g.add_argument("--zenoh-config", metavar="FILE", type=cli.in_file, help="a zenoh JSON5 config file, applied first")
@@ -39,7 +44,10 @@ def add_zenoh_args(ap: argparse.ArgumentParser, default_listen: tuple[str, ...] 
 
 
 def flags_from_args(args: argparse.Namespace) -> ZenohFlags:
-    listen = args.zenoh_listen if args.zenoh_listen is not None else list(args._zenoh_default_listen)
+    if args.zenoh_listen is not None:
+        listen = args.zenoh_listen
+    else:
+        listen = () if args.zenoh_config else args._zenoh_default_listen
     return ZenohFlags(args.zenoh_mode, tuple(listen), tuple(args.zenoh_connect or ()), args.zenoh_config)
 
 
@@ -47,7 +55,7 @@ def client_flags_from_args(args: argparse.Namespace) -> ZenohFlags:
     """flags_from_args for a program that joins a running system (add_zenoh_args(ap, default_listen=())):
     with no endpoint given it connects to the default one (where sitl listens)."""
     flags = flags_from_args(args)
-    if not flags.listen and not flags.connect:
+    if not flags.listen and not flags.connect and not flags.config_file:
         return ZenohFlags(flags.mode, (), (DEFAULT_LISTEN,), flags.config_file, flags.extra)
     return flags
 
@@ -56,18 +64,17 @@ def zenoh_config(flags: ZenohFlags):
     """A zenoh.Config for these flags (imported lazily: pure tools need not load zenoh)."""
     import zenoh
 
-    if flags.config_file:
-        cfg = zenoh.Config.from_file(flags.config_file)
-        file_sets_multicast = _file_mentions_multicast(flags.config_file)
-    else:
-        cfg = zenoh.Config()
-        file_sets_multicast = False
-    cfg.insert_json5("mode", json.dumps(flags.mode))
-    if not file_sets_multicast:
+    # What the file says, it says deliberately; what it does not, zenoh would default (listen on every
+    # interface, scout by multicast): those are set here, to nothing.
+    text = _read(flags.config_file) if flags.config_file else ""
+    cfg = zenoh.Config.from_file(flags.config_file) if flags.config_file else zenoh.Config()
+    if flags.mode is not None or "mode" not in text:
+        cfg.insert_json5("mode", json.dumps(flags.mode or "peer"))
+    if "multicast" not in text:
         cfg.insert_json5("scouting/multicast/enabled", "false")
-    if flags.listen or not flags.config_file:
+    if flags.listen or "listen" not in text:
         cfg.insert_json5("listen/endpoints", json.dumps(list(flags.listen)))
-    if flags.connect or not flags.config_file:
+    if flags.connect or "connect" not in text:
         cfg.insert_json5("connect/endpoints", json.dumps(list(flags.connect)))
     for key, value in flags.extra.items():
         cfg.insert_json5(key, json.dumps(value))
@@ -89,6 +96,6 @@ def open_session(flags: ZenohFlags):
         raise ZenohSetupError(f"cannot open the Zenoh session ({where}){hint}: {e}") from None
 
 
-def _file_mentions_multicast(path: str) -> bool:
+def _read(path: str) -> str:
     with open(path, encoding="utf-8") as f:
-        return "multicast" in f.read()
+        return f.read()
