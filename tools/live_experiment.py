@@ -107,7 +107,7 @@ def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int, im
 
 def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, gains: str | None = None,
              duration: float = 35.0, extra_outer: tuple = (), extra_sitl: tuple = (),
-             impairment: str | None = None, layout: str = "direct") -> dict:
+             impairment: str | None = None, layout: str = "direct", on_start=None) -> dict:
     """One live flight; returns the score, the outer loop's exit code and where the logs are.
 
     With an impairment file the whole file is applied, as the batch run applies it: the poses
@@ -121,7 +121,10 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     and serves its mocap only as an OptiTrack NatNet server (no Zenoh poses of its own), which
     bridge.mocap_bridge reads and puts on Zenoh for the outer loop; bridge.vision_forwarder sends
     those poses to the autopilot as VISION_POSITION_ESTIMATE; bridge.telemetry_bridge puts the
-    telemetry on Zenoh. What each of them counted is returned under "hardware"."""
+    telemetry on Zenoh. What each of them counted is returned under "hardware".
+
+    on_start, if given, is called once everything but the outer loop runs, with the Zenoh endpoint
+    sitl listens on and the PIDs started so far (a soak test watches them from there)."""
     from bridge.impairment import load_impairment
 
     if layout not in LAYOUTS:
@@ -176,6 +179,8 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
             helpers.append(bridge)
             bridge.stdout.readline()
             pose_args = ("--zenoh-connect", endpoint, "--zenoh-connect", own, "--pose-key", IMPAIRED_KEY)
+        if on_start is not None:
+            on_start({"endpoint": endpoint, "pids": {"sitl": sitl.pid, **{str(h.args[2]): h.pid for h in helpers}}})
         outer = subprocess.run([sys.executable, "-m", "outer_loop.main", "--scheme", scheme, "--trajectory", trajectory,
                                 "--vehicle", vehicle_url, *pose_args, *jitter,
                                 "--duration", str(duration), "--log", str(log_path), "--seed", str(seed),
