@@ -4,7 +4,7 @@ Normalized command u = (u_theta, u_phi, u_zdot, u_psidot) in [-1, 1]^4, (7)-(10)
     theta_d = theta_max u_theta, phi_d = phi_max u_phi, zdot_d = zdot_max u_zdot,
     psidot_d = psidot_max u_psidot,
 with the vehicle's command scale (its QB_* parameters, or the profile's when the
-vehicle has none, as ArduPilot has not). Then, as ARCHITECTURE says for
+vehicle has none, as ArduPilot has not). Then, as docs/ARCHITECTURE.md says for
 ArduCopter in GUIDED_NOGPS (bridge.attitude_target.encode):
 - the lean (phi_d, theta_d) is clamped to the vehicle's tilt limit by the
   sender, because ArduCopter does not apply ANGLE_MAX to this message;

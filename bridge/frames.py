@@ -1,6 +1,6 @@
 """Frames and attitude representations: the one module that converts between them.
 
-Conventions (SPEC §1):
+Conventions (docs/MODEL.md):
 - World W: right-handed, z up, x/y the lab's horizontal axes. Body: FLU.
 - Attitude eta = (phi, theta, psi), ZYX Euler: R = Rz(psi) Ry(theta) Rx(phi),
   body -> world. Quaternions are (w, x, y, z), Hamilton, body -> world.

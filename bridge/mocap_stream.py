@@ -17,6 +17,14 @@ reason). What comes from the stream:
 - the pose: the named rigid body's position and quaternion, converted from
   the system's axes (y-up or z-up) by bridge.frames, the one place that does.
 
+Refused, each counted by reason: a frame without the body, untracked,
+non-finite, before the clock rate is known, older than the newest one
+(never rewound: except that a frame counter more than RESTART_FRAMES behind
+the newest is the server restarting its count, taken up as a new stream, so
+no one frame far ahead can lock the real stream out), stamps that put the
+server's latency outside [0, MAX_LATENCY_S], or a position beyond the pose
+codec's range.
+
 `StreamWatch` turns arrival times into the stream's state (ok / stale / lost)
 for the status key: publication stops by itself when frames stop, and the
 status says why.
@@ -46,7 +54,11 @@ class BodyFrame:
     tracked: bool
 
 
-REFUSALS = ("body_missing", "untracked", "non_finite", "clock_unknown", "stale_order")
+REFUSALS = ("body_missing", "untracked", "non_finite", "clock_unknown", "stale_order", "bad_stamps",
+            "out_of_range")
+RESTART_FRAMES = 1000     # a frame counter this far behind the newest: the server restarted its count
+MAX_LATENCY_S = 1.0       # the server's own latency (transmit - mid-exposure) beyond this: the stamps are wrong
+MAX_POSITION_M = 1e4      # as bridge.pose_codec refuses
 
 
 @dataclass
@@ -54,7 +66,7 @@ class MocapConverter:
     axes: str
     source_id: int = 0
     clock_hz: float | None = None       # None: measured from the stream
-    counts: dict = field(default_factory=lambda: {k: 0 for k in ("converted",) + REFUSALS})
+    counts: dict = field(default_factory=lambda: {k: 0 for k in ("converted", "restarts") + REFUSALS})
     measured_hz: float | None = None    # the stamp clock rate read off the stream so far
     _first: tuple | None = None         # (stamp ticks, timestamp s) of the first frame
     _last_frame: int = -1
@@ -90,16 +102,24 @@ class MocapConverter:
         if rate is None or not rate > 0:
             self.counts["clock_unknown"] += 1
             return None
-        if f.frame_number <= self._last_frame:       # a late duplicate or reordered frame: never rewind
-            self.counts["stale_order"] += 1
+        if f.frame_number <= self._last_frame:
+            if self._last_frame - f.frame_number <= RESTART_FRAMES:   # a late duplicate or reordered frame
+                self.counts["stale_order"] += 1
+                return None
+            self.counts["restarts"] += 1
+        latency_s = (f.stamp_transmit - f.stamp_mid_exposure) / rate
+        if not 0.0 <= latency_s <= MAX_LATENCY_S:
+            self.counts["bad_stamps"] += 1
             return None
-        self._last_frame = f.frame_number
+        if max(abs(float(v)) for v in f.position) > MAX_POSITION_M:
+            self.counts["out_of_range"] += 1
+            return None
         p, q = frames.mocap_to_world(self.axes, f.position, f.quaternion_xyzw)
         norm = float(np.linalg.norm(q))
         if not norm > 0.5:
             self.counts["non_finite"] += 1
             return None
-        latency_s = (f.stamp_transmit - f.stamp_mid_exposure) / rate
+        self._last_frame = f.frame_number
         self.counts["converted"] += 1
         return Pose(f.frame_number & 0xFFFFFFFF, received_realtime_s - latency_s, p, q / norm,
                     FRAME_WORLD_FLU, FLAG_TRACKING_VALID, self.source_id)

@@ -18,6 +18,8 @@ A decoder refuses (PoseDecodeError) anything of the wrong size, magic, version
 or frame, a non-finite field, a position beyond 10 km, or a quaternion whose
 norm is off by more than 1e-3; the caller counts refusals. A new field means a
 new version: decoders refuse versions they do not know rather than misread them.
+Each refusal carries a fixed reason word (PoseDecodeError.reason) to count it
+by, so hostile input cannot grow a counter's keys.
 """
 from __future__ import annotations
 
@@ -40,7 +42,11 @@ _MAX_POSITION_M = 1e4
 
 
 class PoseDecodeError(ValueError):
-    """A payload that is not a valid pose message (the reason is in the text)."""
+    """A payload that is not a valid pose message: `reason` is a fixed word to count it by (the text says more)."""
+
+    def __init__(self, reason: str, text: str):
+        super().__init__(text)
+        self.reason = reason
 
 
 @dataclass(frozen=True)
@@ -71,22 +77,22 @@ def encode(pose: Pose) -> bytes:
 
 def decode(payload: bytes) -> Pose:
     if len(payload) != SIZE:
-        raise PoseDecodeError(f"pose payload is {len(payload)} bytes, expected {SIZE}")
+        raise PoseDecodeError("size", f"pose payload is {len(payload)} bytes, expected {SIZE}")
     (magic, version, frame, flags, seq, source, t_cap, t_pub,
      px, py, pz, qw, qx, qy, qz) = _STRUCT.unpack(payload)
     if magic != MAGIC:
-        raise PoseDecodeError(f"bad magic {magic!r}")
+        raise PoseDecodeError("magic", f"bad magic {magic!r}")
     if version != VERSION:
-        raise PoseDecodeError(f"pose version {version} is not supported (this decoder reads {VERSION})")
+        raise PoseDecodeError("version", f"pose version {version} is not supported (this decoder reads {VERSION})")
     if frame not in (FRAME_WORLD_FLU, FRAME_NED_FRD):
-        raise PoseDecodeError(f"unknown frame {frame}")
+        raise PoseDecodeError("frame", f"unknown frame {frame}")
     values = (t_cap, px, py, pz, qw, qx, qy, qz)
     if not all(math.isfinite(v) for v in values):
-        raise PoseDecodeError("non-finite field")
+        raise PoseDecodeError("non_finite", "non-finite field")
     if max(abs(px), abs(py), abs(pz)) > _MAX_POSITION_M:
-        raise PoseDecodeError("position out of range")
+        raise PoseDecodeError("position_range", "position out of range")
     norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     if abs(norm - 1.0) > 1e-3:
-        raise PoseDecodeError(f"quaternion norm {norm:.6f} is not 1")
+        raise PoseDecodeError("quaternion_norm", f"quaternion norm {norm:.6f} is not 1")
     q = np.array([qw, qx, qy, qz]) / norm
     return Pose(seq, t_cap, np.array([px, py, pz]), q, frame, flags, source, t_pub)

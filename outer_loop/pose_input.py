@@ -74,7 +74,7 @@ class PoseInput:
         try:
             pose = pose_codec.decode(payload)
         except pose_codec.PoseDecodeError as e:
-            return self._refuse(" ".join(str(e).split()[:3]))
+            return self._refuse(e.reason)
         if pose.is_truth:
             return self._refuse("truth_pose")
         if not pose.flags & pose_codec.FLAG_TRACKING_VALID:

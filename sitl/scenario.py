@@ -1,4 +1,4 @@
-"""Scenarios: the disturbances and sensors of a run, as data (SPEC §3).
+"""Scenarios: the disturbances and sensors of a run, as data (docs/MODEL.md).
 
 A scenario file (scenarios/*.toml) states how the plant departs from the
 embedded controller's nominal model, the wind (mean plus Dryden-type gusts),

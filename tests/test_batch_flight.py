@@ -52,7 +52,7 @@ def test_grnn_beats_ecpd_on_position_under_lab():
 
 
 def test_printed_grnn_gains_diverge_on_the_lemniscate():
-    """SPEC §4.1's caution, measured: (66) as printed loses the lemniscate under lab and under nominal."""
+    """The paper's own condition (51), measured: (66) as printed loses the lemniscate under lab and under nominal."""
     for scenario in ("lab", "nominal"):
         r = fly(setup("grnn_paper", by_name("lemniscate"), scenario))
         assert r.diverged, scenario

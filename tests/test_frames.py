@@ -1,4 +1,4 @@
-"""bridge.frames: round trips and the sign conventions of SPEC §1."""
+"""bridge.frames: round trips and the sign conventions of docs/MODEL.md."""
 from __future__ import annotations
 
 import math

@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from tests.sitl_inprocess import InProcessSitl
+from sitl.inprocess import InProcessSitl
 
 GET, SET = M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAV_CMD_SET_MESSAGE_INTERVAL
 ATTITUDE = M.MAVLINK_MSG_ID_ATTITUDE

@@ -117,6 +117,58 @@ def chaos_stream(rng: np.random.Generator, n: int, target: int = 1, sysid: int =
             yield bytes(buf)
 
 
+# Every message the vehicle handles (sitl.mavlink_server), and a GCS heartbeat it ignores.
+HANDLED = ("COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
+           "TIMESYNC", "MISSION_REQUEST_LIST", "MISSION_COUNT", "MISSION_CLEAR_ALL", "REQUEST_DATA_STREAM",
+           "SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET", "VISION_POSITION_ESTIMATE", "ATT_POS_MOCAP",
+           "HEARTBEAT")
+_INT_RANGE = {"uint8_t": (0, 2**8 - 1), "int8_t": (-2**7, 2**7 - 1), "uint16_t": (0, 2**16 - 1),
+              "int16_t": (-2**15, 2**15 - 1), "uint32_t": (0, 2**32 - 1), "int32_t": (-2**31, 2**31 - 1),
+              "uint64_t": (0, 2**64 - 1), "int64_t": (-2**63, 2**63 - 1)}
+_FLOAT_SPECIALS = (math.nan, math.inf, -math.inf, 0.0, -0.0, 1e38, -1e38, 3.4e38, 1e-45, 1.0, -1.0, 0.5, 21196.0,
+                   400.0, 511.0, 510.0, 512.0, 176.0, 20.0, 4.0, 9.0, 1e6, 1e12, 70000.0, -1.0, 65535.0, 65536.0)
+_COMMANDS = (400, 176, 21, 22, 511, 510, 512, 520, 0, 65535)
+
+
+def _field(rng: np.random.Generator, ftype: str, name: str):
+    if ftype == "char":
+        return bytes(rng.integers(0, 256, size=int(rng.integers(0, 17)), dtype=np.uint8))
+    if ftype in ("float", "double"):
+        if rng.random() < 0.5:
+            return float(_FLOAT_SPECIALS[int(rng.integers(0, len(_FLOAT_SPECIALS)))])
+        return float(rng.normal(0.0, 10.0 ** int(rng.integers(-3, 9))))
+    lo, hi = _INT_RANGE[ftype]
+    if name == "command" and rng.random() < 0.7:
+        return _COMMANDS[int(rng.integers(0, len(_COMMANDS)))]
+    if name.startswith("target_system") and rng.random() < 0.8:
+        return int(rng.integers(0, 3))            # mostly at the vehicle (1) or broadcast (0)
+    if rng.random() < 0.3:
+        return int((lo, hi, 0, 1)[int(rng.integers(0, 4))])
+    return int(rng.integers(lo, hi, endpoint=True, dtype=np.uint64 if lo == 0 and hi > 2**63 else np.int64))
+
+
+def random_message(rng: np.random.Generator, kinds=HANDLED):
+    """A well-formed message of one of kinds, every field drawn from its type's whole range (floats mostly from
+    the values that break code: NaN, infinities, float32's extremes, the magic numbers)."""
+    kind = kinds[int(rng.integers(0, len(kinds)))]
+    cls = getattr(M, f"MAVLink_{kind.lower()}_message")
+    args = []
+    for name, ftype, length in zip(cls.fieldnames, cls.fieldtypes, [cls.array_lengths[cls.ordered_fieldnames.index(n)]
+                                                                   for n in cls.fieldnames]):
+        if length and ftype != "char":
+            args.append([_field(rng, ftype, name) for _ in range(length)])
+        else:
+            args.append(_field(rng, ftype, name))
+    return cls(*args)
+
+
+def random_fields_stream(rng: np.random.Generator, n: int, sysid: int = 203) -> Iterator[bytes]:
+    """n frames of random_message, MAVLink 2 (each correctly framed: the vehicle must handle what it says)."""
+    p = _Packer(sysid, 1)
+    for _ in range(n):
+        yield p.pack(random_message(rng))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("url", help="tcp:HOST:PORT of the vehicle")

@@ -1,4 +1,4 @@
-"""Figures of merit of SPEC §6: RMS of the tracking errors over a window, and P_imp%."""
+"""Figures of merit of docs/MODEL.md: RMS of the tracking errors over a window, and P_imp%."""
 from __future__ import annotations
 
 import math

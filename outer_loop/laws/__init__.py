@@ -58,7 +58,7 @@ class Law:
     def __init__(self, gains_file: str | Path, rng: np.random.Generator):
         path = gains_path(gains_file)
         kind = load_toml(path).get("law")
-        if kind not in LAWS:
+        if not isinstance(kind, str) or kind not in LAWS:
             raise ConfigError(f"{path}: law = {kind!r} is not one of {sorted(LAWS)}")
         self.spec = LAWS[kind]
         self.path = str(path)

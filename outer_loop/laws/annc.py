@@ -13,7 +13,7 @@ Attitude (73), eta~ = eta_d - eta:
     tau_eta = M(eta) v_eta' + C(eta, eta') eta' + rho_eta sign(s_eta) + k_eta M v~.
 M, C are the Euler-coordinate inertia and Coriolis matrices; we apply (73) in
 body torques through the identity M a + C eta' = W^T (J (W a + W' eta') +
-omega x J omega) (SPEC §2's form of (4)), so
+omega x J omega) (the form of (4) in docs/MODEL.md), so
     tau_body = J (W a + W' eta') + omega x J omega + W^-T rho_eta sign(s_eta),
     a = v_eta' + k_eta v~.
 Reconstructed where the paper is partial (documented in the gain file too):

@@ -1,6 +1,6 @@
 """Euler-angle kinematics the direct-torque laws (AMRC, ANNC) share.
 
-ZYX Euler angles eta = (phi, theta, psi) and FLU body rates omega (SPEC §1):
+ZYX Euler angles eta = (phi, theta, psi) and FLU body rates omega (docs/MODEL.md):
     omega = W(eta) eta_dot,  W = [[1, 0, -s_theta],
                                   [0, c_phi, s_phi c_theta],
                                   [0, -s_phi, c_phi c_theta]]

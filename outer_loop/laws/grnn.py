@@ -1,4 +1,4 @@
-"""GRNN: the paper's adaptive generalized-regression-network outer loop (SPEC §4.1).
+"""GRNN: the paper's adaptive generalized-regression-network outer loop (docs/MODEL.md).
 
 Law (25), (30), (34):
     r = e' + alpha e

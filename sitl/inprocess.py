@@ -1,4 +1,5 @@
-"""sitl's MAVLink side in one process, no sockets: the live simulation, the real server, a capturing link.
+"""sitl's MAVLink side in one process, no sockets (for tests and the fuzz benchmark): the live simulation,
+the real server, a capturing link.
 
 Frames go in as bytes through a real pymavlink parser (as the link layer
 parses them) and every reply is packed as the link would pack it, so a reply
