@@ -22,18 +22,24 @@ from tools.live_experiment import batch_score, fly_live
 LIVE_S = 20.0   # of trajectory: scored over 10-20 s, live and batch alike (the README's flight does the full 35 s)
 
 
+def _fly(out, scheme):
+    return fly_live(scheme, "lemniscate", "lab", 0, out, duration=LIVE_S,
+                    extra_outer=("--settle", "2", "--report", str(out / f"{scheme}.json")))
+
+
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    """GRNN and ECPD on the lemniscate (the flights the tests below read)."""
+    """GRNN on the lemniscate (the flight the tests below read); ECPD's is flown by the slow test."""
     out = tmp_path_factory.mktemp("live")
-    return {s: fly_live(s, "lemniscate", "lab", 0, out, duration=LIVE_S,
-                        extra_outer=("--settle", "2", "--report", str(out / f"{s}.json")))
-            for s in ("grnn", "ecpd")} | {"out": out}
+    return {"grnn": _fly(out, "grnn"), "out": out}
 
 
-@pytest.mark.parametrize("scheme", ["grnn", "ecpd"])
-def test_live_lemniscate_lands_disarms_and_matches_the_batch_run(live, scheme):
-    r = live[scheme]
+@pytest.fixture(scope="module")
+def live_ecpd(live):
+    return _fly(live["out"], "ecpd")
+
+
+def _lands_disarms_and_matches_the_batch_run(r, scheme, out):
     assert r["returncode"] == 0, r["stderr"]
     assert "landed and disarmed" in r["stdout"]
     meta, log = read_log(r["log"])
@@ -41,14 +47,24 @@ def test_live_lemniscate_lands_disarms_and_matches_the_batch_run(live, scheme):
     phases = {PHASES[int(p)] for p in log[:, COL["phase"]]}
     assert {"takeoff", "settle", "track", "hold", "land"} <= phases
     assert log[:, COL["t_traj"]].max() >= LIVE_S
-    rep = json.loads((live["out"] / f"{scheme}.json").read_text())
+    rep = json.loads((out / f"{scheme}.json").read_text())
     assert rep["exit_code"] == 0 and rep["failsafe_events"] == {"planned_land": 1}
     batch = batch_score({"grnn": "grnn_stable", "ecpd": "ecpd_paper"}[scheme], "lemniscate", "lab", 0, duration=LIVE_S)
     assert r["score"]["pos"] == pytest.approx(batch["pos"], rel=0.25)
 
 
-def test_grnn_beats_ecpd_live(live):
-    assert live["grnn"]["score"]["pos"] < live["ecpd"]["score"]["pos"]
+def test_live_grnn_lemniscate_lands_disarms_and_matches_the_batch_run(live):
+    _lands_disarms_and_matches_the_batch_run(live["grnn"], "grnn", live["out"])
+
+
+@pytest.mark.slow
+def test_live_ecpd_lemniscate_lands_disarms_and_matches_the_batch_run(live, live_ecpd):
+    _lands_disarms_and_matches_the_batch_run(live_ecpd, "ecpd", live["out"])
+
+
+@pytest.mark.slow
+def test_grnn_beats_ecpd_live(live, live_ecpd):
+    assert live["grnn"]["score"]["pos"] < live_ecpd["score"]["pos"]
 
 
 def _outer(tmp_path, v, *extra, report=None):
@@ -130,7 +146,7 @@ def test_malformed_pose_payloads_are_counted_and_the_flight_goes_on(tmp_path):
     report = tmp_path / "outer.json"
     own = f"tcp/127.0.0.1:{free_port()}"   # the outer loop listens too, so the bad publisher reaches it directly
     with sitl(tmp_path, "--warmup", "0.5") as v:
-        proc, log = _outer(tmp_path, v, "--duration", "8", "--settle", "1", "--zenoh-listen", own, report=report)
+        proc, log = _outer(tmp_path, v, "--duration", "3", "--settle", "0.5", "--zenoh-listen", own, report=report)
         _wait_phase(log, "takeoff")
         session = open_session(ZenohFlags(listen=(), connect=(own,)))
         stop = threading.Event()
@@ -229,8 +245,9 @@ def test_a_mode_switch_by_someone_else_stops_the_outer_loop(tmp_path):
     assert FAILSAFES[int(rows[-1, COL["failsafe"]])] == "mode_changed"
 
 
-@pytest.mark.parametrize("change, code, failsafe", [("disarm", 6, "disarmed"), ("guid_options", 7, "param_changed"),
-                                                    ("wpnav_speed_up", 7, "param_changed")])
+@pytest.mark.parametrize("change, code, failsafe", [("disarm", 6, "disarmed"), ("wpnav_speed_up", 7, "param_changed"),
+                                                    pytest.param("guid_options", 7, "param_changed",
+                                                                 marks=pytest.mark.slow)])
 def test_a_disarm_or_a_parameter_change_by_someone_else_is_noticed(tmp_path, change, code, failsafe):
     """Another client force-disarms the vehicle, or changes a parameter the command encoding was built on:
     the outer loop notices at once. A disarm: it stops commanding, exit 6. A changed scale is never flown:

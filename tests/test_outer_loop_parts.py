@@ -120,3 +120,34 @@ def test_a_telemetry_gap_is_not_a_lost_vehicle_but_a_missing_heartbeat_is():
             c.check_link()
     finally:
         c.conn.close()
+
+
+def test_the_commander_records_a_change_of_any_watched_parameter_and_only_those():
+    """ArduPilot broadcasts PARAM_VALUE when anyone sets a parameter: a watched one that changes is recorded
+    (the cycle decision then lands the vehicle), an unwatched one or the same value is not."""
+    from pymavlink.dialects.v20 import ardupilotmega as M
+
+    from outer_loop.commander import Commander
+    from tests.sitl_harness import free_port
+
+    vehicle = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    parser = M.MAVLink(None)
+
+    def frames(*msgs):
+        out = []
+        for m in msgs:
+            out += parser.parse_buffer(bytes(m.pack(vehicle))) or []
+        return out
+
+    c = Commander(f"udpin:127.0.0.1:{free_port()}")
+    try:
+        c.watch({"GUID_OPTIONS": 0.0, "WPNAV_SPEED_UP": 250.0})
+        pv = lambda name, value: M.MAVLink_param_value_message(name.encode(), value, 9, 30, 0)  # noqa: E731
+        c._read = lambda: frames(pv("GUID_OPTIONS", 0.0), pv("WPNAV_SPEED_UP", 250.0), pv("LAND_SPEED", 10.0))
+        c.poll()
+        assert c.changed_params == {}
+        c._read = lambda: frames(pv("GUID_OPTIONS", 8.0))
+        c.poll()
+        assert c.changed_params == {"GUID_OPTIONS": 8.0}
+    finally:
+        c.close()

@@ -1,4 +1,5 @@
-"""10^5 hostile frames at a hovering `sitl`: nothing crashes, nothing non-finite is flown, every bad frame is counted."""
+"""3.5 x 10^4 hostile frames at a hovering `sitl` over TCP: nothing crashes, nothing non-finite is flown, every
+bad frame is counted exactly. (10^6, in process: `python -m tools.fuzz_bench`.)"""
 from __future__ import annotations
 
 import json
@@ -14,9 +15,9 @@ from bridge.zenoh_session import ZenohFlags, open_session
 from tests.sitl_harness import arm_with_retries, report, set_interval, set_mode, sitl
 from tools.mavlink_fuzz import chaos_stream, exact_stream
 
-N_EXACT = 70_000
-N_CHAOS = 15_000
-N_FLOOD = 15_000
+N_EXACT = 25_000
+N_CHAOS = 5_000
+N_FLOOD = 5_000
 
 
 class StatusWatch:
@@ -119,7 +120,7 @@ def test_hostile_frames_are_counted_and_the_hover_holds(tmp_path):
             chaos_errors = sum((counted(after) - counted(mid))[k] for k in bad)
             assert chaos_errors >= N_CHAOS
             assert after["autopilot"]["setpoints"] - mid["autopilot"]["setpoints"] >= N_FLOOD
-            assert sent >= 100_000
+            assert sent == N_EXACT + N_CHAOS + N_FLOOD
 
             # Hover held all along; nothing non-finite reached the wire.
             assert after["mode"] == "GUIDED_NOGPS" and after["armed"]

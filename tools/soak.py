@@ -23,7 +23,7 @@ from pathlib import Path
 from bridge import cli
 from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, open_session
-from tools.live_experiment import fly_live
+from tools.live_experiment import fly_live, free_port
 
 
 def rss_kib(pid: int) -> int | None:
@@ -58,10 +58,12 @@ class Watch:
         self.status: dict[str, dict] = {}
         self.stop = threading.Event()
         self.session = None
+        self.outer_endpoint = f"tcp/127.0.0.1:{free_port()}"
 
     def start(self, info: dict) -> None:
         keys = VehicleKeys()
-        self.session = open_session(ZenohFlags(listen=(), connect=(info["endpoint"],)))
+        # Zenoh peers do not route for each other: connect to sitl and to the outer loop's own endpoint.
+        self.session = open_session(ZenohFlags(listen=(), connect=(info["endpoint"], self.outer_endpoint)))
         for name, key in (("sitl", keys.sitl_status), ("outer-loop", keys.outer_loop_status)):
             self.session.declare_subscriber(key, lambda s, n=name: self.status.__setitem__(
                 n, json.loads(bytes(s.payload.to_bytes()))))
@@ -118,7 +120,8 @@ def main(argv=None) -> int:
     watch = Watch(out, args.every_s)
     try:
         r = fly_live(args.scheme, "lemniscate", "lab", 0, out, duration=args.minutes * 60.0,
-                     extra_outer=("--report", str(out / "outer.json")), impairment=args.impairment,
+                     extra_outer=("--report", str(out / "outer.json"), "--zenoh-listen", watch.outer_endpoint),
+                     impairment=args.impairment,
                      on_start=watch.start)
     finally:
         watch.close()
