@@ -221,26 +221,32 @@ def test_live_flight_through_the_impaired_pose_path_matches_batch(tmp_path, impa
     assert r["score"]["pos"] == pytest.approx(batch["pos"], rel=0.25)
 
 
-def test_a_mode_switch_by_someone_else_stops_the_outer_loop(tmp_path):
-    """The safety pilot's switch (here a second client setting STABILIZE) mid-flight: outer-loop stops
-    commanding and exits 5 with the reason; the event is in its report and its log."""
+def _interfere_in_track(tmp_path, act):
+    """A hover flown by outer-loop; once it tracks, act(another client of the vehicle); then (exit code, stderr,
+    report, log rows)."""
     report = tmp_path / "outer.json"
     with sitl(tmp_path, "--warmup", "0.5") as v:
-        proc, log = _outer(tmp_path, v, "--duration", "20", report=report)
+        proc, log = _outer(tmp_path, v, "--duration", "20", "--settle", "0.5", report=report)
         try:
             _wait_phase(log, "track")
-            pilot = v.connect(source_system=200)
-            pilot.set_mode(0)                                  # STABILIZE
-            code = proc.wait(15)
-            pilot.close()
+            other = v.connect(source_system=201)
+            act(other)
+            code = proc.wait(40)
+            other.close()
         finally:
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
-    err = proc.stderr.read()
-    assert code == 5 and "left GUIDED_NOGPS" in err, err
-    assert json.loads(report.read_text())["failsafe_events"].get("mode_changed") == 1
     _, rows = read_log(log)
+    return code, proc.stderr.read(), json.loads(report.read_text()), rows
+
+
+def test_a_mode_switch_by_someone_else_stops_the_outer_loop(tmp_path):
+    """The safety pilot's switch (here a second client setting STABILIZE) mid-flight: outer-loop stops
+    commanding and exits 5 with the reason; the event is in its report and its log."""
+    code, err, rep, rows = _interfere_in_track(tmp_path, lambda pilot: pilot.set_mode(0))   # STABILIZE
+    assert code == 5 and "left GUIDED_NOGPS" in err, err
+    assert rep["failsafe_events"].get("mode_changed") == 1
     assert PHASES[int(rows[-1, COL["phase"]])] == "track" and np.isfinite(rows).all()
     assert FAILSAFES[int(rows[-1, COL["failsafe"]])] == "mode_changed"
 
@@ -252,29 +258,15 @@ def test_a_disarm_or_a_parameter_change_by_someone_else_is_noticed(tmp_path, cha
     """Another client force-disarms the vehicle, or changes a parameter the command encoding was built on:
     the outer loop notices at once. A disarm: it stops commanding, exit 6. A changed scale is never flown:
     it lands the vehicle, exit 7 (today it flew on, failsafe none)."""
-    report = tmp_path / "outer.json"
-    with sitl(tmp_path, "--warmup", "0.5") as v:
-        proc, log = _outer(tmp_path, v, "--duration", "20", "--settle", "0.5", report=report)
-        try:
-            _wait_phase(log, "track")
-            other = v.connect(source_system=201)
-            if change == "disarm":
-                other.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196,
-                                            0, 0, 0, 0, 0)
-            else:
-                name, value = {"guid_options": (b"GUID_OPTIONS", 8), "wpnav_speed_up": (b"WPNAV_SPEED_UP", 100)}[change]
-                other.mav.param_set_send(1, 1, name, value, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
-            rc = proc.wait(40)
-            other.close()
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-    err = proc.stderr.read()
+    def act(other):
+        if change == "disarm":
+            other.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0)
+        else:
+            name, value = {"guid_options": (b"GUID_OPTIONS", 8), "wpnav_speed_up": (b"WPNAV_SPEED_UP", 100)}[change]
+            other.mav.param_set_send(1, 1, name, value, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+    rc, err, rep, rows = _interfere_in_track(tmp_path, act)
     assert rc == code, err
-    rep = json.loads(report.read_text())
     assert rep["failsafe_events"].get(failsafe) == 1 and rep["exit_code"] == code
-    _, rows = read_log(log)
     fs = [FAILSAFES[int(f)] for f in rows[:, COL["failsafe"]]]
     assert failsafe in fs and np.isfinite(rows).all()
     if change != "disarm":   # landed: the last rows are the landing, and the vehicle disarmed itself
