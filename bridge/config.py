@@ -113,7 +113,7 @@ def _scalar(value: Any, spec: Num, where: str, name: str) -> float | int:
         raise ConfigError(f"{where}: {name} is not finite ({value})")
     if not spec.lo <= value <= spec.hi:
         raise ConfigError(f"{where}: {name} = {value} is outside [{spec.lo}, {spec.hi}]")
-    return int(value) if spec.integer else float(value)
+    return int(value) if spec.integer else float(value) + 0.0   # + 0.0: -0.0 is 0.0 (a range of -0.0 is no range)
 
 
 def load(path: str | Path, schema: Schema) -> dict[str, Any]:

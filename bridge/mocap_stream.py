@@ -22,8 +22,8 @@ non-finite, before the clock rate is known, older than the newest one
 (never rewound: except that a frame counter more than RESTART_FRAMES behind
 the newest is the server restarting its count, taken up as a new stream, so
 no one frame far ahead can lock the real stream out), stamps that put the
-server's latency outside [0, MAX_LATENCY_S], or a position beyond the pose
-codec's range.
+server's latency outside [0, MAX_LATENCY_S], a position beyond the pose
+codec's range, or a quaternion far from unit length.
 
 `StreamWatch` turns arrival times into the stream's state (ok / stale / lost)
 for the status key: publication stops by itself when frames stop, and the
@@ -55,7 +55,7 @@ class BodyFrame:
 
 
 REFUSALS = ("body_missing", "untracked", "non_finite", "clock_unknown", "stale_order", "bad_stamps",
-            "out_of_range")
+            "out_of_range", "bad_quaternion")
 RESTART_FRAMES = 1000     # a frame counter this far behind the newest: the server restarted its count
 MAX_LATENCY_S = 1.0       # the server's own latency (transmit - mid-exposure) beyond this: the stamps are wrong
 MAX_POSITION_M = 1e4      # as bridge.pose_codec refuses
@@ -114,11 +114,13 @@ class MocapConverter:
         if max(abs(float(v)) for v in f.position) > MAX_POSITION_M:
             self.counts["out_of_range"] += 1
             return None
+        # A rigid body's orientation is a unit quaternion; one far from it is a corrupt frame (and, far
+        # enough, overflows the conversion).
+        if not 0.9 < math.hypot(*f.quaternion_xyzw) < 1.1:
+            self.counts["bad_quaternion"] += 1
+            return None
         p, q = frames.mocap_to_world(self.axes, f.position, f.quaternion_xyzw)
         norm = float(np.linalg.norm(q))
-        if not norm > 0.5:
-            self.counts["non_finite"] += 1
-            return None
         self._last_frame = f.frame_number
         self.counts["converted"] += 1
         return Pose(f.frame_number & 0xFFFFFFFF, received_realtime_s - latency_s, p, q / norm,

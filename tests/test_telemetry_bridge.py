@@ -23,7 +23,8 @@ def test_telemetry_topics_and_commands_only_when_allowed(tmp_path, allow):
     report = tmp_path / "tb.json"
     with sitl(tmp_path, "--warmup", "0.2", "--start", "0.2,0.3,0,0") as v:
         tb = subprocess.Popen([sys.executable, "-m", "bridge.telemetry_bridge", "--vehicle", v.url, "--zenoh-listen",
-                               own, "--report", str(report), *(["--allow-commands"] if allow else [])],
+                               own, "--report", str(report),
+                               *(["--allow-commands", "--allow-command", "COMPONENT_ARM_DISARM"] if allow else [])],
                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
             assert tb.stdout.readline().startswith("telemetry-bridge: "), tb.stderr.read()
@@ -67,3 +68,20 @@ def test_telemetry_topics_and_commands_only_when_allowed(tmp_path, allow):
         assert not armed_after and counts["commands_forwarded"] == 1 and counts["commands_refused"] == 1
     else:
         assert armed_after and counts["commands_forwarded"] == 0
+
+
+def test_the_default_allow_list_refuses_arming_modes_parameter_writes_and_setpoints():
+    from bridge.telemetry_bridge import command_verdict
+
+    M = mavutil.mavlink
+    enc = M.MAVLink(None)
+    deny = [enc.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0),
+            enc.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 20, 0, 0, 0, 0, 0),
+            enc.set_mode_encode(1, 1, 20), enc.param_set_encode(1, 1, b"GUID_OPTIONS", 8, 9),
+            enc.set_attitude_target_encode(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.9)]
+    assert [command_verdict(m, 1) for m in deny] == ["command_denied", "command_denied", "message_denied",
+                                                      "message_denied", "message_denied"]
+    allow = [enc.command_long_encode(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 30, 1e5, 0, 0, 0, 0, 0),
+             enc.param_request_read_encode(1, 1, b"ANGLE_MAX", -1)]
+    assert [command_verdict(m, 1) for m in allow] == [None, None]
+    assert command_verdict(enc.param_request_read_encode(7, 1, b"ANGLE_MAX", -1), 1) == "not_for_the_vehicle"
