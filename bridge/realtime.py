@@ -66,6 +66,11 @@ class Scheduling:
         return f"SCHED_OTHER ({self.reason})"
 
 
+# The link-impairment programs emulate a network: they only wait and forward, and must not be delayed by the
+# loops' CPU use (sitl asks for 50, outer-loop for 40), or the impairment applied would not be the one asked.
+NETWORK_RT_PRIORITY = 60
+
+
 def request_realtime(priority: int | None) -> Scheduling:
     """Ask for SCHED_FIFO at `priority` (None: do not ask); report what we got."""
     if priority is None:
