@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from dataclasses import dataclass, field
 
 from bridge import cli
@@ -66,7 +67,7 @@ def zenoh_config(flags: ZenohFlags):
 
     # What the file says, it says deliberately; what it does not, zenoh would default (listen on every
     # interface, scout by multicast): those are set here, to nothing.
-    text = _read(flags.config_file) if flags.config_file else ""
+    text = _without_comments(_read(flags.config_file)) if flags.config_file else ""
     cfg = zenoh.Config.from_file(flags.config_file) if flags.config_file else zenoh.Config()
     if flags.mode is not None or "mode" not in text:
         cfg.insert_json5("mode", json.dumps(flags.mode or "peer"))
@@ -78,7 +79,19 @@ def zenoh_config(flags: ZenohFlags):
         cfg.insert_json5("connect/endpoints", json.dumps(list(flags.connect)))
     for key, value in flags.extra.items():
         cfg.insert_json5(key, json.dumps(value))
+    _refuse_wildcard_listen(cfg)
     return cfg
+
+
+def _refuse_wildcard_listen(cfg) -> None:
+    """Whatever the file and flags said, never listen on every interface (zenoh's own default does)."""
+    listen = json.loads(cfg.get_json("listen/endpoints"))
+    if isinstance(listen, dict):   # zenoh's per-mode default, left in place
+        listen = listen.get(json.loads(cfg.get_json("mode")), [])
+    wild = [e for e in listen if "0.0.0.0" in e or "[::]" in e]
+    if wild:
+        raise ZenohSetupError(f"refusing to listen on every interface ({', '.join(wild)}): give explicit "
+                              "endpoints (--zenoh-listen tcp/ADDRESS:PORT, or in the config file)")
 
 
 class ZenohSetupError(ValueError):
@@ -99,3 +112,8 @@ def open_session(flags: ZenohFlags):
 def _read(path: str) -> str:
     with open(path, encoding="utf-8") as f:
         return f.read()
+
+
+def _without_comments(text: str) -> str:
+    """JSON5 text without its comments, so a key named only in a comment does not count as set."""
+    return re.sub(r"/\*.*?\*/|//[^\n]*", "", text, flags=re.S)

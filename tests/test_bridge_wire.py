@@ -147,3 +147,18 @@ def test_two_peers_on_loopback_exchange_every_pose_in_order():
     finally:
         sub_session.close()
         pub_session.close()
+
+
+@pytest.mark.parametrize("listen", ["tcp/0.0.0.0:7447", "tcp/[::]:7447"])
+def test_a_zenoh_session_never_listens_on_every_interface(tmp_path, listen):
+    from bridge.zenoh_session import ZenohFlags, ZenohSetupError, open_session
+
+    with pytest.raises(ZenohSetupError, match="every interface"):
+        open_session(ZenohFlags(listen=(listen,)))
+    cfg = tmp_path / "z.json5"
+    cfg.write_text('{mode: "peer", /* no endpoints: zenoh would listen everywhere */ }')
+    s = open_session(ZenohFlags(config_file=str(cfg)))      # the file left it out: set to nothing, not zenoh's
+    s.close()
+    cfg.write_text(f'{{mode: "peer", listen: {{endpoints: ["{listen}"]}}}}')
+    with pytest.raises(ZenohSetupError, match="every interface"):
+        open_session(ZenohFlags(config_file=str(cfg)))
