@@ -78,6 +78,7 @@ LAND_WAIT_S = 30.0
 POSE_RING = 64              # poses zenoh keeps for the loop between cycles (the newest)
 START_POSES = 10            # consistent poses needed before arming
 START_POSE_TIMEOUT_S = 10.0
+CLOCK_POSES = 30            # poses the clock offset is measured over (--pose-clock stream): the fastest arrival
 _NO_REFERENCE = np.zeros(12)
 
 
@@ -125,9 +126,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--pose-key", type=cli.key_expr, help="Zenoh key of the poses (default: the vehicle id's mocap key)")
     ap.add_argument("--pose-source", type=cli.integer(0, 2**32 - 1),
                     help="the source id poses must carry (default: the first one seen; any other is refused)")
+    ap.add_argument("--pose-clock", choices=("host", "stream"), default="host",
+                    help="host: the pose source stamps on this host's clock (the same host, or PTP/NTP-synchronized); "
+                         "stream: measure the offset from the stream before arming (the fastest arrival - publish "
+                         "time) and judge every pose's age with it")
     ap.add_argument("--pose-clock-offset-s", type=cli.number(-1e6, 1e6), default=0.0,
-                    help="add this to every capture time to put it on this host's clock (a mocap host whose clock "
-                         "differs; measure it with chrony/PTP, or from the refusals the run reports)")
+                    help="(--pose-clock host) add this to every capture time to put it on this host's clock")
     ap.add_argument("--vehicle-id", type=cli.key_chunk, default="qball2_0")
     ap.add_argument("--key-prefix", type=cli.key_chunk, default="qball")
     ap.add_argument("--rate", type=cli.number(50.0, 2000.0), default=500.0, help="controller rate [Hz]")
@@ -185,7 +189,8 @@ class OuterLoop:
         self.trajectory = by_name(args.trajectory)
         self.keys = VehicleKeys(args.vehicle_id, args.key_prefix)
         self.estimator = PoseEstimator(load_estimator(profile=self.profile.values))
-        self.poses = PoseInput(args.pose_source, max_age_s=args.lost_pose_s, clock_offset_s=args.pose_clock_offset_s)
+        self.poses = PoseInput(args.pose_source, max_age_s=args.lost_pose_s, clock_offset_s=args.pose_clock_offset_s,
+                               measure_clock=args.pose_clock == "stream")
         self.session = open_session(client_flags_from_args(args))
         # Poses wait in a ring inside zenoh (no Python per sample); the loop takes a bounded number each cycle.
         self.sub = self.session.declare_subscriber(args.pose_key or self.keys.mocap_pose,
@@ -283,16 +288,23 @@ class OuterLoop:
         plan starts; a stream the innovation gate already refuses at rest is not one to take off on)."""
         t_end = time.monotonic() + START_POSE_TIMEOUT_S
         c = self.commander
-        while time.monotonic() < t_end and self.poses.accepted < START_POSES:
+        poses = self.poses
+        while time.monotonic() < t_end and poses.accepted < START_POSES:
             c.send_heartbeat_if_due()
             c.poll()
             self._feed_poses()
-            time.sleep(0.02)
+            if not poses.clock_locked and poses.clock_samples >= CLOCK_POSES:
+                self._say(f"pose clock offset measured from the stream: {poses.lock_clock() * 1e3:+.1f} ms")
+            # While measuring, take each pose as it arrives: its arrival is when it is taken from the ring.
+            time.sleep(0.02 if poses.clock_locked else 0.001)
         key = self.args.pose_key or self.keys.mocap_pose
-        if self.poses.accepted == 0:
-            refused = self.poses.counters()["rejected"]
+        if poses.accepted == 0:
+            refused = poses.counters()["rejected"]
+            ahead = -poses.clock_offset_measured_s
+            why = (f"; the source's clock runs {ahead:.3f} s ahead of this host's, measured from the stream: "
+                   "synchronize the clocks, or fly with --pose-clock stream") if ahead > poses.future_s else ""
             raise TimeoutError(f"no usable mocap pose on {key} within {START_POSE_TIMEOUT_S:g} s"
-                               + (f" (refused: {refused})" if refused else ""))
+                               + (f" (refused: {refused})" if refused else "") + why)
         gated = self.estimator.refusals["innovation_gate"]
         if self.poses.accepted < START_POSES or gated:
             raise FlightRefused(f"the pose stream on {key} is not fit to take off on: {self.poses.accepted} poses "

@@ -18,6 +18,14 @@ each refusal counted by reason, and only what passes reaches the estimator:
    neither lock the real stream out (the estimator refuses samples older than
    its newest) nor make the pose age negative.
 
+The offset between the source's clock and this host's is measured from the
+stream as it comes (`clock_offset_measured_s`: the smallest arrival - publish
+time of the pinned source, i.e. the offset plus the fastest delivery). With
+`measure_clock` the loop takes it as `clock_offset_s` once START samples have
+shown it (`lock_clock`), for a mocap host whose clock is not this one's; until
+then nothing is admitted. Otherwise the two clocks are taken to be one (the
+same host, or PTP/NTP), and the measured offset only explains a refusal.
+
 What passes goes to the estimator as (capture time on this host's clock,
 (x, y, z, psi), seq), in capture order; the estimator's own innovation gate
 (outer_loop.estimator) then refuses what the vehicle cannot physically have
@@ -25,6 +33,7 @@ done. Persistent refusal leaves the pose to go stale, and the failsafes take ove
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections import Counter, deque
@@ -38,11 +47,15 @@ FUTURE_S = 0.02        # a capture ahead of its arrival by more than this is ref
 
 class PoseInput:
     def __init__(self, source_id: int | None = None, max_age_s: float = 1.0, future_s: float = FUTURE_S,
-                 clock_offset_s: float = 0.0, max_per_cycle: int = MAX_PER_CYCLE, report=None):
+                 clock_offset_s: float = 0.0, max_per_cycle: int = MAX_PER_CYCLE, report=None,
+                 measure_clock: bool = False):
         self.source_id = source_id           # None: pin the first source seen
         self.max_age_s = max_age_s
         self.future_s = future_s
         self.clock_offset_s = clock_offset_s
+        self.clock_locked = not measure_clock
+        self.clock_offset_measured_s = math.inf   # min(arrival - publish) of the pinned source so far
+        self.clock_samples = 0
         self.max_per_cycle = max_per_cycle
         self.report = report or (lambda text: print(f"outer-loop: {text}", file=sys.stderr, flush=True))
         self.received = 0
@@ -88,6 +101,14 @@ class PoseInput:
                 self.report(f"REFUSING poses from source id {pose.source_id} (pinned to {self.source_id}): "
                             "a second publisher on the pose key")
             return self._refuse("other_source")
+        if pose.publish_time_ns:
+            source_latency = pose.publish_time_ns / 1e9 - pose.capture_time_s
+            if not 0.0 <= source_latency <= self.max_age_s:
+                return self._refuse("bad_stamps")   # published before its capture, or long after
+            self.clock_offset_measured_s = min(self.clock_offset_measured_s, t_rx - pose.publish_time_ns / 1e9)
+            self.clock_samples += 1
+        if not self.clock_locked:
+            return self._refuse("clock_unmeasured")
         capture = pose.capture_time_s + self.clock_offset_s
         if capture > t_rx + self.future_s:
             return self._refuse("capture_in_future")
@@ -106,6 +127,14 @@ class PoseInput:
             self.transport_ms.append(t_rx * 1e3 - pose.publish_time_ns / 1e6)
         return capture, (float(position[0]), float(position[1]), float(position[2]), yaw), pose.seq
 
+    def lock_clock(self) -> float:
+        """Take the offset measured so far as the clock offset (measure_clock); returns it."""
+        if not math.isfinite(self.clock_offset_measured_s):
+            raise ValueError("no pose with a publish time: the clock offset cannot be measured from the stream")
+        self.clock_offset_s = self.clock_offset_measured_s
+        self.clock_locked = True
+        return self.clock_offset_s
+
     def _refuse(self, reason: str) -> None:
         self.rejected[reason] += 1
         return None
@@ -113,4 +142,6 @@ class PoseInput:
     def counters(self) -> dict:
         return {"received": self.received, "accepted": self.accepted, "rejected": dict(self.rejected),
                 "rejected_total": sum(self.rejected.values()), "flood_cycles": self.flood_cycles,
-                "source_id": self.source_id}
+                "source_id": self.source_id, "clock_offset_s": self.clock_offset_s,
+                "clock_offset_measured_s": (self.clock_offset_measured_s
+                                            if math.isfinite(self.clock_offset_measured_s) else None)}

@@ -112,3 +112,34 @@ def test_a_flood_costs_a_bounded_amount_of_work_per_cycle_and_is_counted():
         pi.take(counting, now_rt=10.2)
     assert len(decoded) == 3 * pi.max_per_cycle                # today: every sample, in the Zenoh thread
     assert pi.counters()["flood_cycles"] == 3
+
+
+def _stamped(seq, t_capture, t_publish):
+    return pc.encode(pc.Pose(seq, t_capture, np.array([0.0, 0.0, 1.0]), Q, publish_time_ns=int(t_publish * 1e9)))
+
+
+def test_the_clock_offset_is_measured_from_the_stream_and_used_when_asked():
+    """A mocap host 5 s ahead: in host mode every pose is refused, with the offset measured to say why; in
+    stream mode the offset is measured from the first poses (fastest arrival - publish) and ages are right."""
+    ahead = 5.0
+    stream = [(_stamped(k, 1000.0 + ahead + k / RATE, 1000.0 + ahead + k / RATE + 0.005),
+               1000.0 + k / RATE + 0.005 + 0.0003 * (k % 3)) for k in range(30)]
+    host = PoseInput(report=lambda text: None)
+    for payload, t_rx in stream:
+        host.take(_ring([payload]), now_rt=t_rx)
+    assert host.accepted == 0 and host.clock_offset_measured_s == pytest.approx(-ahead, abs=1e-6)
+    measured = PoseInput(report=lambda text: None, measure_clock=True)
+    got = []
+    for k, (payload, t_rx) in enumerate(stream):
+        got += measured.take(_ring([payload]), now_rt=t_rx)
+        if k == 9:
+            assert measured.lock_clock() == pytest.approx(-ahead, abs=1e-6)
+    assert measured.rejected == {"clock_unmeasured": 10} and len(got) == 20
+    ages = [t_rx - capture for (capture, _, _), (_, t_rx) in zip(got, stream[10:])]
+    assert min(ages) >= 0.005 - 1e-6 and max(ages) < 0.0062       # the source's own 5 ms latency is kept
+
+
+def test_a_capture_after_its_publish_time_is_refused():
+    pi = PoseInput(report=lambda text: None)
+    assert pi.admit(_stamped(1, 1003600.0, 1000.0), 1000.01) is None
+    assert pi.rejected == {"bad_stamps": 1}

@@ -114,7 +114,7 @@ def test_pose_input_never_raises_and_admits_only_what_it_can_age(payload, t_rx):
     got = pi.admit(payload, t_rx)
     assert pi.received == 1 and pi.accepted + sum(pi.rejected.values()) == 1
     assert set(pi.rejected) <= REASONS | {"truth_pose", "tracking_invalid", "other_source", "capture_in_future",
-                                          "too_old"}
+                                          "too_old", "bad_stamps"}
     if got is not None:
         capture, pose, _ = got
         assert t_rx - pi.max_age_s <= capture <= t_rx and all(math.isfinite(v) for v in pose)
