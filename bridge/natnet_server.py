@@ -42,6 +42,7 @@ APP_VERSION = (2, 3, 0, 0)
 CLOCK_HZ = 1_000_000_000        # the stamps are the host's CLOCK_MONOTONIC in ns
 DATASET_RIGID_BODY = 1
 CLIENT_TIMEOUT_S = 5.0
+MAX_CLIENTS = 8            # unicast clients served at once (a lab has one or two)
 TRACKED = 0x01
 
 
@@ -96,7 +97,8 @@ class NatNetServer:
         self.bodies = bodies
         self.clock = clock                       # seconds, for client time-outs
         self.clients: dict[tuple, float] = {}    # address -> last heard
-        self.counts = {"connects": 0, "requests": 0, "frames_sent": 0, "bad_packets": 0, "timeouts": 0}
+        self.counts = {"connects": 0, "requests": 0, "frames_sent": 0, "bad_packets": 0, "timeouts": 0,
+                       "refused_clients": 0}
 
     @property
     def port(self) -> int:
@@ -127,6 +129,9 @@ class NatNetServer:
 
     def _handle(self, message_id: int, body: bytes, addr, now: float) -> None:
         if message_id == NAT_CONNECT:
+            if addr not in self.clients and len(self.clients) >= MAX_CLIENTS:
+                self.counts["refused_clients"] += 1   # a spoofed-address storm must not grow the table
+                return
             self.clients[addr] = now
             self.counts["connects"] += 1
             self._send(server_info(self.port), addr)

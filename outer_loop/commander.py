@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections import deque
 
 import numpy as np
 
@@ -63,7 +64,8 @@ class Commander:
         # PARAM_VALUE whenever a parameter is set, by anyone).
         self.watched: dict[str, float] = {}
         self.changed_params: dict[str, float] = {}
-        self.texts: list[str] = []
+        self.texts: deque = deque(maxlen=50)   # the newest STATUSTEXTs (the arming refusal's reason)
+        self._wanted: set[str] = set()         # parameters asked for: the only ones kept
         self._next_heartbeat = 0.0
         self.closed = False
         # Shadow mode: HEARTBEAT and parameter reads only. Every path that would command the vehicle
@@ -131,7 +133,7 @@ class Commander:
                 self.attitude = (now, msg)
             elif kind == "EXTENDED_SYS_STATE":
                 self.landed = msg.landed_state == M.MAV_LANDED_STATE_ON_GROUND
-            elif kind == "PARAM_VALUE":
+            elif kind == "PARAM_VALUE" and (msg.param_id in self._wanted or msg.param_id in self.watched):
                 self.params[msg.param_id] = msg.param_value
                 was = self.watched.get(msg.param_id)
                 if was is not None and not _same(msg.param_value, was):
@@ -161,6 +163,7 @@ class Commander:
     def read_params(self, names: list[str], timeout_s: float = 5.0) -> dict[str, float]:
         """The parameters that exist on the vehicle among names (absent ones are simply missing)."""
         t_end = time.monotonic() + timeout_s
+        self._wanted |= set(names)
         pending = set(names) - set(self.params)
         next_ask = 0.0
         while pending and time.monotonic() < t_end:

@@ -65,7 +65,7 @@ from outer_loop.flight_log import FAILSAFES, PHASES, FlightLogWriter
 from outer_loop.flight_plan import FlightPlan
 from outer_loop.laws import NORMALIZED, Law
 from outer_loop.laws.common import STATE_SIZE
-from outer_loop.pose_input import PoseInput
+from outer_loop.pose_input import RING as POSE_RING, PoseInput
 from outer_loop.references import by_name
 
 DEFAULT_GAINS = {"grnn": "grnn_stable", "ecpd": "ecpd_paper", "amrc": "amrc_paper", "annc": "annc_paper"}
@@ -75,7 +75,6 @@ DIRECT_PARAMS = ("QB_DIRECT_ENABLE", "QB_DIR_F_MAX", "QB_DIR_TRP_MAX", "QB_DIR_T
 ENCODING_PARAMS = ("WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "ANGLE_MAX", "GUID_OPTIONS")
 GUID_OPTIONS_THRUST_IS_THRUST = 1 << 3
 LAND_WAIT_S = 30.0
-POSE_RING = 64              # poses zenoh keeps for the loop between cycles (the newest)
 START_POSES = 10            # consistent poses needed before arming
 START_POSE_TIMEOUT_S = 10.0
 CLOCK_POSES = 30            # poses the clock offset is measured over (--pose-clock stream): the fastest arrival

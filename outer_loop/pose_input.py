@@ -43,6 +43,7 @@ from bridge import frames, pose_codec
 RING = 64              # samples zenoh keeps for the loop (the newest; older ones are overwritten)
 MAX_PER_CYCLE = 8      # 30-240 Hz mocap at a 500 Hz loop needs 1; the rest is slack for bursts
 FUTURE_S = 0.02        # a capture ahead of its arrival by more than this is refused (clocks disagree)
+REPORTED_SOURCES = 16  # other sources named on stderr; beyond, one line says more came (memory stays bounded)
 
 
 class PoseInput:
@@ -96,10 +97,12 @@ class PoseInput:
             self.source_id = pose.source_id
             self.report(f"poses pinned to source id {pose.source_id}")
         if pose.source_id != self.source_id:
-            if pose.source_id not in self._other_sources:
+            if pose.source_id not in self._other_sources and len(self._other_sources) < REPORTED_SOURCES:
                 self._other_sources.add(pose.source_id)
                 self.report(f"REFUSING poses from source id {pose.source_id} (pinned to {self.source_id}): "
-                            "a second publisher on the pose key")
+                            "a second publisher on the pose key"
+                            + ("; further sources are refused without a word" if len(self._other_sources)
+                               == REPORTED_SOURCES else ""))
             return self._refuse("other_source")
         if pose.publish_time_ns:
             source_latency = pose.publish_time_ns / 1e9 - pose.capture_time_s

@@ -143,3 +143,12 @@ def test_a_capture_after_its_publish_time_is_refused():
     pi = PoseInput(report=lambda text: None)
     assert pi.admit(_stamped(1, 1003600.0, 1000.0), 1000.01) is None
     assert pi.rejected == {"bad_stamps": 1}
+
+
+def test_a_publisher_cycling_source_ids_grows_no_memory():
+    reports = []
+    pi = PoseInput(report=reports.append)
+    pi.take(_ring([_pose(0, 10.0)]), now_rt=10.01)            # pins source 0
+    for k in range(1000):
+        pi.take(_ring([_pose(k, 10.0, source=1 + k)]), now_rt=10.01)
+    assert pi.rejected["other_source"] == 1000 and len(pi._other_sources) == 16 and len(reports) == 17
