@@ -149,7 +149,7 @@ def test_two_peers_on_loopback_exchange_every_pose_in_order():
         pub_session.close()
 
 
-@pytest.mark.parametrize("listen", ["tcp/0.0.0.0:7447", "tcp/[::]:7447"])
+@pytest.mark.parametrize("listen", ["tcp/0.0.0.0:7447", "tcp/[::]:7447"])   # wildcards: each must be refused
 def test_a_zenoh_session_never_listens_on_every_interface(tmp_path, listen):
     from bridge.zenoh_session import ZenohFlags, ZenohSetupError, open_session
 
