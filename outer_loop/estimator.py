@@ -97,6 +97,17 @@ def estimator_reset(mem):
 
 
 @njit(cache=True)
+def _innovation(ep, mem, i, dt, zi):
+    """Axis i predicted dt ahead: (the sample's innovation, on the circle for yaw; the predicted variance)."""
+    a, b, c = mem.p[i, 0], mem.p[i, 1], mem.p[i, 2]
+    a1 = a + 2.0 * dt * b + dt * dt * c + ep.q[i] * dt ** 3 / 3.0
+    innov = zi - (mem.x[i, 0] + mem.x[i, 1] * dt)
+    if i == 3:
+        innov = (innov + math.pi) % (2.0 * math.pi) - math.pi
+    return innov, a1
+
+
+@njit(cache=True)
 def estimator_update(ep, mem, t_capture, z):
     """Fuse one sample z = (x, y, z, psi) captured at t_capture: ACCEPTED, or why not (nothing changes then)."""
     for i in range(4):
@@ -118,25 +129,15 @@ def estimator_update(ep, mem, t_capture, z):
     if dt <= 0.0:
         return NOT_NEWER
     for i in range(4):   # the gate first: a refused sample changes nothing
-        a1 = mem.p[i, 0] + 2.0 * dt * mem.p[i, 1] + dt * dt * mem.p[i, 2] + ep.q[i] * dt ** 3 / 3.0
-        innov = z[i] - (mem.x[i, 0] + mem.x[i, 1] * dt)
-        if i == 3:
-            innov = (innov + math.pi) % (2.0 * math.pi) - math.pi
+        innov, a1 = _innovation(ep, mem, i, dt, z[i])
         if abs(innov) > ep.gate_sigma * math.sqrt(a1 + ep.r[i]) + 0.5 * ep.accel_max[i] * dt * dt:
             return INNOVATION
     for i in range(4):
-        # predict
-        p0, v0 = mem.x[i, 0], mem.x[i, 1]
-        a, b, c = mem.p[i, 0], mem.p[i, 1], mem.p[i, 2]
-        q = ep.q[i]
-        pp = p0 + v0 * dt
-        a1 = a + 2.0 * dt * b + dt * dt * c + q * dt ** 3 / 3.0
+        innov, a1 = _innovation(ep, mem, i, dt, z[i])
+        b, c, q = mem.p[i, 1], mem.p[i, 2], ep.q[i]
         b1 = b + dt * c + q * dt * dt / 2.0
         c1 = c + q * dt
-        # update
-        innov = z[i] - pp
-        if i == 3:  # yaw: innovation on the circle
-            innov = (innov + math.pi) % (2.0 * math.pi) - math.pi
+        pp, v0 = mem.x[i, 0] + mem.x[i, 1] * dt, mem.x[i, 1]
         s = a1 + ep.r[i]
         k0, k1 = a1 / s, b1 / s
         mem.x[i, 0] = pp + k0 * innov
@@ -166,19 +167,20 @@ class PoseEstimator:
     def __init__(self, params: EstimatorParams):
         self.params = params
         self.mem = new_memory()
-        self.rejected = 0
         self.refusals = {name: 0 for name in REFUSAL_NAMES.values()}
         self._output = None
 
+    @property
+    def rejected(self) -> int:
+        return sum(self.refusals.values())
+
     def reset(self) -> None:
         estimator_reset(self.mem)
-        self.rejected = 0
         self.refusals = {name: 0 for name in REFUSAL_NAMES.values()}
 
     def update(self, t_capture: float, pose: np.ndarray) -> bool:
         code = estimator_update(self.params, self.mem, float(t_capture), np.asarray(pose, dtype=float))
         if code != ACCEPTED:
-            self.rejected += 1
             self.refusals[REFUSAL_NAMES[code]] += 1
         return code == ACCEPTED
 
