@@ -25,7 +25,7 @@ import time
 from bridge import cli, pose_codec
 from bridge.impaired_relay import ImpairedRelay
 from bridge.impairment import load_impairment
-from bridge.realtime import NETWORK_RT_PRIORITY, on_stop_signals, request_realtime
+from bridge.realtime import add_network_priority_arg, on_stop_signals, request_realtime
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
 
 
@@ -47,9 +47,7 @@ def main(argv=None) -> int:
     ap.add_argument("--pose-out", required=True, type=cli.key_expr)
     ap.add_argument("--record", type=cli.out_file, help="JSON lines of every decision and when it was carried out")
     ap.add_argument("--duration", type=cli.number(0.0, 1e7, above=True), help="stop after this many seconds")
-    ap.add_argument("--rt-priority", type=cli.integer(0, 99), default=NETWORK_RT_PRIORITY,
-                    help="SCHED_FIFO priority to ask for (0 = do not): above the loops', as a network is not "
-                         "slowed by their CPU use")
+    add_network_priority_arg(ap)
     add_zenoh_args(ap, default_listen=())
     args = ap.parse_args(argv)
     request_realtime(args.rt_priority or None)   # before zenoh's and the relay's threads start: they inherit it

@@ -31,7 +31,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from bridge import cli
 from bridge.impaired_relay import ImpairedRelay
 from bridge.impairment import LinkImpairment, load_impairment
-from bridge.realtime import NETWORK_RT_PRIORITY, on_stop_signals, request_realtime
+from bridge.realtime import add_network_priority_arg, on_stop_signals, request_realtime
 
 
 
@@ -173,9 +173,7 @@ def main(argv=None) -> int:
                     help="HOST:PORT of the vehicle's tcpin (or udpin) endpoint")
     ap.add_argument("--seed", type=cli.integer(0, 2**63 - 1), default=0)
     ap.add_argument("--record", type=cli.out_file, help="JSON lines of every frame's decision and when it was carried out")
-    ap.add_argument("--rt-priority", type=cli.integer(0, 99), default=NETWORK_RT_PRIORITY,
-                    help="SCHED_FIFO priority to ask for (0 = do not): above the loops', as a network is not "
-                         "slowed by their CPU use")
+    add_network_priority_arg(ap)
     args = ap.parse_args(argv)
     request_realtime(args.rt_priority or None)   # before any thread starts: they inherit it
     imp = cli.start("mavlink-impairment-proxy", lambda: load_impairment(args.impairment))   # before any socket

@@ -94,6 +94,11 @@ def sign(mav: mavlink.MAVLink, key: bytes, link_id: int) -> None:
     mav.check_signature = types.MethodType(_check_signature, mav)
 
 
+def key_from_args(args) -> bytes | None:
+    """The key of a program's --signing-key flag (None: signing off); a bad file is a ConfigError."""
+    return None if args.signing_key is None else load_key(args.signing_key)
+
+
 def sign_connection(conn, key: bytes, link_id: int) -> None:
     """The same for a pymavlink mavutil connection."""
     sign(conn.mav, key, link_id)

@@ -71,6 +71,15 @@ class Scheduling:
 NETWORK_RT_PRIORITY = 60
 
 
+def add_network_priority_arg(ap) -> None:
+    """--rt-priority for a program that emulates a network (ask for it before any thread starts)."""
+    from bridge import cli
+
+    ap.add_argument("--rt-priority", type=cli.integer(0, 99), default=NETWORK_RT_PRIORITY,
+                    help="SCHED_FIFO priority to ask for (0 = do not): above the loops', as a network is not "
+                         "slowed by their CPU use")
+
+
 def request_realtime(priority: int | None) -> Scheduling:
     """Ask for SCHED_FIFO at `priority` (None: do not ask); report what we got."""
     if priority is None:

@@ -138,7 +138,7 @@ class TelemetryBridge:
     def __init__(self, args):
         self.args = args
         self.keys = VehicleKeys(args.vehicle_id, args.key_prefix)
-        key = None if args.signing_key is None else mavlink_signing.load_key(args.signing_key)
+        key = mavlink_signing.key_from_args(args)
         self.conn = mavutil.mavlink_connection(args.vehicle, source_system=args.source_system,
                                                source_component=M.MAV_COMP_ID_ONBOARD_COMPUTER2, autoreconnect=False)
         if key is not None:

@@ -67,7 +67,7 @@ class Forwarder:
         self.lock = threading.Lock()
         self.newest = None
         self.counts = {"received": 0, "refused": 0, "sent": 0, "truth_ignored": 0}
-        key = None if args.signing_key is None else mavlink_signing.load_key(args.signing_key)
+        key = mavlink_signing.key_from_args(args)
         self.conn = mavutil.mavlink_connection(args.vehicle, source_system=args.source_system,
                                                source_component=M.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY,
                                                autoreconnect=False)

@@ -13,6 +13,7 @@ endpoint, mode, credentials and CA.
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
 import re
 from dataclasses import dataclass, field
@@ -88,10 +89,19 @@ def _refuse_wildcard_listen(cfg) -> None:
     listen = json.loads(cfg.get_json("listen/endpoints"))
     if isinstance(listen, dict):   # zenoh's per-mode default, left in place
         listen = listen.get(json.loads(cfg.get_json("mode")), [])
-    wild = [e for e in listen if "0.0.0.0" in e or "[::]" in e]
+    wild = [e for e in listen if _unspecified_host(e)]
     if wild:
         raise ZenohSetupError(f"refusing to listen on every interface ({', '.join(wild)}): give explicit "
                               "endpoints (--zenoh-listen tcp/ADDRESS:PORT, or in the config file)")
+
+
+def _unspecified_host(endpoint: str) -> bool:
+    """PROTO/HOST:PORT[#...] whose HOST is the any-address (IPv4's or IPv6's): every interface."""
+    host = endpoint.split("/", 1)[-1].split("#", 1)[0].rsplit(":", 1)[0].strip("[]")
+    try:
+        return ipaddress.ip_address(host).is_unspecified
+    except ValueError:
+        return False   # a name, not an address
 
 
 class ZenohSetupError(ValueError):

@@ -180,7 +180,7 @@ class OuterLoop:
         import zenoh
 
         self.args = args
-        key = None if args.signing_key is None else mavlink_signing.load_key(args.signing_key)
+        key = mavlink_signing.key_from_args(args)
         self.profile = load_vehicle_scale(args.profile)
         self.law = Law(args.gains or DEFAULT_GAINS[args.scheme], np.random.default_rng(args.seed))
         if self.law.name != args.scheme:
@@ -280,7 +280,7 @@ class OuterLoop:
                 raise FlightRefused(f"{self.law.name.upper()} needs direct thrust/torque (SET_ACTUATOR_CONTROL_TARGET)"
                                     f": the vehicle reports {', '.join(missing) or 'QB_DIRECT_ENABLE = 0'}")
             self.direct_scale = DirectScale(p["QB_DIR_F_MAX"], (p["QB_DIR_TRP_MAX"],) * 2 + (p["QB_DIR_TY_MAX"],))
-        self.flown_params = {n: v for n, v in p.items()}
+        self.flown_params = dict(p)
 
     def _wait_start_poses(self) -> None:
         """The first poses: enough of them, consistent with each other (where the vehicle rests is where the

@@ -112,7 +112,7 @@ class SitlProcess:
         self.sim = LiveSim(profile, scenario, args.seed, self.sysid, args.direct, args.warmup,
                            (x0, y0, z0), yaw0, source_id=args.instance)
         urls = args.mavlink or [f"tcpin:127.0.0.1:{5760 + 10 * args.instance}"]
-        key = None if args.signing_key is None else mavlink_signing.load_key(args.signing_key)
+        key = mavlink_signing.key_from_args(args)
         self.endpoint = Endpoint(urls, self.sysid, 1, args.tlog, signing_key=key)
         self.telemetry = Telemetry(self.sim, Origin(*args.origin), uid=0x51B0_0000 + self.sysid)
         self.server = MavlinkServer(self.sim, self.endpoint, self.telemetry, self.sysid)
