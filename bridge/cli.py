@@ -92,6 +92,14 @@ def ipv4(text: str) -> str:
 _MAVLINK_KINDS = ("tcp", "tcpin", "udp", "udpin", "udpout", "udpbcast")
 
 
+def geodetic_origin(text: str) -> tuple[float, float, float]:
+    """LAT,LON,ALT: degrees, degrees, metres above mean sea level."""
+    lat, lon, alt = numbers(3, "origin")(text)
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and -1000.0 <= alt <= 10000.0):
+        raise Err(f"{text!r}: latitude in [-90, 90], longitude in [-180, 180], altitude in [-1000, 10000] m")
+    return lat, lon, alt
+
+
 def mavlink_url(text: str) -> str:
     """A pymavlink connection string: KIND:HOST:PORT, or a serial device /dev/...[,BAUD]."""
     if text.startswith("/dev/"):

@@ -11,8 +11,8 @@ ArduPilot relates it to its own clock (its jitter correction over TIMESYNC), so
 the latency the mocap system removed is not counted twice.
 
 ArduPilot's external navigation needs the EKF3 sources set to ExternalNAV (6)
-and the vision odometry driver set to MAVLink; `check_parameters` compares what
-the autopilot reports with EXPECTED_PARAMETERS and says, by name, what disagrees.
+and the vision odometry driver set to MAVLink (the whole parameter table is the
+run-book's, bridge.runbook). Without GPS the EKF also needs an origin: OriginSetter.
 """
 from __future__ import annotations
 
@@ -27,30 +27,41 @@ from bridge.pose_codec import Pose
 VISION_POSITION_ESTIMATE, ATT_POS_MOCAP = "vision_position_estimate", "att_pos_mocap"
 MESSAGES = (VISION_POSITION_ESTIMATE, ATT_POS_MOCAP)
 
-# name -> (accepted values, what it means): ArduPilot 4.x, "Non-GPS navigation with motion capture".
-EXPECTED_PARAMETERS = {
-    "AHRS_EKF_TYPE": ((3,), "EKF3"),
-    "EK3_ENABLE": ((1,), "EKF3 on"),
-    "EK3_SRC1_POSXY": ((6,), "horizontal position from ExternalNAV"),
-    "EK3_SRC1_POSZ": ((6, 1), "height from ExternalNAV (6) or the barometer (1)"),
-    "EK3_SRC1_VELXY": ((6, 0), "horizontal velocity from ExternalNAV (6) or none (0)"),
-    "EK3_SRC1_VELZ": ((6, 0), "vertical velocity from ExternalNAV (6) or none (0)"),
-    "EK3_SRC1_YAW": ((6,), "yaw from ExternalNAV"),
-    "VISO_TYPE": ((1,), "visual odometry over MAVLink"),
-    "GPS1_TYPE": ((0,), "no GPS indoors"),
-}
+ORIGIN_RETRY_S = 1.0   # the EKF accepts an origin only once it runs: ask again until it echoes one
 
 
-def check_parameters(read: dict[str, float | None]) -> list[str]:
-    """One warning per expected parameter that is missing or has a value the set-up does not accept."""
-    out = []
-    for name, (accepted, meaning) in EXPECTED_PARAMETERS.items():
-        value = read.get(name)
-        if value is None:
-            out.append(f"{name}: not reported by the autopilot (wanted {' or '.join(map(str, accepted))}: {meaning})")
-        elif not any(math.isclose(value, a) for a in accepted):
-            out.append(f"{name} = {value:g}, wanted {' or '.join(map(str, accepted))} ({meaning})")
-    return out
+class OriginSetter:
+    """SET_GPS_GLOBAL_ORIGIN once the EKF takes it, confirmed by its GPS_GLOBAL_ORIGIN echo.
+
+    Without GPS nothing else gives the EKF an origin, and with none ArduCopter has no home: the
+    fence cannot arm and LAND has no location. ArduPilot accepts the first origin only (later ones
+    fail silently) and answers with GPS_GLOBAL_ORIGIN, also to REQUEST_MESSAGE. Pure: the caller
+    gives the time, sends what `due` says, and hands every echo to `on_echo`."""
+
+    PENDING, CONFIRMED, MISMATCH = "pending", "confirmed", "mismatch"
+
+    def __init__(self, lat_deg: float, lon_deg: float, alt_m: float):
+        self.lat_e7 = int(round(lat_deg * 1e7))
+        self.lon_e7 = int(round(lon_deg * 1e7))
+        self.alt_mm = int(round(alt_m * 1000.0))
+        self.state = self.PENDING
+        self.sent = 0
+        self.echo: tuple[int, int, int] | None = None
+        self._next = 0.0
+
+    def due(self, now: float) -> bool:
+        if self.state != self.PENDING or now < self._next:
+            return False
+        self._next = now + ORIGIN_RETRY_S
+        self.sent += 1
+        return True
+
+    def on_echo(self, lat_e7: int, lon_e7: int, alt_mm: int) -> str:
+        """The vehicle's origin: ours (to 1e-7 deg and 1 cm: ArduPilot keeps it in cm) or another's."""
+        self.echo = (int(lat_e7), int(lon_e7), int(alt_mm))
+        ours = abs(lat_e7 - self.lat_e7) <= 1 and abs(lon_e7 - self.lon_e7) <= 1 and abs(alt_mm - self.alt_mm) <= 10
+        self.state = self.CONFIRMED if ours else self.MISMATCH
+        return self.state
 
 
 def covariance(position_sigma_m: float | None, attitude_sigma_rad: float | None) -> list[float]:

@@ -190,6 +190,10 @@ def _qconj(q: np.ndarray) -> np.ndarray:
 # configured origin. A lab spans metres: the flat-earth form on the WGS84
 # ellipsoid's local radii is exact to well under a millimetre there.
 _WGS84_A = 6378137.0
+# The geodetic position given to the lab's origin unless a flag says otherwise (sitl's home, the EKF
+# origin vision-forwarder sets, ardupilot-mocap's reference): ArduPilot SITL's default home, so a run
+# against the real SITL binary and one against sitl share one frame. [lat deg, lon deg, alt m AMSL]
+LAB_ORIGIN = (-35.363261, 149.165230, 584.0)
 _WGS84_E2 = 6.69437999014e-3
 
 
@@ -203,3 +207,15 @@ def ned_to_geodetic(origin_lat_deg: float, origin_lon_deg: float, origin_alt_m: 
     lat = origin_lat_deg + math.degrees(float(ned[0]) / r_meridian)
     lon = origin_lon_deg + math.degrees(float(ned[1]) / (r_normal * math.cos(lat0)))
     return lat, lon, origin_alt_m - float(ned[2])
+
+
+def geodetic_to_ned(origin_lat_deg: float, origin_lon_deg: float, origin_alt_m: float,
+                    lat_deg: float, lon_deg: float, alt_m: float) -> np.ndarray:
+    """The NED offset [m] of (lat, lon, alt) from the origin: the inverse of ned_to_geodetic."""
+    lat0 = math.radians(origin_lat_deg)
+    s = math.sin(lat0)
+    r_meridian = _WGS84_A * (1 - _WGS84_E2) / (1 - _WGS84_E2 * s * s) ** 1.5
+    r_normal = _WGS84_A / math.sqrt(1 - _WGS84_E2 * s * s)
+    return np.array([math.radians(lat_deg - origin_lat_deg) * r_meridian,
+                     math.radians(lon_deg - origin_lon_deg) * r_normal * math.cos(lat0),
+                     origin_alt_m - alt_m])

@@ -37,6 +37,7 @@ import threading
 import time
 
 from bridge import cli, frames, mavlink_signing
+from bridge.identities import SYSTEM_IDS
 from bridge.keys import DEFAULT_PREFIX, VehicleKeys
 from bridge.realtime import on_stop_signals
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
@@ -64,7 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also let this MAV_CMD through in COMMAND_LONG/INT (e.g. COMPONENT_ARM_DISARM, DO_SET_MODE, "
                          "NAV_LAND), repeatable")
     mavlink_signing.key_file_arg(ap, "telemetry-bridge")
-    ap.add_argument("--source-system", type=cli.integer(1, 255), default=254)
+    ap.add_argument("--source-system", type=cli.integer(1, 255), default=SYSTEM_IDS["telemetry-bridge"],
+                    help="MAVLink system id (default %(default)s: not outer-loop's, see bridge.identities)")
     ap.add_argument("--duration", type=cli.number(0.0, 1e7, above=True))
     ap.add_argument("--report", metavar="FILE", type=cli.out_file)
     add_zenoh_args(ap, default_listen=())

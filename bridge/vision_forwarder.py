@@ -9,9 +9,14 @@ asks of an external navigation source; 30-50 Hz typical) sends the newest pose
 not yet sent as VISION_POSITION_ESTIMATE or ATT_POS_MOCAP (bridge.external_nav:
 NED/FRD, the capture time as the timestamp, a reset counter, the covariance
 from --position-sigma-m / --attitude-sigma-rad or "unknown"). At start it reads
-the parameters an ArduPilot external-navigation set-up needs and warns, by
+every parameter of the run-book (bridge/ardupilot_runbook.toml) and warns, by
 name, about each that disagrees (it never writes them: that is the operator's
-call). Only HEARTBEAT, PARAM_REQUEST_READ and the pose messages leave it.
+call). It sets the EKF origin (--origin, the lab's by default; SET_GPS_GLOBAL_ORIGIN
+until the vehicle echoes it, warning if the vehicle holds another) unless
+--no-origin. It heartbeats as its own system (bridge.identities), never as
+outer-loop's, whose heartbeat the ground-station failsafe watches. Only
+HEARTBEAT, PARAM_REQUEST_READ, SET_GPS_GLOBAL_ORIGIN, REQUEST_MESSAGE (the
+origin) and the pose messages leave it.
 """
 from __future__ import annotations
 
@@ -23,9 +28,9 @@ import sys
 import threading
 import time
 
-from bridge import cli, mavlink_signing, pose_codec
-from bridge.external_nav import (EXPECTED_PARAMETERS, MESSAGES, VISION_POSITION_ESTIMATE, ResetCounter,
-                                 check_parameters, covariance, message_fields)
+from bridge import cli, frames, mavlink_signing, pose_codec, runbook
+from bridge.external_nav import MESSAGES, VISION_POSITION_ESTIMATE, OriginSetter, ResetCounter, covariance, message_fields
+from bridge.identities import SYSTEM_IDS
 from bridge.keys import DEFAULT_PREFIX, VehicleKeys
 from bridge.realtime import on_stop_signals
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
@@ -50,7 +55,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--vehicle-id", type=cli.key_chunk, default="qball2_0")
     ap.add_argument("--key-prefix", type=cli.key_chunk, default=DEFAULT_PREFIX)
     ap.add_argument("--pose-key", type=cli.key_expr, help="default {prefix}/{vehicle}/mocap/pose")
-    ap.add_argument("--source-system", type=cli.integer(1, 255), default=255)
+    ap.add_argument("--source-system", type=cli.integer(1, 255), default=SYSTEM_IDS["vision-forwarder"],
+                    help="MAVLink system id (default %(default)s: not outer-loop's, see bridge.identities)")
+    ap.add_argument("--origin", type=cli.geodetic_origin, default=frames.LAB_ORIGIN, metavar="LAT,LON,ALT",
+                    help="the EKF origin to set (default: the lab's)")
+    ap.add_argument("--no-origin", action="store_true", help="do not set the EKF origin (a GPS sets it)")
     ap.add_argument("--duration", type=cli.number(0.0, 1e7, above=True))
     ap.add_argument("--report", metavar="FILE", type=cli.out_file)
     mavlink_signing.key_file_arg(ap, "vision-forwarder")
@@ -67,6 +76,8 @@ class Forwarder:
         self.lock = threading.Lock()
         self.newest = None
         self.counts = {"received": 0, "refused": 0, "sent": 0, "truth_ignored": 0}
+        self.origin = None if args.no_origin else OriginSetter(*args.origin)
+        self.runbook = runbook.load_runbook()
         key = mavlink_signing.key_from_args(args)
         self.conn = mavutil.mavlink_connection(args.vehicle, source_system=args.source_system,
                                                source_component=M.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY,
@@ -91,23 +102,45 @@ class Forwarder:
                 self.newest = pose
 
     def check_parameters(self, timeout_s: float = 5.0) -> list[str]:
-        """Read the external-navigation parameters; return the warnings (also printed)."""
+        """Read the run-book's parameters; return the warnings (also printed)."""
+        names = {p.name for p in self.runbook}
         read: dict[str, float | None] = {}
         t_end = time.monotonic() + timeout_s
         next_ask = 0.0
-        while time.monotonic() < t_end and len(read) < len(EXPECTED_PARAMETERS):
+        while time.monotonic() < t_end and len(read) < len(names):
             if time.monotonic() >= next_ask:
-                for name in EXPECTED_PARAMETERS:
-                    if name not in read:
-                        self.conn.mav.param_request_read_send(self.conn.target_system or 1, 1, name.encode(), -1)
+                for name in sorted(names - set(read)):
+                    self.conn.mav.param_request_read_send(self.conn.target_system or 1, 1, name.encode(), -1)
                 next_ask = time.monotonic() + 1.0
             msg = self.conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
-            if msg is not None and msg.param_id in EXPECTED_PARAMETERS:
+            if msg is not None and msg.param_id in names:
                 read[msg.param_id] = float(msg.param_value)
-        warnings = check_parameters(read)
+        warnings = runbook.check(read, self.runbook)
         for w in warnings:
             print(f"vision-forwarder: WARNING {w}", file=sys.stderr, flush=True)
         return warnings
+
+    def _origin_step(self, now: float) -> None:
+        o = self.origin
+        if o is None or o.state != OriginSetter.PENDING:
+            return
+        if o.due(now):
+            target = self.conn.target_system or 1
+            self.conn.mav.set_gps_global_origin_send(target, o.lat_e7, o.lon_e7, o.alt_mm, int(time.time() * 1e6))
+            self.conn.mav.command_long_send(target, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                            M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, 0, 0, 0, 0, 0, 0)
+
+    def _on_vehicle_message(self, msg) -> None:
+        if msg.get_type() != "GPS_GLOBAL_ORIGIN" or self.origin is None or self.origin.state != OriginSetter.PENDING:
+            return
+        state = self.origin.on_echo(msg.latitude, msg.longitude, msg.altitude)
+        if state == OriginSetter.CONFIRMED:
+            print(f"vision-forwarder: EKF origin set to {self.args.origin} (echoed after {self.origin.sent} "
+                  "request(s))", flush=True)
+        else:
+            print(f"vision-forwarder: WARNING the vehicle's EKF origin is {msg.latitude / 1e7:.7f}, "
+                  f"{msg.longitude / 1e7:.7f}, {msg.altitude / 1e3:.3f} m, not {self.args.origin}: it keeps the "
+                  "first origin it was given (reboot it to change it)", file=sys.stderr, flush=True)
 
     def run(self) -> int:
         args = self.args
@@ -138,13 +171,16 @@ class Forwarder:
                 send(**message_fields(pose, args.message, self.cov, self.resets.update(pose)))
                 self.counts["sent"] += 1
                 last_seq = pose.seq
-            while self.conn.recv_msg() is not None:     # keep the link drained (we read nothing from it)
-                pass
+            self._origin_step(now)
+            while (msg := self.conn.recv_msg()) is not None:   # keep the link drained; only the origin is read
+                self._on_vehicle_message(msg)
             next_tick += period
             stop.wait(max(0.0, next_tick - time.monotonic()))
         self.sub.undeclare()
         self.session.close()
-        report = {"counts": self.counts, "resets": self.resets.count, "parameter_warnings": warnings,
+        origin = None if self.origin is None else {"state": self.origin.state, "requests": self.origin.sent,
+                                                   "echo": self.origin.echo}
+        report = {"counts": self.counts, "resets": self.resets.count, "parameter_warnings": warnings, "origin": origin,
                   "message": args.message, "rate_hz": args.rate_hz}
         if args.report:
             with open(args.report, "w", encoding="utf-8") as f:

@@ -20,6 +20,7 @@ from collections import deque
 import numpy as np
 
 from bridge import frames, mavlink_signing
+from bridge.identities import SYSTEM_IDS
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402  (MAVLINK20 first)
@@ -38,12 +39,15 @@ class Refused(RuntimeError):
     pass
 
 
+UDP_DATAGRAMS_PER_READ = 256   # a poll's share of a UDP link (each datagram is one recv)
+
+
 class ReadOnlyViolation(RuntimeError):
     """A command asked of a read-only (shadow) link."""
 
 
 class Commander:
-    def __init__(self, url: str, link_timeout_s: float = 0.5, source_system: int = 255,
+    def __init__(self, url: str, link_timeout_s: float = 0.5, source_system: int = SYSTEM_IDS["outer-loop"],
                  signing_key: bytes | None = None):
         self.url = url
         self.link_timeout_s = link_timeout_s
@@ -94,6 +98,15 @@ class Commander:
     def _read(self) -> list:
         """Every message that has arrived, with one non-blocking read (pymavlink's recv_match reads a
         frame in pieces, a system call each: too slow for a 500 Hz loop)."""
+        if isinstance(self.conn, mavutil.mavudp):
+            # pymavlink's own recv: it records who sent each datagram, which is where udpin replies go.
+            out = []
+            for _ in range(UDP_DATAGRAMS_PER_READ):
+                data = self.conn.recv()
+                if not data:
+                    break
+                out.extend(self.conn.mav.parse_buffer(data) or [])
+            return out
         port = getattr(self.conn, "port", None)
         if port is None or not hasattr(port, "recv"):
             out = []
@@ -178,6 +191,15 @@ class Commander:
             time.sleep(0.01)
         return {n: self.params[n] for n in names if n in self.params}
 
+    def wait(self, seconds: float) -> None:
+        """Sleep, keeping the link read, our heartbeat going and the caller's idle work done."""
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            self.send_heartbeat_if_due()
+            self.poll()
+            self.idle()
+            time.sleep(0.01)
+
     def _may_command(self, what: str) -> None:
         if self.read_only:
             raise ReadOnlyViolation(f"read-only (shadow) link: refused to send {what}")
@@ -211,7 +233,7 @@ class Commander:
             if self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED:
                 self.armed = True
                 return attempts
-            time.sleep(0.5)
+            self.wait(0.5)
         raise Refused(f"arming refused for {timeout_s:g} s ({attempts} attempts): "
                       f"{self.texts[-1] if self.texts else 'no reason given'}")
 

@@ -51,6 +51,7 @@ from bridge.actuator_target import DirectScale
 from bridge.attitude_target import ClimbScale
 from bridge.command_encoding import CommandScale, NonFiniteCommand, NormalizedEncoder, encode_direct
 from bridge.config import Num, check, load_toml
+from bridge.identities import SYSTEM_IDS
 from bridge.keys import VehicleKeys
 from bridge.realtime import (LOOP_JITTER_STREAM, DeadlineClock, monotonic_ns, on_stop_signals, percentiles,
                              request_realtime)
@@ -119,6 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--gains", help="gain file or name (default per scheme: " +
                     ", ".join(f"{k} {v}" for k, v in DEFAULT_GAINS.items()) + ")")
     ap.add_argument("--trajectory", default="lemniscate", help="lemniscate, circle, hover, slow_circle")
+    ap.add_argument("--source-system", type=cli.integer(1, 255), default=SYSTEM_IDS["outer-loop"],
+                    help="MAVLink system id (default %(default)s): the vehicle's MAV_GCS_SYSID, so that its "
+                         "ground-station failsafe lands it when this program's heartbeat stops")
     ap.add_argument("--vehicle", default="tcp:127.0.0.1:5760", type=cli.mavlink_url,
                     help="pymavlink URL of the vehicle")
     ap.add_argument("--profile", default="qball2", help="vehicle profile the command scale comes from")
@@ -195,10 +199,12 @@ class OuterLoop:
         self.sub = self.session.declare_subscriber(args.pose_key or self.keys.mocap_pose,
                                                    zenoh.handlers.RingChannel(POSE_RING))
         self.pub_status = self.session.declare_publisher(self.keys.outer_loop_status)
-        self.commander = Commander(args.vehicle, args.link_timeout_s, signing_key=key)
+        self.commander = Commander(args.vehicle, args.link_timeout_s, args.source_system, signing_key=key)
         self.commander.read_only = args.shadow
         self.plan_start_pose = None if not args.plan_start_pose else np.array(args.plan_start_pose)
-        self.commander.idle = self._feed_poses
+        # Waiting on the vehicle (parameters, ACKs, arming retries) drains the whole ring: the bounded
+        # per-cycle take is the loop's protection against a flood, and a ring left full is 64 old poses.
+        self.commander.idle = self._drain_poses
         self.stop_signal: str | None = None
         self.failsafe_events: dict[str, int] = {}
         self.in_out_us: deque = deque(maxlen=200_000)
@@ -310,8 +316,11 @@ class OuterLoop:
                                 f"passed the checks, {gated} refused by the innovation gate at rest "
                                 f"({self.poses.counters()['rejected'] or 'no other refusals'})")
 
-    def _feed_poses(self) -> None:
-        for capture, pose, seq in self.poses.take(self.sub.try_recv):
+    def _drain_poses(self) -> None:
+        self._feed_poses(POSE_RING)
+
+    def _feed_poses(self, limit: int | None = None) -> None:
+        for capture, pose, seq in self.poses.take(self.sub.try_recv, limit=limit):
             if self.estimator.update(capture, np.array(pose)):
                 self.latest_seq = seq
 

@@ -66,11 +66,12 @@ class PoseInput:
         self.transport_ms: deque = deque(maxlen=100_000)   # publish -> taken here, per accepted pose
         self._other_sources: set[int] = set()
 
-    def take(self, receive, now_rt: float | None = None) -> list:
-        """At most max_per_cycle samples from receive() (None when empty), checked, in capture order."""
+    def take(self, receive, now_rt: float | None = None, limit: int | None = None) -> list:
+        """At most `limit` (default max_per_cycle) samples from receive() (None when empty), checked, in
+        capture order."""
         now_rt = time.time() if now_rt is None else now_rt
         out = []
-        for _ in range(self.max_per_cycle):
+        for _ in range(self.max_per_cycle if limit is None else limit):
             sample = receive()
             if sample is None:
                 break

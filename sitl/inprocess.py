@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2  # noqa: E402
 
 from bridge.mavlink_endpoint import Peer, _new_parser, _parse  # noqa: E402
 from sitl.live import LiveSim  # noqa: E402
-from sitl.main import DEFAULT_ORIGIN  # noqa: E402
+from bridge.frames import LAB_ORIGIN  # noqa: E402
 from sitl.mavlink_server import MavlinkServer  # noqa: E402
 from sitl.scenario import load_scenario  # noqa: E402
 from sitl.telemetry import Origin, Telemetry  # noqa: E402
@@ -54,7 +54,7 @@ class InProcessSitl:
     def __init__(self, scenario: str = "nominal", warmup_s: float = 0.0, seed: int = 0):
         self.sim = LiveSim(load_profile("qball2"), load_scenario(scenario), seed, SYSID, warmup_s=warmup_s)
         self.ep = CaptureEndpoint()
-        self.server = MavlinkServer(self.sim, self.ep, Telemetry(self.sim, Origin(*DEFAULT_ORIGIN), uid=1), SYSID)
+        self.server = MavlinkServer(self.sim, self.ep, Telemetry(self.sim, Origin(*LAB_ORIGIN), uid=1), SYSID)
         self.client = mav2.MAVLink(None, srcSystem=255, srcComponent=190)
 
     def feed(self, data: bytes) -> None:

@@ -38,17 +38,8 @@ from sitl.telemetry import Origin, Telemetry
 from sitl.vehicle_profile import load_profile
 
 # ArduPilot SITL's default home (CMAC, Canberra); any lab can set its own.
-DEFAULT_ORIGIN = (-35.363261, 149.165230, 584.0)
 NATNET_BODY_ID = 1
 READ_BUDGET_FRACTION = 0.3    # of a period, for reading and handling input: a flood cannot take the loop
-
-
-def _origin(text: str) -> tuple[float, float, float]:
-    lat, lon, alt = cli.numbers(3, "--origin")(text)
-    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and -1000.0 <= alt <= 10000.0):
-        raise argparse.ArgumentTypeError(f"--origin {text!r}: latitude in [-90, 90], longitude in [-180, 180], "
-                                         "altitude in [-1000, 10000] m")
-    return lat, lon, alt
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -70,7 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="accept SET_ACTUATOR_CONTROL_TARGET (sets QB_DIRECT_ENABLE=1) for AMRC/ANNC")
     ap.add_argument("--warmup", type=cli.number(0.0, 600.0), default=1.0,
                     help="seconds after boot before arming is allowed")
-    ap.add_argument("--origin", type=_origin, default=DEFAULT_ORIGIN,
+    ap.add_argument("--origin", type=cli.geodetic_origin, default=frames.LAB_ORIGIN,
                     metavar="LAT,LON,ALT", help="geodetic position of the lab origin (home)")
     ap.add_argument("--start", type=cli.numbers(4, "--start", -1e4, 1e4), default=(0.0, 0.0, 0.0, 0.0),
                     metavar="X,Y,Z,YAW", help="where the vehicle sits at boot, W frame [m, rad]")

@@ -60,6 +60,7 @@ class MavlinkServer:
             "SET_ATTITUDE_TARGET": self._set_attitude_target,
             "SET_ACTUATOR_CONTROL_TARGET": self._set_actuator_control_target,
             "VISION_POSITION_ESTIMATE": self._external_nav, "ATT_POS_MOCAP": self._external_nav,
+            "SET_GPS_GLOBAL_ORIGIN": self._set_gps_global_origin,
         }
         # CLOCK_REALTIME [s] -> simulation time; set by the process (it owns the clock). External
         # navigation poses are stamped on the realtime clock, as sitl stamps its mocap poses.
@@ -100,6 +101,12 @@ class MavlinkServer:
             self._reject("external_nav_nonfinite")
             return
         self.sim.external_nav.receive(m.get_type(), self.sim_time_of_realtime(t_rt), p_w, yaw, self.sim.t)
+
+    def _set_gps_global_origin(self, peer, m) -> None:
+        """sitl's EKF origin is its home (--origin), set at boot as a GPS would set it: as ArduPilot does
+        with an origin already set, a new one is dropped without an answer (REQUEST_MESSAGE tells it)."""
+        if not (abs(m.latitude) <= 900_000_000 and abs(m.longitude) <= 1_800_000_000):
+            self._reject("origin_out_of_range")
 
     # -- commands ---------------------------------------------------------------------
     def _command_long(self, peer, m) -> None:

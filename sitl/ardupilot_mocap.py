@@ -1,0 +1,188 @@
+"""`ardupilot-mocap`: motion capture of a vehicle flown by ArduPilot's own SITL, on the Zenoh pose key.
+
+    arducopter --model quad --enable-fgview ...        # the real autopilot and its physics
+    ardupilot-mocap --fdm 127.0.0.1:5503 --rate-hz 50   # -> qball/qball2_0/mocap/pose
+
+ArduPilot's SITL sends its physics state after every step as a FlightGear
+"net FDM" packet (`--enable-fgview`, UDP to 127.0.0.1:5503 + 10 x instance):
+geodetic position in doubles (sub-millimetre), attitude as NED/FRD Euler
+angles. This program takes that state as the truth a motion-capture system
+would see, runs it through the same camera model sitl uses
+(sitl.mocap_emulator: frame rate, latency, noise, dropouts from a scenario's
+[mocap] table) and publishes the frames with the project's pose codec, in W
+about the origin (bridge.frames: x north, y west, z up), stamped with this
+host's CLOCK_REALTIME at capture, as mocap-bridge stamps a real system's frames.
+
+The packet carries no time of its own; capture time is its arrival, which on
+loopback is microseconds after the physics step. Every packet is range-checked
+before use; a bad one is counted by reason and dropped.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import select
+import socket
+import struct
+import sys
+import threading
+import time
+
+import numpy as np
+
+from bridge import cli, frames, pose_codec
+from bridge.keys import DEFAULT_PREFIX, VehicleKeys
+from bridge.realtime import on_stop_signals
+from bridge.zenoh_session import add_zenoh_args, flags_from_args, open_session
+from sitl.mocap_emulator import MocapEmulator
+from sitl.scenario import load_scenario
+
+FDM_VERSION = 0x18        # FGNetFDM version 24, the one ArduPilot's SITL writes
+# version, padding, longitude, latitude, altitude (doubles), agl, phi, theta, psi (floats); network order
+_HEAD = struct.Struct(">II3d4f")
+FDM_PORT = 5503           # ArduPilot's default; + 10 x its instance
+MAX_TILT_RAD = math.pi    # any attitude is representable; beyond is garbage
+MAX_OFFSET_M = 1e4        # the codec's own position bound
+
+
+class FdmError(ValueError):
+    """A packet that is not a usable FDM state: `reason` is a fixed word to count it by."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+def parse_fdm(packet: bytes) -> tuple[float, float, float, float, float, float]:
+    """(lat deg, lon deg, alt m, roll, pitch, yaw rad NED/FRD) of one FGNetFDM packet, checked."""
+    if len(packet) < _HEAD.size:
+        raise FdmError("size")
+    version, _pad, lon, lat, alt, _agl, roll, pitch, yaw = _HEAD.unpack_from(packet)
+    if version != FDM_VERSION:
+        raise FdmError("version")
+    values = (lon, lat, alt, roll, pitch, yaw)
+    if not all(math.isfinite(v) for v in values):
+        raise FdmError("non_finite")
+    lat_deg, lon_deg = math.degrees(lat), math.degrees(lon)
+    if abs(lat_deg) > 90.0 or abs(lon_deg) > 180.0 or not -1000.0 <= alt <= 20000.0:
+        raise FdmError("position_range")
+    if max(abs(roll), abs(pitch)) > MAX_TILT_RAD or abs(yaw) > 2 * math.pi:
+        raise FdmError("attitude_range")
+    return lat_deg, lon_deg, alt, roll, pitch, yaw
+
+
+def state_of_fdm(fields, origin) -> np.ndarray:
+    """The sitl state layout (position W at 0:3, quaternion FLU->W at 6:10) of a parsed packet."""
+    lat, lon, alt, roll, pitch, yaw = fields
+    ned = frames.geodetic_to_ned(*origin, lat, lon, alt)
+    if float(np.max(np.abs(ned))) > MAX_OFFSET_M:
+        raise FdmError("far_from_origin")
+    x = np.zeros(13)
+    x[0:3] = frames.ned_to_world(ned)
+    x[6:10] = frames.quat_from_euler(*frames.euler_ned_to_world(roll, pitch, yaw))
+    return x
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="ardupilot-mocap", description=__doc__.splitlines()[0])
+    ap.add_argument("--fdm", type=cli.host_port, default=("127.0.0.1", FDM_PORT), metavar="HOST:PORT",
+                    help="where ArduPilot's SITL sends its FDM packets (bound here; loopback by default)")
+    ap.add_argument("--origin", type=cli.geodetic_origin, default=frames.LAB_ORIGIN, metavar="LAT,LON,ALT",
+                    help="the lab origin (the SITL's --home): W's zero")
+    ap.add_argument("--scenario", default="lab", help="whose [mocap] table models the cameras (default lab)")
+    ap.add_argument("--rate-hz", type=cli.number(1.0, 1000.0), help="frame rate (default: the scenario's)")
+    ap.add_argument("--truth-rate", type=cli.number(0.0, 1000.0), default=100.0,
+                    help="ground-truth pose rate [Hz] on the truth key (for scoring), 0 = off")
+    ap.add_argument("--seed", type=cli.integer(0, 2**63 - 1), default=0)
+    ap.add_argument("--source-id", type=cli.integer(0, 2**32 - 1), default=0)
+    ap.add_argument("--vehicle-id", type=cli.key_chunk, default="qball2_0")
+    ap.add_argument("--key-prefix", type=cli.key_chunk, default=DEFAULT_PREFIX)
+    ap.add_argument("--duration", type=cli.number(0.0, 1e7, above=True))
+    ap.add_argument("--report", metavar="FILE", type=cli.out_file)
+    add_zenoh_args(ap)
+    return ap
+
+
+class FdmMocap:
+    def __init__(self, args):
+        import zenoh
+
+        self.args = args
+        mocap = dict(load_scenario(args.scenario).mocap)
+        if args.rate_hz is not None:
+            mocap["rate_hz"] = args.rate_hz
+        self.mocap = mocap
+        self.camera = MocapEmulator(mocap, np.random.default_rng(args.seed), args.source_id)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(args.fdm)
+        self.sock.setblocking(False)
+        self.keys = VehicleKeys(args.vehicle_id, args.key_prefix)
+        self.session = open_session(flags_from_args(args))
+        self.pub = self.session.declare_publisher(
+            self.keys.mocap_pose, express=True, priority=zenoh.Priority.REAL_TIME,
+            congestion_control=zenoh.CongestionControl.DROP)
+        self.pub_truth = self.session.declare_publisher(
+            self.keys.truth_pose, express=True, congestion_control=zenoh.CongestionControl.DROP)
+        self.counts = {"packets": 0, "published": 0, "truth": 0, "refused": {}}
+        self._next_truth = 0.0
+        self.t0 = time.time()
+
+    def handle(self, packet: bytes, t_rx: float) -> None:
+        """One FDM packet that arrived at t_rx (CLOCK_REALTIME): capture, then publish what is due."""
+        self.counts["packets"] += 1
+        try:
+            x = state_of_fdm(parse_fdm(packet), self.args.origin)
+        except FdmError as e:
+            self.counts["refused"][e.reason] = self.counts["refused"].get(e.reason, 0) + 1
+            return
+        t = t_rx - self.t0    # the camera model runs on time since start; the wire carries realtime
+        self.camera.capture(t, x)
+        if self.args.truth_rate > 0 and t >= self._next_truth:
+            self._next_truth = t + 1.0 / self.args.truth_rate
+            self.pub_truth.put(pose_codec.encode(pose_codec.Pose(
+                self.counts["truth"], t_rx, x[0:3], x[6:10], pose_codec.FRAME_WORLD_FLU,
+                pose_codec.FLAG_TRUTH | pose_codec.FLAG_TRACKING_VALID, self.args.source_id, time.time_ns())))
+            self.counts["truth"] += 1
+        for pose in self.camera.due(t):
+            stamped = dataclasses.replace(pose, capture_time_s=pose.capture_time_s + self.t0,
+                                          publish_time_ns=time.time_ns())
+            self.pub.put(pose_codec.encode(stamped))
+            self.counts["published"] += 1
+
+    def run(self) -> int:
+        stop = threading.Event()
+        on_stop_signals(lambda _n: stop.set())
+        t_end = None if self.args.duration is None else time.monotonic() + self.args.duration
+        print(f"ardupilot-mocap: FDM on {self.args.fdm[0]}:{self.args.fdm[1]} -> {self.keys.mocap_pose} at "
+              f"{self.mocap['rate_hz']:g} Hz", flush=True)
+        while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
+            ready, _, _ = select.select([self.sock], [], [], 0.05)
+            if not ready:
+                continue
+            while True:
+                try:
+                    packet = self.sock.recv(2048)
+                except BlockingIOError:
+                    break
+                self.handle(packet, time.time())
+        self.pub.undeclare()
+        self.pub_truth.undeclare()
+        self.session.close()
+        self.sock.close()
+        report = {"counts": self.counts, "dropped_by_camera_model": self.camera.dropped, "mocap": self.mocap}
+        if self.args.report:
+            with open(self.args.report, "w", encoding="utf-8") as f:
+                json.dump(report, f, indent=2)
+        print(f"ardupilot-mocap: stopped; {self.counts}", flush=True)
+        return 0
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return cli.start("ardupilot-mocap", lambda: FdmMocap(args)).run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
