@@ -41,7 +41,14 @@ class Flag:
     """A boolean."""
 
 
-Schema = Mapping[str, Union[Num, Text, Flag, "Mapping[str, Any]"]]
+@dataclass(frozen=True)
+class OptionalTable:
+    """A table that may be left out (then None); when present it is checked against `schema`."""
+
+    schema: Mapping[str, Any]
+
+
+Schema = Mapping[str, Union[Num, Text, Flag, OptionalTable, "Mapping[str, Any]"]]
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
@@ -71,6 +78,11 @@ def check(table: Mapping[str, Any], schema: Schema, where: str, prefix: str = ""
     out: dict[str, Any] = {}
     for key, spec in schema.items():
         name = f"{prefix}{key}"
+        if isinstance(spec, OptionalTable):
+            if key not in table:
+                out[key] = None
+                continue
+            spec = spec.schema
         if key not in table:
             raise ConfigError(f"{where}: missing key {name}")
         value = table[key]

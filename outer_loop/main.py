@@ -50,7 +50,7 @@ from bridge import cli, mavlink_signing
 from bridge.actuator_target import DirectScale
 from bridge.attitude_target import ClimbScale
 from bridge.command_encoding import CommandScale, NonFiniteCommand, NormalizedEncoder, encode_direct
-from bridge.config import Num, check, load_toml
+from bridge.config import Num, Text, check, load_toml
 from bridge.identities import SYSTEM_IDS
 from bridge.keys import VehicleKeys
 from bridge.realtime import (LOOP_JITTER_STREAM, DeadlineClock, monotonic_ns, on_stop_signals, percentiles,
@@ -69,7 +69,7 @@ from outer_loop.laws.common import STATE_SIZE
 from outer_loop.pose_input import RING as POSE_RING, PoseInput
 from outer_loop.references import by_name
 
-DEFAULT_GAINS = {"grnn": "grnn_stable", "ecpd": "ecpd_paper", "amrc": "amrc_paper", "annc": "annc_paper"}
+SCHEMES = ("amrc", "annc", "ecpd", "grnn")
 SCALE_PARAMS = ("QB_PITCH_MAX", "QB_ROLL_MAX", "QB_CLIMB_MAX", "QB_YAWRATE_MAX")
 DIRECT_PARAMS = ("QB_DIRECT_ENABLE", "QB_DIR_F_MAX", "QB_DIR_TRP_MAX", "QB_DIR_TY_MAX")
 # The parameters the normalized command's meaning depends on (watched in flight: a change lands the vehicle).
@@ -91,7 +91,13 @@ _PROFILE_PART = {"command_scale": {k: Num(0.0, 100.0) for k in
                  "limits": {"tilt_max_rad": Num(0.01, 1.5)},
                  # what the estimator's innovation gate needs: the largest acceleration the vehicle can have
                  "body": {"mass_kg": Num(0.01, 1000.0), "inertia_kg_m2": Num(1e-6, 1e3, length=3)},
-                 "rotors": {"force_max_n": Num(0.01, 1e4), "yaw_torque_max_nm": Num(1e-4, 1e3)}}
+                 "rotors": {"force_max_n": Num(0.01, 1e4), "yaw_torque_max_nm": Num(1e-4, 1e3)},
+                 "outer_loop": {k: Text() for k in ("ecpd", "grnn", "amrc", "annc", "refused_why")}}
+# the profile's figures the vehicle's own parameters must agree with (what its gain sets were analysed on)
+_PROFILE_LIMITS = {"climb_up_max_m_s": Num(0.0, 100.0), "climb_down_max_m_s": Num(0.0, 100.0)}
+_PROFILE_VERTICAL = {"accel_max_m_s2": Num(0.0, 100.0)}
+AUTO_PROFILE = "auto"
+QBALL_PROFILE, ARDUCOPTER_PROFILE = "qball2", "arducopter_quad"
 
 
 @dataclass(frozen=True)
@@ -111,21 +117,38 @@ def load_vehicle_scale(name_or_path: str) -> VehicleScale:
         path = Path(str(resources.files("sitl") / "vehicles" / f"{name_or_path}.toml"))
     raw = load_toml(path)
     part = {k: {kk: raw.get(k, {}).get(kk) for kk in v} for k, v in _PROFILE_PART.items()}
-    return VehicleScale(str(path), check(part, _PROFILE_PART, str(path)))
+    values = check(part, _PROFILE_PART, str(path))
+    values["limits"] |= check({k: raw.get("limits", {}).get(k) for k in _PROFILE_LIMITS}, _PROFILE_LIMITS,
+                              str(path), "limits.")
+    vertical = raw.get("vertical")
+    values["vertical"] = None if vertical is None else check(
+        {k: vertical.get(k) for k in _PROFILE_VERTICAL}, _PROFILE_VERTICAL, str(path), "vertical.")
+    return VehicleScale(str(path), values)
+
+
+def default_gains(profile: VehicleScale, scheme: str) -> str:
+    """The gain set the profile names for the scheme; FlightRefused (with the profile's reason) if none."""
+    name = profile.values["outer_loop"][scheme]
+    if not name:
+        raise FlightRefused(f"{scheme.upper()} is not flown on {Path(profile.path).stem}: "
+                            f"{profile.values['outer_loop']['refused_why']}")
+    return name
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="outer-loop", description=__doc__.splitlines()[0])
-    ap.add_argument("--scheme", choices=sorted(DEFAULT_GAINS), default="grnn")
-    ap.add_argument("--gains", help="gain file or name (default per scheme: " +
-                    ", ".join(f"{k} {v}" for k, v in DEFAULT_GAINS.items()) + ")")
+    ap.add_argument("--scheme", choices=SCHEMES, default="grnn")
+    ap.add_argument("--gains", help="gain file or name (default: the one the vehicle profile names for the scheme)")
     ap.add_argument("--trajectory", default="lemniscate", help="lemniscate, circle, hover, slow_circle")
     ap.add_argument("--source-system", type=cli.integer(1, 255), default=SYSTEM_IDS["outer-loop"],
                     help="MAVLink system id (default %(default)s): the vehicle's MAV_GCS_SYSID, so that its "
                          "ground-station failsafe lands it when this program's heartbeat stops")
     ap.add_argument("--vehicle", default="tcp:127.0.0.1:5760", type=cli.mavlink_url,
                     help="pymavlink URL of the vehicle")
-    ap.add_argument("--profile", default="qball2", help="vehicle profile the command scale comes from")
+    ap.add_argument("--profile", default=AUTO_PROFILE,
+                    help="vehicle profile (its command scale, limits and gain sets): a name in sitl/vehicles or a file;"
+                         f" {AUTO_PROFILE} (default): {QBALL_PROFILE} if the vehicle reports the QBall's QB_* command "
+                         f"scale, else {ARDUCOPTER_PROFILE}")
     ap.add_argument("--pose-key", type=cli.key_expr, help="Zenoh key of the poses (default: the vehicle id's mocap key)")
     ap.add_argument("--pose-source", type=cli.integer(0, 2**32 - 1),
                     help="the source id poses must carry (default: the first one seen; any other is refused)")
@@ -185,13 +208,11 @@ class OuterLoop:
 
         self.args = args
         key = mavlink_signing.key_from_args(args)
-        self.profile = load_vehicle_scale(args.profile)
-        self.law = Law(args.gains or DEFAULT_GAINS[args.scheme], np.random.default_rng(args.seed))
-        if self.law.name != args.scheme:
-            raise FlightRefused(f"gain file {self.law.path} is for {self.law.name}, not {args.scheme}")
+        self.profile = self.law = self.estimator = None
+        if args.profile != AUTO_PROFILE:     # else: once the vehicle's parameters have told which
+            self._configure(load_vehicle_scale(args.profile))
         self.trajectory = by_name(args.trajectory)
         self.keys = VehicleKeys(args.vehicle_id, args.key_prefix)
-        self.estimator = PoseEstimator(load_estimator(profile=self.profile.values))
         self.poses = PoseInput(args.pose_source, max_age_s=args.lost_pose_s, clock_offset_s=args.pose_clock_offset_s,
                                measure_clock=args.pose_clock == "stream")
         self.session = open_session(client_flags_from_args(args))
@@ -204,7 +225,7 @@ class OuterLoop:
         self.plan_start_pose = None if not args.plan_start_pose else np.array(args.plan_start_pose)
         # Waiting on the vehicle (parameters, ACKs, arming retries) drains the whole ring: the bounded
         # per-cycle take is the loop's protection against a flood, and a ring left full is 64 old poses.
-        self.commander.idle = self._drain_poses
+        self.commander.idle = self._drain_poses if self.estimator is not None else (lambda: None)
         self.stop_signal: str | None = None
         self.failsafe_events: dict[str, int] = {}
         self.in_out_us: deque = deque(maxlen=200_000)
@@ -215,8 +236,29 @@ class OuterLoop:
         self.log: FlightLogWriter | None = None
         self.final: dict = {}
 
+    def _configure(self, profile: VehicleScale) -> None:
+        """The profile, the law and the estimator it implies."""
+        self.profile = profile
+        self.law = Law(self.args.gains or default_gains(profile, self.args.scheme), np.random.default_rng(self.args.seed))
+        if self.law.name != self.args.scheme:
+            raise FlightRefused(f"gain file {self.law.path} is for {self.law.name}, not {self.args.scheme}")
+        self.estimator = PoseEstimator(load_estimator(profile=profile.values))
+        if getattr(self, "commander", None) is not None:
+            self.commander.idle = self._drain_poses
+
+    def _detect_profile(self) -> VehicleScale:
+        """--profile auto: the QBall's embedded controller reports its QB_* command scale; ArduCopter has none."""
+        name = QBALL_PROFILE if SCALE_PARAMS[0] in self.commander.read_params([SCALE_PARAMS[0]], 3.0) \
+            else ARDUCOPTER_PROFILE
+        self._say(f"profile {name} (from the vehicle's parameters)")
+        return load_vehicle_scale(name)
+
     # -- before take-off: everything that can fail fails here, before arming ---------------------
     def prepare(self) -> None:
+        c = self.commander
+        c.wait_vehicle(30.0)
+        if self.profile is None:
+            self._configure(self._detect_profile())
         # Compile (or load from numba's cache) the law and estimator kernels now, on throwaway copies,
         # so the first cycle of the loop does not stall for it.
         Law(self.law.path, np.random.default_rng(0)).step(np.zeros(STATE_SIZE), np.zeros(12), 1.0 / self.args.rate)
@@ -224,8 +266,6 @@ class OuterLoop:
         warm.update(0.0, np.zeros(4))
         warm.output(0.01)
         decide(TRACK, 0.0, 0.2, 1.0, True, False, False, True, -1, False, False, False, False)
-        c = self.commander
-        c.wait_vehicle(30.0)
         direct = self.law.command_kind != NORMALIZED
         if not self.args.shadow:   # a shadow run asks for nothing: it takes what the vehicle streams anyway
             # The direct laws close their attitude loop on ATTITUDE; the others only need enough traffic
@@ -241,7 +281,7 @@ class OuterLoop:
         self.plan = FlightPlan(self.trajectory, self.start_w, self.args.duration, self.args.settle)
         self.log = FlightLogWriter(self.args.log, {
             "scheme": self.law.name, "gain_set": self.law.gain_set, "trajectory": self.trajectory.name,
-            "rate_hz": self.args.rate, "track_start_s": self.plan.track_start_s, "duration_s": self.args.duration,
+            "rate_hz": self.args.rate, "takeoff": "closed on the measured position", "duration_s": self.args.duration,
             "phases": PHASES, "failsafes": FAILSAFES, "shadow": self.args.shadow})
         where = ", ".join(f"{v:.2f}" for v in est_start)
         if self.args.shadow:
@@ -270,6 +310,7 @@ class OuterLoop:
             if not p[name] > 0:
                 raise FlightRefused(f"the vehicle's {name} = {p[name]:g}: must be positive to scale the command")
         prof = self.profile.values
+        self._check_profile_params(p, prof)
         scale = CommandScale(**{k: prof["command_scale"][k] for k in
                                 ("pitch_max_rad", "roll_max_rad", "climb_max_m_s", "yaw_rate_max_rad_s")})
         for name, mine in zip(SCALE_PARAMS, (scale.pitch_max_rad, scale.roll_max_rad, scale.climb_max_m_s,
@@ -287,6 +328,24 @@ class OuterLoop:
                                     f": the vehicle reports {', '.join(missing) or 'QB_DIRECT_ENABLE = 0'}")
             self.direct_scale = DirectScale(p["QB_DIR_F_MAX"], (p["QB_DIR_TRP_MAX"],) * 2 + (p["QB_DIR_TY_MAX"],))
         self.flown_params = dict(p)
+
+    def _check_profile_params(self, p: dict, prof: dict) -> None:
+        """The vehicle's parameters the profile's figures (and the gain sets analysed on them) depend on.
+
+        ANGLE_MAX is absorbed (the encoder clamps to the smaller tilt); the climb limits and the climb's
+        acceleration limit shape the response the gains were analysed for, so a mismatch is refused."""
+        lim, path = prof["limits"], self.profile.path
+        wanted = {"WPNAV_SPEED_UP": lim["climb_up_max_m_s"] * 100.0, "WPNAV_SPEED_DN": lim["climb_down_max_m_s"] * 100.0}
+        if prof["vertical"] is not None:
+            wanted["WPNAV_ACCEL_Z"] = prof["vertical"]["accel_max_m_s2"] * 100.0
+            if "WPNAV_ACCEL_Z" not in p:
+                p.update(self.commander.read_params(["WPNAV_ACCEL_Z"]))
+        for name, value in wanted.items():
+            if name not in p:
+                raise FlightRefused(f"the vehicle did not report {name}, which profile {path} depends on")
+            if abs(p[name] - value) > 0.01 * value:
+                raise FlightRefused(f"the vehicle's {name} = {p[name]:g} but profile {path} was analysed for "
+                                    f"{value:g}: set it, or fly a profile identified with it (outer-loop --identify)")
 
     def _wait_start_poses(self) -> None:
         """The first poses: enough of them, consistent with each other (where the vehicle rests is where the
@@ -363,6 +422,8 @@ class OuterLoop:
                 now = time.time()
                 est, age = self.estimator.output(now)
                 t = (t0 - t_plan0) / 1e9
+                if t >= 0.0 and pose_usable(age, args.lost_pose_s):
+                    plan.advance(t, est[0:3])    # the take-off waits for the vehicle to follow
                 plan_phase = PHASES.index(plan.phase(t)) if t >= 0.0 else WAIT
                 cmd = None
                 if landing_cause < 0 and TAKEOFF <= plan_phase <= HOLD and pose_usable(age, args.lost_pose_s):

@@ -12,7 +12,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from bridge.config import ConfigError, Num, Text, load
+from bridge.config import ConfigError, Num, OptionalTable, Text, load
 
 VEHICLES_DIR = Path(__file__).parent / "vehicles"
 
@@ -57,6 +57,30 @@ PROFILE_SCHEMA = {
         "climb_down_max_m_s": Num(1e-3, 100.0),
         "yaw_rate_max_rad_s": Num(1e-3, 100.0),
     },
+    # An autopilot whose climb goes through a vertical position controller (ArduCopter's AC_PosControl
+    # U axis in GUIDED_NOGPS) instead of the first-order climb loop (5): sitl flies it when present.
+    "vertical": OptionalTable({
+        "accel_max_m_s2": Num(0.1, 20.0),     # WPNAV_ACCEL_Z / 100
+        "jerk_max_m_s3": Num(0.1, 100.0),     # PSC_JERK_Z
+        "pos_p_per_s": Num(0.01, 20.0),       # PSC_POSZ_P
+        "vel_p_per_s": Num(0.01, 50.0),       # PSC_VELZ_P
+        "vel_i_per_s2": Num(0.0, 50.0),       # PSC_VELZ_I
+        "arming_delay_s": Num(0.0, 10.0),     # motors wait this long after arming before they spin up
+        "spool_up_s": Num(0.0, 10.0),         # MOT_SPOOL_TIME: ground idle to full range
+    }),
+    # What the outer loop flies this vehicle with: a gain set per scheme ("" = refused, refused_why says why).
+    "outer_loop": {
+        "ecpd": Text(), "grnn": Text(), "amrc": Text(), "annc": Text(),
+        "refused_why": Text(),
+    },
+    # The responses measured on the vehicle this profile describes (outer_loop.identify): sitl's emulation
+    # is checked against them (tests/test_arducopter_profile.py).
+    "measured": OptionalTable({
+        "lean_lag_s": Num(0.0, 5.0),
+        "climb_lag_s": Num(0.0, 10.0),
+        "liftoff_delay_s": Num(0.0, 30.0),
+        "source": Text(),
+    }),
 }
 
 
@@ -108,6 +132,10 @@ class VehicleProfile:
     @property
     def name(self) -> str:
         return self.values["name"]
+
+    @property
+    def vertical(self) -> dict | None:
+        return self.values["vertical"]
 
     @property
     def rate_hz(self) -> float:

@@ -21,18 +21,47 @@ SCALE = CommandScale(1.611824669, 1.611824669, 7.7168, 1.19)
 CLIMB = attitude_target.ClimbScale(2.5, 1.5)
 
 
-def test_plan_takes_off_smoothly_to_the_start_point_then_flies_the_trajectory():
-    plan = FlightPlan(by_name("lemniscate"), np.array([0.0, 0.0, 0.0, 0.3]))
-    first = by_name("lemniscate").sample(0.0)
-    assert plan.phase(0.0) == TAKEOFF and plan.phase(plan.takeoff_s + 0.1) == SETTLE
-    assert plan.phase(plan.track_start_s + 1) == TRACK and plan.phase(plan.track_end_s + 0.5) == HOLD
-    assert plan.phase(plan.land_s + 0.1) == LAND
-    assert np.allclose(plan.reference(0.0)[0:8], [0, 0, 0, 0.3, 0, 0, 0, 0])
-    assert np.allclose(plan.reference(plan.takeoff_s - 1e-9)[0:4], first[0:4], atol=1e-6)
-    assert np.allclose(plan.reference(plan.track_start_s + 12.3), by_name("lemniscate").sample(12.3))
-    # velocity is the derivative of position along the take-off
-    t, h = 1.1, 1e-6
-    assert np.allclose((plan.reference(t + h)[0:4] - plan.reference(t)[0:4]) / h, plan.reference(t)[4:8], atol=1e-4)
+def _fly_plan(plan, lift_at_s: float, lag_s: float = 0.3, until_s: float = 60.0, dt: float = 0.002):
+    """A vehicle that stays on the ground until lift_at_s, then follows the reference with a first-order lag."""
+    pos = plan.start_w[0:3].copy()
+    rows = []
+    for k in range(int(until_s / dt)):
+        t = k * dt
+        plan.advance(t, pos)
+        ref = plan.reference(t)
+        if t >= lift_at_s:
+            pos = pos + (ref[0:3] - pos) * dt / lag_s
+        rows.append((t, plan.phase(t), *pos, *ref[0:8]))
+    return rows
+
+
+def test_take_off_waits_for_a_vehicle_that_has_not_lifted_and_arrives_at_rest():
+    traj = by_name("lemniscate")
+    first = traj.sample(0.0)
+    plan = FlightPlan(traj, np.array([0.0, 0.0, 0.09, 0.3]))
+    rows = _fly_plan(plan, lift_at_s=3.5)
+    takeoff = [r for r in rows if r[1] == TAKEOFF]
+    lead = max(r[7] - r[4] for r in takeoff)     # reference height above the vehicle's
+    assert lead < 0.15 + 0.3 ** 2 / (2 * 0.5) + 1e-3    # the lead bound plus the braking distance
+    assert max(r[7] for r in rows[:len(takeoff)]) <= first[2] + 1e-9      # the reference never overshoots
+    assert plan.takeoff_s is not None and plan.takeoff_s > 3.5
+    # arrives at the start point with zero velocity; yaw turned to the trajectory's
+    end = plan.reference(plan.takeoff_s)
+    assert np.allclose(end[0:4], first[0:4], atol=1e-6) and np.allclose(end[4:8], 0.0)
+    assert max(np.max(np.abs(r[8:12])) for r in takeoff) <= 0.3 + 1e-9
+    # then settle, track on the trajectory's own clock, hold, land
+    t0 = plan.track_start_s
+    assert plan.phase(t0 - 0.1) == SETTLE and plan.phase(t0 + 1) == TRACK
+    assert np.allclose(plan.reference(t0 + 12.3), traj.sample(12.3))
+    assert plan.phase(t0 + 35.0 + 0.5) == HOLD and plan.phase(t0 + 35.0 + 3.1) == LAND
+
+
+def test_take_off_that_never_lifts_goes_to_land_after_the_timeout():
+    from outer_loop.flight_plan import TAKEOFF_TIMEOUT_S
+    plan = FlightPlan(by_name("hover"), np.array([0.0, 0.0, 0.0, 0.0]))
+    rows = _fly_plan(plan, lift_at_s=1e9, until_s=TAKEOFF_TIMEOUT_S + 1.0, dt=0.01)
+    assert rows[-1][1] == LAND and plan.takeoff_s is None
+    assert max(r[7] for r in rows if r[1] == TAKEOFF) <= 0.15 + 0.3 ** 2 / (2 * 0.5) + 1e-3
 
 
 def test_normalized_command_becomes_the_targets_of_7_10_clamped_with_the_yaw_integrated():

@@ -28,7 +28,7 @@ from bridge import frames, pose_codec
 from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, open_session
 from outer_loop.flight_log import COL, read_log
-from outer_loop.main import DEFAULT_GAINS
+from outer_loop.main import QBALL_PROFILE, SCHEMES, default_gains, load_vehicle_scale
 from outer_loop.references import by_name
 from tools.metrics import WINDOW_S, position_error_rms
 
@@ -293,7 +293,7 @@ def figure(result: dict, trajectory: str, out: Path, title: str) -> Path:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scheme", default="grnn", choices=sorted(DEFAULT_GAINS))
+    ap.add_argument("--scheme", default="grnn", choices=SCHEMES)
     ap.add_argument("--gains")
     ap.add_argument("--trajectory", default="lemniscate")
     ap.add_argument("--scenario", default="lab")
@@ -306,7 +306,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results/live")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    gains = args.gains or DEFAULT_GAINS[args.scheme]
+    gains = args.gains or default_gains(load_vehicle_scale(QBALL_PROFILE), args.scheme)
     print(f"live flight: {args.scheme.upper()}:{gains} on {args.trajectory}, scenario {args.scenario}, "
           f"seed {args.seed} (take-off, settle, {args.duration:g} s of trajectory, landing) ...", flush=True)
     r = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, out, args.gains, args.duration,
