@@ -42,31 +42,41 @@ class NormalizedEncoder:
         self.climb = climb
         self.tilt_max_rad = tilt_max_rad
         self.yaw_target = yaw0_rad
+        self.sent = (0.0, 0.0, 0.0)
 
     def reset_yaw(self, yaw_rad: float) -> None:
         self.yaw_target = wrap_angle(yaw_rad)
 
-    def targets(self, u) -> tuple[float, float, float, float]:
-        """(phi_d, theta_d, zdot_d, psidot_d) of u, the lean clamped."""
+    def targets(self, u, extra=(0.0, 0.0, 0.0)) -> tuple[float, float, float, float]:
+        """(phi_d, theta_d, zdot_d, psidot_d) of u, plus `extra` (d_phi, d_theta, d_zdot: an identification's
+        excitation), the lean clamped."""
         if not all(math.isfinite(float(v)) for v in u):
             raise NonFiniteCommand(f"non-finite command {list(u)}")
         s = self.scale
-        theta = s.pitch_max_rad * float(u[0])
-        phi = s.roll_max_rad * float(u[1])
+        theta = s.pitch_max_rad * float(u[0]) + extra[1]
+        phi = s.roll_max_rad * float(u[1]) + extra[0]
         lean = math.hypot(phi, theta)
         if lean > self.tilt_max_rad:
             phi *= self.tilt_max_rad / lean
             theta *= self.tilt_max_rad / lean
-        return phi, theta, s.climb_max_m_s * float(u[2]), s.yaw_rate_max_rad_s * float(u[3])
+        return phi, theta, s.climb_max_m_s * float(u[2]) + extra[2], s.yaw_rate_max_rad_s * float(u[3])
 
-    def encode(self, u, dt: float) -> attitude_target.AttitudeTarget:
-        """The SET_ATTITUDE_TARGET fields for u, advancing the yaw target by dt."""
-        phi, theta, climb, yaw_rate = self.targets(u)
+    def encode(self, u, dt: float, extra=(0.0, 0.0, 0.0)) -> attitude_target.AttitudeTarget:
+        """The SET_ATTITUDE_TARGET fields for u (+ extra, see targets), advancing the yaw target by dt.
+        What is asked of the vehicle, climb limited to its scale, stays in `sent` (phi, theta, zdot)."""
+        phi, theta, climb, yaw_rate = self.targets(u, extra)
+        self.sent = (phi, theta, min(self.climb.up_m_s, max(-self.climb.down_m_s, climb)))
         self.yaw_target = wrap_angle(self.yaw_target + yaw_rate * dt)
         return attitude_target.encode(phi, theta, self.yaw_target, yaw_rate, climb, self.climb)
 
+    def climb_level(self, climb_m_s: float) -> attitude_target.AttitudeTarget:
+        """Level, yaw held, this climb rate: what a take-off asks for before the vehicle has left the ground."""
+        self.sent = (0.0, 0.0, min(self.climb.up_m_s, max(-self.climb.down_m_s, climb_m_s)))
+        return attitude_target.encode(0.0, 0.0, self.yaw_target, 0.0, climb_m_s, self.climb)
+
     def level(self) -> attitude_target.AttitudeTarget:
         """Level, zero climb, yaw held: the failsafe setpoint."""
+        self.sent = (0.0, 0.0, 0.0)
         return attitude_target.encode(0.0, 0.0, self.yaw_target, 0.0, 0.0, self.climb)
 
 

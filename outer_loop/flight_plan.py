@@ -11,7 +11,12 @@ TAKEOFF_LEAD_M. An autopilot that spools its motors up
 before it leaves the ground (ArduCopter takes seconds) therefore never faces a
 reference far above it: the law's error, and with it the climb it asks for and
 anything it integrates, stays bounded by the lead, and nothing is left to
-overshoot with once the vehicle lifts. The take-off ends when the reference
+overshoot with once the vehicle lifts. Until the vehicle is LIFTOFF_M above
+where it rested, the reference stays there and `on_ground` is true: the caller
+then asks the autopilot for a plain climb at TAKEOFF_SPEED_M_S instead of
+stepping its law, so no adaptation or integral action runs on errors the
+vehicle cannot act on; from lift-off the reference starts where the vehicle is,
+at its climb rate, and the law flies it. The take-off ends when the reference
 arrives; then the start point is held for `settle_s`; then the trajectory runs
 for `duration_s` (its own time starts at 0 there, so a live run's RMS window
 10-35 s is the batch run's); then its last point is held for `hold_s`, and the
@@ -37,6 +42,7 @@ TAKEOFF_SPEED_M_S = 0.3     # within every profile's climb limit (ArduCopter's d
 TAKEOFF_ACCEL_M_S2 = 0.5    # half ArduCopter's default WPNAV_ACCEL_Z: the vehicle can follow it
 TAKEOFF_LEAD_M = 0.15       # the most the reference may lead the vehicle along the take-off line
 TAKEOFF_TIMEOUT_S = 30.0
+LIFTOFF_M = 0.05            # above its resting height, the vehicle has left the ground
 
 
 class FlightPlan:
@@ -56,10 +62,11 @@ class FlightPlan:
         self._t = 0.0
         self.takeoff_s: float | None = 0.0 if not self._legs else None   # when the take-off arrived
         self.takeoff_failed = False
+        self.on_ground = self.takeoff_s is None
 
     # -- the take-off, closed on the measured position ------------------------------------
-    def advance(self, t: float, position_w) -> None:
-        """Move the take-off reference to plan time t, given the vehicle's measured position (W, m)."""
+    def advance(self, t: float, position_w, velocity_w=(0.0, 0.0, 0.0)) -> None:
+        """Move the take-off reference to plan time t, given the vehicle's measured position and velocity (W)."""
         dt = min(0.1, max(0.0, t - self._t))
         self._t = max(self._t, t)
         if self.takeoff_s is not None or self.takeoff_failed:
@@ -71,6 +78,13 @@ class FlightPlan:
             return
         leg = self._legs[self._leg]
         progress = float(np.dot(np.asarray(position_w, dtype=float)[0:3] - leg.start, leg.direction))
+        if self.on_ground:
+            if float(position_w[2]) - self.start_w[2] < LIFTOFF_M:
+                return
+            self.on_ground = False    # lifted: the reference starts where the vehicle is, as fast as it climbs
+            rate = float(np.dot(np.asarray(velocity_w, dtype=float)[0:3], leg.direction))
+            self._s = min(max(0.0, progress), leg.length)
+            self._v = min(TAKEOFF_SPEED_M_S, max(0.0, rate))
         remaining = leg.length - self._s
         v_target = min(TAKEOFF_SPEED_M_S, math.sqrt(2.0 * TAKEOFF_ACCEL_M_S2 * max(0.0, remaining)))
         if self._s - progress > TAKEOFF_LEAD_M:

@@ -114,3 +114,38 @@ def liftoff_delay(t, climb_command, height, armed_from: float) -> float:
     i0 = asked[0]
     rose = np.flatnonzero((np.arange(len(t)) > i0) & (height > height[i0] + LIFTOFF_RISE_M))
     return float(t[rose[0]] - t[i0]) if len(rose) else math.nan
+
+
+def analyse(log: np.ndarray, rate_hz: float) -> dict:
+    """The fits of an --identify flight's log (outer_loop.flight_log columns)."""
+    from outer_loop.flight_log import COL, PHASES
+
+    track = log[:, COL["phase"]] == PHASES.index("track")
+    t_traj = log[:, COL["t_traj"]]
+    out: dict = {"fits": {}}
+    for channel, cmd, resp in (("theta", "theta_sent", "theta_imu"), ("phi", "phi_sent", "phi_imu"),
+                               ("climb", "climb_sent", "vz_hat")):
+        lo, hi = window(channel)
+        m = track & (t_traj >= lo) & (t_traj <= hi)
+        fit = fit_lag(t_traj[m], log[m, COL[cmd]], log[m, COL[resp]])
+        out["fits"][channel] = {"gain": fit.gain, "delay_s": fit.delay_s, "tau_s": fit.tau_s, "lag_s": fit.lag_s,
+                                "r2": fit.r2, "samples": int(m.sum())}
+    out["lean_lag_s"] = 0.5 * (out["fits"]["theta"]["lag_s"] + out["fits"]["phi"]["lag_s"])
+    out["climb_lag_s"] = out["fits"]["climb"]["lag_s"]
+    out["liftoff_delay_s"] = liftoff_delay(log[:, COL["t_plan"]], log[:, COL["climb_sent"]], log[:, COL["z_hat"]], 0.0)
+    out["rate_hz"] = rate_hz
+    return out
+
+
+def to_toml(found: dict) -> str:
+    """The identification as a TOML table a vehicle profile's [measured] section can take figures from."""
+    lines = ["# outer-loop --identify (outer_loop/identify.py): first order plus dead time fits, lag = delay + tau",
+             f"lean_lag_s = {found['lean_lag_s']:.4f}", f"climb_lag_s = {found['climb_lag_s']:.4f}",
+             f"liftoff_delay_s = {found['liftoff_delay_s']:.4f}", f'profile = "{found.get("profile", "")}"', ""]
+    for channel, fit in found["fits"].items():
+        lines.append(f"[fits.{channel}]")
+        lines += [f"{k} = {v:.6g}" if isinstance(v, float) else f"{k} = {v}" for k, v in fit.items()]
+        lines.append("")
+    lines.append("[parameters]")
+    lines += [f"{k} = {v:.6g}" for k, v in found.get("parameters", {}).items()]
+    return "\n".join(lines) + "\n"

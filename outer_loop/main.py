@@ -62,11 +62,12 @@ from outer_loop.cycle import (DISARMED, DONE, EXIT_DISARMED, EXIT_FAILED_AFTER_A
                               HOLD, LAND_NOW, LAW, LEVEL, LOST_POSE_S, MODE_CHANGED, NONE, PARAM_CHANGED, STALE_POSE_S,
                               STOP, TAKEOFF, TRACK, WAIT, decide, exit_code, pose_usable)
 from outer_loop.estimator import PoseEstimator, load_estimator
-from outer_loop.flight_log import FAILSAFES, PHASES, FlightLogWriter
-from outer_loop.flight_plan import FlightPlan
+from outer_loop.flight_log import FAILSAFES, PHASES, FlightLogWriter, read_log
+from outer_loop.flight_plan import TAKEOFF_SPEED_M_S, FlightPlan
 from outer_loop.laws import NORMALIZED, Law
 from outer_loop.laws.common import STATE_SIZE
 from outer_loop.pose_input import RING as POSE_RING, PoseInput
+from outer_loop import identify
 from outer_loop.references import by_name
 
 SCHEMES = ("amrc", "annc", "ecpd", "grnn")
@@ -172,6 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--plan-start-pose", metavar="X,Y,Z,YAW", type=cli.numbers(4, "--plan-start-pose", -1e4, 1e4),
                     help="(shadow) the pose the plan starts from (default: where the first poses put the vehicle); "
                          "with --plan-start-realtime, the recorded run's own plan")
+    ap.add_argument("--identify", metavar="FILE", type=cli.out_file,
+                    help="hover, add small doublets in pitch, roll and climb rate (outer_loop.identify), land, and "
+                         "write the autopilot's measured lean and climb lags and lift-off delay to FILE (TOML)")
     ap.add_argument("--settle", type=cli.number(0.0, 600.0), default=4.0, help="hover at the start point before it [s]")
     ap.add_argument("--log", default="outer-loop.qblog", type=cli.out_file, help="per-cycle log file")
     ap.add_argument("--seed", type=cli.integer(0, 2**63 - 1), default=0, help="the law's random initialization (GRNN)")
@@ -199,6 +203,11 @@ def parse_args(argv=None) -> argparse.Namespace:
         ap.error("--plan-start-realtime and --plan-start-pose are for --shadow runs")
     if args.log == args.report:
         ap.error("--log and --report must be different files")
+    if args.identify:
+        if args.scheme not in ("ecpd", "grnn") or args.shadow:
+            ap.error("--identify flies a normalized law (ecpd or grnn), not in --shadow")
+        # a hover at the start point, with the excitation, then land
+        args.trajectory, args.duration = "hover", identify.EXCITATION_S + 1.0
     return args
 
 
@@ -270,7 +279,7 @@ class OuterLoop:
         if not self.args.shadow:   # a shadow run asks for nothing: it takes what the vehicle streams anyway
             # The direct laws close their attitude loop on ATTITUDE; the others only need enough traffic
             # to notice a silent vehicle (--link-timeout-s): every message parsed costs the loop time.
-            c.request_stream("ATTITUDE", 500.0 if direct else 20.0)
+            c.request_stream("ATTITUDE", 500.0 if direct else 100.0 if self.args.identify else 20.0)
             c.request_stream("EXTENDED_SYS_STATE", 4.0)
         self._build_encoding(direct)
         self._wait_start_poses()
@@ -423,10 +432,12 @@ class OuterLoop:
                 est, age = self.estimator.output(now)
                 t = (t0 - t_plan0) / 1e9
                 if t >= 0.0 and pose_usable(age, args.lost_pose_s):
-                    plan.advance(t, est[0:3])    # the take-off waits for the vehicle to follow
+                    plan.advance(t, est[0:3], est[4:7])    # the take-off waits for the vehicle to follow
                 plan_phase = PHASES.index(plan.phase(t)) if t >= 0.0 else WAIT
                 cmd = None
-                if landing_cause < 0 and TAKEOFF <= plan_phase <= HOLD and pose_usable(age, args.lost_pose_s):
+                lifting = plan_phase == TAKEOFF and plan.on_ground and not direct
+                if landing_cause < 0 and TAKEOFF <= plan_phase <= HOLD and pose_usable(age, args.lost_pose_s) \
+                        and not lifting:
                     ref_now = plan.reference(t)
                     state[0:8] = est
                     if direct:   # only the direct-torque laws close an attitude loop here
@@ -456,18 +467,25 @@ class OuterLoop:
                 elif action == LEVEL:
                     self._count(FAILSAFES[failsafe])
                     kind, values = self._send_level()
+                elif action == LAW and lifting:   # on the ground: a plain climb request, the law not stepped
+                    kind, values = self._send_climb(TAKEOFF_SPEED_M_S)
                 elif action == LAW:
                     if failsafe != NONE:
                         self._count(FAILSAFES[failsafe])
-                    kind, values = self._send(cmd)
+                    extra = identify.excitation(plan.trajectory_time(t)) if args.identify and phase == TRACK \
+                        else (0.0, 0.0, 0.0)
+                    kind, values = self._send(cmd, extra)
                 elif action == STOP and landing_cause < 0 and failsafe != NONE:
                     self._count(FAILSAFES[failsafe])
                 t_out = monotonic_ns()
                 self.in_out_us.append((t_out - t0) / 1e3)
                 self.recent_in_out_us.append(self.in_out_us[-1])
+                sent = self.encoder.sent if kind in (NORMALIZED, -2, -3) else (math.nan,) * 3
+                att = c.attitude_w()
                 row[:] = (t, plan.trajectory_time(t), now, phase, *est, *ref_now[0:4], kind,
                           *values, age * 1e3 if math.isfinite(age) else -1.0, self.latest_seq,
-                          (t_out - t0) / 1e3, (t0 - clock.deadline_ns(clock.tick)) / 1e3, failsafe)
+                          (t_out - t0) / 1e3, (t0 - clock.deadline_ns(clock.tick)) / 1e3, failsafe,
+                          *sent, *((att[0], att[1]) if att is not None else (math.nan, math.nan)))
                 self.log.write()
                 if action in (STOP, DONE):
                     code = exit_code(action, failsafe)
@@ -485,11 +503,11 @@ class OuterLoop:
         self._status("done", "none", est, np.zeros(12), clock, sched)
         return code
 
-    def _send(self, cmd) -> tuple[int, tuple]:
+    def _send(self, cmd, extra=(0.0, 0.0, 0.0)) -> tuple[int, tuple]:
         """Encode and send (in shadow: encode only, so the encoder's state runs as it would)."""
         try:
             if cmd.kind == NORMALIZED:
-                msg = self.encoder.encode(cmd.values, 1.0 / self.args.rate)
+                msg = self.encoder.encode(cmd.values, 1.0 / self.args.rate, extra)
                 if not self.args.shadow:
                     self.commander.send_attitude_target(msg)
             else:
@@ -501,6 +519,13 @@ class OuterLoop:
             return self._send_level()
         self.sent += not self.args.shadow
         return cmd.kind, tuple(float(v) for v in cmd.values)
+
+    def _send_climb(self, climb_m_s: float) -> tuple[int, tuple]:
+        msg = self.encoder.climb_level(climb_m_s)
+        if not self.args.shadow:
+            self.commander.send_attitude_target(msg)
+        self.sent += not self.args.shadow
+        return -3, (0.0, 0.0, climb_m_s, 0.0)
 
     def _send_level(self) -> tuple[int, tuple]:
         level = self.encoder.level()
@@ -539,6 +564,16 @@ class OuterLoop:
                   "scheduling": sched.describe()}
         self.pub_status.put(json.dumps(status).encode())
 
+    def write_identification(self, path: str) -> None:
+        """outer-loop --identify: the fits of this flight's log, written as TOML (and printed)."""
+        _, log = read_log(self.args.log)
+        found = identify.analyse(log, self.args.rate)
+        found["parameters"] = {k: self.flown_params[k] for k in sorted(self.flown_params)}
+        found["profile"] = self.profile.path
+        Path(path).write_text(identify.to_toml(found))
+        print(f"outer-loop: identified lean lag {found['lean_lag_s']:.3f} s, climb lag {found['climb_lag_s']:.3f} s, "
+              f"lift-off delay {found['liftoff_delay_s']:.2f} s -> {path}", flush=True)
+
     def close(self) -> None:
         self.commander.close()
         try:
@@ -569,6 +604,8 @@ def main(argv=None) -> int:
     try:
         loop.prepare()
         code = loop.fly()
+        if args.identify and code == EXIT_FLOWN:
+            loop.write_identification(args.identify)
         t = loop.final["timing"]["lateness_us"]
         print(f"outer-loop: landed and disarmed; {loop.final['scheduling']}; lateness p99 {t['p99']:.0f} us; "
               f"in->out p99 {percentiles(loop.in_out_us)['p99']:.0f} us; failsafes {loop.failsafe_events or 'none'}; "

@@ -13,9 +13,13 @@ would see, runs it through the same camera model sitl uses
 about the origin (bridge.frames: x north, y west, z up), stamped with this
 host's CLOCK_REALTIME at capture, as mocap-bridge stamps a real system's frames.
 
-The packet carries no time of its own; capture time is its arrival, which on
-loopback is microseconds after the physics step. Every packet is range-checked
-before use; a bad one is counted by reason and dropped.
+The packet carries no time of its own, and the SITL runs its physics steps in
+bursts (several steps back to back, then a sleep of a few milliseconds), so an
+arrival time is up to ~6 ms late. The steps themselves are evenly spaced in
+time: StepClock stamps packet k at c + k T, T the mean step period and c the
+lower envelope of arrival - k T over the last half second, which takes the
+bursts out. Every packet is range-checked before use; a bad one is counted by
+reason and dropped.
 """
 from __future__ import annotations
 
@@ -85,6 +89,33 @@ def state_of_fdm(fields, origin) -> np.ndarray:
     return x
 
 
+class StepClock:
+    """Capture times of evenly spaced physics steps from their bursty arrival times (see the module doc)."""
+
+    WINDOW = 600   # packets (half a second at ArduPilot's 1200 Hz quad physics)
+
+    def __init__(self):
+        self.first: float | None = None
+        self.count = 0
+        self._recent: list[tuple[int, float]] = []
+        self._c: float | None = None
+
+    def stamp(self, arrival: float) -> float:
+        if self.first is None:
+            self.first = arrival
+        k = self.count
+        self.count += 1
+        self._recent.append((k, arrival))
+        if len(self._recent) > self.WINDOW:
+            del self._recent[0]
+        if k < 2:
+            return arrival
+        period = (arrival - self.first) / k       # the mean step period so far (a long baseline)
+        if k % 50 == 0 or self._c is None:         # the envelope moves slowly: refresh it every 50 packets
+            self._c = min(a - i * period for i, a in self._recent)
+        return min(arrival, self._c + k * period)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="ardupilot-mocap", description=__doc__.splitlines()[0])
     ap.add_argument("--fdm", type=cli.host_port, default=("127.0.0.1", FDM_PORT), metavar="HOST:PORT",
@@ -126,6 +157,7 @@ class FdmMocap:
         self.pub_truth = self.session.declare_publisher(
             self.keys.truth_pose, express=True, congestion_control=zenoh.CongestionControl.DROP)
         self.counts = {"packets": 0, "published": 0, "truth": 0, "refused": {}}
+        self.clock = StepClock()
         self._next_truth = 0.0
         self.t0 = time.time()
 
@@ -137,6 +169,7 @@ class FdmMocap:
         except FdmError as e:
             self.counts["refused"][e.reason] = self.counts["refused"].get(e.reason, 0) + 1
             return
+        t_rx = self.clock.stamp(t_rx)
         t = t_rx - self.t0    # the camera model runs on time since start; the wire carries realtime
         self.camera.capture(t, x)
         if self.args.truth_rate > 0 and t >= self._next_truth:

@@ -27,7 +27,7 @@ import numpy as np
 from bridge.attitude_target import DecodedTarget
 from sitl.guided_target import GuidedTranslator
 from sitl.params import FORCE_ARM_MAGIC, ParamStore
-from sitl.vehicle import DIRECT, TARGETS
+from sitl.vehicle import ATTITUDE_THRUST, DIRECT, TARGETS
 
 STABILIZE, GUIDED, LAND, GUIDED_NOGPS = 0, 4, 9, 20
 MODE_NAMES = {STABILIZE: "STABILIZE", GUIDED: "GUIDED", LAND: "LAND", GUIDED_NOGPS: "GUIDED_NOGPS"}
@@ -62,6 +62,9 @@ class Autopilot:
         self.direct: np.ndarray | None = None   # (F, tau_x, tau_y, tau_z) when flying direct
         self._landed_since: float | None = None
         self._idle_since: float | None = None    # armed, landed, no climb asked
+        self._armed_t = 0.0
+        self._spool_since: float | None = None   # ArduCopter class: when the motors began spinning up
+        self._airborne_control = False           # ArduCopter class: its vertical controller is flying
         self.counters = {"setpoints": 0, "direct_setpoints": 0, "timeouts": 0, "refused_commands": 0}
 
     # -- state clients read -------------------------------------------------
@@ -92,6 +95,9 @@ class Autopilot:
                 self.refuse("PreArm: waiting for the attitude estimate to settle")
         self.armed = True
         self._idle_since = t
+        self._armed_t = t
+        self._spool_since = None
+        self._airborne_control = False
         self._say(INFO, "Arming motors")
 
     def disarm(self, t: float, landed: bool, force_code: float = 0.0) -> None:
@@ -165,7 +171,10 @@ class Autopilot:
             out[:] = 0.0
             self._landed_since = None
             return DIRECT
-        if self.mode in GUIDED_MODES and self.direct is not None:
+        vertical = self.translator.vertical
+        if vertical is not None and self.mode in GUIDED_MODES + (LAND,) and self.direct is None:
+            kind = self._arducopter_step(t, dt, yaw_now, z_now, zdot_now, landed, out)
+        elif self.mode in GUIDED_MODES and self.direct is not None:
             out[:] = self.direct
             kind = DIRECT
         elif self.mode in GUIDED_MODES:
@@ -182,6 +191,35 @@ class Autopilot:
                 kind = TARGETS
         self._landing_checks(t, landed, kind, out)
         return kind
+
+    def _arducopter_step(self, t: float, dt: float, yaw_now: float, z_now: float, zdot_now: float, landed: bool,
+                         out: np.ndarray) -> int:
+        """An ArduCopter-class vehicle in a guided mode or LAND: its take-off and its vertical controller.
+
+        As ArduCopter: armed motors wait ARMING_DELAY before they may spin; on the ground nothing happens
+        until a climb is asked for; then the motors spool up (MOT_SPOOL_TIME) and only then does the
+        vertical controller start, from the height, climb rate and throttle the vehicle has (zero)."""
+        vc = self.translator.vertical
+        asked = -self.params["LAND_SPEED"] / 100.0 if self.mode == LAND else self.translator.climb_asked()
+        if not landed:
+            self._airborne_control = True
+        if not self._airborne_control:
+            if t - self._armed_t < vc.v["arming_delay_s"] or asked <= 0.0:
+                self._spool_since = None
+                out[:] = 0.0
+                return DIRECT
+            if self._spool_since is None:
+                self._spool_since = t
+            if t - self._spool_since < vc.v["spool_up_s"]:
+                out[:] = 0.0
+                return DIRECT
+            vc.reset(z_now, zdot_now, 0.0)
+            self._airborne_control = True
+        if self.mode == LAND:
+            self.translator.hold()
+            out[:] = (0.0, 0.0, vc.thrust(dt, asked, z_now, zdot_now, 1.0), 0.0)
+            return ATTITUDE_THRUST
+        return self.translator.inputs(dt, yaw_now, z_now, zdot_now, landed, self.params["QB_YAW_TC"], out)
 
     def _check_timeout(self, t: float) -> None:
         if self.mode not in GUIDED_MODES or self.last_setpoint_t is None or self.timed_out:

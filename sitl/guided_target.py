@@ -71,9 +71,12 @@ def euler_rates_of(phi: float, theta: float, body_rates_flu) -> tuple[float, flo
 
 
 class GuidedTranslator:
-    def __init__(self, tilt_max_rad: float, thrust_max_n: float):
+    def __init__(self, tilt_max_rad: float, thrust_max_n: float, vertical=None):
         self.tilt_max_rad = tilt_max_rad
         self.thrust_max_n = thrust_max_n
+        # An ArduCopter-class vehicle (sitl.vertical_controller): every climb rate, the hold's zero included,
+        # goes through its vertical controller to a thrust, flown through the attitude loop.
+        self.vertical = vertical
         self.target: DecodedTarget | None = None
         self.roll_t = 0.0
         self.pitch_t = 0.0
@@ -87,6 +90,13 @@ class GuidedTranslator:
         self.target = None
         self._z_hold = None
 
+    def climb_asked(self) -> float:
+        """The climb rate the current target asks for (0 without one; a thrust above zero counts as a climb)."""
+        t = self.target
+        if t is None:
+            return 0.0
+        return t.climb_rate_m_s if t.climb_rate_m_s is not None else max(0.0, t.thrust)
+
     def set(self, target: DecodedTarget) -> None:
         self.target = target
         if target.euler_w is not None:
@@ -99,6 +109,9 @@ class GuidedTranslator:
         if t is None:
             self.roll_t = self.pitch_t = 0.0
             self.yaw_t = yaw_now
+            if self.vertical is not None:
+                out[:] = (0.0, 0.0, self.vertical.thrust(dt, 0.0, z_now, zdot_now, 1.0), 0.0)
+                return ATTITUDE_THRUST
             out[:] = (0.0, 0.0, self._hold_climb(dt, z_now, zdot_now, landed), 0.0)
             return TARGETS
         self._z_hold = None
@@ -118,6 +131,11 @@ class GuidedTranslator:
             yaw_rate = ff[2]
         self.yaw_t = wrap_angle(self.yaw_t + yaw_rate * dt)
         if t.climb_rate_m_s is not None:
+            if self.vertical is not None:
+                cos_tilt = math.cos(self.roll_t) * math.cos(self.pitch_t)
+                out[:] = (self.roll_t, self.pitch_t,
+                          self.vertical.thrust(dt, t.climb_rate_m_s, z_now, zdot_now, cos_tilt), yaw_rate)
+                return ATTITUDE_THRUST
             out[:] = (self.roll_t, self.pitch_t, t.climb_rate_m_s, yaw_rate)
             return TARGETS
         out[:] = (self.roll_t, self.pitch_t, max(0.0, t.thrust) * self.thrust_max_n, yaw_rate)

@@ -54,6 +54,20 @@ def vehicle_params(profile, sysid: int = 1, direct_enabled: bool = False) -> lis
     yaw_max = profile.values["rotors"]["yaw_torque_max_nm"]
     arm = profile.values["body"]["arm_length_m"]
     tilt_cdeg = math.degrees(lim["tilt_max_rad"]) * 100.0
+    vertical = profile.values.get("vertical")
+    if vertical is not None:
+        # An ArduCopter-class autopilot: its climb's acceleration limit, and no QBall command scale (the
+        # QB_PITCH_MAX ... of (7)-(10) are the QBall firmware's; ArduCopter has none).
+        tail = [ParamSpec("WPNAV_ACCEL_Z", vertical["accel_max_m_s2"] * 100.0, REAL32, 50, 500,
+                          "the climb's acceleration limit [cm/s/s]", True)]
+    else:
+        tail = [
+            ParamSpec("QB_PITCH_MAX", scale["pitch_max_rad"], REAL32, 0, 10, "theta_max of (8) [rad]", True),
+            ParamSpec("QB_ROLL_MAX", scale["roll_max_rad"], REAL32, 0, 10, "phi_max of (7) [rad]", True),
+            ParamSpec("QB_CLIMB_MAX", scale["climb_max_m_s"], REAL32, 0, 100, "zdot_max of (9) [m/s]", True),
+            ParamSpec("QB_YAWRATE_MAX", scale["yaw_rate_max_rad_s"], REAL32, 0, 100, "psidot_max of (10) [rad/s]",
+                      True),
+        ]
     return [
         ParamSpec("SYSID_THISMAV", sysid, INT16, 1, 255, "MAVLink system id (takes effect at restart)", True),
         ParamSpec("SYSID_MYGCS", 255, INT16, 1, 255, "ground station system id"),
@@ -91,11 +105,7 @@ def vehicle_params(profile, sysid: int = 1, direct_enabled: bool = False) -> lis
         ParamSpec("QB_DIR_TY_MAX", 2 * yaw_max, REAL32, 0, 1e3, "yaw torque at control 1 [N m]", True),
         ParamSpec("QB_YAW_TC", 0.5, REAL32, 0.05, 10.0,
                   "time constant [s] pulling the yaw target to SET_ATTITUDE_TARGET's absolute yaw"),
-        ParamSpec("QB_PITCH_MAX", scale["pitch_max_rad"], REAL32, 0, 10, "theta_max of (8) [rad]", True),
-        ParamSpec("QB_ROLL_MAX", scale["roll_max_rad"], REAL32, 0, 10, "phi_max of (7) [rad]", True),
-        ParamSpec("QB_CLIMB_MAX", scale["climb_max_m_s"], REAL32, 0, 100, "zdot_max of (9) [m/s]", True),
-        ParamSpec("QB_YAWRATE_MAX", scale["yaw_rate_max_rad_s"], REAL32, 0, 100, "psidot_max of (10) [rad/s]", True),
-    ]
+    ] + tail
 
 
 class ParamStore:

@@ -24,13 +24,17 @@ CLIMB = attitude_target.ClimbScale(2.5, 1.5)
 def _fly_plan(plan, lift_at_s: float, lag_s: float = 0.3, until_s: float = 60.0, dt: float = 0.002):
     """A vehicle that stays on the ground until lift_at_s, then follows the reference with a first-order lag."""
     pos = plan.start_w[0:3].copy()
+    vel = np.zeros(3)
     rows = []
     for k in range(int(until_s / dt)):
         t = k * dt
-        plan.advance(t, pos)
+        plan.advance(t, pos, vel)
         ref = plan.reference(t)
         if t >= lift_at_s:
-            pos = pos + (ref[0:3] - pos) * dt / lag_s
+            # on the ground the outer loop asks for a plain climb (TAKEOFF_SPEED_M_S); airborne, it flies the law
+            target = pos + np.array([0.0, 0.0, 0.3 * dt]) if plan.on_ground else pos + (ref[0:3] - pos) * dt / lag_s
+            vel = (target - pos) / dt
+            pos = target
         rows.append((t, plan.phase(t), *pos, *ref[0:8]))
     return rows
 
@@ -45,6 +49,8 @@ def test_take_off_waits_for_a_vehicle_that_has_not_lifted_and_arrives_at_rest():
     assert lead < 0.15 + 0.3 ** 2 / (2 * 0.5) + 1e-3    # the lead bound plus the braking distance
     assert max(r[7] for r in rows[:len(takeoff)]) <= first[2] + 1e-9      # the reference never overshoots
     assert plan.takeoff_s is not None and plan.takeoff_s > 3.5
+    on_ground = [r for r in takeoff if r[0] < 3.5]
+    assert all(r[7] == 0.09 for r in on_ground)      # the reference waits at rest until the vehicle lifts
     # arrives at the start point with zero velocity; yaw turned to the trajectory's
     end = plan.reference(plan.takeoff_s)
     assert np.allclose(end[0:4], first[0:4], atol=1e-6) and np.allclose(end[4:8], 0.0)

@@ -12,8 +12,10 @@ import sys
 import numpy as np
 import pytest
 
-from bridge import external_nav
+from bridge import external_nav, runbook
 from bridge.pose_codec import Pose
+from sitl.params import vehicle_params
+from sitl.vehicle_profile import load_profile
 from tests.sitl_harness import ROOT, sitl
 
 
@@ -35,9 +37,13 @@ def test_forwarded_poses_match_sitls_truth_and_bad_parameters_are_named(tmp_path
         v.proc.wait(20)
     assert fwd.returncode == 0, err
     assert "WARNING EK3_SRC1_POSXY = 3, wanted 6" in err
-    assert err.count("WARNING") == 1                     # sitl's other defaults are an external-nav set-up
+    # every other warning is a run-book parameter sitl reports otherwise, or lacks (it models no fence)
+    vehicle = {spec.name: spec.default for spec in vehicle_params(load_profile("qball2"))} | {"EK3_SRC1_POSXY": 3}
+    assert sorted(w for w in err.splitlines() if "WARNING" in w and "origin" not in w) == sorted(
+        f"vision-forwarder: WARNING {w}" for w in runbook.check(vehicle))
     fw = json.loads(fwd_report.read_text())
     nav = json.loads(report.read_text())["external_nav"]
+    assert fw["origin"]["state"] == "confirmed"          # sitl answers REQUEST_MESSAGE with its own origin
     assert fw["counts"]["sent"] >= 90                    # ~30 Hz for most of 4 s
     assert nav["counts"]["received"] >= fw["counts"]["sent"] - 2
     assert nav["counts"][message.upper()] == nav["counts"]["received"]
@@ -66,5 +72,3 @@ def test_message_fields_are_ned_frd_with_the_capture_time_and_round_trip():
     seq = [(0.0, 0.0), (0.03, 0.01), (0.06, 1.0), (1.0, 1.0), (1.03, 1.01)]
     counts = [r.update(Pose(k, t, np.array([x, 0.0, 1.0]), q)) for k, (t, x) in enumerate(seq)]
     assert counts == [0, 0, 1, 2, 2]                     # a jump, then a gap
-    assert external_nav.check_parameters({k: v[0][0] for k, v in external_nav.EXPECTED_PARAMETERS.items()}) == []
-    assert any("VISO_TYPE: not reported" in w for w in external_nav.check_parameters({}))

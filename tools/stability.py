@@ -183,6 +183,9 @@ class Vehicle:
         self.scale = profile.values["command_scale"]
         self.j_nominal = np.array(e["inertia_kg_m2"])
         self.m_nominal = e["mass_kg"]
+        self.thrust_max_n = 4.0 * pl.rotor_force_max_n
+        self.vertical = profile.vertical
+        self.shaping_slowdown = 1.0   # the accel-limit check slows the climb shaping by this factor
 
     def embedded_tilt(self, axis: int) -> Tf:
         """theta/theta_d of the embedded loop (6) through the rotor lag, with rotational damping."""
@@ -204,11 +207,31 @@ class Vehicle:
             i = 1 if axis == "x" else 0
             gain = self.scale["pitch_max_rad"] if axis == "x" else self.scale["roll_max_rad"]
             return Tf(P([gain]), ONE) * self.embedded_tilt(i) * self.translation(0 if axis == "x" else 1)
+        if axis == "z" and self.vertical is not None:
+            return self.vertical_plant()
         if axis == "z":
             k = self.scale["climb_max_m_s"] / self.tau_climb * self.m_nominal / self.m
             return Tf(P([k]), S * ((S + self.d[2]) * tr + self.m_nominal / self.m / self.tau_climb))
         k = self.scale["yaw_rate_max_rad_s"] / self.tau_yaw * self.j_nominal[2] / self.j[2]
         return Tf(P([k]), S * ((S + self.c[2]) * tr + self.j_nominal[2] / self.j[2] / self.tau_yaw))
+
+
+    def vertical_plant(self) -> Tf:
+        """Height per unit u_zdot through ArduCopter's vertical controller (sitl.vertical_controller), linearized:
+        the shaping's linear region 1 / (tau_s s + 1) with tau_s = accel_max / jerk_max, the desired height
+        its integral, tracked by the position P (Kp) and velocity P (Kv) loops with their feed-forward, the
+        acceleration reached through the throttle's PI loop on the measured acceleration
+        H = b (ka s + ki) / ((tau_r s + 1) s + b (ka s + ki)) (b the acceleration per unit throttle, the
+        rotors' lag inside): z / v_d = Nh (s^2 + Kv s + Kv Kp) / (s (Dh s^2 + Nh Kv s + Nh Kv Kp))."""
+        v = self.vertical
+        tau_s = v["accel_max_m_s2"] / v["jerk_max_m_s3"] * self.shaping_slowdown
+        kp, kv = v["pos_p_per_s"], v["vel_p_per_s"]
+        b = self.thrust_max_n / self.m
+        ka, ki = v["accz_p"] * 0.1, v["accz_i"] * 0.1     # per m/s^2: x 100 (cm) x 1e-3 (kt)
+        nh = P([b * ka, b * ki])
+        dh = self.rotor.den * S + nh
+        den = S * (dh * S * S + nh * P([kv, kv * kp]))
+        return Tf(P([self.scale["climb_max_m_s"]]), P([tau_s, 1.0])) * Tf(nh * P([1.0, kv, kv * kp]), den)
 
 
 # -- laws -----------------------------------------------------------------------------------
@@ -346,10 +369,11 @@ class AxisVerdict:
     case: str
     max_real_pole: float
     delay_margin_s: float
+    accel_limit_margin: float = math.inf   # z on a vehicle with a vertical controller (accel_limit_margin)
 
     @property
     def stable(self) -> bool:
-        return self.max_real_pole < 0.0
+        return self.max_real_pole < 0.0 and self.accel_limit_margin >= ACCEL_LIMIT_MARGIN_MIN
 
 
 def max_real_pole(loop: Tf) -> float:
@@ -402,6 +426,30 @@ def latency_margins(law: Law, veh: Vehicle, timing: Timing, est) -> dict[tuple[s
     return out
 
 
+SLOWDOWN_LIMIT = 20.0
+ACCEL_LIMIT_MARGIN_MIN = 3.0   # what "stable with margin" asks of a vehicle whose climb is acceleration-limited
+
+
+def accel_limit_margin(law: Law, veh: Vehicle, timing: Timing, est) -> float:
+    """For a vehicle with a vertical controller: how much slower its climb shaping may get before the height
+    loop goes unstable (inf if never, up to SLOWDOWN_LIMIT). The shaping's acceleration limit is a
+    saturation inside the loop: a larger height error makes the shaping slower, as if its time constant
+    grew, and a loop that is unstable for a slower shaping (conditionally stable: integral action, or a
+    derivative gain that leans on the vehicle's own speed) oscillates in a limit cycle once errors are
+    large enough to saturate it. 1.0 means unstable as it is."""
+    if veh.vertical is None:
+        return math.inf
+    try:
+        for f in np.geomspace(1.0, SLOWDOWN_LIMIT, 40):
+            veh.shaping_slowdown = float(f)
+            if any(max_real_pole(loop) >= 0.0 for case, loop in loops(law, veh, timing, est)["z"]
+                   if case in ("", TYPICAL)):
+                return float(f)
+        return math.inf
+    finally:
+        veh.shaping_slowdown = 1.0
+
+
 def condition_51(values: dict) -> list[bool]:
     """(51): alpha_i (2 b1 - alpha_i^3) > 1 / b2^2, per axis."""
     return [a * (2 * values["b1"] - a ** 3) > 1.0 / values["b2"] ** 2 for a in values["alpha"]]
@@ -414,11 +462,13 @@ def verdicts(gains: str, scenario: str = "lab", vehicle: str = "qball2", control
     t = timing_of(sc, profile, control_rate_hz)
     est = load_estimator()
     margins = latency_margins(law, veh, t, est)
+    accel_margin = accel_limit_margin(law, veh, t, est)
     out = []
     for axis, cases in loops(law, veh, t, est).items():
         for case, loop in cases:
             margin = phase_delay_margin(loop) if case == IMU_LOOP else margins[(axis, case)]
-            out.append(AxisVerdict(axis, case, max_real_pole(loop), margin))
+            out.append(AxisVerdict(axis, case, max_real_pole(loop), margin,
+                                   accel_margin if axis == "z" else math.inf))
     return law, out, t
 
 
@@ -451,8 +501,10 @@ def main(argv=None) -> int:
               f"{t.mocap_delay_s * 1e3:.1f} ms, attitude-loop delay {t.inner_delay_s * 1e3:.1f} ms")
         for v in vs:
             dm = "inf" if math.isinf(v.delay_margin_s) else f"{v.delay_margin_s * 1e3:7.1f} ms"
+            am = "" if math.isinf(v.accel_limit_margin) and v.axis != "z" else (
+                f"   accel-limit margin {'inf' if math.isinf(v.accel_limit_margin) else f'x{v.accel_limit_margin:.2f}'}")
             print(f"  {v.axis:4s} {v.case:14s} max Re(pole) {v.max_real_pole:+9.3f} 1/s   delay margin {dm:>10}"
-                  f"   {'stable' if v.stable else 'UNSTABLE'}")
+                  f"{am}   {'stable' if v.stable else 'UNSTABLE'}")
         if law.name == "grnn":
             ok = condition_51(law.values)
             print("  (51) alpha_i (2 b1 - alpha_i^3) > 1/b2^2: "
