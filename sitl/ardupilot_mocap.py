@@ -90,30 +90,37 @@ def state_of_fdm(fields, origin) -> np.ndarray:
 
 
 class StepClock:
-    """Capture times of evenly spaced physics steps from their bursty arrival times (see the module doc)."""
+    """Capture times of evenly spaced physics steps from their bursty arrival times (see the module doc).
+
+    Every REFRESH packets the step period T is the least-squares slope of arrival against packet number
+    over the last WINDOW packets and c the lower envelope of arrival - k T there; between refreshes the
+    stamp is c + k T, never later than the packet's own arrival."""
 
     WINDOW = 600   # packets (half a second at ArduPilot's 1200 Hz quad physics)
+    REFRESH = 50
 
     def __init__(self):
-        self.first: float | None = None
         self.count = 0
-        self._recent: list[tuple[int, float]] = []
-        self._c: float | None = None
+        self._k: list[int] = []
+        self._a: list[float] = []
+        self._fit: tuple[float, float] | None = None   # (c, T)
 
     def stamp(self, arrival: float) -> float:
-        if self.first is None:
-            self.first = arrival
         k = self.count
         self.count += 1
-        self._recent.append((k, arrival))
-        if len(self._recent) > self.WINDOW:
-            del self._recent[0]
-        if k < 2:
+        self._k.append(k)
+        self._a.append(arrival)
+        if len(self._k) > self.WINDOW:
+            del self._k[0], self._a[0]
+        if len(self._k) >= 20 and (self._fit is None or k % self.REFRESH == 0):
+            ks, arr = np.array(self._k, dtype=float), np.array(self._a)
+            period = float(np.polyfit(ks - ks[0], arr, 1)[0])
+            if period > 0.0:
+                self._fit = (float(np.min(arr - ks * period)), period)
+        if self._fit is None:
             return arrival
-        period = (arrival - self.first) / k       # the mean step period so far (a long baseline)
-        if k % 50 == 0 or self._c is None:         # the envelope moves slowly: refresh it every 50 packets
-            self._c = min(a - i * period for i, a in self._recent)
-        return min(arrival, self._c + k * period)
+        c, period = self._fit
+        return min(arrival, c + k * period)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -124,6 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the lab origin (the SITL's --home): W's zero")
     ap.add_argument("--scenario", default="lab", help="whose [mocap] table models the cameras (default lab)")
     ap.add_argument("--rate-hz", type=cli.number(1.0, 1000.0), help="frame rate (default: the scenario's)")
+    ap.add_argument("--ideal", action="store_true",
+                    help="no latency, noise or dropouts: the physics state itself at the frame rate")
     ap.add_argument("--truth-rate", type=cli.number(0.0, 1000.0), default=100.0,
                     help="ground-truth pose rate [Hz] on the truth key (for scoring), 0 = off")
     ap.add_argument("--seed", type=cli.integer(0, 2**63 - 1), default=0)
@@ -144,6 +153,9 @@ class FdmMocap:
         mocap = dict(load_scenario(args.scenario).mocap)
         if args.rate_hz is not None:
             mocap["rate_hz"] = args.rate_hz
+        if args.ideal:
+            mocap.update({k: 0.0 for k in ("latency_s", "latency_jitter_s", "position_noise_m", "yaw_noise_rad",
+                                           "tilt_noise_rad", "dropout_probability")})
         self.mocap = mocap
         self.camera = MocapEmulator(mocap, np.random.default_rng(args.seed), args.source_id)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

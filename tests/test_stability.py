@@ -133,3 +133,32 @@ def test_kick_probe_loses_stability_within_20_percent_of_the_predicted_delay_mar
         r = fly(kick_probe.setup(PROFILE, LAB, gains, seed=0, impairment=imp))
         ratios[k] = max(kick_probe.decay_ratio(r, a) for a in ("x", "y"))
     assert ratios[0.8] < kick_probe.SUSTAINED_RATIO < ratios[1.2], ratios
+
+
+def test_each_normalized_scheme_has_an_arducopter_gain_set_the_analysis_calls_stable_with_margin():
+    from tools.stability import ACCEL_LIMIT_MARGIN_MIN, deciding, smallest_margin, verdicts
+
+    for gains in ("ecpd_arducopter", "grnn_arducopter"):
+        _, vs, _ = verdicts(gains, vehicle="arducopter_quad")
+        assert all(v.stable for v in deciding(vs)), gains
+        assert smallest_margin(vs) >= 0.035
+        assert all(v.accel_limit_margin >= ACCEL_LIMIT_MARGIN_MIN for v in deciding(vs) if v.axis == "z")
+
+
+def test_a_height_loop_that_a_slower_climb_shaping_destabilizes_is_called_unstable(tmp_path):
+    """A stiff PD (large k_p, little k_d) is linearly stable on ArduCopter's climb path but goes unstable
+    when its acceleration-limited shaping slows: a limit cycle once errors saturate it."""
+    from outer_loop.laws import Law
+    from tools.stability import ACCEL_LIMIT_MARGIN_MIN, verdicts
+
+    import numpy as np
+
+    text = gains_path("ecpd_arducopter").read_text()
+    text = text.replace("k_p = [4.5, 3.0, 7.5, 3.0]", "k_p = [4.5, 3.0, 40.0, 3.0]")
+    text = text.replace("k_d = [1.5, 1.5, 1.5, 1.5]", "k_d = [1.5, 1.5, 0.3, 1.5]")
+    path = tmp_path / "stiff.toml"
+    path.write_text(text)
+    Law(path, np.random.default_rng(0))        # a valid gain file
+    _, vs, _ = verdicts(str(path), vehicle="arducopter_quad")
+    z = next(v for v in vs if v.axis == "z")
+    assert z.max_real_pole < 0.0 and z.accel_limit_margin < ACCEL_LIMIT_MARGIN_MIN and not z.stable

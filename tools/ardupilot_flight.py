@@ -172,8 +172,12 @@ def parameter_file(layout: str, out: Path) -> Path:
     return path
 
 
+MOCAPS = ("lab", "ideal")   # the lab scenario's cameras, or the physics state itself (ardupilot-mocap --ideal)
+
+
 def fly(binary: Path, layout: str, scheme: str, out: Path, trajectory: str = "lemniscate", duration: float = 35.0,
-        kill_after_s: float | None = None, extra_outer: tuple = (), defaults: Path | None = None) -> dict:
+        kill_after_s: float | None = None, extra_outer: tuple = (), defaults: Path | None = None,
+        mocap: str = "lab") -> dict:
     """One flight; returns the score, exit code, what the vehicle did after a kill, and the log paths."""
     if layout not in LAYOUTS:
         raise ValueError(f"layout {layout!r}: not one of {LAYOUTS}")
@@ -201,10 +205,11 @@ def fly(binary: Path, layout: str, scheme: str, out: Path, trajectory: str = "le
                          "--serial1", f"udpclient:127.0.0.1:{ports['vision']}",
                          "--serial2", f"udpclient:127.0.0.1:{ports['monitor']}"], cwd=scratch)
     monitor = truth = None
-    result: dict = {"layout": layout, "scheme": scheme, "trajectory": trajectory}
+    result: dict = {"layout": layout, "scheme": scheme, "trajectory": trajectory, "mocap": mocap}
     try:
         start("ardupilot_mocap", [sys.executable, "-m", "sitl.ardupilot_mocap", "--fdm",
                                   f"127.0.0.1:{5503 + 10 * instance}", "--rate-hz", "50", "--zenoh-listen", zen,
+                                  *(("--ideal",) if mocap == "ideal" else ()),
                                   "--report", str(out / "ardupilot_mocap.json")])
         monitor = Monitor(ports["monitor"])
         time.sleep(1.0)
@@ -274,6 +279,52 @@ def fly(binary: Path, layout: str, scheme: str, out: Path, trajectory: str = "le
     return result
 
 
+RUNS_BEGIN, RUNS_END = "<!-- ardupilot-runs:begin -->", "<!-- ardupilot-runs:end -->"
+
+
+def record(result: dict, path: Path, binary: Path) -> None:
+    """Keep this flight's figures in the runs file (one entry per layout, scheme and kind of run)."""
+    runs = json.loads(path.read_text()) if path.exists() else {}
+    key = f"{result['layout']}/{result['scheme']}/{result['mocap']}" + ("/kill" if "after_kill" in result else "")
+    entry = {"exit": result["returncode"], "binary": binary.name,
+             "takeoff_overshoot_m": result.get("takeoff_overshoot_m"), "score": result.get("score")}
+    if "after_kill" in result:
+        entry["kill_after_s"] = result.get("kill_after_s")
+        entry["after_kill"] = {k: v for k, v in result["after_kill"].items() if k != "texts"}
+    runs[key] = entry
+    path.write_text(json.dumps(runs, indent=2, sort_keys=True) + "\n")
+
+
+def runs_markdown(runs: dict) -> str:
+    def f(v, fmt):
+        return "-" if v is None else format(v, fmt)
+    rows = ["| layout | scheme | mocap | exit | x~ [m] | y~ [m] | z~ [m] | psi~ [deg] | take-off overshoot [m] |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    kills = ["| layout | scheme | mocap | killed after arming [s] | level (tilt < 2 deg) [s] | LAND (FS_GCS) [s] | "
+             "disarmed [s] | climb meanwhile [m] | drift meanwhile [m] |", "|---|---|---|---|---|---|---|---|---|"]
+    for key in sorted(runs):
+        r = runs[key]
+        layout, scheme, mocap, *kill = key.split("/")
+        if kill:
+            k = r["after_kill"]
+            kills.append(f"| {layout} | {scheme.upper()} | {mocap} | {f(r.get('kill_after_s'), '.0f')} | {f(k['level_s'], '.2f')} | "
+                         f"{f(k['land_mode_s'], '.2f')} | {f(k['disarmed_s'], '.1f')} | {f(k.get('max_climb_m'), '.2f')} | "
+                         f"{f(k.get('max_horizontal_m'), '.2f')} |")
+        else:
+            s = r["score"] or {}
+            rows.append(f"| {layout} | {scheme.upper()} | {mocap} | {r['exit']} | {f(s.get('x'), '.4f')} | {f(s.get('y'), '.4f')} | "
+                        f"{f(s.get('z'), '.4f')} | {f(s.get('psi_deg'), '.2f')} | {f(r['takeoff_overshoot_m'], '.3f')} |")
+    return "\n".join(rows) + "\n\n" + "\n".join(kills) + "\n"
+
+
+def update_doc(doc: Path, runs_path: Path) -> None:
+    text = doc.read_text(encoding="utf-8")
+    head, rest = text.split(RUNS_BEGIN, 1)
+    _, tail = rest.split(RUNS_END, 1)
+    doc.write_text(f"{head}{RUNS_BEGIN}\n{runs_markdown(json.loads(runs_path.read_text()))}{RUNS_END}{tail}",
+                   encoding="utf-8")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.ardupilot_flight", description=__doc__.splitlines()[0])
     ap.add_argument("--binary", default=default_binary(), help="the arducopter SITL binary (default $ARDUPILOT_SITL)")
@@ -283,15 +334,26 @@ def main(argv=None) -> int:
     ap.add_argument("--trajectory", default="lemniscate")
     ap.add_argument("--duration", type=float, default=35.0)
     ap.add_argument("--kill-after-s", type=float, help="SIGKILL outer-loop this long after it armed")
+    ap.add_argument("--mocap", choices=MOCAPS, default="lab", help="camera model (default: the lab scenario's)")
     ap.add_argument("--out", type=Path, default=Path("ardupilot_flight"))
+    ap.add_argument("--record", type=Path, metavar="JSON", help="keep the figures in this runs file")
+    ap.add_argument("--update-doc", type=Path, metavar="MD", help="rewrite the runs table of this file from --record")
     ap.add_argument("outer_args", nargs="*", help="extra outer-loop flags, after --")
     args = ap.parse_args(argv)
+    # SIGTERM ends the flight through fly()'s clean-up, which stops every process it started by PID
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     if not args.binary or not Path(args.binary).is_file():
         print("ardupilot_flight: no SITL binary: give --binary or set ARDUPILOT_SITL", file=sys.stderr)
         return 2
     r = fly(Path(args.binary), args.layout, args.scheme, args.out, args.trajectory, args.duration, args.kill_after_s,
-            tuple(args.outer_args), args.defaults)
+            tuple(args.outer_args), args.defaults, args.mocap)
     (args.out / "result.json").write_text(json.dumps(r, indent=2, default=str))
+    if args.kill_after_s is not None:
+        r["kill_after_s"] = args.kill_after_s
+    if args.record:
+        record(r, args.record, Path(args.binary))
+        if args.update_doc:
+            update_doc(args.update_doc, args.record)
     s = r.get("score") or {}
     print(f"{args.layout} {args.scheme}: exit {r['returncode']}; " + (
         f"x~ {s['x']:.4f} y~ {s['y']:.4f} z~ {s['z']:.4f} m psi~ {s['psi_deg']:.2f} deg; " if s else "no score; ")

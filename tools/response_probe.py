@@ -33,7 +33,6 @@ from sitl.live import LiveSim
 from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile
 
-CONTROL_RATE_HZ = 400.0   # a control step per simulation step of an ArduCopter-class profile
 
 
 def measure(vehicle: str, scenario: str = "nominal", seed: int = 0) -> dict:
@@ -51,8 +50,9 @@ def measure(vehicle: str, scenario: str = "nominal", seed: int = 0) -> dict:
     enc = NormalizedEncoder(CommandScale(**v["command_scale"]), climb, v["limits"]["tilt_max_rad"], float(sim.eta[2]))
     state = np.zeros(14)
     rows = []
+    highest_before_track = -math.inf
     row = np.full(len(COLUMNS), math.nan)
-    dt = sim.dt
+    dt = sim.dt    # a control step per simulation step
     while True:
         t = sim.t
         for pose in sim.mocap.due(t):
@@ -75,8 +75,12 @@ def measure(vehicle: str, scenario: str = "nominal", seed: int = 0) -> dict:
         row[[COL["phi_sent"], COL["theta_sent"], COL["climb_sent"]]] = enc.sent
         row[COL["phi_imu"]], row[COL["theta_imu"]] = sim.eta[0], sim.eta[1]
         rows.append(row.copy())
+        if phase != "track":
+            highest_before_track = max(highest_before_track, float(sim.vehicle.x[2]))
         sim.step()
-    return identify.analyse(np.array(rows), CONTROL_RATE_HZ)
+    found = identify.analyse(np.array(rows), 1.0 / dt)
+    found["takeoff_overshoot_m"] = highest_before_track - float(plan.first[2])
+    return found
 
 
 def main(argv=None) -> int:
@@ -90,6 +94,7 @@ def main(argv=None) -> int:
         ref = measured.get(key)
         ratio = f"  ratio {got[key] / ref:.3f}" if ref else ""
         print(f"{key:16s} sitl {got[key]:.3f} s   real {ref if ref is not None else '-'}{ratio}")
+    print(f"take-off overshoot {got['takeoff_overshoot_m']:.3f} m")
     for ch, f in got["fits"].items():
         print(f"  {ch:5s} gain {f['gain']:.3f} delay {f['delay_s']:.3f} s tau {f['tau_s']:.3f} s r2 {f['r2']:.4f}")
     return 0

@@ -1,0 +1,50 @@
+"""sitl's ArduCopter-class profile against the real autopilot it stands for, and the take-off on both profiles.
+
+The real figures are the profile's [measured] table (outer-loop --identify against the ArduCopter SITL
+binary); sitl's are measured by the same identify flight, in process (tools.response_probe)."""
+from __future__ import annotations
+
+import pytest
+
+from sitl.params import vehicle_params
+from sitl.vehicle_profile import load_profile
+from tools.response_probe import measure
+
+
+@pytest.fixture(scope="module")
+def arducopter():
+    return measure("arducopter_quad"), load_profile("arducopter_quad").values["measured"]
+
+
+@pytest.mark.parametrize("key", ["lean_lag_s", "liftoff_delay_s"])
+def test_sitl_reproduces_the_real_lean_lag_and_lift_off_delay_within_20_percent(arducopter, key):
+    sitl_got, real = arducopter
+    assert sitl_got[key] == pytest.approx(real[key], rel=0.2)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 13, open: sitl's climb lag (0.43 s) is 0.64 of the real one (0.68 s, "
+                                       "fit r2 0.50); the missing lag is not found yet")
+def test_sitl_reproduces_the_real_climb_lag_within_20_percent(arducopter):
+    sitl_got, real = arducopter
+    assert sitl_got["climb_lag_s"] == pytest.approx(real["climb_lag_s"], rel=0.2)
+
+
+@pytest.mark.parametrize("vehicle", ["arducopter_quad", "qball2"])
+def test_the_take_off_stays_within_10_cm_of_the_start_height(vehicle):
+    assert measure(vehicle)["takeoff_overshoot_m"] <= 0.1
+
+
+def test_an_arducopter_class_vehicle_reports_arducopters_parameters_not_the_qballs():
+    names = {p.name for p in vehicle_params(load_profile("arducopter_quad"))}
+    assert "WPNAV_ACCEL_Z" in names and "QB_PITCH_MAX" not in names    # outer-loop --profile auto tells by this
+    assert "QB_PITCH_MAX" in {p.name for p in vehicle_params(load_profile("qball2"))}
+
+
+def test_amrc_and_annc_are_refused_on_arducopter_with_the_reason():
+    from outer_loop.main import FlightRefused, default_gains, load_vehicle_scale
+
+    profile = load_vehicle_scale("arducopter_quad")
+    assert default_gains(profile, "ecpd") == "ecpd_arducopter"
+    for scheme in ("amrc", "annc"):
+        with pytest.raises(FlightRefused, match="SET_ACTUATOR_CONTROL_TARGET"):
+            default_gains(profile, scheme)
