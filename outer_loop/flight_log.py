@@ -20,8 +20,8 @@ COLUMNS = ("t_plan", "t_traj", "realtime", "phase",
            "x_d", "y_d", "z_d", "psi_d",
            "kind", "c0", "c1", "c2", "c3",
            "pose_age_ms", "pose_seq", "in_out_us", "lateness_us", "failsafe",
-           # what was asked of the vehicle (after the clamps; NaN when nothing normalized was sent) and the
-           # vehicle's own attitude from ATTITUDE (NaN before the first): outer_loop.identify fits these
+           # what was asked of the vehicle (after the clamps; 0 when nothing normalized was sent) and the
+           # vehicle's own attitude from ATTITUDE (0 before the first): outer_loop.identify fits these
            "phi_sent", "theta_sent", "climb_sent", "phi_imu", "theta_imu")
 COL = {c: i for i, c in enumerate(COLUMNS)}
 PHASES = ("wait", "takeoff", "settle", "track", "hold", "land", "done")

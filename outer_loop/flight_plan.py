@@ -20,8 +20,8 @@ at its climb rate, and the law flies it. The take-off ends when the reference
 arrives; then the start point is held for `settle_s`; then the trajectory runs
 for `duration_s` (its own time starts at 0 there, so a live run's RMS window
 10-35 s is the batch run's); then its last point is held for `hold_s`, and the
-plan asks for LAND. A take-off that has not arrived after TAKEOFF_TIMEOUT_S
-(the vehicle never lifted) goes to LAND as well.
+plan asks for LAND. A take-off that has not arrived after `takeoff_timeout_s`
+(TAKEOFF_TIMEOUT_S by default: the vehicle never lifted) goes to LAND as well.
 """
 from __future__ import annotations
 
@@ -47,10 +47,12 @@ LIFTOFF_M = 0.05            # above its resting height, the vehicle has left the
 
 class FlightPlan:
     def __init__(self, trajectory: Reference, start_w: np.ndarray, duration_s: float = 35.0, settle_s: float = 4.0,
-                 hold_s: float = 3.0):   # hold: long enough to stop (LAND itself holds no position)
+                 hold_s: float = 3.0, takeoff_timeout_s: float = TAKEOFF_TIMEOUT_S):
+        # hold: long enough to stop (LAND itself holds no position)
         self.trajectory = trajectory
         self.start_w = np.asarray(start_w, dtype=float)
         self.duration_s, self.settle_s, self.hold_s = duration_s, settle_s, hold_s
+        self.takeoff_timeout_s = takeoff_timeout_s
         self.first = trajectory.sample(0.0)
         self.last = trajectory.sample(duration_s)
         self._out = np.zeros(12)
@@ -71,7 +73,7 @@ class FlightPlan:
         self._t = max(self._t, t)
         if self.takeoff_s is not None or self.takeoff_failed:
             return
-        if t >= TAKEOFF_TIMEOUT_S:
+        if t >= self.takeoff_timeout_s:
             self.takeoff_failed = True
             return
         if dt <= 0.0:
@@ -120,8 +122,9 @@ class FlightPlan:
         return LAND
 
     def trajectory_time(self, t: float) -> float:
-        """Time on the trajectory's own clock (negative before tracking starts, NaN before the take-off ends)."""
-        return math.nan if self.takeoff_s is None else t - self.takeoff_s - self.settle_s
+        """Time on the trajectory's own clock: negative before tracking starts (-settle_s until the take-off
+        has ended, when the clock's zero is not known yet)."""
+        return -self.settle_s if self.takeoff_s is None else t - self.takeoff_s - self.settle_s
 
     def reference(self, t: float) -> np.ndarray:
         """The 12-vector (x^w_d, its rate, its acceleration) at plan time t."""

@@ -63,7 +63,7 @@ from outer_loop.cycle import (DISARMED, DONE, EXIT_DISARMED, EXIT_FAILED_AFTER_A
                               STOP, TAKEOFF, TRACK, WAIT, decide, exit_code, pose_usable)
 from outer_loop.estimator import PoseEstimator, load_estimator
 from outer_loop.flight_log import FAILSAFES, PHASES, FlightLogWriter, read_log
-from outer_loop.flight_plan import TAKEOFF_SPEED_M_S, FlightPlan
+from outer_loop.flight_plan import TAKEOFF_SPEED_M_S, TAKEOFF_TIMEOUT_S, FlightPlan
 from outer_loop.laws import NORMALIZED, Law
 from outer_loop.laws.common import STATE_SIZE
 from outer_loop.pose_input import RING as POSE_RING, PoseInput
@@ -173,6 +173,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--plan-start-pose", metavar="X,Y,Z,YAW", type=cli.numbers(4, "--plan-start-pose", -1e4, 1e4),
                     help="(shadow) the pose the plan starts from (default: where the first poses put the vehicle); "
                          "with --plan-start-realtime, the recorded run's own plan")
+    ap.add_argument("--takeoff-timeout-s", type=cli.number(1.0, 600.0), default=TAKEOFF_TIMEOUT_S,
+                    help="land if the vehicle has not reached the start point this long after the plan began")
     ap.add_argument("--identify", metavar="FILE", type=cli.out_file,
                     help="hover, add small doublets in pitch, roll and climb rate (outer_loop.identify), land, and "
                          "write the autopilot's measured lean and climb lags and lift-off delay to FILE (TOML)")
@@ -234,7 +236,10 @@ class OuterLoop:
         self.plan_start_pose = None if not args.plan_start_pose else np.array(args.plan_start_pose)
         # Waiting on the vehicle (parameters, ACKs, arming retries) drains the whole ring: the bounded
         # per-cycle take is the loop's protection against a flood, and a ring left full is 64 old poses.
-        self.commander.idle = self._drain_poses if self.estimator is not None else (lambda: None)
+        # Before the profile (and so the estimator) is known, poses are still taken and checked (and counted),
+        # then dropped: they are stale by the time the flight starts anyway.
+        self.commander.idle = self._drain_poses if self.estimator is not None else \
+            (lambda: self.poses.take(self.sub.try_recv, limit=POSE_RING))
         self.stop_signal: str | None = None
         self.failsafe_events: dict[str, int] = {}
         self.in_out_us: deque = deque(maxlen=200_000)
@@ -287,7 +292,8 @@ class OuterLoop:
         if self.plan_start_pose is not None:
             self.start_w = self.plan_start_pose
         self.encoder.reset_yaw(float(self.start_w[3]))
-        self.plan = FlightPlan(self.trajectory, self.start_w, self.args.duration, self.args.settle)
+        self.plan = FlightPlan(self.trajectory, self.start_w, self.args.duration, self.args.settle,
+                               takeoff_timeout_s=self.args.takeoff_timeout_s)
         self.log = FlightLogWriter(self.args.log, {
             "scheme": self.law.name, "gain_set": self.law.gain_set, "trajectory": self.trajectory.name,
             "rate_hz": self.args.rate, "takeoff": "closed on the measured position", "duration_s": self.args.duration,
@@ -467,25 +473,26 @@ class OuterLoop:
                 elif action == LEVEL:
                     self._count(FAILSAFES[failsafe])
                     kind, values = self._send_level()
-                elif action == LAW and lifting:   # on the ground: a plain climb request, the law not stepped
-                    kind, values = self._send_climb(TAKEOFF_SPEED_M_S)
                 elif action == LAW:
                     if failsafe != NONE:
                         self._count(FAILSAFES[failsafe])
-                    extra = identify.excitation(plan.trajectory_time(t)) if args.identify and phase == TRACK \
-                        else (0.0, 0.0, 0.0)
-                    kind, values = self._send(cmd, extra)
+                    if lifting:   # on the ground: a plain climb request, the law not stepped
+                        kind, values = self._send_climb(TAKEOFF_SPEED_M_S)
+                    else:
+                        extra = identify.excitation(plan.trajectory_time(t)) if args.identify and phase == TRACK \
+                            else (0.0, 0.0, 0.0)
+                        kind, values = self._send(cmd, extra)
                 elif action == STOP and landing_cause < 0 and failsafe != NONE:
                     self._count(FAILSAFES[failsafe])
                 t_out = monotonic_ns()
                 self.in_out_us.append((t_out - t0) / 1e3)
                 self.recent_in_out_us.append(self.in_out_us[-1])
-                sent = self.encoder.sent if kind in (NORMALIZED, -2, -3) else (math.nan,) * 3
-                att = c.attitude_w()
+                sent = self.encoder.sent if kind in (NORMALIZED, -2, -3) else (0.0, 0.0, 0.0)
+                att = c.attitude_w() if args.identify else None   # logged for the identification only
                 row[:] = (t, plan.trajectory_time(t), now, phase, *est, *ref_now[0:4], kind,
                           *values, age * 1e3 if math.isfinite(age) else -1.0, self.latest_seq,
                           (t_out - t0) / 1e3, (t0 - clock.deadline_ns(clock.tick)) / 1e3, failsafe,
-                          *sent, *((att[0], att[1]) if att is not None else (math.nan, math.nan)))
+                          *sent, *((att[0], att[1]) if att is not None else (0.0, 0.0)))
                 self.log.write()
                 if action in (STOP, DONE):
                     code = exit_code(action, failsafe)

@@ -154,6 +154,9 @@ def test_malformed_pose_payloads_are_counted_and_the_flight_goes_on(tmp_path):
 
         def garbage():
             pub = session.declare_publisher(VehicleKeys().mocap_pose)
+            # puts made before the new session's route to the outer loop exists are dropped by zenoh itself:
+            # count only from when the route is there (a busy machine takes longer to make it)
+            stop.wait(0.5)
             rng = np.random.default_rng(0)
             while not stop.is_set():
                 n = int(rng.integers(0, 120))

@@ -16,6 +16,7 @@ import time
 import numpy as np
 import pytest
 
+from bridge.identities import SYSTEM_IDS
 from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, open_session
 from outer_loop.flight_log import COL, PHASES, read_log
@@ -23,7 +24,7 @@ from tests.sitl_harness import ROOT, free_port, mavutil, sitl
 from tools.pose_replay import Recorder, replay
 
 ALLOWED = {"HEARTBEAT", "PARAM_REQUEST_READ"}
-OUTER = (255, mavutil.mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
+OUTER = (SYSTEM_IDS["outer-loop"], mavutil.mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
 
 
 def _outer(v, log, *extra, endpoint=None, duration="8"):
@@ -46,15 +47,18 @@ def _sent_by_outer_loop(tlog) -> set[str]:
 def test_on_the_wire_a_shadow_run_sends_only_heartbeats_and_parameter_reads(tmp_path):
     tlog, log = tmp_path / "shadow.tlog", tmp_path / "shadow.qblog"
     with sitl(tmp_path, "--warmup", "0.5", "--tlog", str(tlog)) as v:
-        shadow = _outer(v, log, "--shadow", duration="2")
+        shadow = _outer(v, log, "--shadow", "--takeoff-timeout-s", "3", duration="2")
         hb = v.connect(source_system=250).recv_match(type="HEARTBEAT", blocking=True, timeout=3)
     assert shadow.returncode == 0, shadow.stderr
     assert not hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode == 0   # STABILIZE
     sent = _sent_by_outer_loop(tlog)
     assert "HEARTBEAT" in sent and sent <= ALLOWED, sent
     meta, rows = read_log(log)
-    assert meta["shadow"] is True and PHASES.index("track") in set(rows[:, COL["phase"]].astype(int))
-    assert np.any(rows[:, COL["kind"]] == 0) and np.isfinite(rows).all()    # commands computed and logged
+    # the vehicle stays on the floor: the take-off asks for its plain climb, computed and logged, never sent,
+    # and lands when the take-off times out
+    assert meta["shadow"] is True and {PHASES.index("takeoff"), PHASES.index("land")} <= set(
+        rows[:, COL["phase"]].astype(int))
+    assert np.any(rows[:, COL["kind"]] == -3) and np.isfinite(rows).all()
 
 
 @pytest.mark.slow
