@@ -166,6 +166,9 @@ def test_malformed_pose_payloads_are_counted_and_the_flight_goes_on(tmp_path):
         t = threading.Thread(target=garbage, daemon=True)
         try:
             t.start()
+            _wait_phase(log, "land")    # garbage only while the loop runs: after it, nothing takes poses
+            stop.set()
+            t.join()
             code = proc.wait(90)
         finally:
             stop.set()
