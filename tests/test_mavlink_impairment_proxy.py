@@ -19,10 +19,13 @@ STREAMS = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "VFR_HUD", "
 def impaired_link_file(tmp_path, link: str, following: str):
     """clean_lab with 20 ms +- 5 ms (normal) and 5 % loss on one link."""
     text = open(load_impairment("clean_lab").path).read()
-    section = text.split(f"[{link}]")[1].split(f"[{following}]")[0]
+    head, rest = text.split(f"[{link}]")
+    section, tail = rest.split(f"[{following}]")
+    # only this link's section: the other links' sections read the same, and must stay clean
+    section = section.replace("latency_s = 0.0", "latency_s = 0.02").replace("jitter_s = 0.0", "jitter_s = 0.005") \
+        .replace("loss = 0.0", "loss = 0.05")
     path = tmp_path / f"{link}.toml"
-    path.write_text(text.replace(section, section.replace("latency_s = 0.0", "latency_s = 0.02")
-                                 .replace("jitter_s = 0.0", "jitter_s = 0.005").replace("loss = 0.0", "loss = 0.05")))
+    path.write_text(f"{head}[{link}]{section}[{following}]{tail}")
     return path
 
 
