@@ -38,7 +38,7 @@ _sample = reference_at.py_func
 
 TAKEOFF, SETTLE, TRACK, HOLD, LAND = "takeoff", "settle", "track", "hold", "land"
 WAIT = "wait"   # before the plan starts (a shadow run lined up with a replay)
-TAKEOFF_SPEED_M_S = 0.3     # within every profile's climb limit (ArduCopter's default is 2.5 m/s up)
+TAKEOFF_SPEED_M_S = 0.5     # within every profile's climb limit (ArduCopter's default is 2.5 m/s up)
 TAKEOFF_ACCEL_M_S2 = 0.5    # half ArduCopter's default WPNAV_ACCEL_Z: the vehicle can follow it
 TAKEOFF_LEAD_M = 0.15       # the most the reference may lead the vehicle along the take-off line
 TAKEOFF_TIMEOUT_S = 30.0

@@ -13,7 +13,8 @@ from bridge import attitude_target, pose_codec
 from bridge.command_encoding import CommandScale, NonFiniteCommand, NormalizedEncoder, encode_direct
 from bridge.actuator_target import DirectScale
 from outer_loop.flight_log import COLUMNS, read_log
-from outer_loop.flight_plan import HOLD, LAND, SETTLE, TAKEOFF, TRACK, FlightPlan
+from outer_loop.flight_plan import (HOLD, LAND, SETTLE, TAKEOFF, TAKEOFF_ACCEL_M_S2, TAKEOFF_LEAD_M, TAKEOFF_SPEED_M_S,
+                                     TRACK, FlightPlan)
 from outer_loop.pose_input import PoseInput
 from outer_loop.references import by_name
 
@@ -32,7 +33,10 @@ def _fly_plan(plan, lift_at_s: float, lag_s: float = 0.3, until_s: float = 60.0,
         ref = plan.reference(t)
         if t >= lift_at_s:
             # on the ground the outer loop asks for a plain climb (TAKEOFF_SPEED_M_S); airborne, it flies the law
-            target = pos + np.array([0.0, 0.0, 0.3 * dt]) if plan.on_ground else pos + (ref[0:3] - pos) * dt / lag_s
+            if plan.on_ground:
+                target = pos + np.array([0.0, 0.0, TAKEOFF_SPEED_M_S * dt])
+            else:
+                target = pos + (ref[0:3] - pos) * dt / lag_s
             vel = (target - pos) / dt
             pos = target
         rows.append((t, plan.phase(t), *pos, *ref[0:8]))
@@ -46,7 +50,7 @@ def test_take_off_waits_for_a_vehicle_that_has_not_lifted_and_arrives_at_rest():
     rows = _fly_plan(plan, lift_at_s=3.5)
     takeoff = [r for r in rows if r[1] == TAKEOFF]
     lead = max(r[7] - r[4] for r in takeoff)     # reference height above the vehicle's
-    assert lead < 0.15 + 0.3 ** 2 / (2 * 0.5) + 1e-3    # the lead bound plus the braking distance
+    assert lead < TAKEOFF_LEAD_M + TAKEOFF_SPEED_M_S ** 2 / (2 * TAKEOFF_ACCEL_M_S2) + 1e-3    # the lead bound plus the braking distance
     assert max(r[7] for r in rows[:len(takeoff)]) <= first[2] + 1e-9      # the reference never overshoots
     assert plan.takeoff_s is not None and plan.takeoff_s > 3.5
     on_ground = [r for r in takeoff if r[0] < 3.5]
@@ -54,7 +58,7 @@ def test_take_off_waits_for_a_vehicle_that_has_not_lifted_and_arrives_at_rest():
     # arrives at the start point with zero velocity; yaw turned to the trajectory's
     end = plan.reference(plan.takeoff_s)
     assert np.allclose(end[0:4], first[0:4], atol=1e-6) and np.allclose(end[4:8], 0.0)
-    assert max(np.max(np.abs(r[8:12])) for r in takeoff) <= 0.3 + 1e-9
+    assert max(np.max(np.abs(r[8:12])) for r in takeoff) <= TAKEOFF_SPEED_M_S + 1e-9
     # then settle, track on the trajectory's own clock, hold, land
     t0 = plan.track_start_s
     assert plan.phase(t0 - 0.1) == SETTLE and plan.phase(t0 + 1) == TRACK
@@ -67,7 +71,7 @@ def test_take_off_that_never_lifts_goes_to_land_after_the_timeout():
     plan = FlightPlan(by_name("hover"), np.array([0.0, 0.0, 0.0, 0.0]))
     rows = _fly_plan(plan, lift_at_s=1e9, until_s=TAKEOFF_TIMEOUT_S + 1.0, dt=0.01)
     assert rows[-1][1] == LAND and plan.takeoff_s is None
-    assert max(r[7] for r in rows if r[1] == TAKEOFF) <= 0.15 + 0.3 ** 2 / (2 * 0.5) + 1e-3
+    assert max(r[7] for r in rows if r[1] == TAKEOFF) <= TAKEOFF_LEAD_M + TAKEOFF_SPEED_M_S ** 2 / (2 * TAKEOFF_ACCEL_M_S2) + 1e-3
 
 
 def test_normalized_command_becomes_the_targets_of_7_10_clamped_with_the_yaw_integrated():
