@@ -22,8 +22,8 @@ def test_sitl_reproduces_the_real_lean_lag_and_lift_off_delay_within_20_percent(
     assert sitl_got[key] == pytest.approx(real[key], rel=0.2)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 13, open: sitl's climb lag (0.43 s) is 0.64 of the real one (0.68 s, "
-                                       "fit r2 0.50); the missing lag is not found yet")
+@pytest.mark.xfail(strict=True, reason="issue 13, open: sitl's climb lag (0.43 s) is 0.60 of the real one (0.72 s, "
+                                       "fits r2 0.50 or worse); the missing lag is not found yet")
 def test_sitl_reproduces_the_real_climb_lag_within_20_percent(arducopter):
     sitl_got, real = arducopter
     assert sitl_got["climb_lag_s"] == pytest.approx(real["climb_lag_s"], rel=0.2)
