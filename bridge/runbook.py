@@ -67,7 +67,8 @@ def load_runbook(path: str | Path = RUNBOOK) -> list[Param]:
             p = Param(name, float(value), str(why), accept=tuple(float(a) for a in acc))
         else:
             r = entry["range"]
-            if not (isinstance(r, list) and len(r) == 2 and all(isinstance(a, (int, float)) for a in r) and r[0] <= r[1]):
+            numbers = isinstance(r, list) and len(r) == 2 and all(isinstance(a, (int, float)) for a in r)
+            if not (numbers and r[0] <= r[1]):
                 raise ConfigError(f"{where} ({name}): range must be [lo, hi] with lo <= hi")
             p = Param(name, float(value), str(why), range=(float(r[0]), float(r[1])))
         if not p.accepts(p.value):

@@ -29,7 +29,8 @@ import threading
 import time
 
 from bridge import cli, frames, mavlink_signing, pose_codec, runbook
-from bridge.external_nav import MESSAGES, VISION_POSITION_ESTIMATE, OriginSetter, ResetCounter, covariance, message_fields
+from bridge.external_nav import (MESSAGES, VISION_POSITION_ESTIMATE, OriginSetter, ResetCounter, covariance,
+                                 message_fields)
 from bridge.identities import SYSTEM_IDS
 from bridge.keys import DEFAULT_PREFIX, VehicleKeys
 from bridge.realtime import on_stop_signals

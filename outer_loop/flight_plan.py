@@ -57,7 +57,8 @@ class FlightPlan:
         self.last = trajectory.sample(duration_s)
         self._out = np.zeros(12)
         above = np.array([self.start_w[0], self.start_w[1], self.first[2]])
-        self._legs = [leg for leg in (_Leg(self.start_w[0:3], above), _Leg(above, self.first[0:3])) if leg.length > 1e-6]
+        legs = (_Leg(self.start_w[0:3], above), _Leg(above, self.first[0:3]))
+        self._legs = [leg for leg in legs if leg.length > 1e-6]
         self._dyaw = (self.first[3] - self.start_w[3] + math.pi) % (2 * math.pi) - math.pi
         self._leg = 0
         self._s = self._v = self._a = 0.0       # the take-off reference on its leg: progress, speed, acceleration

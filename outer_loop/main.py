@@ -253,7 +253,8 @@ class OuterLoop:
     def _configure(self, profile: VehicleScale) -> None:
         """The profile, the law and the estimator it implies."""
         self.profile = profile
-        self.law = Law(self.args.gains or default_gains(profile, self.args.scheme), np.random.default_rng(self.args.seed))
+        gains = self.args.gains or default_gains(profile, self.args.scheme)
+        self.law = Law(gains, np.random.default_rng(self.args.seed))
         if self.law.name != self.args.scheme:
             raise FlightRefused(f"gain file {self.law.path} is for {self.law.name}, not {self.args.scheme}")
         self.estimator = PoseEstimator(load_estimator(profile=profile.values))
@@ -350,7 +351,8 @@ class OuterLoop:
         ANGLE_MAX is absorbed (the encoder clamps to the smaller tilt); the climb limits and the climb's
         acceleration limit shape the response the gains were analysed for, so a mismatch is refused."""
         lim, path = prof["limits"], self.profile.path
-        wanted = {"WPNAV_SPEED_UP": lim["climb_up_max_m_s"] * 100.0, "WPNAV_SPEED_DN": lim["climb_down_max_m_s"] * 100.0}
+        wanted = {"WPNAV_SPEED_UP": lim["climb_up_max_m_s"] * 100.0,
+                  "WPNAV_SPEED_DN": lim["climb_down_max_m_s"] * 100.0}
         if prof["vertical"] is not None:
             wanted["WPNAV_ACCEL_Z"] = prof["vertical"]["accel_max_m_s2"] * 100.0
             if "WPNAV_ACCEL_Z" not in p:
@@ -645,7 +647,8 @@ def main(argv=None) -> int:
         if args.report:
             Path(args.report).write_text(json.dumps(loop.final | {
                 "exit_code": code, "sent": loop.sent, "failsafe_events": loop.failsafe_events,
-                "poses": loop.poses.counters(), "estimator_refusals": loop.estimator.refusals,
+                "poses": loop.poses.counters(),
+                "estimator_refusals": loop.estimator.refusals if loop.estimator is not None else {},
                 "refused_frames": loop.commander.refused_frames,
                 "in_out_us": percentiles(loop.in_out_us),
                 "publish_to_decode_ms": percentiles(loop.poses.transport_ms)}, indent=2))

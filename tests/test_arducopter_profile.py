@@ -48,3 +48,23 @@ def test_amrc_and_annc_are_refused_on_arducopter_with_the_reason():
     for scheme in ("amrc", "annc"):
         with pytest.raises(FlightRefused, match="SET_ACTUATOR_CONTROL_TARGET"):
             default_gains(profile, scheme)
+
+
+def test_outer_loop_tells_an_arducopter_by_its_parameters_and_refuses_amrc_there(tmp_path):
+    """Against `sitl --vehicle arducopter_quad`: --profile auto picks the ArduCopter-class profile, and AMRC
+    (direct thrust and torques) is refused before anything is armed, with the reason, the report written."""
+    import json
+    import subprocess
+    import sys
+
+    from tests.sitl_harness import ROOT, sitl
+
+    report = tmp_path / "outer.json"
+    with sitl(tmp_path, "--vehicle", "arducopter_quad") as v:
+        r = subprocess.run([sys.executable, "-m", "outer_loop.main", "--scheme", "amrc", "--vehicle", v.url,
+                            "--zenoh-connect", v.zenoh_endpoint, "--log", str(tmp_path / "o.qblog"),
+                            "--report", str(report)], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert "profile arducopter_quad (from the vehicle's parameters)" in r.stdout + r.stderr
+    assert "AMRC is not flown on arducopter_quad" in r.stderr and "SET_ACTUATOR_CONTROL_TARGET" in r.stderr
+    assert json.loads(report.read_text())["exit_code"] == 2

@@ -50,7 +50,8 @@ def test_take_off_waits_for_a_vehicle_that_has_not_lifted_and_arrives_at_rest():
     rows = _fly_plan(plan, lift_at_s=3.5)
     takeoff = [r for r in rows if r[1] == TAKEOFF]
     lead = max(r[7] - r[4] for r in takeoff)     # reference height above the vehicle's
-    assert lead < TAKEOFF_LEAD_M + TAKEOFF_SPEED_M_S ** 2 / (2 * TAKEOFF_ACCEL_M_S2) + 1e-3    # the lead bound plus the braking distance
+    # the lead bound plus the braking distance
+    assert lead < TAKEOFF_LEAD_M + TAKEOFF_SPEED_M_S ** 2 / (2 * TAKEOFF_ACCEL_M_S2) + 1e-3
     assert max(r[7] for r in rows[:len(takeoff)]) <= first[2] + 1e-9      # the reference never overshoots
     assert plan.takeoff_s is not None and plan.takeoff_s > 3.5
     on_ground = [r for r in takeoff if r[0] < 3.5]
