@@ -28,7 +28,10 @@ def test_live_flight_under_a_named_profile_stays_bounded_or_fails_safe(tmp_path,
     report = tmp_path / "outer.json"
     r = fly_live("grnn", "lemniscate", "lab", 0, tmp_path, duration=12.0, impairment=profile,
                  extra_outer=("--settle", "1", "--report", str(report)))
-    assert r["returncode"] == 0, r["stderr"]                       # ended by its own LAND, not a crash
+    # Ended by its own LAND, or (a lossy telemetry link on a busy machine can lose three heartbeats in a row)
+    # by the vehicle-lost failsafe: it stops commanding and the vehicle's own GUID_TIMEOUT levels it. Not a crash.
+    lost = r["returncode"] == 3 and "vehicle lost: no vehicle HEARTBEAT" in r["stderr"]
+    assert r["returncode"] == 0 or lost, r["stderr"]
     rep = json.loads(report.read_text())
     meta, log = read_log(r["log"])
     assert len(log) > 5000 and np.isfinite(log).all()
