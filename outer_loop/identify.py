@@ -25,6 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import lfilter
 
+from outer_loop.flight_log import COL, PHASES
+
 # (start s, duration s, channel, amplitude) relative to the start of the excitation; each pulse pair is a
 # doublet (+a then -a), so the vehicle ends where it started, its law holding it in between.
 LEAN_STEP_RAD = math.radians(3.0)
@@ -118,8 +120,6 @@ def liftoff_delay(t, climb_command, height, armed_from: float) -> float:
 
 def analyse(log: np.ndarray, rate_hz: float) -> dict:
     """The fits of an --identify flight's log (outer_loop.flight_log columns)."""
-    from outer_loop.flight_log import COL, PHASES
-
     track = log[:, COL["phase"]] == PHASES.index("track")
     t_traj = log[:, COL["t_traj"]]
     out: dict = {"fits": {}}

@@ -234,12 +234,7 @@ class OuterLoop:
         self.commander = Commander(args.vehicle, args.link_timeout_s, args.source_system, signing_key=key)
         self.commander.read_only = args.shadow
         self.plan_start_pose = None if not args.plan_start_pose else np.array(args.plan_start_pose)
-        # Waiting on the vehicle (parameters, ACKs, arming retries) drains the whole ring: the bounded
-        # per-cycle take is the loop's protection against a flood, and a ring left full is 64 old poses.
-        # Before the profile (and so the estimator) is known, poses are still taken and checked (and counted),
-        # then dropped: they are stale by the time the flight starts anyway.
-        self.commander.idle = self._drain_poses if self.estimator is not None else \
-            (lambda: self.poses.take(self.sub.try_recv, limit=POSE_RING))
+        self.commander.idle = self._drain_poses
         self.stop_signal: str | None = None
         self.failsafe_events: dict[str, int] = {}
         self.in_out_us: deque = deque(maxlen=200_000)
@@ -258,8 +253,6 @@ class OuterLoop:
         if self.law.name != self.args.scheme:
             raise FlightRefused(f"gain file {self.law.path} is for {self.law.name}, not {self.args.scheme}")
         self.estimator = PoseEstimator(load_estimator(profile=profile.values))
-        if getattr(self, "commander", None) is not None:
-            self.commander.idle = self._drain_poses
 
     def _detect_profile(self) -> VehicleScale:
         """--profile auto: the QBall's embedded controller reports its QB_* command scale; ArduCopter has none."""
@@ -393,7 +386,14 @@ class OuterLoop:
                                 f"({self.poses.counters()['rejected'] or 'no other refusals'})")
 
     def _drain_poses(self) -> None:
-        self._feed_poses(POSE_RING)
+        """While waiting on the vehicle (parameters, ACKs, arming retries): the whole ring. The bounded
+        per-cycle take is the loop's protection against a flood, and a ring left full is 64 old poses.
+        Before the profile (and so the estimator) is known, poses are still taken, checked and counted,
+        then dropped: they are stale by the time the flight starts anyway."""
+        if self.estimator is None:
+            self.poses.take(self.sub.try_recv, limit=POSE_RING)
+        else:
+            self._feed_poses(POSE_RING)
 
     def _feed_poses(self, limit: int | None = None) -> None:
         for capture, pose, seq in self.poses.take(self.sub.try_recv, limit=limit):

@@ -24,6 +24,7 @@ reason and dropped.
 from __future__ import annotations
 
 import argparse
+from collections import deque
 import dataclasses
 import json
 import math
@@ -101,8 +102,8 @@ class StepClock:
 
     def __init__(self):
         self.count = 0
-        self._k: list[int] = []
-        self._a: list[float] = []
+        self._k: deque[int] = deque(maxlen=self.WINDOW)
+        self._a: deque[float] = deque(maxlen=self.WINDOW)
         self._fit: tuple[float, float] | None = None   # (c, T)
 
     def stamp(self, arrival: float) -> float:
@@ -110,8 +111,6 @@ class StepClock:
         self.count += 1
         self._k.append(k)
         self._a.append(arrival)
-        if len(self._k) > self.WINDOW:
-            del self._k[0], self._a[0]
         if len(self._k) >= 20 and (self._fit is None or k % self.REFRESH == 0):
             ks, arr = np.array(self._k, dtype=float), np.array(self._a)
             period = float(np.polyfit(ks - ks[0], arr, 1)[0])

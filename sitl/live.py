@@ -41,8 +41,7 @@ class LiveSim:
         if profile.vertical is not None:   # an ArduCopter-class autopilot: its climb path and take-off
             lim = profile.values["limits"]
             vertical = VerticalController(profile.vertical, lim["climb_up_max_m_s"], lim["climb_down_max_m_s"],
-                                          ep.mass_kg * ep.gravity_m_s2 / self.thrust_max_n, ep.gravity_m_s2,
-                                          self.thrust_max_n)
+                                          ep.mass_kg * ep.gravity_m_s2 / self.thrust_max_n, self.thrust_max_n)
         self.autopilot = Autopilot(self.params, GuidedTranslator(ep.tilt_max_rad, self.thrust_max_n, vertical),
                                    warmup_s)
         self.mocap = MocapEmulator(scenario.mocap, rng_mocap, source_id)

@@ -67,7 +67,6 @@ PROFILE_SCHEMA = {
         "vel_i_per_s2": Num(0.0, 50.0),       # PSC_VELZ_I
         "accz_p": Num(0.0, 10.0),             # PSC_ACCZ_P (1/1000 throttle per cm/s/s)
         "accz_i": Num(0.0, 10.0),             # PSC_ACCZ_I
-        "estimate_lag_s": Num(0.0, 2.0),      # the controller's height / climb estimate behind the vehicle
         "arming_delay_s": Num(0.0, 10.0),     # motors wait this long after arming before they spin up
         "spool_up_s": Num(0.0, 10.0),         # MOT_SPOOL_TIME: ground idle to full range
     }),

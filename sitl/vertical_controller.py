@@ -18,10 +18,7 @@ axis, with the profile's figures for its parameters), written again here:
    one it has (zero on the ground): its take-off thrust builds up through it.
 
 The thrust is the throttle fraction of the rotors' total, divided by
-cos(roll) cos(pitch) (ArduCopter's angle boost). The controller sees the
-height and climb rate through a first-order lag (estimate_lag_s: its EKF and
-filters, the one figure here fitted to the measured climb response rather
-than read from ArduPilot's parameters).
+cos(roll) cos(pitch) (ArduCopter's angle boost).
 """
 from __future__ import annotations
 
@@ -48,11 +45,10 @@ def _sqrt_controller(error: float, p: float, second_ord_lim: float, dt: float) -
 
 class VerticalController:
     def __init__(self, vertical: dict, climb_up_max_m_s: float, climb_down_max_m_s: float, hover_throttle: float,
-                 gravity_m_s2: float, thrust_max_n: float):
+                 thrust_max_n: float):
         self.v = vertical
         self.up, self.down = climb_up_max_m_s, climb_down_max_m_s
         self.hover = hover_throttle
-        self.g = gravity_m_s2
         self.thrust_max_n = thrust_max_n
         self.reset(0.0, 0.0, 0.0)
 
@@ -63,19 +59,10 @@ class VerticalController:
         self.accel_integral = throttle_now - self.hover
         self._zdot_prev = zdot
         self._accel_meas = 0.0
-        self._z_seen, self._zdot_seen = z, zdot
-
-    def _seen(self, dt: float, z: float, zdot: float) -> tuple[float, float]:
-        lag = self.v["estimate_lag_s"]
-        a = 1.0 if lag <= 0.0 else min(1.0, dt / lag)
-        self._z_seen += a * (z - self._z_seen)
-        self._zdot_seen += a * (zdot - self._zdot_seen)
-        return self._z_seen, self._zdot_seen
 
     def thrust(self, dt: float, climb_asked: float, z: float, zdot: float, cos_tilt: float) -> float:
         """This step's thrust [N] for the climb rate asked for."""
         v = self.v
-        z, zdot = self._seen(dt, z, zdot)
         climb = min(self.up, max(-self.down, climb_asked))
         # 1. shaping: the desired acceleration toward the asked-for climb, acceleration- and jerk-limited
         k = v["jerk_max_m_s3"] / v["accel_max_m_s2"]
