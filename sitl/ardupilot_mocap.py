@@ -5,8 +5,10 @@
 
 ArduPilot's SITL sends its physics state after every step as a FlightGear
 "net FDM" packet (`--enable-fgview`, UDP to 127.0.0.1:5503 + 10 x instance):
-geodetic position in doubles (sub-millimetre), attitude as NED/FRD Euler
-angles. This program takes that state as the truth a motion-capture system
+geodetic position and attitude as NED/FRD Euler angles. The position is
+written from ArduPilot's Location (latitude and longitude int32 in 1e-7 deg,
+altitude in cm), so it is quantized to about 1 cm: StepLine takes a line
+through the last steps' positions (see there). This program takes that state as the truth a motion-capture system
 would see, runs it through the same camera model sitl uses
 (sitl.mocap_emulator: frame rate, latency, noise, dropouts from a scenario's
 [mocap] table) and publishes the frames with the project's pose codec, in W
@@ -122,6 +124,36 @@ class StepClock:
         return min(arrival, c + k * period)
 
 
+class StepLine:
+    """The position at the newest physics step, as the least-squares line through the last WINDOW steps.
+
+    The FDM position sits on a grid of about 1.1 cm (ArduPilot's Location: 1e-7 deg, cm), a 3 mm RMS
+    error, six times the lab camera's noise, which the outer loop's derivative action turns into
+    chattering commands. The steps are evenly spaced in physics time, so the line is fitted against step
+    number, and its value at the newest step has no lag for uniform motion. Over the lemniscate's motion
+    quantized to 1.1 cm, 80 ms of steps leaves 1.1 mm RMS (tests/test_ardupilot_mocap.py); a vehicle at rest
+    keeps a fixed offset of at most half a grid step, as it would with the raw packets."""
+
+    WINDOW = 96   # steps: 80 ms at the quad's 1200 Hz physics
+
+    def __init__(self, window: int = WINDOW):
+        j = np.arange(window, dtype=float)
+        jbar = (window - 1) / 2.0
+        # the fitted line's value at j = window - 1 is weights @ positions
+        self.weights = 1.0 / window + (j - jbar) * (window - 1 - jbar) / float(np.sum((j - jbar) ** 2))
+        self.ring = np.zeros((window, 3))
+        self.count = 0
+
+    def update(self, position: np.ndarray) -> np.ndarray:
+        """Add the newest step's position; the fitted position now (the raw one until the window is full)."""
+        self.ring[:-1] = self.ring[1:]
+        self.ring[-1] = position
+        self.count += 1
+        if self.count < len(self.weights):
+            return np.array(position, dtype=float)
+        return self.weights @ self.ring
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="ardupilot-mocap", description=__doc__.splitlines()[0])
     ap.add_argument("--fdm", type=cli.host_port, default=("127.0.0.1", FDM_PORT), metavar="HOST:PORT",
@@ -169,6 +201,7 @@ class FdmMocap:
             self.keys.truth_pose, express=True, congestion_control=zenoh.CongestionControl.DROP)
         self.counts = {"packets": 0, "published": 0, "truth": 0, "refused": {}}
         self.clock = StepClock()
+        self.line = StepLine()
         self._next_truth = 0.0
         self.t0 = time.time()
 
@@ -181,6 +214,7 @@ class FdmMocap:
             self.counts["refused"][e.reason] = self.counts["refused"].get(e.reason, 0) + 1
             return
         t_rx = self.clock.stamp(t_rx)
+        x[0:3] = self.line.update(x[0:3])
         t = t_rx - self.t0    # the camera model runs on time since start; the wire carries realtime
         self.camera.capture(t, x)
         if self.args.truth_rate > 0 and t >= self._next_truth:

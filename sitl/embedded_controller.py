@@ -54,6 +54,23 @@ def clamp_targets(t, ep):
 
 
 @njit(cache=True)
+def shape_lean_targets(ep, targets, shaped, dt):
+    """Roll and pitch targets through a first-order filter of time constant ep.input_tc_s, in place.
+
+    ArduCopter shapes every attitude target this way (ATC_INPUT_TC: the linear region of its
+    input_shaping_angle, angle error / input_tc as the rate target, then tracked with the rate
+    feed-forward), which is most of its lean lag; the QBall's (6) acts on the target directly (0).
+    shaped holds the filter's state between calls.
+    """
+    if ep.input_tc_s <= 0.0:
+        return
+    a = 1.0 - math.exp(-dt / ep.input_tc_s)
+    for k in (ROLL, PITCH):
+        shaped[k] += a * (targets[k] - shaped[k])
+        targets[k] = shaped[k]
+
+
+@njit(cache=True)
 def attitude_control(ep, eta, omega, zdot, targets, wrench):
     """(3)-(6): thrust and body torques from the IMU's attitude and the targets.
 

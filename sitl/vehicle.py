@@ -14,7 +14,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from sitl.embedded_controller import attitude_control, clamp_targets, mix
+from sitl.embedded_controller import attitude_control, clamp_targets, mix, shape_lean_targets
 from sitl.ground import ground_contact
 from sitl.rigid_body import N_STATE, euler_and_rates, euler_rates, hover_state, rk4_step
 from sitl.scenario import external_inputs
@@ -36,11 +36,13 @@ class VehicleScratch(NamedTuple):
     rotor: np.ndarray     # (4,) normalized rotor inputs
     force_w: np.ndarray   # (3,)
     torque_b: np.ndarray  # (3,)
+    # the firmware's one state carried between steps: its shaped roll and pitch targets (input_tc_s)
+    shaped: np.ndarray    # (2,)
 
 
 def new_scratch() -> VehicleScratch:
     return VehicleScratch(np.zeros((5, N_STATE)), np.zeros(6), np.zeros(6), np.zeros(3),
-                          np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(3), np.zeros(3))
+                          np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(3), np.zeros(3), np.zeros(2))
 
 
 @njit(cache=True)
@@ -63,6 +65,7 @@ def vehicle_step(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps
         if kind == ATTITUDE_THRUST:
             s.targets[2] = 0.0
         clamp_targets(s.targets, ep)
+        shape_lean_targets(ep, s.targets, s.shaped, dt)
         attitude_control(ep, s.eta_meas, s.omega, zdot_meas, s.targets, s.wrench)
         if kind == ATTITUDE_THRUST:
             f = cmd[2] if math.isfinite(cmd[2]) else 0.0

@@ -43,6 +43,7 @@ PROFILE_SCHEMA = {
         "xi_pitch": Num(0.01, 20.0),
         "tau_climb_s": Num(0.001, 100.0),
         "tau_yaw_rate_s": Num(0.001, 100.0),
+        "input_tc_s": Num(0.0, 10.0),
         "rate_hz": Num(10.0, 10000.0),
     },
     "command_scale": {
@@ -112,6 +113,8 @@ class EmbeddedParams(NamedTuple):
     xi_pitch: float
     tau_climb_s: float
     tau_yaw_rate_s: float
+    # first-order shaping of the roll and pitch targets before (6) (ArduCopter's ATC_INPUT_TC); 0: none
+    input_tc_s: float
     # normalized command scale (7)-(10), order of u: (pitch, roll, climb, yaw rate)
     scale: np.ndarray                # (4,)
     tilt_max_rad: float
@@ -172,6 +175,7 @@ class VehicleProfile:
             xi_pitch=e["xi_pitch"],
             tau_climb_s=e["tau_climb_s"],
             tau_yaw_rate_s=e["tau_yaw_rate_s"],
+            input_tc_s=e["input_tc_s"],
             scale=np.array([s["pitch_max_rad"], s["roll_max_rad"],
                             s["climb_max_m_s"], s["yaw_rate_max_rad_s"]]),
             tilt_max_rad=lim["tilt_max_rad"],

@@ -14,7 +14,7 @@ import pytest
 from bridge import frames, pose_codec
 from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, open_session
-from sitl.ardupilot_mocap import FDM_VERSION, FdmError, StepClock, parse_fdm, state_of_fdm
+from sitl.ardupilot_mocap import FDM_VERSION, FdmError, StepClock, StepLine, parse_fdm, state_of_fdm
 from tests.sitl_harness import ROOT
 from tools.live_experiment import free_port
 
@@ -65,6 +65,32 @@ def test_the_step_clock_takes_the_bursts_out_and_is_never_ahead_of_arrival():
     late = arrival - 100.0 - true
     err = stamps[1200:] - 100.0 - true[1200:]
     assert np.ptp(err) < 0.2 * np.ptp(late[1200:])       # the jitter is mostly gone (a constant offset stays)
+
+
+def quantized(x: np.ndarray, grid_m: float = 0.0111) -> np.ndarray:
+    """Positions on ArduPilot's Location grid (1e-7 deg of latitude is 1.11 cm)."""
+    return np.round(x / grid_m) * grid_m
+
+
+def test_the_step_line_follows_uniform_motion_without_lag():
+    line = StepLine()
+    k = np.arange(400)
+    truth = np.stack([0.3 + 0.8 * k / 1200, -0.2 * k / 1200, np.full(len(k), 1.0)], axis=1)
+    out = np.array([line.update(p) for p in truth])
+    assert np.allclose(out[StepLine.WINDOW:], truth[StepLine.WINDOW:], atol=1e-12)
+
+
+def test_the_step_line_takes_most_of_the_location_grid_out_of_the_lemniscate():
+    t = np.arange(0.0, 20.0, 1.0 / 1200)
+    truth = np.stack([0.5 * np.sin(np.pi / 2 * t), np.cos(np.pi / 4 * t), 1.0 + 0.0 * t], axis=1)
+    raw = quantized(truth)
+    line = StepLine()
+    out = np.array([line.update(p) for p in raw])
+    n = StepLine.WINDOW
+    raw_err = np.sqrt(np.mean((raw[n:, :2] - truth[n:, :2]) ** 2))
+    line_err = np.sqrt(np.mean((out[n:, :2] - truth[n:, :2]) ** 2))
+    assert raw_err > 0.0025                  # the grid's own 3 mm
+    assert line_err < 0.5 * raw_err
 
 
 def test_the_program_publishes_poses_from_fdm_packets(tmp_path):

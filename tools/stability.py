@@ -180,6 +180,7 @@ class Vehicle:
         self.xi = (e["xi_roll"], e["xi_pitch"])
         self.tau_climb = e["tau_climb_s"]
         self.tau_yaw = e["tau_yaw_rate_s"]
+        self.input_tc = e["input_tc_s"]
         self.scale = profile.values["command_scale"]
         self.j_nominal = np.array(e["inertia_kg_m2"])
         self.m_nominal = e["mass_kg"]
@@ -188,12 +189,14 @@ class Vehicle:
         self.shaping_slowdown = 1.0   # the accel-limit check slows the climb shaping by this factor
 
     def embedded_tilt(self, axis: int) -> Tf:
-        """theta/theta_d of the embedded loop (6) through the rotor lag, with rotational damping."""
+        """theta/theta_d of the embedded loop (6) through the rotor lag, with rotational damping and input shaping."""
         w, xi, c = self.omega[axis], self.xi[axis], self.c[axis]
         tr = self.rotor.den
         # J theta'' = R(s) J (w^2 (theta_d - theta) - 2 xi w theta') - J c theta'  (nominal J = plant J to first order)
         ratio = self.j_nominal[axis] / self.j[axis]
         den = (S * S + c * S) * tr + ratio * (w * w + 2 * xi * w * S)
+        if self.input_tc > 0:  # the targets' input shaping (sitl.embedded_controller.shape_lean_targets)
+            den = den * P([self.input_tc, 1.0])
         return Tf(P([ratio * w * w]), den)
 
     def translation(self, axis: int) -> Tf:
