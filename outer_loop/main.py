@@ -93,7 +93,9 @@ _PROFILE_PART = {"command_scale": {k: Num(0.0, 100.0) for k in
                  # what the estimator's innovation gate needs: the largest acceleration the vehicle can have
                  "body": {"mass_kg": Num(0.01, 1000.0), "inertia_kg_m2": Num(1e-6, 1e3, length=3)},
                  "rotors": {"force_max_n": Num(0.01, 1e4), "yaw_torque_max_nm": Num(1e-4, 1e3)},
-                 "outer_loop": {k: Text() for k in ("ecpd", "grnn", "amrc", "annc", "refused_why")}}
+                 "outer_loop": {k: Text() for k in ("ecpd", "grnn", "amrc", "annc", "refused_why")},
+                 # the attitude input shaping the lean lag depends on (ATC_INPUT_TC on ArduCopter; 0: none)
+                 "embedded": {"input_tc_s": Num(0.0, 10.0)}}
 # the profile's figures the vehicle's own parameters must agree with (what its gain sets were analysed on)
 _PROFILE_LIMITS = {"climb_up_max_m_s": Num(0.0, 100.0), "climb_down_max_m_s": Num(0.0, 100.0)}
 _PROFILE_VERTICAL = {"accel_max_m_s2": Num(0.0, 100.0)}
@@ -341,15 +343,19 @@ class OuterLoop:
     def _check_profile_params(self, p: dict, prof: dict) -> None:
         """The vehicle's parameters the profile's figures (and the gain sets analysed on them) depend on.
 
-        ANGLE_MAX is absorbed (the encoder clamps to the smaller tilt); the climb limits and the climb's
-        acceleration limit shape the response the gains were analysed for, so a mismatch is refused."""
+        ANGLE_MAX is absorbed (the encoder clamps to the smaller tilt); the climb limits, the climb's
+        acceleration limit and the attitude input shaping shape the responses the gains were analysed for,
+        so a mismatch is refused."""
         lim, path = prof["limits"], self.profile.path
         wanted = {"WPNAV_SPEED_UP": lim["climb_up_max_m_s"] * 100.0,
                   "WPNAV_SPEED_DN": lim["climb_down_max_m_s"] * 100.0}
         if prof["vertical"] is not None:
             wanted["WPNAV_ACCEL_Z"] = prof["vertical"]["accel_max_m_s2"] * 100.0
-            if "WPNAV_ACCEL_Z" not in p:
-                p.update(self.commander.read_params(["WPNAV_ACCEL_Z"]))
+        if prof["embedded"]["input_tc_s"] > 0:   # ArduCopter's attitude input shaping: most of its lean lag
+            wanted["ATC_INPUT_TC"] = prof["embedded"]["input_tc_s"]
+        unread = [n for n in wanted if n not in p and n not in ("WPNAV_SPEED_UP", "WPNAV_SPEED_DN")]
+        if unread:
+            p.update(self.commander.read_params(unread))
         for name, value in wanted.items():
             if name not in p:
                 raise FlightRefused(f"the vehicle did not report {name}, which profile {path} depends on")

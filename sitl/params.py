@@ -59,7 +59,9 @@ def vehicle_params(profile, sysid: int = 1, direct_enabled: bool = False) -> lis
         # An ArduCopter-class autopilot: its climb's acceleration limit, and no QBall command scale (the
         # QB_PITCH_MAX ... of (7)-(10) are the QBall firmware's; ArduCopter has none).
         tail = [ParamSpec("WPNAV_ACCEL_Z", vertical["accel_max_m_s2"] * 100.0, REAL32, 50, 500,
-                          "the climb's acceleration limit [cm/s/s]", True)]
+                          "the climb's acceleration limit [cm/s/s]", True),
+                ParamSpec("ATC_INPUT_TC", profile.values["embedded"]["input_tc_s"], REAL32, 0, 1,
+                          "attitude target shaping time constant [s]", True)]
     else:
         tail = [
             ParamSpec("QB_PITCH_MAX", scale["pitch_max_rad"], REAL32, 0, 10, "theta_max of (8) [rad]", True),
