@@ -16,17 +16,10 @@ def arducopter():
     return measure("arducopter_quad"), load_profile("arducopter_quad").values["measured"]
 
 
-@pytest.mark.parametrize("key", ["lean_lag_s", "liftoff_delay_s"])
-def test_sitl_reproduces_the_real_lean_lag_and_lift_off_delay_within_20_percent(arducopter, key):
+@pytest.mark.parametrize("key", ["lean_lag_s", "climb_lag_s", "liftoff_delay_s"])
+def test_sitl_reproduces_the_real_lean_lag_climb_lag_and_lift_off_delay_within_20_percent(arducopter, key):
     sitl_got, real = arducopter
     assert sitl_got[key] == pytest.approx(real[key], rel=0.2)
-
-
-@pytest.mark.xfail(strict=True, reason="issue 13, open: sitl's climb lag (0.43 s) is 0.60 of the real one (0.72 s, "
-                                       "fits r2 0.50 or worse); the missing lag is not found yet")
-def test_sitl_reproduces_the_real_climb_lag_within_20_percent(arducopter):
-    sitl_got, real = arducopter
-    assert sitl_got["climb_lag_s"] == pytest.approx(real["climb_lag_s"], rel=0.2)
 
 
 @pytest.mark.parametrize("vehicle", ["arducopter_quad", "qball2"])
