@@ -90,7 +90,7 @@ def apply(base: dict, grid, combo) -> dict:
 
 def _score(job) -> tuple[float, bool]:
     """(objective, any divergence) of one candidate, given as gain-file text."""
-    text, order_dir, vehicle, scenario_name, experiments, seeds = job
+    text, order_dir, vehicle, scenario_name, experiments, seeds, rate = job
     profile, scenario = load_profile(vehicle), load_scenario(scenario_name)
     with tempfile.TemporaryDirectory(dir=order_dir) as tmp:
         path = Path(tmp) / "candidate.toml"
@@ -98,14 +98,15 @@ def _score(job) -> tuple[float, bool]:
         scores, diverged = [], False
         for exp in experiments:
             for seed in seeds:
-                r = fly(FlightSetup(profile, scenario, str(path), by_name(exp), seed=seed))
+                r = fly(FlightSetup(profile, scenario, str(path), by_name(exp), seed=seed, control_rate_hz=rate))
                 diverged |= r.diverged
                 scores.append(position_rms(tracking_rms(r)))
     return (math.inf if diverged else float(np.mean(scores))), diverged
 
 
-def score_all(texts: list[str], vehicle, scenario, experiments, seeds, workers=None, desc="candidates"):
-    jobs = [(t, None, vehicle, scenario, experiments, seeds) for t in texts]
+def score_all(texts: list[str], vehicle, scenario, experiments, seeds, workers=None, desc="candidates",
+              control_rate_hz: float = 500.0):
+    jobs = [(t, None, vehicle, scenario, experiments, seeds, control_rate_hz) for t in texts]
     workers = workers or os.cpu_count() or 1
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         return list(tqdm(pool.map(_score, jobs), total=len(jobs), desc=desc, file=sys.stderr))
@@ -123,6 +124,8 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
     ap.add_argument("--margin-key", default=default_margin_key, help="a gain that must also be stable at --margin x")
     ap.add_argument("--margin", type=float, default=2.0)
     ap.add_argument("--min-delay-margin", type=float, default=35.0, help="ms, every axis (tools.stability)")
+    ap.add_argument("--control-rate", type=float, default=500.0,
+                    help="outer-loop rate [Hz] of the batch flights and the analysis; must divide the vehicle's rate")
     ap.add_argument("--workers", type=int)
     ap.add_argument("--out", required=True)
     ap.add_argument("--name", default=None, help="gain-set name (default: the output file's stem)")
@@ -141,10 +144,11 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
     if args.margin_key:
         texts += [dump_gains(dict(v, **{args.margin_key: _scaled(v[args.margin_key], args.margin)}), order)
                   for v in candidates]
-    margins = [robust_margin(t, args.scenario, args.vehicle) for t in texts[:len(combos)]]
+    margins = [robust_margin(t, args.scenario, args.vehicle, args.control_rate) for t in texts[:len(combos)]]
     robust = [m >= args.min_delay_margin / 1e3 for m in margins]
     todo = [t for i, t in enumerate(texts) if robust[i % len(combos)]]
-    flown = iter(score_all(todo, args.vehicle, args.scenario, experiments, seeds, args.workers) if todo else [])
+    flown = iter(score_all(todo, args.vehicle, args.scenario, experiments, seeds, args.workers,
+                           control_rate_hz=args.control_rate) if todo else [])
     scores = [next(flown) if robust[i % len(combos)] else (math.inf, True) for i in range(len(texts))]
     plain = scores[:len(combos)]
     stressed = scores[len(combos):] if args.margin_key else [(0.0, False)] * len(combos)
@@ -167,7 +171,8 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
     values = dict(candidates[best], name=args.name or out.stem)
     values["source"] = (
         f"Found by `{command.strip()}`: grid {dict(zip(names, (g[2] for g in grid)))} over {args.base}, "
-        f"scenario {args.scenario}, experiments {experiments}, seeds {seeds}; feasible = linear delay margin "
+        f"vehicle {args.vehicle}, scenario {args.scenario}, experiments {experiments}, seeds {seeds}, "
+        f"outer loop at {args.control_rate:g} Hz; feasible = linear delay margin "
         f">= {args.min_delay_margin:g} ms on every axis (tools.stability), no divergence"
         + (f", also at {args.margin:g}x {args.margin_key}" if args.margin_key else "")
         + f"; objective (mean x/y/z RMS over 10-35 s) = {plain[best][0]:.5f} m. "
@@ -180,14 +185,14 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
     return 0
 
 
-def robust_margin(text: str, scenario: str, vehicle: str) -> float:
+def robust_margin(text: str, scenario: str, vehicle: str, control_rate_hz: float = 500.0) -> float:
     """The smallest delay margin [s] over the axes (0 if any axis is unstable), by tools.stability."""
     from tools.stability import smallest_margin, verdicts
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "candidate.toml"
         path.write_text(text)
-        _, vs, _ = verdicts(str(path), scenario, vehicle)
+        _, vs, _ = verdicts(str(path), scenario, vehicle, control_rate_hz)
     return smallest_margin(vs)
 
 
