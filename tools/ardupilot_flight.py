@@ -262,10 +262,6 @@ def fly(binary: Path, layout: str, scheme: str, out: Path, trajectory: str = "le
                 result["score"] = score(samples, log, trajectory, score_window(duration))
             except ValueError as exc:
                 result["score"], result["score_error"] = None, str(exc)
-        for name in ("vision_forwarder", "ardupilot_mocap", "outer_loop"):
-            path = out / f"{name}.json"
-            if path.exists():
-                result[name] = json.loads(path.read_text())
         result["texts"] = [txt for _, txt in monitor.texts]
     finally:
         if truth is not None:
@@ -276,6 +272,11 @@ def fly(binary: Path, layout: str, scheme: str, out: Path, trajectory: str = "le
             stop_process(p)
         for f in logs:
             f.close()
+    # each program writes its report as it stops
+    for name in ("vision_forwarder", "ardupilot_mocap", "outer_loop"):
+        path = out / f"{name}.json"
+        if path.exists():
+            result[name] = json.loads(path.read_text())
     return result
 
 
