@@ -20,14 +20,16 @@ pytestmark = [pytest.mark.ardupilot,
               pytest.mark.skipif(not BINARY or not Path(BINARY).is_file(),
                                  reason="no ArduCopter SITL binary: set ARDUPILOT_SITL to one")]
 
-# x~, y~ [m] outer-loop flew on this binary before issue 13 (its table; GRNN was not flown mocap-only then)
+# x~, y~ [m] outer-loop flew on this binary before issue 13 (its table; GRNN was not flown mocap-only then).
+# Those poses were the simulator's state at 50 Hz with no camera model: flown alike here (--mocap ideal);
+# the lab camera's latency and noise are docs/HARDWARE.md's other rows.
 BEFORE = {("gps", "ecpd"): (0.0339, 0.0393), ("gps", "grnn"): (0.0174, 0.0413),
           ("mocap", "ecpd"): (0.0305, 0.0391), ("mocap", "grnn"): (0.0305, 0.0391)}
 
 
 @pytest.mark.parametrize("layout, scheme", sorted(BEFORE))
 def test_the_lemniscate_on_the_real_autopilot(tmp_path, layout, scheme):
-    r = fly(Path(BINARY), layout, scheme, tmp_path)
+    r = fly(Path(BINARY), layout, scheme, tmp_path, mocap="ideal")
     assert r["returncode"] == 0, r["stdout"]
     s = r["score"]
     assert s["z"] <= 0.05
