@@ -52,6 +52,11 @@ class VehicleKeys:
         return f"{self.root}/outer_loop/status"
 
     @property
+    def outer_loop_plan(self) -> str:
+        """The flight plan's trajectory zero, bridge.plan_epoch (scenario events are timed from it)."""
+        return f"{self.root}/outer_loop/plan"
+
+    @property
     def mocap_status(self) -> str:
         return f"{self.root}/mocap/status"
 

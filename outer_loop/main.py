@@ -36,6 +36,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 import traceback
@@ -46,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge import cli, mavlink_signing
+from bridge import cli, mavlink_signing, plan_epoch
 from bridge.actuator_target import DirectScale
 from bridge.attitude_target import ClimbScale
 from bridge.command_encoding import CommandScale, NonFiniteCommand, NormalizedEncoder, encode_direct
@@ -233,6 +234,10 @@ class OuterLoop:
         self.sub = self.session.declare_subscriber(args.pose_key or self.keys.mocap_pose,
                                                    zenoh.handlers.RingChannel(POSE_RING))
         self.pub_status = self.session.declare_publisher(self.keys.outer_loop_status)
+        # The trajectory's zero, for a simulator timing its scenario's events from it (bridge.plan_epoch);
+        # a shadow run flies no plan of its own and announces none.
+        self.pub_plan = None if args.shadow else self.session.declare_publisher(self.keys.outer_loop_plan)
+        self.plan_id = int.from_bytes(os.urandom(4), "little")
         self.commander = Commander(args.vehicle, args.link_timeout_s, args.source_system, signing_key=key)
         self.commander.read_only = args.shadow
         self.plan_start_pose = None if not args.plan_start_pose else np.array(args.plan_start_pose)
@@ -418,6 +423,8 @@ class OuterLoop:
         t_plan0 = clock.start_ns
         if args.plan_start_realtime is not None:   # shadow: the plan's zero on the realtime clock
             t_plan0 -= int(round((time.time() - args.plan_start_realtime) * 1e9))
+        plan0_realtime = time.time() - (monotonic_ns() - t_plan0) / 1e9
+        next_plan_put = 0.0
         state = np.zeros(STATE_SIZE)
         direct = self.law.command_kind != NORMALIZED
         last_ns = clock.start_ns
@@ -512,6 +519,10 @@ class OuterLoop:
                 if t >= next_status:
                     next_status = t + 0.2
                     self._status(PHASES[phase], FAILSAFES[failsafe], est, ref_now, clock, sched)
+                if self.pub_plan is not None and t >= next_plan_put and plan.track_start_s is not None:
+                    next_plan_put = t + 1.0   # again each second, for a simulator that joins late
+                    self.pub_plan.put(plan_epoch.encode(plan_epoch.PlanEpoch(
+                        plan0_realtime + plan.track_start_s, self.plan_id)))
         finally:
             self.log.close()
             self.final = {"timing": clock.stats.summary(), "scheduling": sched.describe()}

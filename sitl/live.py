@@ -8,6 +8,8 @@ one seed, split so that changing one never shifts another.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from sitl.autopilot import Autopilot
@@ -44,6 +46,10 @@ class LiveSim:
                                           ep.mass_kg * ep.gravity_m_s2 / self.thrust_max_n, self.thrust_max_n)
         self.autopilot = Autopilot(self.params, GuidedTranslator(ep.tilt_max_rad, self.thrust_max_n, vertical),
                                    warmup_s)
+        # Scenario events on the trajectory's clock wait for the flight plan's zero (schedule_events).
+        self.events_zero_s: float | None = None
+        if scenario.event_clock == "trajectory":
+            self.vehicle.dp = scenario.disturbances(profile, events_zero_s=math.inf)
         self.mocap = MocapEmulator(scenario.mocap, rng_mocap, source_id)
         self.truth_history = TruthHistory(self.dt)
         self.external_nav = ExternalNavMonitor(self.truth_history)
@@ -59,6 +65,15 @@ class LiveSim:
         # Set by the process each step, read by telemetry (SYS_STATUS).
         self.bad_inputs = 0
         self.load_permille = 0.0
+
+    def schedule_events(self, zero_s: float) -> bool:
+        """Time the scenario's events from simulation time zero_s (the trajectory's zero); once only: the
+        first plan fixes them (False, nothing changed, for any later call or a simulation-clock scenario)."""
+        if self.scenario.event_clock != "trajectory" or self.events_zero_s is not None or not math.isfinite(zero_s):
+            return False
+        self.events_zero_s = float(zero_s)
+        self.vehicle.dp = self.scenario.disturbances(self.profile, events_zero_s=self.events_zero_s)
+        return True
 
     @property
     def t(self) -> float:

@@ -14,6 +14,7 @@ ArduPilot's SITL -I does; --key-prefix separates runs sharing a router.
 from __future__ import annotations
 
 import argparse
+from collections import deque
 import dataclasses
 import gc
 import json
@@ -23,7 +24,7 @@ import time
 import numpy as np
 import zenoh
 
-from bridge import cli, frames, mavlink_signing, pose_codec
+from bridge import cli, frames, mavlink_signing, plan_epoch, pose_codec
 from bridge.keys import VehicleKeys
 from bridge.mavlink_endpoint import Endpoint
 from bridge.natnet_server import BodySample, NatNetServer, frame_of_data
@@ -115,6 +116,13 @@ class SitlProcess:
         self.pub_pose = self.session.declare_publisher(self.keys.mocap_pose, **pose_qos)
         self.pub_truth = self.session.declare_publisher(self.keys.truth_pose, **pose_qos)
         self.pub_status = self.session.declare_publisher(self.keys.sitl_status)
+        # The outer loop's trajectory zero (bridge.plan_epoch): scenario events on the trajectory clock wait
+        # for it. The callback only hands the message over; the loop decodes, checks and counts it.
+        self.events = {"clock": scenario.event_clock, "plan_id": None, "zero_realtime_s": None,
+                       "zero_sim_s": None, "plans_ignored": 0, "rejected": {}}
+        self._plan_inbox: deque[bytes] = deque(maxlen=16)   # a flood keeps the newest few
+        self.sub_plan = self.session.declare_subscriber(
+            self.keys.outer_loop_plan, lambda sample: self._plan_inbox.append(sample.payload.to_bytes()))
         self.published = {"mocap": 0, "truth": 0, "encode_errors": 0, "natnet": 0}
         self.natnet = None
         if args.natnet:
@@ -154,7 +162,27 @@ class SitlProcess:
             "external_nav": sim.external_nav.summary(),
             "natnet": None if self.natnet is None else self.natnet.counts | {"clients": len(self.natnet.clients)},
             "bad_inputs": self.bad_inputs(),
+            "events": self.events,
         }
+
+    def _take_plans(self) -> None:
+        """Plan messages since the last step: the first valid one schedules the scenario's events."""
+        while self._plan_inbox:
+            data = self._plan_inbox.popleft()
+            try:
+                epoch = plan_epoch.decode(data, time.time())
+            except plan_epoch.PlanEpochError as e:
+                self.events["rejected"][e.reason] = self.events["rejected"].get(e.reason, 0) + 1
+                continue
+            if self.events["plan_id"] is None:
+                zero_sim = self.sim_time_of_realtime(epoch.trajectory_zero_realtime_s)
+                self.events.update(plan_id=epoch.plan_id, zero_realtime_s=epoch.trajectory_zero_realtime_s,
+                                   zero_sim_s=zero_sim)
+                if self.sim.schedule_events(zero_sim):
+                    print(f"sitl: scenario events timed from the trajectory's zero, t_sim {zero_sim:.3f} s "
+                          f"(plan {epoch.plan_id:08x})", flush=True)
+            elif epoch.plan_id != self.events["plan_id"]:
+                self.events["plans_ignored"] += 1   # a second flight's plan: the first one's events stand
 
     def _put_status(self) -> None:
         self.pub_status.put(json.dumps(self.status()).encode())
@@ -231,6 +259,8 @@ class SitlProcess:
             self.clock.wait()
             t0 = monotonic_ns()
             self.endpoint.poll(budget_ns, self.server.handle)
+            if self._plan_inbox:
+                self._take_plans()
             sim.step()
             self._publish_poses()
             for ev in sim.autopilot.events:

@@ -21,9 +21,14 @@ from sitl.vehicle_profile import VehicleProfile, resolve
 SCENARIOS_DIR = Path(__file__).parent / "scenarios"
 
 _V3 = Num(-1e3, 1e3, length=3)
+EVENT_CLOCKS = ("trajectory", "simulation")
 
 SCENARIO_SCHEMA = {
     "description": Text(),
+    # What the event times (payload.time_s, impulse.time_s) count from: "trajectory", the reference's
+    # zero (live: announced by the outer loop, bridge.plan_epoch; batch: its own t = 0), or "simulation",
+    # sitl's boot (the batch flight has only the one clock).
+    "event_clock": Text(EVENT_CLOCKS),
     "plant": {
         "mass_scale": Num(0.2, 5.0),
         "inertia_scale": Num(0.2, 5.0, length=3),
@@ -137,17 +142,23 @@ class Scenario:
         p = self.values["plant"]
         return profile.plant(p["mass_scale"], p["inertia_scale"], p["drag_scale"])
 
-    def disturbances(self, profile: VehicleProfile) -> DisturbanceParams:
+    @property
+    def event_clock(self) -> str:
+        return self.values["event_clock"]
+
+    def disturbances(self, profile: VehicleProfile, events_zero_s: float = 0.0) -> DisturbanceParams:
+        """The disturbances, event times shifted to the caller's clock: the events' zero is at
+        events_zero_s there (inf: not yet known, so no event fires)."""
         v = self.values
         imp = v["impulse"]
         return DisturbanceParams(
             mass_kg=self.plant(profile).mass_kg,
-            payload_time_s=v["payload"]["time_s"],
+            payload_time_s=events_zero_s + v["payload"]["time_s"],
             payload_mass_kg=v["payload"]["added_mass_kg"],
             bias_force_w=np.array(v["bias"]["force_n"]),
             bias_torque_b=np.array(v["bias"]["torque_nm"]),
-            impulse_start_s=imp["time_s"],
-            impulse_end_s=imp["time_s"] + imp["duration_s"],
+            impulse_start_s=events_zero_s + imp["time_s"],
+            impulse_end_s=events_zero_s + imp["time_s"] + imp["duration_s"],
             impulse_force_w=np.array(imp["force_n"]),
         )
 

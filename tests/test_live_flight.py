@@ -57,6 +57,25 @@ def test_live_grnn_lemniscate_lands_disarms_and_matches_the_batch_run(live):
     _lands_disarms_and_matches_the_batch_run(live["grnn"], "grnn", live["out"])
 
 
+def test_sitl_times_its_scenario_events_from_the_outer_loops_trajectory_zero(live):
+    """The outer loop announces when trajectory time 0 is (bridge.plan_epoch); sitl takes that instant as its
+    events' zero: the announced instant is where the outer loop's own log crosses t_traj = 0, and sitl's
+    zero is that instant on its simulation clock."""
+    rep = json.loads((live["out"] / "sitl-grnn-lemniscate.json").read_text())
+    ev = rep["events"]
+    assert ev["clock"] == "trajectory" and ev["plan_id"] is not None and ev["rejected"] == {}
+    _, log = read_log(live["grnn"]["log"])
+    tt, rt = log[:, COL["t_traj"]], log[:, COL["realtime"]]
+    i = int(np.argmax(tt >= 0.0))
+    crossing = rt[i - 1] + (0.0 - tt[i - 1]) * (rt[i] - rt[i - 1]) / (tt[i] - tt[i - 1])
+    assert ev["zero_realtime_s"] == pytest.approx(crossing, abs=0.01)
+    if rep["timing"]["slips"] == 0:    # a slip moves sitl's clock zero after the fact
+        sim_zero_rt = rep["clock"]["sim_zero_realtime_ns"] / 1e9
+        assert ev["zero_sim_s"] == pytest.approx((ev["zero_realtime_s"] - sim_zero_rt) * rep["clock"]["speed"],
+                                                 abs=1e-3)
+    assert live["grnn"]["events"] == ev   # live-experiment reads the same account (and warns if there is none)
+
+
 @pytest.mark.slow
 def test_live_ecpd_lemniscate_lands_disarms_and_matches_the_batch_run(live, live_ecpd):
     _lands_disarms_and_matches_the_batch_run(live_ecpd, "ecpd", live["out"])

@@ -196,6 +196,9 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         sitl_log.close()
     result = {"returncode": outer.returncode, "stdout": outer.stdout, "stderr": outer.stderr,
               "log": str(log_path), "truth": samples}
+    sitl_report_path = out / f"sitl-{scheme}-{trajectory}.json"
+    if sitl_report_path.exists():
+        result["events"] = events_alignment(json.loads(sitl_report_path.read_text()), scenario)
     if layout == "hardware":
         sitl_report = json.loads((out / f"sitl-{scheme}-{trajectory}.json").read_text())
         result["hardware"] = {"external_nav": sitl_report["external_nav"], "natnet": sitl_report["natnet"]} | {
@@ -208,6 +211,20 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         except ValueError as exc:     # a flight a failsafe ended before the window: no score, and why
             result["score"], result["score_error"] = None, str(exc)
     return result
+
+
+def events_alignment(sitl_report: dict, scenario: str) -> dict:
+    """sitl's account of its scenario events, and a warning when the scenario has events on the trajectory's
+    clock that sitl could not time (it never heard the outer loop's plan: bridge.plan_epoch)."""
+    from sitl.scenario import load_scenario
+
+    ev = dict(sitl_report.get("events") or {})
+    v = load_scenario(scenario).values
+    has_events = v["payload"]["added_mass_kg"] != 0.0 or v["impulse"]["duration_s"] > 0.0
+    if has_events and ev.get("clock") == "trajectory" and ev.get("zero_sim_s") is None:
+        ev["warning"] = ("the scenario's events are timed from the trajectory's zero, which sitl never received: "
+                         "they did not happen in this flight")
+    return ev
 
 
 def stop_process(p: subprocess.Popen, timeout_s: float = 15.0) -> None:
@@ -312,6 +329,8 @@ def main(argv=None) -> int:
     r = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, out, args.gains, args.duration,
                  impairment=args.impairment, layout=args.layout)
     print(r["stdout"].strip())
+    if "warning" in r.get("events", {}):
+        print(f"live-experiment: WARNING: {r['events']['warning']}", file=sys.stderr)
     if r["returncode"] != 0:
         print(r["stderr"].strip(), file=sys.stderr)
         return r["returncode"]
