@@ -69,7 +69,7 @@ from outer_loop.laws import NORMALIZED, Law
 from outer_loop.laws.common import STATE_SIZE
 from outer_loop.pose_input import RING as POSE_RING, PoseInput
 from outer_loop import identify
-from outer_loop.references import by_name
+from outer_loop.references import TrajectoryError, by_name, check_feasible
 
 SCHEMES = ("amrc", "annc", "ecpd", "grnn")
 SCALE_PARAMS = ("QB_PITCH_MAX", "QB_ROLL_MAX", "QB_CLIMB_MAX", "QB_YAWRATE_MAX")
@@ -98,7 +98,8 @@ _PROFILE_PART = {"command_scale": {k: Num(0.0, 100.0) for k in
                  # the attitude input shaping the lean lag depends on (ATC_INPUT_TC on ArduCopter; 0: none)
                  "embedded": {"input_tc_s": Num(0.0, 10.0)}}
 # the profile's figures the vehicle's own parameters must agree with (what its gain sets were analysed on)
-_PROFILE_LIMITS = {"climb_up_max_m_s": Num(0.0, 100.0), "climb_down_max_m_s": Num(0.0, 100.0)}
+_PROFILE_LIMITS = {"climb_up_max_m_s": Num(0.0, 100.0), "climb_down_max_m_s": Num(0.0, 100.0),
+                   "yaw_rate_max_rad_s": Num(0.0, 100.0)}
 _PROFILE_VERTICAL = {"accel_max_m_s2": Num(0.0, 100.0)}
 AUTO_PROFILE = "auto"
 QBALL_PROFILE, ARDUCOPTER_PROFILE = "qball2", "arducopter_quad"
@@ -143,7 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="outer-loop", description=__doc__.splitlines()[0])
     ap.add_argument("--scheme", choices=SCHEMES, default="grnn")
     ap.add_argument("--gains", help="gain file or name (default: the one the vehicle profile names for the scheme)")
-    ap.add_argument("--trajectory", default="lemniscate", help="lemniscate, circle, hover, slow_circle")
+    ap.add_argument("--trajectory", default="lemniscate", help="lemniscate, circle, hover, slow_circle, or a trajectory file (.toml or .csv: docs/MODEL.md)")
     ap.add_argument("--source-system", type=cli.integer(1, 255), default=SYSTEM_IDS["outer-loop"],
                     help="MAVLink system id (default %(default)s): the vehicle's MAV_GCS_SYSID, so that its "
                          "ground-station failsafe lands it when this program's heartbeat stops")
@@ -327,6 +328,10 @@ class OuterLoop:
                 raise FlightRefused(f"the vehicle's {name} = {p[name]:g}: must be positive to scale the command")
         prof = self.profile.values
         self._check_profile_params(p, prof)
+        try:   # the trajectory within the vehicle's limits, before anything is armed
+            check_feasible(self.trajectory, prof["limits"], self.args.duration)
+        except TrajectoryError as e:
+            raise FlightRefused(str(e)) from None
         scale = CommandScale(**{k: prof["command_scale"][k] for k in
                                 ("pitch_max_rad", "roll_max_rad", "climb_max_m_s", "yaw_rate_max_rad_s")})
         for name, mine in zip(SCALE_PARAMS, (scale.pitch_max_rad, scale.roll_max_rad, scale.climb_max_m_s,

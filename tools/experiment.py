@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from bridge.config import Num, check, load_toml
 from outer_loop.laws import Law
-from outer_loop.references import by_name
+from outer_loop.references import by_name, check_feasible
 from sitl.scenario import Scenario, load_scenario
 from sitl.vehicle_profile import load_profile
 from tools.batch_flight import FlightSetup, fly
@@ -161,26 +161,27 @@ def _fmt(mean: float, half: float, n: int) -> str:
 
 
 def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario: str) -> str:
-    """One experiment's table: simulated columns, the paper's beside them, P_imp%, the ranking."""
-    paper = paper_results()[experiment]
+    """One experiment's table: simulated columns, the paper's beside them (when the paper flew it), P_imp%,
+    the ranking."""
+    paper = paper_results().get(experiment)
+    laws = _unique_laws(schemes) if paper is not None else []
     n = summary[(experiment, schemes[0].label)]["x"][2]
     lines = [f"Experiment {experiment} - scenario {scenario} - RMS over 10-35 s"
              + (f" (mean ± 95 % CI over {n} seeds)" if n > 1 else "")]
     w = 20
     head = f"{'':12}" + "".join(f"{s.label:>{w}}" for s in schemes) + "".join(
-        f"{'paper ' + s.law.upper():>12}" for s in _unique_laws(schemes))
+        f"{'paper ' + s.law.upper():>12}" for s in laws)
     lines.append(head)
     for key, name in TABLE_KEYS + (("pos", "pos~ [m]"),):
         line = f"{name:12}" + "".join(f"{_fmt(*summary[(experiment, s.label)][key]):>{w}}" for s in schemes)
         if key != "pos":
-            line += "".join(f"{paper[s.law][key]:>12.4f}" for s in _unique_laws(schemes))
+            line += "".join(f"{paper[s.law][key]:>12.4f}" for s in laws)
         else:
-            line += "".join(f"{math.sqrt(sum(paper[s.law][a] ** 2 for a in 'xyz')):>12.4f}"
-                            for s in _unique_laws(schemes))
+            line += "".join(f"{math.sqrt(sum(paper[s.law][a] ** 2 for a in 'xyz')):>12.4f}" for s in laws)
         lines.append(line)
     base = next((s for s in schemes if s.law == "ecpd"), None)
     if base is not None:
-        lines.append("P_imp% vs " + base.label + " (paper's P_imp% in brackets)")
+        lines.append("P_imp% vs " + base.label + (" (paper's P_imp% in brackets)" if paper is not None else ""))
         for s in schemes:
             if s is base:
                 continue
@@ -188,8 +189,10 @@ def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario
             for key, name in TABLE_KEYS:
                 sim = improvement_percent(summary[(experiment, base.label)][key][0],
                                           summary[(experiment, s.label)][key][0])
-                pap = improvement_percent(paper["ecpd"][key], paper[s.law][key])
-                cells.append(f"{name.split()[0]} {sim:6.1f} ({pap:5.1f})")
+                cell = f"{name.split()[0]} {sim:6.1f}"
+                if paper is not None:
+                    cell += f" ({improvement_percent(paper['ecpd'][key], paper[s.law][key]):5.1f})"
+                cells.append(cell)
             lines.append(f"  {s.label:22} " + "   ".join(cells))
     order, separate = ranking(summary, schemes, experiment)
     lines.append("ranking by pos~: " + " < ".join(s.label for s in order)
@@ -243,10 +246,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         schemes = [scheme_of(g) for g in (args.gains or DEFAULT_GAINS)]
         experiments = args.experiments.split(",")
-        for e in experiments:
-            by_name(e)
         scenario_name = load_scenario(args.scenario).name
-        load_profile(args.vehicle)
+        profile = load_profile(args.vehicle)
+        for e in experiments:
+            check_feasible(by_name(e), profile.values["limits"], args.duration)
     except (ValueError, OSError) as exc:
         print(f"experiment: {exc}", file=sys.stderr)
         return 2
@@ -264,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_figures:
         from tools.figures import write_all
         for exp, results in kept.items():
-            paths = write_all(results, exp, scenario_name, out)
+            paths = write_all(results, by_name(exp).name, scenario_name, out)
             print("figures: " + " ".join(str(p) for p in paths))
     return 0
 

@@ -29,7 +29,7 @@ from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, open_session
 from outer_loop.flight_log import COL, read_log
 from outer_loop.main import QBALL_PROFILE, SCHEMES, default_gains, load_vehicle_scale
-from outer_loop.references import by_name
+from outer_loop.references import by_name, check_feasible
 from tools.metrics import WINDOW_S, position_error_rms
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -326,6 +326,12 @@ def main(argv=None) -> int:
     gains = args.gains or default_gains(load_vehicle_scale(QBALL_PROFILE), args.scheme)
     print(f"live flight: {args.scheme.upper()}:{gains} on {args.trajectory}, scenario {args.scenario}, "
           f"seed {args.seed} (take-off, settle, {args.duration:g} s of trajectory, landing) ...", flush=True)
+    try:   # the vehicle (outer-loop) would refuse it too, after connecting; say so before starting anything
+        from sitl.vehicle_profile import load_profile
+        check_feasible(by_name(args.trajectory), load_profile("qball2").values["limits"], args.duration)
+    except ValueError as e:
+        print(f"live-experiment: {e}", file=sys.stderr)
+        return 2
     r = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, out, args.gains, args.duration,
                  impairment=args.impairment, layout=args.layout)
     print(r["stdout"].strip())

@@ -34,7 +34,7 @@ import numpy as np
 from tqdm import tqdm
 
 from bridge.impairment import LinkImpairment, load_impairment
-from outer_loop.references import by_name
+from outer_loop.references import by_name, check_feasible
 from tools import kick_probe
 from tools.metrics import position_error_rms, tracking_rms
 
@@ -180,7 +180,7 @@ def draw(rows, schemes, experiments, xkey, xs, ykey, ys, scenario, out: Path) ->
         axes[0, -1].legend(fontsize=7)
         fig.suptitle(f"Robustness, {exp}, scenario {scenario}")
         fig.tight_layout()
-        p = out / f"sweep_{exp}.png"
+        p = out / f"sweep_{exp if exp == kick_probe.NAME else by_name(exp).name}.png"
         fig.savefig(p, dpi=100)
         plt.close(fig)
         paths.append(p)
@@ -246,6 +246,13 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results/sweep")
     args = ap.parse_args(argv)
     schemes, experiments = args.schemes.split(","), args.experiments.split(",")
+    try:
+        from sitl.vehicle_profile import load_profile
+        for e in experiments:
+            if e != kick_probe.NAME:   # the probe hovers
+                check_feasible(by_name(e), load_profile("qball2").values["limits"], 35.0)
+    except ValueError as e:
+        raise SystemExit(f"sweep: {e}") from None
     out = Path(args.out)
     rows, xkey, xs, ykey, ys = run_sweep(schemes, experiments, args.x, args.y, args.seeds, args.base,
                                          args.scenario, out, args.workers)

@@ -1,0 +1,154 @@
+"""Trajectories as data: the paper's presets, trajectory files (harmonics, waypoints, CSV), their checks, and a
+custom file flown in batch and live from the command line."""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from outer_loop.references import (TrajectoryError, by_name, check_feasible, circle, lemniscate,
+                                   load_trajectory)
+from sitl.vehicle_profile import load_profile
+from tests.sitl_harness import ROOT, sitl
+
+LIMITS = load_profile("qball2").values["limits"]
+
+SQUARE = """name = "rounded_square"
+origin = [0.0, 0.0, 0.0, 0.0]
+[[waypoint]]
+t_s = 0.0
+position = [0.0, 0.0, 1.0, 0.0]
+[[waypoint]]
+t_s = 3.0
+position = [0.4, 0.3, 1.0, 0.0]
+[[waypoint]]
+t_s = 6.0
+position = [0.0, 0.6, 1.2, 0.5]
+[[waypoint]]
+t_s = 9.0
+position = [0.0, 0.0, 1.0, 0.0]
+"""
+
+
+def test_the_presets_are_the_papers_lissajous_forms():
+    for t in np.linspace(0.0, 40.0, 97):
+        r = lemniscate().sample(t)
+        assert r[0] == pytest.approx(0.5 * math.sin(math.pi / 2 * t), abs=1e-12)
+        assert r[1] == pytest.approx(math.cos(math.pi / 4 * t), abs=1e-12)
+        assert r[8] == pytest.approx(-0.5 * (math.pi / 2) ** 2 * math.sin(math.pi / 2 * t), abs=1e-12)
+        c = circle().sample(t)
+        assert c[5] == pytest.approx(-0.75 * 2 * math.pi / 5 * math.sin(2 * math.pi / 5 * t), abs=1e-12)
+        assert r[2] == c[2] == 1.0
+
+
+def test_a_harmonic_file_is_the_same_reference_as_the_preset(tmp_path):
+    f = tmp_path / "lem.toml"
+    f.write_text('origin = [0.0, 0.0, 1.0, 0.0]\n'
+                 '[[harmonic]]\naxis = "x"\namplitude = 0.5\nperiod_s = 4.0\nphase_rad = 0.0\n'
+                 '[[harmonic]]\naxis = "y"\namplitude = 1.0\nperiod_s = 8.0\nphase_rad = 1.5707963267948966\n')
+    ref = by_name(str(f))
+    assert ref.name == "lem"
+    for t in np.linspace(0.0, 35.0, 71):
+        assert np.allclose(ref.sample(t), lemniscate().sample(t), atol=1e-12)
+
+
+def test_waypoints_are_passed_through_smoothly_and_held_at_the_ends(tmp_path):
+    f = tmp_path / "square.toml"
+    f.write_text(SQUARE)
+    ref = load_trajectory(f)
+    for t, p in ((0.0, [0, 0, 1, 0]), (3.0, [0.4, 0.3, 1, 0]), (6.0, [0, 0.6, 1.2, 0.5]), (9.0, [0, 0, 1, 0])):
+        assert np.allclose(ref.sample(t)[0:4], p, atol=1e-12)
+    assert np.allclose(ref.sample(0.0)[4:8], 0.0) and np.allclose(ref.sample(9.0 - 1e-9)[4:8], 0.0, atol=1e-6)
+    assert np.allclose(ref.sample(20.0), ref.sample(9.0) * np.r_[np.ones(4), np.zeros(8)])   # held, at rest
+    # velocity and acceleration are the position's derivatives
+    h, t = 1e-5, 4.2
+    d = (ref.sample(t + h) - ref.sample(t - h)) / (2 * h)
+    assert np.allclose(d[0:8], ref.sample(t)[4:12], atol=1e-5)
+
+
+def test_a_csv_with_or_without_velocities_is_a_trajectory(tmp_path):
+    t = np.linspace(0.0, 10.0, 41)
+    x, vx = 0.3 * np.sin(0.5 * t), 0.15 * np.cos(0.5 * t)
+    rows = "\n".join(f"{a},{b},0,1,0,{c},0,0,0" for a, b, c in zip(t, x, vx))
+    with_v = tmp_path / "with_v.csv"
+    with_v.write_text("t_s,x_m,y_m,z_m,psi_rad,vx_m_s,vy_m_s,vz_m_s,psidot_rad_s\n" + rows + "\n")
+    ref = by_name(str(with_v))
+    assert ref.sample(5.0)[0] == pytest.approx(0.3 * math.sin(2.5), abs=1e-6)
+    assert ref.sample(5.0)[4] == pytest.approx(0.15 * math.cos(2.5), abs=1e-4)
+    plain = tmp_path / "plain.csv"
+    plain.write_text("t_s,x_m,y_m,z_m,psi_rad\n" + "\n".join(f"{a},{b},0,1,0" for a, b in zip(t, x)) + "\n")
+    assert by_name(str(plain)).sample(5.0)[0] == pytest.approx(0.3 * math.sin(2.5), abs=1e-4)
+
+
+@pytest.mark.parametrize("text, why", [
+    ("origin = [0.0, 0.0, 1.0]\n", "origin: expected 4 numbers"),
+    ("origin = [0, 0, 1, 0]\nspeed = 3\n", "unknown key 'speed'"),
+    ('origin = [0, 0, 1, 0]\n[[harmonic]]\naxis = "w"\namplitude = 1\nperiod_s = 2\n', "harmonic[0].axis"),
+    ('origin = [0, 0, 1, 0]\n[[harmonic]]\naxis = "x"\namplitude = 1\nperiod_s = 0\n', "period_s: must be positive"),
+    ('origin = [0, 0, 0, 0]\n[[waypoint]]\nt_s = 1\nposition = [0, 0, 1, 0]\n'
+     '[[waypoint]]\nt_s = 1\nposition = [1, 0, 1, 0]\n', "times must increase"),
+    ('origin = [0, 0, 0, 0]\n[[waypoint]]\nt_s = 0\nposition = [0, 0, 1, 0]\n', "at least two points"),
+    ('origin = [0, 0, 0, 0]\n[[waypoint]]\nt_s = 0\nposition = [0, 0, 1, 0]\n'
+     '[[waypoint]]\nt_s = 5\nposition = [500, 0, 1, 0]\n', "from the origin"),
+    ('origin = [0, 0, 1, 0]\ncsv = "missing.csv"\n', "missing.csv"),
+    ("origin = [0, 0, 1, nan]\n", "finite number"),
+])
+def test_a_bad_trajectory_file_is_refused_naming_the_field(tmp_path, text, why):
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(TrajectoryError, match=why.replace("[", r"\[").replace("]", r"\]")):
+        by_name(str(f))
+
+
+def test_an_unknown_name_says_what_is_known():
+    with pytest.raises(ValueError, match="lemniscate"):
+        by_name("figure_nine")
+
+
+def _fast_circle(tmp_path):
+    f = tmp_path / "fast_circle.toml"
+    f.write_text('origin = [0.0, 0.0, 1.0, 0.0]\n'
+                 '[[harmonic]]\naxis = "x"\namplitude = 2.0\nperiod_s = 2.0\nphase_rad = 0.0\n'
+                 '[[harmonic]]\naxis = "y"\namplitude = 2.0\nperiod_s = 2.0\nphase_rad = 1.5707963267948966\n')
+    return f
+
+
+def test_feasibility_is_checked_against_the_vehicles_limits(tmp_path):
+    check_feasible(lemniscate(), LIMITS, 35.0)
+    check_feasible(circle(), load_profile("arducopter_quad").values["limits"], 35.0)
+    with pytest.raises(TrajectoryError, match="needs a tilt of"):
+        check_feasible(by_name(str(_fast_circle(tmp_path))), LIMITS, 35.0)
+
+
+def _run(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def test_a_custom_trajectory_file_flies_in_batch_without_paper_columns_and_an_impossible_one_is_refused(tmp_path):
+    f = tmp_path / "square.toml"
+    f.write_text(SQUARE)
+    r = _run("tools.experiment", "--experiments", str(f), "--gains", "ecpd_paper", "--gains", "grnn_stable",
+             "--duration", "12", "--no-figures", "--workers", "1", "--out", str(tmp_path / "out"))
+    assert r.returncode == 0, r.stderr
+    assert f"Experiment {f}" in r.stdout and "ranking by pos~" in r.stdout
+    assert "paper ECPD" not in r.stdout and "paper's P_imp%" not in r.stdout   # the paper has no table for it
+    bad = _run("tools.experiment", "--experiments", str(_fast_circle(tmp_path)), "--no-figures",
+               "--out", str(tmp_path / "bad"))
+    assert bad.returncode == 2 and "needs a tilt of" in bad.stderr
+
+
+def test_a_custom_trajectory_file_flies_live_and_an_impossible_one_is_refused_before_arming(tmp_path):
+    f = tmp_path / "square.toml"
+    f.write_text(SQUARE)
+    with sitl(tmp_path) as v:
+        common = ("--vehicle", v.url, "--zenoh-connect", v.zenoh_endpoint, "--settle", "1")
+        bad = _run("outer_loop.main", "--scheme", "ecpd", "--trajectory", str(_fast_circle(tmp_path)), *common,
+                   "--log", str(tmp_path / "bad.qblog"), timeout=60)
+        assert bad.returncode == 2 and "needs a tilt of" in bad.stderr, bad.stderr
+        ok = _run("outer_loop.main", "--scheme", "ecpd", "--trajectory", str(f), "--duration", "9", *common,
+                  "--log", str(tmp_path / "ok.qblog"), timeout=120)
+    assert ok.returncode == 0, ok.stderr
+    assert "rounded_square" in ok.stdout
