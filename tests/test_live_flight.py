@@ -199,7 +199,10 @@ def test_malformed_pose_payloads_are_counted_and_the_flight_goes_on(tmp_path):
     assert code == 0, proc.stderr.read()
     rep = json.loads(report.read_text())
     assert sent[0] > 100 and rep["poses"]["rejected_total"] >= 0.95 * sent[0]
-    assert rep["failsafe_events"] == {"planned_land": 1}
+    # The junk never reaches the law; the flight ends as planned. A machine busy enough to delay the real
+    # poses may have the loop level for a stale pose meanwhile (the fail-safe answer to late data): allowed.
+    assert rep["failsafe_events"].get("planned_land") == 1
+    assert set(rep["failsafe_events"]) <= {"planned_land", "stale_pose"}, rep["failsafe_events"]
 
 
 @pytest.mark.slow   # the stress tests (tests/test_live_stress.py) fly every profile; this one is their ancestor

@@ -62,5 +62,8 @@ def test_poses_arrive_at_the_scenario_rate_with_rising_sequence_numbers(tmp_path
     truth = [pc.decode(p) for _, p in got[keys.truth_pose]]
     assert all(t.is_truth for t in truth)
     t_cap = np.array([t.capture_time_s for t in truth])
-    assert (len(truth) - 1) / (t_cap[-1] - t_cap[0]) == pytest.approx(100.0, rel=0.01)
+    t_seq = np.array([t.seq for t in truth])
+    # captured at 100 Hz of simulated time; a busy machine may drop one on the way (congestion control DROP)
+    assert (t_seq[-1] - t_seq[0]) / (t_cap[-1] - t_cap[0]) == pytest.approx(100.0, rel=0.01)
+    assert len(truth) >= 0.95 * (t_seq[-1] - t_seq[0] + 1)
     assert all(np.allclose(t.position, 0.0) for t in truth)

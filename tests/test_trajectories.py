@@ -152,3 +152,10 @@ def test_a_custom_trajectory_file_flies_live_and_an_impossible_one_is_refused_be
                   "--log", str(tmp_path / "ok.qblog"), timeout=120)
     assert ok.returncode == 0, ok.stderr
     assert "rounded_square" in ok.stdout
+
+
+def test_the_stability_tool_checks_trajectories_against_the_vehicle_too(tmp_path):
+    ok = _run("tools.stability", "--gains", "ecpd_paper", "--trajectory", "lemniscate")
+    assert ok.returncode == 0 and "trajectory lemniscate: within qball2's limits" in ok.stdout, ok.stderr
+    bad = _run("tools.stability", "--gains", "ecpd_paper", "--trajectory", str(_fast_circle(tmp_path)))
+    assert bad.returncode == 1 and "needs a tilt of" in bad.stdout

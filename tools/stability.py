@@ -497,7 +497,19 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="lab")
     ap.add_argument("--vehicle", default="qball2")
     ap.add_argument("--control-rate", type=float, default=500.0)
+    ap.add_argument("--trajectory", action="append", default=[],
+                    help="also check a trajectory (a preset or a file) against the vehicle's limits")
+    ap.add_argument("--duration", type=float, default=35.0, help="of each --trajectory [s]")
     args = ap.parse_args(argv)
+    from outer_loop.references import by_name, check_feasible
+    feasible = True
+    for name in args.trajectory:
+        try:
+            check_feasible(by_name(name), load_profile(args.vehicle).values["limits"], args.duration)
+            print(f"trajectory {name}: within {args.vehicle}'s limits over {args.duration:g} s")
+        except ValueError as e:
+            print(f"trajectory {name}: {e}")
+            feasible = False
     for g in args.gains:
         law, vs, t = verdicts(g, args.scenario, args.vehicle, args.control_rate)
         print(f"{law.name.upper()}:{law.gain_set} - scenario {args.scenario}; sensing delay "
@@ -514,7 +526,7 @@ def main(argv=None) -> int:
                   + ", ".join(f"{a}: {'holds' if o else 'violated'}" for a, o in zip(AXES, ok)))
         print(f"  verdict: {'stable' if is_stable(g, scenario=args.scenario, vehicle=args.vehicle, control_rate_hz=args.control_rate) else 'UNSTABLE'}")
         print()
-    return 0
+    return 0 if feasible else 1
 
 
 if __name__ == "__main__":
