@@ -34,7 +34,8 @@ def test_live_flight_under_a_named_profile_stays_bounded_or_fails_safe(tmp_path,
     assert r["returncode"] == 0 or lost, r["stderr"]
     rep = json.loads(report.read_text())
     meta, log = read_log(r["log"])
-    assert len(log) > 5000 and np.isfinite(log).all()
+    assert np.isfinite(log).all()
+    assert lost or len(log) > 5000     # a vehicle-lost ending stops the log early
     logged = {FAILSAFES[int(f)] for f in log[:, COL["failsafe"]]} - {"none"}
     reported = set(rep["failsafe_events"])
     assert logged == reported, (logged, reported)
@@ -42,6 +43,8 @@ def test_live_flight_under_a_named_profile_stays_bounded_or_fails_safe(tmp_path,
     sitl = json.loads((tmp_path / "sitl-grnn-lemniscate.json").read_text())
     refused = {k: v for k, v in sitl["mavlink"]["rejected"].items() if "nonfinite" in k or "non_finite" in k}
     assert not any(refused.values()), refused
+    if lost:
+        return   # the vehicle's own GUID_TIMEOUT flew the rest: nothing of the outer loop's left to score
     # Truth against the reference while tracking, unless a failsafe was flying the vehicle.
     truth = r["truth"]
     tt = np.interp(truth[:, 0], log[:, COL["realtime"]], log[:, COL["t_traj"]])
