@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from bridge.config import load_toml
 from outer_loop.laws import Law
@@ -106,6 +107,7 @@ def test_generic_tuner_applies_its_robustness_rule_and_records_it(tmp_path):
     Law(out, np.random.default_rng(0))
 
 
+@pytest.mark.slow   # 40 s of batch flights on both cores: by hand, with the report it checks (issue 15 rebuilds it)
 def test_report_regenerates_tables_stability_and_figures(tmp_path):
     p = run("tools.report", "--seeds", "2", "--sensitivity-seeds", "1", "--map-seeds", "1", "--probe-seeds", "1",
             "--map-x", "mocap.latency_s=0:0.15:4", "--map-y", "mocap.loss=0:0.3:3", "--out", str(tmp_path))
