@@ -23,7 +23,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
 
 from outer_loop.flight_log import COL, PHASES
 
@@ -70,6 +69,8 @@ class Fit:
 
 def first_order(u: np.ndarray, dt: float, delay_s: float, tau_s: float) -> np.ndarray:
     """u delayed by delay_s and filtered by 1/(tau s + 1) (exact discretization, zero-order hold)."""
+    from scipy.signal import lfilter   # here: importing scipy.signal costs every outer-loop start 0.7 s
+
     n = int(round(delay_s / dt))
     shifted = np.concatenate([np.full(n, u[0]), u[:len(u) - n]]) if n else u
     a = math.exp(-dt / tau_s)

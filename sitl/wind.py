@@ -12,7 +12,18 @@ flight speed). The process starts in its stationary distribution.
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import lfilter
+from numba import njit
+
+
+@njit(cache=True)
+def _gauss_markov(a, b, noise, y0, out):
+    """out[k] = a out[k-1] + b noise[k] per column, from out[-1] = y0 (scipy's lfilter, same operations;
+    compiled here because importing scipy.signal costs every sitl start a second)."""
+    for i in range(noise.shape[1]):
+        y = y0[i]
+        for k in range(noise.shape[0]):
+            y = b[i] * noise[k, i] + a[i] * y
+            out[k, i] = y
 
 
 class DrydenWind:
@@ -36,9 +47,7 @@ class DrydenWind:
         """n successive air velocities, shape (n, 3); the same draws step() would make."""
         noise = self.rng.standard_normal((n, 3))
         out = np.empty((n, 3))
-        for i in range(3):  # y[k] = a y[k-1] + b n[k], from y[-1] = gust
-            out[:, i], _ = lfilter([self.b[i]], [1.0, -self.a[i]], noise[:, i],
-                                   zi=[self.a[i] * self.gust[i]])
+        _gauss_markov(self.a, self.b, noise, self.gust, out)
         if n:
             self.gust = out[-1].copy()
         return out + self.mean
