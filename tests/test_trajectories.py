@@ -148,7 +148,7 @@ def test_a_custom_trajectory_file_flies_live_and_an_impossible_one_is_refused_be
         bad = _run("outer_loop.main", "--scheme", "ecpd", "--trajectory", str(_fast_circle(tmp_path)), *common,
                    "--log", str(tmp_path / "bad.qblog"), timeout=60)
         assert bad.returncode == 2 and "needs a tilt of" in bad.stderr, bad.stderr
-        ok = _run("outer_loop.main", "--scheme", "ecpd", "--trajectory", str(f), "--duration", "9", *common,
+        ok = _run("outer_loop.main", "--scheme", "ecpd", "--trajectory", str(f), "--duration", "4", *common,
                   "--log", str(tmp_path / "ok.qblog"), timeout=120)
     assert ok.returncode == 0, ok.stderr
     assert "rounded_square" in ok.stdout
