@@ -17,7 +17,7 @@ The policy (zenoh's access control; default deny, PREFIX the key prefix):
 |-------------------|---------------------------------------------------------|
 | sitl              | PREFIX/*/mocap/pose, PREFIX/*/truth/pose, PREFIX/*/sitl/status |
 | mocap-bridge      | PREFIX/*/mocap/pose, PREFIX/*/mocap/status              |
-| outer-loop        | PREFIX/*/outer_loop/status                              |
+| outer-loop        | PREFIX/*/outer_loop/status, PREFIX/*/outer_loop/plan    |
 | telemetry-bridge  | PREFIX/*/telemetry/**                                   |
 | operator          | PREFIX/*/command/mavlink (read by telemetry-bridge --allow-commands) |
 | vision-forwarder, viewer | nothing                                          |
@@ -45,7 +45,7 @@ from bridge.keys import DEFAULT_PREFIX
 PUTS = {
     "sitl": ("{p}/*/mocap/pose", "{p}/*/truth/pose", "{p}/*/sitl/status"),
     "mocap-bridge": ("{p}/*/mocap/pose", "{p}/*/mocap/status"),
-    "outer-loop": ("{p}/*/outer_loop/status",),
+    "outer-loop": ("{p}/*/outer_loop/status", "{p}/*/outer_loop/plan"),
     "telemetry-bridge": ("{p}/*/telemetry/**",),
     "operator": ("{p}/*/command/mavlink",),
     "vision-forwarder": (),

@@ -144,7 +144,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="outer-loop", description=__doc__.splitlines()[0])
     ap.add_argument("--scheme", choices=SCHEMES, default="grnn")
     ap.add_argument("--gains", help="gain file or name (default: the one the vehicle profile names for the scheme)")
-    ap.add_argument("--trajectory", default="lemniscate", help="lemniscate, circle, hover, slow_circle, or a trajectory file (.toml or .csv: docs/MODEL.md)")
+    ap.add_argument("--trajectory", default="lemniscate",
+                    help="lemniscate, circle, hover, slow_circle, or a trajectory file (.toml or .csv: docs/MODEL.md)")
     ap.add_argument("--source-system", type=cli.integer(1, 255), default=SYSTEM_IDS["outer-loop"],
                     help="MAVLink system id (default %(default)s): the vehicle's MAV_GCS_SYSID, so that its "
                          "ground-station failsafe lands it when this program's heartbeat stops")
@@ -363,7 +364,7 @@ class OuterLoop:
             wanted["WPNAV_ACCEL_Z"] = prof["vertical"]["accel_max_m_s2"] * 100.0
         if prof["embedded"]["input_tc_s"] > 0:   # ArduCopter's attitude input shaping: most of its lean lag
             wanted["ATC_INPUT_TC"] = prof["embedded"]["input_tc_s"]
-        unread = [n for n in wanted if n not in p and n not in ("WPNAV_SPEED_UP", "WPNAV_SPEED_DN")]
+        unread = [n for n in wanted if n not in p]
         if unread:
             p.update(self.commander.read_params(unread))
         for name, value in wanted.items():
