@@ -134,3 +134,20 @@ def test_report_regenerates_tables_stability_and_figures(tmp_path):
     assert len(probe_rows) == 2, probe_rows
     for r in probe_rows:
         assert abs(float(r.split("|")[4].strip(" %+"))) <= 20, r
+
+
+def test_every_installed_program_answers_help():
+    """Each [project.scripts] entry point imports and prints its usage (a bad help string crashed one)."""
+    import importlib
+    import tomllib
+
+    from tests.sitl_harness import ROOT
+
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    assert len(scripts) >= 20
+    for name, target in scripts.items():
+        module, func = target.split(":")
+        main = getattr(importlib.import_module(module), func)
+        with pytest.raises(SystemExit) as done:
+            main(["--help"])
+        assert done.value.code == 0, name

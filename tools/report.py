@@ -229,7 +229,7 @@ def stability_lines(gain_sets, scenario: str) -> list[str]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
-    ap.add_argument("--sensitivity-seeds", type=int, default=5, help="seeds per variant of the P_imp% tables")
+    ap.add_argument("--sensitivity-seeds", type=int, default=5, help="seeds per variant of the P_imp%% tables")
     ap.add_argument("--map-seeds", type=int, default=5, help="seeds per point of the robustness map")
     ap.add_argument("--probe-seeds", type=int, default=3, help="seeds per latency of the kick probe")
     ap.add_argument("--map-x", default=MAP_X, help="the robustness map's first dimension (tools.sweep form)")
