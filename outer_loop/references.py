@@ -285,3 +285,9 @@ def check_feasible(ref: Reference, limits: dict, duration_s: float, gravity_m_s2
                 f"trajectory {ref.name!r} is not feasible: it needs a {what} of {conv(value):.3g} {unit} at t = {t:.2f} s;"
                 f" the vehicle's limit is {conv(limit):.3g} {unit}, of which at most {f:.0%} is planned (the rest "
                 f"is the feedback's)")
+
+
+def check_trajectories(names, limits: dict, duration_s: float) -> None:
+    """check_feasible for each named trajectory (preset or file): the first that cannot be flown raises."""
+    for name in names:
+        check_feasible(by_name(name), limits, duration_s)

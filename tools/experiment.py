@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from bridge.config import Num, check, load_toml
 from outer_loop.laws import Law
-from outer_loop.references import by_name, check_feasible
+from outer_loop.references import by_name, check_trajectories
 from sitl.scenario import Scenario, load_scenario
 from sitl.vehicle_profile import load_profile
 from tools.batch_flight import FlightSetup, fly
@@ -248,8 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         experiments = args.experiments.split(",")
         scenario_name = load_scenario(args.scenario).name
         profile = load_profile(args.vehicle)
-        for e in experiments:
-            check_feasible(by_name(e), profile.values["limits"], args.duration)
+        check_trajectories(experiments, profile.values["limits"], args.duration)
     except (ValueError, OSError) as exc:
         print(f"experiment: {exc}", file=sys.stderr)
         return 2

@@ -34,7 +34,7 @@ import numpy as np
 from tqdm import tqdm
 
 from bridge.impairment import LinkImpairment, load_impairment
-from outer_loop.references import by_name, check_feasible
+from outer_loop.references import by_name, check_trajectories
 from tools import kick_probe
 from tools.metrics import position_error_rms, tracking_rms
 
@@ -248,9 +248,8 @@ def main(argv=None) -> int:
     schemes, experiments = args.schemes.split(","), args.experiments.split(",")
     try:
         from sitl.vehicle_profile import load_profile
-        for e in experiments:
-            if e != kick_probe.NAME:   # the probe hovers
-                check_feasible(by_name(e), load_profile("qball2").values["limits"], 35.0)
+        check_trajectories([e for e in experiments if e != kick_probe.NAME],   # the probe hovers
+                           load_profile("qball2").values["limits"], 35.0)
     except ValueError as e:
         raise SystemExit(f"sweep: {e}") from None
     out = Path(args.out)

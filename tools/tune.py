@@ -38,7 +38,7 @@ from tqdm import tqdm
 
 from bridge.config import load_toml
 from outer_loop.laws import Law, gains_path
-from outer_loop.references import by_name, check_feasible
+from outer_loop.references import by_name, check_trajectories
 from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile
 from tools.batch_flight import FlightSetup, fly
@@ -139,8 +139,7 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
         raise SystemExit("tune: give at least one --grid")
     experiments, seeds = args.experiments.split(","), list(range(args.seeds))
     try:
-        for e in experiments:
-            check_feasible(by_name(e), load_profile(args.vehicle).values["limits"], 35.0)
+        check_trajectories(experiments, load_profile(args.vehicle).values["limits"], 35.0)
     except ValueError as e:
         raise SystemExit(f"tune: {e}") from None
     combos = list(itertools.product(*(g[2] for g in grid)))
