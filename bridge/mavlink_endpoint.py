@@ -32,13 +32,12 @@ from __future__ import annotations
 import errno
 import socket
 import struct
-import time
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from bridge import mavlink_signing
-from bridge.realtime import monotonic_ns
+from bridge.clock import SYSTEM
 
 MAX_TCP_PEERS = 8
 MAX_UDP_PEERS = 8
@@ -128,11 +127,13 @@ def parse_url(url: str) -> tuple[str, str, int]:
 
 
 class Link:
-    """One URL; it holds the peers that came through it."""
+    """One URL; it holds the peers that came through it. Or (`connected`) one stream socket already
+    connected to its one peer: the lockstep pipeline's socketpair end (bridge.socket_link)."""
 
-    def __init__(self, url: str, sysid: int, compid: int, signing_key: bytes | None = None):
+    def __init__(self, url: str, sysid: int, compid: int, signing_key: bytes | None = None, clock=SYSTEM,
+                 connected: socket.socket | None = None):
         self.url = url
-        self.kind, self.host, self.port = parse_url(url)
+        self.clock = clock
         self.sysid, self.compid = sysid, compid
         self.signing_key = signing_key
         self.peers: list[Peer] = []
@@ -140,6 +141,12 @@ class Link:
         self.refused_peers = 0
         self._sock: socket.socket | None = None
         self._next_connect = 0.0
+        if connected is not None:
+            self.kind, self.host, self.port = "socket", url, 0
+            connected.setblocking(False)
+            self._peer(url, sock=connected)
+            return
+        self.kind, self.host, self.port = parse_url(url)
         if self.kind == "tcpin":
             self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -184,7 +191,7 @@ class Link:
                 conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
                 self._peer(f"tcpin:{addr[0]}:{addr[1]}", sock=conn)
         elif self.kind == "tcp" and not any(not p.closed for p in self.peers):
-            now = time.monotonic()
+            now = self.clock.monotonic()
             if now >= self._next_connect:
                 self._next_connect = now + _RECONNECT_S
                 s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -211,7 +218,7 @@ class Link:
         while pending:
             still = []
             for i, peer in enumerate(pending):
-                if monotonic_ns() >= deadline_ns:
+                if self.clock.monotonic_ns() >= deadline_ns:
                     for p in still + pending[i:]:   # each had data on its last turn: cut off with more waiting
                         p.counters.rx_throttled += 1
                     return False
@@ -232,7 +239,7 @@ class Link:
 
     def _read_udp(self, deadline_ns: int, handle) -> bool:
         parsed: dict[int, int] = {}   # id(peer) -> bytes parsed this poll
-        while monotonic_ns() < deadline_ns:
+        while self.clock.monotonic_ns() < deadline_ns:
             try:
                 data, addr = self._sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
@@ -288,16 +295,17 @@ def _parse(peer: Peer, data: bytes, handle) -> None:
 class Tlog:
     """The standard .tlog: u64 big-endian microseconds since the epoch, then the frame."""
 
-    def __init__(self, path: str):
+    def __init__(self, path: str, clock=SYSTEM):
         self._f = open(path, "ab")
-        self._next_flush = time.monotonic() + 1.0
+        self.clock = clock
+        self._next_flush = clock.monotonic() + 1.0
 
     def write(self, frame: bytes) -> None:
-        self._f.write(struct.pack(">Q", int(time.time() * 1e6)) + frame)
+        self._f.write(struct.pack(">Q", self.clock.time_ns() // 1000) + frame)
 
     def maybe_flush(self) -> None:
-        if time.monotonic() >= self._next_flush:
-            self._next_flush = time.monotonic() + 1.0
+        if self.clock.monotonic() >= self._next_flush:
+            self._next_flush = self.clock.monotonic() + 1.0
             self._f.flush()
 
     def close(self) -> None:
@@ -309,18 +317,23 @@ class Endpoint:
     """All links of a vehicle: read with a time budget, send to one peer or all."""
 
     def __init__(self, urls: list[str], sysid: int, compid: int, tlog_path: str | None = None,
-                 signing_key: bytes | None = None):
-        self.links = [Link(u, sysid, compid, signing_key) for u in urls]
-        self.tlog = Tlog(tlog_path) if tlog_path else None
+                 signing_key: bytes | None = None, clock=SYSTEM):
+        self.sysid, self.compid, self.signing_key, self.clock = sysid, compid, signing_key, clock
+        self.links = [Link(u, sysid, compid, signing_key, clock) for u in urls]
+        self.tlog = Tlog(tlog_path, clock) if tlog_path else None
         self.budget_exhausted = 0
         self._rr = 0
+
+    def attach(self, sock: socket.socket, name: str) -> None:
+        """A link over a stream socket already connected to its peer (a socketpair end)."""
+        self.links.append(Link(name, self.sysid, self.compid, self.signing_key, self.clock, connected=sock))
 
     def peers(self) -> list[Peer]:
         return [p for link in self.links for p in link.peers if not p.closed]
 
     def poll(self, budget_ns: int, handle) -> None:
         """Read every link for at most budget_ns, calling handle(peer, message) for each message."""
-        deadline = monotonic_ns() + budget_ns
+        deadline = self.clock.monotonic_ns() + budget_ns
         if self.tlog is not None:
             inner = handle
 

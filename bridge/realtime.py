@@ -4,9 +4,10 @@ Both processes (`sitl`, `outer-loop`) run a fixed-rate loop; this is the one
 module that owns that, so they measure lateness the same way. It lives in
 `bridge` because that is the one package both may import.
 
-- The wait is clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME): the deadline
-  is k * period from the start, so a late wake-up never shifts later ones
-  (sleep(period) would accumulate every delay). We never spin: under
+- The wait is on an absolute deadline (bridge.clock: clock_nanosleep on
+  the host's CLOCK_MONOTONIC, or a lockstep run's simulated time): the
+  deadline is k * period from the start, so a late wake-up never shifts
+  later ones (sleep(period) would accumulate every delay). We never spin: under
   SCHED_FIFO a spinning process on two cores starves everything else.
 - SCHED_FIFO is asked for when the process may have it (root or
   CAP_SYS_NICE / RLIMIT_RTPRIO); the policy actually obtained is reported.
@@ -15,43 +16,14 @@ module that owns that, so they measure lateness the same way. It lives in
 """
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import math
 import os
 import signal
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
-CLOCK_MONOTONIC = 1
-TIMER_ABSTIME = 1
-
-
-class _Timespec(ctypes.Structure):
-    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
-
-
-_libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-_clock_nanosleep = _libc.clock_nanosleep
-_clock_nanosleep.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec), ctypes.POINTER(_Timespec)]
-_clock_nanosleep.restype = ctypes.c_int
-_EINTR = 4
-
-
-def monotonic_ns() -> int:
-    return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
-
-
-def sleep_until_ns(deadline_ns: int) -> None:
-    """Sleep until CLOCK_MONOTONIC reaches deadline_ns (returns at once if it has)."""
-    ts = _Timespec(deadline_ns // 1_000_000_000, deadline_ns % 1_000_000_000)
-    while True:
-        # ctypes releases the GIL for the call, so other threads run meanwhile.
-        rc = _clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, ctypes.byref(ts), None)
-        if rc != _EINTR:  # absolute sleeps resume exactly after a signal
-            return
+from bridge.clock import SYSTEM
 
 
 @dataclass(frozen=True)
@@ -169,10 +141,11 @@ class DeadlineClock:
     """
 
     def __init__(self, period_ns: int, max_catch_up: int = 50, start_ns: int | None = None,
-                 jitter_s: float = 0.0, rng=None):
+                 jitter_s: float = 0.0, rng=None, clock=SYSTEM):
         self.period_ns = period_ns
         self.max_catch_up = max_catch_up
-        self.start_ns = monotonic_ns() if start_ns is None else start_ns
+        self.clock = clock
+        self.start_ns = clock.monotonic_ns() if start_ns is None else start_ns
         self.tick = 0
         self.slips = 0
         self.stats = LatenessStats(period_ns)
@@ -189,10 +162,10 @@ class DeadlineClock:
         self.tick += 1
         deadline = self.deadline_ns(self.tick)
         if self.jitter_ns > 0:
-            sleep_until_ns(deadline + int(abs(self.rng.normal(0.0, self.jitter_ns))))
+            self.clock.sleep_until_ns(deadline + int(abs(self.rng.normal(0.0, self.jitter_ns))))
         else:
-            sleep_until_ns(deadline)
-        wake = monotonic_ns()
+            self.clock.sleep_until_ns(deadline)
+        wake = self.clock.monotonic_ns()
         self.stats.record(deadline, wake)
         behind = (wake - deadline) // self.period_ns
         if behind > self.max_catch_up:

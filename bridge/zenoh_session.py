@@ -119,6 +119,16 @@ def open_session(flags: ZenohFlags):
         raise ZenohSetupError(f"cannot open the Zenoh session ({where}){hint}: {e}") from None
 
 
+def declare_ring_subscriber(session, key: str, size: int):
+    """A subscriber whose samples wait in a ring of the newest `size` (inside zenoh: no Python per sample),
+    taken with try_recv(); a session of our own making (bridge.local_session) brings its own ring."""
+    make_ring = getattr(session, "ring_handler", None)
+    if make_ring is None:
+        import zenoh
+        make_ring = zenoh.handlers.RingChannel
+    return session.declare_subscriber(key, make_ring(size))
+
+
 def _read(path: str) -> str:
     with open(path, encoding="utf-8") as f:
         return f.read()

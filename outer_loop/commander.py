@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import math
 import os
-import time
 from collections import deque
 
 import numpy as np
 
 from bridge import frames, mavlink_signing
+from bridge.clock import SYSTEM
 from bridge.identities import SYSTEM_IDS
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -48,11 +48,15 @@ class ReadOnlyViolation(RuntimeError):
 
 class Commander:
     def __init__(self, url: str, link_timeout_s: float = 0.5, source_system: int = SYSTEM_IDS["outer-loop"],
-                 signing_key: bytes | None = None):
+                 signing_key: bytes | None = None, clock=SYSTEM, connect=None):
+        """`connect(source_system, source_component)`: the connection to use instead of opening `url` (the
+        lockstep pipeline's socketpair, bridge.socket_link); `clock`: whose time the waits and time-outs
+        run on (bridge.clock)."""
         self.url = url
         self.link_timeout_s = link_timeout_s
-        self.conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=MY_COMPONENT,
-                                               autoreconnect=False)
+        self.clock = clock
+        self.conn = connect(source_system, MY_COMPONENT) if connect is not None else mavutil.mavlink_connection(
+            url, source_system=source_system, source_component=MY_COMPONENT, autoreconnect=False)
         if signing_key is not None:
             mavlink_signing.sign_connection(self.conn, signing_key, mavlink_signing.LINK_IDS["outer-loop"])
         self.refused_frames = 0       # BAD_DATA: corrupt, or (signing on) unsigned / badly signed
@@ -79,17 +83,17 @@ class Commander:
 
     # -- link ------------------------------------------------------------------------------
     def wait_vehicle(self, timeout_s: float) -> None:
-        t_end = time.monotonic() + timeout_s
-        while time.monotonic() < t_end:
+        t_end = self.clock.monotonic() + timeout_s
+        while self.clock.monotonic() < t_end:
             self.send_heartbeat_if_due()
             self.poll()
             if self.last_heartbeat:
                 return
-            time.sleep(0.05)
+            self.clock.sleep(0.05)
         raise VehicleLost(f"no HEARTBEAT from a vehicle on {self.url} within {timeout_s:g} s")
 
     def send_heartbeat_if_due(self) -> None:
-        now = time.monotonic()
+        now = self.clock.monotonic()
         if now >= self._next_heartbeat:
             self._next_heartbeat = now + 1.0
             self.conn.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
@@ -131,7 +135,7 @@ class Commander:
         for msg in self._read():
             if msg.get_srcSystem() != self.target and self.last_heartbeat:
                 continue
-            now = time.monotonic()
+            now = self.clock.monotonic()
             kind = msg.get_type()
             if kind == "BAD_DATA":
                 self.refused_frames += 1
@@ -158,7 +162,7 @@ class Commander:
 
     def check_link(self) -> None:
         """Raise VehicleLost if the link closed or the vehicle's HEARTBEAT is gone."""
-        now = time.monotonic()
+        now = self.clock.monotonic()
         if self.closed:
             raise VehicleLost(f"vehicle link {self.url} closed")
         if now - self.last_heartbeat > HEARTBEAT_LOST_S:
@@ -166,7 +170,7 @@ class Commander:
 
     def telemetry_gap(self) -> bool:
         """Nothing heard from the vehicle for more than link_timeout_s (but not yet lost)."""
-        return time.monotonic() - self.last_rx > self.link_timeout_s
+        return self.clock.monotonic() - self.last_rx > self.link_timeout_s
 
     # -- set-up ------------------------------------------------------------------------------
     def request_stream(self, name: str, hz: float) -> None:
@@ -175,30 +179,30 @@ class Commander:
 
     def read_params(self, names: list[str], timeout_s: float = 5.0) -> dict[str, float]:
         """The parameters that exist on the vehicle among names (absent ones are simply missing)."""
-        t_end = time.monotonic() + timeout_s
+        t_end = self.clock.monotonic() + timeout_s
         self._wanted |= set(names)
         pending = set(names) - set(self.params)
         next_ask = 0.0
-        while pending and time.monotonic() < t_end:
-            if time.monotonic() >= next_ask:
+        while pending and self.clock.monotonic() < t_end:
+            if self.clock.monotonic() >= next_ask:
                 for n in pending:
                     self.conn.mav.param_request_read_send(self.target, 1, n.encode(), -1)
-                next_ask = time.monotonic() + 1.0
+                next_ask = self.clock.monotonic() + 1.0
             self.send_heartbeat_if_due()
             self.poll()
             self.idle()
             pending -= set(self.params)
-            time.sleep(0.01)
+            self.clock.sleep(0.01)
         return {n: self.params[n] for n in names if n in self.params}
 
     def wait(self, seconds: float) -> None:
         """Sleep, keeping the link read, our heartbeat going and the caller's idle work done."""
-        t_end = time.monotonic() + seconds
-        while time.monotonic() < t_end:
+        t_end = self.clock.monotonic() + seconds
+        while self.clock.monotonic() < t_end:
             self.send_heartbeat_if_due()
             self.poll()
             self.idle()
-            time.sleep(0.01)
+            self.clock.sleep(0.01)
 
     def _may_command(self, what: str) -> None:
         if self.read_only:
@@ -209,13 +213,13 @@ class Commander:
         self._may_command(f"COMMAND_LONG {cmd}")
         p = list(params) + [0.0] * (7 - len(params))
         self.conn.mav.command_long_send(self.target, 1, cmd, 0, *p)
-        t_end = time.monotonic() + timeout_s
-        while time.monotonic() < t_end:
+        t_end = self.clock.monotonic() + timeout_s
+        while self.clock.monotonic() < t_end:
             for msg in self.poll():
                 if msg.get_type() == "COMMAND_ACK" and msg.command == cmd:
                     return msg.result
             self.idle()
-            time.sleep(0.005)
+            self.clock.sleep(0.005)
         return -1
 
     def set_mode(self, custom_mode: int) -> None:
@@ -226,9 +230,9 @@ class Commander:
 
     def arm(self, timeout_s: float) -> int:
         """Arm, retrying as a real autopilot needs until accepted or timeout; returns the attempts."""
-        t_end = time.monotonic() + timeout_s
+        t_end = self.clock.monotonic() + timeout_s
         attempts = 0
-        while time.monotonic() < t_end:
+        while self.clock.monotonic() < t_end:
             attempts += 1
             if self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED:
                 self.armed = True

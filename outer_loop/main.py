@@ -38,7 +38,6 @@ import json
 import math
 import os
 import sys
-import time
 import traceback
 from collections import deque
 from dataclasses import dataclass
@@ -54,9 +53,9 @@ from bridge.command_encoding import CommandScale, NonFiniteCommand, NormalizedEn
 from bridge.config import Num, Text, check, load_toml
 from bridge.identities import SYSTEM_IDS
 from bridge.keys import VehicleKeys
-from bridge.realtime import (LOOP_JITTER_STREAM, DeadlineClock, monotonic_ns, on_stop_signals, percentiles,
-                             request_realtime)
-from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
+from bridge.clock import SYSTEM
+from bridge.realtime import LOOP_JITTER_STREAM, DeadlineClock, on_stop_signals, percentiles, request_realtime
+from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, declare_ring_subscriber, open_session
 from outer_loop.commander import GUIDED_NOGPS, LAND as LAND_MODE, Commander, Refused, VehicleLost
 from outer_loop.cycle import (DISARMED, DONE, EXIT_DISARMED, EXIT_FAILED_AFTER_ARMING, EXIT_FLOWN,
                               EXIT_MODE_TAKEN, EXIT_NO_POSES, EXIT_REFUSED, EXIT_VEHICLE_LOST,
@@ -219,10 +218,13 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 class OuterLoop:
-    def __init__(self, args):
-        import zenoh
+    """The process's parts, built from its flags. `clock`, `session` and `connect` are where the lockstep
+    pipeline (tools.lockstep) joins it: a simulated clock, an in-process session and a MAVLink connection
+    maker (see Commander); by default the host's clock, a Zenoh session from the flags and --vehicle."""
 
+    def __init__(self, args, clock=SYSTEM, session=None, connect=None):
         self.args = args
+        self.clock = clock
         key = mavlink_signing.key_from_args(args)
         self.profile = self.law = self.estimator = None
         if args.profile != AUTO_PROFILE:     # else: once the vehicle's parameters have told which
@@ -231,16 +233,16 @@ class OuterLoop:
         self.keys = VehicleKeys(args.vehicle_id, args.key_prefix)
         self.poses = PoseInput(args.pose_source, max_age_s=args.lost_pose_s, clock_offset_s=args.pose_clock_offset_s,
                                measure_clock=args.pose_clock == "stream")
-        self.session = open_session(client_flags_from_args(args))
+        self.session = session if session is not None else open_session(client_flags_from_args(args))
         # Poses wait in a ring inside zenoh (no Python per sample); the loop takes a bounded number each cycle.
-        self.sub = self.session.declare_subscriber(args.pose_key or self.keys.mocap_pose,
-                                                   zenoh.handlers.RingChannel(POSE_RING))
+        self.sub = declare_ring_subscriber(self.session, args.pose_key or self.keys.mocap_pose, POSE_RING)
         self.pub_status = self.session.declare_publisher(self.keys.outer_loop_status)
         # The trajectory's zero, for a simulator timing its scenario's events from it (bridge.plan_epoch);
         # a shadow run flies no plan of its own and announces none.
         self.pub_plan = None if args.shadow else self.session.declare_publisher(self.keys.outer_loop_plan)
         self.plan_id = int.from_bytes(os.urandom(4), "little")
-        self.commander = Commander(args.vehicle, args.link_timeout_s, args.source_system, signing_key=key)
+        self.commander = Commander(args.vehicle, args.link_timeout_s, args.source_system, signing_key=key,
+                                   clock=clock, connect=connect)
         self.commander.read_only = args.shadow
         self.plan_start_pose = None if not args.plan_start_pose else np.array(args.plan_start_pose)
         self.commander.idle = self._drain_poses
@@ -291,7 +293,7 @@ class OuterLoop:
             c.request_stream("EXTENDED_SYS_STATE", 4.0)
         self._build_encoding(direct)
         self._wait_start_poses()
-        self.start_w = est_start = self.estimator.output(time.time())[0][0:4].copy()
+        self.start_w = est_start = self.estimator.output(self.clock.time())[0][0:4].copy()
         if self.plan_start_pose is not None:
             self.start_w = self.plan_start_pose
         self.encoder.reset_yaw(float(self.start_w[3]))
@@ -377,17 +379,17 @@ class OuterLoop:
     def _wait_start_poses(self) -> None:
         """The first poses: enough of them, consistent with each other (where the vehicle rests is where the
         plan starts; a stream the innovation gate already refuses at rest is not one to take off on)."""
-        t_end = time.monotonic() + START_POSE_TIMEOUT_S
+        t_end = self.clock.monotonic() + START_POSE_TIMEOUT_S
         c = self.commander
         poses = self.poses
-        while time.monotonic() < t_end and poses.accepted < START_POSES:
+        while self.clock.monotonic() < t_end and poses.accepted < START_POSES:
             c.send_heartbeat_if_due()
             c.poll()
             self._feed_poses()
             if not poses.clock_locked and poses.clock_samples >= CLOCK_POSES:
                 self._say(f"pose clock offset measured from the stream: {poses.lock_clock() * 1e3:+.1f} ms")
             # While measuring, take each pose as it arrives: its arrival is when it is taken from the ring.
-            time.sleep(0.02 if poses.clock_locked else 0.001)
+            self.clock.sleep(0.02 if poses.clock_locked else 0.001)
         key = self.args.pose_key or self.keys.mocap_pose
         if poses.accepted == 0:
             refused = poses.counters()["rejected"]
@@ -408,12 +410,12 @@ class OuterLoop:
         Before the profile (and so the estimator) is known, poses are still taken, checked and counted,
         then dropped: they are stale by the time the flight starts anyway."""
         if self.estimator is None:
-            self.poses.take(self.sub.try_recv, limit=POSE_RING)
+            self.poses.take(self.sub.try_recv, self.clock.time(), limit=POSE_RING)
         else:
             self._feed_poses(POSE_RING)
 
     def _feed_poses(self, limit: int | None = None) -> None:
-        for capture, pose, seq in self.poses.take(self.sub.try_recv, limit=limit):
+        for capture, pose, seq in self.poses.take(self.sub.try_recv, self.clock.time(), limit=limit):
             if self.estimator.update(capture, np.array(pose)):
                 self.latest_seq = seq
 
@@ -421,15 +423,14 @@ class OuterLoop:
     def fly(self) -> int:
         args, plan, c = self.args, self.plan, self.commander
         sched = request_realtime(args.rt_priority or None)
-        # The Zenoh callback thread needs the GIL to hand over a status put: let it in sooner than Python's 5 ms.
-        sys.setswitchinterval(2e-4)
         period_ns = int(round(1e9 / args.rate))
         clock = DeadlineClock(period_ns, jitter_s=args.loop_jitter_s,
-                              rng=np.random.default_rng([args.seed, LOOP_JITTER_STREAM]))
+                              rng=np.random.default_rng([args.seed, LOOP_JITTER_STREAM]), clock=self.clock)
+        timebase = self.clock
         t_plan0 = clock.start_ns
         if args.plan_start_realtime is not None:   # shadow: the plan's zero on the realtime clock
-            t_plan0 -= int(round((time.time() - args.plan_start_realtime) * 1e9))
-        plan0_realtime = time.time() - (monotonic_ns() - t_plan0) / 1e9
+            t_plan0 -= int(round((timebase.time() - args.plan_start_realtime) * 1e9))
+        plan0_realtime = timebase.time() - (timebase.monotonic_ns() - t_plan0) / 1e9
         next_plan_put = 0.0
         state = np.zeros(STATE_SIZE)
         direct = self.law.command_kind != NORMALIZED
@@ -444,7 +445,7 @@ class OuterLoop:
         try:
             while True:
                 clock.wait()
-                t0 = monotonic_ns()
+                t0 = timebase.monotonic_ns()
                 dt = min(5.0, max(0.5, (t0 - last_ns) / period_ns)) / args.rate
                 last_ns = t0
                 c.send_heartbeat_if_due()
@@ -455,7 +456,7 @@ class OuterLoop:
                 seen_guided |= c.custom_mode == GUIDED_NOGPS
                 taken_over = seen_guided and c.custom_mode not in (GUIDED_NOGPS, LAND_MODE)
                 self._feed_poses()
-                now = time.time()
+                now = timebase.time()
                 est, age = self.estimator.output(now)
                 t = (t0 - t_plan0) / 1e9
                 if t >= 0.0 and pose_usable(age, args.lost_pose_s):
@@ -480,7 +481,7 @@ class OuterLoop:
                     self.stop_signal is not None, args.shadow)
                 kind, values = -1, (0.0, 0.0, 0.0, 0.0)
                 if action == LAND_NOW:
-                    mono = time.monotonic()
+                    mono = timebase.monotonic()
                     if landing_cause < 0:
                         landing_cause, landing_since = failsafe, mono
                         self._count(FAILSAFES[failsafe])
@@ -505,7 +506,7 @@ class OuterLoop:
                         kind, values = self._send(cmd, extra)
                 elif action == STOP and landing_cause < 0 and failsafe != NONE:
                     self._count(FAILSAFES[failsafe])
-                t_out = monotonic_ns()
+                t_out = timebase.monotonic_ns()
                 self.in_out_us.append((t_out - t0) / 1e3)
                 self.recent_in_out_us.append(self.in_out_us[-1])
                 sent = self.encoder.sent if kind in (NORMALIZED, -2, -3) else (0.0, 0.0, 0.0)
@@ -576,7 +577,7 @@ class OuterLoop:
                 c.land()
             except Exception:  # noqa: BLE001 - best effort on a link that may itself be the failure
                 return
-            time.sleep(0.05)
+            self.clock.sleep(0.05)
 
     def _say(self, text: str) -> None:
         print(f"outer-loop: {text}", file=sys.stderr, flush=True)
@@ -632,6 +633,15 @@ def main(argv=None) -> int:
         return EXIT_REFUSED
 
     on_stop_signals(lambda name: setattr(loop, "stop_signal", name))
+    # The Zenoh callback thread needs the GIL to hand over a status put: let it in sooner than Python's 5 ms.
+    sys.setswitchinterval(2e-4)
+    return run(loop)
+
+
+def run(loop: OuterLoop) -> int:
+    """Prepare, arm, fly, land; every way that can end mapped to its exit code (the module's docstring);
+    the loop closed and its report written whatever happened."""
+    args = loop.args
     code = EXIT_FLOWN
     try:
         loop.prepare()

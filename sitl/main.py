@@ -19,7 +19,6 @@ import dataclasses
 import gc
 import json
 import sys
-import time
 
 import numpy as np
 import zenoh
@@ -28,7 +27,8 @@ from bridge import cli, frames, mavlink_signing, plan_epoch, pose_codec
 from bridge.keys import VehicleKeys
 from bridge.mavlink_endpoint import Endpoint
 from bridge.natnet_server import BodySample, NatNetServer, frame_of_data
-from bridge.realtime import LOOP_JITTER_STREAM, DeadlineClock, monotonic_ns, on_stop_signals, request_realtime
+from bridge.clock import SYSTEM
+from bridge.realtime import LOOP_JITTER_STREAM, DeadlineClock, on_stop_signals, request_realtime
 from bridge.zenoh_session import add_zenoh_args, flags_from_args, open_session
 from sitl.autopilot import CRITICAL, INFO
 from sitl.live import LiveSim
@@ -90,8 +90,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 class SitlProcess:
-    def __init__(self, args):
+    """The process's parts, built from its flags. `clock`, `session` and `mavlink_sockets` are where the
+    lockstep pipeline (tools.lockstep) joins it: a simulated clock, an in-process session, socketpair ends
+    as MAVLink links (each `(name, socket)`); by default the host's clock, a Zenoh session from the flags
+    and the --mavlink links."""
+
+    def __init__(self, args, clock=SYSTEM, session=None, mavlink_sockets=()):
         self.args = args
+        self.clock = clock
         profile = load_profile(args.vehicle)
         scenario = load_scenario(args.scenario)
         self.sysid = args.sysid if args.sysid is not None else args.instance + 1
@@ -103,13 +109,15 @@ class SitlProcess:
             warm.step()
         self.sim = LiveSim(profile, scenario, args.seed, self.sysid, args.direct, args.warmup,
                            (x0, y0, z0), yaw0, source_id=args.instance)
-        urls = args.mavlink or [f"tcpin:127.0.0.1:{5760 + 10 * args.instance}"]
+        urls = args.mavlink or ([] if mavlink_sockets else [f"tcpin:127.0.0.1:{5760 + 10 * args.instance}"])
         key = mavlink_signing.key_from_args(args)
-        self.endpoint = Endpoint(urls, self.sysid, 1, args.tlog, signing_key=key)
-        self.telemetry = Telemetry(self.sim, Origin(*args.origin), uid=0x51B0_0000 + self.sysid)
+        self.endpoint = Endpoint(urls, self.sysid, 1, args.tlog, signing_key=key, clock=clock)
+        for name, sock in mavlink_sockets:
+            self.endpoint.attach(sock, name)
+        self.telemetry = Telemetry(self.sim, Origin(*args.origin), uid=0x51B0_0000 + self.sysid, clock=clock)
         self.server = MavlinkServer(self.sim, self.endpoint, self.telemetry, self.sysid)
         self.server.sim_time_of_realtime = self.sim_time_of_realtime
-        self.session = open_session(flags_from_args(args))
+        self.session = session if session is not None else open_session(flags_from_args(args))
         # Poses are control data: sent at once (express: no batching with other traffic), at real-time
         # priority, and dropped rather than queued when the network backs up (a late pose is a stale pose).
         pose_qos = dict(express=True, priority=zenoh.Priority.REAL_TIME, congestion_control=zenoh.CongestionControl.DROP)
@@ -127,12 +135,14 @@ class SitlProcess:
         self.natnet = None
         if args.natnet:
             host, port = args.natnet
-            self.natnet = NatNetServer(host, port, [(args.natnet_body, NATNET_BODY_ID)], time.monotonic)
+            self.natnet = NatNetServer(host, port, [(args.natnet_body, NATNET_BODY_ID)], clock.monotonic)
         self.scheduling = None
-        self.clock = None
+        self.loop = None
         self.busy_ns = 0
         self.stop_reason: str | None = None
-        self._realtime_offset_ns = time.time_ns() - monotonic_ns()
+        self._realtime_offset_ns = clock.time_ns() - clock.monotonic_ns()
+        self._next_status_t = 0.0
+        self._end_tick = None
 
     # -- status ------------------------------------------------------------------------
     def bad_inputs(self) -> int:
@@ -148,12 +158,12 @@ class SitlProcess:
             "system_status": ap.system_status, "guided_timeout": ap.timed_out,
             "position_w": [float(v) for v in sim.vehicle.x[0:3]],
             "scheduling": self.scheduling.describe(),
-            "timing": self.clock.stats.summary() | {"slips": self.clock.slips},
+            "timing": self.loop.stats.summary() | {"slips": self.loop.slips},
             # Poses carry sim time; this maps it to this host's clocks:
             # wall = zero + t_sim / speed (a slip moves the zero).
             "clock": {"speed": self.args.speed, "dt_s": sim.dt,
-                      "sim_zero_monotonic_ns": self.clock.start_ns,
-                      "sim_zero_realtime_ns": self.clock.start_ns + self._realtime_offset_ns},
+                      "sim_zero_monotonic_ns": self.loop.start_ns,
+                      "sim_zero_realtime_ns": self.loop.start_ns + self._realtime_offset_ns},
             "links": self.endpoint.counters(),
             "signing": self.args.signing_key is not None,
             "mavlink": self.server.counters(),
@@ -170,7 +180,7 @@ class SitlProcess:
         while self._plan_inbox:
             data = self._plan_inbox.popleft()
             try:
-                epoch = plan_epoch.decode(data, time.time())
+                epoch = plan_epoch.decode(data, self.clock.time())
             except plan_epoch.PlanEpochError as e:
                 self.events["rejected"][e.reason] = self.events["rejected"].get(e.reason, 0) + 1
                 continue
@@ -207,7 +217,7 @@ class SitlProcess:
     def realtime_of(self, t_sim: float) -> float:
         """The CLOCK_REALTIME instant [s] at which the simulation reaches t_sim (poses are stamped with it,
         as a real mocap system stamps its frames, so a client compares them with its own clock)."""
-        return (self.clock.start_ns + self._realtime_offset_ns) / 1e9 + t_sim / self.args.speed
+        return (self.loop.start_ns + self._realtime_offset_ns) / 1e9 + t_sim / self.args.speed
 
     def _serve_natnet(self, pose) -> None:
         """One frame to the NatNet clients: mocap axes, stamped as Motive stamps (mid-exposure = capture,
@@ -216,73 +226,81 @@ class SitlProcess:
             self.published["encode_errors"] += 1
             return
         p_m, q_m = frames.world_to_mocap(self.args.natnet_axes, pose.position, pose.quaternion)
-        now = monotonic_ns()
-        captured = self.clock.start_ns + int(round(pose.capture_time_s / self.args.speed * 1e9))
+        now = self.clock.monotonic_ns()
+        captured = self.loop.start_ns + int(round(pose.capture_time_s / self.args.speed * 1e9))
         body = BodySample(NATNET_BODY_ID, tuple(float(v) for v in p_m), q_m)
         self.natnet.send_frame(frame_of_data(pose.seq, [body], pose.capture_time_s, captured, now, now))
         self.published["natnet"] += 1
 
     def sim_time_of_realtime(self, t_rt: float) -> float:
         """Inverse of realtime_of (an external pose's capture time -> simulation time)."""
-        if self.clock is None:
+        if self.loop is None:
             return float("nan")
-        return (t_rt - (self.clock.start_ns + self._realtime_offset_ns) / 1e9) * self.args.speed
+        return (t_rt - (self.loop.start_ns + self._realtime_offset_ns) / 1e9) * self.args.speed
 
     def _put(self, pub, pose, what: str) -> None:
         try:
             payload = pose_codec.encode(dataclasses.replace(
-                pose, capture_time_s=self.realtime_of(pose.capture_time_s), publish_time_ns=time.time_ns()))
+                pose, capture_time_s=self.realtime_of(pose.capture_time_s), publish_time_ns=self.clock.time_ns()))
         except ValueError:
             self.published["encode_errors"] += 1   # a non-finite state is never put on the wire
             return
         pub.put(payload)
         self.published[what] += 1
 
-    def run(self) -> int:
+    def start(self) -> None:
+        """The loop's clock starts here: simulation time 0 is now."""
         args, sim = self.args, self.sim
         self.scheduling = request_realtime(args.rt_priority or None)
         period_ns = int(round(sim.dt_ns / args.speed))
-        budget_ns = int(period_ns * READ_BUDGET_FRACTION)
         print(f"sitl: {sim.profile.name} sysid {self.sysid} on {', '.join(l.url for l in self.endpoint.links)}; "
               f"poses on {self.keys.mocap_pose}; scenario {sim.scenario.name}; {self.scheduling.describe()}",
               flush=True)
         self.server.statustext(INFO, f"QBall2 SITL {self.scheduling.describe()}")
+        self.loop = DeadlineClock(period_ns, jitter_s=args.loop_jitter_s,
+                                  rng=np.random.default_rng([args.seed, LOOP_JITTER_STREAM]), clock=self.clock)
+        self._end_tick = None if args.duration is None else int(round(args.duration / sim.dt))
+
+    def step(self) -> bool:
+        """One tick of the loop (its deadline just reached); False once the run should end."""
+        sim = self.sim
+        t0 = self.clock.monotonic_ns()
+        self.endpoint.poll(int(self.loop.period_ns * READ_BUDGET_FRACTION), self.server.handle)
+        if self._plan_inbox:
+            self._take_plans()
+        sim.step()
+        self._publish_poses()
+        for ev in sim.autopilot.events:
+            self.server.statustext(ev.severity, ev.text)
+        sim.autopilot.events.clear()
+        self.server.send_heartbeat_if_due()
+        self.server.send_streams()
+        self.endpoint.flush()
+        if sim.t >= self._next_status_t:
+            self._next_status_t += 1.0
+            sim.bad_inputs = self.bad_inputs()
+            self._put_status()
+        busy = self.clock.monotonic_ns() - t0
+        self.busy_ns += busy
+        sim.load_permille = 0.99 * sim.load_permille + 0.01 * (1000.0 * busy / self.loop.period_ns)
+        if self._end_tick is not None and sim.tick >= self._end_tick:
+            self.stop_reason = "duration reached"
+        return self.stop_reason is None
+
+    def run(self) -> int:
+        self.start()
         # Everything built so far lives for the whole run: keep it out of the
         # collector's generations, so a collection costs less inside the loop.
         gc.collect()
         gc.freeze()
-        self.clock = DeadlineClock(period_ns, jitter_s=args.loop_jitter_s,
-                                   rng=np.random.default_rng([args.seed, LOOP_JITTER_STREAM]))
-        next_status_t = 0.0
-        end_tick = None if args.duration is None else int(round(args.duration / sim.dt))
         while self.stop_reason is None:
-            self.clock.wait()
-            t0 = monotonic_ns()
-            self.endpoint.poll(budget_ns, self.server.handle)
-            if self._plan_inbox:
-                self._take_plans()
-            sim.step()
-            self._publish_poses()
-            for ev in sim.autopilot.events:
-                self.server.statustext(ev.severity, ev.text)
-            sim.autopilot.events.clear()
-            self.server.send_heartbeat_if_due()
-            self.server.send_streams()
-            self.endpoint.flush()
-            if sim.t >= next_status_t:
-                next_status_t += 1.0
-                sim.bad_inputs = self.bad_inputs()
-                self._put_status()
-            busy = monotonic_ns() - t0
-            self.busy_ns += busy
-            sim.load_permille = 0.99 * sim.load_permille + 0.01 * (1000.0 * busy / period_ns)
-            if end_tick is not None and sim.tick >= end_tick:
-                self.stop_reason = "duration reached"
+            self.loop.wait()
+            self.step()
         return self.shutdown()
 
     def shutdown(self) -> int:
-        summary = self.clock.stats.one_line()
-        self.server.statustext(CRITICAL if self.clock.stats.misses else INFO, f"SITL stop: {summary}"[:50])
+        summary = self.loop.stats.one_line()
+        self.server.statustext(CRITICAL if self.loop.stats.misses else INFO, f"SITL stop: {summary}"[:50])
         self.endpoint.flush()
         status = self.status() | {"stop_reason": self.stop_reason}
         self.pub_status.put(json.dumps(status).encode())
@@ -290,7 +308,7 @@ class SitlProcess:
             with open(self.args.report, "w", encoding="utf-8") as f:
                 json.dump(status, f, indent=2)
         print(f"sitl: stopped ({self.stop_reason}) after {self.sim.t:.1f} s; {self.scheduling.describe()}; "
-              f"{summary}; slips {self.clock.slips}; bad inputs {status['bad_inputs']}", flush=True)
+              f"{summary}; slips {self.loop.slips}; bad inputs {status['bad_inputs']}", flush=True)
         self.endpoint.close()
         if self.natnet is not None:
             self.natnet.close()

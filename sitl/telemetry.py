@@ -12,13 +12,13 @@ on; `STREAM_GROUPS` is ArduPilot's grouping of them for REQUEST_DATA_STREAM
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from bridge import frames
+from bridge.clock import SYSTEM
 from bridge.attitude_target import climb_rate_to_thrust
 from sitl.autopilot import GUIDED_MODES
 
@@ -73,10 +73,11 @@ def _deg_e7(v: float) -> int:
 class Telemetry:
     """Builds messages from the live simulation (sitl.live.LiveSim) on request."""
 
-    def __init__(self, sim, origin: Origin, uid: int):
+    def __init__(self, sim, origin: Origin, uid: int, clock=SYSTEM):
         self.sim = sim
         self.origin = origin
         self.uid = uid
+        self.clock = clock     # SYSTEM_TIME's wall time (bridge.clock)
 
     # A few derived quantities, shared by several messages.
     def _boot_ms(self) -> int:
@@ -151,7 +152,7 @@ class Telemetry:
             return _ENC.vfr_hud_encode(0.0, float(math.hypot(v[0], v[1])), heading, throttle,
                                        float(self.origin.alt_m - p[2]), float(-v[2]))
         if msg_id == ID["SYSTEM_TIME"]:
-            return _ENC.system_time_encode(int(time.time() * 1e6), self._boot_ms())
+            return _ENC.system_time_encode(self.clock.time_ns() // 1000, self._boot_ms())
         if msg_id == ID["AUTOPILOT_VERSION"]:
             return _ENC.autopilot_version_encode(_CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8,
                                                  [0] * 8, 0, 0, self.uid)

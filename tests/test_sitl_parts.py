@@ -8,7 +8,8 @@ import pytest
 
 from bridge import actuator_target, attitude_target
 from bridge.attitude_target import DecodedTarget
-from bridge.realtime import DeadlineClock, LatenessStats, monotonic_ns
+from bridge.clock import monotonic_ns
+from bridge.realtime import DeadlineClock, LatenessStats
 from sitl.autopilot import GUIDED_NOGPS, LAND, Autopilot, CommandRefused
 from sitl.ground import ground_contact
 from sitl.guided_target import GuidedTranslator, TargetOutOfRange, check_ranges

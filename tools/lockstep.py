@@ -1,0 +1,160 @@
+"""`sitl` and `outer-loop` in one process on one simulated clock: the live pipeline, faster than real time
+and the same on every run.
+
+Each program is built from its own flags by its own parser and runs its own
+code: sitl's SitlProcess steps the simulation, serves MAVLink and puts its
+poses; outer-loop's OuterLoop reads its parameters, waits for poses, arms,
+flies its plan and lands (outer_loop.main.run, exit codes and report
+included). Between them, only what the network did is replaced:
+- the MAVLink bytes go through a socketpair (bridge.socket_link): the same
+  frames, parsers and signing as over TCP;
+- the Zenoh puts go through an in-process router (bridge.local_session):
+  the same pose codec, plan epoch and status bytes;
+- one LockstepClock (bridge.clock) is the only time. The outer loop is the
+  thread; each of its waits runs sitl's steps due before its wake.
+
+What this does not contain: the host's scheduling (no lateness, no jitter:
+timing is measured by the benchmarks, tools.bench_live), network loss and
+latency (the impairment programs, flown in real time), and signals (a stop
+is asked for with `stop_outer_loop`).
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import socket
+from pathlib import Path
+
+import numpy as np
+
+from bridge import frames, pose_codec
+from bridge.clock import LockstepClock
+from bridge.local_session import LocalRouter, LocalSession
+from bridge.realtime import DeadlineClock
+from bridge.socket_link import SocketConnection
+
+
+class OuterLoopKilled(BaseException):
+    """Raised inside the outer loop to end it where it stands, as a SIGKILL would (no landing, no more
+    commands); a BaseException so that its own `except Exception` (level and land) does not catch it."""
+
+
+class LockstepFlight:
+    """One flight. `sitl_argv` / `outer_argv`: each program's own flags (their MAVLink and Zenoh flags are
+    not used: the socketpair and the local router stand for them)."""
+
+    def __init__(self, sitl_argv=(), outer_argv=()):
+        from outer_loop.main import OuterLoop, parse_args
+        from sitl.main import SitlProcess, build_parser
+
+        self.clock = LockstepClock()
+        self.router = LocalRouter()
+        vehicle_end, outer_end = socket.socketpair()
+        self._outer_end = outer_end
+        sitl_args = build_parser().parse_args([*sitl_argv, "--rt-priority", "0"])
+        self.sitl = SitlProcess(sitl_args, self.clock, LocalSession(self.router),
+                                mavlink_sockets=[("lockstep:outer-loop", vehicle_end)])
+        self.keys = self.sitl.keys
+        self.truth: list[tuple] = []     # (capture realtime [s], x, y, z, psi) of every truth pose
+        self._watch = LocalSession(self.router)
+        self._watch.declare_subscriber(self.keys.truth_pose, self._on_truth)
+        self.outer_args = parse_args([*outer_argv, "--rt-priority", "0"])
+        self.outer = OuterLoop(self.outer_args, self.clock, LocalSession(self.router),
+                               connect=lambda sysid, comp: SocketConnection(outer_end, "lockstep:sitl", sysid, comp))
+        self.sitl_alive = True
+        self.sitl.start()
+        self.clock.add_loop(self.sitl.loop, self.sitl.step)
+
+    def _on_truth(self, sample) -> None:
+        p = pose_codec.decode(sample.payload.to_bytes())
+        self.truth.append((p.capture_time_s, *p.position, frames.euler_from_quat(p.quaternion)[2]))
+
+    # -- what a test does to the flight -----------------------------------------------------
+    def client(self, source_system: int = 255, source_component: int = 190) -> SocketConnection:
+        """Another MAVLink client of the vehicle (a ground station, a safety pilot's link)."""
+        vehicle_end, client_end = socket.socketpair()
+        self.sitl.endpoint.attach(vehicle_end, f"lockstep:client{source_system}")
+        return SocketConnection(client_end, "lockstep:sitl", source_system, source_component)
+
+    def session(self) -> LocalSession:
+        """A Zenoh session of its own on the flight's router (a publisher, a recorder)."""
+        return LocalSession(self.router)
+
+    def every(self, period_s: float, fn) -> None:
+        """fn() every period_s of simulated time, until it returns False (it may raise OuterLoopKilled)."""
+        self.clock.add_loop(DeadlineClock(int(round(period_s * 1e9)), clock=self.clock), fn)
+
+    def kill_sitl(self) -> None:
+        """sitl dies where it stands: no more steps, its links closed (a killed process's sockets close)."""
+        self.clock.remove_loop(self.sitl.step)
+        for link in self.sitl.endpoint.links:
+            for peer in link.peers:
+                peer.sock.close()
+                peer.closed = True
+        self.sitl_alive = False
+
+    def advance(self, seconds: float) -> None:
+        """Let simulated time run on with nobody in the outer loop's place (after it ended or was killed)."""
+        self.clock.sleep(seconds)
+
+    @property
+    def t_sim(self) -> float:
+        return self.sitl.sim.t
+
+    # -- the flight --------------------------------------------------------------------------
+    def fly(self) -> dict:
+        """The outer loop from its preparation to its exit; returns what fly_live returns for a process
+        (exit code, its stdout and stderr, the log's path, the truth poses). An OuterLoopKilled ends it with
+        exit code None and the outer loop's end of the link closed."""
+        from outer_loop.main import run
+
+        out, err = io.StringIO(), io.StringIO()
+        code = None
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = run(self.outer)
+            except OuterLoopKilled:
+                self._outer_end.close()
+                if self.outer.log is not None:
+                    self.outer.log.close()
+        return {"returncode": code, "stdout": out.getvalue(), "stderr": err.getvalue(),
+                "log": self.outer_args.log, "truth": np.array(sorted(self.truth))}
+
+    def stop_sitl(self) -> dict:
+        """End sitl as SIGTERM would (its report written if --report was given); its final status."""
+        if not self.sitl_alive:
+            return {}
+        self.clock.remove_loop(self.sitl.step)
+        self.sitl.stop_reason = "SIGTERM"
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.sitl.shutdown()
+        self.sitl_alive = False
+        return self.sitl.status()
+
+
+def fly(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, duration: float = 35.0,
+        extra_outer: tuple = (), extra_sitl: tuple = ()) -> dict:
+    """One lockstep flight laid out as tools.live_experiment.fly_live lays out a live one (the same file
+    names in `out`, the same result keys, the same score)."""
+    from tools.live_experiment import WINDOW_S, events_alignment, score, score_window
+    from outer_loop.flight_log import read_log
+
+    out.mkdir(parents=True, exist_ok=True)
+    direct = ("--direct",) if scheme in ("amrc", "annc") else ()
+    sitl_report = out / f"sitl-{scheme}-{trajectory}.json"
+    log_path = out / f"outer-{scheme}-{trajectory}.qblog"
+    flight = LockstepFlight(
+        ("--scenario", scenario, "--seed", str(seed), "--report", str(sitl_report), *direct, *extra_sitl),
+        ("--scheme", scheme, "--trajectory", trajectory, "--duration", str(duration), "--log", str(log_path),
+         "--seed", str(seed), *extra_outer))
+    result = flight.fly()
+    result["sitl"] = flight.stop_sitl()
+    result["events"] = events_alignment(result["sitl"], scenario)
+    if result["returncode"] == 0 and duration >= WINDOW_S[0] + 5.0:   # as fly_live scores
+        _, log = read_log(log_path)
+        try:
+            result["score"] = score(result["truth"], log, trajectory, score_window(duration))
+        except ValueError as exc:
+            result["score"], result["score_error"] = None, str(exc)
+    return result
+
