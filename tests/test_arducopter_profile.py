@@ -45,41 +45,34 @@ def test_amrc_and_annc_are_refused_on_arducopter_with_the_reason():
 
 def test_outer_loop_tells_an_arducopter_by_its_parameters_and_refuses_amrc_there(tmp_path):
     """Against `sitl --vehicle arducopter_quad`: --profile auto picks the ArduCopter-class profile, and AMRC
-    (direct thrust and torques) is refused before anything is armed, with the reason, the report written."""
+    (direct thrust and torques) is refused before anything is armed, with the reason, the report written
+    (both programs from their own flags, in lockstep: tools.lockstep)."""
     import json
-    import subprocess
-    import sys
 
-    from tests.sitl_harness import ROOT, sitl
+    from tools.lockstep import LockstepFlight
 
     report = tmp_path / "outer.json"
-    with sitl(tmp_path, "--vehicle", "arducopter_quad") as v:
-        r = subprocess.run([sys.executable, "-m", "outer_loop.main", "--scheme", "amrc", "--vehicle", v.url,
-                            "--zenoh-connect", v.zenoh_endpoint, "--log", str(tmp_path / "o.qblog"),
-                            "--report", str(report)], cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2, r.stderr
-    assert "profile arducopter_quad (from the vehicle's parameters)" in r.stdout + r.stderr
-    assert "AMRC is not flown on arducopter_quad" in r.stderr and "SET_ACTUATOR_CONTROL_TARGET" in r.stderr
-    assert json.loads(report.read_text())["exit_code"] == 2
+    flight = LockstepFlight(("--vehicle", "arducopter_quad"),
+                            ("--scheme", "amrc", "--log", str(tmp_path / "o.qblog"), "--report", str(report)))
+    r = flight.fly()
+    assert r["returncode"] == 2, r["stderr"]
+    assert "profile arducopter_quad (from the vehicle's parameters)" in r["stdout"] + r["stderr"]
+    assert "AMRC is not flown on arducopter_quad" in r["stderr"] and "SET_ACTUATOR_CONTROL_TARGET" in r["stderr"]
+    assert json.loads(report.read_text())["exit_code"] == 2 and not flight.sitl.sim.autopilot.armed
 
 
 def test_outer_loop_refuses_a_vehicle_whose_attitude_shaping_differs_from_its_profile(tmp_path):
     """The profile's lean lag is mostly ATC_INPUT_TC: against a vehicle reporting 0.15 s, a profile that says
     0.3 s is refused before arming, naming the parameter (as WPNAV_SPEED_UP/DN and WPNAV_ACCEL_Z are)."""
-    import subprocess
-    import sys
-
     from sitl.vehicle_profile import VEHICLES_DIR
-    from tests.sitl_harness import ROOT, sitl
+    from tools.lockstep import LockstepFlight
 
     text = (VEHICLES_DIR / "arducopter_quad.toml").read_text()
     assert "input_tc_s = 0.15 " in text
     other = tmp_path / "slow_shaping.toml"
     other.write_text(text.replace("input_tc_s = 0.15 ", "input_tc_s = 0.3 "))
-    with sitl(tmp_path, "--vehicle", "arducopter_quad") as v:
-        r = subprocess.run([sys.executable, "-m", "outer_loop.main", "--scheme", "ecpd", "--vehicle", v.url,
-                            "--profile", str(other), "--zenoh-connect", v.zenoh_endpoint,
-                            "--log", str(tmp_path / "o.qblog")], cwd=ROOT, capture_output=True, text=True,
-                           timeout=60)
-    assert r.returncode == 2, r.stderr
-    assert "ATC_INPUT_TC = 0.15" in r.stderr and "analysed for 0.3" in r.stderr
+    flight = LockstepFlight(("--vehicle", "arducopter_quad"),
+                            ("--scheme", "ecpd", "--profile", str(other), "--log", str(tmp_path / "o.qblog")))
+    r = flight.fly()
+    assert r["returncode"] == 2, r["stderr"]
+    assert "ATC_INPUT_TC = 0.15" in r["stderr"] and "analysed for 0.3" in r["stderr"]

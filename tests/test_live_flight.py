@@ -1,4 +1,8 @@
-"""End to end on loopback: `outer-loop` flies `sitl` live, and both survive the other's death and bad input."""
+"""End to end: `outer-loop` flies `sitl`, and both survive the other's death and bad input.
+
+Most flights here run in lockstep (tools.lockstep: both programs' real parts in this process, on one
+simulated clock, the same on every run); the real-time smoke test kills a real outer-loop process beside
+a real sitl over TCP and Zenoh."""
 from __future__ import annotations
 
 import json
@@ -6,25 +10,25 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
 import pytest
 
 from bridge.keys import VehicleKeys
-from bridge.zenoh_session import ZenohFlags, open_session
 from outer_loop.flight_log import COL, FAILSAFES, PHASES, read_log
 from tests.sitl_harness import ROOT, free_port, mavutil, sitl
+from tools import lockstep
 from tools.live_experiment import batch_score, fly_live
+from tools.lockstep import LockstepFlight
 
 
 LIVE_S = 20.0   # of trajectory: scored over 10-20 s, live and batch alike (the README's flight does the full 35 s)
 
 
 def _fly(out, scheme):
-    return fly_live(scheme, "lemniscate", "lab", 0, out, duration=LIVE_S,
-                    extra_outer=("--settle", "2", "--report", str(out / f"{scheme}.json")))
+    return lockstep.fly(scheme, "lemniscate", "lab", 0, out, duration=LIVE_S,
+                        extra_outer=("--settle", "2", "--report", str(out / f"{scheme}.json")))
 
 
 @pytest.fixture(scope="module")
@@ -106,23 +110,25 @@ def _wait_phase(log, phase: str, timeout: float = 40.0) -> None:
     raise AssertionError(f"outer-loop never reached {phase}")
 
 
-def test_killing_sitl_mid_flight_is_noticed_within_a_second(tmp_path):
-    with sitl(tmp_path, "--warmup", "0.5") as v:
-        proc, log = _outer(tmp_path, v, "--duration", "30")
-        try:
-            _wait_phase(log, "track")
-            v.proc.kill()
-            t_kill = time.monotonic()
-            code = proc.wait(10)
-            noticed = time.monotonic() - t_kill
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-        err = proc.stderr.read()
-    assert code == 3 and "vehicle lost" in err, err
-    assert noticed < 3.0   # the TCP close, not the 3 s heartbeat time-out (the rest is process exit)
-    meta, rows = read_log(log)
+def _lockstep(tmp_path, *outer):
+    """A hover flown by ECPD in lockstep (not yet started: the caller arranges what happens during it)."""
+    report = tmp_path / "outer.json"
+    flight = LockstepFlight(("--warmup", "0.5"), ("--scheme", "ecpd", "--trajectory", "hover", "--log",
+                                                  str(tmp_path / "outer.qblog"), "--report", str(report), *outer))
+    return flight, report
+
+
+def test_killing_sitl_mid_flight_is_noticed_at_once(tmp_path):
+    """The vehicle's link closes mid-flight: exit 3 at the next cycle (the close, not the 3 s heartbeat
+    time-out), the log intact."""
+    flight, _ = _lockstep(tmp_path, "--duration", "30")
+    killed = []
+    flight.when(lambda: flight.phase() == "track", lambda: (flight.kill_sitl(), killed.append(flight.clock.monotonic())))
+    r = flight.fly()
+    noticed = flight.clock.monotonic() - killed[0]
+    assert r["returncode"] == 3 and "vehicle lost" in r["stderr"] and "closed" in r["stderr"], r["stderr"]
+    assert noticed < 0.05, noticed
+    _, rows = read_log(r["log"])
     assert len(rows) > 1000 and np.isfinite(rows).all()
     assert PHASES[int(rows[-1, COL["phase"]])] == "track"
 
@@ -162,47 +168,24 @@ def test_killing_outer_loop_leaves_sitl_level_and_holding(tmp_path):
 
 
 def test_malformed_pose_payloads_are_counted_and_the_flight_goes_on(tmp_path):
-    report = tmp_path / "outer.json"
-    own = f"tcp/127.0.0.1:{free_port()}"   # the outer loop listens too, so the bad publisher reaches it directly
-    with sitl(tmp_path, "--warmup", "0.5") as v:
-        proc, log = _outer(tmp_path, v, "--duration", "3", "--settle", "0.5", "--zenoh-listen", own, report=report)
-        _wait_phase(log, "takeoff")
-        session = open_session(ZenohFlags(listen=(), connect=(own,)))
-        stop = threading.Event()
-        sent = [0]
+    """Random bytes on the pose key at 50 Hz from take-off to landing: every one refused and counted, the
+    flight as planned."""
+    flight, report = _lockstep(tmp_path, "--duration", "3", "--settle", "0.5")
+    pub = flight.session().declare_publisher(flight.keys.mocap_pose)
+    rng = np.random.default_rng(0)
+    sent = [0]
 
-        def garbage():
-            pub = session.declare_publisher(VehicleKeys().mocap_pose)
-            # puts made before the new session's route to the outer loop exists are dropped by zenoh itself:
-            # count only from when the route is there (a busy machine takes longer to make it)
-            stop.wait(0.5)
-            rng = np.random.default_rng(0)
-            while not stop.is_set():
-                n = int(rng.integers(0, 120))
-                pub.put(rng.integers(0, 256, n, dtype=np.uint8).tobytes())
-                sent[0] += 1
-                time.sleep(0.02)
-        t = threading.Thread(target=garbage, daemon=True)
-        try:
-            t.start()
-            _wait_phase(log, "land")    # garbage only while the loop runs: after it, nothing takes poses
-            stop.set()
-            t.join()
-            code = proc.wait(90)
-        finally:
-            stop.set()
-            t.join()
-            session.close()
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-    assert code == 0, proc.stderr.read()
+    def garbage():
+        if flight.phase() in ("takeoff", "settle", "track", "hold", "land"):
+            pub.put(rng.integers(0, 256, int(rng.integers(0, 120)), dtype=np.uint8).tobytes())
+            sent[0] += 1
+        return flight.phase() != "done"
+    flight.every(0.02, garbage)
+    r = flight.fly()
+    assert r["returncode"] == 0, r["stderr"]
     rep = json.loads(report.read_text())
-    assert sent[0] > 100 and rep["poses"]["rejected_total"] >= 0.95 * sent[0]
-    # The junk never reaches the law; the flight ends as planned. A machine busy enough to delay the real
-    # poses may have the loop level for a stale pose meanwhile (the fail-safe answer to late data): allowed.
-    assert rep["failsafe_events"].get("planned_land") == 1
-    assert set(rep["failsafe_events"]) <= {"planned_land", "stale_pose"}, rep["failsafe_events"]
+    assert sent[0] > 100 and rep["poses"]["rejected_total"] == sent[0], (sent, rep["poses"])
+    assert rep["failsafe_events"] == {"planned_land": 1}
 
 
 @pytest.mark.slow   # the stress tests (tests/test_live_stress.py) fly every profile; this one is their ancestor
@@ -252,27 +235,20 @@ def test_live_flight_through_the_impaired_pose_path_matches_batch(tmp_path, impa
 def _interfere_in_track(tmp_path, act):
     """A hover flown by outer-loop; once it tracks, act(another client of the vehicle); then (exit code, stderr,
     report, log rows)."""
-    report = tmp_path / "outer.json"
-    with sitl(tmp_path, "--warmup", "0.5") as v:
-        proc, log = _outer(tmp_path, v, "--duration", "20", "--settle", "0.5", report=report)
-        try:
-            _wait_phase(log, "track")
-            other = v.connect(source_system=201)
-            act(other)
-            code = proc.wait(40)
-            other.close()
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-    _, rows = read_log(log)
-    return code, proc.stderr.read(), json.loads(report.read_text()), rows
+    flight, report = _lockstep(tmp_path, "--duration", "20", "--settle", "0.5")
+    other = flight.client(source_system=201)
+    flight.when(lambda: flight.phase() == "track", lambda: act(other))
+    r = flight.fly()
+    _, rows = read_log(r["log"])
+    return r["returncode"], r["stderr"], json.loads(report.read_text()), rows
 
 
 def test_a_mode_switch_by_someone_else_stops_the_outer_loop(tmp_path):
     """The safety pilot's switch (here a second client setting STABILIZE) mid-flight: outer-loop stops
     commanding and exits 5 with the reason; the event is in its report and its log."""
-    code, err, rep, rows = _interfere_in_track(tmp_path, lambda pilot: pilot.set_mode(0))   # STABILIZE
+    code, err, rep, rows = _interfere_in_track(tmp_path, lambda pilot: pilot.mav.command_long_send(
+        1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0,   # STABILIZE
+        0, 0, 0, 0, 0))
     assert code == 5 and "left GUIDED_NOGPS" in err, err
     assert rep["failsafe_events"].get("mode_changed") == 1
     assert PHASES[int(rows[-1, COL["phase"]])] == "track" and np.isfinite(rows).all()

@@ -4,17 +4,15 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import subprocess
-import sys
-import time
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from bridge import mavlink_signing
 from bridge.config import ConfigError
+from bridge.identities import SYSTEM_IDS
 from bridge.mavlink_endpoint import Peer, _new_parser, _parse
-from tests.sitl_harness import ROOT, mavutil, report, sitl
+from tools.lockstep import LockstepFlight
 
 KEY = hashlib.sha256(b"lab passphrase").digest()
 
@@ -85,25 +83,30 @@ def test_the_key_file_is_hex_or_a_passphrase_and_must_be_private(tmp_path):
 
 
 def test_a_signed_sitl_ignores_an_unsigned_client_and_the_signed_outer_loop_flies(tmp_path):
+    """Both programs with the key, in lockstep (tools.lockstep: the same frames over a socketpair): the
+    signed outer loop flies; an unsigned client's commands, its own identity's included, are neither acted
+    on nor answered."""
     key_file = tmp_path / "key"
     key_file.write_text("lab passphrase")
     os.chmod(key_file, 0o600)
     log, out = tmp_path / "o.qblog", tmp_path / "o.json"
-    with sitl(tmp_path, "--warmup", "0.5", "--signing-key", str(key_file), "--report", str(tmp_path / "s.json")) as v:
-        intruder = mavutil.mavlink_connection(v.url, source_system=255, source_component=191, autoreconnect=False)
-        intruder.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 21196, 0, 0, 0, 0, 0)
-        assert intruder.recv_match(type="COMMAND_ACK", blocking=True, timeout=2) is None   # not acted on, not answered
-        proc = subprocess.run([sys.executable, "-m", "outer_loop.main", "--scheme", "ecpd", "--trajectory", "hover",
-                               "--duration", "2", "--settle", "0.5", "--vehicle", v.url, "--zenoh-connect",
-                               v.zenoh_endpoint, "--log", str(log), "--report", str(out), "--signing-key",
-                               str(key_file)], cwd=ROOT, capture_output=True, text=True, timeout=90)
-        # the outer loop's own identity, unsigned: refused too
-        intruder.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 21196, 0, 0, 0, 0, 0)
-        time.sleep(0.5)
-        intruder.close()
-        assert v.stop() == 0
-    assert proc.returncode == 0, proc.stderr
+    flight = LockstepFlight(("--warmup", "0.5", "--signing-key", str(key_file)),
+                            ("--scheme", "ecpd", "--trajectory", "hover", "--duration", "2", "--settle", "0.5",
+                             "--log", str(log), "--report", str(out), "--signing-key", str(key_file)))
+    intruder = flight.client(source_system=255, source_component=191)
+    arm = (1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 21196, 0, 0, 0, 0, 0)
+    intruder.mav.command_long_send(*arm)
+    flight.advance(2.0)
+    acks = [m for m in flight.received(intruder) if m.get_type() == "COMMAND_ACK"]
+    assert acks == [] and not flight.sitl.sim.autopilot.armed
+    r = flight.fly()
+    # the outer loop's own identity, unsigned: refused too
+    mimic = flight.client(source_system=SYSTEM_IDS["outer-loop"], source_component=M.MAV_COMP_ID_ONBOARD_COMPUTER)
+    mimic.mav.command_long_send(*arm)
+    flight.advance(0.5)
+    assert [m for m in flight.received(mimic) if m.get_type() == "COMMAND_ACK"] == []
+    rep = flight.stop_sitl()
+    assert r["returncode"] == 0, r["stderr"]
     assert json.loads(out.read_text())["refused_frames"] == 0
-    rep = report(tmp_path / "s.json")
     assert rep["signing"] and rep["links"]["bad_signature"] >= 2
     assert rep["autopilot"]["setpoints"] > 500 and not rep["armed"]

@@ -2,9 +2,9 @@
 
 A normal flight is flown and its poses recorded (tools.pose_replay); the recording is then replayed, shifted
 to now, into a shadow run lined up with it (--plan-start-realtime) against a fresh, disarmed sitl whose
-MAVLink traffic is recorded (--tlog). On the wire only HEARTBEAT and parameter reads leave the shadow run;
-its logged commands are the normal run's. (The replay comparison flies twice, ~45 s: run by hand with
-pytest -m slow.)"""
+MAVLink traffic is recorded (--tlog). On the wire only HEARTBEAT and parameter reads leave the shadow run
+(flown in lockstep); its logged commands are the normal run's (the replay comparison flies twice in real
+time, ~45 s: run by hand with pytest -m slow)."""
 from __future__ import annotations
 
 import os
@@ -21,6 +21,7 @@ from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, open_session
 from outer_loop.flight_log import COL, PHASES, read_log
 from tests.sitl_harness import ROOT, free_port, mavutil, sitl
+from tools.lockstep import LockstepFlight
 from tools.pose_replay import Recorder, replay
 
 ALLOWED = {"HEARTBEAT", "PARAM_REQUEST_READ"}
@@ -45,12 +46,17 @@ def _sent_by_outer_loop(tlog) -> set[str]:
 
 
 def test_on_the_wire_a_shadow_run_sends_only_heartbeats_and_parameter_reads(tmp_path):
+    """In lockstep (tools.lockstep: the same frames over a socketpair, sitl's --tlog recording them)."""
     tlog, log = tmp_path / "shadow.tlog", tmp_path / "shadow.qblog"
-    with sitl(tmp_path, "--warmup", "0.5", "--tlog", str(tlog)) as v:
-        shadow = _outer(v, log, "--shadow", "--takeoff-timeout-s", "3", duration="2")
-        hb = v.connect(source_system=250).recv_match(type="HEARTBEAT", blocking=True, timeout=3)
-    assert shadow.returncode == 0, shadow.stderr
-    assert not hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode == 0   # STABILIZE
+    flight = LockstepFlight(("--warmup", "0.5", "--tlog", str(tlog)),
+                            ("--scheme", "grnn", "--trajectory", "lemniscate", "--duration", "2", "--settle", "1",
+                             "--log", str(log), "--shadow", "--takeoff-timeout-s", "3"))
+    shadow = flight.fly()
+    ap = flight.sitl.sim.autopilot
+    armed, mode = ap.armed, ap.mode_name
+    flight.stop_sitl()
+    assert shadow["returncode"] == 0, shadow["stderr"]
+    assert not armed and mode == "STABILIZE"
     sent = _sent_by_outer_loop(tlog)
     assert "HEARTBEAT" in sent and sent <= ALLOWED, sent
     meta, rows = read_log(log)

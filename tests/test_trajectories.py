@@ -12,7 +12,9 @@ import pytest
 from outer_loop.references import (TrajectoryError, by_name, check_feasible, circle, lemniscate,
                                    load_trajectory)
 from sitl.vehicle_profile import load_profile
-from tests.sitl_harness import ROOT, sitl
+from outer_loop.flight_log import COL, PHASES, read_log
+from tests.sitl_harness import ROOT
+from tools.lockstep import LockstepFlight
 
 LIMITS = load_profile("qball2").values["limits"]
 
@@ -141,17 +143,26 @@ def test_a_custom_trajectory_file_flies_in_batch_without_paper_columns_and_an_im
 
 
 def test_a_custom_trajectory_file_flies_live_and_an_impossible_one_is_refused_before_arming(tmp_path):
+    """outer-loop's own flags (parsed by its parser) against sitl, in lockstep (tools.lockstep): the file's
+    trajectory is the one flown; an infeasible one is refused before anything is armed."""
     f = tmp_path / "square.toml"
     f.write_text(SQUARE)
-    with sitl(tmp_path) as v:
-        common = ("--vehicle", v.url, "--zenoh-connect", v.zenoh_endpoint, "--settle", "1")
-        bad = _run("outer_loop.main", "--scheme", "ecpd", "--trajectory", str(_fast_circle(tmp_path)), *common,
-                   "--log", str(tmp_path / "bad.qblog"), timeout=60)
-        assert bad.returncode == 2 and "needs a tilt of" in bad.stderr, bad.stderr
-        ok = _run("outer_loop.main", "--scheme", "ecpd", "--trajectory", str(f), "--duration", "4", *common,
-                  "--log", str(tmp_path / "ok.qblog"), timeout=120)
-    assert ok.returncode == 0, ok.stderr
-    assert "rounded_square" in ok.stdout
+    common = ("--scheme", "ecpd", "--settle", "1")
+    bad = LockstepFlight((), (*common, "--trajectory", str(_fast_circle(tmp_path)), "--log", str(tmp_path / "bad.qblog")))
+    refused = bad.fly()
+    assert refused["returncode"] == 2 and "needs a tilt of" in refused["stderr"], refused["stderr"]
+    assert not bad.sitl.sim.autopilot.armed and bad.sitl.sim.autopilot.counters["setpoints"] == 0
+    ok = LockstepFlight((), (*common, "--trajectory", str(f), "--duration", "4", "--log", str(tmp_path / "ok.qblog")))
+    flown = ok.fly()
+    assert flown["returncode"] == 0, flown["stderr"]
+    assert "rounded_square" in flown["stdout"]
+    meta, log = read_log(flown["log"])
+    track = log[log[:, COL["phase"]] == PHASES.index("track")]
+    ref = load_trajectory(f)
+    t = track[:, COL["t_traj"]]
+    expected = np.array([ref.sample(ti)[0:4] for ti in t])
+    assert meta["trajectory"] == "rounded_square" and len(t) > 1000
+    assert np.abs(track[:, [COL["x_d"], COL["y_d"], COL["z_d"], COL["psi_d"]]] - expected).max() < 1e-9
 
 
 def test_the_stability_tool_checks_trajectories_against_the_vehicle_too(tmp_path):

@@ -76,6 +76,30 @@ class LockstepFlight:
         self.sitl.endpoint.attach(vehicle_end, f"lockstep:client{source_system}")
         return SocketConnection(client_end, "lockstep:sitl", source_system, source_component)
 
+    @staticmethod
+    def received(conn: SocketConnection) -> list:
+        """Every message that has arrived on a client's connection since the last call."""
+        out = []
+        while data := conn.recv(65536):
+            out.extend(conn.mav.parse_buffer(data) or [])
+        return out
+
+    def when(self, condition, act, period_s: float = 0.01) -> None:
+        """act() once, at the first tick (every period_s of simulated time) at which condition() holds."""
+        def check():
+            if condition():
+                act()
+                return False
+            return True
+        self.every(period_s, check)
+
+    def phase(self) -> str | None:
+        """The phase of the outer loop's newest log row (None before its log is open)."""
+        from outer_loop.flight_log import COL, PHASES
+
+        log = self.outer.log
+        return None if log is None else PHASES[int(log.row[COL["phase"]])]
+
     def session(self) -> LocalSession:
         """A Zenoh session of its own on the flight's router (a publisher, a recorder)."""
         return LocalSession(self.router)
