@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from bridge import mavlink_impairment_proxy, mocap_bridge, telemetry_bridge, vision_forwarder
+from bridge import frames
 from outer_loop import main as outer
 from sitl import main as sitl_main
 
@@ -68,62 +69,54 @@ def test_a_zenoh_port_in_use_is_a_message(tmp_path, capsys):
     assert code == 2 and "Zenoh" in err and "Traceback" not in err, err
 
 
-class _RecordingCommander:
-    refused_frames = 0
-
-    def __init__(self):
-        self.sent = []
-
-    def send_attitude_target(self, t):
-        self.sent.append(("attitude", t.thrust, tuple(t.q)))
-
-    def land(self):
-        self.sent.append(("land",))
-
-    def close(self):
-        self.sent.append(("close",))
-
-
 def test_an_exception_after_arming_levels_and_lands_the_vehicle_then_exits_8(monkeypatch, tmp_path):
-    from bridge.attitude_target import ClimbScale
-    from bridge.command_encoding import CommandScale, NormalizedEncoder
+    """A bug met in flight (the law raising, 2 s into the trajectory), flown in lockstep against sitl: the
+    outer loop sends the level setpoint and LAND, exits 8, and the vehicle lands and disarms itself."""
+    from pymavlink import mavutil
 
-    rec = _RecordingCommander()
+    from outer_loop.laws import Law
+    from tools.lockstep import LockstepFlight
 
-    def fake_init(self, args):
-        self.args, self.commander, self.armed_by_us = args, rec, False
-        self.encoder = NormalizedEncoder(CommandScale(1.6, 1.6, 7.7, 1.19), ClimbScale(2.5, 1.5), 0.6)
-        self.final, self.sent, self.failsafe_events = {}, 0, {}
-        self.poses = type("P", (), {"counters": lambda s: {}, "transport_ms": []})()
-        self.estimator = type("E", (), {"refusals": {}})()
-        self.in_out_us = []
+    real_step = Law.step
+    calls = [0]
 
-    def fake_prepare(self):
-        self.armed_by_us = True
+    def step(self, *a):
+        calls[0] += 1
+        if calls[0] > 3000:   # about 2 s of the trajectory at 500 Hz, after the take-off's
+            raise RuntimeError("a bug met in flight")
+        return real_step(self, *a)
+    monkeypatch.setattr(Law, "step", step)
+    tlog = tmp_path / "sitl.tlog"
+    flight = LockstepFlight(("--warmup", "0.5", "--tlog", str(tlog)),
+                            ("--scheme", "ecpd", "--trajectory", "hover", "--settle", "0.5", "--duration", "20",
+                             "--log", str(tmp_path / "o.qblog"), "--report", str(tmp_path / "r.json")))
+    r = flight.fly()
+    assert r["returncode"] == 8 and "FAILED after arming (RuntimeError: a bug met in flight)" in r["stderr"]
+    assert flight.sitl.sim.autopilot.mode_name == "LAND"
+    flight.advance(20.0)
+    assert flight.sitl.sim.vehicle.landed and not flight.sitl.sim.autopilot.armed
+    flight.stop_sitl()
+    # on the wire: after the last law setpoint, the level one (thrust 0.5: hold the height; no tilt), then LAND
+    m = mavutil.mavlink_connection(str(tlog))
+    ours = []
+    while (msg := m.recv_match()) is not None:
+        if msg.get_srcSystem() == 245 and msg.get_type() in ("SET_ATTITUDE_TARGET", "COMMAND_LONG"):
+            ours.append(msg)
+    land = next(i for i, msg in enumerate(ours) if msg.get_type() == "COMMAND_LONG"
+                and msg.command == mavutil.mavlink.MAV_CMD_DO_SET_MODE and msg.param2 == 9)
+    level = ours[land - 1]
+    assert level.get_type() == "SET_ATTITUDE_TARGET" and level.thrust == pytest.approx(0.5)
+    roll, pitch, _ = frames.euler_from_quat(np.array(level.q))
+    assert abs(roll) < 1e-6 and abs(pitch) < 1e-6
 
-    def fake_fly(self):
-        raise RuntimeError("a bug met in flight")
-    monkeypatch.setattr(outer.OuterLoop, "__init__", fake_init)
-    monkeypatch.setattr(outer.OuterLoop, "prepare", fake_prepare)
-    monkeypatch.setattr(outer.OuterLoop, "fly", fake_fly)
-    monkeypatch.setattr(outer.OuterLoop, "close", lambda self: self.commander.close())
-    code = outer.main(["--report", str(tmp_path / "r.json")])
-    assert code == 8
-    kinds = [s[0] for s in rec.sent]
-    assert kinds[:2] == ["attitude", "land"] and kinds[-1] == "close"   # level, LAND, then the link closes
-    level = rec.sent[0]
-    assert level[1] == pytest.approx(0.5) and np.allclose(np.abs(level[2]), (1, 0, 0, 0), atol=1e-9)
 
+def test_an_exception_before_arming_only_refuses(monkeypatch, tmp_path):
+    """The same bug before arming (while the command encoding is built): exit 2, nothing sent to fly."""
+    from tools.lockstep import LockstepFlight
 
-def test_an_exception_before_arming_only_refuses(monkeypatch):
-    rec = _RecordingCommander()
-
-    def fake_init(self, args):
-        self.args, self.commander, self.armed_by_us = args, rec, False
-        self.final, self.sent, self.failsafe_events = {}, 0, {}
-
-    monkeypatch.setattr(outer.OuterLoop, "__init__", fake_init)
-    monkeypatch.setattr(outer.OuterLoop, "prepare", lambda self: (_ for _ in ()).throw(RuntimeError("x")))
-    monkeypatch.setattr(outer.OuterLoop, "close", lambda self: self.commander.close())
-    assert outer.main([]) == 2
-    assert [s[0] for s in rec.sent] == ["close"]
+    monkeypatch.setattr(outer.OuterLoop, "_build_encoding", lambda self, direct: (_ for _ in ()).throw(RuntimeError("x")))
+    flight = LockstepFlight((), ("--scheme", "ecpd", "--log", str(tmp_path / "o.qblog")))
+    r = flight.fly()
+    ap = flight.sitl.sim.autopilot
+    assert r["returncode"] == 2 and "failed before arming: RuntimeError: x" in r["stderr"]
+    assert not ap.armed and ap.mode_name == "STABILIZE" and ap.counters["setpoints"] == 0
