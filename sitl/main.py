@@ -95,7 +95,7 @@ class SitlProcess:
     as MAVLink links (each `(name, socket)`); by default the host's clock, a Zenoh session from the flags
     and the --mavlink links."""
 
-    def __init__(self, args, clock=SYSTEM, session=None, mavlink_sockets=()):
+    def __init__(self, args, clock=SYSTEM, session=None, mavlink_sockets=None):
         self.args = args
         self.clock = clock
         profile = load_profile(args.vehicle)
@@ -109,10 +109,10 @@ class SitlProcess:
             warm.step()
         self.sim = LiveSim(profile, scenario, args.seed, self.sysid, args.direct, args.warmup,
                            (x0, y0, z0), yaw0, source_id=args.instance)
-        urls = args.mavlink or ([] if mavlink_sockets else [f"tcpin:127.0.0.1:{5760 + 10 * args.instance}"])
+        urls = args.mavlink or ([] if mavlink_sockets is not None else [f"tcpin:127.0.0.1:{5760 + 10 * args.instance}"])
         key = mavlink_signing.key_from_args(args)
         self.endpoint = Endpoint(urls, self.sysid, 1, args.tlog, signing_key=key, clock=clock)
-        for name, sock in mavlink_sockets:
+        for name, sock in mavlink_sockets or ():
             self.endpoint.attach(sock, name)
         self.telemetry = Telemetry(self.sim, Origin(*args.origin), uid=0x51B0_0000 + self.sysid, clock=clock)
         self.server = MavlinkServer(self.sim, self.endpoint, self.telemetry, self.sysid)

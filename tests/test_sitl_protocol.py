@@ -1,4 +1,5 @@
-"""The MAVLink surface of the live `sitl`, as an ArduCopter client sees it (pymavlink on loopback)."""
+"""The MAVLink surface of the live `sitl`, as an ArduCopter client sees it: pymavlink on loopback against the
+process, and (the flights) against its own code in lockstep (tools.lockstep: a socketpair, simulated time)."""
 from __future__ import annotations
 
 import json
@@ -14,6 +15,7 @@ from bridge import actuator_target, attitude_target, frames
 from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, open_session
 from tests.sitl_harness import arm_with_retries, command, report, set_interval, set_mode, set_param, sitl
+from tools.lockstep import LockstepSitl
 
 M = mavutil.mavlink
 
@@ -173,88 +175,81 @@ def _status(vehicle) -> dict:
     return json.loads(got[-1])
 
 
-def test_guided_targets_rejected_as_arducopter_does_level_the_vehicle(client, vehicle):
-    set_interval(client, "ATTITUDE", 50)
-    set_interval(client, "ATTITUDE_TARGET", 50)
-    set_mode(client, "GUIDED_NOGPS")
-    arm_with_retries(client)
-    q10 = [float(v) for v in frames.quat_from_euler(math.radians(10), 0, 0)]
-    scale = attitude_target.ClimbScale(2.5, 1.5)
+def _lockstep_armed(*sitl_argv, params=(), streams=("ATTITUDE", "LOCAL_POSITION_NED", "ATTITUDE_TARGET")):
+    """sitl in lockstep (tools.lockstep: its own code, a client over a socketpair, simulated time), the
+    streams asked for at 50 Hz, the parameters set, in GUIDED_NOGPS and armed, as a client does it."""
+    v = LockstepSitl(("--warmup", "0.5", "--scenario", "nominal", *sitl_argv))
+    m = v.client()
+    for name in streams:
+        assert v.command(m, M.MAV_CMD_SET_MESSAGE_INTERVAL, getattr(M, f"MAVLINK_MSG_ID_{name}"), 20000) == 0
+    for name, value in params:
+        m.mav.param_set_send(1, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
+        echo = [x for x in v.stream(m, 0.1) if x.get_type() == "PARAM_VALUE" and x.param_id == name]
+        assert echo and echo[-1].param_value == value
+    assert v.command(m, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 20) == 0
+    for _ in range(20):   # refused until the pre-arm checks pass (the warm-up), as ArduCopter does
+        if v.command(m, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0:
+            return v, m
+        v.advance(0.3)
+    raise AssertionError("arming refused")
 
+
+def _latest(msgs, kind):
+    return [x for x in msgs if x.get_type() == kind][-1]
+
+
+def test_guided_targets_rejected_as_arducopter_does_level_the_vehicle():
+    v, m = _lockstep_armed()
+    q10 = [float(x) for x in frames.quat_from_euler(math.radians(10), 0, 0)]
+    scale = attitude_target.ClimbScale(2.5, 1.5)
     sent = {"invalid": 0}
 
-    def stream(seconds, mask, q, thrust, rates=(0.0, 0.0, 0.0)):
-        t_end = time.monotonic() + seconds
-        while time.monotonic() < t_end:
-            client.mav.set_attitude_target_send(0, client.target_system, 1, mask, q, *rates, thrust)
-            sent["invalid"] += mask != 7 or abs(sum(v * v for v in q) - 1.0) > 1e-3
-            time.sleep(0.02)
-        return latest(client, "ATTITUDE")
+    def stream(seconds, mask, q, thrust):
+        def send(mav):
+            mav.set_attitude_target_send(0, 1, 1, mask, q, 0.0, 0.0, 0.0, thrust)
+            sent["invalid"] += mask != 7 or abs(sum(x * x for x in q) - 1.0) > 1e-3
+        return _latest(v.stream(m, seconds, send), "ATTITUDE")
 
     stream(3.0, 7, q10, 0.62)           # lift off, tilted
     assert stream(1.0, 7, q10, 0.5).roll == pytest.approx(math.radians(10), abs=math.radians(1))
     for mask, q, why in ((7 | attitude_target.THROTTLE_IGNORE, q10, "THROTTLE_IGNORE"),
                          (1, q10, "partial rate ignore"),
-                         (7, [v * 1.01 for v in q10], "quaternion norm")):
+                         (7, [x * 1.01 for x in q10], "quaternion norm")):
         stream(1.0, 7, q10, 0.5)
         att = stream(1.0, mask, q, 0.5)
         assert abs(att.roll) < math.radians(1), why
     # The outer loop's encoding: integrated yaw in the quaternion, its rate as feed-forward.
     # The embedded controller then flies exactly psidot_d = psidot_max * u.
     yaw_rate = 1.19 * 0.3
-    yaw = latest(client, "ATTITUDE").yaw * -1.0    # NED yaw -> W
-    t_end = time.monotonic() + 2.0
-    last = time.monotonic()
-    while time.monotonic() < t_end:
-        now = time.monotonic()
-        yaw += yaw_rate * (now - last)
-        last = now
-        tgt = attitude_target.encode(0.0, 0.0, yaw, yaw_rate, 0.0, scale)
-        client.mav.set_attitude_target_send(0, client.target_system, 1, tgt.type_mask, list(tgt.q),
-                                            *tgt.body_rates_frd, tgt.thrust)
-        time.sleep(0.01)
-    at = latest(client, "ATTITUDE_TARGET")
+    yaw = [-_latest(v.stream(m, 0.02), "ATTITUDE").yaw]    # NED yaw -> W
+
+    def turn(mav):
+        yaw[0] += yaw_rate * 0.01
+        tgt = attitude_target.encode(0.0, 0.0, yaw[0], yaw_rate, 0.0, scale)
+        mav.set_attitude_target_send(0, 1, 1, tgt.type_mask, list(tgt.q), *tgt.body_rates_frd, tgt.thrust)
+    at = _latest(v.stream(m, 2.0, turn, period_s=0.01), "ATTITUDE_TARGET")
     assert -at.body_yaw_rate == pytest.approx(yaw_rate, rel=0.02)   # FRD z is down
-    # Every invalid target sent was counted (the status is published at 1 Hz: wait for it to catch up).
-    t_end = time.monotonic() + 5
-    while True:
-        counted = _status(vehicle)["mavlink"]["rejected"].get("attitude_target_invalid", 0)
-        if counted >= sent["invalid"] or time.monotonic() > t_end:
-            break
-    assert sent["invalid"] > 100 and counted == sent["invalid"]
-    command(client, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)
+    # Every invalid target sent was counted.
+    assert sent["invalid"] > 100 and v.sitl.server.rejected["attitude_target_invalid"] == sent["invalid"]
 
 
-def test_direct_thrust_and_torque_only_when_enabled(tmp_path):
+def test_direct_thrust_and_torque_only_when_enabled():
     weight = 1.79 * 9.81
+    scale = actuator_target.DirectScale(48.0, (2.4, 2.4, 0.8))
     for enabled in (False, True):
-        extra = ("--direct",) if enabled else ()
-        with sitl(tmp_path, "--warmup", "0.5", *extra) as v:
-            m = v.connect()
-            set_interval(m, "LOCAL_POSITION_NED", 50)
-            set_interval(m, "ATTITUDE", 50)
-            set_param(m, "GUID_TIMEOUT", 0.5)
-            set_mode(m, "GUIDED_NOGPS")
-            arm_with_retries(m)
-            scale = actuator_target.DirectScale(48.0, (2.4, 2.4, 0.8))
-            t_end = time.monotonic() + 1.5
-            while time.monotonic() < t_end:
-                c = actuator_target.encode(1.15 * weight, (0.0, 0.0, 0.0), scale)
-                m.mav.set_actuator_control_target_send(0, 0, m.target_system, 1, c)
-                time.sleep(0.02)
-            z = latest(m, "LOCAL_POSITION_NED").z
-            if not enabled:
-                assert z == pytest.approx(0.0, abs=1e-6)   # ignored: still on the ground
-                continue
-            assert z < -0.1   # lifted off on thrust alone
-            c = actuator_target.encode(weight, (0.02, 0.0, 0.0), scale)
-            for _ in range(10):
-                m.mav.set_actuator_control_target_send(0, 0, m.target_system, 1, c)
-                time.sleep(0.02)
-            assert latest(m, "ATTITUDE").rollspeed > 0.05    # a positive roll torque rolls right (FLU x = FRD x)
-            time.sleep(2.0)   # GUID_TIMEOUT 0.5 s: back to the embedded controller, levelled
-            att = latest(m, "ATTITUDE")
-            assert abs(att.roll) < math.radians(2) and abs(att.pitch) < math.radians(2)
+        v, m = _lockstep_armed(*(("--direct",) if enabled else ()), params=[("GUID_TIMEOUT", 0.5)])
+        lift = actuator_target.encode(1.15 * weight, (0.0, 0.0, 0.0), scale)
+        z = _latest(v.stream(m, 1.5, lambda mav: mav.set_actuator_control_target_send(0, 0, 1, 1, lift)),
+                    "LOCAL_POSITION_NED").z
+        if not enabled:
+            assert z == pytest.approx(0.0, abs=1e-6)   # ignored: still on the ground
+            continue
+        assert z < -0.1   # lifted off on thrust alone
+        roll = actuator_target.encode(weight, (0.02, 0.0, 0.0), scale)
+        att = _latest(v.stream(m, 0.2, lambda mav: mav.set_actuator_control_target_send(0, 0, 1, 1, roll)), "ATTITUDE")
+        assert att.rollspeed > 0.05    # a positive roll torque rolls right (FLU x = FRD x)
+        att = _latest(v.stream(m, 2.0), "ATTITUDE")   # GUID_TIMEOUT 0.5 s: back to the embedded controller, levelled
+        assert abs(att.roll) < math.radians(2) and abs(att.pitch) < math.radians(2)
 
 
 def test_every_streamable_message_is_served_and_sane(client):
@@ -300,30 +295,24 @@ def test_speed_factor_runs_simulated_time_faster_than_the_wall(tmp_path):
     assert wall < 12.0   # 12 s simulated took less than 12 s of wall: the factor is applied
 
 
-def test_guid_options_bit_3_makes_thrust_collective_thrust(tmp_path):
-    with sitl(tmp_path, "--warmup", "0.5") as v:
-        m = v.connect()
-        set_interval(m, "LOCAL_POSITION_NED", 50)
-        set_param(m, "GUID_OPTIONS", 8)
-        set_mode(m, "GUIDED_NOGPS")
-        arm_with_retries(m)
+def test_guid_options_bit_3_makes_thrust_collective_thrust():
+    v, m = _lockstep_armed(params=[("GUID_OPTIONS", 8)], streams=("LOCAL_POSITION_NED",))
 
-        def stream(seconds, thrust):
-            t_end = time.monotonic() + seconds
-            while time.monotonic() < t_end:
-                m.mav.set_attitude_target_send(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, thrust)
-                time.sleep(0.02)
-            return latest(m, "LOCAL_POSITION_NED")
-        weight_fraction = 1.79 * 9.81 / 48.0        # 0.366 of the four rotors' 48 N
-        # As a climb rate 0.3 would descend; as thrust below the weight it stays on the floor.
-        assert stream(1.5, weight_fraction - 0.06).z == 0.0
-        # 0.5 would hold altitude as a climb rate; as thrust above the weight it climbs.
-        assert stream(1.5, weight_fraction + 0.06).vz < -0.3
+    def stream(seconds, thrust):
+        send = lambda mav: mav.set_attitude_target_send(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, thrust)  # noqa: E731
+        return _latest(v.stream(m, seconds, send), "LOCAL_POSITION_NED")
+    weight_fraction = 1.79 * 9.81 / 48.0        # 0.366 of the four rotors' 48 N
+    # As a climb rate 0.3 would descend; as thrust below the weight it stays on the floor.
+    assert stream(1.5, weight_fraction - 0.06).z == 0.0
+    # 0.5 would hold altitude as a climb rate; as thrust above the weight it climbs.
+    assert stream(1.5, weight_fraction + 0.06).vz < -0.3
 
 
 # Last: it stops the module's vehicle.
 def test_shutdown_reports_timing_and_the_tlog_holds_both_directions(vehicle):
     m = vehicle.connect()
+    m.mav.set_attitude_target_send(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.5)   # in STABILIZE: logged, ignored
+    assert recv(m, "HEARTBEAT") is not None    # a step later: the setpoint has been read
     vehicle.proc.send_signal(signal.SIGTERM)
     st = recv(m, "STATUSTEXT", 10, cond=lambda s: s.text.startswith("SITL stop"))
     assert st is not None and "p99" in st.text

@@ -39,28 +39,22 @@ class OuterLoopKilled(BaseException):
     commands); a BaseException so that its own `except Exception` (level and land) does not catch it."""
 
 
-class LockstepFlight:
-    """One flight. `sitl_argv` / `outer_argv`: each program's own flags (their MAVLink and Zenoh flags are
-    not used: the socketpair and the local router stand for them)."""
+class LockstepSitl:
+    """sitl alone on a lockstep clock, from its own flags (its MAVLink and Zenoh flags are not used: clients
+    join over socketpairs, sessions on the local router); time moves when `advance` is called, or while
+    an outer loop flown with it (LockstepFlight) waits."""
 
-    def __init__(self, sitl_argv=(), outer_argv=()):
-        from outer_loop.main import OuterLoop, parse_args
+    def __init__(self, sitl_argv=()):
         from sitl.main import SitlProcess, build_parser
 
         self.clock = LockstepClock()
         self.router = LocalRouter()
-        vehicle_end, outer_end = socket.socketpair()
-        self._outer_end = outer_end
         sitl_args = build_parser().parse_args([*sitl_argv, "--rt-priority", "0"])
-        self.sitl = SitlProcess(sitl_args, self.clock, LocalSession(self.router),
-                                mavlink_sockets=[("lockstep:outer-loop", vehicle_end)])
+        self.sitl = SitlProcess(sitl_args, self.clock, LocalSession(self.router), mavlink_sockets=[])
         self.keys = self.sitl.keys
         self.truth: list[tuple] = []     # (capture realtime [s], x, y, z, psi) of every truth pose
         self._watch = LocalSession(self.router)
         self._watch.declare_subscriber(self.keys.truth_pose, self._on_truth)
-        self.outer_args = parse_args([*outer_argv, "--rt-priority", "0"])
-        self.outer = OuterLoop(self.outer_args, self.clock, LocalSession(self.router),
-                               connect=lambda sysid, comp: SocketConnection(outer_end, "lockstep:sitl", sysid, comp))
         self.sitl_alive = True
         self.sitl.start()
         self.clock.add_loop(self.sitl.loop, self.sitl.step)
@@ -84,6 +78,25 @@ class LockstepFlight:
             out.extend(conn.mav.parse_buffer(data) or [])
         return out
 
+    def stream(self, conn: SocketConnection, seconds: float, send=None, period_s: float = 0.02) -> list:
+        """send(conn.mav) every period_s (None: nothing) for `seconds` of simulated time, as a client's
+        loop would; every message that arrived meanwhile."""
+        got = []
+        for _ in range(max(1, int(round(seconds / period_s)))):
+            if send is not None:
+                send(conn.mav)
+            self.advance(period_s)
+            got += self.received(conn)
+        return got
+
+    def command(self, conn: SocketConnection, cmd: int, *params: float, wait_s: float = 0.1):
+        """COMMAND_LONG to the vehicle; its COMMAND_ACK's result (None: no answer within wait_s)."""
+        p = list(params) + [0.0] * (7 - len(params))
+        conn.mav.command_long_send(self.sitl.sysid, 1, cmd, 0, *p)
+        acks = [m for m in self.stream(conn, wait_s, period_s=0.01)
+                if m.get_type() == "COMMAND_ACK" and m.command == cmd]
+        return acks[-1].result if acks else None
+
     def when(self, condition, act, period_s: float = 0.01) -> None:
         """act() once, at the first tick (every period_s of simulated time) at which condition() holds."""
         def check():
@@ -92,13 +105,6 @@ class LockstepFlight:
                 return False
             return True
         self.every(period_s, check)
-
-    def phase(self) -> str | None:
-        """The phase of the outer loop's newest log row (None before its log is open)."""
-        from outer_loop.flight_log import COL, PHASES
-
-        log = self.outer.log
-        return None if log is None else PHASES[int(log.row[COL["phase"]])]
 
     def session(self) -> LocalSession:
         """A Zenoh session of its own on the flight's router (a publisher, a recorder)."""
@@ -125,6 +131,39 @@ class LockstepFlight:
     def t_sim(self) -> float:
         return self.sitl.sim.t
 
+    def stop_sitl(self) -> dict:
+        """End sitl as SIGTERM would (its report written if --report was given); its final status."""
+        if not self.sitl_alive:
+            return {}
+        self.clock.remove_loop(self.sitl.step)
+        self.sitl.stop_reason = "SIGTERM"
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.sitl.shutdown()
+        self.sitl_alive = False
+        return self.sitl.status()
+
+
+class LockstepFlight(LockstepSitl):
+    """sitl and outer-loop, each from its own flags, joined by a socketpair and the local router."""
+
+    def __init__(self, sitl_argv=(), outer_argv=()):
+        from outer_loop.main import OuterLoop, parse_args
+
+        super().__init__(sitl_argv)
+        vehicle_end, outer_end = socket.socketpair()
+        self._outer_end = outer_end
+        self.sitl.endpoint.attach(vehicle_end, "lockstep:outer-loop")
+        self.outer_args = parse_args([*outer_argv, "--rt-priority", "0"])
+        self.outer = OuterLoop(self.outer_args, self.clock, LocalSession(self.router),
+                               connect=lambda sysid, comp: SocketConnection(outer_end, "lockstep:sitl", sysid, comp))
+
+    def phase(self) -> str | None:
+        """The phase of the outer loop's newest log row (None before its log is open)."""
+        from outer_loop.flight_log import COL, PHASES
+
+        log = self.outer.log
+        return None if log is None else PHASES[int(log.row[COL["phase"]])]
+
     # -- the flight --------------------------------------------------------------------------
     def fly(self) -> dict:
         """The outer loop from its preparation to its exit; returns what fly_live returns for a process
@@ -143,17 +182,6 @@ class LockstepFlight:
                     self.outer.log.close()
         return {"returncode": code, "stdout": out.getvalue(), "stderr": err.getvalue(),
                 "log": self.outer_args.log, "truth": np.array(sorted(self.truth))}
-
-    def stop_sitl(self) -> dict:
-        """End sitl as SIGTERM would (its report written if --report was given); its final status."""
-        if not self.sitl_alive:
-            return {}
-        self.clock.remove_loop(self.sitl.step)
-        self.sitl.stop_reason = "SIGTERM"
-        with contextlib.redirect_stdout(io.StringIO()):
-            self.sitl.shutdown()
-        self.sitl_alive = False
-        return self.sitl.status()
 
 
 def fly(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, duration: float = 35.0,
