@@ -312,7 +312,7 @@ def test_guid_options_bit_3_makes_thrust_collective_thrust():
 def test_shutdown_reports_timing_and_the_tlog_holds_both_directions(vehicle):
     m = vehicle.connect()
     m.mav.set_attitude_target_send(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.5)   # in STABILIZE: logged, ignored
-    assert recv(m, "HEARTBEAT") is not None    # a step later: the setpoint has been read
+    assert command(m, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 100000) is not None
     vehicle.proc.send_signal(signal.SIGTERM)
     st = recv(m, "STATUSTEXT", 10, cond=lambda s: s.text.startswith("SITL stop"))
     assert st is not None and "p99" in st.text
@@ -320,7 +320,8 @@ def test_shutdown_reports_timing_and_the_tlog_holds_both_directions(vehicle):
     out = vehicle.output()
     assert "stopped (SIGTERM)" in out and "lateness p50" in out
     rep = report(vehicle.tmp / "report.json")
-    assert rep["timing"]["samples"] > 1000 and rep["timing"]["lateness_us"]["p99"] > 0
+    assert rep["timing"]["samples"] == pytest.approx(rep["t_sim_s"] / 0.002, abs=1)   # one per step
+    assert rep["timing"]["lateness_us"]["p99"] > 0
     log = mavutil.mavlink_connection(str(vehicle.tmp / "run.tlog"))
     kinds = set()
     while (msg := log.recv_match()) is not None:

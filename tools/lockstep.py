@@ -72,10 +72,11 @@ class LockstepSitl:
 
     @staticmethod
     def received(conn: SocketConnection) -> list:
-        """Every message that has arrived on a client's connection since the last call."""
+        """Every message that has arrived on a client's connection since the last call (read as pymavlink
+        reads, so the connection's own state - flightmode, motors_armed(), messages - follows)."""
         out = []
-        while data := conn.recv(65536):
-            out.extend(conn.mav.parse_buffer(data) or [])
+        while (msg := conn.recv_msg()) is not None:
+            out.append(msg)
         return out
 
     def stream(self, conn: SocketConnection, seconds: float, send=None, period_s: float = 0.02) -> list:
