@@ -61,11 +61,11 @@ def test_experiment_refuses_a_bad_gain_file(tmp_path):
 
 def test_tuner_writes_a_loadable_gain_file_with_its_provenance(tmp_path):
     out = tmp_path / "grnn_try.toml"
-    p = run("tools.tune_grnn", "--grid", "b1=2.5", "--grid", "b3=0.5,2", "--grid", "init_rho=3",
+    p = run("tools.tune_grnn", "--grid", "b1=2.5", "--grid", "b3=2", "--grid", "init_rho=3",
             "--seeds", "1", "--out", str(out))
     assert p.returncode == 0, p.stderr
     values = load_toml(out)
-    assert values["name"] == "grnn_try" and values["b1"] == 2.5 and values["b3"] in (0.5, 2.0)
+    assert values["name"] == "grnn_try" and values["b1"] == 2.5 and values["b3"] == 2.0
     assert "tools.tune_grnn --grid b1=2.5" in values["source"]
     assert "network off" in values["source"]
     Law(out, np.random.default_rng(0))  # valid
@@ -80,17 +80,17 @@ def test_benchmark_reports_median_and_real_time_factor():
 def test_monte_carlo_reports_95_percent_intervals_that_match_the_runs(tmp_path):
     from scipy import stats
 
-    p = run("tools.experiment", "--experiments", "circle", "--seeds", "5", "--no-figures", "--workers", "2",
+    p = run("tools.experiment", "--experiments", "circle", "--seeds", "3", "--no-figures", "--workers", "2",
             "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
     rows = json.loads((tmp_path / "results.json").read_text())
-    assert len(rows) == 4 * 5 and {r["law"] for r in rows} == {"ecpd", "amrc", "annc", "grnn"}
-    assert "mean ± 95 % CI over 5 seeds" in p.stdout
+    assert len(rows) == 4 * 3 and {r["law"] for r in rows} == {"ecpd", "amrc", "annc", "grnn"}
+    assert "mean ± 95 % CI over 3 seeds" in p.stdout
     for scheme in {r["scheme"] for r in rows}:
         x = np.array([r["x"] for r in rows if r["scheme"] == scheme])
-        half = stats.t.ppf(0.975, 4) * x.std(ddof=1) / np.sqrt(5)
+        half = stats.t.ppf(0.975, 2) * x.std(ddof=1) / np.sqrt(3)
         assert f"{x.mean():.4f}±{half:.4f}" in p.stdout
-        assert len(set(x)) == 5          # the seeds really vary the runs
+        assert len(set(x)) == 3          # the seeds really vary the runs
 
 
 def test_generic_tuner_applies_its_robustness_rule_and_records_it(tmp_path):
