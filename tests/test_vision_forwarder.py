@@ -19,7 +19,10 @@ from sitl.vehicle_profile import load_profile
 from tests.sitl_harness import ROOT, sitl
 
 
-@pytest.mark.parametrize("message", external_nav.MESSAGES)
+# The program pair in real time for the message ArduPilot's own documentation uses; sitl's reading of the
+# other one is checked in lockstep below (and both run by hand with -m slow).
+@pytest.mark.parametrize("message", [pytest.param(m, marks=() if m == external_nav.VISION_POSITION_ESTIMATE
+                                                  else pytest.mark.slow) for m in external_nav.MESSAGES])
 def test_forwarded_poses_match_sitls_truth_and_bad_parameters_are_named(tmp_path, message):
     report, fwd_report = tmp_path / "sitl.json", tmp_path / "fwd.json"
     with sitl(tmp_path, "--report", str(report), "--start", "0.5,-1.0,0,1.0", scenario="lab") as v:
@@ -51,6 +54,32 @@ def test_forwarded_poses_match_sitls_truth_and_bad_parameters_are_named(tmp_path
     assert nav["position_error_m"]["rms"] < 0.003        # lab mocap noise 0.5 mm, float32 on the wire
     assert nav["yaw_error_rad"]["max"] < 0.02            # yaw noise 2 mrad
     assert 0.0 < nav["last_age_s"] < 0.2                 # 12 ms of mocap latency, then Zenoh and MAVLink
+
+
+@pytest.mark.parametrize("message", external_nav.MESSAGES)
+def test_sitl_reads_either_message_and_measures_it_against_its_truth(message):
+    """sitl's own code in lockstep (tools.lockstep): its truth poses, turned into the message as
+    vision-forwarder turns them (external_nav.message_fields) and sent back at 30 Hz, are counted by kind
+    and compared with its truth at their capture times."""
+    from bridge import pose_codec
+    from tools.lockstep import LockstepSitl
+
+    v = LockstepSitl(("--start", "0.5,-1.0,0,1.0", "--scenario", "lab"))
+    m = v.client()
+    poses = []
+    v.session().declare_subscriber(v.keys.truth_pose, lambda s: poses.append(pose_codec.decode(s.payload.to_bytes())))
+    cov = external_nav.covariance(None, None)
+    send = getattr(m.mav, f"{message.lower()}_send")
+    sent = 0
+    for _ in range(60):
+        v.advance(1 / 30)
+        send(**external_nav.message_fields(poses[-1], message, cov, 0))
+        sent += 1
+    v.advance(0.05)
+    nav = v.sitl.status()["external_nav"]
+    assert nav["counts"]["received"] == sent and nav["counts"][message.upper()] == sent
+    assert nav["counts"]["compared"] == sent
+    assert nav["position_error_m"]["rms"] < 1e-5 and nav["yaw_error_rad"]["max"] < 1e-5   # float32 on the wire
 
 
 def test_message_fields_are_ned_frd_with_the_capture_time_and_round_trip():
