@@ -17,7 +17,9 @@ from tests.test_mocap_bridge import Collector
 KEYS = VehicleKeys()
 
 
-@pytest.mark.parametrize("allow", [False, True])
+# CI runs the bridge with commands allowed (one allowed, one not on its list: forwarded, refused); without
+# --allow-commands nothing is forwarded (by hand, -m slow; the verdicts are checked in process below).
+@pytest.mark.parametrize("allow", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_telemetry_topics_and_commands_only_when_allowed(tmp_path, allow):
     own = f"tcp/127.0.0.1:{free_port()}"
     report = tmp_path / "tb.json"
@@ -45,6 +47,8 @@ def test_telemetry_topics_and_commands_only_when_allowed(tmp_path, allow):
                                                0, 0, 0, 0, 0).pack(sender)
             col.session.put(f"{KEYS.root}/command/mavlink", frame)
             col.session.put(f"{KEYS.root}/command/mavlink", b"not a frame")
+            col.session.put(f"{KEYS.root}/command/mavlink", sender.command_long_encode(   # not on the allow list
+                1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 9, 0, 0, 0, 0, 0).pack(sender))   # LAND
             hb, t_end = None, time.monotonic() + 2.5      # the newest HEARTBEAT (older ones are queued)
             while time.monotonic() < t_end:
                 hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5) or hb
@@ -65,7 +69,8 @@ def test_telemetry_topics_and_commands_only_when_allowed(tmp_path, allow):
     assert any("no setpoint" in p["text"] for p in got["statustext"]), got["statustext"]
     counts = json.loads(report.read_text())["counts"]
     if allow:
-        assert not armed_after and counts["commands_forwarded"] == 1 and counts["commands_refused"] == 1
+        assert not armed_after and counts["commands_forwarded"] == 1 and counts["commands_refused"] == 2
+        assert {"STABILIZE", "GUIDED_NOGPS"} == {p["name"] for p in got["mode"]}   # LAND never reached it
     else:
         assert armed_after and counts["commands_forwarded"] == 0
 
