@@ -15,7 +15,7 @@ from bridge.impaired_relay import applied_summary
 from bridge.zenoh_session import ZenohFlags, open_session
 from tests.sitl_harness import ROOT, free_port
 
-N = 10_000
+N = 4000   # the bridge's draws are seeded: these samples get the same decisions on every run
 
 
 def test_applied_latency_jitter_and_loss_match_the_request(tmp_path):

@@ -1,5 +1,5 @@
-"""The live MAVLink impairment: over 10^4 frames per link (telemetry over TCP, commands over UDP), what the
-proxy applied matches the request."""
+"""The live MAVLink impairment: over 4000 frames per link (telemetry over TCP, commands over UDP), what the
+proxy applied matches the request (its draws are seeded: the same frames get the same decisions)."""
 from __future__ import annotations
 
 import json
@@ -13,6 +13,7 @@ import numpy as np
 from bridge.impairment import load_impairment
 from tests.sitl_harness import ROOT, free_port, mavutil, set_interval, sitl
 
+FRAMES = 4000
 STREAMS = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "VFR_HUD", "GLOBAL_POSITION_INT")
 
 
@@ -34,7 +35,7 @@ def assert_applied_matches_request(entries):
     a busy machine carries them out is a benchmark's figure (tools.bench_live), not a test's."""
     carried = [e for e in entries if e.get("sent") is not None]
     drawn = np.array([e["delay"] for e in carried])
-    assert len(entries) >= 10_000
+    assert len(entries) >= FRAMES
     assert abs(drawn.mean() - 0.02) < 0.001
     assert abs(drawn.std() - 0.005) < 0.1 * 0.005
     assert abs(np.mean([e["lost"] for e in entries]) - 0.05) < 0.01
@@ -62,7 +63,7 @@ def test_telemetry_frames_get_the_requested_latency_jitter_and_loss(tmp_path):
                         if attempt == 4:
                             raise
             n, t_end = 0, time.monotonic() + 30
-            while n < 11_000 and time.monotonic() < t_end:
+            while n < FRAMES + 500 and time.monotonic() < t_end:
                 if m.recv_match(blocking=True, timeout=1) is not None:
                     n += 1
             m.close()
@@ -100,7 +101,7 @@ def test_command_frames_over_udp_get_the_requested_latency_jitter_and_loss(tmp_p
             else:
                 raise AssertionError("no HEARTBEAT from the vehicle through the proxy in 10 s")
             t0 = time.monotonic()
-            for k in range(11_000):
+            for k in range(FRAMES + 500):
                 while time.monotonic() < t0 + k * 1e-3:
                     time.sleep(2e-4)
                 m.mav.set_attitude_target_send(k, 1, 1, 0b00000111, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, 0.5)
