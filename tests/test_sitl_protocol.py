@@ -177,21 +177,15 @@ def _status(vehicle) -> dict:
 
 def _lockstep_armed(*sitl_argv, params=(), streams=("ATTITUDE", "LOCAL_POSITION_NED", "ATTITUDE_TARGET")):
     """sitl in lockstep (tools.lockstep: its own code, a client over a socketpair, simulated time), the
-    streams asked for at 50 Hz, the parameters set, in GUIDED_NOGPS and armed, as a client does it."""
+    parameters set, the streams asked for at 50 Hz, in GUIDED_NOGPS and armed, as a client does it."""
     v = LockstepSitl(("--warmup", "0.5", "--scenario", "nominal", *sitl_argv))
     m = v.client()
-    for name in streams:
-        assert v.command(m, M.MAV_CMD_SET_MESSAGE_INTERVAL, getattr(M, f"MAVLINK_MSG_ID_{name}"), 20000) == 0
     for name, value in params:
         m.mav.param_set_send(1, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
         echo = [x for x in v.stream(m, 0.1) if x.get_type() == "PARAM_VALUE" and x.param_id == name]
         assert echo and echo[-1].param_value == value
-    assert v.command(m, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 20) == 0
-    for _ in range(20):   # refused until the pre-arm checks pass (the warm-up), as ArduCopter does
-        if v.command(m, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0:
-            return v, m
-        v.advance(0.3)
-    raise AssertionError("arming refused")
+    v.arm_guided(m, {name: 50.0 for name in streams})
+    return v, m
 
 
 def _latest(msgs, kind):

@@ -98,6 +98,35 @@ class LockstepSitl:
                 if m.get_type() == "COMMAND_ACK" and m.command == cmd]
         return acks[-1].result if acks else None
 
+    def arm_guided(self, conn: SocketConnection, streams: dict | None = None) -> None:
+        """As a client readies the vehicle: the streams asked for ({name: Hz}), GUIDED_NOGPS, armed (refused
+        until the pre-arm checks pass, as ArduCopter does: retried)."""
+        from pymavlink.dialects.v20 import ardupilotmega as mav
+
+        for name, hz in (streams or {}).items():
+            if self.command(conn, mav.MAV_CMD_SET_MESSAGE_INTERVAL, getattr(mav, f"MAVLINK_MSG_ID_{name}"),
+                            1e6 / hz) != mav.MAV_RESULT_ACCEPTED:
+                raise RuntimeError(f"the vehicle refused the {name} stream")
+        if self.command(conn, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 20) != 0:
+            raise RuntimeError("the vehicle refused GUIDED_NOGPS")
+        for _ in range(40):
+            if self.command(conn, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED:
+                return
+            self.advance(0.3)
+        raise RuntimeError("the vehicle refused to arm for 12 s")
+
+    def feed(self, conn: SocketConnection, data: bytes) -> None:
+        """Raw bytes to the vehicle as fast as its link takes them (a flood, a fuzzer): what the socket
+        buffer holds now, then a step for the vehicle to read it, until all is sent."""
+        view = memoryview(data)
+        while view:
+            try:
+                n = conn.port.send(view)
+            except BlockingIOError:
+                n = 0
+            view = view[n:]
+            self.advance(0.002)
+
     def when(self, condition, act, period_s: float = 0.01) -> None:
         """act() once, at the first tick (every period_s of simulated time) at which condition() holds."""
         def check():
