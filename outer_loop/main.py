@@ -64,13 +64,13 @@ from outer_loop.cycle import (DISARMED, DONE, EXIT_DISARMED, EXIT_FAILED_AFTER_A
 from outer_loop.estimator import PoseEstimator, load_estimator
 from outer_loop.flight_log import FAILSAFES, PHASES, FlightLogWriter, read_log
 from outer_loop.flight_plan import TAKEOFF_SPEED_M_S, TAKEOFF_TIMEOUT_S, FlightPlan
-from outer_loop.laws import NORMALIZED, Law
+from outer_loop.laws import LAWS, NORMALIZED, Law
 from outer_loop.laws.common import STATE_SIZE
 from outer_loop.pose_input import RING as POSE_RING, PoseInput
 from outer_loop import identify
 from outer_loop.references import TrajectoryError, by_name, check_feasible
 
-SCHEMES = ("amrc", "annc", "ecpd", "grnn")
+SCHEMES = tuple(sorted(LAWS))
 SCALE_PARAMS = ("QB_PITCH_MAX", "QB_ROLL_MAX", "QB_CLIMB_MAX", "QB_YAWRATE_MAX")
 DIRECT_PARAMS = ("QB_DIRECT_ENABLE", "QB_DIR_F_MAX", "QB_DIR_TRP_MAX", "QB_DIR_TY_MAX")
 # The parameters the normalized command's meaning depends on (watched in flight: a change lands the vehicle).
@@ -93,7 +93,7 @@ _PROFILE_PART = {"command_scale": {k: Num(0.0, 100.0) for k in
                  # what the estimator's innovation gate needs: the largest acceleration the vehicle can have
                  "body": {"mass_kg": Num(0.01, 1000.0), "inertia_kg_m2": Num(1e-6, 1e3, length=3)},
                  "rotors": {"force_max_n": Num(0.01, 1e4), "yaw_torque_max_nm": Num(1e-4, 1e3)},
-                 "outer_loop": {k: Text() for k in ("ecpd", "grnn", "amrc", "annc", "refused_why")},
+                 "outer_loop": {k: Text() for k in (*LAWS, "refused_why")},
                  # the attitude input shaping the lean lag depends on (ATC_INPUT_TC on ArduCopter; 0: none)
                  "embedded": {"input_tc_s": Num(0.0, 10.0)}}
 # the profile's figures the vehicle's own parameters must agree with (what its gain sets were analysed on)
@@ -210,7 +210,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     if args.log == args.report:
         ap.error("--log and --report must be different files")
     if args.identify:
-        if args.scheme not in ("ecpd", "grnn") or args.shadow:
+        if LAWS[args.scheme].command_kind != NORMALIZED or args.shadow:
             ap.error("--identify flies a normalized law (ecpd or grnn), not in --shadow")
         # a hover at the start point, with the excitation, then land
         args.trajectory, args.duration = "hover", identify.EXCITATION_S + 1.0

@@ -17,6 +17,7 @@ import pytest
 
 from bridge.keys import VehicleKeys
 from outer_loop.flight_log import COL, FAILSAFES, PHASES, read_log
+from outer_loop.laws import LAWS
 from tests.sitl_harness import ROOT, free_port, mavutil, sitl
 from tools import lockstep
 from tools.live_experiment import batch_score, fly_live
@@ -53,7 +54,7 @@ def _lands_disarms_and_matches_the_batch_run(r, scheme, out):
     assert log[:, COL["t_traj"]].max() >= LIVE_S
     rep = json.loads((out / f"{scheme}.json").read_text())
     assert rep["exit_code"] == 0 and rep["failsafe_events"] == {"planned_land": 1}
-    batch = batch_score({"grnn": "grnn_stable", "ecpd": "ecpd_paper"}[scheme], "lemniscate", "lab", 0, duration=LIVE_S)
+    batch = batch_score(LAWS[scheme].default_gains, "lemniscate", "lab", 0, duration=LIVE_S)
     assert r["score"]["pos"] == pytest.approx(batch["pos"], rel=0.25)
 
 

@@ -14,7 +14,8 @@ from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile
 from tools.batch_flight import FlightSetup, fly
 from tools.metrics import position_error_rms, tracking_rms
-from tools.stability import condition_51, is_stable, pade
+from outer_loop.laws.grnn import condition_51
+from tools.stability import is_stable, pade
 from tools.tune import dump_gains
 
 PROFILE, LAB = load_profile("qball2"), load_scenario("lab")

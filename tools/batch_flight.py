@@ -224,7 +224,7 @@ class FlightSetup:
 
     profile: VehicleProfile
     scenario: Scenario
-    gains_file: str
+    gains: str | dict                      # a gain file (name or path), or its table (outer_loop.laws.Law)
     reference: Reference
     seed: int = 0
     duration_s: float = 35.0
@@ -290,7 +290,7 @@ def fly(setup: FlightSetup) -> FlightResult:
     plant = scenario.plant(profile)
     ep = profile.embedded()
     dp = scenario.disturbances(profile)
-    law = Law(setup.gains_file, rng_law)
+    law = Law(setup.gains, rng_law)
     wind = DrydenWind(scenario.wind, dt, rng_wind).series(n_steps)
     imu = draw_imu(scenario.imu, rng_imu, n_steps)
     mocap_period = 1.0 / scenario.mocap["rate_hz"]

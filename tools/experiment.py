@@ -25,7 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from bridge.config import Num, check, load_toml
-from outer_loop.laws import Law
+from outer_loop.laws import Law, default_gain_sets
 from outer_loop.references import by_name, check_trajectories
 from sitl.scenario import Scenario, load_scenario
 from sitl.vehicle_profile import load_profile
@@ -37,7 +37,6 @@ _CELL = {"x": Num(0, 10), "y": Num(0, 10), "z": Num(0, 10), "psi_deg": Num(0, 10
 _PAPER_SCHEMA = {exp: {law: _CELL for law in ("ecpd", "amrc", "annc", "grnn")}
                  for exp in ("lemniscate", "circle")}
 TABLE_KEYS = (("x", "x~ [m]"), ("y", "y~ [m]"), ("z", "z~ [m]"), ("psi_deg", "psi~ [deg]"))
-DEFAULT_GAINS = ("ecpd_paper", "amrc_paper", "annc_paper", "grnn_stable")
 SUMMARY_KEYS = ("x", "y", "z", "psi_deg", "pos", "F", "tau_x", "tau_y", "tau_z")
 
 
@@ -51,7 +50,7 @@ class Scheme:
 
     law: str
     gain_set: str
-    gains_file: str
+    gains: str
 
     @property
     def label(self) -> str:
@@ -67,10 +66,10 @@ def _fly_one(job) -> dict:
     """One flight's figures of merit (runs in a worker process)."""
     exp, s, seed, vehicle, scenario_arg, setup_kw = job
     profile, scenario = _loaded(vehicle, scenario_arg)
-    r = fly(FlightSetup(profile, scenario, s.gains_file, by_name(exp), seed=seed, **setup_kw))
+    r = fly(FlightSetup(profile, scenario, s.gains, by_name(exp), seed=seed, **setup_kw))
     rms = tracking_rms(r)
     return {"experiment": exp, "scheme": s.label, "law": s.law, "gain_set": s.gain_set,
-            "gains_file": s.gains_file, "scenario": scenario.name, "seed": seed,
+            "gains_file": s.gains, "scenario": scenario.name, "seed": seed,
             "diverged": r.diverged, "pose_lost": r.pose_lost, "flown_s": (r.steps - 1) / profile.rate_hz,
             **rms, "pos": position_error_rms(rms), **{f"count_{k}": v for k, v in r.counters.items()}}
 
@@ -106,7 +105,7 @@ def run_all(schemes, experiments, scenario, seeds, vehicle="qball2", progress=Tr
     if keep_results_for_seed is not None:
         profile, loaded = _loaded(vehicle, scenario)
         for exp in experiments:
-            kept[exp] = [fly(FlightSetup(profile, loaded, s.gains_file, by_name(exp),
+            kept[exp] = [fly(FlightSetup(profile, loaded, s.gains, by_name(exp),
                                          seed=keep_results_for_seed, **setup_kw)) for s in schemes]
     return rows, kept
 
@@ -230,7 +229,7 @@ def write_results(rows: list[dict], out_dir: Path) -> tuple[Path, Path]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="Batch reproduction of the paper's Tables 1-2.")
     ap.add_argument("--gains", action="append",
-                    help=f"gain file or name, one table column each (default: {', '.join(DEFAULT_GAINS)})")
+                    help=f"gain file or name, one table column each (default: {', '.join(default_gain_sets())})")
     ap.add_argument("--experiments", default="lemniscate,circle")
     ap.add_argument("--scenario", default="lab")
     ap.add_argument("--vehicle", default="qball2")
@@ -244,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     try:
-        schemes = [scheme_of(g) for g in (args.gains or DEFAULT_GAINS)]
+        schemes = [scheme_of(g) for g in (args.gains or default_gain_sets())]
         experiments = args.experiments.split(",")
         scenario_name = load_scenario(args.scenario).name
         profile = load_profile(args.vehicle)

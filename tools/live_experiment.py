@@ -28,6 +28,7 @@ from bridge import frames, pose_codec
 from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, open_session
 from outer_loop.flight_log import COL, read_log
+from outer_loop.laws import DIRECT, LAWS
 from outer_loop.main import QBALL_PROFILE, SCHEMES, default_gains, load_vehicle_scale
 from outer_loop.references import by_name, check_feasible
 from tools.metrics import WINDOW_S, position_error_rms
@@ -137,7 +138,7 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     mav, zen = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{zen}"
     helpers: list[subprocess.Popen] = []     # bridge, proxy, load: stopped by PID in the end
-    direct = ("--direct",) if scheme in ("amrc", "annc") else ()
+    direct = ("--direct",) if LAWS[scheme].command_kind == DIRECT else ()   # sitl must accept thrust/torques
     jitter = ("--loop-jitter-s", str(imp.loop_jitter_s)) if imp is not None and imp.loop_jitter_s > 0 else ()
     natnet = free_port() if layout == "hardware" else None
     hardware = ("--natnet", f"127.0.0.1:{natnet}", "--no-zenoh-poses") if natnet else ()

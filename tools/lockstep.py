@@ -32,6 +32,7 @@ from bridge.clock import LockstepClock
 from bridge.local_session import LocalRouter, LocalSession
 from bridge.realtime import DeadlineClock
 from bridge.socket_link import SocketConnection
+from outer_loop.laws import DIRECT, LAWS
 
 
 class OuterLoopKilled(BaseException):
@@ -222,7 +223,7 @@ def fly(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, durat
     from outer_loop.flight_log import read_log
 
     out.mkdir(parents=True, exist_ok=True)
-    direct = ("--direct",) if scheme in ("amrc", "annc") else ()
+    direct = ("--direct",) if LAWS[scheme].command_kind == DIRECT else ()   # sitl must accept thrust/torques
     sitl_report = out / f"sitl-{scheme}-{trajectory}.json"
     log_path = out / f"outer-{scheme}-{trajectory}.qblog"
     flight = LockstepFlight(

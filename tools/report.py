@@ -23,6 +23,7 @@ import sys
 from pathlib import Path
 
 from outer_loop.cycle import LOST_POSE_S, STALE_POSE_S
+from outer_loop.laws.grnn import condition_51
 from tools import stability
 from tools.experiment import flight_jobs, paper_results, ranking, run_all, run_jobs, scheme_of, summarize
 from tools.metrics import improvement_percent
@@ -220,7 +221,7 @@ def stability_lines(gain_sets, scenario: str) -> list[str]:
             lines.append(f"| `{g}` | {v.axis} | {v.case or '-'} | {v.max_real_pole:+.3f} | {dm} | "
                          f"{'stable' if v.stable else '**unstable**'} |")
     law = stability.verdicts("grnn_paper", scenario)[0]
-    ok = stability.condition_51(law.values)
+    ok = condition_51(law.values)
     lines += ["", "Condition (51), alpha_i (2 b1 - alpha_i^3) > 1/b2^2, for the printed GRNN gains: "
               + ", ".join(f"{a} {'holds' if o else 'violated'}" for a, o in zip(stability.AXES, ok)) + "."]
     return lines

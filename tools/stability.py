@@ -45,7 +45,8 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from outer_loop.estimator import load_estimator
-from outer_loop.laws import Law
+from outer_loop.laws import NORMALIZED, Law
+from outer_loop.laws.grnn import TYPICAL
 from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile
 
@@ -240,128 +241,44 @@ class Vehicle:
 # -- laws -----------------------------------------------------------------------------------
 
 AXES = ("x", "y", "z", "psi")
-
-
-def loops(law: Law, veh: Vehicle, timing: Timing, est) -> dict[str, list[tuple[str, Tf]]]:
-    """axis -> [(case label, loop transfer function L(s) including the sensing path)]."""
-    v = law.values
-
-    def sensed(i: int, a1: float, a0: float) -> Tf:
-        return estimator_sensing(timing, est.q[i], est.r[i], a1, a0)
-    out: dict[str, list[tuple[str, Tf]]] = {}
-    if law.name in ("ecpd", "grnn"):
-        k_u = np.array(v["k_u"])
-        for i, axis in enumerate(AXES):
-            plant = veh.normalized_plant(axis)
-            if law.name == "ecpd":
-                c = Tf(P([1.0 / k_u[i]]), ONE) * sensed(i, v["k_d"][i], v["k_p"][i])
-                out[axis] = [("", c * plant)]
-            else:
-                cases = []
-                kb = v["b1"] * v["b2"]
-                h_typ = grnn_typical_h(v)
-                for h_name, h in ((TYPICAL, h_typ), ("h=1/m", 1.0 / v["neurons"]), ("h=1", 1.0)):
-                    ki = v["b3"] * v["b2"] * h
-                    # (b1 b2 + ki / s) r / K_u with r = e' + alpha e
-                    c = Tf((kb * S + ki) * (1.0 / k_u[i]), S) * sensed(i, 1.0, v["alpha"][i])
-                    cases.append((h_name, c * plant))
-                out[axis] = cases
-        return out
-    inner = delay(timing.inner_delay_s)
-    for i, axis in enumerate(AXES[:3]):
-        att = 1 if axis == "x" else 0       # x is driven by pitch, y by roll
-        if axis == "z":
-            body = Tf(ONE, (S + veh.d[2]) * S * veh.m) * veh.rotor
-            if law.name == "amrc":
-                c = sensed(2, v["k_d"][2], v["k_p"][2])
-            else:
-                h = _annc_h(law)
-                c = Tf((v["k_v"] * S + v["adapt_gain"] * h) * law.values["mass_kg"], S) * sensed(2, 1.0, v["lambda"][2])
-            out[axis] = [("", c * body)]
-            continue
-        g_att = _attitude_closed_loop(law, veh, att, inner)
-        if law.name == "amrc":
-            c = Tf(P([1.0 / (v["mass_kg"] * veh.g)]), ONE) * sensed(i, v["k_d"][i], v["k_p"][i])
-        else:
-            h = _annc_h(law)
-            c = Tf((v["k_v"] * S + v["adapt_gain"] * h) * (1.0 / veh.g), S) * sensed(i, 1.0, v["lambda"][i])
-        out[axis] = [("", c * g_att * veh.translation(i))]
-    out["psi"] = [(IMU_LOOP, _attitude_open_loop(law, veh, 2, inner))]
-    return out
-
-
 IMU_LOOP = "attitude loop"   # closed on the IMU, not on the mocap: its margin is a phase margin
 
 
-TYPICAL = "h typical"
+def loops(law: Law, veh: Vehicle, timing: Timing, est) -> dict[str, list[tuple[str, Tf]]]:
+    """axis -> [(case label, loop transfer function L(s) including the sensing path)], from the law's own
+    linearization (its spec's: outer_loop.laws.contract) and this vehicle."""
+    lin = law.spec.linearization(law.values)
+
+    def controller(i: int, m) -> Tf:
+        """The law's command on axis i per unit of the true coordinate, through the estimator."""
+        return Tf(P(list(m.num)), P(list(m.den))) * estimator_sensing(timing, est.q[i], est.r[i], m.a1, m.a0)
+    if law.command_kind == NORMALIZED:
+        return {axis: [(m.case, controller(i, m) * veh.normalized_plant(axis)) for m in lin.axes[axis]]
+                for i, axis in enumerate(AXES)}
+    inner = delay(timing.inner_delay_s)
+    out: dict[str, list[tuple[str, Tf]]] = {}
+    for i, axis in enumerate(AXES[:3]):
+        if axis == "z":
+            body = Tf(ONE, (S + veh.d[2]) * S * veh.m) * veh.rotor
+            out[axis] = [(m.case, controller(2, m) * body) for m in lin.axes[axis]]
+            continue
+        att = 1 if axis == "x" else 0       # x is driven by pitch, y by roll
+        g_att = _attitude_closed_loop(lin.attitude[att], veh, att, inner)
+        out[axis] = [(m.case, controller(i, m) * g_att * veh.translation(i)) for m in lin.axes[axis]]
+    out["psi"] = [(IMU_LOOP, _attitude_open_loop(lin.attitude[2], veh, 2, inner))]
+    return out
 
 
-def grnn_typical_h(values: dict, draws: int = 200) -> float:
-    """Mean |H|^2 of the GRNN at its initialization (the file's centre range and rho(0)), on the reference.
-
-    The network's integral gain is b3 b2 |H|^2; |H|^2 lies in [1/m, 1] (uniform to one
-    neuron winning). Its value where the flight starts (r-bar = (1, 0, ..., 0), the
-    centres drawn as the law draws them, a fixed generator) is what the
-    linearization uses for the verdict; both bounds are reported beside it."""
-    from outer_loop.laws.grnn import N_IN
-
-    rng = np.random.default_rng(0)
-    m = int(values["neurons"])
-    rbar = np.zeros(N_IN)
-    rbar[0] = 1.0
-    total = 0.0
-    for _ in range(draws):
-        c = rng.uniform(-values["init_centre_range"], values["init_centre_range"], (m, N_IN))
-        a = -np.sum((rbar - c) ** 2, axis=1) / (2.0 * values["init_rho"] ** 2)
-        h = np.exp(a - a.max())
-        h /= h.sum()
-        total += float(h @ h)
-    return total / draws
-
-
-def _annc_h(law: Law) -> float:
-    """|P(0)|^2 of the RBF network at zero error (the operating point of the linearization)."""
-    c = np.array(law.values["centres"])
-    inv_s2 = 1.0 / np.array(law.values["sigma"]) ** 2
-    p = np.exp(-np.outer(c ** 2, inv_s2).sum(axis=1))
-    return float(p @ p)
-
-
-def _attitude_parts(law: Law, veh: Vehicle, i: int):
-    """(feedback polynomial on the angle F(s), feed-forward polynomial on the target G(s)):
-    torque = G(s) eta_d - F(s) eta, before the rotors; plant J s^2 + J c s."""
-    v = law.values
-    j = np.array(law.values["inertia_kg_m2"])[i]
-    if law.name == "amrc":
-        lam, ks = v["lambda"][i], v["k_s"][i]
-        jc = j * v["damping_per_s"][i]
-        # tau = J lam (eta_d' - eta') + J c (eta_d' + lam eta~) + K_s (eta_d' + lam eta~ - eta')
-        tc = v["derivative_tc_s"] if i < 2 else 0.0
-        deriv = Tf(S, P([tc, 1.0]))
-        feedback = P([j * lam + ks, jc * lam + ks * lam])
-        ff_num = (P([j * lam + jc + ks, 0.0]) + P([(jc + ks) * lam]) * deriv.den)
-        return feedback, Tf(ff_num, deriv.den)
-    kw, ke = v["k_w"], v["k_eta"]
-    # tau = J (k_w (eta_d' - eta') + k_eta (eta_d' + k_w eta~ - eta'))
-    tc = v["derivative_tc_s"] if i < 2 else 0.0
-    deriv_den = P([tc, 1.0])
-    feedback = P([j * (kw + ke), j * ke * kw])
-    ff_num = P([j * (kw + ke), 0.0]) + P([j * ke * kw]) * deriv_den
-    return feedback, Tf(ff_num, deriv_den)
-
-
-def _attitude_open_loop(law: Law, veh: Vehicle, i: int, inner: Tf) -> Tf:
-    fb, _ = _attitude_parts(law, veh, i)
+def _attitude_open_loop(model, veh: Vehicle, i: int, inner: Tf) -> Tf:
     plant = Tf(ONE, P([veh.j[i], veh.j[i] * veh.c[i], 0.0])) * veh.rotor
-    return Tf(fb, ONE) * plant * inner
+    return Tf(P(list(model.feedback)), ONE) * plant * inner
 
 
-def _attitude_closed_loop(law: Law, veh: Vehicle, i: int, inner: Tf) -> Tf:
-    """eta / eta_d of the direct law's attitude loop."""
-    _, ff = _attitude_parts(law, veh, i)
-    loop = _attitude_open_loop(law, veh, i, inner)   # fb * plant: the plant's numerator is the delay's
+def _attitude_closed_loop(model, veh: Vehicle, i: int, inner: Tf) -> Tf:
+    """eta / eta_d of the direct law's attitude loop (torque = ff eta_d - feedback eta, plant J s^2 + J c s)."""
+    loop = _attitude_open_loop(model, veh, i, inner)   # fb * plant: the plant's numerator is the delay's
     # eta = plant (ff eta_d - fb eta)  ->  eta/eta_d = plant ff / (1 + fb plant)
-    return Tf(inner.num * ff.num, ff.den * (loop.den + loop.num))
+    return Tf(inner.num * P(list(model.ff_num)), P(list(model.ff_den)) * (loop.den + loop.num))
 
 
 # -- margins ---------------------------------------------------------------------------------
@@ -453,12 +370,7 @@ def accel_limit_margin(law: Law, veh: Vehicle, timing: Timing, est) -> float:
         veh.shaping_slowdown = 1.0
 
 
-def condition_51(values: dict) -> list[bool]:
-    """(51): alpha_i (2 b1 - alpha_i^3) > 1 / b2^2, per axis."""
-    return [a * (2 * values["b1"] - a ** 3) > 1.0 / values["b2"] ** 2 for a in values["alpha"]]
-
-
-def verdicts(gains: str, scenario: str = "lab", vehicle: str = "qball2", control_rate_hz: float = 500.0):
+def verdicts(gains: str | dict, scenario: str = "lab", vehicle: str = "qball2", control_rate_hz: float = 500.0):
     law = Law(gains, np.random.default_rng(0))
     profile, sc = load_profile(vehicle), load_scenario(scenario)
     veh = Vehicle(profile, sc)
@@ -486,7 +398,7 @@ def smallest_margin(vs: list[AxisVerdict], axes=AXES) -> float:
     return 0.0 if not all(v.stable for v in sel) else min(v.delay_margin_s for v in sel)
 
 
-def is_stable(gains: str, **kw) -> bool:
+def is_stable(gains: str | dict, **kw) -> bool:
     """The verdict: every axis stable."""
     return all(v.stable for v in deciding(verdicts(gains, **kw)[1]))
 
@@ -520,10 +432,8 @@ def main(argv=None) -> int:
                 f"   accel-limit margin {'inf' if math.isinf(v.accel_limit_margin) else f'x{v.accel_limit_margin:.2f}'}")
             print(f"  {v.axis:4s} {v.case:14s} max Re(pole) {v.max_real_pole:+9.3f} 1/s   delay margin {dm:>10}"
                   f"{am}   {'stable' if v.stable else 'UNSTABLE'}")
-        if law.name == "grnn":
-            ok = condition_51(law.values)
-            print("  (51) alpha_i (2 b1 - alpha_i^3) > 1/b2^2: "
-                  + ", ".join(f"{a}: {'holds' if o else 'violated'}" for a, o in zip(AXES, ok)))
+        for note in law.spec.linearization(law.values).notes:   # the law's own conditions (GRNN's (51))
+            print(f"  {note}")
         print(f"  verdict: {'stable' if is_stable(g, scenario=args.scenario, vehicle=args.vehicle, control_rate_hz=args.control_rate) else 'UNSTABLE'}")
         print()
     return 0 if feasible else 1

@@ -29,7 +29,6 @@ import os
 import re
 import shlex
 import sys
-import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -89,24 +88,21 @@ def apply(base: dict, grid, combo) -> dict:
 
 
 def _score(job) -> tuple[float, bool]:
-    """(objective, any divergence) of one candidate, given as gain-file text."""
-    text, order_dir, vehicle, scenario_name, experiments, seeds, rate = job
+    """(objective, any divergence) of one candidate, given as its gain table (checked as a file would be)."""
+    values, vehicle, scenario_name, experiments, seeds, rate = job
     profile, scenario = load_profile(vehicle), load_scenario(scenario_name)
-    with tempfile.TemporaryDirectory(dir=order_dir) as tmp:
-        path = Path(tmp) / "candidate.toml"
-        path.write_text(text)
-        scores, diverged = [], False
-        for exp in experiments:
-            for seed in seeds:
-                r = fly(FlightSetup(profile, scenario, str(path), by_name(exp), seed=seed, control_rate_hz=rate))
-                diverged |= r.diverged
-                scores.append(position_rms(tracking_rms(r)))
+    scores, diverged = [], False
+    for exp in experiments:
+        for seed in seeds:
+            r = fly(FlightSetup(profile, scenario, values, by_name(exp), seed=seed, control_rate_hz=rate))
+            diverged |= r.diverged
+            scores.append(position_rms(tracking_rms(r)))
     return (math.inf if diverged else float(np.mean(scores))), diverged
 
 
-def score_all(texts: list[str], vehicle, scenario, experiments, seeds, workers=None, desc="candidates",
+def score_all(candidates: list[dict], vehicle, scenario, experiments, seeds, workers=None, desc="candidates",
               control_rate_hz: float = 500.0):
-    jobs = [(t, None, vehicle, scenario, experiments, seeds, control_rate_hz) for t in texts]
+    jobs = [(c, vehicle, scenario, experiments, seeds, control_rate_hz) for c in candidates]
     workers = workers or os.cpu_count() or 1
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         return list(tqdm(pool.map(_score, jobs), total=len(jobs), desc=desc, file=sys.stderr))
@@ -144,16 +140,15 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
         raise SystemExit(f"tune: {e}") from None
     combos = list(itertools.product(*(g[2] for g in grid)))
     candidates = [apply(base, grid, c) for c in combos]
-    texts = [dump_gains(v, order) for v in candidates]
+    tables = list(candidates)
     if args.margin_key:
-        texts += [dump_gains(dict(v, **{args.margin_key: _scaled(v[args.margin_key], args.margin)}), order)
-                  for v in candidates]
-    margins = [robust_margin(t, args.scenario, args.vehicle, args.control_rate) for t in texts[:len(combos)]]
+        tables += [dict(v, **{args.margin_key: _scaled(v[args.margin_key], args.margin)}) for v in candidates]
+    margins = [robust_margin(t, args.scenario, args.vehicle, args.control_rate) for t in tables[:len(combos)]]
     robust = [m >= args.min_delay_margin / 1e3 for m in margins]
-    todo = [t for i, t in enumerate(texts) if robust[i % len(combos)]]
+    todo = [t for i, t in enumerate(tables) if robust[i % len(combos)]]
     flown = iter(score_all(todo, args.vehicle, args.scenario, experiments, seeds, args.workers,
                            control_rate_hz=args.control_rate) if todo else [])
-    scores = [next(flown) if robust[i % len(combos)] else (math.inf, True) for i in range(len(texts))]
+    scores = [next(flown) if robust[i % len(combos)] else (math.inf, True) for i in range(len(tables))]
     plain = scores[:len(combos)]
     stressed = scores[len(combos):] if args.margin_key else [(0.0, False)] * len(combos)
 
@@ -189,14 +184,11 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
     return 0
 
 
-def robust_margin(text: str, scenario: str, vehicle: str, control_rate_hz: float = 500.0) -> float:
+def robust_margin(values: dict, scenario: str, vehicle: str, control_rate_hz: float = 500.0) -> float:
     """The smallest delay margin [s] over the axes (0 if any axis is unstable), by tools.stability."""
     from tools.stability import smallest_margin, verdicts
 
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "candidate.toml"
-        path.write_text(text)
-        _, vs, _ = verdicts(str(path), scenario, vehicle, control_rate_hz)
+    _, vs, _ = verdicts(values, scenario, vehicle, control_rate_hz)
     return smallest_margin(vs)
 
 

@@ -15,14 +15,14 @@ from __future__ import annotations
 
 import sys
 
-from tools.tune import dump_gains, main as tune_main, score_all
+from tools.tune import main as tune_main, score_all
 
 DEFAULT_GRID = ["b1=1.5,2.0,2.5", "b3=0.5,1.0,2.0", "init_rho=1.0,3.0"]
 
 
 def network_off(values: dict, order: list[str], args, experiments, seeds, objective: float) -> str:
     frozen = dict(values, b3=0.0, b4=0.0, b5=0.0, init_weight_range=0.0)
-    (j_frozen, _), = score_all([dump_gains(frozen, order)], args.vehicle, args.scenario, experiments, seeds,
+    (j_frozen, _), = score_all([frozen], args.vehicle, args.scenario, experiments, seeds,
                                workers=1, desc="network off", control_rate_hz=args.control_rate)
     return (f" The same set with the network off (Phi_hat = 0, b3 = b4 = b5 = 0) scores {j_frozen:.5f} m: "
             f"the network's own share is {j_frozen - objective:.5f} m.")

@@ -1,42 +1,35 @@
 """Outer-loop laws: the registry and the object form the processes use.
 
-Each law module supplies a gain schema/loader, a memory factory and a compiled
-kernel with the contract in outer_loop.laws.common. `Law` wraps one: the batch
-experiment hands `law.kernel`, `law.gains` and `law.memory` to its compiled
-loop; the live process calls `law.step` - the same code either way.
+Each law module exports one spec (outer_loop.laws.contract.LawSpec): its
+compiled kernel with the contract in outer_loop.laws.common, its gains
+declared once (the file schema and the kernel's record), its memory, its
+command kind, its default gain set and its linearization. `LAWS` is the
+registry of the four; `Law` wraps one with its gains and memory: the batch
+experiment hands `law.gains` and `law.memory` to its compiled loop
+(outer_loop.laws.dispatch), the live process calls `law.step` - the same
+code either way.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, NamedTuple
+from typing import Callable, NamedTuple
 
 import numpy as np
 
 from bridge.config import ConfigError, load_toml
 from outer_loop.laws import amrc, annc, ecpd, grnn
 from outer_loop.laws.common import DIRECT, NORMALIZED
+from outer_loop.laws.contract import LawSpec
 
 GAINS_DIR = Path(__file__).resolve().parent.parent / "gains"
 
-
-@dataclass(frozen=True)
-class LawSpec:
-    name: str
-    kernel: Callable
-    command_kind: int
-    load_gains: Callable[[Any], tuple[Any, dict]]
-    new_memory: Callable[[Any, dict, np.random.Generator], Any]
+# The order of the paper's tables: the baseline first, the paper's law last.
+LAWS: dict[str, LawSpec] = {spec.name: spec for spec in (ecpd.SPEC, amrc.SPEC, annc.SPEC, grnn.SPEC)}
 
 
-LAWS: dict[str, LawSpec] = {
-    "ecpd": LawSpec("ecpd", ecpd.ecpd_step, NORMALIZED, ecpd.load_gains,
-                    lambda g, v, rng: ecpd.new_memory(g)),
-    "grnn": LawSpec("grnn", grnn.grnn_step, NORMALIZED, grnn.load_gains,
-                    grnn.memory_from_file_values),
-    "amrc": LawSpec("amrc", amrc.amrc_step, DIRECT, amrc.load_gains, amrc.new_memory),
-    "annc": LawSpec("annc", annc.annc_step, DIRECT, annc.load_gains, annc.new_memory),
-}
+def default_gain_sets() -> list[str]:
+    """The gain set each law flies when none is named, in the tables' order."""
+    return [spec.default_gains for spec in LAWS.values()]
 
 
 class Command(NamedTuple):
@@ -53,16 +46,23 @@ def gains_path(name_or_path: str | Path) -> Path:
 
 
 class Law:
-    """A law with its gains and its adaptive memory; step() is pure given that memory."""
+    """A law with its gains and its adaptive memory; step() is pure given that memory.
 
-    def __init__(self, gains_file: str | Path, rng: np.random.Generator):
-        path = gains_path(gains_file)
-        kind = load_toml(path).get("law")
+    `gains`: a gain file (a name in outer_loop/gains or a path), or its table as a dict (a tuner's
+    candidate: checked against the same schema, nothing written)."""
+
+    def __init__(self, gains: str | Path | dict, rng: np.random.Generator):
+        if isinstance(gains, dict):
+            table, self.path = gains, f"<{gains.get('name', 'unnamed')} gains>"
+        else:
+            path = gains_path(gains)
+            table, self.path = load_toml(path), str(path)
+        kind = table.get("law")
         if not isinstance(kind, str) or kind not in LAWS:
-            raise ConfigError(f"{path}: law = {kind!r} is not one of {sorted(LAWS)}")
+            raise ConfigError(f"{self.path}: law = {kind!r} is not one of {sorted(LAWS)}")
         self.spec = LAWS[kind]
-        self.path = str(path)
-        self.gains, self.values = self.spec.load_gains(path)
+        self.values = self.spec.gains.values(table, self.path)
+        self.gains = self.spec.gains.to_record(self.values)
         self.memory = self.spec.new_memory(self.gains, self.values, rng)
         self._entry = None
 
@@ -101,4 +101,4 @@ class Law:
         return Command(self.command_kind, out, bool(ok))
 
 
-__all__ = ["Law", "LAWS", "Command", "NORMALIZED", "DIRECT", "gains_path"]
+__all__ = ["Law", "LAWS", "Command", "NORMALIZED", "DIRECT", "default_gain_sets", "gains_path"]

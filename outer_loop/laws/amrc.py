@@ -37,48 +37,31 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from bridge.config import ConfigError, Num, Text, load
+from bridge.config import Num
 from outer_loop.laws.attitude import commanded_attitude, w_times, w_times_derivative, wrap
-from outer_loop.laws.common import inputs_finite
+from outer_loop.laws.common import DIRECT, inputs_finite
+from outer_loop.laws.contract import (AttitudeModel, AxisModel, Gain, GainDeclaration, LawSpec, Linearization,
+                                      mass_inside_bounds)
 
-GAINS_SCHEMA = {
-    "law": Text(("amrc",)),
-    "name": Text(),
-    "source": Text(),
-    "mass_kg": Num(0.1, 100.0),                # m^(0), the nominal model
-    "gravity_m_s2": Num(0.0, 20.0),
-    "inertia_kg_m2": Num(1e-5, 10.0, length=3),   # chi^(0) part 1
-    "damping_per_s": Num(0.0, 100.0, length=3),   # chi^(0) part 2 (J c)
-    "k_p": Num(0.0, 1e4, length=3),
-    "k_d": Num(0.0, 1e4, length=3),
-    "k_s": Num(0.0, 1e3, length=3),
-    "lambda": Num(0.0, 1e3, length=3),
-    "gamma_p": Num(0.0, 1e3),
-    "epsilon": Num(0.0, 1e3),
-    "gamma_eta": Num(0.0, 1e3, length=6),
-    "mass_bounds_kg": Num(0.01, 100.0, length=2),
-    "inertia_floor_kg_m2": Num(1e-7, 1.0),
-    "thrust_max_n": Num(0.1, 1e4),
-    "tilt_max_rad": Num(0.01, 1.5),
-    "derivative_tc_s": Num(1e-4, 1.0),
-}
-
-
-class AmrcGains(NamedTuple):
-    g: float
-    k_p: np.ndarray
-    k_d: np.ndarray
-    k_s: np.ndarray
-    lam: np.ndarray
-    gamma_p: float
-    epsilon: float
-    gamma_eta: np.ndarray
-    mass_lo: float
-    mass_hi: float
-    inertia_floor: float
-    thrust_max: float
-    tilt_max: float
-    derivative_tc: float
+GAINS = GainDeclaration("amrc", "AmrcGains", __name__, [
+    Gain("mass_kg", Num(0.1, 100.0), fields=()),                  # m^(0), the nominal model (the memory's)
+    Gain("gravity_m_s2", Num(0.0, 20.0), fields=("g",)),
+    Gain("inertia_kg_m2", Num(1e-5, 10.0, length=3), fields=()),   # chi^(0) part 1
+    Gain("damping_per_s", Num(0.0, 100.0, length=3), fields=()),   # chi^(0) part 2 (J c)
+    Gain("k_p", Num(0.0, 1e4, length=3)),
+    Gain("k_d", Num(0.0, 1e4, length=3)),
+    Gain("k_s", Num(0.0, 1e3, length=3)),
+    Gain("lambda", Num(0.0, 1e3, length=3), fields=("lam",)),
+    Gain("gamma_p", Num(0.0, 1e3)),
+    Gain("epsilon", Num(0.0, 1e3)),
+    Gain("gamma_eta", Num(0.0, 1e3, length=6)),
+    Gain("mass_bounds_kg", Num(0.01, 100.0, length=2), fields=("mass_lo", "mass_hi"), to_record=tuple),
+    Gain("inertia_floor_kg_m2", Num(1e-7, 1.0), fields=("inertia_floor",)),
+    Gain("thrust_max_n", Num(0.1, 1e4), fields=("thrust_max",)),
+    Gain("tilt_max_rad", Num(0.01, 1.5), fields=("tilt_max",)),
+    Gain("derivative_tc_s", Num(1e-4, 1.0), fields=("derivative_tc",)),
+], check_values=mass_inside_bounds)
+AmrcGains = GAINS.record
 
 
 class AmrcMemory(NamedTuple):
@@ -90,18 +73,7 @@ class AmrcMemory(NamedTuple):
     y: np.ndarray          # (3, 6) the regressor, kept so the step allocates nothing
 
 
-def load_gains(path) -> tuple[AmrcGains, dict]:
-    v = load(path, GAINS_SCHEMA)
-    lo, hi = v["mass_bounds_kg"]
-    if not lo < v["mass_kg"] < hi:
-        raise ConfigError(f"{path}: mass_kg must lie inside mass_bounds_kg")
-    return AmrcGains(v["gravity_m_s2"], np.array(v["k_p"]), np.array(v["k_d"]), np.array(v["k_s"]),
-                     np.array(v["lambda"]), v["gamma_p"], v["epsilon"], np.array(v["gamma_eta"]),
-                     lo, hi, v["inertia_floor_kg_m2"], v["thrust_max_n"], v["tilt_max_rad"],
-                     v["derivative_tc_s"]), v
-
-
-def new_memory(gains: AmrcGains, values: dict, rng=None) -> AmrcMemory:
+def new_memory(gains, values: dict, rng=None) -> AmrcMemory:
     j = np.array(values["inertia_kg_m2"])
     chi = np.concatenate([j, j * np.array(values["damping_per_s"])])
     return AmrcMemory(np.array([values["mass_kg"]]), chi, np.zeros(3), np.zeros(2), np.zeros((8, 6)),
@@ -187,3 +159,25 @@ def amrc_step(gains, mem, state, ref, dt, out):
         if not math.isfinite(out[i]):
             ok = False
     return ok
+
+
+def linearize(values: dict) -> Linearization:
+    """About hover: z, the thrust per unit height error, PD: (k_d s + k_p); x, y, the tilt asked per unit
+    error, (k_d s + k_p) / (m g) (the adaptive m^ at its nominal value). The attitude loop per angle
+    (tau = J lam (eta_d' - eta') + J c (eta_d' + lam eta~) + K_s (eta_d' + lam eta~ - eta'), eta_d' through
+    the dirty derivative of time constant tc on roll and pitch) as feedback and feed-forward."""
+    v = values
+    mg = v["mass_kg"] * v["gravity_m_s2"]
+    axes = {axis: [AxisModel("", (1.0 / mg,), (1.0,), v["k_d"][i], v["k_p"][i])] for i, axis in enumerate(("x", "y"))}
+    axes["z"] = [AxisModel("", (1.0,), (1.0,), v["k_d"][2], v["k_p"][2])]
+    attitude = []
+    for i in range(3):
+        j, lam, ks = v["inertia_kg_m2"][i], v["lambda"][i], v["k_s"][i]
+        jc = j * v["damping_per_s"][i]
+        den = np.poly1d([v["derivative_tc_s"] if i < 2 else 0.0, 1.0])
+        ff = np.poly1d([j * lam + jc + ks, 0.0]) + np.poly1d([(jc + ks) * lam]) * den
+        attitude.append(AttitudeModel((j * lam + ks, jc * lam + ks * lam), tuple(ff.coeffs), tuple(den.coeffs)))
+    return Linearization(axes, tuple(attitude))
+
+
+SPEC = LawSpec("amrc", amrc_step, GAINS, new_memory, DIRECT, "amrc_paper", linearize)

@@ -32,55 +32,35 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from bridge.config import Num, Text, load
+from bridge.config import Num
 from outer_loop.laws.attitude import (commanded_attitude, w_inverse_transpose_times, w_times,
                                       w_times_derivative, wrap)
-from outer_loop.laws.common import inputs_finite
+from outer_loop.laws.common import DIRECT, inputs_finite
+from outer_loop.laws.contract import AttitudeModel, AxisModel, Gain, GainDeclaration, LawSpec, Linearization
 
-GAINS_SCHEMA = {
-    "law": Text(("annc",)),
-    "name": Text(),
-    "source": Text(),
-    "mass_kg": Num(0.1, 100.0),
-    "gravity_m_s2": Num(0.0, 20.0),
-    "inertia_kg_m2": Num(1e-5, 10.0, length=3),
-    "centres": Num(-100.0, 100.0, length=7),
-    "sigma": Num(1e-3, 1e3, length=6),
-    "adapt_gain": Num(0.0, 1e3),
-    "lambda": Num(0.0, 1e3, length=3),
-    "k_v": Num(0.0, 1e3),
-    "k_w": Num(0.0, 1e3),
-    "rho_w": Num(0.0, 10.0),
-    "k_eta": Num(0.0, 1e3),
-    "rho_eta": Num(0.0, 10.0),
-    "weight_max": Num(0.0, 1e3),
-    "integral_max": Num(0.0, 100.0),
-    "thrust_max_n": Num(0.1, 1e4),
-    "tilt_max_rad": Num(0.01, 1.5),
-    "derivative_tc_s": Num(1e-4, 1.0),
-}
+GAINS = GainDeclaration("annc", "AnncGains", __name__, [
+    Gain("mass_kg", Num(0.1, 100.0), fields=("m",)),
+    Gain("gravity_m_s2", Num(0.0, 20.0), fields=("g",)),
+    Gain("inertia_kg_m2", Num(1e-5, 10.0, length=3), fields=("j",)),
+    Gain("centres", Num(-100.0, 100.0, length=7)),
+    Gain("sigma", Num(1e-3, 1e3, length=6), fields=("inv_sigma2",),
+         to_record=lambda sigma: (1.0 / np.array(sigma) ** 2,)),
+    Gain("adapt_gain", Num(0.0, 1e3), fields=("adapt",)),
+    Gain("lambda", Num(0.0, 1e3, length=3), fields=("lam",)),
+    Gain("k_v", Num(0.0, 1e3)),
+    Gain("k_w", Num(0.0, 1e3)),
+    Gain("rho_w", Num(0.0, 10.0)),
+    Gain("k_eta", Num(0.0, 1e3)),
+    Gain("rho_eta", Num(0.0, 10.0)),
+    Gain("weight_max", Num(0.0, 1e3), fields=("w_max",)),
+    Gain("integral_max", Num(0.0, 100.0), fields=("int_max",)),
+    Gain("thrust_max_n", Num(0.1, 1e4), fields=("thrust_max",)),
+    Gain("tilt_max_rad", Num(0.01, 1.5), fields=("tilt_max",)),
+    Gain("derivative_tc_s", Num(1e-4, 1.0), fields=("derivative_tc",)),
+])
+AnncGains = GAINS.record
 N_NEURONS = 7
 N_INPUT = 6
-
-
-class AnncGains(NamedTuple):
-    m: float
-    g: float
-    j: np.ndarray
-    centres: np.ndarray
-    inv_sigma2: np.ndarray
-    adapt: float
-    lam: np.ndarray
-    k_v: float
-    k_w: float
-    rho_w: float
-    k_eta: float
-    rho_eta: float
-    w_max: float
-    int_max: float
-    thrust_max: float
-    tilt_max: float
-    derivative_tc: float
 
 
 class AnncMemory(NamedTuple):
@@ -93,15 +73,7 @@ class AnncMemory(NamedTuple):
     scratch: np.ndarray    # (10, 6)
 
 
-def load_gains(path) -> tuple[AnncGains, dict]:
-    v = load(path, GAINS_SCHEMA)
-    return AnncGains(v["mass_kg"], v["gravity_m_s2"], np.array(v["inertia_kg_m2"]), np.array(v["centres"]),
-                     1.0 / np.array(v["sigma"]) ** 2, v["adapt_gain"], np.array(v["lambda"]), v["k_v"],
-                     v["k_w"], v["rho_w"], v["k_eta"], v["rho_eta"], v["weight_max"], v["integral_max"],
-                     v["thrust_max_n"], v["tilt_max_rad"], v["derivative_tc_s"]), v
-
-
-def new_memory(gains: AnncGains, values: dict, rng=None) -> AnncMemory:
+def new_memory(gains, values: dict, rng=None) -> AnncMemory:
     return AnncMemory(np.zeros((N_NEURONS, 3)), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(2),
                       np.zeros(N_NEURONS), np.zeros((10, 6)))
 
@@ -196,3 +168,35 @@ def annc_step(gains, mem, state, ref, dt, out):
         if not math.isfinite(out[i]):
             ok = False
     return ok
+
+
+def network_h(values: dict) -> float:
+    """|P(0)|^2 of the RBF network at zero error (the operating point of the linearization)."""
+    c = np.array(values["centres"])
+    inv_s2 = 1.0 / np.array(values["sigma"]) ** 2
+    p = np.exp(-np.outer(c ** 2, inv_s2).sum(axis=1))
+    return float(p @ p)
+
+
+def linearize(values: dict) -> Linearization:
+    """About hover, with the network's weights an integral action of gain A |P(0)|^2 on gamma = e' +
+    lambda e: z, the thrust per unit error, m (k_v s + A h) / s; x, y, the tilt asked, (k_v s + A h) / (g s).
+    The attitude loop per angle (tau = J (k_w (eta_d' - eta') + k_eta (eta_d' + k_w eta~ - eta')), the sign
+    terms left out, eta_d' through the dirty derivative on roll and pitch) as feedback and feed-forward."""
+    v = values
+    h = network_h(v)
+    k_v, adapt = v["k_v"], v["adapt_gain"]
+    axes = {axis: [AxisModel("", (k_v / v["gravity_m_s2"], adapt * h / v["gravity_m_s2"]), (1.0, 0.0), 1.0,
+                             v["lambda"][i])] for i, axis in enumerate(("x", "y"))}
+    axes["z"] = [AxisModel("", (k_v * v["mass_kg"], adapt * h * v["mass_kg"]), (1.0, 0.0), 1.0, v["lambda"][2])]
+    kw, ke = v["k_w"], v["k_eta"]
+    attitude = []
+    for i in range(3):
+        j = v["inertia_kg_m2"][i]
+        den = np.poly1d([v["derivative_tc_s"] if i < 2 else 0.0, 1.0])
+        ff = np.poly1d([j * (kw + ke), 0.0]) + np.poly1d([j * ke * kw]) * den
+        attitude.append(AttitudeModel((j * (kw + ke), j * ke * kw), tuple(ff.coeffs), tuple(den.coeffs)))
+    return Linearization(axes, tuple(attitude))
+
+
+SPEC = LawSpec("annc", annc_step, GAINS, new_memory, DIRECT, "annc_paper", linearize)

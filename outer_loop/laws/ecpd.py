@@ -10,36 +10,30 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from bridge.config import Num, Text, load
-from outer_loop.laws.common import normalized_command, tracking_errors, inputs_finite
+from bridge.config import Num
+from outer_loop.laws.common import NORMALIZED, normalized_command, tracking_errors, inputs_finite
+from outer_loop.laws.contract import AXES, AxisModel, Gain, GainDeclaration, LawSpec, Linearization
 
-GAINS_SCHEMA = {
-    "law": Text(("ecpd",)),
-    "name": Text(),
-    "source": Text(),
-    "k_u": Num(1e-3, 1e4, length=4),
-    "k_p": Num(0.0, 1e4, length=4),
-    "k_d": Num(0.0, 1e4, length=4),
-}
-
-
-class EcpdGains(NamedTuple):
-    k_u: np.ndarray
-    k_p: np.ndarray
-    k_d: np.ndarray
+GAINS = GainDeclaration("ecpd", "EcpdGains", __name__, [
+    Gain("k_u", Num(1e-3, 1e4, length=4)),
+    Gain("k_p", Num(0.0, 1e4, length=4)),
+    Gain("k_d", Num(0.0, 1e4, length=4)),
+])
+EcpdGains = GAINS.record
 
 
 class EcpdMemory(NamedTuple):
     scratch: np.ndarray  # (3, 4): e, e', v
 
 
-def load_gains(path) -> tuple[EcpdGains, dict]:
-    v = load(path, GAINS_SCHEMA)
-    return EcpdGains(np.array(v["k_u"]), np.array(v["k_p"]), np.array(v["k_d"])), v
-
-
-def new_memory(gains: EcpdGains, rng: np.random.Generator | None = None) -> EcpdMemory:
+def new_memory(gains=None, values=None, rng: np.random.Generator | None = None) -> EcpdMemory:
     return EcpdMemory(np.zeros((3, 4)))
+
+
+def linearize(values: dict) -> Linearization:
+    """About zero error, per axis: u = (k_d s + k_p) e / k_u (the feed-forward does not enter the loop)."""
+    return Linearization({axis: [AxisModel("", (1.0 / values["k_u"][i],), (1.0,), values["k_d"][i], values["k_p"][i])]
+                          for i, axis in enumerate(AXES)})
 
 
 @njit(cache=True)
@@ -51,3 +45,6 @@ def ecpd_step(gains, mem, state, ref, dt, out):
     for i in range(4):
         v[i] = ref[8 + i] - gains.k_p[i] * e[i] - gains.k_d[i] * edot[i]
     return normalized_command(state[3], gains.k_u, v, out)
+
+
+SPEC = LawSpec("ecpd", ecpd_step, GAINS, new_memory, NORMALIZED, "ecpd_paper", linearize)

@@ -23,41 +23,29 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from bridge.config import Num, Text, load
-from outer_loop.laws.common import normalized_command, tracking_errors, inputs_finite
+from bridge.config import Num
+from outer_loop.laws.common import NORMALIZED, normalized_command, tracking_errors, inputs_finite
+from outer_loop.laws.contract import AXES, AxisModel, Gain, GainDeclaration, LawSpec, Linearization
 
 N_IN = 13  # [1, r (4), e (4), x^w' (4)]
 
-GAINS_SCHEMA = {
-    "law": Text(("grnn",)),
-    "name": Text(),
-    "source": Text(),
-    "k_u": Num(1e-3, 1e4, length=4),
-    "alpha": Num(1e-3, 1e3, length=4),
-    "k_r": Num(0.0, 1e3, length=4),
-    "b1": Num(0.0, 1e4),
-    "b2": Num(1e-6, 1e4),
-    "b3": Num(0.0, 1e4),
-    "b4": Num(0.0, 1e4),
-    "b5": Num(0.0, 1e4),
-    "neurons": Num(1, 1000, integer=True),
-    "init_weight_range": Num(0.0, 100.0),
-    "init_centre_range": Num(0.0, 100.0),
-    "init_rho": Num(1e-3, 1e3),
-    "rho_floor": Num(1e-6, 1e3),
-}
-
-
-class GrnnGains(NamedTuple):
-    k_u: np.ndarray
-    alpha: np.ndarray
-    k_r: np.ndarray
-    b1: float
-    b2: float
-    b3: float
-    b4: float
-    b5: float
-    rho_floor: float
+GAINS = GainDeclaration("grnn", "GrnnGains", __name__, [
+    Gain("k_u", Num(1e-3, 1e4, length=4)),
+    Gain("alpha", Num(1e-3, 1e3, length=4)),
+    Gain("k_r", Num(0.0, 1e3, length=4)),
+    Gain("b1", Num(0.0, 1e4)),
+    Gain("b2", Num(1e-6, 1e4)),
+    Gain("b3", Num(0.0, 1e4)),
+    Gain("b4", Num(0.0, 1e4)),
+    Gain("b5", Num(0.0, 1e4)),
+    # the network's initialization: read by the memory, not by the kernel
+    Gain("neurons", Num(1, 1000, integer=True), fields=()),
+    Gain("init_weight_range", Num(0.0, 100.0), fields=()),
+    Gain("init_centre_range", Num(0.0, 100.0), fields=()),
+    Gain("init_rho", Num(1e-3, 1e3), fields=()),
+    Gain("rho_floor", Num(1e-6, 1e3)),
+])
+GrnnGains = GAINS.record
 
 
 class GrnnMemory(NamedTuple):
@@ -73,14 +61,7 @@ class GrnnMemory(NamedTuple):
     delta_hat: np.ndarray  # (4,) the last disturbance estimate (for logs)
 
 
-def load_gains(path) -> tuple[GrnnGains, dict]:
-    v = load(path, GAINS_SCHEMA)
-    gains = GrnnGains(np.array(v["k_u"]), np.array(v["alpha"]), np.array(v["k_r"]),
-                      v["b1"], v["b2"], v["b3"], v["b4"], v["b5"], v["rho_floor"])
-    return gains, v
-
-
-def new_memory(gains: GrnnGains, rng: np.random.Generator, neurons: int = 5,
+def new_memory(gains, rng: np.random.Generator, neurons: int = 5,
                weight_range: float = 1.0, centre_range: float = 1.0, rho0: float = 1.0) -> GrnnMemory:
     """Initial network: Phi, c uniform in [-range, range] from the caller's generator; rho = rho0."""
     return GrnnMemory(
@@ -93,9 +74,52 @@ def new_memory(gains: GrnnGains, rng: np.random.Generator, neurons: int = 5,
     )
 
 
-def memory_from_file_values(gains: GrnnGains, values: dict, rng: np.random.Generator) -> GrnnMemory:
+def memory_from_values(gains, values: dict, rng: np.random.Generator) -> GrnnMemory:
     return new_memory(gains, rng, values["neurons"], values["init_weight_range"],
                       values["init_centre_range"], values["init_rho"])
+
+
+TYPICAL = "h typical"
+
+
+def typical_h(values: dict, draws: int = 200) -> float:
+    """Mean |H|^2 of the GRNN at its initialization (the file's centre range and rho(0)), on the reference.
+
+    The network's integral gain is b3 b2 |H|^2; |H|^2 lies in [1/m, 1] (uniform to one
+    neuron winning). Its value where the flight starts (r-bar = (1, 0, ..., 0), the
+    centres drawn as the law draws them, a fixed generator) is what the
+    linearization uses for the verdict; both bounds are reported beside it."""
+    rng = np.random.default_rng(0)
+    m = int(values["neurons"])
+    rbar = np.zeros(N_IN)
+    rbar[0] = 1.0
+    total = 0.0
+    for _ in range(draws):
+        c = rng.uniform(-values["init_centre_range"], values["init_centre_range"], (m, N_IN))
+        a = -np.sum((rbar - c) ** 2, axis=1) / (2.0 * values["init_rho"] ** 2)
+        h = np.exp(a - a.max())
+        h /= h.sum()
+        total += float(h @ h)
+    return total / draws
+
+
+def condition_51(values: dict) -> list[bool]:
+    """(51): alpha_i (2 b1 - alpha_i^3) > 1 / b2^2, per axis."""
+    return [a * (2 * values["b1"] - a ** 3) > 1.0 / values["b2"] ** 2 for a in values["alpha"]]
+
+
+def linearize(values: dict) -> Linearization:
+    """About zero error (tanh(b2 r) ~ b2 r, sign(r) left out: K_r = 0 in every set we fly), per axis:
+    u = (b1 b2 + b3 b2 |H|^2 / s) (e' + alpha e) / k_u, the network an integral action whose gain
+    depends on |H|^2: at its typical value and at both bounds (1/m, 1)."""
+    kb = values["b1"] * values["b2"]
+    cases = ((TYPICAL, typical_h(values)), ("h=1/m", 1.0 / values["neurons"]), ("h=1", 1.0))
+    axes = {axis: [AxisModel(name, (kb / values["k_u"][i], values["b3"] * values["b2"] * h / values["k_u"][i]),
+                             (1.0, 0.0), 1.0, values["alpha"][i]) for name, h in cases]
+            for i, axis in enumerate(AXES)}
+    notes = ("(51) alpha_i (2 b1 - alpha_i^3) > 1/b2^2: " + ", ".join(
+        f"{a}: {'holds' if ok else 'violated'}" for a, ok in zip(AXES, condition_51(values))),)
+    return Linearization(axes, notes=notes)
 
 
 @njit(cache=True)
@@ -182,3 +206,6 @@ def grnn_step(gains, mem, state, ref, dt, out):
         for j in range(4):
             mem.phi[i, j] += dt * gains.b3 * mem.h[i] * th[j]
     return True
+
+
+SPEC = LawSpec("grnn", grnn_step, GAINS, memory_from_values, NORMALIZED, "grnn_stable", linearize)

@@ -1,0 +1,72 @@
+"""Every law in the registry keeps the contract (outer_loop.laws.contract): one spec, its gains declared once,
+its default set loadable and flyable, its linearization shaped for its command kind."""
+from __future__ import annotations
+
+import importlib
+
+import numpy as np
+import pytest
+
+from bridge.config import ConfigError, load_toml
+from outer_loop.laws import DIRECT, LAWS, NORMALIZED, Law, default_gain_sets, gains_path
+from outer_loop.laws.common import STATE_SIZE
+from outer_loop.laws.dispatch import law_step
+from sitl.vehicle_profile import load_profile
+
+
+@pytest.mark.parametrize("name", sorted(LAWS))
+def test_each_spec_declares_its_gains_once_and_its_default_set_flies(name):
+    spec = LAWS[name]
+    assert spec.name == name and spec.command_kind in (NORMALIZED, DIRECT)
+    # the record the kernel reads is the declaration's, importable where numba's cache will look for it
+    record = spec.gains.record
+    assert getattr(importlib.import_module(record.__module__), record.__name__) is record
+    assert record._fields == tuple(f for g in spec.gains.gains for f in g.record_fields())
+    # the default set: every declared key, nothing else; it loads as this law
+    table = load_toml(gains_path(spec.default_gains))
+    assert set(table) == set(spec.gains.schema) and table["law"] == name
+    law = Law(spec.default_gains, np.random.default_rng(3))
+    assert law.spec is spec and isinstance(law.gains, record)
+    # built from its values instead of the file: the same record, the same memory for the same seed
+    again = Law(dict(table), np.random.default_rng(3))
+    for a, b in zip(law.gains, again.gains):
+        assert np.array_equal(a, b)
+    for a, b in zip(law.memory, again.memory):
+        assert np.array_equal(a, b)
+    # the kernel, through the object and through the batch loop's dispatch, on the reference at rest
+    state, ref = np.zeros(STATE_SIZE), np.zeros(12)
+    cmd = law.step(state, ref, 0.002)
+    assert cmd.valid and cmd.kind == spec.command_kind and np.all(np.isfinite(cmd.values))
+    out = np.zeros(4)
+    assert law_step(again.gains, again.memory, state, ref, 0.002, out) and np.allclose(out, cmd.values)
+    # a non-finite input is never flown
+    state[0] = np.nan
+    assert not law.step(state, ref, 0.002).valid
+
+
+@pytest.mark.parametrize("name", sorted(LAWS))
+def test_each_linearization_has_the_axes_its_command_kind_needs(name):
+    spec = LAWS[name]
+    lin = spec.linearization(Law(spec.default_gains, np.random.default_rng(0)).values)
+    if spec.command_kind == NORMALIZED:
+        assert set(lin.axes) == {"x", "y", "z", "psi"} and lin.attitude == ()
+    else:
+        assert set(lin.axes) == {"x", "y", "z"} and len(lin.attitude) == 3
+    for models in lin.axes.values():
+        assert models and all(np.all(np.isfinite(m.num)) and np.all(np.isfinite(m.den)) for m in models)
+
+
+def test_a_gain_out_of_its_declared_range_is_refused_from_a_file_or_from_values(tmp_path):
+    table = load_toml(gains_path("ecpd_paper"))
+    bad = dict(table, k_p=[-1.0, 0.0, 0.0, 0.0])
+    with pytest.raises(ConfigError, match="k_p"):
+        Law(bad, np.random.default_rng(0))
+    with pytest.raises(ConfigError, match="not one of"):
+        Law(dict(table, law="pid"), np.random.default_rng(0))
+
+
+def test_the_paper_vehicle_flies_each_laws_default_set():
+    """The QBall profile's gain set per scheme is the registry's default (they cannot drift apart)."""
+    flown = load_profile("qball2").values["outer_loop"]
+    assert {name: flown[name] for name in LAWS} == {name: spec.default_gains for name, spec in LAWS.items()}
+    assert default_gain_sets() == [LAWS[n].default_gains for n in ("ecpd", "amrc", "annc", "grnn")]
