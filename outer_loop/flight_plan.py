@@ -22,14 +22,21 @@ for `duration_s` (its own time starts at 0 there, so a live run's RMS window
 10-35 s is the batch run's); then its last point is held for `hold_s`, and the
 plan asks for LAND. A take-off that has not arrived after `takeoff_timeout_s`
 (TAKEOFF_TIMEOUT_S by default: the vehicle never lifted) goes to LAND as well.
+
+The plan is compiled (plan_advance, plan_phase, plan_reference on a PlanData
+of arrays): the batch loop (tools.batch_flight) flies these functions, and
+FlightPlan, the live process's object, runs the same functions' Python
+bodies (no per-call typing cost in a 500 Hz Python loop).
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
+from outer_loop import cycle
 from outer_loop.references import Reference, reference_at
 
 # The live loop samples the reference once per cycle from Python: the plain-Python
@@ -38,127 +45,197 @@ _sample = reference_at.py_func
 
 TAKEOFF, SETTLE, TRACK, HOLD, LAND = "takeoff", "settle", "track", "hold", "land"
 WAIT = "wait"   # before the plan starts (a shadow run lined up with a replay)
+_NAMES = {cycle.TAKEOFF: TAKEOFF, cycle.SETTLE: SETTLE, cycle.TRACK: TRACK, cycle.HOLD: HOLD, cycle.LAND: LAND}
 TAKEOFF_SPEED_M_S = 0.5     # within every profile's climb limit (ArduCopter's default is 2.5 m/s up)
 TAKEOFF_ACCEL_M_S2 = 0.5    # half ArduCopter's default WPNAV_ACCEL_Z: the vehicle can follow it
 TAKEOFF_LEAD_M = 0.15       # the most the reference may lead the vehicle along the take-off line
 TAKEOFF_TIMEOUT_S = 30.0
 LIFTOFF_M = 0.05            # above its resting height, the vehicle has left the ground
+HOLD_S = 3.0                # long enough to stop (LAND itself holds no position)
+
+# PlanData.state slots
+_LEG, _S, _V, _A, _T, _TAKEOFF_S, _FAILED, _ON_GROUND = range(8)
+
+
+class PlanData(NamedTuple):
+    legs: np.ndarray       # (2, 7): each take-off leg's start (3), direction (3), length
+    n_legs: int
+    start_w: np.ndarray    # (4,) where the vehicle rested (x, y, z, psi)
+    first: np.ndarray      # (12,) the trajectory at its t = 0
+    last: np.ndarray       # (12,) ... and at its end
+    times: np.ndarray      # (4,) settle_s, duration_s, hold_s, takeoff_timeout_s
+    dyaw: float            # the turn from the resting yaw to the trajectory's
+    state: np.ndarray      # (8,) leg, s, v, a, last t, takeoff_s (nan: not yet), failed, on_ground
+
+
+def new_plan(trajectory: Reference, start_w, duration_s: float = 35.0, settle_s: float = 4.0,
+             hold_s: float = HOLD_S, takeoff_timeout_s: float = TAKEOFF_TIMEOUT_S) -> PlanData:
+    start_w = np.asarray(start_w, dtype=float)
+    first, last = np.zeros(12), np.zeros(12)
+    _sample(trajectory, 0.0, first)
+    _sample(trajectory, duration_s, last)
+    above = np.array([start_w[0], start_w[1], first[2]])
+    legs = np.zeros((2, 7))
+    n = 0
+    for a, b in ((start_w[0:3], above), (above, first[0:3])):
+        line = b - a
+        length = float(np.linalg.norm(line))
+        if length > 1e-6:
+            legs[n, 0:3], legs[n, 3:6], legs[n, 6] = a, line / length, length
+            n += 1
+    state = np.zeros(8)
+    state[_TAKEOFF_S] = 0.0 if n == 0 else math.nan
+    state[_ON_GROUND] = 1.0 if n > 0 else 0.0
+    return PlanData(legs, n, start_w.copy(), first, last, np.array([settle_s, duration_s, hold_s, takeoff_timeout_s]),
+                    (first[3] - start_w[3] + math.pi) % (2 * math.pi) - math.pi, state)
+
+
+@njit(cache=True)
+def plan_advance(p, t, position_w, velocity_w):
+    """Move the take-off reference to plan time t, given the vehicle's measured position and velocity (W)."""
+    st = p.state
+    dt = min(0.1, max(0.0, t - st[_T]))
+    st[_T] = max(st[_T], t)
+    if not math.isnan(st[_TAKEOFF_S]) or st[_FAILED] != 0.0:
+        return
+    if t >= p.times[3]:
+        st[_FAILED] = 1.0
+        return
+    if dt <= 0.0:
+        return
+    k = int(st[_LEG])
+    length = p.legs[k, 6]
+    progress = 0.0
+    rate = 0.0
+    for i in range(3):
+        progress += (position_w[i] - p.legs[k, i]) * p.legs[k, 3 + i]
+        rate += velocity_w[i] * p.legs[k, 3 + i]
+    if st[_ON_GROUND] != 0.0:
+        if position_w[2] - p.start_w[2] < LIFTOFF_M:
+            return
+        st[_ON_GROUND] = 0.0    # lifted: the reference starts where the vehicle is, as fast as it climbs
+        st[_S] = min(max(0.0, progress), length)
+        st[_V] = min(TAKEOFF_SPEED_M_S, max(0.0, rate))
+    remaining = length - st[_S]
+    v_target = min(TAKEOFF_SPEED_M_S, math.sqrt(2.0 * TAKEOFF_ACCEL_M_S2 * max(0.0, remaining)))
+    if st[_S] - progress > TAKEOFF_LEAD_M:
+        v_target = 0.0          # the vehicle is not following (yet): wait for it
+    st[_A] = max(-TAKEOFF_ACCEL_M_S2, min(TAKEOFF_ACCEL_M_S2, (v_target - st[_V]) / dt))
+    st[_V] = max(0.0, st[_V] + st[_A] * dt)
+    st[_S] += st[_V] * dt
+    if st[_S] >= length - 1e-4 or (remaining < 0.01 and st[_V] < 0.01):
+        st[_S] = st[_V] = st[_A] = 0.0
+        st[_LEG] += 1.0
+        if int(st[_LEG]) == p.n_legs:
+            st[_LEG] -= 1.0
+            st[_S] = length
+            st[_TAKEOFF_S] = t
+
+
+@njit(cache=True)
+def plan_phase(p, t):
+    """The phase at plan time t (outer_loop.cycle's numbers)."""
+    takeoff_s = p.state[_TAKEOFF_S]
+    if p.state[_FAILED] != 0.0:
+        return cycle.LAND
+    if math.isnan(takeoff_s) or t < takeoff_s:
+        return cycle.TAKEOFF
+    start = takeoff_s + p.times[0]
+    if t < start:
+        return cycle.SETTLE
+    if t < start + p.times[1]:
+        return cycle.TRACK
+    if t < start + p.times[1] + p.times[2]:
+        return cycle.HOLD
+    return cycle.LAND
+
+
+@njit(cache=True)
+def trajectory_time(p, t):
+    """Time on the trajectory's own clock: negative before tracking starts (-settle_s until the take-off
+    has ended, when the clock's zero is not known yet)."""
+    takeoff_s = p.state[_TAKEOFF_S]
+    return -p.times[0] if math.isnan(takeoff_s) else t - takeoff_s - p.times[0]
+
+
+@njit(cache=True)
+def plan_reference(p, ph, out):
+    """The 12-vector (x^w_d, its rate, its acceleration) in phase ph (plan_phase's, now) into out, but
+    while tracking: then True, and the caller samples the trajectory at trajectory_time (compiled or not,
+    as the caller runs: the phase is the caller's too, so a Python caller never enters compiled code)."""
+    if ph == cycle.TRACK:
+        return True
+    for i in range(12):
+        out[i] = 0.0
+    if ph == cycle.HOLD or ph == cycle.LAND:
+        for i in range(4):
+            out[i] = p.last[i]
+        return False
+    if ph == cycle.SETTLE:
+        for i in range(4):
+            out[i] = p.first[i]
+        return False
+    st = p.state
+    k = int(st[_LEG])
+    length = p.legs[k, 6]
+    # the yaw turns on the level leg (or on the only one)
+    turning = k == p.n_legs - 1 and (p.n_legs == 1 or k == 1)
+    frac = st[_S] / length if turning else 0.0
+    for i in range(3):
+        out[i] = p.legs[k, i] + p.legs[k, 3 + i] * st[_S]
+        out[4 + i] = p.legs[k, 3 + i] * st[_V]
+        out[8 + i] = p.legs[k, 3 + i] * st[_A]
+    out[3] = p.start_w[3] + p.dyaw * frac
+    if turning:
+        out[7] = p.dyaw * st[_V] / length
+        out[11] = p.dyaw * st[_A] / length
+    return False
+
+
+_advance, _phase, _traj_time, _reference = (plan_advance.py_func, plan_phase.py_func, trajectory_time.py_func,
+                                            plan_reference.py_func)
 
 
 class FlightPlan:
-    def __init__(self, trajectory: Reference, start_w: np.ndarray, duration_s: float = 35.0, settle_s: float = 4.0,
-                 hold_s: float = 3.0, takeoff_timeout_s: float = TAKEOFF_TIMEOUT_S):
-        # hold: long enough to stop (LAND itself holds no position)
-        self.trajectory = trajectory
-        self.start_w = np.asarray(start_w, dtype=float)
-        self.duration_s, self.settle_s, self.hold_s = duration_s, settle_s, hold_s
-        self.takeoff_timeout_s = takeoff_timeout_s
-        self.first = trajectory.sample(0.0)
-        self.last = trajectory.sample(duration_s)
-        self._out = np.zeros(12)
-        above = np.array([self.start_w[0], self.start_w[1], self.first[2]])
-        legs = (_Leg(self.start_w[0:3], above), _Leg(above, self.first[0:3]))
-        self._legs = [leg for leg in legs if leg.length > 1e-6]
-        self._dyaw = (self.first[3] - self.start_w[3] + math.pi) % (2 * math.pi) - math.pi
-        self._leg = 0
-        self._s = self._v = self._a = 0.0       # the take-off reference on its leg: progress, speed, acceleration
-        self._t = 0.0
-        self.takeoff_s: float | None = 0.0 if not self._legs else None   # when the take-off arrived
-        self.takeoff_failed = False
-        self.on_ground = self.takeoff_s is None
+    """The live process's plan: the compiled functions' bodies on one PlanData."""
 
-    # -- the take-off, closed on the measured position ------------------------------------
+    def __init__(self, trajectory: Reference, start_w: np.ndarray, duration_s: float = 35.0, settle_s: float = 4.0,
+                 hold_s: float = HOLD_S, takeoff_timeout_s: float = TAKEOFF_TIMEOUT_S):
+        self.trajectory = trajectory
+        self.data = new_plan(trajectory, start_w, duration_s, settle_s, hold_s, takeoff_timeout_s)
+        self.start_w, self.first, self.last = self.data.start_w, self.data.first, self.data.last
+        self.duration_s, self.settle_s, self.hold_s = duration_s, settle_s, hold_s
+        self._out = np.zeros(12)
+
     def advance(self, t: float, position_w, velocity_w=(0.0, 0.0, 0.0)) -> None:
         """Move the take-off reference to plan time t, given the vehicle's measured position and velocity (W)."""
-        dt = min(0.1, max(0.0, t - self._t))
-        self._t = max(self._t, t)
-        if self.takeoff_s is not None or self.takeoff_failed:
-            return
-        if t >= self.takeoff_timeout_s:
-            self.takeoff_failed = True
-            return
-        if dt <= 0.0:
-            return
-        leg = self._legs[self._leg]
-        progress = float(np.dot(np.asarray(position_w, dtype=float)[0:3] - leg.start, leg.direction))
-        if self.on_ground:
-            if float(position_w[2]) - self.start_w[2] < LIFTOFF_M:
-                return
-            self.on_ground = False    # lifted: the reference starts where the vehicle is, as fast as it climbs
-            rate = float(np.dot(np.asarray(velocity_w, dtype=float)[0:3], leg.direction))
-            self._s = min(max(0.0, progress), leg.length)
-            self._v = min(TAKEOFF_SPEED_M_S, max(0.0, rate))
-        remaining = leg.length - self._s
-        v_target = min(TAKEOFF_SPEED_M_S, math.sqrt(2.0 * TAKEOFF_ACCEL_M_S2 * max(0.0, remaining)))
-        if self._s - progress > TAKEOFF_LEAD_M:
-            v_target = 0.0          # the vehicle is not following (yet): wait for it
-        self._a = max(-TAKEOFF_ACCEL_M_S2, min(TAKEOFF_ACCEL_M_S2, (v_target - self._v) / dt))
-        self._v = max(0.0, self._v + self._a * dt)
-        self._s += self._v * dt
-        if self._s >= leg.length - 1e-4 or (remaining < 0.01 and self._v < 0.01):
-            self._s, self._v, self._a = 0.0, 0.0, 0.0
-            self._leg += 1
-            if self._leg == len(self._legs):
-                self._leg -= 1
-                self._s = leg.length
-                self.takeoff_s = t
+        _advance(self.data, t, np.asarray(position_w, dtype=float), np.asarray(velocity_w, dtype=float))
+
+    @property
+    def takeoff_s(self) -> float | None:
+        v = self.data.state[_TAKEOFF_S]
+        return None if math.isnan(v) else float(v)
+
+    @property
+    def takeoff_failed(self) -> bool:
+        return bool(self.data.state[_FAILED])
+
+    @property
+    def on_ground(self) -> bool:
+        return bool(self.data.state[_ON_GROUND])
 
     @property
     def track_start_s(self) -> float | None:
         return None if self.takeoff_s is None else self.takeoff_s + self.settle_s
 
-    # -- phases and references --------------------------------------------------------------
     def phase(self, t: float) -> str:
-        if self.takeoff_failed:
-            return LAND
-        if self.takeoff_s is None or t < self.takeoff_s:
-            return TAKEOFF
-        start = self.takeoff_s + self.settle_s
-        if t < start:
-            return SETTLE
-        if t < start + self.duration_s:
-            return TRACK
-        if t < start + self.duration_s + self.hold_s:
-            return HOLD
-        return LAND
+        return _NAMES[_phase(self.data, t)]
 
     def trajectory_time(self, t: float) -> float:
-        """Time on the trajectory's own clock: negative before tracking starts (-settle_s until the take-off
-        has ended, when the clock's zero is not known yet)."""
-        return -self.settle_s if self.takeoff_s is None else t - self.takeoff_s - self.settle_s
+        return _traj_time(self.data, t)
 
     def reference(self, t: float) -> np.ndarray:
         """The 12-vector (x^w_d, its rate, its acceleration) at plan time t."""
-        ph = self.phase(t)
-        out = np.zeros(12)
-        if ph == TRACK:
+        if _reference(self.data, _phase(self.data, t), self._out):
             _sample(self.trajectory, self.trajectory_time(t), self._out)
-            return self._out.copy()
-        if ph in (HOLD, LAND):
-            out[0:4] = self.last[0:4]
-            return out
-        if ph == SETTLE:
-            out[0:4] = self.first[0:4]
-            return out
-        leg = self._legs[self._leg]
-        # the yaw turns on the level leg (or on the only one)
-        turning = self._leg == len(self._legs) - 1 and (len(self._legs) == 1 or self._leg == 1)
-        frac = self._s / leg.length if turning else 0.0
-        out[0:3] = leg.start + leg.direction * self._s
-        out[3] = self.start_w[3] + self._dyaw * frac
-        out[4:7] = leg.direction * self._v
-        out[8:11] = leg.direction * self._a
-        if turning:
-            out[7] = self._dyaw * self._v / leg.length
-            out[11] = self._dyaw * self._a / leg.length
-        return out
-
-
-class _Leg:
-    """A straight piece of the take-off path."""
-
-    def __init__(self, start: np.ndarray, end: np.ndarray):
-        self.start = np.array(start, dtype=float)
-        line = np.asarray(end, dtype=float) - self.start
-        self.length = float(np.linalg.norm(line))
-        self.direction = line / self.length if self.length > 1e-6 else np.zeros(3)
+        return self._out.copy()
