@@ -54,40 +54,62 @@ LIFTOFF_M = 0.05            # above its resting height, the vehicle has left the
 HOLD_S = 3.0                # long enough to stop (LAND itself holds no position)
 
 # PlanData.state slots
-_LEG, _S, _V, _A, _T, _TAKEOFF_S, _FAILED, _ON_GROUND = range(8)
+_LEG, _S, _V, _A, _T, _TAKEOFF_S, _FAILED, _ON_GROUND, _N_LEGS, _DYAW = range(10)
 
 
 class PlanData(NamedTuple):
     legs: np.ndarray       # (2, 7): each take-off leg's start (3), direction (3), length
-    n_legs: int
     start_w: np.ndarray    # (4,) where the vehicle rested (x, y, z, psi)
     first: np.ndarray      # (12,) the trajectory at its t = 0
     last: np.ndarray       # (12,) ... and at its end
     times: np.ndarray      # (4,) settle_s, duration_s, hold_s, takeoff_timeout_s
-    dyaw: float            # the turn from the resting yaw to the trajectory's
-    state: np.ndarray      # (8,) leg, s, v, a, last t, takeoff_s (nan: not yet), failed, on_ground
+    # (10,) leg, s, v, a, last t, takeoff_s (nan: not yet), failed, on_ground, number of legs, the turn
+    # from the resting yaw to the trajectory's
+    state: np.ndarray
 
 
-def new_plan(trajectory: Reference, start_w, duration_s: float = 35.0, settle_s: float = 4.0,
-             hold_s: float = HOLD_S, takeoff_timeout_s: float = TAKEOFF_TIMEOUT_S) -> PlanData:
-    start_w = np.asarray(start_w, dtype=float)
+def new_plan(trajectory: Reference, duration_s: float = 35.0, settle_s: float = 4.0, hold_s: float = HOLD_S,
+             takeoff_timeout_s: float = TAKEOFF_TIMEOUT_S) -> PlanData:
+    """A plan for the trajectory, not started (plan_start gives it where the vehicle rests)."""
     first, last = np.zeros(12), np.zeros(12)
     _sample(trajectory, 0.0, first)
     _sample(trajectory, duration_s, last)
-    above = np.array([start_w[0], start_w[1], first[2]])
-    legs = np.zeros((2, 7))
+    return PlanData(np.zeros((2, 7)), np.zeros(4), first, last,
+                    np.array([settle_s, duration_s, hold_s, takeoff_timeout_s]), np.zeros(10))
+
+
+@njit(cache=True)
+def plan_start(p, start_w, climb_request):
+    """Start the plan from where the vehicle rests (x, y, z, psi): its take-off legs, straight up to the
+    trajectory's start height, then level to its t = 0 point. climb_request: the caller asks the autopilot
+    for a plain climb until the vehicle has lifted (a normalized law; the reference waits at rest until
+    then); a law that commands thrust itself (a direct one) lifts the vehicle by following the reference,
+    which then leaves at once (led by at most TAKEOFF_LEAD_M: the thrust it asks stays bounded)."""
+    st = p.state
+    for i in range(10):
+        st[i] = 0.0
+    for i in range(4):
+        p.start_w[i] = start_w[i]
     n = 0
-    for a, b in ((start_w[0:3], above), (above, first[0:3])):
-        line = b - a
-        length = float(np.linalg.norm(line))
+    for k in range(2):
+        a = np.zeros(3)
+        b = np.zeros(3)
+        for i in range(2):
+            a[i] = start_w[i]
+            b[i] = start_w[i] if k == 0 else p.first[i]
+        a[2] = start_w[2] if k == 0 else p.first[2]
+        b[2] = p.first[2]
+        length = math.sqrt((b[0] - a[0]) ** 2 + (b[1] - a[1]) ** 2 + (b[2] - a[2]) ** 2)
         if length > 1e-6:
-            legs[n, 0:3], legs[n, 3:6], legs[n, 6] = a, line / length, length
+            for i in range(3):
+                p.legs[n, i] = a[i]
+                p.legs[n, 3 + i] = (b[i] - a[i]) / length
+            p.legs[n, 6] = length
             n += 1
-    state = np.zeros(8)
-    state[_TAKEOFF_S] = 0.0 if n == 0 else math.nan
-    state[_ON_GROUND] = 1.0 if n > 0 else 0.0
-    return PlanData(legs, n, start_w.copy(), first, last, np.array([settle_s, duration_s, hold_s, takeoff_timeout_s]),
-                    (first[3] - start_w[3] + math.pi) % (2 * math.pi) - math.pi, state)
+    st[_N_LEGS] = n
+    st[_TAKEOFF_S] = 0.0 if n == 0 else math.nan
+    st[_ON_GROUND] = 1.0 if n > 0 and climb_request else 0.0
+    st[_DYAW] = (p.first[3] - start_w[3] + math.pi) % (2 * math.pi) - math.pi
 
 
 @njit(cache=True)
@@ -126,10 +148,16 @@ def plan_advance(p, t, position_w, velocity_w):
     if st[_S] >= length - 1e-4 or (remaining < 0.01 and st[_V] < 0.01):
         st[_S] = st[_V] = st[_A] = 0.0
         st[_LEG] += 1.0
-        if int(st[_LEG]) == p.n_legs:
+        if int(st[_LEG]) == int(st[_N_LEGS]):
             st[_LEG] -= 1.0
             st[_S] = length
             st[_TAKEOFF_S] = t
+
+
+@njit(cache=True)
+def plan_on_ground(p):
+    """The take-off has not seen the vehicle leave the ground yet (the caller asks for a plain climb)."""
+    return p.state[_ON_GROUND] != 0.0
 
 
 @njit(cache=True)
@@ -177,32 +205,34 @@ def plan_reference(p, ph, out):
         return False
     st = p.state
     k = int(st[_LEG])
+    n = int(st[_N_LEGS])
     length = p.legs[k, 6]
     # the yaw turns on the level leg (or on the only one)
-    turning = k == p.n_legs - 1 and (p.n_legs == 1 or k == 1)
+    turning = k == n - 1 and (n == 1 or k == 1)
     frac = st[_S] / length if turning else 0.0
     for i in range(3):
         out[i] = p.legs[k, i] + p.legs[k, 3 + i] * st[_S]
         out[4 + i] = p.legs[k, 3 + i] * st[_V]
         out[8 + i] = p.legs[k, 3 + i] * st[_A]
-    out[3] = p.start_w[3] + p.dyaw * frac
+    out[3] = p.start_w[3] + st[_DYAW] * frac
     if turning:
-        out[7] = p.dyaw * st[_V] / length
-        out[11] = p.dyaw * st[_A] / length
+        out[7] = st[_DYAW] * st[_V] / length
+        out[11] = st[_DYAW] * st[_A] / length
     return False
 
 
-_advance, _phase, _traj_time, _reference = (plan_advance.py_func, plan_phase.py_func, trajectory_time.py_func,
-                                            plan_reference.py_func)
+_start, _advance, _phase, _traj_time, _reference = (plan_start.py_func, plan_advance.py_func, plan_phase.py_func,
+                                                    trajectory_time.py_func, plan_reference.py_func)
 
 
 class FlightPlan:
     """The live process's plan: the compiled functions' bodies on one PlanData."""
 
     def __init__(self, trajectory: Reference, start_w: np.ndarray, duration_s: float = 35.0, settle_s: float = 4.0,
-                 hold_s: float = HOLD_S, takeoff_timeout_s: float = TAKEOFF_TIMEOUT_S):
+                 hold_s: float = HOLD_S, takeoff_timeout_s: float = TAKEOFF_TIMEOUT_S, climb_request: bool = True):
         self.trajectory = trajectory
-        self.data = new_plan(trajectory, start_w, duration_s, settle_s, hold_s, takeoff_timeout_s)
+        self.data = new_plan(trajectory, duration_s, settle_s, hold_s, takeoff_timeout_s)
+        _start(self.data, np.asarray(start_w, dtype=float), climb_request)
         self.start_w, self.first, self.last = self.data.start_w, self.data.first, self.data.last
         self.duration_s, self.settle_s, self.hold_s = duration_s, settle_s, hold_s
         self._out = np.zeros(12)
@@ -222,7 +252,7 @@ class FlightPlan:
 
     @property
     def on_ground(self) -> bool:
-        return bool(self.data.state[_ON_GROUND])
+        return bool(plan_on_ground.py_func(self.data))
 
     @property
     def track_start_s(self) -> float | None:

@@ -298,7 +298,7 @@ class OuterLoop:
             self.start_w = self.plan_start_pose
         self.encoder.reset_yaw(float(self.start_w[3]))
         self.plan = FlightPlan(self.trajectory, self.start_w, self.args.duration, self.args.settle,
-                               takeoff_timeout_s=self.args.takeoff_timeout_s)
+                               takeoff_timeout_s=self.args.takeoff_timeout_s, climb_request=not direct)
         self.log = FlightLogWriter(self.args.log, {
             "scheme": self.law.name, "gain_set": self.law.gain_set, "trajectory": self.trajectory.name,
             "rate_hz": self.args.rate, "takeoff": "closed on the measured position", "duration_s": self.args.duration,

@@ -16,9 +16,7 @@ import numpy as np
 
 from bridge import frames
 from bridge.pose_codec import FLAG_TRACKING_VALID, FLAG_TRUTH, FRAME_WORLD_FLU, Pose
-from sitl.sensors import draw_mocap
-
-_BLOCK = 512  # frames drawn at a time
+from sitl.sensors import MOCAP_BLOCK as _BLOCK, draw_mocap
 
 
 class MocapEmulator:

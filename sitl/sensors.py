@@ -38,6 +38,15 @@ def draw_mocap(mocap: dict, rng: np.random.Generator, n: int) -> MocapDraws:
     return MocapDraws(latency, dropped, noise)
 
 
+MOCAP_BLOCK = 512   # frames drawn at a time, live and in batch, so one seed draws the same frames both ways
+
+
+def draw_mocap_frames(mocap: dict, rng: np.random.Generator, n: int) -> MocapDraws:
+    """At least n frames' draws, made MOCAP_BLOCK at a time as the live emulator makes them."""
+    blocks = [draw_mocap(mocap, rng, MOCAP_BLOCK) for _ in range(max(1, -(-n // MOCAP_BLOCK)))]
+    return MocapDraws(*(np.concatenate([getattr(b, f) for b in blocks]) for f in MocapDraws._fields))
+
+
 def draw_imu(imu: dict, rng: np.random.Generator, n: int) -> np.ndarray:
     """IMU noise for n steps, shape (n, 7) (see IMU_NOISE_COLS)."""
     scale = np.array([imu["angle_noise_rad"]] * 3 + [imu["gyro_noise_rad_s"]] * 3

@@ -18,9 +18,11 @@ def setup(gains, reference, scenario="nominal", seed=0, **kw):
 
 
 def test_ecpd_holds_hover_exactly_under_nominal():
-    r = fly(setup("ecpd_paper", hover(0.3, -0.2, 1.0), duration_s=20.0))
-    s = tracking_rms(r, (0.0, 20.0))
-    assert max(s["x"], s["y"], s["z"]) < 1e-9  # nothing disturbs it
+    """Taken off straight up from below the hover point: once the climb's transient has decayed, nothing
+    disturbs it."""
+    r = fly(setup("ecpd_paper", hover(0.3, -0.2, 1.0), duration_s=20.0, start_w=(0.3, -0.2, 0.0, 0.0)))
+    s = tracking_rms(r, (10.0, 20.0))
+    assert max(s["x"], s["y"], s["z"]) < 1e-9
     assert s["F"] == pytest.approx(1.79 * 9.81, rel=1e-9)
 
 
@@ -72,12 +74,15 @@ def test_a_seeded_run_repeats_bit_for_bit_and_another_seed_differs():
 def test_mocap_timing_counters_are_consistent():
     r = fly(setup("ecpd_paper", by_name("circle"), "lab", duration_s=35.0))
     c = r.counters
-    assert c["frames_captured"] == int(35.0 * 30) + 1
+    assert r.status == 1   # DONE: the plan's own landing after the hold
+    flown_s = (r.steps - 1) / 500.0
+    assert c["frames_captured"] == int(flown_s * 30 + 1e-9) + 1
     # every captured frame is dropped, delivered, or still in flight at the end
     in_flight = c["frames_captured"] - c["frames_dropped"] - c["frames_delivered"]
     assert 0 <= in_flight <= 1
     assert 0 < c["frames_dropped"] < 0.03 * c["frames_captured"]  # 1 % dropout
-    assert c["control_steps"] == 17501
+    # one cycle per step from the plan's start (the outer loop runs at the vehicle's rate)
+    assert c["control_steps"] == r.steps - round(r.setup.preflight_s * 500)
     assert c["commands_invalid"] == 0
 
 

@@ -60,9 +60,9 @@ def test_euler_kinematics_against_finite_differences():
         assert np.allclose(wt.T @ u, v)
 
 
-def _fly(gains, scenario, experiment="lemniscate", seconds=35.0, seed=0):
+def _fly(gains, scenario, experiment="lemniscate", seconds=35.0, seed=0, hold_s=3.0):
     return fly(FlightSetup(PROFILE, load_scenario(scenario), gains, by_name(experiment), seed=seed,
-                           duration_s=seconds))
+                           duration_s=seconds, hold_s=hold_s))
 
 
 def test_amrc_mass_estimate_converges_after_a_payload_step():
@@ -72,7 +72,7 @@ def test_amrc_mass_estimate_converges_after_a_payload_step():
     r = _fly("amrc_paper", "payload", "hover")
     assert not r.diverged
     assert r.law.memory.m_hat[0] == pytest.approx(true_after, rel=0.02)
-    before = _fly("amrc_paper", "payload", "hover", seconds=sc.values["payload"]["time_s"] - 0.01)
+    before = _fly("amrc_paper", "payload", "hover", seconds=sc.values["payload"]["time_s"] - 0.01, hold_s=0.0)
     assert before.law.memory.m_hat[0] == pytest.approx(
         PROFILE.values["body"]["mass_kg"] * sc.values["plant"]["mass_scale"], rel=0.02)
 

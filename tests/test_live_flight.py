@@ -21,22 +21,26 @@ from outer_loop.laws import LAWS
 from tests.sitl_harness import ROOT, free_port, mavutil, sitl
 from tools import lockstep
 from tools.live_experiment import batch_score, fly_live
+from tools.batch_flight import PREFLIGHT_S
 from tools.lockstep import LockstepFlight
 
 
 LIVE_S = 20.0   # of trajectory: scored over 10-20 s, live and batch alike (the README's flight does the full 35 s)
+SETTLE_S = 2.0
+AXES = ("x", "y", "z", "psi_deg")
 
 
-def _fly(out, scheme):
-    return lockstep.fly(scheme, "lemniscate", "lab", 0, out, duration=LIVE_S,
-                        extra_outer=("--settle", "2", "--report", str(out / f"{scheme}.json")))
+def _fly(out, scheme, trajectory="lemniscate"):
+    return lockstep.fly(scheme, trajectory, "lab", 0, out, duration=LIVE_S,
+                        extra_outer=("--settle", str(SETTLE_S), "--report", str(out / f"{scheme}-{trajectory}.json")))
 
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    """GRNN on the lemniscate (the flight the tests below read); ECPD's is flown by the slow test."""
+    """GRNN on the lemniscate (the flight most tests below read) and on the circle; ECPD's lemniscate is flown
+    by the slow test."""
     out = tmp_path_factory.mktemp("live")
-    return {"grnn": _fly(out, "grnn"), "out": out}
+    return {"grnn": _fly(out, "grnn"), "grnn-circle": _fly(out, "grnn", "circle"), "out": out}
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +48,7 @@ def live_ecpd(live):
     return _fly(live["out"], "ecpd")
 
 
-def _lands_disarms_and_matches_the_batch_run(r, scheme, out):
+def _lands_disarms_and_matches_the_batch_run(r, scheme, out, trajectory="lemniscate"):
     assert r["returncode"] == 0, r["stderr"]
     assert "landed and disarmed" in r["stdout"]
     meta, log = read_log(r["log"])
@@ -52,14 +56,28 @@ def _lands_disarms_and_matches_the_batch_run(r, scheme, out):
     phases = {PHASES[int(p)] for p in log[:, COL["phase"]]}
     assert {"takeoff", "settle", "track", "hold", "land"} <= phases
     assert log[:, COL["t_traj"]].max() >= LIVE_S
-    rep = json.loads((out / f"{scheme}.json").read_text())
+    rep = json.loads((out / f"{scheme}-{trajectory}.json").read_text())
     assert rep["exit_code"] == 0 and rep["failsafe_events"] == {"planned_land": 1}
-    batch = batch_score(LAWS[scheme].default_gains, "lemniscate", "lab", 0, duration=LIVE_S)
-    assert r["score"]["pos"] == pytest.approx(batch["pos"], rel=0.25)
+    # The batch loop flies the same plan on the same seeded draws (tools.batch_flight): every axis within 5 %.
+    batch = batch_score(LAWS[scheme].default_gains, trajectory, "lab", 0, duration=LIVE_S, settle_s=SETTLE_S)
+    for axis in AXES:
+        assert r["score"][axis] == pytest.approx(batch[axis], rel=0.05), (axis, r["score"], batch)
 
 
-def test_live_grnn_lemniscate_lands_disarms_and_matches_the_batch_run(live):
-    _lands_disarms_and_matches_the_batch_run(live["grnn"], "grnn", live["out"])
+@pytest.mark.parametrize("trajectory", ["lemniscate", "circle"])
+def test_live_grnn_lands_disarms_and_matches_the_batch_run_on_every_axis(live, trajectory):
+    key = "grnn" if trajectory == "lemniscate" else "grnn-circle"
+    _lands_disarms_and_matches_the_batch_run(live[key], "grnn", live["out"], trajectory)
+
+
+def test_the_batch_flight_starts_its_plan_when_the_live_one_does(live):
+    """tools.batch_flight.PREFLIGHT_S is where the live pair's plan starts on sitl's clock (its default
+    warm-up, then the outer loop's reads, poses, mode change and arming)."""
+    rep = json.loads((live["out"] / "sitl-grnn-lemniscate.json").read_text())
+    _, log = read_log(live["grnn"]["log"])
+    plan_zero_rt = log[0, COL["realtime"]] - log[0, COL["t_plan"]]
+    plan_zero_sim = (plan_zero_rt - rep["clock"]["sim_zero_realtime_ns"] / 1e9) * rep["clock"]["speed"]
+    assert plan_zero_sim == pytest.approx(PREFLIGHT_S, abs=0.01)
 
 
 def test_sitl_times_its_scenario_events_from_the_outer_loops_trajectory_zero(live):

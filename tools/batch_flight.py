@@ -22,7 +22,6 @@ bit for bit.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -32,15 +31,19 @@ from numba import njit
 from bridge.impairment import Impairment, LinkImpairment, rate_capped
 from outer_loop.estimator import (ACCEPTED, EstimatorParams, accel_bound, estimator_output, estimator_update,
                                   load_estimator, new_memory)
-from outer_loop.cycle import LAND_NOW, LEVEL, LOST_POSE_S, STALE_POSE, STALE_POSE_S, TRACK, decide
+from outer_loop.cycle import (HOLD, LAND_NOW, LEVEL, LOST_POSE_S, PLANNED_LAND, STALE_POSE, STALE_POSE_S, TAKEOFF,
+                              WAIT, decide, pose_usable)
+from outer_loop.flight_plan import (HOLD_S, TAKEOFF_SPEED_M_S, TAKEOFF_TIMEOUT_S, new_plan, plan_advance,
+                                    plan_on_ground, plan_phase, plan_reference, plan_start, trajectory_time)
 from outer_loop.laws import Law
 from outer_loop.laws.dispatch import law_step
 from outer_loop.laws.common import NORMALIZED, STATE_SIZE
 from outer_loop.references import Reference, reference_at
 from sitl.embedded_controller import targets_from_normalized
+from sitl.ground import ground_contact
 from sitl.rigid_body import euler_and_rates, hover_state
 from sitl.scenario import Scenario
-from sitl.sensors import MocapDraws, draw_imu, draw_mocap
+from sitl.sensors import MocapDraws, draw_imu, draw_mocap_frames
 from sitl.vehicle import DIRECT, TARGETS, new_scratch, vehicle_step
 from sitl.vehicle_profile import VehicleProfile
 from sitl.wind import DrydenWind
@@ -54,6 +57,8 @@ LOG_COLUMNS = (
     "u0", "u1", "u2", "u3",               # outer-loop command (u, or F and tau when direct)
     "F", "tau_x", "tau_y", "tau_z",       # thrust [N] and body torques [N m] asked of the rotors
     "x_hat", "y_hat", "z_hat", "psi_hat",  # the estimator's output
+    "t_sim",                              # simulation time [s] (t is the trajectory's own)
+    "phase",                              # the outer loop's (outer_loop.cycle's numbers; WAIT before the plan)
 )
 COL = {name: i for i, name in enumerate(LOG_COLUMNS)}
 
@@ -88,7 +93,7 @@ def _earliest_arrived(used, arrive, t):
 
 @njit(cache=True)
 def _fly(law_gains, law_mem, command_kind,
-         plant, ep, dp, est_params, est_mem, ref,
+         plant, ep, dp, est_params, est_mem, ref, plan, start_w, preflight_s, events_on_trajectory,
          x, n_steps, dt, substeps, control_divider, log_divider, mocap_period,
          wind, imu_noise, mocap_latency, mocap_dropped, mocap_noise, cmd_delay, cmd_lost,
          stale_pose_s, lost_pose_s, s, log, counters):
@@ -111,9 +116,14 @@ def _fly(law_gains, law_mem, command_kind,
     frame = 0
     n_frames = mocap_latency.shape[0]
     dt_control = dt * control_divider
-    vehicle_kind = TARGETS   # until the first command arrives the vehicle holds level (as live)
+    vehicle_kind = DIRECT    # disarmed on the floor, rotors stopped, until the first command arrives
+    ground_z = x[2]
+    landed = True
+    started = False
+    cycle = -1
     for i in range(n_steps):
         t = i * dt
+        tp = t - preflight_s   # plan time: the plan starts once the vehicle is armed (live: prepare())
         euler_and_rates(x, eta)
 
         # Motion capture: capture, then deliver what has arrived by now (in arrival order).
@@ -141,29 +151,46 @@ def _fly(law_gains, law_mem, command_kind,
             if estimator_update(est_params, est_mem, ring_capture[best], meas) != ACCEPTED:
                 counters[3] += 1
 
-        # Outer loop.
-        if i % control_divider == 0:
+        # Outer loop: the live process's cycle (outer_loop.main), from the plan's start.
+        phase = WAIT
+        if tp >= 0.0 and i % control_divider == 0:
+            cycle += 1
             counters[5] += 1
             age = estimator_output(est_mem, t, est)
             for k in range(6):   # the attitude the vehicle's IMU measured at its last step
                 est[8 + k] = s.eta_meas[k]
-            reference_at(ref, t, r12)
-            action = LEVEL   # before the first pose: level, as the live process holds before take-off
-            if age < math.inf:
+            if not started:   # where the vehicle rests is where the plan starts
+                for k in range(4):
+                    start_w[k] = est[k]
+                plan_start(plan, start_w, command_kind == NORMALIZED)
+                started = True
+            usable = pose_usable(age, lost_pose_s)
+            if usable:
+                plan_advance(plan, tp, est[0:3], est[4:7])   # the take-off waits for the vehicle to follow
+            plan_ph = plan_phase(plan, tp)
+            if plan_reference(plan, plan_ph, r12):
+                reference_at(ref, trajectory_time(plan, tp), r12)
+            lifting = plan_ph == TAKEOFF and plan_on_ground(plan) and command_kind == NORMALIZED
+            ok = True
+            if TAKEOFF <= plan_ph <= HOLD and usable and not lifting:
                 ok = law_step(law_gains, law_mem, est, r12, dt_control, cmd)
                 if not ok:
                     counters[4] += 1
-                # The live process's decision (outer_loop.cycle), on the facts a batch flight has.
-                _, failsafe, action = decide(TRACK, age, stale_pose_s, lost_pose_s, ok, False,
+            phase, failsafe, action = decide(plan_ph, age, stale_pose_s, lost_pose_s, ok, False,
                                              command_kind != NORMALIZED, True, -1, False, False, False, False)
-                if action == LAND_NOW:   # LAND takes over: the flight is over
-                    return i + 1, POSE_LOST
-                if failsafe == STALE_POSE:
-                    counters[7] += 1
+            if action == LAND_NOW:   # LAND takes over: the flight is over (planned, or the pose was lost)
+                return i + 1, DONE if failsafe == PLANNED_LAND else POSE_LOST
+            if failsafe == STALE_POSE:
+                counters[7] += 1
             if action == LEVEL:  # failsafe: a level setpoint through the vehicle's own attitude loop, any law
                 for k in range(4):
                     cmd[k] = 0.0
                 targets_from_normalized(cmd, ep, sent)
+                sent_kind = TARGETS
+            elif lifting:   # on the ground: a plain climb request, the law not stepped
+                for k in range(4):
+                    sent[k] = 0.0
+                sent[2] = TAKEOFF_SPEED_M_S
                 sent_kind = TARGETS
             elif command_kind == NORMALIZED:
                 targets_from_normalized(cmd, ep, sent)
@@ -173,13 +200,12 @@ def _fly(law_gains, law_mem, command_kind,
                     sent[k] = cmd[k]
                 sent_kind = DIRECT
             # The command link: the setpoint reaches the vehicle cmd_delay later, or never.
-            j = counters[5] - 1
-            slot = _free_slot(cmd_used, not cmd_lost[j])
+            slot = _free_slot(cmd_used, not cmd_lost[cycle])
             if slot < 0:
                 counters[6] += 1
             else:
                 cmd_used[slot] = True
-                cmd_arrive[slot] = t + cmd_delay[j]
+                cmd_arrive[slot] = t + cmd_delay[cycle]
                 cmd_kind[slot] = sent_kind
                 for k in range(4):
                     cmd_vals[slot, k] = sent[k]
@@ -196,15 +222,25 @@ def _fly(law_gains, law_mem, command_kind,
         row_index = i // log_divider if i % log_divider == 0 else -1
         if row_index >= 0:  # the state at t, before this step moves it
             row = log[row_index]
-            row[0] = t
+            row[0] = trajectory_time(plan, tp) if started else -plan.times[0]
             row[1], row[2], row[3], row[4] = x[0], x[1], x[2], eta[2]
             row[9], row[10] = eta[0], eta[1]
             for k in range(4):
                 row[5 + k] = r12[k]
                 row[11 + k] = cmd[k]
                 row[19 + k] = est[k]
+            row[23] = t
+            row[24] = phase
 
-        vehicle_step(plant, ep, dp, x, t, targets, vehicle_kind, imu_noise[i], wind[i], dt, substeps, s)
+        # The scenario's events count from the trajectory's zero (as sitl times them from the plan's), or
+        # from the simulation's (event_clock = "simulation").
+        t_events = (trajectory_time(plan, tp) if started else -plan.times[0]) if events_on_trajectory else t
+        was_landed = landed
+        x0, y0 = x[0], x[1]
+        vehicle_step(plant, ep, dp, x, t_events, targets, vehicle_kind, imu_noise[i], wind[i], dt, substeps, s)
+        landed = ground_contact(x, ground_z)
+        if was_landed and landed:   # static friction: resting skids do not creep (sitl.vehicle.Vehicle)
+            x[0], x[1] = x0, y0
 
         if row_index >= 0:  # what the embedded controller asked of the rotors at t
             for k in range(4):
@@ -213,14 +249,25 @@ def _fly(law_gains, law_mem, command_kind,
         err = 0.0
         for k in range(3):
             err += (x[k] - r12[k]) ** 2
-        if not (err < DIVERGENCE_M * DIVERGENCE_M):  # also catches NaN
+        if started and not (err < DIVERGENCE_M * DIVERGENCE_M):  # also catches NaN
             return i + 1, DIVERGED
     return n_steps, DONE
 
 
+# sitl's boot to the outer loop's plan start, as the live pair runs: sitl's default --warmup (1 s) before it
+# accepts arming, and the outer loop's parameter reads, start poses, mode change and arming retries around
+# it (measured in lockstep, tools.lockstep; tests/test_live_flight.py checks it against the live pair).
+PREFLIGHT_S = 1.36
+
+
 @dataclass
 class FlightSetup:
-    """Everything a batch flight needs; a seed fixes every random draw."""
+    """Everything a batch flight needs; a seed fixes every random draw.
+
+    The flight is the live one's: the vehicle rests disarmed on the floor at `start_w` (sitl's --start)
+    for `preflight_s`, then the outer loop's plan (outer_loop.flight_plan) takes it off to the
+    trajectory's start, settles for `settle_s` (outer-loop's --settle), flies `duration_s` of the
+    trajectory, holds its last point for `hold_s` and lands."""
 
     profile: VehicleProfile
     scenario: Scenario
@@ -235,6 +282,11 @@ class FlightSetup:
     impairment: Impairment | None = None   # link impairment on top of the scenario (bridge.impairment)
     stale_pose_s: float = STALE_POSE_S     # the outer loop's pose failsafes, as live (outer_loop.cycle)
     lost_pose_s: float = LOST_POSE_S
+    settle_s: float = 4.0
+    hold_s: float = HOLD_S
+    start_w: tuple = (0.0, 0.0, 0.0, 0.0)
+    preflight_s: float = PREFLIGHT_S
+    takeoff_timeout_s: float = TAKEOFF_TIMEOUT_S
 
 
 @dataclass
@@ -282,10 +334,13 @@ def fly(setup: FlightSetup) -> FlightResult:
     rate = profile.rate_hz
     dt = 1.0 / rate
     control_div, log_div = _dividers(rate, setup)
-    n_steps = int(round(setup.duration_s * rate)) + 1
-    # A fifth stream for the impairment: spawn(5)[:4] equals spawn(4), so runs without one are unchanged.
-    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(setup.seed).spawn(5)]
-    rng_wind, rng_mocap, rng_imu, rng_law, rng_link = streams
+    flight_s = setup.preflight_s + setup.takeoff_timeout_s + setup.settle_s + setup.duration_s + setup.hold_s
+    n_steps = int(round(flight_s * rate)) + 1
+    # The live streams, spawned as sitl spawns them (sitl.live: wind, IMU, mocap) and the law's generator as
+    # outer-loop seeds it; the impairment's own streams after them, so impairing a link reshuffles nothing.
+    rng_wind, rng_imu, rng_mocap, _, rng_link = (np.random.default_rng(s)
+                                                 for s in np.random.SeedSequence(setup.seed).spawn(5))
+    rng_law = np.random.default_rng(setup.seed)
 
     plant = scenario.plant(profile)
     ep = profile.embedded()
@@ -294,8 +349,8 @@ def fly(setup: FlightSetup) -> FlightResult:
     wind = DrydenWind(scenario.wind, dt, rng_wind).series(n_steps)
     imu = draw_imu(scenario.imu, rng_imu, n_steps)
     mocap_period = 1.0 / scenario.mocap["rate_hz"]
-    n_frames = int(setup.duration_s / mocap_period) + 2
-    mocap = draw_mocap(scenario.mocap, rng_mocap, n_frames)
+    n_frames = int(flight_s / mocap_period) + 2
+    mocap = draw_mocap_frames(scenario.mocap, rng_mocap, n_frames)
     duplicated = 0
     n_control = (n_steps - 1) // control_div + 1
     cmd_delay, cmd_lost = np.zeros(n_control), np.zeros(n_control, dtype=np.bool_)
@@ -314,18 +369,23 @@ def fly(setup: FlightSetup) -> FlightResult:
         rng_jit = np.random.default_rng(np.random.SeedSequence(setup.seed).spawn(7)[6])
         cmd_delay = cmd_delay + np.abs(rng_jit.normal(0.0, setup.impairment.loop_jitter_s, n_control))
 
-    start = setup.reference.sample(0.0)
+    start = np.asarray(setup.start_w, dtype=float)
     x = hover_state(start[0:3], start[3], plant)
+    x[13:17] = 0.0          # resting on the floor, rotors stopped (sitl.vehicle.Vehicle(on_ground=True))
+    plan = new_plan(setup.reference, setup.duration_s, setup.settle_s, setup.hold_s, setup.takeoff_timeout_s)
     est_mem = new_memory()
     log = np.full(((n_steps - 1) // log_div + 1, len(LOG_COLUMNS)), np.nan)
     counters = np.zeros(len(COUNTERS), dtype=np.int64)
     steps, status = _fly(law.gains, law.memory, law.command_kind,
                          plant, ep, dp, setup.estimator._replace(accel_max=accel_bound(profile.values)),
-                         est_mem, setup.reference,
+                         est_mem, setup.reference, plan, np.zeros(4), setup.preflight_s,
+                         scenario.event_clock == "trajectory",
                          x, n_steps, dt, setup.substeps, control_div, log_div, mocap_period,
                          wind, imu, mocap.latency_s, mocap.dropped, mocap.noise, cmd_delay, cmd_lost,
                          setup.stale_pose_s, setup.lost_pose_s, new_scratch(), log, counters)
     rows = (steps - 1) // log_div + 1
+    if np.isnan(log[rows - 1, COL["t_sim"]]):   # ended inside the control step, before its row was written
+        rows -= 1
     return FlightResult(setup, law.name, law.gain_set, status, steps, log[:rows],
                         dict(zip(COUNTERS, (int(c) for c in counters))) | {"frames_duplicated": duplicated}, law)
 

@@ -92,7 +92,9 @@ def score_window(duration: float) -> tuple[float, float]:
 
 
 def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int, impairment: str | None = None,
-                duration: float = WINDOW_S[1]) -> dict:
+                duration: float = WINDOW_S[1], settle_s: float = 4.0) -> dict:
+    """The batch flight standing for a live one (the same plan: settle_s as outer-loop's --settle), scored
+    over the same window."""
     from sitl.scenario import load_scenario
     from sitl.vehicle_profile import load_profile
     from tools.batch_flight import FlightSetup, fly
@@ -101,7 +103,8 @@ def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int, im
     from bridge.impairment import load_impairment
 
     r = fly(FlightSetup(load_profile("qball2"), load_scenario(scenario), scheme_gains, by_name(trajectory), seed=seed,
-                        duration_s=duration, impairment=load_impairment(impairment) if impairment else None))
+                        duration_s=duration, impairment=load_impairment(impairment) if impairment else None,
+                        settle_s=settle_s))
     rms = tracking_rms(r, score_window(duration))
     return rms | {"pos": position_error_rms(rms), "diverged": r.diverged}
 
