@@ -1,7 +1,7 @@
 """The floor under the live vehicle: it starts there, lands there, and cannot fall through.
 
-The batch experiments start in hover and never touch it; the live `sitl`
-starts on the ground, disarmed, as a real vehicle does. The contact is a
+The live `sitl` and the batch flights (tools.batch_flight) start on the
+ground, disarmed, as a real vehicle does. The contact is a
 constraint applied after each physics step, not a spring (a stiff spring at
 a 2 ms step would ring): touching down stops the vehicle (an inelastic
 landing on skids), and while it rests the legs hold it level with its yaw

@@ -1,8 +1,15 @@
-"""One batch flight: the vehicle, its sensors and an outer-loop law composed in one compiled loop.
+"""One batch flight: the live flight's stand-in, the vehicle, its sensors and an outer-loop law in one compiled loop.
 
 The loop wires the same pure pieces the live processes use (sitl's rigid body,
-embedded controller, mixer and disturbances; outer_loop's estimator, reference
-and law kernels) with the sensor timing emulated:
+embedded controller, mixer, floor and disturbances; outer_loop's estimator,
+flight plan, reference, cycle decision and law kernels) with the sensor timing
+emulated, and flies the live flight:
+- the vehicle rests disarmed on the floor at `start_w` (sitl's --start) for
+  `preflight_s` (the live pair's boot, parameter reads and arming), then the
+  outer loop's plan (outer_loop.flight_plan) takes it off, settles, flies the
+  trajectory, holds and lands, each cycle decided by outer_loop.cycle.decide
+  as the live process decides it (a stale pose gets the level setpoint, a lost
+  one ends the flight as LAND would: status POSE_LOST);
 - the vehicle (sitl.vehicle.vehicle_step: IMU, embedded controller, mixer,
   rigid body by RK4 with `substeps` per step) steps at the profile's rate (500 Hz);
 - motion capture captures the true pose every 1/rate s, adds noise, and
@@ -11,14 +18,14 @@ and law kernels) with the sensor timing emulated:
   predicted to now; its command reaches the vehicle after the command link's
   delay, or never (an impairment file's `command` link; none by default), and
   the vehicle flies the last command to arrive until the next one does.
-Until the first pose arrives the outer loop commands level attitude and zero
-climb, as the live process would before take-off; the live process's pose
-failsafes (outer_loop.cycle) are flown too: a stale pose gets the level
-setpoint, a lost one ends the flight as LAND would (status POSE_LOST).
+The log's time `t` is the trajectory's own (negative before it starts), so a
+window such as 10-35 s is the live run's; `t_sim` is the simulation's.
 
-A seed fixes every random draw (gusts, sensor noise, dropouts, the GRNN's
-initial weights) through independent streams spawned from it, so a run repeats
-bit for bit.
+A seed fixes every random draw: gusts, IMU noise and mocap draws from the
+streams sitl spawns from it, in sitl's order and blocks; the GRNN's initial
+weights from the generator outer-loop seeds with it; impairments from streams
+of their own. So a run repeats bit for bit, and the same seed flies the same
+disturbances live and in batch.
 """
 from __future__ import annotations
 
