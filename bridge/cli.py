@@ -166,9 +166,13 @@ def out_file(text: str) -> str:
     return text
 
 
+class MissingExtra(ImportError):
+    """A program's optional dependency is not installed (pyproject.toml's extras); the message says which."""
+
+
 # What a program's set-up raises for a bad file, endpoint or peer (ConfigError, LinkUrlError and
-# ZenohSetupError are ValueErrors; a port in use or a missing file is an OSError).
-SETUP_ERRORS = (ValueError, OSError)
+# ZenohSetupError are ValueErrors; a port in use or a missing file is an OSError), or a missing extra.
+SETUP_ERRORS = (ValueError, OSError, MissingExtra)
 
 
 def start(prog: str, build):

@@ -60,7 +60,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 class MocapBridge:
     def __init__(self, args):
-        import natnet   # the vendor protocol is the library's; imported here so --help needs no socket
+        try:   # the vendor protocol is the library's; imported here so --help needs neither it nor a socket
+            import natnet
+        except ImportError:
+            raise cli.MissingExtra("mocap-bridge needs the natnet package: pip install 'qball-sitl[lab]'") from None
 
         self.args = args
         host, port = args.natnet

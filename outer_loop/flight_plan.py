@@ -15,7 +15,9 @@ overshoot with once the vehicle lifts. Until the vehicle is LIFTOFF_M above
 where it rested, the reference stays there and `on_ground` is true: the caller
 then asks the autopilot for a plain climb at TAKEOFF_SPEED_M_S instead of
 stepping its law, so no adaptation or integral action runs on errors the
-vehicle cannot act on; from lift-off the reference starts where the vehicle is,
+vehicle cannot act on (the climb asked grows by LIFTOFF_CLIMB_RAMP_M_S2 per
+second until it lifts: a heavier vehicle on a climb loop without integral
+action needs more than the take-off speed to leave the ground); from lift-off the reference starts where the vehicle is,
 at its climb rate, and the law flies it. The take-off ends when the reference
 arrives; then the start point is held for `settle_s`; then the trajectory runs
 for `duration_s` (its own time starts at 0 there, so a live run's RMS window
@@ -51,6 +53,10 @@ TAKEOFF_ACCEL_M_S2 = 0.5    # half ArduCopter's default WPNAV_ACCEL_Z: the vehic
 TAKEOFF_LEAD_M = 0.15       # the most the reference may lead the vehicle along the take-off line
 TAKEOFF_TIMEOUT_S = 30.0
 LIFTOFF_M = 0.05            # above its resting height, the vehicle has left the ground
+# The plain climb asked for on the ground grows by this much per second (up to the vehicle's climb limit):
+# an autopilot whose climb loop has no integrator (the QBall's) lifts a heavier-than-nominal vehicle only
+# when asked for more than the take-off speed.
+LIFTOFF_CLIMB_RAMP_M_S2 = 0.5
 HOLD_S = 3.0                # long enough to stop (LAND itself holds no position)
 
 # PlanData.state slots
@@ -161,6 +167,18 @@ def plan_on_ground(p):
 
 
 @njit(cache=True)
+def plan_takeoff_failed(p):
+    """The vehicle had not reached the start point when the take-off timed out (the plan lands)."""
+    return p.state[_FAILED] != 0.0
+
+
+@njit(cache=True)
+def liftoff_climb(t, climb_max_m_s):
+    """The plain climb rate to ask for at plan time t while the vehicle is still on the ground."""
+    return min(climb_max_m_s, TAKEOFF_SPEED_M_S + LIFTOFF_CLIMB_RAMP_M_S2 * max(0.0, t))
+
+
+@njit(cache=True)
 def plan_phase(p, t):
     """The phase at plan time t (outer_loop.cycle's numbers)."""
     takeoff_s = p.state[_TAKEOFF_S]
@@ -248,7 +266,7 @@ class FlightPlan:
 
     @property
     def takeoff_failed(self) -> bool:
-        return bool(self.data.state[_FAILED])
+        return bool(plan_takeoff_failed.py_func(self.data))
 
     @property
     def on_ground(self) -> bool:
@@ -260,6 +278,9 @@ class FlightPlan:
 
     def phase(self, t: float) -> str:
         return _NAMES[_phase(self.data, t)]
+
+    def liftoff_climb(self, t: float, climb_max_m_s: float) -> float:
+        return liftoff_climb.py_func(t, climb_max_m_s)
 
     def trajectory_time(self, t: float) -> float:
         return _traj_time(self.data, t)

@@ -63,7 +63,7 @@ from outer_loop.cycle import (DISARMED, DONE, EXIT_DISARMED, EXIT_FAILED_AFTER_A
                               STOP, TAKEOFF, TRACK, WAIT, decide, exit_code, pose_usable)
 from outer_loop.estimator import PoseEstimator, load_estimator
 from outer_loop.flight_log import FAILSAFES, PHASES, FlightLogWriter, read_log
-from outer_loop.flight_plan import TAKEOFF_SPEED_M_S, TAKEOFF_TIMEOUT_S, FlightPlan
+from outer_loop.flight_plan import TAKEOFF_TIMEOUT_S, FlightPlan
 from outer_loop.laws import LAWS, NORMALIZED, Law
 from outer_loop.laws.common import STATE_SIZE
 from outer_loop.pose_input import RING as POSE_RING, PoseInput
@@ -499,7 +499,7 @@ class OuterLoop:
                     if failsafe != NONE:
                         self._count(FAILSAFES[failsafe])
                     if lifting:   # on the ground: a plain climb request, the law not stepped
-                        kind, values = self._send_climb(TAKEOFF_SPEED_M_S)
+                        kind, values = self._send_climb(plan.liftoff_climb(t, self.encoder.climb.up_m_s))
                     else:
                         extra = identify.excitation(plan.trajectory_time(t)) if args.identify and phase == TRACK \
                             else (0.0, 0.0, 0.0)

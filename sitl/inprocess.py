@@ -1,4 +1,4 @@
-"""sitl's MAVLink side in one process, no sockets (for tests and the fuzz benchmark): the live simulation,
+"""sitl's MAVLink side in one process, no sockets (for tests and the fuzz benchmark): the simulation,
 the real server, a capturing link.
 
 Frames go in as bytes through a real pymavlink parser (as the link layer
@@ -14,7 +14,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mav2  # noqa: E402
 
 from bridge.mavlink_endpoint import Peer, _new_parser, _parse  # noqa: E402
-from sitl.live import LiveSim  # noqa: E402
+from sitl.simulation import Simulation  # noqa: E402
 from bridge.frames import LAB_ORIGIN  # noqa: E402
 from sitl.mavlink_server import MavlinkServer  # noqa: E402
 from sitl.scenario import load_scenario  # noqa: E402
@@ -52,7 +52,7 @@ class CaptureEndpoint:
 
 class InProcessSitl:
     def __init__(self, scenario: str = "nominal", warmup_s: float = 0.0, seed: int = 0):
-        self.sim = LiveSim(load_profile("qball2"), load_scenario(scenario), seed, SYSID, warmup_s=warmup_s)
+        self.sim = Simulation(load_profile("qball2"), load_scenario(scenario), seed, SYSID, warmup_s=warmup_s)
         self.ep = CaptureEndpoint()
         self.server = MavlinkServer(self.sim, self.ep, Telemetry(self.sim, Origin(*LAB_ORIGIN), uid=1), SYSID)
         self.client = mav2.MAVLink(None, srcSystem=255, srcComponent=190)

@@ -1,7 +1,7 @@
 """`sitl --vehicle qball2`: the simulated QBall 2 on MAVLink (an ArduCopter to its clients) and mocap on Zenoh.
 
-The process is wiring: a fixed-rate loop (bridge.realtime) steps the live
-simulation (sitl.live), serves MAVLink (bridge.mavlink_endpoint +
+The process is wiring: a fixed-rate loop (bridge.realtime) steps the
+simulation (sitl.simulation), serves MAVLink (bridge.mavlink_endpoint +
 sitl.mavlink_server) and publishes poses and status on Zenoh. Each step:
 read what arrived (within a time budget), step the vehicle, publish the
 mocap frames that are due, send telemetry, flush. SIGINT/SIGTERM end the run
@@ -31,7 +31,7 @@ from bridge.clock import SYSTEM
 from bridge.realtime import LOOP_JITTER_STREAM, DeadlineClock, on_stop_signals, request_realtime
 from bridge.zenoh_session import add_zenoh_args, flags_from_args, open_session
 from sitl.autopilot import CRITICAL, INFO
-from sitl.live import LiveSim
+from sitl.simulation import Simulation
 from sitl.mavlink_server import MavlinkServer
 from sitl.mocap_emulator import truth_pose
 from sitl.scenario import load_scenario
@@ -104,10 +104,10 @@ class SitlProcess:
         self.keys = VehicleKeys(args.vehicle_id or f"{profile.name}_{args.instance}", args.key_prefix)
         x0, y0, z0, yaw0 = args.start
         # Compile (or load from numba's cache) everything the step uses before the clock starts.
-        warm = LiveSim(profile, scenario, args.seed)
+        warm = Simulation(profile, scenario, args.seed)
         for _ in range(3):
             warm.step()
-        self.sim = LiveSim(profile, scenario, args.seed, self.sysid, args.direct, args.warmup,
+        self.sim = Simulation(profile, scenario, args.seed, self.sysid, args.direct, args.warmup,
                            (x0, y0, z0), yaw0, source_id=args.instance)
         urls = args.mavlink or ([] if mavlink_sockets is not None else [f"tcpin:127.0.0.1:{5760 + 10 * args.instance}"])
         key = mavlink_signing.key_from_args(args)

@@ -71,7 +71,7 @@ def _deg_e7(v: float) -> int:
 
 
 class Telemetry:
-    """Builds messages from the live simulation (sitl.live.LiveSim) on request."""
+    """Builds messages from the simulation (sitl.simulation.Simulation) on request."""
 
     def __init__(self, sim, origin: Origin, uid: int, clock=SYSTEM):
         self.sim = sim

@@ -6,7 +6,7 @@ import pytest
 
 from bridge.attitude_target import DecodedTarget
 from sitl.autopilot import GUIDED_NOGPS
-from sitl.live import LiveSim
+from sitl.simulation import Simulation
 from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile
 
@@ -15,7 +15,7 @@ SCENARIOS = ("nominal", "lab", "gusty", "payload")
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_altitude_held_within_a_quarter_metre_for_10_s_after_the_timeout(scenario):
-    sim = LiveSim(load_profile("qball2"), load_scenario(scenario), seed=3, warmup_s=0.0)
+    sim = Simulation(load_profile("qball2"), load_scenario(scenario), seed=3, warmup_s=0.0)
     ap = sim.autopilot
     ap.set_mode(GUIDED_NOGPS, 0.0)
     ap.arm(0.0)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from bridge import plan_epoch
-from sitl.live import LiveSim
+from sitl.simulation import Simulation
 from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile
 
@@ -39,7 +39,7 @@ def test_events_on_the_trajectory_clock_wait_for_the_plan_then_fire_at_their_tra
     profile, scenario = load_profile("qball2"), load_scenario("payload")
     assert scenario.event_clock == "trajectory"
     payload_t = scenario.values["payload"]["time_s"]
-    sim = LiveSim(profile, scenario, seed=0)
+    sim = Simulation(profile, scenario, seed=0)
     assert math.isinf(sim.vehicle.dp.payload_time_s)        # no plan yet: nothing scheduled
     assert sim.schedule_events(6.4)
     assert sim.vehicle.dp.payload_time_s == pytest.approx(6.4 + payload_t)
@@ -52,7 +52,7 @@ def test_events_on_the_simulation_clock_ignore_the_plan(tmp_path):
     other = tmp_path / "boot_clock.toml"
     other.write_text(text.replace('event_clock = "trajectory"', 'event_clock = "simulation"'))
     scenario = load_scenario(other)
-    sim = LiveSim(load_profile("qball2"), scenario, seed=0)
+    sim = Simulation(load_profile("qball2"), scenario, seed=0)
     assert sim.vehicle.dp.payload_time_s == scenario.values["payload"]["time_s"]
     assert not sim.schedule_events(6.4)
     assert sim.vehicle.dp.payload_time_s == scenario.values["payload"]["time_s"]

@@ -13,7 +13,7 @@ from bridge.realtime import DeadlineClock, LatenessStats
 from sitl.autopilot import GUIDED_NOGPS, LAND, Autopilot, CommandRefused
 from sitl.ground import ground_contact
 from sitl.guided_target import GuidedTranslator, TargetOutOfRange, check_ranges
-from sitl.live import LiveSim
+from sitl.simulation import Simulation
 from sitl.mocap_emulator import MocapEmulator
 from sitl.params import FORCE_ARM_MAGIC, ParamStore, SetRefused, vehicle_params
 from sitl.scenario import load_scenario
@@ -188,7 +188,7 @@ def test_ground_holds_the_vehicle_level_until_thrust_lifts_it():
 
 
 def test_live_sim_rests_on_the_floor_disarmed_and_lifts_off_when_asked():
-    sim = LiveSim(PROFILE, load_scenario("nominal"), warmup_s=0.0)
+    sim = Simulation(PROFILE, load_scenario("nominal"), warmup_s=0.0)
     for _ in range(500):
         sim.step()
     assert sim.vehicle.landed and sim.vehicle.x[2] == 0.0 and not sim.vehicle.x[13:17].any()

@@ -40,8 +40,9 @@ from outer_loop.estimator import (ACCEPTED, EstimatorParams, accel_bound, estima
                                   load_estimator, new_memory)
 from outer_loop.cycle import (HOLD, LAND_NOW, LEVEL, LOST_POSE_S, PLANNED_LAND, STALE_POSE, STALE_POSE_S, TAKEOFF,
                               WAIT, decide, pose_usable)
-from outer_loop.flight_plan import (HOLD_S, TAKEOFF_SPEED_M_S, TAKEOFF_TIMEOUT_S, new_plan, plan_advance,
-                                    plan_on_ground, plan_phase, plan_reference, plan_start, trajectory_time)
+from outer_loop.flight_plan import (HOLD_S, TAKEOFF_TIMEOUT_S, liftoff_climb, new_plan, plan_advance,
+                                    plan_on_ground, plan_phase, plan_reference, plan_start, plan_takeoff_failed,
+                                    trajectory_time)
 from outer_loop.laws import Law
 from outer_loop.laws.dispatch import law_step
 from outer_loop.laws.common import NORMALIZED, STATE_SIZE
@@ -72,7 +73,9 @@ COL = {name: i for i, name in enumerate(LOG_COLUMNS)}
 # Counter slots returned by the loop.
 COUNTERS = ("frames_captured", "frames_dropped", "frames_delivered", "frames_rejected",
             "commands_invalid", "control_steps", "commands_lost", "stale_pose_cycles")
-DONE, DIVERGED, POSE_LOST = 1, 2, 3   # POSE_LOST: the outer loop's LAND failsafe took over (outer_loop.cycle)
+# POSE_LOST: the outer loop's LAND failsafe took over (outer_loop.cycle); TAKEOFF_FAILED: the vehicle had not
+# reached the trajectory's start when the take-off timed out, and the plan landed it.
+DONE, DIVERGED, POSE_LOST, TAKEOFF_FAILED = 1, 2, 3, 4
 DIVERGENCE_M = 10.0  # a position error this large (or a non-finite state) ends the run
 
 _RING = 64  # pending mocap frames in flight; more than latency * rate ever needs
@@ -100,7 +103,7 @@ def _earliest_arrived(used, arrive, t):
 
 @njit(cache=True)
 def _fly(law_gains, law_mem, command_kind,
-         plant, ep, dp, est_params, est_mem, ref, plan, start_w, preflight_s, events_on_trajectory,
+         plant, ep, dp, est_params, est_mem, ref, plan, start_w, preflight_s, events_on_trajectory, climb_max_m_s,
          x, n_steps, dt, substeps, control_divider, log_divider, mocap_period,
          wind, imu_noise, mocap_latency, mocap_dropped, mocap_noise, cmd_delay, cmd_lost,
          stale_pose_s, lost_pose_s, s, log, counters):
@@ -186,7 +189,9 @@ def _fly(law_gains, law_mem, command_kind,
             phase, failsafe, action = decide(plan_ph, age, stale_pose_s, lost_pose_s, ok, False,
                                              command_kind != NORMALIZED, True, -1, False, False, False, False)
             if action == LAND_NOW:   # LAND takes over: the flight is over (planned, or the pose was lost)
-                return i + 1, DONE if failsafe == PLANNED_LAND else POSE_LOST
+                if failsafe != PLANNED_LAND:
+                    return i + 1, POSE_LOST
+                return i + 1, TAKEOFF_FAILED if plan_takeoff_failed(plan) else DONE
             if failsafe == STALE_POSE:
                 counters[7] += 1
             if action == LEVEL:  # failsafe: a level setpoint through the vehicle's own attitude loop, any law
@@ -197,7 +202,7 @@ def _fly(law_gains, law_mem, command_kind,
             elif lifting:   # on the ground: a plain climb request, the law not stepped
                 for k in range(4):
                     sent[k] = 0.0
-                sent[2] = TAKEOFF_SPEED_M_S
+                sent[2] = liftoff_climb(tp, climb_max_m_s)
                 sent_kind = TARGETS
             elif command_kind == NORMALIZED:
                 targets_from_normalized(cmd, ep, sent)
@@ -317,9 +322,15 @@ class FlightResult:
         return self.status == POSE_LOST
 
     @property
+    def takeoff_failed(self) -> bool:
+        """The vehicle never reached the trajectory's start (the take-off timed out and the plan landed it)."""
+        return self.status == TAKEOFF_FAILED
+
+    @property
     def failsafe_taken(self) -> bool:
-        """Any pose failsafe: LAND, or at least one cycle of the stale-pose level setpoint."""
-        return self.pose_lost or self.counters["stale_pose_cycles"] > 0
+        """Any failsafe: the pose's LAND or at least one cycle of its stale-pose level setpoint, or the
+        take-off's time-out."""
+        return self.pose_lost or self.takeoff_failed or self.counters["stale_pose_cycles"] > 0
 
     def column(self, name: str) -> np.ndarray:
         return self.log[:, COL[name]]
@@ -343,7 +354,7 @@ def fly(setup: FlightSetup) -> FlightResult:
     control_div, log_div = _dividers(rate, setup)
     flight_s = setup.preflight_s + setup.takeoff_timeout_s + setup.settle_s + setup.duration_s + setup.hold_s
     n_steps = int(round(flight_s * rate)) + 1
-    # The live streams, spawned as sitl spawns them (sitl.live: wind, IMU, mocap) and the law's generator as
+    # The live streams, spawned as sitl spawns them (sitl.simulation: wind, IMU, mocap) and the law's generator as
     # outer-loop seeds it; the impairment's own streams after them, so impairing a link reshuffles nothing.
     rng_wind, rng_imu, rng_mocap, _, rng_link = (np.random.default_rng(s)
                                                  for s in np.random.SeedSequence(setup.seed).spawn(5))
@@ -386,7 +397,7 @@ def fly(setup: FlightSetup) -> FlightResult:
     steps, status = _fly(law.gains, law.memory, law.command_kind,
                          plant, ep, dp, setup.estimator._replace(accel_max=accel_bound(profile.values)),
                          est_mem, setup.reference, plan, np.zeros(4), setup.preflight_s,
-                         scenario.event_clock == "trajectory",
+                         scenario.event_clock == "trajectory", profile.values["limits"]["climb_up_max_m_s"],
                          x, n_steps, dt, setup.substeps, control_div, log_div, mocap_period,
                          wind, imu, mocap.latency_s, mocap.dropped, mocap.noise, cmd_delay, cmd_lost,
                          setup.stale_pose_s, setup.lost_pose_s, new_scratch(), log, counters)

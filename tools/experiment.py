@@ -70,7 +70,8 @@ def _fly_one(job) -> dict:
     rms = tracking_rms(r)
     return {"experiment": exp, "scheme": s.label, "law": s.law, "gain_set": s.gain_set,
             "gains_file": s.gains, "scenario": scenario.name, "seed": seed,
-            "diverged": r.diverged, "pose_lost": r.pose_lost, "flown_s": (r.steps - 1) / profile.rate_hz,
+            "diverged": r.diverged, "pose_lost": r.pose_lost, "takeoff_failed": r.takeoff_failed,
+            "flown_s": (r.steps - 1) / profile.rate_hz,
             **rms, "pos": position_error_rms(rms), **{f"count_{k}": v for k, v in r.counters.items()}}
 
 

@@ -56,7 +56,7 @@ def decay_ratio(result: FlightResult, axis: str) -> float:
 
     About the late mean: a law without integral action (ECPD) hovers with a steady offset under a
     constant bias, which is not an oscillation."""
-    if result.diverged or result.pose_lost:
+    if result.diverged or result.pose_lost or result.takeoff_failed:
         return float("inf")
     t = result.log[:, COL["t"]]
     e = result.log[:, COL[axis]] - result.log[:, COL[axis + "_d"]]

@@ -13,13 +13,13 @@ WINDOW_S = (10.0, 35.0)
 
 
 def tracking_rms(result: FlightResult, window: tuple[float, float] = WINDOW_S) -> dict[str, float]:
-    """RMS of x~, y~, z~ [m] and psi~ [deg] over the window; inf for a run that diverged or that the
-    LAND failsafe ended.
+    """RMS of x~, y~, z~ [m] and psi~ [deg] over the window; inf for a run that diverged, that the
+    LAND failsafe ended, or that never took off.
 
     Also the RMS of the thrust F [N] and the torques [N m] asked of the rotors.
     """
     keys = ("x", "y", "z", "psi_deg", "F", "tau_x", "tau_y", "tau_z")
-    if result.diverged or result.pose_lost:
+    if result.diverged or result.pose_lost or result.takeoff_failed:
         return {k: math.inf for k in keys}
     log = result.log
     t = log[:, COL["t"]]

@@ -4,7 +4,7 @@
 
 In process, on the simulated clock (no sockets, no real time), the identify
 flight of outer-loop is flown against sitl's vehicle and autopilot
-(sitl.live.LiveSim): the profile's ECPD gain set closed around the pose
+(sitl.simulation.Simulation): the profile's ECPD gain set closed around the pose
 estimator fed by sitl's emulated mocap, the same flight plan (closed take-off,
 a hover), the same command encoding and sitl's decoding of it, the same
 excitation (outer_loop.identify) added to the targets, and the log's columns
@@ -25,11 +25,11 @@ from bridge.command_encoding import CommandScale, NormalizedEncoder
 from outer_loop import identify
 from outer_loop.estimator import PoseEstimator, load_estimator
 from outer_loop.flight_log import COL, COLUMNS, PHASES
-from outer_loop.flight_plan import TAKEOFF_SPEED_M_S, TRACK, FlightPlan
+from outer_loop.flight_plan import TRACK, FlightPlan
 from outer_loop.laws import Law
 from outer_loop.references import by_name
 from sitl.autopilot import GUIDED_NOGPS
-from sitl.live import LiveSim
+from sitl.simulation import Simulation
 from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile
 
@@ -38,7 +38,7 @@ from sitl.vehicle_profile import load_profile
 def measure(vehicle: str, scenario: str = "nominal", seed: int = 0) -> dict:
     profile = load_profile(vehicle)
     v = profile.values
-    sim = LiveSim(profile, load_scenario(scenario), seed, warmup_s=0.0)
+    sim = Simulation(profile, load_scenario(scenario), seed, warmup_s=0.0)
     ap = sim.autopilot
     ap.set_mode(GUIDED_NOGPS, 0.0)
     ap.arm(0.0)
@@ -63,7 +63,7 @@ def measure(vehicle: str, scenario: str = "nominal", seed: int = 0) -> dict:
         if phase not in ("takeoff", "settle", "track"):
             break
         if plan.on_ground:
-            msg = enc.climb_level(TAKEOFF_SPEED_M_S)
+            msg = enc.climb_level(plan.liftoff_climb(t, climb.up_m_s))
         else:
             state[0:8] = out
             cmd = law.step(state, plan.reference(t), dt)

@@ -1,4 +1,4 @@
-"""The live vehicle: model, autopilot behaviour, sensors and mocap, advanced one step at a time.
+"""The simulation sitl runs: model, autopilot behaviour, sensors and mocap, advanced one step at a time.
 
 Pure of I/O and of the wall clock: the `sitl` process (sitl.main) owns the
 deadlines, the sockets and Zenoh, and calls step() once per tick. Simulated
@@ -26,7 +26,7 @@ from sitl.wind import DrydenWind
 _BLOCK = 500  # steps of wind and IMU noise drawn at a time
 
 
-class LiveSim:
+class Simulation:
     def __init__(self, profile, scenario, seed: int = 0, sysid: int = 1, direct_enabled: bool = False,
                  warmup_s: float = 1.0, start_w=(0.0, 0.0, 0.0), start_yaw_rad: float = 0.0, source_id: int = 0):
         rng_wind, rng_imu, rng_mocap = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
