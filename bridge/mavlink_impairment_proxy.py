@@ -1,14 +1,14 @@
 """Impair the MAVLink links live, in user space: a TCP or UDP proxy that delays, drops and duplicates whole frames.
 
     python -m bridge.mavlink_impairment_proxy --impairment poor_wifi --listen 127.0.0.1:5770 \\
-        --vehicle 127.0.0.1:5760 --record mavlink_applied.jsonl
+        --mavlink 127.0.0.1:5760 --record mavlink_applied.jsonl
     python -m bridge.mavlink_impairment_proxy --transport udp --impairment poor_wifi \\
-        --listen 127.0.0.1:14560 --vehicle 127.0.0.1:14550
+        --listen 127.0.0.1:14560 --mavlink 127.0.0.1:14550
 
 TCP: the outer loop (or any client) connects to --listen; the proxy connects
 to the vehicle (its tcpin server). UDP: the client sends to --listen (the
 proxy answers to wherever the client's datagrams last came from, as a udpin
-endpoint does) and the proxy sends to --vehicle from its own port (the
+endpoint does) and the proxy sends to --mavlink from its own port (the
 vehicle's udpin endpoint answers there). Both as ArduPilot's SITL and
 MAVProxy name them. Bytes are cut into MAVLink frames by pymavlink's parser (robust
 mode: junk passes through as it came); client -> vehicle frames get the
@@ -169,7 +169,7 @@ def main(argv=None) -> int:
     ap.add_argument("--transport", choices=("tcp", "udp"), default="tcp")
     ap.add_argument("--listen", default="127.0.0.1:5770", type=cli.host_port,
                     help="HOST:PORT the client connects (or sends) to")
-    ap.add_argument("--vehicle", default="127.0.0.1:5760", type=cli.host_port,
+    ap.add_argument("--mavlink", default="127.0.0.1:5760", type=cli.host_port,
                     help="HOST:PORT of the vehicle's tcpin (or udpin) endpoint")
     ap.add_argument("--seed", type=cli.integer(0, 2**63 - 1), default=0)
     ap.add_argument("--record", type=cli.out_file, help="JSON lines of every frame's decision and when it was carried out")
@@ -177,7 +177,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     request_realtime(args.rt_priority or None)   # before any thread starts: they inherit it
     imp = cli.start("mavlink-impairment-proxy", lambda: load_impairment(args.impairment))   # before any socket
-    (host, port), (vhost, vport) = args.listen, args.vehicle
+    (host, port), (vhost, vport) = args.listen, args.mavlink
     out = open(args.record, "w") if args.record else None
     lock = threading.Lock()
 

@@ -1,7 +1,7 @@
 """`telemetry-bridge`: the vehicle's MAVLink telemetry -> Zenoh, so loggers and dashboards subscribe without
 a second MAVLink client.
 
-    telemetry-bridge --vehicle tcp:127.0.0.1:5760 --vehicle-id qball2_0 --zenoh-listen tcp/127.0.0.1:7450
+    telemetry-bridge --mavlink tcp:127.0.0.1:5760 --vehicle-id qball2_0 --zenoh-listen tcp/127.0.0.1:7450
 
 It asks the vehicle for ATTITUDE and LOCAL_POSITION_NED (--rate-hz) and
 SYS_STATUS (2 Hz), and publishes JSON on `{prefix}/{vehicle}/telemetry/<topic>`,
@@ -51,7 +51,7 @@ TOPICS = ("attitude", "position", "mode", "armed", "battery", "statustext")
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="telemetry-bridge", description=__doc__.splitlines()[0])
-    ap.add_argument("--vehicle", default="tcp:127.0.0.1:5760", type=cli.mavlink_url,
+    ap.add_argument("--mavlink", default="tcp:127.0.0.1:5760", type=cli.mavlink_url,
                     help="the vehicle's MAVLink URL (pymavlink form)")
     ap.add_argument("--rate-hz", type=cli.number(0.1, 500.0), default=50.0, help="ATTITUDE and LOCAL_POSITION_NED rate")
     ap.add_argument("--vehicle-id", type=cli.key_chunk, default="qball2_0")
@@ -139,9 +139,9 @@ def topic_payloads(msg, t: float) -> list[tuple[str, dict]]:
 class TelemetryBridge:
     def __init__(self, args):
         self.args = args
-        self.keys = VehicleKeys(args.vehicle_id, args.key_prefix)
+        self.keys = VehicleKeys(args.mavlink_id, args.key_prefix)
         key = mavlink_signing.key_from_args(args)
-        self.conn = mavutil.mavlink_connection(args.vehicle, source_system=args.source_system,
+        self.conn = mavutil.mavlink_connection(args.mavlink, source_system=args.source_system,
                                                source_component=M.MAV_COMP_ID_ONBOARD_COMPUTER2, autoreconnect=False)
         if key is not None:
             mavlink_signing.sign_connection(self.conn, key, mavlink_signing.LINK_IDS["telemetry-bridge"])
@@ -183,12 +183,12 @@ class TelemetryBridge:
         stop = threading.Event()
         on_stop_signals(lambda _n: stop.set())
         if self.conn.wait_heartbeat(timeout=10) is None:
-            print(f"telemetry-bridge: no HEARTBEAT on {args.vehicle}", file=sys.stderr)
+            print(f"telemetry-bridge: no HEARTBEAT on {args.mavlink}", file=sys.stderr)
             return 3
         for msg_id, hz in ((M.MAVLINK_MSG_ID_ATTITUDE, args.rate_hz), (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, args.rate_hz),
                            (M.MAVLINK_MSG_ID_SYS_STATUS, 2.0)):
             self._request(msg_id, hz)
-        print(f"telemetry-bridge: {args.vehicle} -> {self.keys.root}/telemetry/{{{','.join(TOPICS)}}}"
+        print(f"telemetry-bridge: {args.mavlink} -> {self.keys.root}/telemetry/{{{','.join(TOPICS)}}}"
               f"{'; commands from ' + self.keys.root + '/command/mavlink' if args.allow_commands else ''}", flush=True)
         t_end = None if args.duration is None else time.monotonic() + args.duration
         next_hb = 0.0

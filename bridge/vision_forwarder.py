@@ -1,6 +1,6 @@
 """`vision-forwarder`: the mocap pose from Zenoh -> the autopilot's estimator over MAVLink.
 
-    vision-forwarder --vehicle tcp:127.0.0.1:5760 --message vision_position_estimate --rate-hz 30 \\
+    vision-forwarder --mavlink tcp:127.0.0.1:5760 --message vision_position_estimate --rate-hz 30 \\
         --zenoh-connect tcp/127.0.0.1:7447
 
 Subscribes to the pose key (`{prefix}/{vehicle}/mocap/pose`, what `sitl` or
@@ -45,7 +45,7 @@ MIN_RATE_HZ = 4.0
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="vision-forwarder", description=__doc__.splitlines()[0])
-    ap.add_argument("--vehicle", default="tcp:127.0.0.1:5760", type=cli.mavlink_url,
+    ap.add_argument("--mavlink", default="tcp:127.0.0.1:5760", type=cli.mavlink_url,
                     help="the autopilot's MAVLink URL (pymavlink form)")
     ap.add_argument("--message", choices=MESSAGES, default=VISION_POSITION_ESTIMATE)
     ap.add_argument("--rate-hz", type=cli.number(MIN_RATE_HZ, 500.0), default=30.0,
@@ -71,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
 class Forwarder:
     def __init__(self, args):
         self.args = args
-        self.key = args.pose_key or VehicleKeys(args.vehicle_id, args.key_prefix).mocap_pose
+        self.key = args.pose_key or VehicleKeys(args.mavlink_id, args.key_prefix).mocap_pose
         self.cov = covariance(args.position_sigma_m, args.attitude_sigma_rad)
         self.resets = ResetCounter()
         self.lock = threading.Lock()
@@ -80,7 +80,7 @@ class Forwarder:
         self.origin = None if args.no_origin else OriginSetter(*args.origin)
         self.runbook = runbook.load_runbook()
         key = mavlink_signing.key_from_args(args)
-        self.conn = mavutil.mavlink_connection(args.vehicle, source_system=args.source_system,
+        self.conn = mavutil.mavlink_connection(args.mavlink, source_system=args.source_system,
                                                source_component=M.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY,
                                                autoreconnect=False)
         if key is not None:
@@ -149,7 +149,7 @@ class Forwarder:
         on_stop_signals(lambda _n: stop.set())
         hb = self.conn.wait_heartbeat(timeout=10)
         if hb is None:
-            print(f"vision-forwarder: no HEARTBEAT on {args.vehicle}", file=sys.stderr)
+            print(f"vision-forwarder: no HEARTBEAT on {args.mavlink}", file=sys.stderr)
             return 3
         warnings = self.check_parameters()
         print(f"vision-forwarder: {self.key} -> {args.message.upper()} at {args.rate_hz:g} Hz to system "

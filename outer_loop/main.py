@@ -148,9 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--source-system", type=cli.integer(1, 255), default=SYSTEM_IDS["outer-loop"],
                     help="MAVLink system id (default %(default)s): the vehicle's MAV_GCS_SYSID, so that its "
                          "ground-station failsafe lands it when this program's heartbeat stops")
-    ap.add_argument("--vehicle", default="tcp:127.0.0.1:5760", type=cli.mavlink_url,
-                    help="pymavlink URL of the vehicle")
-    ap.add_argument("--profile", default=AUTO_PROFILE,
+    ap.add_argument("--mavlink", default="tcp:127.0.0.1:5760", type=cli.mavlink_url,
+                    help="pymavlink URL of the vehicle's MAVLink link")
+    ap.add_argument("--vehicle", default=AUTO_PROFILE,
                     help="vehicle profile (its command scale, limits and gain sets): a name in sitl/vehicles or a file;"
                          f" {AUTO_PROFILE} (default): {QBALL_PROFILE} if the vehicle reports the QBall's QB_* command "
                          f"scale, else {ARDUCOPTER_PROFILE}")
@@ -220,15 +220,15 @@ def parse_args(argv=None) -> argparse.Namespace:
 class OuterLoop:
     """The process's parts, built from its flags. `clock`, `session` and `connect` are where the lockstep
     pipeline (tools.lockstep) joins it: a simulated clock, an in-process session and a MAVLink connection
-    maker (see Commander); by default the host's clock, a Zenoh session from the flags and --vehicle."""
+    maker (see Commander); by default the host's clock, a Zenoh session from the flags and --mavlink."""
 
     def __init__(self, args, clock=SYSTEM, session=None, connect=None):
         self.args = args
         self.clock = clock
         key = mavlink_signing.key_from_args(args)
         self.profile = self.law = self.estimator = None
-        if args.profile != AUTO_PROFILE:     # else: once the vehicle's parameters have told which
-            self._configure(load_vehicle_scale(args.profile))
+        if args.vehicle != AUTO_PROFILE:     # else: once the vehicle's parameters have told which
+            self._configure(load_vehicle_scale(args.vehicle))
         self.trajectory = by_name(args.trajectory)
         self.keys = VehicleKeys(args.vehicle_id, args.key_prefix)
         self.poses = PoseInput(args.pose_source, max_age_s=args.lost_pose_s, clock_offset_s=args.pose_clock_offset_s,
@@ -241,7 +241,7 @@ class OuterLoop:
         # a shadow run flies no plan of its own and announces none.
         self.pub_plan = None if args.shadow else self.session.declare_publisher(self.keys.outer_loop_plan)
         self.plan_id = int.from_bytes(os.urandom(4), "little")
-        self.commander = Commander(args.vehicle, args.link_timeout_s, args.source_system, signing_key=key,
+        self.commander = Commander(args.mavlink, args.link_timeout_s, args.source_system, signing_key=key,
                                    clock=clock, connect=connect)
         self.commander.read_only = args.shadow
         self.plan_start_pose = None if not args.plan_start_pose else np.array(args.plan_start_pose)
@@ -266,7 +266,7 @@ class OuterLoop:
         self.estimator = PoseEstimator(load_estimator(profile=profile.values))
 
     def _detect_profile(self) -> VehicleScale:
-        """--profile auto: the QBall's embedded controller reports its QB_* command scale; ArduCopter has none."""
+        """--vehicle auto: the QBall's embedded controller reports its QB_* command scale; ArduCopter has none."""
         name = QBALL_PROFILE if SCALE_PARAMS[0] in self.commander.read_params([SCALE_PARAMS[0]], 3.0) \
             else ARDUCOPTER_PROFILE
         self._say(f"profile {name} (from the vehicle's parameters)")

@@ -29,7 +29,7 @@ def test_the_take_off_stays_within_10_cm_of_the_start_height(vehicle):
 
 def test_an_arducopter_class_vehicle_reports_arducopters_parameters_not_the_qballs():
     names = {p.name for p in vehicle_params(load_profile("arducopter_quad"))}
-    assert "WPNAV_ACCEL_Z" in names and "QB_PITCH_MAX" not in names    # outer-loop --profile auto tells by this
+    assert "WPNAV_ACCEL_Z" in names and "QB_PITCH_MAX" not in names    # outer-loop --vehicle auto tells by this
     assert "QB_PITCH_MAX" in {p.name for p in vehicle_params(load_profile("qball2"))}
 
 
@@ -44,7 +44,7 @@ def test_amrc_and_annc_are_refused_on_arducopter_with_the_reason():
 
 
 def test_outer_loop_tells_an_arducopter_by_its_parameters_and_refuses_amrc_there(tmp_path):
-    """Against `sitl --vehicle arducopter_quad`: --profile auto picks the ArduCopter-class profile, and AMRC
+    """Against `sitl --vehicle arducopter_quad`: outer-loop's --vehicle auto picks the ArduCopter-class profile, and AMRC
     (direct thrust and torques) is refused before anything is armed, with the reason, the report written
     (both programs from their own flags, in lockstep: tools.lockstep)."""
     import json
@@ -72,7 +72,7 @@ def test_outer_loop_refuses_a_vehicle_whose_attitude_shaping_differs_from_its_pr
     other = tmp_path / "slow_shaping.toml"
     other.write_text(text.replace("input_tc_s = 0.15 ", "input_tc_s = 0.3 "))
     flight = LockstepFlight(("--vehicle", "arducopter_quad"),
-                            ("--scheme", "ecpd", "--profile", str(other), "--log", str(tmp_path / "o.qblog")))
+                            ("--scheme", "ecpd", "--vehicle", str(other), "--log", str(tmp_path / "o.qblog")))
     r = flight.fly()
     assert r["returncode"] == 2, r["stderr"]
     assert "ATC_INPUT_TC = 0.15" in r["stderr"] and "analysed for 0.3" in r["stderr"]

@@ -19,15 +19,15 @@ BAD = {
     outer.main: [["--rate", "nan"], ["--rate", "0"], ["--rate", "-500"], ["--duration", "nan"],
                  ["--stale-pose-s", "nan"], ["--lost-pose-s", "-1"], ["--stale-pose-s", "2", "--lost-pose-s", "1"],
                  ["--pose-key", "qball/**"], ["--pose-key", "qball/*/mocap/pose"], ["--log", "/nonexistent-dir/x.qblog"],
-                 ["--vehicle", "tcp:127.0.0.1"], ["--link-timeout-s", "inf"], ["--plan-start-pose", "0,0,0,0"],
+                 ["--mavlink", "tcp:127.0.0.1"], ["--link-timeout-s", "inf"], ["--plan-start-pose", "0,0,0,0"],
                  ["--seed", "-1"], ["--zenoh-connect", "127.0.0.1:7447"]],
     mocap_bridge.main: [["--rigid-body", "b", "--natnet", "127.0.0.1"], ["--rigid-body", "b", "--stale-s", "nan"],
                         ["--rigid-body", "b", "--local-ip", "not-an-ip"], ["--rigid-body", "b", "--source-id", "-3"]],
     vision_forwarder.main: [["--rate-hz", "1"], ["--rate-hz", "nan"], ["--source-system", "0"],
                             ["--pose-key", "a/**"]],
-    telemetry_bridge.main: [["--rate-hz", "0"], ["--source-system", "256"], ["--vehicle", "bogus"]],
+    telemetry_bridge.main: [["--rate-hz", "0"], ["--source-system", "256"], ["--mavlink", "bogus"]],
     mavlink_impairment_proxy.main: [["--impairment", "poor_wifi", "--listen", "127.0.0.1:0"],
-                                    ["--impairment", "poor_wifi", "--vehicle", "nohost"]],
+                                    ["--impairment", "poor_wifi", "--mavlink", "nohost"]],
 }
 CASES = [(fn, argv) for fn, cases in BAD.items() for argv in cases]
 

@@ -112,7 +112,7 @@ def test_grnn_beats_ecpd_live(live, live_ecpd):
 def _outer(tmp_path, v, *extra, report=None):
     log = tmp_path / "outer.qblog"
     cmd = [sys.executable, "-m", "outer_loop.main", "--scheme", "ecpd", "--trajectory", "hover",
-           "--vehicle", v.url, "--zenoh-connect", v.zenoh_endpoint, "--log", str(log), *extra]
+           "--mavlink", v.url, "--zenoh-connect", v.zenoh_endpoint, "--log", str(log), *extra]
     if report:
         cmd += ["--report", str(report)]
     return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), log

@@ -48,7 +48,7 @@ def test_telemetry_frames_get_the_requested_latency_jitter_and_loss(tmp_path):
     port = free_port()
     with sitl(tmp_path) as v:
         proxy = subprocess.Popen([sys.executable, "-m", "bridge.mavlink_impairment_proxy", "--impairment", str(imp_file),
-                                  "--listen", f"127.0.0.1:{port}", "--vehicle", f"127.0.0.1:{v.mavlink_port}",
+                                  "--listen", f"127.0.0.1:{port}", "--mavlink", f"127.0.0.1:{v.mavlink_port}",
                                   "--seed", "5", "--record", str(record)], cwd=ROOT, stdout=subprocess.PIPE, text=True)
         try:
             assert proxy.stdout.readline().startswith("mavlink-impairment-proxy:")
@@ -87,7 +87,7 @@ def test_command_frames_over_udp_get_the_requested_latency_jitter_and_loss(tmp_p
     with sitl(tmp_path, "--mavlink", f"udpin:127.0.0.1:{udp_vehicle}") as v:
         proxy = subprocess.Popen([sys.executable, "-m", "bridge.mavlink_impairment_proxy", "--transport", "udp",
                                   "--impairment", str(imp_file), "--listen", f"127.0.0.1:{udp_proxy}",
-                                  "--vehicle", f"127.0.0.1:{udp_vehicle}", "--seed", "7", "--record", str(record)],
+                                  "--mavlink", f"127.0.0.1:{udp_vehicle}", "--seed", "7", "--record", str(record)],
                                  cwd=ROOT, stdout=subprocess.PIPE, text=True)
         try:
             assert proxy.stdout.readline().startswith("mavlink-impairment-proxy: udp")

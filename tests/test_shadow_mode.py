@@ -30,7 +30,7 @@ OUTER = (SYSTEM_IDS["outer-loop"], mavutil.mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
 
 def _outer(v, log, *extra, endpoint=None, duration="8"):
     return subprocess.run([sys.executable, "-m", "outer_loop.main", "--scheme", "grnn", "--trajectory", "lemniscate",
-                           "--duration", duration, "--settle", "1", "--vehicle", v.url,
+                           "--duration", duration, "--settle", "1", "--mavlink", v.url,
                            "--zenoh-connect", endpoint or v.zenoh_endpoint, "--log", str(log), *extra],
                           cwd=ROOT, capture_output=True, text=True, timeout=120)
 

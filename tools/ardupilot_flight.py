@@ -215,12 +215,12 @@ def fly(binary: Path, layout: str, scheme: str, out: Path, trajectory: str = "le
         time.sleep(1.0)
         truth = TruthRecorder(zen)
         if layout == "mocap":
-            start("vision_forwarder", [sys.executable, "-m", "bridge.vision_forwarder", "--vehicle",
+            start("vision_forwarder", [sys.executable, "-m", "bridge.vision_forwarder", "--mavlink",
                                        f"udpin:127.0.0.1:{ports['vision']}", "--rate-hz", "50", "--zenoh-connect",
                                        zen, "--report", str(out / "vision_forwarder.json")])
         log_path = out / f"outer-{scheme}-{trajectory}.qblog"
         outer_cmd = [sys.executable, "-m", "outer_loop.main", "--scheme", scheme, "--trajectory", trajectory,
-                     "--vehicle", f"udpin:127.0.0.1:{ports['outer']}", "--zenoh-connect", zen,
+                     "--mavlink", f"udpin:127.0.0.1:{ports['outer']}", "--zenoh-connect", zen,
                      "--duration", str(duration), "--log", str(log_path), "--arm-timeout-s", "120",
                      "--report", str(out / "outer_loop.json"), *extra_outer]
         outer = subprocess.Popen(outer_cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

@@ -164,7 +164,7 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
             proxy_port = free_port()
             proxy = subprocess.Popen([sys.executable, "-m", "bridge.mavlink_impairment_proxy", "--impairment",
                                       impairment, "--seed", str(seed), "--listen", f"127.0.0.1:{proxy_port}",
-                                      "--vehicle", f"127.0.0.1:{mav}", "--record", str(out / "applied_mavlink.jsonl")],
+                                      "--mavlink", f"127.0.0.1:{mav}", "--record", str(out / "applied_mavlink.jsonl")],
                                      cwd=ROOT, stdout=subprocess.PIPE, text=True)
             helpers.append(proxy)
             proxy.stdout.readline()
@@ -186,7 +186,7 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         if on_start is not None:
             on_start({"endpoint": endpoint, "pids": {"sitl": sitl.pid, **{str(h.args[2]): h.pid for h in helpers}}})
         outer = subprocess.run([sys.executable, "-m", "outer_loop.main", "--scheme", scheme, "--trajectory", trajectory,
-                                "--vehicle", vehicle_url, *pose_args, *jitter,
+                                "--mavlink", vehicle_url, *pose_args, *jitter,
                                 "--duration", str(duration), "--log", str(log_path), "--seed", str(seed),
                                 *(("--gains", gains) if gains else ()), *extra_outer],
                                cwd=ROOT, capture_output=True, text=True, timeout=duration + 120)
@@ -251,9 +251,9 @@ def _start_hardware_layout(helpers: list, out: Path, natnet_port: int, vehicle_u
     commands = {
         "mocap_bridge": ["bridge.mocap_bridge", "--natnet", f"127.0.0.1:{natnet_port}", "--rigid-body", "qball2",
                          "--axes", "y-up", "--zenoh-listen", bridge_endpoint],
-        "vision_forwarder": ["bridge.vision_forwarder", "--vehicle", vehicle_url, "--rate-hz", "30",
+        "vision_forwarder": ["bridge.vision_forwarder", "--mavlink", vehicle_url, "--rate-hz", "30",
                              "--zenoh-connect", bridge_endpoint],
-        "telemetry_bridge": ["bridge.telemetry_bridge", "--vehicle", vehicle_url, "--zenoh-connect", sitl_endpoint],
+        "telemetry_bridge": ["bridge.telemetry_bridge", "--mavlink", vehicle_url, "--zenoh-connect", sitl_endpoint],
     }
     for name, cmd in commands.items():
         with open(out / f"{name}.log", "w") as log:   # the child keeps its own copy of the descriptor
