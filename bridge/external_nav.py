@@ -12,7 +12,7 @@ the latency the mocap system removed is not counted twice.
 
 ArduPilot's external navigation needs the EKF3 sources set to ExternalNAV (6)
 and the vision odometry driver set to MAVLink (the whole parameter table is the
-run-book's, bridge.runbook). Without GPS the EKF also needs an origin: OriginSetter.
+run-book's, bridge.lab.runbook). Without GPS the EKF also needs an origin: OriginSetter.
 """
 from __future__ import annotations
 

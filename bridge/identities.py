@@ -3,7 +3,7 @@
 ArduCopter's ground-station failsafe (FS_GCS_ENABLE) watches the HEARTBEATs of
 one system id only, MAV_GCS_SYSID (SYSID_MYGCS before 4.7). The program whose
 loss must land the vehicle is outer-loop, so the run-book
-(bridge/ardupilot_runbook.toml) sets MAV_GCS_SYSID to outer-loop's id, and
+(bridge/lab/ardupilot_runbook.toml) sets MAV_GCS_SYSID to outer-loop's id, and
 every other companion program heartbeats under an id of its own: a live
 vision-forwarder must never look like a live outer-loop. The operator's
 ground station keeps its usual 255 (MAVProxy's, QGroundControl's default),

@@ -7,7 +7,7 @@ endpoints are exactly the ones given (default: listen on 127.0.0.1). A config
 file (`--zenoh-config`, JSON5) is loaded first; explicit flags then override
 it, and multicast stays off unless that file turns it on deliberately. With
 a file, what the flags leave unsaid (the mode, the endpoints) is the file's:
-a lab's generated client configs (bridge.zenoh_lab) carry their router's
+a lab's generated client configs (bridge.lab.zenoh_lab) carry their router's
 endpoint, mode, credentials and CA.
 """
 from __future__ import annotations

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from bridge import runbook
+from bridge.lab import runbook
 from bridge.config import ConfigError
 from bridge.external_nav import OriginSetter
 from bridge.frames import LAB_ORIGIN
@@ -32,7 +32,7 @@ def test_the_parameter_file_is_the_table_and_the_docs_show_it_as_generated():
     assert all(float(ln.split()[1]) == p.value for ln, p in zip(lines, params))
     doc = (ROOT / "docs" / "HARDWARE.md").read_text()
     block = doc.split(runbook.BEGIN, 1)[1].split(runbook.END, 1)[0]
-    assert block.strip() == runbook.markdown(params).strip()      # `python -m bridge.runbook --update` rewrites it
+    assert block.strip() == runbook.markdown(params).strip()      # `python -m bridge.lab.runbook --update` rewrites it
 
 
 def test_the_ground_station_failsafe_watches_outer_loop_and_no_one_else_shares_its_id():

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from bridge import runbook
+from bridge.lab import runbook
 from tools.ardupilot_flight import fly
 
 BINARY = os.environ.get("ARDUPILOT_SITL")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bridge import mavlink_impairment_proxy, mocap_bridge, telemetry_bridge, vision_forwarder
+from bridge.lab import mavlink_impairment_proxy, mocap_bridge, telemetry_bridge, vision_forwarder
 from bridge import frames
 from outer_loop import main as outer
 from sitl import main as sitl_main

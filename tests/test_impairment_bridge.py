@@ -11,7 +11,7 @@ import numpy as np
 
 from bridge import pose_codec
 from bridge.impairment import load_impairment
-from bridge.impaired_relay import applied_summary
+from bridge.lab.impaired_relay import applied_summary
 from bridge.zenoh_session import ZenohFlags, open_session
 from tests.sitl_harness import ROOT, free_port
 
@@ -30,7 +30,7 @@ def test_applied_latency_jitter_and_loss_match_the_request(tmp_path):
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     record = tmp_path / "applied.jsonl"
-    bridge = subprocess.Popen([sys.executable, "-m", "bridge.impairment_bridge", "--impairment", str(imp_file),
+    bridge = subprocess.Popen([sys.executable, "-m", "bridge.lab.impairment_bridge", "--impairment", str(imp_file),
                                "--seed", "3", "--pose-in", "t/in", "--pose-out", "t/out", "--record", str(record),
                                "--zenoh-listen", endpoint], cwd=ROOT, stdout=subprocess.PIPE, text=True)
     got = []

@@ -215,7 +215,7 @@ def test_a_flight_through_the_poor_wifi_pose_path_under_cpu_load_stays_bounded(t
     record = tmp_path / "applied.jsonl"
     own = f"tcp/127.0.0.1:{free_port()}"   # the bridge listens; the outer loop hears only the impaired poses
     with sitl(tmp_path, "--warmup", "0.5") as v:
-        bridge = subprocess.Popen([sys.executable, "-m", "bridge.impairment_bridge", "--impairment", "poor_wifi",
+        bridge = subprocess.Popen([sys.executable, "-m", "bridge.lab.impairment_bridge", "--impairment", "poor_wifi",
                                    "--pose-in", VehicleKeys().mocap_pose, "--pose-out", "impaired/qball2_0/mocap/pose",
                                    "--record", str(record), "--zenoh-connect", v.zenoh_endpoint,
                                    "--zenoh-listen", own],

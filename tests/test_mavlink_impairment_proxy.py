@@ -47,7 +47,7 @@ def test_telemetry_frames_get_the_requested_latency_jitter_and_loss(tmp_path):
     record = tmp_path / "applied.jsonl"
     port = free_port()
     with sitl(tmp_path) as v:
-        proxy = subprocess.Popen([sys.executable, "-m", "bridge.mavlink_impairment_proxy", "--impairment", str(imp_file),
+        proxy = subprocess.Popen([sys.executable, "-m", "bridge.lab.mavlink_impairment_proxy", "--impairment", str(imp_file),
                                   "--listen", f"127.0.0.1:{port}", "--mavlink", f"127.0.0.1:{v.mavlink_port}",
                                   "--seed", "5", "--record", str(record)], cwd=ROOT, stdout=subprocess.PIPE, text=True)
         try:
@@ -85,7 +85,7 @@ def test_command_frames_over_udp_get_the_requested_latency_jitter_and_loss(tmp_p
     record = tmp_path / "applied.jsonl"
     udp_vehicle, udp_proxy = free_port(), free_port()
     with sitl(tmp_path, "--mavlink", f"udpin:127.0.0.1:{udp_vehicle}") as v:
-        proxy = subprocess.Popen([sys.executable, "-m", "bridge.mavlink_impairment_proxy", "--transport", "udp",
+        proxy = subprocess.Popen([sys.executable, "-m", "bridge.lab.mavlink_impairment_proxy", "--transport", "udp",
                                   "--impairment", str(imp_file), "--listen", f"127.0.0.1:{udp_proxy}",
                                   "--mavlink", f"127.0.0.1:{udp_vehicle}", "--seed", "7", "--record", str(record)],
                                  cwd=ROOT, stdout=subprocess.PIPE, text=True)

@@ -19,7 +19,7 @@ import pytest
 from bridge import frames
 from bridge import pose_codec as pc
 from bridge.keys import VehicleKeys
-from bridge.mocap_stream import LOST, OK, STALE, BodyFrame, MocapConverter, StreamWatch
+from bridge.lab.mocap_stream import LOST, OK, STALE, BodyFrame, MocapConverter, StreamWatch
 from bridge.zenoh_session import ZenohFlags, open_session
 from tests.sitl_harness import ROOT, free_port, sitl
 
@@ -48,7 +48,7 @@ class Collector:
 def _bridge(natnet_port: int, own_endpoint: str, axes: str, report, *extra):
     """The bridge, listening on its own endpoint (Zenoh peers do not route for each other: whoever wants
     its poses connects there, as the outer loop would)."""
-    return subprocess.Popen([sys.executable, "-m", "bridge.mocap_bridge", "--natnet", f"127.0.0.1:{natnet_port}",
+    return subprocess.Popen([sys.executable, "-m", "bridge.lab.mocap_bridge", "--natnet", f"127.0.0.1:{natnet_port}",
                              "--rigid-body", "qball2", "--axes", axes, "--vehicle-id", "bridged",
                              "--zenoh-listen", own_endpoint, "--report", str(report), *extra],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

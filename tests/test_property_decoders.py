@@ -17,9 +17,9 @@ from hypothesis import strategies as st
 from bridge import pose_codec as pc
 from bridge.config import ConfigError
 from bridge.impairment import load_impairment
-from bridge.mocap_stream import BodyFrame, MocapConverter
+from bridge.lab.mocap_stream import BodyFrame, MocapConverter
 from bridge.natnet_server import NatNetServer
-from bridge.telemetry_bridge import DEFAULT_COMMANDS, DEFAULT_MESSAGES, command_verdict
+from bridge.lab.telemetry_bridge import DEFAULT_COMMANDS, DEFAULT_MESSAGES, command_verdict
 from outer_loop.laws import Law
 from outer_loop.pose_input import PoseInput
 from sitl.inprocess import InProcessSitl

@@ -24,7 +24,7 @@ def test_telemetry_topics_and_commands_only_when_allowed(tmp_path, allow):
     own = f"tcp/127.0.0.1:{free_port()}"
     report = tmp_path / "tb.json"
     with sitl(tmp_path, "--warmup", "0.2", "--start", "0.2,0.3,0,0") as v:
-        tb = subprocess.Popen([sys.executable, "-m", "bridge.telemetry_bridge", "--mavlink", v.url, "--zenoh-listen",
+        tb = subprocess.Popen([sys.executable, "-m", "bridge.lab.telemetry_bridge", "--mavlink", v.url, "--zenoh-listen",
                                own, "--report", str(report),
                                *(["--allow-commands", "--allow-command", "COMPONENT_ARM_DISARM"] if allow else [])],
                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -76,7 +76,7 @@ def test_telemetry_topics_and_commands_only_when_allowed(tmp_path, allow):
 
 
 def test_the_default_allow_list_refuses_arming_modes_parameter_writes_and_setpoints():
-    from bridge.telemetry_bridge import command_verdict
+    from bridge.lab.telemetry_bridge import command_verdict
 
     M = mavutil.mavlink
     enc = M.MAVLink(None)

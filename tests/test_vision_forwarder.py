@@ -12,7 +12,8 @@ import sys
 import numpy as np
 import pytest
 
-from bridge import external_nav, runbook
+from bridge import external_nav
+from bridge.lab import runbook
 from bridge.pose_codec import Pose
 from sitl.params import vehicle_params
 from sitl.vehicle_profile import load_profile
@@ -29,7 +30,7 @@ def test_forwarded_poses_match_sitls_truth_and_bad_parameters_are_named(tmp_path
         m = v.connect()
         m.mav.param_set_send(1, 1, b"EK3_SRC1_POSXY", 3, 2)          # GPS, not ExternalNAV
         assert m.recv_match(type="PARAM_VALUE", blocking=True, timeout=3).param_value == 3
-        fwd = subprocess.Popen([sys.executable, "-m", "bridge.vision_forwarder", "--mavlink", v.url,
+        fwd = subprocess.Popen([sys.executable, "-m", "bridge.lab.vision_forwarder", "--mavlink", v.url,
                                 "--message", message, "--rate-hz", "30", "--position-sigma-m", "0.001",
                                 "--attitude-sigma-rad", "0.01", "--zenoh-connect", v.zenoh_endpoint,
                                 "--duration", "4", "--report", str(fwd_report)],

@@ -12,7 +12,7 @@ import pytest
 
 from bridge import pose_codec
 from bridge.keys import VehicleKeys
-from bridge.zenoh_lab import write_lab
+from bridge.lab.zenoh_lab import write_lab
 from bridge.zenoh_session import ZenohFlags, ZenohSetupError, open_session
 from tests.sitl_harness import ROOT, free_port, sitl
 
@@ -23,7 +23,7 @@ KEYS = VehicleKeys()
 def lab(tmp_path_factory):
     out = tmp_path_factory.mktemp("lab") / "zenoh"
     configs = write_lab(out, ("127.0.0.1", free_port()))
-    router = subprocess.Popen([sys.executable, "-m", "bridge.zenoh_router", "--config", str(out / "router.json5")],
+    router = subprocess.Popen([sys.executable, "-m", "bridge.lab.zenoh_router", "--config", str(out / "router.json5")],
                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert router.stdout.readline().startswith("zenoh-router: routing"), router.stderr.read()

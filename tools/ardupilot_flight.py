@@ -14,7 +14,7 @@ that records HEARTBEAT, ATTITUDE and STATUSTEXT).
 
 Layouts:
 - gps: the copter defaults and the simulator's GPS; outer-loop alone.
-- mocap: the run-book's parameter table exactly (bridge/ardupilot_runbook.toml),
+- mocap: the run-book's parameter table exactly (bridge/lab/ardupilot_runbook.toml),
   the simulator's GPS receiver removed (SIM_GPS1_ENABLE 0: the lab has none);
   vision-forwarder sends the poses as VISION_POSITION_ESTIMATE and sets the EKF origin.
 
@@ -42,7 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge import frames, runbook
+from bridge import frames
+from bridge.lab import runbook
 from outer_loop.flight_log import COL, PHASES, read_log
 from outer_loop.references import by_name
 from tools.live_experiment import ROOT, TruthRecorder, free_port, score, score_window, stop_process
@@ -215,7 +216,7 @@ def fly(binary: Path, layout: str, scheme: str, out: Path, trajectory: str = "le
         time.sleep(1.0)
         truth = TruthRecorder(zen)
         if layout == "mocap":
-            start("vision_forwarder", [sys.executable, "-m", "bridge.vision_forwarder", "--mavlink",
+            start("vision_forwarder", [sys.executable, "-m", "bridge.lab.vision_forwarder", "--mavlink",
                                        f"udpin:127.0.0.1:{ports['vision']}", "--rate-hz", "50", "--zenoh-connect",
                                        zen, "--report", str(out / "vision_forwarder.json")])
         log_path = out / f"outer-{scheme}-{trajectory}.qblog"

@@ -8,7 +8,7 @@ sample reaches it), putting well-formed poses from another source (refused as `o
 FLOOD_AFTER_S on, once the outer loop hovers. What a flood this fast does to the flight is also printed:
 the ring keeps the newest samples, so the genuine ones are mostly overwritten, the pose goes stale and the
 failsafes land the vehicle; keeping a flooder off the pose key is the router's access control's job
-(bridge.zenoh_lab), not the loop's. Printed per
+(bridge.lab.zenoh_lab), not the loop's. Printed per
 run, from the outer loop's report: loop lateness p50/p99/max and misses, pose-in -> command-out p99, the
 poses it received and refused, the cycles that hit the per-cycle cap, and how many samples the flooder put.
 """

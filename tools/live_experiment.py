@@ -115,16 +115,16 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     """One live flight; returns the score, the outer loop's exit code and where the logs are.
 
     With an impairment file the whole file is applied, as the batch run applies it: the poses
-    reach the outer loop through bridge.impairment_bridge (which listens on its own endpoint:
+    reach the outer loop through bridge.lab.impairment_bridge (which listens on its own endpoint:
     the outer loop hears only the impaired poses); when the command or telemetry link is
-    impaired the outer loop talks to the vehicle through bridge.mavlink_impairment_proxy; the
+    impaired the outer loop talks to the vehicle through bridge.lab.mavlink_impairment_proxy; the
     process section's loop jitter goes to both loops and its busy workers (tools.cpu_load) run
     beside them. What each relay applied is recorded in out/applied*.jsonl.
 
     layout "hardware" wires the processes as a real lab would be: sitl stands for the autopilot
     and serves its mocap only as an OptiTrack NatNet server (no Zenoh poses of its own), which
-    bridge.mocap_bridge reads and puts on Zenoh for the outer loop; bridge.vision_forwarder sends
-    those poses to the autopilot as VISION_POSITION_ESTIMATE; bridge.telemetry_bridge puts the
+    bridge.lab.mocap_bridge reads and puts on Zenoh for the outer loop; bridge.lab.vision_forwarder sends
+    those poses to the autopilot as VISION_POSITION_ESTIMATE; bridge.lab.telemetry_bridge puts the
     telemetry on Zenoh. What each of them counted is returned under "hardware".
 
     on_start, if given, is called once everything but the outer loop runs, with the Zenoh endpoint
@@ -162,7 +162,7 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
             pose_args = _start_hardware_layout(helpers, out, natnet, vehicle_url, endpoint)
         if imp is not None and not (imp.command.is_clean and imp.telemetry.is_clean):
             proxy_port = free_port()
-            proxy = subprocess.Popen([sys.executable, "-m", "bridge.mavlink_impairment_proxy", "--impairment",
+            proxy = subprocess.Popen([sys.executable, "-m", "bridge.lab.mavlink_impairment_proxy", "--impairment",
                                       impairment, "--seed", str(seed), "--listen", f"127.0.0.1:{proxy_port}",
                                       "--mavlink", f"127.0.0.1:{mav}", "--record", str(out / "applied_mavlink.jsonl")],
                                      cwd=ROOT, stdout=subprocess.PIPE, text=True)
@@ -175,7 +175,7 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
                                             stdout=subprocess.DEVNULL))
         if impairment:
             own = f"tcp/127.0.0.1:{free_port()}"
-            bridge = subprocess.Popen([sys.executable, "-m", "bridge.impairment_bridge", "--impairment", impairment,
+            bridge = subprocess.Popen([sys.executable, "-m", "bridge.lab.impairment_bridge", "--impairment", impairment,
                                        "--seed", str(seed), "--pose-in", VehicleKeys().mocap_pose,
                                        "--pose-out", IMPAIRED_KEY, "--record", str(out / "applied.jsonl"),
                                        "--zenoh-connect", endpoint, "--zenoh-listen", own],
@@ -249,11 +249,11 @@ def _start_hardware_layout(helpers: list, out: Path, natnet_port: int, vehicle_u
     """Start the lab's programs around sitl (see fly_live); return the outer loop's pose flags."""
     bridge_endpoint = f"tcp/127.0.0.1:{free_port()}"
     commands = {
-        "mocap_bridge": ["bridge.mocap_bridge", "--natnet", f"127.0.0.1:{natnet_port}", "--rigid-body", "qball2",
+        "mocap_bridge": ["bridge.lab.mocap_bridge", "--natnet", f"127.0.0.1:{natnet_port}", "--rigid-body", "qball2",
                          "--axes", "y-up", "--zenoh-listen", bridge_endpoint],
-        "vision_forwarder": ["bridge.vision_forwarder", "--mavlink", vehicle_url, "--rate-hz", "30",
+        "vision_forwarder": ["bridge.lab.vision_forwarder", "--mavlink", vehicle_url, "--rate-hz", "30",
                              "--zenoh-connect", bridge_endpoint],
-        "telemetry_bridge": ["bridge.telemetry_bridge", "--mavlink", vehicle_url, "--zenoh-connect", sitl_endpoint],
+        "telemetry_bridge": ["bridge.lab.telemetry_bridge", "--mavlink", vehicle_url, "--zenoh-connect", sitl_endpoint],
     }
     for name, cmd in commands.items():
         with open(out / f"{name}.log", "w") as log:   # the child keeps its own copy of the descriptor

@@ -1,10 +1,10 @@
-"""The mocap-only lab's ArduCopter parameters as data (bridge/ardupilot_runbook.toml).
+"""The mocap-only lab's ArduCopter parameters as data (bridge/lab/ardupilot_runbook.toml).
 
 One table serves three readers, so the run-book cannot drift from what is checked
 and flown: vision-forwarder compares the vehicle's parameters with it at start
 (`check`), the tests marked `ardupilot` fly the SITL binary with its values
 (`parm_text`, ArduPilot's defaults-file format), and docs/HARDWARE.md shows it
-(`markdown`, between the markers, rewritten by `python -m bridge.runbook --update FILE`).
+(`markdown`, between the markers, rewritten by `python -m bridge.lab.runbook --update FILE`).
 """
 from __future__ import annotations
 
@@ -116,7 +116,7 @@ def update_doc(path: Path) -> bool:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bridge.runbook", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m bridge.lab.runbook", description=__doc__.splitlines()[0])
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--markdown", action="store_true", help="print the table")
     g.add_argument("--parm", action="store_true", help="print it as an ArduPilot parameter file")

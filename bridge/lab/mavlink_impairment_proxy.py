@@ -1,8 +1,8 @@
 """Impair the MAVLink links live, in user space: a TCP or UDP proxy that delays, drops and duplicates whole frames.
 
-    python -m bridge.mavlink_impairment_proxy --impairment poor_wifi --listen 127.0.0.1:5770 \\
+    python -m bridge.lab.mavlink_impairment_proxy --impairment poor_wifi --listen 127.0.0.1:5770 \\
         --mavlink 127.0.0.1:5760 --record mavlink_applied.jsonl
-    python -m bridge.mavlink_impairment_proxy --transport udp --impairment poor_wifi \\
+    python -m bridge.lab.mavlink_impairment_proxy --transport udp --impairment poor_wifi \\
         --listen 127.0.0.1:14560 --mavlink 127.0.0.1:14550
 
 TCP: the outer loop (or any client) connects to --listen; the proxy connects
@@ -16,7 +16,7 @@ impairment file's `command` link, vehicle -> client frames its `telemetry`
 link, each from its own seeded generator (bridge.impairment). A frame is
 forwarded byte for byte when its time comes, so sequence numbers and
 contents are untouched; every decision and when it was carried out go to
---record (JSON lines), as bridge.impairment_bridge does for poses.
+--record (JSON lines), as bridge.lab.impairment_bridge does for poses.
 """
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ import threading
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from bridge import cli
-from bridge.impaired_relay import ImpairedRelay
+from bridge.lab.impaired_relay import ImpairedRelay
 from bridge.impairment import LinkImpairment, load_impairment
 from bridge.realtime import add_network_priority_arg, on_stop_signals, request_realtime
 

@@ -1,6 +1,6 @@
 """A motion-capture stream's frames -> the pose messages `sitl` publishes (pure: no sockets, no clock).
 
-The bridge program (bridge.mocap_bridge) hands each frame the client library
+The bridge program (bridge.lab.mocap_bridge) hands each frame the client library
 decoded to `MocapConverter.pose_of`, with the CLOCK_REALTIME instant it
 arrived; out comes a bridge.pose_codec.Pose in W/FLU or None (counted by
 reason). What comes from the stream:

@@ -9,7 +9,7 @@ asks of an external navigation source; 30-50 Hz typical) sends the newest pose
 not yet sent as VISION_POSITION_ESTIMATE or ATT_POS_MOCAP (bridge.external_nav:
 NED/FRD, the capture time as the timestamp, a reset counter, the covariance
 from --position-sigma-m / --attitude-sigma-rad or "unknown"). At start it reads
-every parameter of the run-book (bridge/ardupilot_runbook.toml) and warns, by
+every parameter of the run-book (bridge/lab/ardupilot_runbook.toml) and warns, by
 name, about each that disagrees (it never writes them: that is the operator's
 call). It sets the EKF origin (--origin, the lab's by default; SET_GPS_GLOBAL_ORIGIN
 until the vehicle echoes it, warning if the vehicle holds another) unless
@@ -28,7 +28,8 @@ import sys
 import threading
 import time
 
-from bridge import cli, frames, mavlink_signing, pose_codec, runbook
+from bridge import cli, frames, mavlink_signing, pose_codec
+from bridge.lab import runbook
 from bridge.external_nav import (MESSAGES, VISION_POSITION_ESTIMATE, OriginSetter, ResetCounter, covariance,
                                  message_fields)
 from bridge.identities import SYSTEM_IDS
@@ -71,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
 class Forwarder:
     def __init__(self, args):
         self.args = args
-        self.key = args.pose_key or VehicleKeys(args.mavlink_id, args.key_prefix).mocap_pose
+        self.key = args.pose_key or VehicleKeys(args.vehicle_id, args.key_prefix).mocap_pose
         self.cov = covariance(args.position_sigma_m, args.attitude_sigma_rad)
         self.resets = ResetCounter()
         self.lock = threading.Lock()

@@ -1,6 +1,6 @@
 """Impair the pose path live, in user space: subscribe, delay / drop / duplicate, republish - and record it.
 
-    python -m bridge.impairment_bridge --impairment poor_wifi --seed 0 \\
+    python -m bridge.lab.impairment_bridge --impairment poor_wifi --seed 0 \\
         --pose-in qball/qball2_0/mocap/pose --pose-out lab/qball2_0/mocap/pose \\
         --zenoh-connect tcp/127.0.0.1:7447 --record applied.jsonl
 
@@ -11,7 +11,7 @@ latency with jitter, loss incl. bursts, duplication, rate cap) from a seeded
 generator, and is republished byte for byte - capture time and sequence
 number untouched - when its time comes. Every decision and the time it was
 really carried out go to --record (JSON lines), so a run reports the
-impairment it got beside the one it asked for (bridge.impaired_relay.applied_summary).
+impairment it got beside the one it asked for (bridge.lab.impaired_relay.applied_summary).
 The outer loop then subscribes to --pose-out instead of the original key.
 """
 from __future__ import annotations
@@ -23,7 +23,7 @@ import threading
 import time
 
 from bridge import cli, pose_codec
-from bridge.impaired_relay import ImpairedRelay
+from bridge.lab.impaired_relay import ImpairedRelay
 from bridge.impairment import load_impairment
 from bridge.realtime import add_network_priority_arg, on_stop_signals, request_realtime
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session

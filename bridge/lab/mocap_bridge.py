@@ -5,7 +5,7 @@
 
 OptiTrack Motive (or `sitl --natnet`) is read with the `natnet` client library
 in unicast (no multicast anywhere); the rigid body is chosen by name from the
-server's model definitions; each frame becomes a pose (bridge.mocap_stream:
+server's model definitions; each frame becomes a pose (bridge.lab.mocap_stream:
 axes converted by bridge.frames, capture time and sequence from the stream)
 published express at real-time priority, dropped rather than queued, on
 `{prefix}/{vehicle}/mocap/pose`. The stream's state goes to
@@ -30,7 +30,7 @@ import zenoh
 
 from bridge import cli, pose_codec
 from bridge.keys import DEFAULT_PREFIX, VehicleKeys
-from bridge.mocap_stream import OK, BodyFrame, MocapConverter, StreamWatch
+from bridge.lab.mocap_stream import OK, BodyFrame, MocapConverter, StreamWatch
 from bridge.realtime import on_stop_signals, percentiles
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
 

@@ -139,7 +139,7 @@ def topic_payloads(msg, t: float) -> list[tuple[str, dict]]:
 class TelemetryBridge:
     def __init__(self, args):
         self.args = args
-        self.keys = VehicleKeys(args.mavlink_id, args.key_prefix)
+        self.keys = VehicleKeys(args.vehicle_id, args.key_prefix)
         key = mavlink_signing.key_from_args(args)
         self.conn = mavutil.mavlink_connection(args.mavlink, source_system=args.source_system,
                                                source_component=M.MAV_COMP_ID_ONBOARD_COMPUTER2, autoreconnect=False)
