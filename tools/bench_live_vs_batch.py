@@ -1,0 +1,62 @@
+"""Live against batch under every shipped impairment profile: the batch flight stands for the live one.
+
+    python -m tools.bench_live_vs_batch [--scheme grnn] [--trajectory lemniscate] [--profiles a,b]
+
+For each profile (bridge/impairments), one live flight through the whole impairment
+(tools.live_experiment.fly_live: the pose bridge, the MAVLink proxy, loop jitter, busy
+workers, in real time) and the batch flight of the same scenario, seed and profile
+(tools.batch_flight); per axis the live/batch RMS ratio over 10-35 s, and whether the
+live run hit a failsafe (a run that did is not a like-for-like comparison: the batch
+flight decides its failsafes on its own draws). About a minute per profile.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+from bridge.impairment import IMPAIRMENTS_DIR
+from outer_loop.laws import LAWS
+from tools.live_experiment import batch_score, fly_live
+
+AXES = ("x", "y", "z", "psi_deg")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scheme", default="grnn", choices=sorted(LAWS))
+    ap.add_argument("--trajectory", default="lemniscate")
+    ap.add_argument("--scenario", default="lab")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--profiles", help="comma-separated (default: every file in bridge/impairments)")
+    args = ap.parse_args(argv)
+    profiles = args.profiles.split(",") if args.profiles else sorted(p.stem for p in IMPAIRMENTS_DIR.glob("*.toml"))
+    gains = LAWS[args.scheme].default_gains
+    print(f"{args.scheme.upper()}:{gains} on {args.trajectory}, scenario {args.scenario}, seed {args.seed}; "
+          "live/batch RMS over 10-35 s")
+    print(f"{'profile':16s}" + "".join(f"{a + ' l/b':>12s}" for a in AXES) + "   live failsafes")
+    worst = 0.0
+    for profile in profiles:
+        with tempfile.TemporaryDirectory() as tmp:
+            report = Path(tmp) / "outer.json"
+            live = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, Path(tmp), impairment=profile,
+                            extra_outer=("--report", str(report)))
+            events = json.loads(report.read_text())["failsafe_events"] if report.exists() else {}
+        batch = batch_score(gains, args.trajectory, args.scenario, args.seed, profile)
+        failsafes = {k: v for k, v in events.items() if k != "planned_land"}
+        if live.get("score") is None:
+            print(f"{profile:16s}" + f"{'no score: ' + str(live.get('score_error') or live['returncode']):>48s}"
+                  + f"   {failsafes or 'none'}")
+            continue
+        ratios = [live["score"][a] / batch[a] if batch[a] > 0 else float("inf") for a in AXES]
+        if not failsafes:
+            worst = max(worst, max(abs(r - 1.0) for r in ratios))
+        print(f"{profile:16s}" + "".join(f"{r:12.3f}" for r in ratios) + f"   {failsafes or 'none'}")
+    print(f"largest |live/batch - 1| over the profiles without a failsafe: {worst * 100:.1f} %")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
