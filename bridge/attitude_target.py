@@ -12,6 +12,13 @@ applies (read from ArduPilot's GCS_Mavlink / AP_ExternalControl source):
   below it -(0.5 - t) * 2 * WPNAV_SPEED_DN; as thrust it is clamped to [-1, 1].
 Speeds here are m/s (ArduPilot's parameters are cm/s: divide by 100 on reading).
 Attitude in and out is in W/FLU; frames are converted by bridge.frames only.
+
+Both ends are compiled kernels on flat arrays (encode_fields, decode_fields),
+so the batch loop (tools.batch_flight) flies the same bytes' worth of command
+as the live pair: the 8 wire fields (WIRE: q w x y z, body rates FRD, thrust)
+rounded to float32 as MAVLink carries them (to_wire_float32), decoded into
+a target array (TARGET_*). The dataclasses below are the Python face of the
+same arrays for the processes and the tests.
 """
 from __future__ import annotations
 
@@ -19,6 +26,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from bridge import frames
 
@@ -31,6 +39,17 @@ ATTITUDE_IGNORE = 128
 RATES_IGNORE = BODY_ROLL_RATE_IGNORE | BODY_PITCH_RATE_IGNORE | BODY_YAW_RATE_IGNORE
 QUATERNION_NORM_TOLERANCE = 1e-3
 
+# The wire fields, as SET_ATTITUDE_TARGET carries them (float32 each): q (w, x, y, z) of FRD in NED,
+# body rates FRD [rad/s], thrust.
+WIRE_Q, WIRE_RATES, WIRE_THRUST, WIRE_SIZE = 0, 4, 7, 8
+# A decoded target (W/FLU): flags (TARGET_HAS_*), euler (phi, theta, psi absolute), body rates FLU, and the
+# thrust field's meaning: a climb rate [m/s], or (TARGET_HAS_THRUST) collective thrust in [-1, 1].
+TARGET_FLAGS, TARGET_EULER, TARGET_RATES, TARGET_CLIMB_OR_THRUST, TARGET_SIZE = 0, 1, 4, 7, 8
+TARGET_HAS_ATTITUDE, TARGET_HAS_RATES, TARGET_HAS_THRUST = 1, 2, 4
+# decode_fields' verdicts
+ACCEPTED, REJECT_THROTTLE_IGNORE, REJECT_NON_FINITE, REJECT_PARTIAL_RATES, REJECT_QUATERNION_NORM, \
+    REJECT_NOTHING_GIVEN = range(6)
+
 
 @dataclass(frozen=True)
 class ClimbScale:
@@ -40,21 +59,93 @@ class ClimbScale:
     down_m_s: float
 
 
-def thrust_to_climb_rate(thrust: float, scale: ClimbScale) -> float:
+@dataclass(frozen=True)
+class ClimbScale:
+    """WPNAV_SPEED_UP / WPNAV_SPEED_DN of the vehicle, in m/s."""
+
+    up_m_s: float
+    down_m_s: float
+
+
+@njit(cache=True)
+def thrust_to_climb_rate(thrust: float, up_m_s: float, down_m_s: float) -> float:
     """ArduCopter's reading of the thrust field as a climb rate [m/s] (up positive)."""
     t = min(1.0, max(0.0, thrust))
     if t == 0.5:
         return 0.0
     if t > 0.5:
-        return (t - 0.5) * 2.0 * scale.up_m_s
-    return -(0.5 - t) * 2.0 * scale.down_m_s
+        return (t - 0.5) * 2.0 * up_m_s
+    return -(0.5 - t) * 2.0 * down_m_s
 
 
-def climb_rate_to_thrust(zdot_m_s: float, scale: ClimbScale) -> float:
+@njit(cache=True)
+def climb_rate_to_thrust(zdot_m_s: float, up_m_s: float, down_m_s: float) -> float:
     """Inverse of thrust_to_climb_rate, saturating at the vehicle's climb limits."""
     if zdot_m_s >= 0.0:
-        return 0.5 + min(1.0, zdot_m_s / scale.up_m_s) * 0.5
-    return 0.5 - min(1.0, -zdot_m_s / scale.down_m_s) * 0.5
+        return 0.5 + min(1.0, zdot_m_s / up_m_s) * 0.5
+    return 0.5 - min(1.0, -zdot_m_s / down_m_s) * 0.5
+
+
+@njit(cache=True)
+def encode_fields(roll_w, pitch_w, yaw_w, yaw_rate_w, climb_rate_m_s, up_m_s, down_m_s, fields):
+    """An absolute attitude (W, yaw included) with the yaw rate as body-rate feed-forward, into the wire fields.
+
+    The feed-forward body rates are omega = W(eta) (0, 0, yaw_rate): the rates of
+    a vehicle holding roll and pitch while turning at yaw_rate.
+    """
+    q = frames.quat_ned_of_euler_world(roll_w, pitch_w, yaw_w)
+    for k in range(4):
+        fields[WIRE_Q + k] = q[k]
+    sphi, cphi = math.sin(roll_w), math.cos(roll_w)
+    sth, cth = math.sin(pitch_w), math.cos(pitch_w)
+    rates = frames.frd_of_flu(-sth * yaw_rate_w, sphi * cth * yaw_rate_w, cphi * cth * yaw_rate_w)
+    for k in range(3):
+        fields[WIRE_RATES + k] = rates[k]
+    fields[WIRE_THRUST] = climb_rate_to_thrust(climb_rate_m_s, up_m_s, down_m_s)
+
+
+@njit(cache=True)
+def to_wire_float32(fields):
+    """Each field as MAVLink carries it (float32), in place: what the receiving end reads."""
+    for k in range(fields.shape[0]):
+        fields[k] = np.float32(fields[k])
+
+
+@njit(cache=True)
+def decode_fields(type_mask, fields, up_m_s, down_m_s, thrust_is_thrust, target):
+    """ArduCopter's reading of the wire fields into target (TARGET_*); returns ACCEPTED or why not."""
+    if type_mask & THROTTLE_IGNORE:
+        return REJECT_THROTTLE_IGNORE
+    for k in range(WIRE_SIZE):
+        if not math.isfinite(fields[k]):
+            return REJECT_NON_FINITE
+    rate_bits = type_mask & RATES_IGNORE
+    if rate_bits != 0 and rate_bits != RATES_IGNORE:
+        return REJECT_PARTIAL_RATES
+    flags = 0
+    if not type_mask & ATTITUDE_IGNORE:
+        w, x, y, z = fields[0], fields[1], fields[2], fields[3]
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
+        if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+            return REJECT_QUATERNION_NORM
+        e = frames.euler_world_of_quat_ned(w / norm, x / norm, y / norm, z / norm)
+        for k in range(3):
+            target[TARGET_EULER + k] = e[k]
+        flags |= TARGET_HAS_ATTITUDE
+    if rate_bits == 0:
+        r = frames.frd_of_flu(fields[WIRE_RATES], fields[WIRE_RATES + 1], fields[WIRE_RATES + 2])  # its own inverse
+        for k in range(3):
+            target[TARGET_RATES + k] = r[k]
+        flags |= TARGET_HAS_RATES
+    if flags == 0:
+        return REJECT_NOTHING_GIVEN
+    if thrust_is_thrust:
+        target[TARGET_CLIMB_OR_THRUST] = min(1.0, max(-1.0, fields[WIRE_THRUST]))
+        flags |= TARGET_HAS_THRUST
+    else:
+        target[TARGET_CLIMB_OR_THRUST] = thrust_to_climb_rate(fields[WIRE_THRUST], up_m_s, down_m_s)
+    target[TARGET_FLAGS] = flags
+    return ACCEPTED
 
 
 @dataclass(frozen=True)
@@ -66,6 +157,15 @@ class AttitudeTarget:
     body_rates_frd: tuple[float, float, float]     # rad/s
     thrust: float
 
+    def fields(self) -> np.ndarray:
+        """The wire fields (WIRE_*)."""
+        return np.array([*self.q, *self.body_rates_frd, self.thrust], dtype=float)
+
+    @staticmethod
+    def of_fields(type_mask: int, fields: np.ndarray) -> "AttitudeTarget":
+        f = [float(v) for v in fields]
+        return AttitudeTarget(type_mask, (f[0], f[1], f[2], f[3]), (f[4], f[5], f[6]), f[7])
+
 
 @dataclass(frozen=True)
 class DecodedTarget:
@@ -76,47 +176,62 @@ class DecodedTarget:
     climb_rate_m_s: float | None                   # None when thrust is collective thrust
     thrust: float | None                           # collective thrust in [-1, 1], or None
 
+    def packed(self) -> np.ndarray:
+        """The target array (TARGET_*) the compiled guided translator reads."""
+        a = np.zeros(TARGET_SIZE)
+        flags = 0
+        if self.euler_w is not None:
+            a[TARGET_EULER:TARGET_EULER + 3] = self.euler_w
+            flags |= TARGET_HAS_ATTITUDE
+        if self.body_rates_flu is not None:
+            a[TARGET_RATES:TARGET_RATES + 3] = self.body_rates_flu
+            flags |= TARGET_HAS_RATES
+        if self.thrust is not None:
+            a[TARGET_CLIMB_OR_THRUST] = self.thrust
+            flags |= TARGET_HAS_THRUST
+        else:
+            a[TARGET_CLIMB_OR_THRUST] = self.climb_rate_m_s
+        a[TARGET_FLAGS] = flags
+        return a
+
+    @staticmethod
+    def of_packed(a: np.ndarray) -> "DecodedTarget":
+        flags = int(a[TARGET_FLAGS])
+        euler = tuple(float(v) for v in a[TARGET_EULER:TARGET_EULER + 3]) if flags & TARGET_HAS_ATTITUDE else None
+        rates = tuple(float(v) for v in a[TARGET_RATES:TARGET_RATES + 3]) if flags & TARGET_HAS_RATES else None
+        value = float(a[TARGET_CLIMB_OR_THRUST])
+        if flags & TARGET_HAS_THRUST:
+            return DecodedTarget(euler, rates, None, value)
+        return DecodedTarget(euler, rates, value, None)
+
 
 class RejectedTarget(ValueError):
     """A target ArduCopter would ignore; the vehicle levels and holds altitude instead."""
 
 
+_REASONS = {
+    REJECT_THROTTLE_IGNORE: "THROTTLE_IGNORE set: the thrust field is required",
+    REJECT_NON_FINITE: "non-finite field",
+    REJECT_NOTHING_GIVEN: "neither attitude nor body rates given",
+}
+
+
 def decode(msg: AttitudeTarget, climb: ClimbScale, thrust_is_thrust: bool = False) -> DecodedTarget:
-    mask = msg.type_mask
-    if mask & THROTTLE_IGNORE:
-        raise RejectedTarget("THROTTLE_IGNORE set: the thrust field is required")
-    values = (*msg.q, *msg.body_rates_frd, msg.thrust)
-    if not all(math.isfinite(v) for v in values):
-        raise RejectedTarget("non-finite field")
-    rate_bits = mask & RATES_IGNORE
-    if rate_bits not in (0, RATES_IGNORE):
-        raise RejectedTarget(f"partial body-rate ignore (type_mask {mask}) is not supported")
-    euler = None
-    if not mask & ATTITUDE_IGNORE:
-        q = np.array(msg.q, dtype=float)
-        norm = float(np.linalg.norm(q))
-        if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
-            raise RejectedTarget(f"quaternion norm {norm:.6f} is not 1")
-        euler = frames.euler_from_quat(frames.quat_ned_to_world(q / norm))
-    rates = None
-    if rate_bits == 0:
-        rates = tuple(float(v) for v in frames.frd_to_flu(np.array(msg.body_rates_frd)))
-    if euler is None and rates is None:
-        raise RejectedTarget("neither attitude nor body rates given")
-    if thrust_is_thrust:
-        return DecodedTarget(euler, rates, None, min(1.0, max(-1.0, msg.thrust)))
-    return DecodedTarget(euler, rates, thrust_to_climb_rate(msg.thrust, climb), None)
+    target = np.zeros(TARGET_SIZE)
+    fields = msg.fields()
+    verdict = decode_fields(int(msg.type_mask), fields, climb.up_m_s, climb.down_m_s, thrust_is_thrust, target)
+    if verdict == REJECT_PARTIAL_RATES:
+        raise RejectedTarget(f"partial body-rate ignore (type_mask {msg.type_mask}) is not supported")
+    if verdict == REJECT_QUATERNION_NORM:
+        raise RejectedTarget(f"quaternion norm {float(np.linalg.norm(fields[0:4])):.6f} is not 1")
+    if verdict != ACCEPTED:
+        raise RejectedTarget(_REASONS[verdict])
+    return DecodedTarget.of_packed(target)
 
 
 def encode(roll_w: float, pitch_w: float, yaw_w: float, yaw_rate_w: float, climb_rate_m_s: float,
            climb: ClimbScale) -> AttitudeTarget:
-    """An absolute attitude (W, yaw included) with the yaw rate as body-rate feed-forward.
-
-    The feed-forward body rates are omega = W(eta) (0, 0, yaw_rate): the rates of
-    a vehicle holding roll and pitch while turning at yaw_rate.
-    """
-    q = frames.quat_ned_of_euler_world(roll_w, pitch_w, yaw_w)
-    sphi, cphi = math.sin(roll_w), math.cos(roll_w)
-    sth, cth = math.sin(pitch_w), math.cos(pitch_w)
-    rates = frames.frd_of_flu(-sth * yaw_rate_w, sphi * cth * yaw_rate_w, cphi * cth * yaw_rate_w)
-    return AttitudeTarget(0, q, rates, climb_rate_to_thrust(climb_rate_m_s, climb))
+    """An absolute attitude (W, yaw included) with the yaw rate as body-rate feed-forward (encode_fields)."""
+    fields = np.empty(WIRE_SIZE)
+    encode_fields(roll_w, pitch_w, yaw_w, yaw_rate_w, climb_rate_m_s, climb.up_m_s, climb.down_m_s, fields)
+    return AttitudeTarget.of_fields(0, fields)

@@ -13,14 +13,25 @@ ArduCopter in GUIDED_NOGPS (bridge.attitude_target.encode):
 - zdot_d becomes thrust on the vehicle's own climb-rate scale
   (WPNAV_SPEED_UP above 0.5, WPNAV_SPEED_DN below), saturating there.
 A non-finite input raises instead of encoding: nothing non-finite is ever sent.
+
+The arithmetic is one compiled kernel (encode_normalized, on a scale array
+SCALE_* and a one-slot yaw state), which the batch loop calls as well:
+NormalizedEncoder is the live process's face of it.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
+import numpy as np
+from numba import njit
+
 from bridge import actuator_target, attitude_target
+from bridge.attitude_target import WIRE_SIZE, encode_fields
 from bridge.frames import wrap_angle
+
+# encode_normalized's scale array: the command scale, then the sender's tilt clamp and the climb scale [m/s]
+SCALE_PITCH, SCALE_ROLL, SCALE_CLIMB, SCALE_YAW_RATE, SCALE_TILT_MAX, SCALE_UP, SCALE_DOWN, SCALE_SIZE = range(8)
 
 
 @dataclass(frozen=True)
@@ -35,49 +46,85 @@ class NonFiniteCommand(ValueError):
     pass
 
 
+@njit(cache=True)
+def encode_normalized(scale, u, extra, dt, yaw_target, fields, sent):
+    """u (+ extra: d_phi, d_theta, d_zdot, an identification's excitation) -> the wire fields; False (nothing
+    written) when u is not finite. The lean is clamped to scale's tilt; the yaw target yaw_target[0] advances
+    by psidot_d dt; sent = (phi, theta, zdot) asked of the vehicle, the climb limited to its scale."""
+    for k in range(4):
+        if not math.isfinite(u[k]):
+            return False
+    theta = scale[SCALE_PITCH] * u[0] + extra[1]
+    phi = scale[SCALE_ROLL] * u[1] + extra[0]
+    lean = math.sqrt(phi * phi + theta * theta)
+    tilt = scale[SCALE_TILT_MAX]
+    if lean > tilt:
+        phi *= tilt / lean
+        theta *= tilt / lean
+    climb = scale[SCALE_CLIMB] * u[2] + extra[2]
+    yaw_rate = scale[SCALE_YAW_RATE] * u[3]
+    sent[0], sent[1] = phi, theta
+    sent[2] = min(scale[SCALE_UP], max(-scale[SCALE_DOWN], climb))
+    yaw_target[0] = wrap_angle(yaw_target[0] + yaw_rate * dt)
+    encode_fields(phi, theta, yaw_target[0], yaw_rate, climb, scale[SCALE_UP], scale[SCALE_DOWN], fields)
+    return True
+
+
+@njit(cache=True)
+def encode_level_climb(scale, climb_m_s, yaw_target, fields, sent):
+    """Level, yaw held, this climb rate (0: the failsafe setpoint; a take-off's climb on the ground)."""
+    sent[0] = sent[1] = 0.0
+    sent[2] = min(scale[SCALE_UP], max(-scale[SCALE_DOWN], climb_m_s))
+    encode_fields(0.0, 0.0, yaw_target[0], 0.0, climb_m_s, scale[SCALE_UP], scale[SCALE_DOWN], fields)
+
+
+def scale_array(scale: CommandScale, climb: attitude_target.ClimbScale, tilt_max_rad: float) -> np.ndarray:
+    """encode_normalized's scale array (SCALE_*)."""
+    return np.array([scale.pitch_max_rad, scale.roll_max_rad, scale.climb_max_m_s, scale.yaw_rate_max_rad_s,
+                     tilt_max_rad, climb.up_m_s, climb.down_m_s])
+
+
 class NormalizedEncoder:
     def __init__(self, scale: CommandScale, climb: attitude_target.ClimbScale, tilt_max_rad: float,
                  yaw0_rad: float = 0.0):
         self.scale = scale
         self.climb = climb
         self.tilt_max_rad = tilt_max_rad
-        self.yaw_target = yaw0_rad
-        self.sent = (0.0, 0.0, 0.0)
+        self._scale = scale_array(scale, climb, tilt_max_rad)
+        self._yaw = np.array([wrap_angle(yaw0_rad)])
+        self._fields = np.zeros(WIRE_SIZE)
+        self._sent = np.zeros(3)
+        self._extra = np.zeros(3)
+
+    @property
+    def yaw_target(self) -> float:
+        return float(self._yaw[0])
+
+    @property
+    def sent(self) -> tuple[float, float, float]:
+        """What was last asked of the vehicle: (phi, theta, zdot), the climb limited to its scale."""
+        return float(self._sent[0]), float(self._sent[1]), float(self._sent[2])
 
     def reset_yaw(self, yaw_rad: float) -> None:
-        self.yaw_target = wrap_angle(yaw_rad)
-
-    def targets(self, u, extra=(0.0, 0.0, 0.0)) -> tuple[float, float, float, float]:
-        """(phi_d, theta_d, zdot_d, psidot_d) of u, plus `extra` (d_phi, d_theta, d_zdot: an identification's
-        excitation), the lean clamped."""
-        if not all(math.isfinite(float(v)) for v in u):
-            raise NonFiniteCommand(f"non-finite command {list(u)}")
-        s = self.scale
-        theta = s.pitch_max_rad * float(u[0]) + extra[1]
-        phi = s.roll_max_rad * float(u[1]) + extra[0]
-        lean = math.hypot(phi, theta)
-        if lean > self.tilt_max_rad:
-            phi *= self.tilt_max_rad / lean
-            theta *= self.tilt_max_rad / lean
-        return phi, theta, s.climb_max_m_s * float(u[2]) + extra[2], s.yaw_rate_max_rad_s * float(u[3])
+        self._yaw[0] = wrap_angle(yaw_rad)
 
     def encode(self, u, dt: float, extra=(0.0, 0.0, 0.0)) -> attitude_target.AttitudeTarget:
-        """The SET_ATTITUDE_TARGET fields for u (+ extra, see targets), advancing the yaw target by dt.
-        What is asked of the vehicle, climb limited to its scale, stays in `sent` (phi, theta, zdot)."""
-        phi, theta, climb, yaw_rate = self.targets(u, extra)
-        self.sent = (phi, theta, min(self.climb.up_m_s, max(-self.climb.down_m_s, climb)))
-        self.yaw_target = wrap_angle(self.yaw_target + yaw_rate * dt)
-        return attitude_target.encode(phi, theta, self.yaw_target, yaw_rate, climb, self.climb)
+        """The SET_ATTITUDE_TARGET fields for u (+ extra: d_phi, d_theta, d_zdot), advancing the yaw target by
+        dt; the lean clamped to the vehicle's tilt limit."""
+        self._extra[:] = extra
+        if not encode_normalized(self._scale, np.asarray(u, dtype=float), self._extra, dt, self._yaw,
+                                 self._fields, self._sent):
+            raise NonFiniteCommand(f"non-finite command {list(u)}")
+        return attitude_target.AttitudeTarget.of_fields(0, self._fields)
 
     def climb_level(self, climb_m_s: float) -> attitude_target.AttitudeTarget:
         """Level, yaw held, this climb rate: what a take-off asks for before the vehicle has left the ground."""
-        self.sent = (0.0, 0.0, min(self.climb.up_m_s, max(-self.climb.down_m_s, climb_m_s)))
-        return attitude_target.encode(0.0, 0.0, self.yaw_target, 0.0, climb_m_s, self.climb)
+        encode_level_climb(self._scale, climb_m_s, self._yaw, self._fields, self._sent)
+        return attitude_target.AttitudeTarget.of_fields(0, self._fields)
 
     def level(self) -> attitude_target.AttitudeTarget:
         """Level, zero climb, yaw held: the failsafe setpoint."""
-        self.sent = (0.0, 0.0, 0.0)
-        return attitude_target.encode(0.0, 0.0, self.yaw_target, 0.0, 0.0, self.climb)
+        return self.climb_level(0.0)
 
 
 def encode_direct(values, scale: actuator_target.DirectScale) -> list[float]:

@@ -13,16 +13,21 @@ Conventions (docs/MODEL.md):
   NED -> W.
 
 Functions here are plain numpy on small arrays, used on the wire (pose codec,
-MAVLink encoding); the compiled simulation keeps everything in W/FLU and never
-converts.
+MAVLink encoding), except the command path's scalar conversions, which are
+compiled (numba) because the batch loop flies that path too
+(bridge.attitude_target): the same code converts for the live encoder, the
+simulated vehicle's decoder and the batch flight. The simulation's own state
+stays in W/FLU and never converts.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
+from numba import njit
 
 
+@njit(cache=True)
 def wrap_angle(a: float) -> float:
     """Angle in radians wrapped to [-pi, pi)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
@@ -70,11 +75,13 @@ def frd_to_flu(v: np.ndarray) -> np.ndarray:
     return world_to_ned(v)
 
 
+@njit(cache=True)
 def frd_of_flu(x: float, y: float, z: float) -> tuple[float, float, float]:
     """flu_to_frd for three floats, without numpy (the 500 Hz command path)."""
     return x, -y, -z
 
 
+@njit(cache=True)
 def quat_ned_of_euler_world(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
     """The quaternion of FRD in NED for an attitude of FLU in W, as floats, without numpy.
 
@@ -88,6 +95,17 @@ def quat_ned_of_euler_world(phi: float, theta: float, psi: float) -> tuple[float
     y = cr * sp * cy + sr * cp * sy
     z = cr * cp * sy - sr * sp * cy
     return w, x, -y, -z
+
+
+@njit(cache=True)
+def euler_world_of_quat_ned(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """The attitude of FLU in W (phi, theta, psi) of a unit quaternion of FRD in NED, as floats:
+    euler_from_quat(quat_ned_to_world(q)) without numpy."""
+    y, z = -y, -z
+    phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return phi, theta, psi
 
 
 def euler_world_to_ned(phi: float, theta: float, psi: float) -> tuple[float, float, float]:

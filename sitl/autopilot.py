@@ -63,8 +63,6 @@ class Autopilot:
         self._landed_since: float | None = None
         self._idle_since: float | None = None    # armed, landed, no climb asked
         self._armed_t = 0.0
-        self._spool_since: float | None = None   # ArduCopter class: when the motors began spinning up
-        self._airborne_control = False           # ArduCopter class: its vertical controller is flying
         self.counters = {"setpoints": 0, "direct_setpoints": 0, "timeouts": 0, "refused_commands": 0}
 
     # -- state clients read -------------------------------------------------
@@ -96,8 +94,8 @@ class Autopilot:
         self.armed = True
         self._idle_since = t
         self._armed_t = t
-        self._spool_since = None
-        self._airborne_control = False
+        if self.translator.vertical is not None:
+            self.translator.vertical.arm()
         self._say(INFO, "Arming motors")
 
     def disarm(self, t: float, landed: bool, force_code: float = 0.0) -> None:
@@ -194,27 +192,13 @@ class Autopilot:
 
     def _arducopter_step(self, t: float, dt: float, yaw_now: float, z_now: float, zdot_now: float, landed: bool,
                          out: np.ndarray) -> int:
-        """An ArduCopter-class vehicle in a guided mode or LAND: its take-off and its vertical controller.
-
-        As ArduCopter: armed motors wait ARMING_DELAY before they may spin; on the ground nothing happens
-        until a climb is asked for; then the motors spool up (MOT_SPOOL_TIME) and only then does the
-        vertical controller start, from the height, climb rate and throttle the vehicle has (zero)."""
+        """An ArduCopter-class vehicle in a guided mode or LAND: its take-off (sitl.vertical_controller.takeoff_gate)
+        and its vertical controller."""
         vc = self.translator.vertical
         asked = -self.params["LAND_SPEED"] / 100.0 if self.mode == LAND else self.translator.climb_asked()
-        if not landed:
-            self._airborne_control = True
-        if not self._airborne_control:
-            if t - self._armed_t < vc.v["arming_delay_s"] or asked <= 0.0:
-                self._spool_since = None
-                out[:] = 0.0
-                return DIRECT
-            if self._spool_since is None:
-                self._spool_since = t
-            if t - self._spool_since < vc.v["spool_up_s"]:
-                out[:] = 0.0
-                return DIRECT
-            vc.reset(z_now, zdot_now, 0.0)
-            self._airborne_control = True
+        if not vc.takeoff_gate(t - self._armed_t, t, asked, landed, z_now, zdot_now):
+            out[:] = 0.0
+            return DIRECT
         if self.mode == LAND:
             self.translator.hold()
             out[:] = (0.0, 0.0, vc.thrust(dt, asked, z_now, zdot_now, 1.0), 0.0)

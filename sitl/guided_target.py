@@ -29,15 +29,21 @@ ArduCopter's rules, becomes the embedded controller's inputs
 The vehicle clamps the tilt and climb it flies to its physical limits
 (sitl.embedded_controller.clamp_targets); the attitude target integrated
 from rates is clamped here too, so it cannot wind up beyond them.
+
+Compiled kernels on a state array (GS_*) and the decoded target's array, so
+the batch loop (tools.batch_flight) flies this same translation.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
+from numba import njit
 
-from bridge.attitude_target import DecodedTarget
+from bridge.attitude_target import (TARGET_CLIMB_OR_THRUST, TARGET_EULER, TARGET_FLAGS, TARGET_HAS_ATTITUDE,
+                                    TARGET_HAS_RATES, TARGET_HAS_THRUST, TARGET_RATES, TARGET_SIZE, DecodedTarget)
 from bridge.frames import wrap_angle
+from sitl.vertical_controller import vertical_thrust
 from sitl.vehicle import ATTITUDE_THRUST, TARGETS
 
 MAX_BODY_RATE_RAD_S = 100.0  # beyond any airframe: a field this large is an error, not a command
@@ -61,93 +67,150 @@ def check_ranges(target: DecodedTarget) -> None:
         raise TargetOutOfRange(f"body rate beyond {MAX_BODY_RATE_RAD_S} rad/s")
 
 
-def euler_rates_of(phi: float, theta: float, body_rates_flu) -> tuple[float, float, float]:
-    """Euler angle rates (dphi, dtheta, dpsi) of body rates at attitude (phi, theta)."""
-    wx, wy, wz = body_rates_flu
+@njit(cache=True)
+def euler_rates_of(phi, theta, wx, wy, wz):
+    """Euler angle rates (dphi, dtheta, dpsi) of body rates (wx, wy, wz) FLU at attitude (phi, theta)."""
     sphi, cphi = math.sin(phi), math.cos(phi)
     cth = max(math.cos(theta), 1e-6)
     tth = math.sin(theta) / cth
-    return (wx + sphi * tth * wy + cphi * tth * wz, cphi * wy - sphi * wz, (sphi * wy + cphi * wz) / cth)
+    return wx + sphi * tth * wy + cphi * tth * wz, cphi * wy - sphi * wz, (sphi * wy + cphi * wz) / cth
+
+
+# The translator's state (GS_*): a target held (1/0), the attitude target (roll, pitch, yaw), psi_q carried
+# forward at the feed-forward rate, and the altitude hold without a target (held: 1/0, the height, its integral).
+GS_HAS_TARGET, GS_ROLL_T, GS_PITCH_T, GS_YAW_T, GS_YAW_GOAL, GS_Z_HELD, GS_Z_HOLD, GS_Z_INT, GS_SIZE = range(9)
+NO_VERTICAL = np.zeros(0)   # the parameter array of a vehicle without ArduCopter's vertical controller
+
+
+@njit(cache=True)
+def guided_set(gs, target, new_target):
+    """Take a decoded target (bridge.attitude_target's TARGET_* array) as the one to fly."""
+    target[:] = new_target
+    gs[GS_HAS_TARGET] = 1.0
+    if int(target[TARGET_FLAGS]) & TARGET_HAS_ATTITUDE:
+        gs[GS_YAW_GOAL] = target[TARGET_EULER + 2]
+
+
+@njit(cache=True)
+def guided_hold(gs):
+    """Drop the target: level, zero yaw rate, this altitude held, until the next one."""
+    gs[GS_HAS_TARGET] = 0.0
+    gs[GS_Z_HELD] = 0.0
+
+
+@njit(cache=True)
+def guided_climb_asked(gs, target):
+    """The climb rate the current target asks for (0 without one; a thrust above zero counts as a climb)."""
+    if gs[GS_HAS_TARGET] == 0.0:
+        return 0.0
+    if int(target[TARGET_FLAGS]) & TARGET_HAS_THRUST:
+        return max(0.0, target[TARGET_CLIMB_OR_THRUST])
+    return target[TARGET_CLIMB_OR_THRUST]
+
+
+@njit(cache=True)
+def _hold_climb(gs, dt, z_now, zdot_now, landed):
+    if landed:   # on the ground: nothing to hold (and no climb, so the landing checks can disarm)
+        gs[GS_Z_HELD] = 0.0
+        return 0.0
+    if gs[GS_Z_HELD] == 0.0:
+        gs[GS_Z_HELD], gs[GS_Z_HOLD], gs[GS_Z_INT] = 1.0, z_now, 0.0
+    e = gs[GS_Z_HOLD] - z_now
+    bound = ALT_HOLD_I_MAX_M_S / ALT_HOLD_KI_PER_S2
+    gs[GS_Z_INT] = min(bound, max(-bound, gs[GS_Z_INT] + e * dt))
+    return ALT_HOLD_KP_PER_S * e + ALT_HOLD_KI_PER_S2 * gs[GS_Z_INT] - ALT_HOLD_KD * zdot_now
+
+
+@njit(cache=True)
+def guided_inputs(gs, target, vs, vp, tilt_max_rad, thrust_max_n, dt, yaw_now, z_now, zdot_now, landed, yaw_tc_s,
+                  out):
+    """Write this step's embedded inputs into out[4]; return the vehicle_step kind. vp: the vertical controller's
+    parameters (sitl.vertical_controller), or NO_VERTICAL."""
+    vertical = vp.shape[0] > 0
+    if gs[GS_HAS_TARGET] == 0.0:
+        gs[GS_ROLL_T] = gs[GS_PITCH_T] = 0.0
+        gs[GS_YAW_T] = yaw_now
+        out[0] = out[1] = out[3] = 0.0
+        if vertical:
+            out[2] = vertical_thrust(vs, vp, dt, 0.0, z_now, zdot_now, 1.0)
+            return ATTITUDE_THRUST
+        out[2] = _hold_climb(gs, dt, z_now, zdot_now, landed)
+        return TARGETS
+    gs[GS_Z_HELD] = 0.0
+    flags = int(target[TARGET_FLAGS])
+    has_rates = flags & TARGET_HAS_RATES
+    wx = target[TARGET_RATES] if has_rates else 0.0
+    wy = target[TARGET_RATES + 1] if has_rates else 0.0
+    wz = target[TARGET_RATES + 2] if has_rates else 0.0
+    if flags & TARGET_HAS_ATTITUDE:
+        gs[GS_ROLL_T], gs[GS_PITCH_T] = target[TARGET_EULER], target[TARGET_EULER + 1]
+        ff = euler_rates_of(gs[GS_ROLL_T], gs[GS_PITCH_T], wx, wy, wz)
+        yaw_rate = ff[2] + wrap_angle(gs[GS_YAW_GOAL] - gs[GS_YAW_T]) / yaw_tc_s
+        gs[GS_YAW_GOAL] = wrap_angle(gs[GS_YAW_GOAL] + ff[2] * dt)
+    else:
+        ff = euler_rates_of(gs[GS_ROLL_T], gs[GS_PITCH_T], wx, wy, wz)
+        gs[GS_ROLL_T] += ff[0] * dt
+        gs[GS_PITCH_T] += ff[1] * dt
+        lean = math.sqrt(gs[GS_ROLL_T] ** 2 + gs[GS_PITCH_T] ** 2)
+        if lean > tilt_max_rad:
+            gs[GS_ROLL_T] *= tilt_max_rad / lean
+            gs[GS_PITCH_T] *= tilt_max_rad / lean
+        yaw_rate = ff[2]
+    gs[GS_YAW_T] = wrap_angle(gs[GS_YAW_T] + yaw_rate * dt)
+    out[0], out[1], out[3] = gs[GS_ROLL_T], gs[GS_PITCH_T], yaw_rate
+    if flags & TARGET_HAS_THRUST:
+        out[2] = max(0.0, target[TARGET_CLIMB_OR_THRUST]) * thrust_max_n
+        return ATTITUDE_THRUST
+    climb = target[TARGET_CLIMB_OR_THRUST]
+    if vertical:
+        cos_tilt = math.cos(gs[GS_ROLL_T]) * math.cos(gs[GS_PITCH_T])
+        out[2] = vertical_thrust(vs, vp, dt, climb, z_now, zdot_now, cos_tilt)
+        return ATTITUDE_THRUST
+    out[2] = climb
+    return TARGETS
 
 
 class GuidedTranslator:
+    """The simulation's face of the compiled translator: its state arrays, and the vertical controller if any."""
+
     def __init__(self, tilt_max_rad: float, thrust_max_n: float, vertical=None):
         self.tilt_max_rad = tilt_max_rad
         self.thrust_max_n = thrust_max_n
         # An ArduCopter-class vehicle (sitl.vertical_controller): every climb rate, the hold's zero included,
         # goes through its vertical controller to a thrust, flown through the attitude loop.
         self.vertical = vertical
-        self.target: DecodedTarget | None = None
-        self.roll_t = 0.0
-        self.pitch_t = 0.0
-        self.yaw_t = 0.0
-        self._yaw_goal = 0.0   # psi_q, carried forward at the feed-forward rate
-        self._z_hold: float | None = None   # the altitude held without a target (None: take the next one)
-        self._z_integral = 0.0
+        self.state = np.zeros(GS_SIZE)
+        self._target = np.zeros(TARGET_SIZE)
+        self._vs = vertical.state if vertical is not None else np.zeros(0)
+        self._vp = vertical.params if vertical is not None else NO_VERTICAL
+
+    @property
+    def target(self) -> DecodedTarget | None:
+        return DecodedTarget.of_packed(self._target) if self.state[GS_HAS_TARGET] else None
+
+    @property
+    def roll_t(self) -> float:
+        return float(self.state[GS_ROLL_T])
+
+    @property
+    def pitch_t(self) -> float:
+        return float(self.state[GS_PITCH_T])
+
+    @property
+    def yaw_t(self) -> float:
+        return float(self.state[GS_YAW_T])
 
     def hold(self) -> None:
-        """Drop the target: level, zero yaw rate, this altitude held, until the next one."""
-        self.target = None
-        self._z_hold = None
+        guided_hold(self.state)
 
     def climb_asked(self) -> float:
-        """The climb rate the current target asks for (0 without one; a thrust above zero counts as a climb)."""
-        t = self.target
-        if t is None:
-            return 0.0
-        return t.climb_rate_m_s if t.climb_rate_m_s is not None else max(0.0, t.thrust)
+        return guided_climb_asked(self.state, self._target)
 
     def set(self, target: DecodedTarget) -> None:
-        self.target = target
-        if target.euler_w is not None:
-            self._yaw_goal = target.euler_w[2]
+        guided_set(self.state, self._target, target.packed())
 
     def inputs(self, dt: float, yaw_now: float, z_now: float, zdot_now: float, landed: bool, yaw_tc_s: float,
                out: np.ndarray) -> int:
         """Write this step's embedded inputs into out[4]; return the vehicle_step kind."""
-        t = self.target
-        if t is None:
-            self.roll_t = self.pitch_t = 0.0
-            self.yaw_t = yaw_now
-            if self.vertical is not None:
-                out[:] = (0.0, 0.0, self.vertical.thrust(dt, 0.0, z_now, zdot_now, 1.0), 0.0)
-                return ATTITUDE_THRUST
-            out[:] = (0.0, 0.0, self._hold_climb(dt, z_now, zdot_now, landed), 0.0)
-            return TARGETS
-        self._z_hold = None
-        if t.euler_w is not None:
-            self.roll_t, self.pitch_t = t.euler_w[0], t.euler_w[1]
-            ff = euler_rates_of(self.roll_t, self.pitch_t, t.body_rates_flu) if t.body_rates_flu else (0, 0, 0)
-            yaw_rate = ff[2] + wrap_angle(self._yaw_goal - self.yaw_t) / yaw_tc_s
-            self._yaw_goal = wrap_angle(self._yaw_goal + ff[2] * dt)
-        else:
-            ff = euler_rates_of(self.roll_t, self.pitch_t, t.body_rates_flu)
-            self.roll_t += ff[0] * dt
-            self.pitch_t += ff[1] * dt
-            lean = math.hypot(self.roll_t, self.pitch_t)
-            if lean > self.tilt_max_rad:
-                self.roll_t *= self.tilt_max_rad / lean
-                self.pitch_t *= self.tilt_max_rad / lean
-            yaw_rate = ff[2]
-        self.yaw_t = wrap_angle(self.yaw_t + yaw_rate * dt)
-        if t.climb_rate_m_s is not None:
-            if self.vertical is not None:
-                cos_tilt = math.cos(self.roll_t) * math.cos(self.pitch_t)
-                out[:] = (self.roll_t, self.pitch_t,
-                          self.vertical.thrust(dt, t.climb_rate_m_s, z_now, zdot_now, cos_tilt), yaw_rate)
-                return ATTITUDE_THRUST
-            out[:] = (self.roll_t, self.pitch_t, t.climb_rate_m_s, yaw_rate)
-            return TARGETS
-        out[:] = (self.roll_t, self.pitch_t, max(0.0, t.thrust) * self.thrust_max_n, yaw_rate)
-        return ATTITUDE_THRUST
-
-    def _hold_climb(self, dt: float, z_now: float, zdot_now: float, landed: bool) -> float:
-        if landed:   # on the ground: nothing to hold (and no climb, so the landing checks can disarm)
-            self._z_hold = None
-            return 0.0
-        if self._z_hold is None:
-            self._z_hold, self._z_integral = z_now, 0.0
-        e = self._z_hold - z_now
-        self._z_integral = min(ALT_HOLD_I_MAX_M_S / ALT_HOLD_KI_PER_S2,
-                               max(-ALT_HOLD_I_MAX_M_S / ALT_HOLD_KI_PER_S2, self._z_integral + e * dt))
-        return ALT_HOLD_KP_PER_S * e + ALT_HOLD_KI_PER_S2 * self._z_integral - ALT_HOLD_KD * zdot_now
+        return guided_inputs(self.state, self._target, self._vs, self._vp, self.tilt_max_rad, self.thrust_max_n, dt,
+                             yaw_now, z_now, zdot_now, bool(landed), yaw_tc_s, out)

@@ -165,5 +165,6 @@ class Telemetry:
         q = frames.quat_world_to_ned(frames.quat_from_euler(tr.roll_t, tr.pitch_t, tr.yaw_t))
         flown = sim.flown
         rates = frames.flu_to_frd(np.array([0.0, 0.0, flown[3]]))
-        thrust = climb_rate_to_thrust(float(flown[2]), sim.climb_scale())
+        climb = sim.climb_scale()
+        thrust = climb_rate_to_thrust(float(flown[2]), climb.up_m_s, climb.down_m_s)
         return _ENC.attitude_target_encode(self._boot_ms(), 0, q, rates[0], rates[1], rates[2], thrust)

@@ -24,10 +24,23 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+from numba import njit
+
 ACCEL_FILTER_HZ = 20.0   # PSC_ACCZ_FLTE: the measured acceleration's low-pass
 
+# The controller is compiled kernels on arrays (the batch loop flies it too): its parameters (VP_*) and its state
+# (VS_*); VerticalController is the simulation's face of them.
+(VP_UP, VP_DOWN, VP_HOVER, VP_THRUST_MAX, VP_JERK, VP_ACCEL, VP_POS_P, VP_VEL_P, VP_VEL_I, VP_ACCZ_P, VP_ACCZ_I,
+ VP_ARMING_DELAY, VP_SPOOL_UP, VP_SIZE) = range(14)
+# the targets, the integrators, the last climb rate and the filtered acceleration; then the take-off gate's
+# (airborne_control: 1 once the controller flies; spool_since: when the motors began spinning up, NaN if not)
+(VS_Z_D, VS_V_D, VS_A_D, VS_VEL_I, VS_ACCEL_I, VS_ZDOT_PREV, VS_ACCEL_MEAS, VS_AIRBORNE, VS_SPOOL_SINCE,
+ VS_SIZE) = range(10)
 
-def _sqrt_controller(error: float, p: float, second_ord_lim: float, dt: float) -> float:
+
+@njit(cache=True)
+def _sqrt_controller(error, p, second_ord_lim, dt):
     """ArduPilot's square-root controller: linear (p error) near zero, sqrt beyond, never overshooting in dt."""
     if second_ord_lim <= 0.0 or p <= 0.0:
         return error * p
@@ -43,49 +56,110 @@ def _sqrt_controller(error: float, p: float, second_ord_lim: float, dt: float) -
     return out
 
 
+def vertical_params(vertical: dict, climb_up_max_m_s: float, climb_down_max_m_s: float, hover_throttle: float,
+                    thrust_max_n: float) -> np.ndarray:
+    """The parameter array (VP_*) of a profile's [vertical] table and its limits."""
+    p = np.zeros(VP_SIZE)
+    p[VP_UP], p[VP_DOWN], p[VP_HOVER], p[VP_THRUST_MAX] = climb_up_max_m_s, climb_down_max_m_s, hover_throttle, \
+        thrust_max_n
+    for slot, key in ((VP_JERK, "jerk_max_m_s3"), (VP_ACCEL, "accel_max_m_s2"), (VP_POS_P, "pos_p_per_s"),
+                      (VP_VEL_P, "vel_p_per_s"), (VP_VEL_I, "vel_i_per_s2"), (VP_ACCZ_P, "accz_p"),
+                      (VP_ACCZ_I, "accz_i"), (VP_ARMING_DELAY, "arming_delay_s"), (VP_SPOOL_UP, "spool_up_s")):
+        p[slot] = vertical[key]
+    return p
+
+
+def new_vertical_state() -> np.ndarray:
+    s = np.zeros(VS_SIZE)
+    s[VS_SPOOL_SINCE] = np.nan
+    return s
+
+
+@njit(cache=True)
+def vertical_reset(vs, vp, z, zdot, throttle_now):
+    """Start from where the vehicle is: the targets at its height and climb rate, the throttle where it is."""
+    vs[VS_Z_D], vs[VS_V_D], vs[VS_A_D] = z, zdot, 0.0
+    vs[VS_VEL_I] = 0.0
+    vs[VS_ACCEL_I] = throttle_now - vp[VP_HOVER]
+    vs[VS_ZDOT_PREV] = zdot
+    vs[VS_ACCEL_MEAS] = 0.0
+
+
+@njit(cache=True)
+def vertical_thrust(vs, vp, dt, climb_asked, z, zdot, cos_tilt):
+    """This step's thrust [N] for the climb rate asked for."""
+    climb = min(vp[VP_UP], max(-vp[VP_DOWN], climb_asked))
+    jerk, accel_max = vp[VP_JERK], vp[VP_ACCEL]
+    # 1. shaping: the desired acceleration toward the asked-for climb, acceleration- and jerk-limited
+    a_target = _sqrt_controller(climb - vs[VS_V_D], jerk / accel_max, jerk, dt)
+    a_target = min(accel_max, max(-accel_max, a_target))
+    step = jerk * dt
+    vs[VS_A_D] += min(step, max(-step, a_target - vs[VS_A_D]))
+    vs[VS_Z_D] += vs[VS_V_D] * dt + 0.5 * vs[VS_A_D] * dt * dt
+    vs[VS_V_D] += vs[VS_A_D] * dt
+    # 2. position P and velocity PI loops
+    vel_target = vp[VP_POS_P] * (vs[VS_Z_D] - z) + vs[VS_V_D]
+    vel_error = vel_target - zdot
+    vs[VS_VEL_I] += vp[VP_VEL_I] * vel_error * dt
+    accel_target = vp[VP_VEL_P] * vel_error + vs[VS_VEL_I] + vs[VS_A_D]
+    # 3. acceleration loop on the throttle, on the measured (filtered) vertical acceleration
+    if dt > 0.0:
+        raw = (zdot - vs[VS_ZDOT_PREV]) / dt
+        alpha = dt / (dt + 1.0 / (2.0 * math.pi * ACCEL_FILTER_HZ))
+        vs[VS_ACCEL_MEAS] += alpha * (raw - vs[VS_ACCEL_MEAS])
+    vs[VS_ZDOT_PREV] = zdot
+    # ArduCopter's units: error in cm/s^2, throttle in 1/1000
+    e = (accel_target - vs[VS_ACCEL_MEAS]) * 100.0
+    hover = vp[VP_HOVER]
+    vs[VS_ACCEL_I] += vp[VP_ACCZ_I] * e * dt * 1e-3
+    vs[VS_ACCEL_I] = min(0.8, max(-hover, vs[VS_ACCEL_I]))   # PSC_ACCZ_IMAX 800
+    throttle = min(1.0, max(0.0, hover + vp[VP_ACCZ_P] * e * 1e-3 + vs[VS_ACCEL_I]))
+    return throttle * vp[VP_THRUST_MAX] / max(0.5, cos_tilt)
+
+
+@njit(cache=True)
+def takeoff_gate(vs, vp, t_since_armed, t, climb_asked, landed, z, zdot):
+    """ArduCopter's take-off: True once the vertical controller flies the vehicle (then for good).
+
+    Armed motors wait ARMING_DELAY before they may spin; on the ground nothing happens until a climb is asked
+    for; then the motors spool up (MOT_SPOOL_TIME) and only then does the controller start, from the height,
+    climb rate and throttle the vehicle has (zero). Off the ground, it flies whatever happened before."""
+    if not landed:
+        vs[VS_AIRBORNE] = 1.0
+    if vs[VS_AIRBORNE] > 0.0:
+        return True
+    if t_since_armed < vp[VP_ARMING_DELAY] or climb_asked <= 0.0:
+        vs[VS_SPOOL_SINCE] = np.nan
+        return False
+    if math.isnan(vs[VS_SPOOL_SINCE]):
+        vs[VS_SPOOL_SINCE] = t
+    if t - vs[VS_SPOOL_SINCE] < vp[VP_SPOOL_UP]:
+        return False
+    vertical_reset(vs, vp, z, zdot, 0.0)
+    vs[VS_AIRBORNE] = 1.0
+    return True
+
+
 class VerticalController:
     def __init__(self, vertical: dict, climb_up_max_m_s: float, climb_down_max_m_s: float, hover_throttle: float,
                  thrust_max_n: float):
         self.v = vertical
-        self.up, self.down = climb_up_max_m_s, climb_down_max_m_s
-        self.hover = hover_throttle
-        self.thrust_max_n = thrust_max_n
+        self.params = vertical_params(vertical, climb_up_max_m_s, climb_down_max_m_s, hover_throttle, thrust_max_n)
+        self.state = new_vertical_state()
         self.reset(0.0, 0.0, 0.0)
 
     def reset(self, z: float, zdot: float, throttle_now: float) -> None:
-        """Start from where the vehicle is: the targets at its height and climb rate, the throttle where it is."""
-        self.z_d, self.v_d, self.a_d = z, zdot, 0.0
-        self.vel_integral = 0.0
-        self.accel_integral = throttle_now - self.hover
-        self._zdot_prev = zdot
-        self._accel_meas = 0.0
+        vertical_reset(self.state, self.params, z, zdot, throttle_now)
+
+    def arm(self) -> None:
+        """Armed on the ground: the take-off gate starts again."""
+        self.state[VS_AIRBORNE] = 0.0
+        self.state[VS_SPOOL_SINCE] = np.nan
+
+    def takeoff_gate(self, t_since_armed: float, t: float, climb_asked: float, landed: bool, z: float,
+                     zdot: float) -> bool:
+        return takeoff_gate(self.state, self.params, t_since_armed, t, climb_asked, landed, z, zdot)
 
     def thrust(self, dt: float, climb_asked: float, z: float, zdot: float, cos_tilt: float) -> float:
         """This step's thrust [N] for the climb rate asked for."""
-        v = self.v
-        climb = min(self.up, max(-self.down, climb_asked))
-        # 1. shaping: the desired acceleration toward the asked-for climb, acceleration- and jerk-limited
-        k = v["jerk_max_m_s3"] / v["accel_max_m_s2"]
-        a_target = _sqrt_controller(climb - self.v_d, k, v["jerk_max_m_s3"], dt)
-        a_target = min(v["accel_max_m_s2"], max(-v["accel_max_m_s2"], a_target))
-        step = v["jerk_max_m_s3"] * dt
-        self.a_d += min(step, max(-step, a_target - self.a_d))
-        self.z_d += self.v_d * dt + 0.5 * self.a_d * dt * dt
-        self.v_d += self.a_d * dt
-        # 2. position P and velocity PI loops
-        vel_target = v["pos_p_per_s"] * (self.z_d - z) + self.v_d
-        vel_error = vel_target - zdot
-        self.vel_integral += v["vel_i_per_s2"] * vel_error * dt
-        accel_target = v["vel_p_per_s"] * vel_error + self.vel_integral + self.a_d
-        # 3. acceleration loop on the throttle, on the measured (filtered) vertical acceleration
-        if dt > 0.0:
-            raw = (zdot - self._zdot_prev) / dt
-            alpha = dt / (dt + 1.0 / (2.0 * math.pi * ACCEL_FILTER_HZ))
-            self._accel_meas += alpha * (raw - self._accel_meas)
-        self._zdot_prev = zdot
-        # ArduCopter's units: error in cm/s^2, throttle in 1/1000
-        e = (accel_target - self._accel_meas) * 100.0
-        self.accel_integral += v["accz_i"] * e * dt * 1e-3
-        self.accel_integral = min(0.8, max(-self.hover, self.accel_integral))   # PSC_ACCZ_IMAX 800
-        throttle = min(1.0, max(0.0, self.hover + v["accz_p"] * e * 1e-3 + self.accel_integral))
-        return throttle * self.thrust_max_n / max(0.5, cos_tilt)
+        return vertical_thrust(self.state, self.params, dt, climb_asked, z, zdot, cos_tilt)

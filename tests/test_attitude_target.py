@@ -8,6 +8,7 @@ import pytest
 from bridge import attitude_target as at
 
 SCALE = at.ClimbScale(up_m_s=2.5, down_m_s=1.5)  # ArduCopter defaults 250 / 150 cm/s
+UP_DOWN = (SCALE.up_m_s, SCALE.down_m_s)
 
 
 @pytest.mark.parametrize("thrust, climb", [
@@ -15,12 +16,12 @@ SCALE = at.ClimbScale(up_m_s=2.5, down_m_s=1.5)  # ArduCopter defaults 250 / 150
     (0.4, -(0.5 - 0.4) * 2 * 1.5), (0.0, -1.5), (-0.3, -1.5),
 ])
 def test_thrust_is_a_climb_rate_scaled_asymmetrically(thrust, climb):
-    assert at.thrust_to_climb_rate(thrust, SCALE) == pytest.approx(climb, abs=1e-12)
+    assert at.thrust_to_climb_rate(thrust, *UP_DOWN) == pytest.approx(climb, abs=1e-12)
 
 
 @pytest.mark.parametrize("climb", [-1.5, -0.7, 0.0, 0.3, 2.5])
 def test_climb_rate_round_trips_through_thrust(climb):
-    assert at.thrust_to_climb_rate(at.climb_rate_to_thrust(climb, SCALE), SCALE) == pytest.approx(climb)
+    assert at.thrust_to_climb_rate(at.climb_rate_to_thrust(climb, *UP_DOWN), *UP_DOWN) == pytest.approx(climb)
 
 
 def test_encode_decode_round_trip_in_world_frame():

@@ -77,11 +77,16 @@ def test_take_off_that_never_lifts_goes_to_land_after_the_timeout():
 
 def test_normalized_command_becomes_the_targets_of_7_10_clamped_with_the_yaw_integrated():
     enc = NormalizedEncoder(SCALE, CLIMB, tilt_max_rad=math.radians(35), yaw0_rad=0.2)
-    phi, theta, climb, yaw_rate = enc.targets([0.1, -0.05, 0.02, 0.5])
+    d = attitude_target.decode(enc.encode([0.1, -0.05, 0.02, 0.5], 0.0), CLIMB)
+    phi, theta, yaw = d.euler_w
     assert theta == pytest.approx(0.1 * 1.611824669) and phi == pytest.approx(-0.05 * 1.611824669)
-    assert climb == pytest.approx(0.02 * 7.7168) and yaw_rate == pytest.approx(0.595)
-    phi, theta, _, _ = enc.targets([1.0, 1.0, 0.0, 0.0])
-    assert math.hypot(phi, theta) == pytest.approx(math.radians(35))
+    assert yaw == pytest.approx(0.2) and enc.sent == pytest.approx((phi, theta, 0.02 * 7.7168))
+    assert d.climb_rate_m_s == pytest.approx(0.02 * 7.7168)
+    # the yaw rate rides as body-rate feed-forward: omega = W(eta) (0, 0, psidot)
+    assert d.body_rates_flu == pytest.approx((-math.sin(theta) * 0.595, math.sin(phi) * math.cos(theta) * 0.595,
+                                              math.cos(phi) * math.cos(theta) * 0.595))
+    d = attitude_target.decode(enc.encode([1.0, 1.0, 0.0, 0.0], 0.0), CLIMB)
+    assert math.hypot(*d.euler_w[0:2]) == pytest.approx(math.radians(35))
     for _ in range(100):
         msg = enc.encode([0.0, 0.0, 0.1, 0.5], 0.002)
     assert enc.yaw_target == pytest.approx(0.2 + 100 * 0.002 * 0.595)
