@@ -10,11 +10,10 @@ and a small rotation (roll, pitch, yaw noise) applied in the body frame.
 """
 from __future__ import annotations
 
-import heapq
-
 import numpy as np
 
 from bridge import frames
+from bridge.delay_line import DelayLine
 from bridge.pose_codec import FLAG_TRACKING_VALID, FLAG_TRUTH, FRAME_WORLD_FLU, Pose
 from sitl.sensors import MOCAP_BLOCK as _BLOCK, draw_mocap
 
@@ -26,7 +25,7 @@ class MocapEmulator:
         self.period_s = 1.0 / mocap["rate_hz"]
         self.source_id = source_id
         self.next_frame = 0
-        self._pending: list[tuple[float, int, Pose]] = []
+        self._pending = DelayLine()   # in flight: released at capture + latency, in that order
         self._draws = None
         self._draw_base = 0
         self.dropped = 0
@@ -50,14 +49,11 @@ class MocapEmulator:
             q = frames.quat_multiply(x[6:10], frames.quat_from_euler(noise[3], noise[4], noise[5]))
             pose = Pose(k, t, x[0:3] + noise[0:3], q / np.linalg.norm(q), FRAME_WORLD_FLU,
                         FLAG_TRACKING_VALID, self.source_id)
-            heapq.heappush(self._pending, (t + latency, k, pose))
+            self._pending.push(t + latency, pose)
 
     def due(self, t: float) -> list[Pose]:
         """Frames whose release time has come, in release order."""
-        out = []
-        while self._pending and self._pending[0][0] <= t + 1e-9:
-            out.append(heapq.heappop(self._pending)[2])
-        return out
+        return self._pending.due(t)
 
 
 def truth_pose(seq: int, t: float, x: np.ndarray, source_id: int = 0) -> Pose:

@@ -15,7 +15,7 @@ import numpy as np
 from sitl.autopilot import Autopilot
 from sitl.external_nav_monitor import ExternalNavMonitor, TruthHistory
 from sitl.guided_target import GuidedTranslator
-from sitl.vertical_controller import VerticalController
+from sitl.vertical_controller import vertical_controller_of
 from sitl.mocap_emulator import MocapEmulator
 from sitl.params import GUID_OPTIONS_THRUST_AS_THRUST, ParamStore, climb_scale, direct_scale, vehicle_params
 from sitl.rigid_body import euler_and_rates
@@ -39,11 +39,8 @@ class Simulation:
         self.params = ParamStore(vehicle_params(profile, sysid, direct_enabled))
         ep = self.vehicle.ep
         self.thrust_max_n = 4.0 * ep.rotor_force_max_n
-        vertical = None
-        if profile.vertical is not None:   # an ArduCopter-class autopilot: its climb path and take-off
-            lim = profile.values["limits"]
-            vertical = VerticalController(profile.vertical, lim["climb_up_max_m_s"], lim["climb_down_max_m_s"],
-                                          ep.mass_kg * ep.gravity_m_s2 / self.thrust_max_n, self.thrust_max_n)
+        # An ArduCopter-class autopilot (a [vertical] profile): its climb path and take-off.
+        vertical = vertical_controller_of(profile, ep)
         self.autopilot = Autopilot(self.params, GuidedTranslator(ep.tilt_max_rad, self.thrust_max_n, vertical),
                                    warmup_s)
         # Scenario events on the trajectory's clock wait for the flight plan's zero (schedule_events).

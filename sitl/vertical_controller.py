@@ -69,7 +69,8 @@ def vertical_params(vertical: dict, climb_up_max_m_s: float, climb_down_max_m_s:
     return p
 
 
-def new_vertical_state() -> np.ndarray:
+@njit(cache=True)
+def new_vertical_state():
     s = np.zeros(VS_SIZE)
     s[VS_SPOOL_SINCE] = np.nan
     return s
@@ -163,3 +164,14 @@ class VerticalController:
     def thrust(self, dt: float, climb_asked: float, z: float, zdot: float, cos_tilt: float) -> float:
         """This step's thrust [N] for the climb rate asked for."""
         return vertical_thrust(self.state, self.params, dt, climb_asked, z, zdot, cos_tilt)
+
+
+def vertical_controller_of(profile, ep) -> VerticalController | None:
+    """The vertical controller of an ArduCopter-class profile ([vertical]), on its nominal model; None for
+    others."""
+    if profile.vertical is None:
+        return None
+    lim = profile.values["limits"]
+    thrust_max_n = 4.0 * ep.rotor_force_max_n
+    return VerticalController(profile.vertical, lim["climb_up_max_m_s"], lim["climb_down_max_m_s"],
+                              ep.mass_kg * ep.gravity_m_s2 / thrust_max_n, thrust_max_n)

@@ -19,10 +19,12 @@ def setup(gains, reference, scenario="nominal", seed=0, **kw):
 
 def test_ecpd_holds_hover_exactly_under_nominal():
     """Taken off straight up from below the hover point: once the climb's transient has decayed, nothing
-    disturbs it."""
+    disturbs it but the wire's float32: the thrust field near 0.5 moves in steps of 2^-24, climb rates in
+    steps of 2 WPNAV_SPEED_UP 2^-24 (0.3 um/s), which the law's integral action sees as a limit cycle of
+    nanometres."""
     r = fly(setup("ecpd_paper", hover(0.3, -0.2, 1.0), duration_s=20.0, start_w=(0.3, -0.2, 0.0, 0.0)))
     s = tracking_rms(r, (10.0, 20.0))
-    assert max(s["x"], s["y"], s["z"]) < 1e-9
+    assert max(s["x"], s["y"]) < 1e-12 and s["z"] < 1e-7
     assert s["F"] == pytest.approx(1.79 * 9.81, rel=1e-9)
 
 

@@ -15,9 +15,20 @@ emulated, and flies the live flight:
 - motion capture captures the true pose every 1/rate s, adds noise, and
   delivers it `latency` later (or drops it), to the estimator;
 - the outer loop runs every `control_divider` physics steps on the estimate
-  predicted to now; its command reaches the vehicle after the command link's
-  delay, or never (an impairment file's `command` link; none by default), and
-  the vehicle flies the last command to arrive until the next one does.
+  predicted to now, and its command takes the live command path, compiled:
+  outer-loop's encoder (bridge.command_encoding: the lean clamp, its own yaw
+  target, the climb as thrust), the wire's float32 fields, the command link's
+  delay or loss (an impairment file's `command` link; none by default), then
+  the vehicle's decoding (bridge.attitude_target, bridge.actuator_target) and
+  sitl's autopilot: disarmed until the plan starts, GUID_TIMEOUT's hold, the
+  guided translator (sitl.guided_target: the yaw target, the altitude hold)
+  and, on an ArduCopter-class profile, its take-off gate and vertical
+  controller (sitl.vertical_controller);
+- both links are the one delay line (bridge.delay_line) the mocap emulator
+  and the live impairment relay use.
+Not flown here: ground-station traffic, parameter reads, the live process's
+own scheduling (tools.lockstep flies the real programs for that) and the
+landing detector's disarm (the flight ends when LAND takes over).
 The log's time `t` is the trajectory's own (negative before it starts), so a
 window such as 10-35 s is the live run's; `t_sim` is the simulation's.
 
@@ -35,6 +46,11 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from bridge.actuator_target import decode_controls, encode_controls
+from bridge.attitude_target import (ACCEPTED as ATTITUDE_ACCEPTED, TARGET_SIZE, WIRE_SIZE, ClimbScale, decode_fields,
+                                    to_wire_float32)
+from bridge.command_encoding import SCALE_UP, CommandScale, encode_level_climb, encode_normalized, scale_array
+from bridge.delay_line import delay_pop, delay_push, new_delay_line
 from bridge.impairment import Impairment, LinkImpairment, rate_capped
 from outer_loop.estimator import (ACCEPTED, EstimatorParams, accel_bound, estimator_output, estimator_update,
                                   load_estimator, new_memory)
@@ -47,13 +63,15 @@ from outer_loop.laws import Law
 from outer_loop.laws.dispatch import law_step
 from outer_loop.laws.common import NORMALIZED, STATE_SIZE
 from outer_loop.references import Reference, reference_at
-from sitl.embedded_controller import targets_from_normalized
 from sitl.ground import ground_contact
+from sitl.guided_target import GS_SIZE, NO_VERTICAL, guided_climb_asked, guided_hold, guided_inputs, guided_set
+from sitl.params import ParamStore, climb_scale, direct_scale, vehicle_params
 from sitl.rigid_body import euler_and_rates, hover_state
 from sitl.scenario import Scenario
 from sitl.sensors import MocapDraws, draw_imu, draw_mocap_frames
-from sitl.vehicle import DIRECT, TARGETS, new_scratch, vehicle_step
+from sitl.vehicle import DIRECT, new_scratch, vehicle_step
 from sitl.vehicle_profile import VehicleProfile
+from sitl.vertical_controller import new_vertical_state, takeoff_gate, vertical_controller_of
 from sitl.wind import DrydenWind
 
 # Log columns (one row every `log_divider` steps).
@@ -78,55 +96,44 @@ COUNTERS = ("frames_captured", "frames_dropped", "frames_delivered", "frames_rej
 DONE, DIVERGED, POSE_LOST, TAKEOFF_FAILED = 1, 2, 3, 4
 DIVERGENCE_M = 10.0  # a position error this large (or a non-finite state) ends the run
 
-_RING = 64  # pending mocap frames in flight; more than latency * rate ever needs
-
-
-@njit(cache=True)
-def _free_slot(used, wanted):
-    """A free slot of a delay ring (-1 if the sample is not wanted or the ring is full)."""
-    if wanted:
-        for k in range(used.shape[0]):
-            if not used[k]:
-                return k
-    return -1
-
-
-@njit(cache=True)
-def _earliest_arrived(used, arrive, t):
-    """The slot whose sample arrived first by time t (-1 if none has)."""
-    best = -1
-    for k in range(used.shape[0]):
-        if used[k] and arrive[k] <= t and (best < 0 or arrive[k] < arrive[best]):
-            best = k
-    return best
+# What a command-link sample carries (cmd_kind): SET_ATTITUDE_TARGET's fields, or the actuator controls.
+_WIRE_ATTITUDE, _WIRE_CONTROLS = 0, 1
 
 
 @njit(cache=True)
 def _fly(law_gains, law_mem, command_kind,
-         plant, ep, dp, est_params, est_mem, ref, plan, start_w, preflight_s, events_on_trajectory, climb_max_m_s,
+         plant, ep, dp, est_params, est_mem, ref, plan, start_w, preflight_s, events_on_trajectory,
+         enc_scale, enc_direct, veh_climb, veh_direct, yaw_tc_s, guid_timeout_s, thrust_max_n, vp,
          x, n_steps, dt, substeps, control_divider, log_divider, mocap_period,
          wind, imu_noise, mocap_latency, mocap_dropped, mocap_noise, cmd_delay, cmd_lost,
-         stale_pose_s, lost_pose_s, s, log, counters):
+         stale_pose_s, lost_pose_s, pose_line, pose_capture, pose_values, cmd_line, cmd_kind, cmd_fields,
+         s, log, counters):
     eta = np.zeros(6)
     est = np.zeros(STATE_SIZE)
     r12 = np.zeros(12)
     cmd = np.zeros(4)
     targets = np.zeros(4)
     meas = np.zeros(4)
-    ring_arrive = np.zeros(_RING)
-    ring_capture = np.zeros(_RING)
-    ring_pose = np.zeros((_RING, 4))
-    ring_used = np.zeros(_RING, dtype=np.bool_)
-    sent = np.zeros(4)
-    cmd_arrive = np.zeros(_RING)
-    cmd_vals = np.zeros((_RING, 4))
-    cmd_used = np.zeros(_RING, dtype=np.bool_)
-    cmd_kind = np.zeros(_RING, dtype=np.int64)
-    sent_kind = TARGETS
+    zero3 = np.zeros(3)
+    # The outer loop's encoder: its yaw target, the wire fields of this cycle, what it asked (phi, theta, zdot).
+    yaw_target = np.zeros(1)
+    fields = np.zeros(WIRE_SIZE)
+    asked = np.zeros(3)
+    # The vehicle: sitl's guided translator, its vertical controller (ArduCopter class), a direct wrench.
+    gs = np.zeros(GS_SIZE)
+    target = np.zeros(TARGET_SIZE)
+    decoded = np.zeros(TARGET_SIZE)
+    vs = new_vertical_state()
+    wrench = np.zeros(4)
+    direct_active = False
+    last_arrival = -1.0
+    timed_out = False
+    p_due, p_order, p_used, p_count = pose_line
+    c_due, c_order, c_used, c_count = cmd_line
     frame = 0
     n_frames = mocap_latency.shape[0]
     dt_control = dt * control_divider
-    vehicle_kind = DIRECT    # disarmed on the floor, rotors stopped, until the first command arrives
+    climb_max = enc_scale[SCALE_UP]
     ground_z = x[2]
     landed = True
     started = False
@@ -139,26 +146,24 @@ def _fly(law_gains, law_mem, command_kind,
         # Motion capture: capture, then deliver what has arrived by now (in arrival order).
         while frame < n_frames and t >= frame * mocap_period:
             counters[0] += 1
-            slot = _free_slot(ring_used, not mocap_dropped[frame])
+            slot = -1 if mocap_dropped[frame] else delay_push(p_due, p_order, p_used, p_count,
+                                                               t + mocap_latency[frame])
             if slot < 0:
                 counters[1] += 1
             else:
-                ring_used[slot] = True
-                ring_arrive[slot] = t + mocap_latency[frame]
-                ring_capture[slot] = t
+                pose_capture[slot] = t
                 for k in range(3):
-                    ring_pose[slot, k] = x[k] + mocap_noise[frame, k]
-                ring_pose[slot, 3] = eta[2] + mocap_noise[frame, 5]
+                    pose_values[slot, k] = x[k] + mocap_noise[frame, k]
+                pose_values[slot, 3] = eta[2] + mocap_noise[frame, 5]
             frame += 1
         while True:
-            best = _earliest_arrived(ring_used, ring_arrive, t)
-            if best < 0:
+            slot = delay_pop(p_due, p_order, p_used, t)
+            if slot < 0:
                 break
-            ring_used[best] = False
             counters[2] += 1
             for k in range(4):
-                meas[k] = ring_pose[best, k]
-            if estimator_update(est_params, est_mem, ring_capture[best], meas) != ACCEPTED:
+                meas[k] = pose_values[slot, k]
+            if estimator_update(est_params, est_mem, pose_capture[slot], meas) != ACCEPTED:
                 counters[3] += 1
 
         # Outer loop: the live process's cycle (outer_loop.main), from the plan's start.
@@ -173,6 +178,7 @@ def _fly(law_gains, law_mem, command_kind,
                 for k in range(4):
                     start_w[k] = est[k]
                 plan_start(plan, start_w, command_kind == NORMALIZED)
+                yaw_target[0] = start_w[3]   # live: the encoder's yaw target starts at the start pose's
                 started = True
             usable = pose_usable(age, lost_pose_s)
             if usable:
@@ -194,42 +200,65 @@ def _fly(law_gains, law_mem, command_kind,
                 return i + 1, TAKEOFF_FAILED if plan_takeoff_failed(plan) else DONE
             if failsafe == STALE_POSE:
                 counters[7] += 1
-            if action == LEVEL:  # failsafe: a level setpoint through the vehicle's own attitude loop, any law
-                for k in range(4):
-                    cmd[k] = 0.0
-                targets_from_normalized(cmd, ep, sent)
-                sent_kind = TARGETS
+            # The outer loop's encoder, then the wire (float32 fields), as outer-loop sends them.
+            wire = _WIRE_ATTITUDE
+            if action == LEVEL:   # failsafe: a level setpoint through the vehicle's own attitude loop, any law
+                encode_level_climb(enc_scale, 0.0, yaw_target, fields, asked)
             elif lifting:   # on the ground: a plain climb request, the law not stepped
-                for k in range(4):
-                    sent[k] = 0.0
-                sent[2] = liftoff_climb(tp, climb_max_m_s)
-                sent_kind = TARGETS
+                encode_level_climb(enc_scale, liftoff_climb(tp, climb_max), yaw_target, fields, asked)
             elif command_kind == NORMALIZED:
-                targets_from_normalized(cmd, ep, sent)
-                sent_kind = TARGETS
+                if not encode_normalized(enc_scale, cmd, zero3, dt_control, yaw_target, fields, asked):
+                    encode_level_climb(enc_scale, 0.0, yaw_target, fields, asked)
             else:
-                for k in range(4):
-                    sent[k] = cmd[k]
-                sent_kind = DIRECT
+                encode_controls(cmd[0], cmd[1], cmd[2], cmd[3], enc_direct[0], enc_direct[1:4], fields)
+                wire = _WIRE_CONTROLS
+            to_wire_float32(fields)
             # The command link: the setpoint reaches the vehicle cmd_delay later, or never.
-            slot = _free_slot(cmd_used, not cmd_lost[cycle])
+            slot = -1 if cmd_lost[cycle] else delay_push(c_due, c_order, c_used, c_count, t + cmd_delay[cycle])
             if slot < 0:
                 counters[6] += 1
             else:
-                cmd_used[slot] = True
-                cmd_arrive[slot] = t + cmd_delay[cycle]
-                cmd_kind[slot] = sent_kind
-                for k in range(4):
-                    cmd_vals[slot, k] = sent[k]
-        # What has arrived by now, in arrival order (the vehicle flies the last one to arrive).
+                cmd_kind[slot] = wire
+                for k in range(WIRE_SIZE):
+                    cmd_fields[slot, k] = fields[k]
+        # The vehicle reads what has arrived by now, in arrival order, as sitl's MAVLink server does.
         while True:
-            best = _earliest_arrived(cmd_used, cmd_arrive, t)
-            if best < 0:
+            slot = delay_pop(c_due, c_order, c_used, t)
+            if slot < 0:
                 break
-            cmd_used[best] = False
-            vehicle_kind = cmd_kind[best]
+            last_arrival, timed_out = t, False
+            if cmd_kind[slot] == _WIRE_CONTROLS:
+                direct_active = decode_controls(cmd_fields[slot], veh_direct[0], veh_direct[1:4], wrench)
+                if not direct_active:
+                    guided_hold(gs)
+            elif decode_fields(0, cmd_fields[slot], veh_climb[0], veh_climb[1], False,
+                               decoded) == ATTITUDE_ACCEPTED:
+                guided_set(gs, target, decoded)
+                direct_active = False
+            else:
+                guided_hold(gs)
+                direct_active = False
+        # sitl's autopilot: disarmed before the plan, GUID_TIMEOUT's hold, the take-off gate, the translator.
+        if tp < 0.0:
+            vehicle_kind = DIRECT
             for k in range(4):
-                targets[k] = cmd_vals[best, k]
+                targets[k] = 0.0
+        else:
+            if last_arrival >= 0.0 and not timed_out and t - last_arrival > guid_timeout_s:
+                timed_out, direct_active = True, False
+                guided_hold(gs)
+            if direct_active:
+                vehicle_kind = DIRECT
+                for k in range(4):
+                    targets[k] = wrench[k]
+            elif vp.shape[0] > 0 and not takeoff_gate(vs, vp, tp, t, guided_climb_asked(gs, target), landed,
+                                                      x[2], x[5]):
+                vehicle_kind = DIRECT
+                for k in range(4):
+                    targets[k] = 0.0
+            else:
+                vehicle_kind = guided_inputs(gs, target, vs, vp, ep.tilt_max_rad, thrust_max_n, dt, eta[2], x[2],
+                                             x[5], landed, yaw_tc_s, targets)
 
         row_index = i // log_divider if i % log_divider == 0 else -1
         if row_index >= 0:  # the state at t, before this step moves it
@@ -346,6 +375,34 @@ def _dividers(rate_hz: float, setup: FlightSetup) -> tuple[int, int]:
     return int(round(cdiv)), int(round(ldiv))
 
 
+def _as_read(value: float) -> float:
+    """A REAL32 parameter as a client reads it off the wire (PARAM_VALUE carries float32)."""
+    return float(np.float32(value))
+
+
+def command_path(profile: VehicleProfile) -> tuple:
+    """The command path's figures, as each end of the live link has them: the outer loop's encoder from the
+    vehicle's parameters as read over MAVLink (float32) and the profile (outer_loop.main), the vehicle's
+    decoding, GUID_TIMEOUT, QB_YAW_TC and vertical controller from its own table (sitl.simulation)."""
+    store = ParamStore(vehicle_params(profile, direct_enabled=True))
+    lim = profile.values["limits"]
+    cs = profile.values["command_scale"]
+    up, down = _as_read(store["WPNAV_SPEED_UP"]) / 100.0, _as_read(store["WPNAV_SPEED_DN"]) / 100.0
+    tilt = min(np.radians(store["ANGLE_MAX"] / 100.0), lim["tilt_max_rad"])
+    enc_scale = scale_array(CommandScale(cs["pitch_max_rad"], cs["roll_max_rad"], cs["climb_max_m_s"],
+                                         cs["yaw_rate_max_rad_s"]), ClimbScale(up, down), tilt)
+    trp, ty = _as_read(store["QB_DIR_TRP_MAX"]), _as_read(store["QB_DIR_TY_MAX"])
+    enc_direct = np.array([_as_read(store["QB_DIR_F_MAX"]), trp, trp, ty])
+    veh_climb = climb_scale(store)
+    veh_ds = direct_scale(store)
+    ep = profile.embedded()
+    vertical = vertical_controller_of(profile, ep)
+    return (enc_scale, enc_direct, np.array([veh_climb.up_m_s, veh_climb.down_m_s]),
+            np.array([veh_ds.thrust_max_n, *veh_ds.torque_max_nm]), float(store["QB_YAW_TC"]),
+            float(store["GUID_TIMEOUT"]), 4.0 * ep.rotor_force_max_n,
+            vertical.params if vertical is not None else NO_VERTICAL)
+
+
 def fly(setup: FlightSetup) -> FlightResult:
     """Fly one batch flight and return its log."""
     profile, scenario = setup.profile, setup.scenario
@@ -394,13 +451,20 @@ def fly(setup: FlightSetup) -> FlightResult:
     est_mem = new_memory()
     log = np.full(((n_steps - 1) // log_div + 1, len(LOG_COLUMNS)), np.nan)
     counters = np.zeros(len(COUNTERS), dtype=np.int64)
+    path = command_path(profile)
+    # Each link's delay line holds what is in flight at once: its longest latency's worth of samples.
+    pose_cap = int(np.max(mocap.latency_s, initial=0.0) / mocap_period) + 8
+    cmd_cap = int(np.max(cmd_delay, initial=0.0) / (dt * control_div)) + 8
     steps, status = _fly(law.gains, law.memory, law.command_kind,
                          plant, ep, dp, setup.estimator._replace(accel_max=accel_bound(profile.values)),
                          est_mem, setup.reference, plan, np.zeros(4), setup.preflight_s,
-                         scenario.event_clock == "trajectory", profile.values["limits"]["climb_up_max_m_s"],
+                         scenario.event_clock == "trajectory", *path,
                          x, n_steps, dt, setup.substeps, control_div, log_div, mocap_period,
                          wind, imu, mocap.latency_s, mocap.dropped, mocap.noise, cmd_delay, cmd_lost,
-                         setup.stale_pose_s, setup.lost_pose_s, new_scratch(), log, counters)
+                         setup.stale_pose_s, setup.lost_pose_s,
+                         new_delay_line(pose_cap), np.zeros(pose_cap), np.zeros((pose_cap, 4)),
+                         new_delay_line(cmd_cap), np.zeros(cmd_cap, dtype=np.int64), np.zeros((cmd_cap, WIRE_SIZE)),
+                         new_scratch(), log, counters)
     rows = (steps - 1) // log_div + 1
     if np.isnan(log[rows - 1, COL["t_sim"]]):   # ended inside the control step, before its row was written
         rows -= 1

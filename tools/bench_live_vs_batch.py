@@ -1,6 +1,7 @@
 """Live against batch under every shipped impairment profile: the batch flight stands for the live one.
 
     python -m tools.bench_live_vs_batch [--scheme grnn] [--trajectory lemniscate] [--profiles a,b]
+    python -m tools.bench_live_vs_batch --lockstep [--duration 20]
 
 For each profile (bridge/impairments), one live flight through the whole impairment
 (tools.live_experiment.fly_live: the pose bridge, the MAVLink proxy, loop jitter, busy
@@ -8,6 +9,10 @@ workers, in real time) and the batch flight of the same scenario, seed and profi
 (tools.batch_flight); per axis the live/batch RMS ratio over 10-35 s, and whether the
 live run hit a failsafe (a run that did is not a like-for-like comparison: the batch
 flight decides its failsafes on its own draws). About a minute per profile.
+
+With --lockstep: the two programs in lockstep (tools.lockstep: their real parts, faster
+than real time, no impairment) against batch, for the four schemes on the lemniscate and
+the circle, as signed per-axis differences (about 30 s in all).
 """
 from __future__ import annotations
 
@@ -31,7 +36,11 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="lab")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--profiles", help="comma-separated (default: every file in bridge/impairments)")
+    ap.add_argument("--lockstep", action="store_true", help="lockstep against batch, four schemes, two trajectories")
+    ap.add_argument("--duration", type=float, default=35.0, help="seconds of trajectory (scored from 10 s)")
     args = ap.parse_args(argv)
+    if args.lockstep:
+        return lockstep_table(args.scenario, args.seed, args.duration)
     profiles = args.profiles.split(",") if args.profiles else sorted(p.stem for p in IMPAIRMENTS_DIR.glob("*.toml"))
     gains = LAWS[args.scheme].default_gains
     print(f"{args.scheme.upper()}:{gains} on {args.trajectory}, scenario {args.scenario}, seed {args.seed}; "
@@ -55,6 +64,28 @@ def main(argv=None) -> int:
             worst = max(worst, max(abs(r - 1.0) for r in ratios))
         print(f"{profile:16s}" + "".join(f"{r:12.3f}" for r in ratios) + f"   {failsafes or 'none'}")
     print(f"largest |live/batch - 1| over the profiles without a failsafe: {worst * 100:.1f} %")
+    return 0
+
+
+def lockstep_table(scenario: str, seed: int, duration: float) -> int:
+    from tools import lockstep
+
+    print(f"lockstep against batch, scenario {scenario}, seed {seed}, {duration:g} s of trajectory scored from "
+          "10 s: 100 (lockstep/batch - 1) % per axis")
+    print(f"{'trajectory':12s}{'scheme':8s}" + "".join(f"{a:>10s}" for a in AXES))
+    worst = 0.0
+    for trajectory in ("lemniscate", "circle"):
+        for scheme in ("grnn", "ecpd", "amrc", "annc"):
+            with tempfile.TemporaryDirectory() as tmp:
+                live = lockstep.fly(scheme, trajectory, scenario, seed, Path(tmp), duration=duration)
+            batch = batch_score(LAWS[scheme].default_gains, trajectory, scenario, seed, duration=duration)
+            if live.get("score") is None:
+                print(f"{trajectory:12s}{scheme:8s}  no score: {live.get('score_error') or live['returncode']}")
+                continue
+            d = [100.0 * (live["score"][a] / batch[a] - 1.0) for a in AXES]
+            worst = max(worst, max(abs(v) for v in d))
+            print(f"{trajectory:12s}{scheme:8s}" + "".join(f"{v:+10.2f}" for v in d))
+    print(f"largest |lockstep/batch - 1|: {worst:.2f} %")
     return 0
 
 

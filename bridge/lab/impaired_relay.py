@@ -10,12 +10,12 @@ next to what it asked for. Payloads are never altered.
 """
 from __future__ import annotations
 
-import heapq
 import threading
 import time
 
 import numpy as np
 
+from bridge.delay_line import DelayLine
 from bridge.impairment import LinkImpairment
 
 _BLOCK = 4096
@@ -29,8 +29,7 @@ class ImpairedRelay:
         self.send = send
         self.record = record or (lambda entry: None)
         self._draws, self._i = None, _BLOCK
-        self._heap: list = []
-        self._order = 0
+        self._held = DelayLine()   # (payload, entry) until due; equal due times in the order submitted
         self._cv = threading.Condition()
         self._stop = False
         self._last_sent = -np.inf
@@ -66,18 +65,18 @@ class ImpairedRelay:
 
     def _push(self, due: float, payload: bytes, entry) -> None:
         with self._cv:
-            self._order += 1
-            heapq.heappush(self._heap, (due, self._order, payload, entry))
+            self._held.push(due, (payload, entry))
             self._cv.notify()
 
     def _run(self) -> None:
         while True:
             with self._cv:
-                while not self._stop and (not self._heap or self._heap[0][0] > time.monotonic()):
-                    self._cv.wait(None if not self._heap else max(0.0, self._heap[0][0] - time.monotonic()))
+                while not self._stop and (item := self._held.pop(time.monotonic())) is None:
+                    wait = self._held.next_due() - time.monotonic()
+                    self._cv.wait(None if wait == float("inf") else max(0.0, wait))
                 if self._stop:
                     return
-                _, _, payload, entry = heapq.heappop(self._heap)
+                payload, entry = item
             now = time.monotonic()
             cap = self.link.rate_cap_hz
             if entry is not None and cap > 0 and now - self._last_sent < 1.0 / cap:
