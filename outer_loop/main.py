@@ -108,6 +108,7 @@ QBALL_PROFILE, ARDUCOPTER_PROFILE = "qball2", "arducopter_quad"
 class VehicleScale:
     path: str
     values: dict
+    name: str     # the profile's name (sitl names its Zenoh vehicle id after it)
 
 
 def load_vehicle_scale(name_or_path: str) -> VehicleScale:
@@ -127,7 +128,8 @@ def load_vehicle_scale(name_or_path: str) -> VehicleScale:
     vertical = raw.get("vertical")
     values["vertical"] = None if vertical is None else check(
         {k: vertical.get(k) for k in _PROFILE_VERTICAL}, _PROFILE_VERTICAL, str(path), "vertical.")
-    return VehicleScale(str(path), values)
+    name = raw.get("name")
+    return VehicleScale(str(path), values, name if isinstance(name, str) and name else path.stem)
 
 
 def default_gains(profile: VehicleScale, scheme: str) -> str:
@@ -163,7 +165,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "time) and judge every pose's age with it")
     ap.add_argument("--pose-clock-offset-s", type=cli.number(-1e6, 1e6), default=0.0,
                     help="(--pose-clock host) add this to every capture time to put it on this host's clock")
-    ap.add_argument("--vehicle-id", type=cli.key_chunk, default="qball2_0")
+    ap.add_argument("--vehicle-id", type=cli.key_chunk,
+                    help="Zenoh vehicle id (default <profile>_0, as sitl names instance 0 of --vehicle; qball2_0 "
+                         "with --vehicle auto)")
     ap.add_argument("--key-prefix", type=cli.key_chunk, default="qball")
     ap.add_argument("--rate", type=cli.number(50.0, 2000.0), default=500.0, help="controller rate [Hz]")
     ap.add_argument("--duration", type=cli.number(0.0, 3600.0, above=True), default=35.0,
@@ -230,7 +234,8 @@ class OuterLoop:
         if args.vehicle != AUTO_PROFILE:     # else: once the vehicle's parameters have told which
             self._configure(load_vehicle_scale(args.vehicle))
         self.trajectory = by_name(args.trajectory)
-        self.keys = VehicleKeys(args.vehicle_id, args.key_prefix)
+        default_id = f"{'qball2' if self.profile is None else self.profile.name}_0"
+        self.keys = VehicleKeys(args.vehicle_id or default_id, args.key_prefix)
         self.poses = PoseInput(args.pose_source, max_age_s=args.lost_pose_s, clock_offset_s=args.pose_clock_offset_s,
                                measure_clock=args.pose_clock == "stream")
         self.session = session if session is not None else open_session(client_flags_from_args(args))

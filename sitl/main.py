@@ -52,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--instance", type=cli.integer(0, 253), default=0,
                     help="vehicle instance: ports, system id, vehicle id")
     ap.add_argument("--sysid", type=cli.integer(1, 254), help="MAVLink system id (default instance + 1)")
-    ap.add_argument("--vehicle-id", type=cli.key_chunk, help="Zenoh vehicle id (default qball2_<instance>)")
+    ap.add_argument("--vehicle-id", type=cli.key_chunk, help="Zenoh vehicle id (default <profile>_<instance>)")
     ap.add_argument("--key-prefix", type=cli.key_chunk, default="qball", help="Zenoh key prefix")
     # Above ~50 the 500 Hz step no longer fits its period on any machine; below 0.01 a run never ends.
     ap.add_argument("--speed", type=cli.number(0.01, 50.0), default=1.0, help="simulated seconds per wall second")
