@@ -108,14 +108,14 @@ def test_the_program_publishes_poses_from_fdm_packets(tmp_path):
         keys = VehicleKeys()
         subs = [session.declare_subscriber(keys.mocap_pose, lambda smp: got.append(bytes(smp.payload.to_bytes()))),
                 session.declare_subscriber(keys.truth_pose, lambda smp: truth.append(bytes(smp.payload.to_bytes())))]
-        time.sleep(1.0)
+        # Send until both streams have delivered 20 (or 15 s pass): how soon they do on a busy machine, with the
+        # subscriptions still propagating, is not this test's point.
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
-            t_end = time.monotonic() + 2.0
-            while time.monotonic() < t_end:
+            t_end = time.monotonic() + 15.0
+            while time.monotonic() < t_end and min(len(got), len(truth)) < 20:
                 tx.sendto(fdm_packet(0.3, -0.4, 1.2, yaw=0.5), ("127.0.0.1", fdm_port))
                 tx.sendto(b"garbage", ("127.0.0.1", fdm_port))
                 time.sleep(0.002)
-        time.sleep(0.3)
         for sub in subs:
             sub.undeclare()
     finally:
@@ -123,7 +123,7 @@ def test_the_program_publishes_poses_from_fdm_packets(tmp_path):
         proc.terminate()
         proc.wait(10)
     poses = [pose_codec.decode(p) for p in got]
-    # both streams flow (how many frames a busy machine's 2 ms sender gets out in 2 s is not this test's point)
+    # both streams flow
     assert len(poses) >= 20
     assert all(not p.is_truth and p.flags & pose_codec.FLAG_TRACKING_VALID for p in poses)
     assert np.allclose([p.position for p in poses], [0.3, 0.4, 1.2], atol=1e-6)   # nominal mocap: no noise
