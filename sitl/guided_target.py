@@ -185,10 +185,6 @@ class GuidedTranslator:
         self._vp = vertical.params if vertical is not None else NO_VERTICAL
 
     @property
-    def target(self) -> DecodedTarget | None:
-        return DecodedTarget.of_packed(self._target) if self.state[GS_HAS_TARGET] else None
-
-    @property
     def roll_t(self) -> float:
         return float(self.state[GS_ROLL_T])
 

@@ -144,7 +144,6 @@ def takeoff_gate(vs, vp, t_since_armed, t, climb_asked, landed, z, zdot):
 class VerticalController:
     def __init__(self, vertical: dict, climb_up_max_m_s: float, climb_down_max_m_s: float, hover_throttle: float,
                  thrust_max_n: float):
-        self.v = vertical
         self.params = vertical_params(vertical, climb_up_max_m_s, climb_down_max_m_s, hover_throttle, thrust_max_n)
         self.state = new_vertical_state()
         self.reset(0.0, 0.0, 0.0)
