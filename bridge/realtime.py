@@ -174,6 +174,13 @@ class DeadlineClock:
         return self.tick
 
 
+def aligned_start_ns(now_ns: int, anchor_ns: int, period_ns: int, offset_ns: int) -> int:
+    """The first instant at or after now_ns on the grid anchor_ns + offset_ns + k period_ns (k any integer):
+    a loop started there wakes offset_ns after each of another loop's ticks (anchor_ns: one of them)."""
+    base = anchor_ns + offset_ns
+    return base + -(-(now_ns - base) // period_ns) * period_ns
+
+
 def on_stop_signals(callback) -> None:
     """SIGINT and SIGTERM call callback(signal name): the process ends its loop its own way."""
     def handler(signum, _frame):

@@ -54,7 +54,8 @@ from bridge.config import Num, Text, check, load_toml
 from bridge.identities import SYSTEM_IDS
 from bridge.keys import VehicleKeys
 from bridge.clock import SYSTEM
-from bridge.realtime import LOOP_JITTER_STREAM, DeadlineClock, on_stop_signals, percentiles, request_realtime
+from bridge.realtime import (LOOP_JITTER_STREAM, DeadlineClock, aligned_start_ns, on_stop_signals, percentiles,
+                             request_realtime)
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, declare_ring_subscriber, open_session
 from outer_loop.commander import GUIDED_NOGPS, LAND as LAND_MODE, Commander, Refused, VehicleLost
 from outer_loop.cycle import (DISARMED, DONE, EXIT_DISARMED, EXIT_FAILED_AFTER_ARMING, EXIT_FLOWN,
@@ -193,6 +194,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--lost-pose-s", type=cli.number(0.0, 30.0, above=True), default=LOST_POSE_S)
     ap.add_argument("--link-timeout-s", type=cli.number(0.0, 10.0, above=True), default=0.5)
     ap.add_argument("--arm-timeout-s", type=cli.number(0.0, 600.0, above=True), default=30.0)
+    ap.add_argument("--align-to-poses", type=cli.number(0.0, 0.1), metavar="OFFSET_S",
+                    help="wake each cycle OFFSET_S after the pose stream's capture grid (a simulated vehicle's "
+                         "steps, when --rate is its rate): sitl's tick publishes the step's poses, the cycle "
+                         "answers and its command reaches the next tick, whatever phase the two processes "
+                         "started at (live-experiment uses it; default: the cycle's phase is wherever it starts)")
     ap.add_argument("--loop-jitter-s", type=cli.number(0.0, 0.1), default=0.0,
                     help="put each loop wake off by |N(0, this)| (an impairment file's process.loop_jitter_s)")
     ap.add_argument("--rt-priority", type=cli.integer(0, 99), default=40, help="SCHED_FIFO priority to ask for (0 = do not)")
@@ -256,6 +262,7 @@ class OuterLoop:
         self.in_out_us: deque = deque(maxlen=200_000)
         self.recent_in_out_us: deque = deque(maxlen=5000)   # the status's window, kept apart: no copy per status
         self.latest_seq = -1
+        self.last_capture_s: float | None = None   # the newest accepted pose's capture time (realtime clock)
         self.sent = 0
         self.armed_by_us = False
         self.log: FlightLogWriter | None = None
@@ -423,13 +430,19 @@ class OuterLoop:
         for capture, pose, seq in self.poses.take(self.sub.try_recv, self.clock.time(), limit=limit):
             if self.estimator.update(capture, np.array(pose)):
                 self.latest_seq = seq
+                self.last_capture_s = capture
 
     # -- the loop --------------------------------------------------------------------------------
     def fly(self) -> int:
         args, plan, c = self.args, self.plan, self.commander
         sched = request_realtime(args.rt_priority or None)
         period_ns = int(round(1e9 / args.rate))
-        clock = DeadlineClock(period_ns, jitter_s=args.loop_jitter_s,
+        start_ns = None
+        if args.align_to_poses is not None and self.last_capture_s is not None:
+            now_ns = self.clock.monotonic_ns()
+            capture_ns = now_ns - int(round((self.clock.time() - self.last_capture_s) * 1e9))
+            start_ns = aligned_start_ns(now_ns, capture_ns, period_ns, int(round(args.align_to_poses * 1e9)))
+        clock = DeadlineClock(period_ns, start_ns=start_ns, jitter_s=args.loop_jitter_s,
                               rng=np.random.default_rng([args.seed, LOOP_JITTER_STREAM]), clock=self.clock)
         timebase = self.clock
         t_plan0 = clock.start_ns

@@ -139,6 +139,7 @@ class SitlProcess:
         self.scheduling = None
         self.loop = None
         self.busy_ns = 0
+        self.setpoints_per_tick = [0, 0, 0]   # ticks that read 0, 1, 2+ setpoints while a client streams
         self.stop_reason: str | None = None
         self._realtime_offset_ns = clock.time_ns() - clock.monotonic_ns()
         self._next_status_t = 0.0
@@ -168,6 +169,9 @@ class SitlProcess:
             "signing": self.args.signing_key is not None,
             "mavlink": self.server.counters(),
             "autopilot": dict(ap.counters),
+            # While a client streams setpoints: ticks that read none, one, or more (a 500 Hz client in step
+            # with the ticks delivers one to each; none then two is a command that missed its tick).
+            "setpoints_per_tick": dict(zip(("0", "1", "2+"), self.setpoints_per_tick)),
             "mocap": self.published | {"dropped": sim.mocap.dropped},
             "external_nav": sim.external_nav.summary(),
             "natnet": None if self.natnet is None else self.natnet.counts | {"clients": len(self.natnet.clients)},
@@ -265,7 +269,12 @@ class SitlProcess:
         """One tick of the loop (its deadline just reached); False once the run should end."""
         sim = self.sim
         t0 = self.clock.monotonic_ns()
+        ap = sim.autopilot
+        before = ap.counters["setpoints"] + ap.counters["direct_setpoints"]
         self.endpoint.poll(int(self.loop.period_ns * READ_BUDGET_FRACTION), self.server.handle)
+        if ap.armed and ap.last_setpoint_t is not None:   # a client is streaming: how many reached this tick
+            got = ap.counters["setpoints"] + ap.counters["direct_setpoints"] - before
+            self.setpoints_per_tick[min(got, 2)] += 1
         if self._plan_inbox:
             self._take_plans()
         sim.step()

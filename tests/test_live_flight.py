@@ -80,6 +80,13 @@ def test_the_batch_flight_starts_its_plan_when_the_live_one_does(live):
     assert plan_zero_sim == pytest.approx(PREFLIGHT_S, abs=0.01)
 
 
+def test_the_aligned_outer_loop_delivers_one_command_to_every_tick(live):
+    """outer-loop --align-to-poses (as live-experiment and tools.lockstep fly it) wakes after each of sitl's
+    ticks: every tick while it streams reads exactly one setpoint, none missed its tick."""
+    ticks = json.loads((live["out"] / "sitl-grnn-lemniscate.json").read_text())["setpoints_per_tick"]
+    assert ticks["1"] > 10_000 and ticks["0"] == 0 and ticks["2+"] == 0, ticks
+
+
 def test_sitl_times_its_scenario_events_from_the_outer_loops_trajectory_zero(live):
     """The outer loop announces when trajectory time 0 is (bridge.plan_epoch); sitl takes that instant as its
     events' zero: the announced instant is where the outer loop's own log crosses t_traj = 0, and sitl's

@@ -231,3 +231,14 @@ def test_over_udp_the_commander_replies_to_the_vehicle_it_heard_and_heartbeats_a
     finally:
         vehicle.close()
         c.conn.close()
+
+
+@pytest.mark.parametrize("now_ns, anchor_ns", [(10_000_000, 3_000_000), (10_000_000, 10_000_000),
+                                               (10_000_000, 17_999_999), (5, 1_000_000_007)])
+def test_an_aligned_loop_starts_on_the_other_loops_grid_plus_its_offset(now_ns, anchor_ns):
+    from bridge.realtime import aligned_start_ns
+
+    period, offset = 2_000_000, 800_000
+    start = aligned_start_ns(now_ns, anchor_ns, period, offset)
+    assert now_ns <= start < now_ns + period
+    assert (start - anchor_ns - offset) % period == 0

@@ -35,6 +35,11 @@ from tools.metrics import WINDOW_S, position_error_rms
 
 ROOT = Path(__file__).resolve().parents[1]
 IMPAIRED_KEY = "impaired/qball2_0/mocap/pose"
+# outer-loop --align-to-poses for a live flight: its cycle wakes this long after each of sitl's ticks, late enough
+# for the tick's poses to have crossed Zenoh and early enough for its command to reach the next tick (both
+# loops run at 500 Hz). Left to chance, the phase the two processes start at moved the live x~ by several %
+# from run to run (docs/ARCHITECTURE.md, "Two clocks").
+CYCLE_OFFSET_S = 0.0008
 
 
 def free_port() -> int:
@@ -186,7 +191,7 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         if on_start is not None:
             on_start({"endpoint": endpoint, "pids": {"sitl": sitl.pid, **{str(h.args[2]): h.pid for h in helpers}}})
         outer = subprocess.run([sys.executable, "-m", "outer_loop.main", "--scheme", scheme, "--trajectory", trajectory,
-                                "--mavlink", vehicle_url, *pose_args, *jitter,
+                                "--mavlink", vehicle_url, *pose_args, *jitter, "--align-to-poses", str(CYCLE_OFFSET_S),
                                 "--duration", str(duration), "--log", str(log_path), "--seed", str(seed),
                                 *(("--gains", gains) if gains else ()), *extra_outer],
                                cwd=ROOT, capture_output=True, text=True, timeout=duration + 120)

@@ -219,7 +219,7 @@ def fly(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, durat
         extra_outer: tuple = (), extra_sitl: tuple = ()) -> dict:
     """One lockstep flight laid out as tools.live_experiment.fly_live lays out a live one (the same file
     names in `out`, the same result keys, the same score)."""
-    from tools.live_experiment import WINDOW_S, events_alignment, score, score_window
+    from tools.live_experiment import CYCLE_OFFSET_S, WINDOW_S, events_alignment, score, score_window
     from outer_loop.flight_log import read_log
 
     out.mkdir(parents=True, exist_ok=True)
@@ -229,7 +229,7 @@ def fly(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, durat
     flight = LockstepFlight(
         ("--scenario", scenario, "--seed", str(seed), "--report", str(sitl_report), *direct, *extra_sitl),
         ("--scheme", scheme, "--trajectory", trajectory, "--duration", str(duration), "--log", str(log_path),
-         "--seed", str(seed), *extra_outer))
+         "--seed", str(seed), "--align-to-poses", str(CYCLE_OFFSET_S), *extra_outer))
     result = flight.fly()
     result["sitl"] = flight.stop_sitl()
     result["events"] = events_alignment(result["sitl"], scenario)
