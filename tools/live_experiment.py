@@ -37,9 +37,10 @@ ROOT = Path(__file__).resolve().parents[1]
 IMPAIRED_KEY = "impaired/qball2_0/mocap/pose"
 # outer-loop --align-to-poses for a live flight: its cycle wakes this long after each of sitl's ticks, late enough
 # for the tick's poses to have crossed Zenoh and early enough for its command to reach the next tick (both
-# loops run at 500 Hz). Left to chance, the phase the two processes start at moved the live x~ by several %
-# from run to run (docs/ARCHITECTURE.md, "Two clocks").
-CYCLE_OFFSET_S = 0.0008
+# loops at 500 Hz; docs/ARCHITECTURE.md, "Two clocks"). Measured on loopback (outer-loop --report,
+# publish_to_decode_ms): at 0.8 ms over a tenth of the poses waited a further cycle (p90 2.65 ms), at 1.2 ms
+# fewer than a tenth (p90 1.2 ms), and 99.5 % of the ticks still read exactly one setpoint.
+CYCLE_OFFSET_S = 0.0012
 
 
 def free_port() -> int:
