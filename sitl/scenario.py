@@ -33,6 +33,7 @@ SCENARIO_SCHEMA = {
         "mass_scale": Num(0.2, 5.0),
         "inertia_scale": Num(0.2, 5.0, length=3),
         "drag_scale": Num(0.0, 20.0),
+        "rotor_bandwidth_scale": Num(0.1, 10.0),
     },
     "wind": {
         "mean_m_s": Num(-30.0, 30.0, length=3),
@@ -140,7 +141,7 @@ class Scenario:
 
     def plant(self, profile: VehicleProfile):
         p = self.values["plant"]
-        return profile.plant(p["mass_scale"], p["inertia_scale"], p["drag_scale"])
+        return profile.plant(p["mass_scale"], p["inertia_scale"], p["drag_scale"], p["rotor_bandwidth_scale"])
 
     @property
     def event_clock(self) -> str:

@@ -147,7 +147,7 @@ class VehicleProfile:
         return self.values["embedded"]["rate_hz"]
 
     def plant(self, mass_scale: float = 1.0, inertia_scale=(1.0, 1.0, 1.0),
-              drag_scale: float = 1.0) -> PlantParams:
+              drag_scale: float = 1.0, rotor_bandwidth_scale: float = 1.0) -> PlantParams:
         """Plant parameters, optionally departing from the nominal airframe."""
         b, r = self.values["body"], self.values["rotors"]
         return PlantParams(
@@ -157,7 +157,7 @@ class VehicleProfile:
             arm_length_m=b["arm_length_m"],
             drag_per_s=np.array(b["drag_per_s"]) * drag_scale,
             rot_damping_per_s=np.array(b["rot_damping_per_s"]),
-            rotor_bandwidth_rad_s=r["bandwidth_rad_s"],
+            rotor_bandwidth_rad_s=r["bandwidth_rad_s"] * rotor_bandwidth_scale,
             rotor_force_max_n=r["force_max_n"],
             rotor_yaw_torque_per_n_m=r["yaw_torque_max_nm"] / r["force_max_n"],
         )

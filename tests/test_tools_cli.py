@@ -45,7 +45,7 @@ def test_experiment_reports_divergence_of_the_printed_gains(tmp_path):
     p = run("tools.experiment", "--experiments", "circle", "--gains", "ecpd_paper", "--gains", "grnn_paper",
             "--no-figures", "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
-    assert "diverged" in p.stdout and "GRNN:grnn_paper: 1 of 1 runs diverged" in p.stdout
+    assert "diverged" in p.stdout and "GRNN:grnn_paper: 1 of 1 runs failed: 1 diverged" in p.stdout
     rows = json.loads((tmp_path / "results.json").read_text())
     assert [r["x"] for r in rows if r["gain_set"] == "grnn_paper"] == [None]
 

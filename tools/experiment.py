@@ -27,6 +27,7 @@ from tqdm import tqdm
 from bridge.config import Num, check, load_toml
 from outer_loop.laws import Law, default_gain_sets
 from outer_loop.references import by_name, check_trajectories
+from sitl.ensemble import SPLITS, load_ensemble
 from sitl.scenario import Scenario, load_scenario
 from sitl.vehicle_profile import load_profile
 from tools.batch_flight import FlightSetup, fly
@@ -93,6 +94,11 @@ def flight_jobs(schemes, experiments, scenario, seeds, vehicle="qball2", **setup
     return [(exp, s, seed, vehicle, scenario, setup_kw) for exp in experiments for s in schemes for seed in seeds]
 
 
+def ensemble_jobs(schemes, experiments, draws, vehicle="qball2", **setup_kw) -> list[tuple]:
+    """One job per experiment x scheme x ensemble draw (sitl.ensemble): the draw's scenario and flight seed."""
+    return [(exp, s, d.seed, vehicle, d.scenario, setup_kw) for exp in experiments for s in schemes for d in draws]
+
+
 def run_all(schemes, experiments, scenario, seeds, vehicle="qball2", progress=True,
             keep_results_for_seed=None, workers: int | None = None, **setup_kw):
     """Fly every combination, spread over `workers` processes (default: every core).
@@ -143,6 +149,12 @@ def summarize(rows: list[dict]) -> dict:
             mean, half = mean_ci95([r[key] for r in rs])
             cell[key] = (mean, half, len(rs))
         cell["diverged"] = sum(r["diverged"] for r in rs)
+        # any run without a score: diverged, ended by the pose's LAND failsafe, or never off the ground
+        cell["failed"] = sum(bool(r["diverged"] or r["pose_lost"] or r["takeoff_failed"]) for r in rs)
+        cell["pose_lost"] = sum(r["pose_lost"] for r in rs)
+        cell["takeoff_failed"] = sum(r["takeoff_failed"] for r in rs)
+        pos = np.array([r["pos"] for r in rs])
+        cell["pos_p90"] = float(np.percentile(pos, 90)) if np.all(np.isfinite(pos)) else math.inf
         out[k] = cell
     return out
 
@@ -167,7 +179,7 @@ def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario
     laws = _unique_laws(schemes) if paper is not None else []
     n = summary[(experiment, schemes[0].label)]["x"][2]
     lines = [f"Experiment {experiment} - scenario {scenario} - RMS over 10-35 s"
-             + (f" (mean ± 95 % CI over {n} seeds)" if n > 1 else "")]
+             + (f" (mean ± 95 % CI over {n} {'draws' if 'ensemble' in scenario else 'seeds'})" if n > 1 else "")]
     w = 20
     head = f"{'':12}" + "".join(f"{s.label:>{w}}" for s in schemes) + "".join(
         f"{'paper ' + s.law.upper():>12}" for s in laws)
@@ -197,10 +209,15 @@ def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario
     order, separate = ranking(summary, schemes, experiment)
     lines.append("ranking by pos~: " + " < ".join(s.label for s in order)
                  + ("" if n < 2 else ("  (95 % intervals disjoint)" if separate else "  (some 95 % intervals overlap)")))
+    if n > 1:
+        lines.append(f"{'pos~ p90':12}" + "".join(f"{summary[(experiment, s.label)]['pos_p90']:>{w}.4f}"
+                                                 for s in schemes))
     for s in schemes:
-        d = summary[(experiment, s.label)]["diverged"]
-        if d:
-            lines.append(f"  {s.label}: {d} of {summary[(experiment, s.label)]['x'][2]} runs diverged")
+        cell = summary[(experiment, s.label)]
+        if cell["failed"]:
+            lines.append(f"  {s.label}: {cell['failed']} of {cell['x'][2]} runs failed: {cell['diverged']} diverged, "
+                         f"{cell['pose_lost']} ended by the pose's LAND failsafe, {cell['takeoff_failed']} never "
+                         "took off")
     return "\n".join(lines)
 
 
@@ -236,6 +253,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--vehicle", default="qball2")
     ap.add_argument("--seeds", type=int, default=1, help="number of seeds")
     ap.add_argument("--seed", type=int, default=0, help="first seed")
+    ap.add_argument("--ensemble", help="fly draws of a plant ensemble (sitl/ensembles) instead of --scenario's seeds")
+    ap.add_argument("--split", choices=SPLITS, default="test", help="the ensemble's draws to fly")
+    ap.add_argument("--draws", type=int, default=20, help="how many of the split's draws")
     ap.add_argument("--duration", type=float, default=35.0, help="flight length [s]")
     ap.add_argument("--control-rate", type=float, default=500.0, help="outer-loop rate [Hz]")
     ap.add_argument("--out", default="results/experiment", help="directory for JSON, CSV and figures")
@@ -253,9 +273,21 @@ def main(argv: list[str] | None = None) -> int:
         print(f"experiment: {exc}", file=sys.stderr)
         return 2
     seeds = list(range(args.seed, args.seed + args.seeds))
-    rows, kept = run_all(schemes, experiments, args.scenario, seeds, vehicle=args.vehicle,
-                         keep_results_for_seed=None if args.no_figures else seeds[0],
-                         workers=args.workers, duration_s=args.duration, control_rate_hz=args.control_rate)
+    setup_kw = {"duration_s": args.duration, "control_rate_hz": args.control_rate}
+    if args.ensemble:
+        try:
+            ensemble = load_ensemble(args.ensemble)
+        except (ValueError, OSError) as exc:
+            print(f"experiment: {exc}", file=sys.stderr)
+            return 2
+        draws = ensemble.draws(profile, args.split, args.draws)
+        rows, kept = run_jobs(ensemble_jobs(schemes, experiments, draws, args.vehicle, **setup_kw),
+                              workers=args.workers), {}
+        scenario_name = f"ensemble {ensemble.name}, {args.split} draws 0-{args.draws - 1}"
+    else:
+        rows, kept = run_all(schemes, experiments, args.scenario, seeds, vehicle=args.vehicle,
+                             keep_results_for_seed=None if args.no_figures else seeds[0],
+                             workers=args.workers, **setup_kw)
     summary = summarize(rows)
     for exp in experiments:
         print(format_table(summary, schemes, exp, scenario_name))
