@@ -163,3 +163,18 @@ def test_a_height_loop_that_a_slower_climb_shaping_destabilizes_is_called_unstab
     _, vs, _ = verdicts(str(path), vehicle="arducopter_quad")
     z = next(v for v in vs if v.axis == "z")
     assert z.max_real_pole < 0.0 and z.accel_limit_margin < ACCEL_LIMIT_MARGIN_MIN and not z.stable
+
+
+def test_a_direct_laws_attitude_margin_falls_as_its_attitude_gain_rises_and_is_held_to_the_embedded_loops():
+    """tools.stability.attitude_margins: a direct law's roll/pitch loops on the IMU, beside the embedded loop (6)
+    they replace (the same figure for every direct law); a normalized law flies through (6) and has none."""
+    from bridge.config import load_toml
+    from outer_loop.laws import gains_path
+    from tools.stability import attitude_margins
+
+    base = load_toml(gains_path("amrc_paper"))
+    m = [attitude_margins(dict(base, k_s=[x * f for x in base["k_s"]])) for f in (1.0, 3.0, 10.0)]
+    assert m[0]["roll"] > m[1]["roll"] > m[2]["roll"] > 0.0
+    assert m[0]["roll"] > m[0]["embedded"] > m[2]["roll"]
+    assert m[0]["embedded"] == m[2]["embedded"] == attitude_margins("annc_paper")["embedded"]
+    assert attitude_margins("ecpd_paper") == {} and attitude_margins("grnn_stable") == {}

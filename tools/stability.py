@@ -188,6 +188,7 @@ class Vehicle:
         self.thrust_max_n = 4.0 * pl.rotor_force_max_n
         self.vertical = profile.vertical
         self.shaping_slowdown = 1.0   # the accel-limit check slows the climb shaping by this factor
+        self.imu_period_s = 1.0 / profile.rate_hz
 
     def embedded_tilt(self, axis: int) -> Tf:
         """theta/theta_d of the embedded loop (6) through the rotor lag, with rotational damping and input shaping."""
@@ -199,6 +200,14 @@ class Vehicle:
         if self.input_tc > 0:  # the targets' input shaping (sitl.embedded_controller.shape_lean_targets)
             den = den * P([self.input_tc, 1.0])
         return Tf(P([ratio * w * w]), den)
+
+    def embedded_attitude_open_loop(self, axis: int) -> Tf:
+        """The embedded loop (6)'s own open loop on its IMU (one step old, half a step of hold), through the rotor
+        lag: the actuator-side margin a direct law's attitude loop is held to."""
+        w, xi, c = self.omega[axis], self.xi[axis], self.c[axis]
+        ratio = self.j_nominal[axis] / self.j[axis]
+        return Tf(P([ratio * 2.0 * xi * w, ratio * w * w]), (S * S + c * S) * self.rotor.den) * \
+            delay(1.5 * self.imu_period_s)
 
     def translation(self, axis: int) -> Tf:
         """x / theta (or -y / phi): g / (s^2 + d s) (thrust = weight to first order)."""
@@ -385,6 +394,24 @@ def verdicts(gains: str | dict, scenario: str = "lab", vehicle: str = "qball2", 
             out.append(AxisVerdict(axis, case, max_real_pole(loop), margin,
                                    accel_margin if axis == "z" else math.inf))
     return law, out, t
+
+
+def attitude_margins(gains: str | dict, scenario: str = "lab", vehicle: str = "qball2",
+                     control_rate_hz: float = 500.0) -> dict[str, float]:
+    """Delay margins [s] (phase margin / crossover) of the attitude loops on the IMU: a direct law's own roll,
+    pitch and yaw loops, and the vehicle's embedded loop (6) on roll and pitch ("embedded"), which the
+    normalized laws fly through; {} for a normalized law."""
+    law = Law(gains, np.random.default_rng(0))
+    if law.command_kind == NORMALIZED:
+        return {}
+    profile, sc = load_profile(vehicle), load_scenario(scenario)
+    veh = Vehicle(profile, sc)
+    inner = delay(timing_of(sc, profile, control_rate_hz).inner_delay_s)
+    lin = law.spec.linearization(law.values)
+    out = {name: phase_delay_margin(_attitude_open_loop(lin.attitude[i], veh, i, inner))
+           for i, name in enumerate(("roll", "pitch", "yaw"))}
+    out["embedded"] = min(phase_delay_margin(veh.embedded_attitude_open_loop(i)) for i in (0, 1))
+    return out
 
 
 def deciding(vs: list[AxisVerdict]) -> list[AxisVerdict]:

@@ -8,7 +8,9 @@ Sobol sequence (seeded) over its search box, log-uniform in every gain; a
 component list (`k_p[0,1]`) sets those components together. A candidate is
 feasible when
 1. tools.stability's mocap-path delay margin is at least the rule's floor on
-   every axis (it is not flown otherwise), and
+   every axis, and a direct law's own roll and pitch loops keep at least the
+   delay margin of the embedded attitude loop it replaces (on the IMU:
+   tools.stability.attitude_margins); it is not flown otherwise; and
 2. it flies every training draw of the ensemble (sitl.ensemble) on every
    experiment without diverging, a LAND failsafe or a failed take-off (it is
    dropped at its first failure).
@@ -42,6 +44,7 @@ from sitl.ensemble import load_ensemble
 from sitl.vehicle_profile import load_profile
 from tools.batch_flight import FlightSetup, fly
 from tools.metrics import position_error_rms, tracking_rms
+from tools.stability import attitude_margins
 from tools.tune import dump_gains, parse_grid, robust_margin
 
 RULE_PATH = Path(__file__).resolve().parent / "tuning.toml"
@@ -86,19 +89,30 @@ def candidates(rule: dict, scheme: str, budget: int) -> list[dict]:
     return out
 
 
-def _key(scheme: str, values: dict) -> str:
-    return scheme + ":" + hashlib.sha256(json.dumps(values, sort_keys=True).encode()).hexdigest()[:20]
+# Bump when what an evaluation means changes (feasibility, objective): older cache lines stop matching.
+RULE_VERSION = 2
+
+
+def _key(scheme: str, values: dict, head: dict) -> str:
+    """A candidate under a rule: its gains, the rule's head (ensemble, draws, floors, objective), the version."""
+    text = json.dumps([RULE_VERSION, head, values], sort_keys=True)
+    return scheme + ":" + hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
 def evaluate(job) -> dict:
     """One candidate: its delay margin, then its training flights until the first failure; runs in a worker."""
     scheme, values, rule_head, vehicle = job
-    margin = robust_margin(values, load_ensemble(rule_head["ensemble"]).base.path, vehicle)
-    entry = {"scheme": scheme, "key": _key(scheme, values), "values": values, "delay_margin_s": margin}
+    ensemble = load_ensemble(rule_head["ensemble"])
+    margin = robust_margin(values, ensemble.base.path, vehicle)
+    entry = {"scheme": scheme, "key": _key(scheme, values, rule_head), "values": values, "delay_margin_s": margin}
     if margin < rule_head["min_delay_margin_ms"] / 1e3:
         return entry | {"feasible": False, "why": "delay margin", "objective": math.inf, "flights": 0}
+    att = attitude_margins(values, ensemble.base.path, vehicle)
+    if att:   # a direct law closes its own attitude loop: no less margin there than the embedded loop has
+        entry["attitude_margin_s"] = min(att["roll"], att["pitch"])
+        if entry["attitude_margin_s"] < att["embedded"]:
+            return entry | {"feasible": False, "why": "attitude margin", "objective": math.inf, "flights": 0}
     profile = load_profile(vehicle)
-    ensemble = load_ensemble(rule_head["ensemble"])
     pos = []
     for draw in ensemble.draws(profile, rule_head["split"], int(rule_head["draws"])):
         for exp in rule_head["experiments"]:
@@ -134,7 +148,7 @@ def tune(rule: dict, schemes: list[str], budget: int, cache: Path | None, worker
     for scheme in schemes:
         order[scheme] = []
         for values in candidates(rule, scheme, budget):
-            k = _key(scheme, values)
+            k = _key(scheme, values, head)
             order[scheme].append(k)
             if k not in done:
                 jobs.append((scheme, values, head, vehicle))
