@@ -52,6 +52,8 @@ RULE_PATH = Path(__file__).resolve().parent / "tuning.toml"
 
 def load_rule(path: Path = RULE_PATH) -> dict:
     rule = load_toml(path)
+    if "rule" not in rule:
+        raise ConfigError(f"{path}: no [rule] table")
     for name in LAWS:
         if name not in rule or "base" not in rule[name] or "space" not in rule[name]:
             raise ConfigError(f"{path}: [{name}] needs base and space")
@@ -74,7 +76,10 @@ def candidates(rule: dict, scheme: str, budget: int) -> list[dict]:
     base = load_toml(gains_path(rule[scheme]["base"]))
     space = space_of(rule, scheme, base)
     sobol = qmc.Sobol(len(space), scramble=True, seed=int(rule["rule"]["seed"]))
-    points = sobol.random(budget) if budget > 0 else np.zeros((0, len(space)))
+    if budget > 0 and budget & (budget - 1) == 0:   # a power of two keeps Sobol's balance
+        points = sobol.random_base2(int(math.log2(budget)))
+    else:
+        points = sobol.random(budget) if budget > 0 else np.zeros((0, len(space)))
     out = [base]
     for p in points:
         values = {k: (list(v) if isinstance(v, list) else v) for k, v in base.items()}
@@ -177,6 +182,7 @@ def tune(rule: dict, schemes: list[str], budget: int, cache: Path | None, worker
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rule", default=str(RULE_PATH), help="the rule file (default: tools/tuning.toml)")
     ap.add_argument("--schemes", default=",".join(LAWS))
     ap.add_argument("--budget", type=int, help="candidates per scheme (default: the rule's)")
     ap.add_argument("--cache", default="results/tune_rule.jsonl", help="evaluations so far ('' for none)")
@@ -184,7 +190,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     args = ap.parse_args(argv)
     try:
-        rule = load_rule()
+        rule = load_rule(Path(args.rule))
         schemes = args.schemes.split(",")
         unknown = [s for s in schemes if s not in LAWS]
         if unknown:
@@ -212,6 +218,7 @@ def main(argv=None) -> int:
         feasible = [e for e in entries if e["feasible"]]
         base = entries[0]
         best = min(feasible, key=lambda e: e["objective"]) if feasible else None
+        best_index = entries.index(best) if best is not None else -1
         print(f"{scheme:8}{len(feasible):>5}/{len(entries):<4}{base['objective']:>16.5f}"
               f"{(best['objective'] if best else math.inf):>16.5f}"
               f"{(best['delay_margin_s'] * 1e3 if best else 0.0):>9.1f} ms  {base['why']}")
@@ -219,10 +226,13 @@ def main(argv=None) -> int:
             out = Path(args.out_dir) / f"{scheme}_rule.toml"
             out.parent.mkdir(parents=True, exist_ok=True)
             values = dict(best["values"], name=out.stem)
-            values["source"] = (f"Found by `{command.strip()}` under tools/tuning.toml's rule (ensemble "
+            rule_name = "tools/tuning.toml" if Path(args.rule).resolve() == RULE_PATH else args.rule
+            values["source"] = (f"Found by `{command.strip()}` under {rule_name}'s rule (ensemble "
                                 f"{head['ensemble']}, {head['split']} draws 0-{head['draws'] - 1}, "
                                 f"{head['experiments']}, {budget} Sobol candidates seeded {head['seed']} + "
-                                f"{rule[scheme]['base']}): p{head['objective_percentile']} pos~ "
+                                f"{rule[scheme]['base']}): candidate {best_index} of "
+                                f"tools.tune_rule.candidates(rule, {scheme!r}, {budget}) (0: the base), "
+                                f"{len(feasible)} of {len(entries)} feasible; p{head['objective_percentile']} pos~ "
                                 f"{best['objective']:.5f} m, delay margin {best['delay_margin_s'] * 1e3:.1f} ms.")
             out.write_text(dump_gains(values, list(load_toml(gains_path(rule[scheme]["base"])))))
             Law(out, np.random.default_rng(0))   # what it wrote must load
