@@ -23,6 +23,7 @@ stopped run resumes where it was; the winners are written as gain files whose
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import math
@@ -160,10 +161,15 @@ def tune(rule: dict, schemes: list[str], budget: int, cache: Path | None, worker
     progress(f"tune_rule: {sum(len(v) for v in order.values())} candidates, {len(jobs)} to evaluate"
              + (f" ({len(done)} cached in {cache})" if done else ""))
     if jobs:
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with contextlib.ExitStack() as stack:
+            if workers > 1:   # spawn, not fork: the parent may hold numba threads fork would copy half-alive
+                pool = stack.enter_context(ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")))
+                evaluated = pool.map(evaluate, jobs)
+            else:
+                evaluated = map(evaluate, jobs)
             out = cache.open("a") if cache is not None else None
             try:
-                for n, entry in enumerate(pool.map(evaluate, jobs), 1):
+                for n, entry in enumerate(evaluated, 1):
                     done[entry["key"]] = entry
                     if out is not None:
                         out.write(json.dumps({k: (None if isinstance(v, float) and math.isinf(v) else v)
