@@ -18,7 +18,7 @@ def run(*args, cwd=None):
 
 def test_experiment_prints_the_table_beside_the_paper_and_writes_results(tmp_path):
     p = run("tools.experiment", "--experiments", "lemniscate", "--seeds", "2", "--out", str(tmp_path),
-            "--gains", "ecpd_paper", "--gains", "grnn_stable")
+            "--gains", "ecpd_paper", "--gains", "grnn_stable", "--workers", "1")
     assert p.returncode == 0, p.stderr
     out = p.stdout
     assert "Experiment lemniscate - scenario lab" in out
@@ -43,7 +43,7 @@ def test_experiment_prints_the_table_beside_the_paper_and_writes_results(tmp_pat
 
 def test_experiment_reports_divergence_of_the_printed_gains(tmp_path):
     p = run("tools.experiment", "--experiments", "circle", "--gains", "ecpd_paper", "--gains", "grnn_paper",
-            "--no-figures", "--out", str(tmp_path))
+            "--no-figures", "--workers", "1", "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
     assert "diverged" in p.stdout and "GRNN:grnn_paper: 1 of 1 runs failed: 1 diverged" in p.stdout
     rows = json.loads((tmp_path / "results.json").read_text())
@@ -62,7 +62,7 @@ def test_experiment_refuses_a_bad_gain_file(tmp_path):
 def test_tuner_writes_a_loadable_gain_file_with_its_provenance(tmp_path):
     out = tmp_path / "grnn_try.toml"
     p = run("tools.tune_grnn", "--grid", "b1=2.5", "--grid", "b3=2", "--grid", "init_rho=3",
-            "--seeds", "1", "--out", str(out))
+            "--seeds", "1", "--workers", "1", "--out", str(out))
     assert p.returncode == 0, p.stderr
     values = load_toml(out)
     assert values["name"] == "grnn_try" and values["b1"] == 2.5 and values["b3"] == 2.0
@@ -96,7 +96,7 @@ def test_monte_carlo_reports_95_percent_intervals_that_match_the_runs(tmp_path):
 def test_generic_tuner_applies_its_robustness_rule_and_records_it(tmp_path):
     out = tmp_path / "annc_try.toml"
     p = run("tools.tune", "--base", "annc_paper", "--grid", "k_v=1.257,8", "--seeds", "1",
-            "--experiments", "hover", "--out", str(out))
+            "--experiments", "hover", "--workers", "1", "--out", str(out))
     assert p.returncode == 0, p.stderr
     values = load_toml(out)
     # k_v = 8 is unstable by the linear analysis (and in simulation): never chosen
