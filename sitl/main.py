@@ -133,6 +133,7 @@ class SitlProcess:
             self.keys.outer_loop_plan, lambda sample: self._plan_inbox.append(sample.payload.to_bytes()))
         self.published = {"mocap": 0, "truth": 0, "encode_errors": 0, "natnet": 0}
         self.natnet = None
+        self._natnet_zero_ns: int | None = None   # the NatNet frames' timestamp zero (the first frame's stamp)
         if args.natnet:
             host, port = args.natnet
             self.natnet = NatNetServer(host, port, [(args.natnet_body, NATNET_BODY_ID)], clock.monotonic)
@@ -225,15 +226,23 @@ class SitlProcess:
 
     def _serve_natnet(self, pose) -> None:
         """One frame to the NatNet clients: mocap axes, stamped as Motive stamps (mid-exposure = capture,
-        transmit = now, on this host's monotonic clock in ns), frame number = the pose's sequence."""
+        transmit = now, on this host's monotonic clock in ns), frame number = the pose's sequence.
+
+        The frame's timestamp [s] counts on the stamps' own clock from the first frame, as Motive's does: a
+        client reading the stamp clock's rate off the stream (bridge.lab.mocap_stream) then measures exactly
+        1e9 ticks/s even when the simulation has slipped (a stall re-anchors sim time on the wall clock; the
+        frame's sim time alone would then drift from its stamps)."""
         if not (np.all(np.isfinite(pose.position)) and np.all(np.isfinite(pose.quaternion))):
             self.published["encode_errors"] += 1
             return
         p_m, q_m = frames.world_to_mocap(self.args.natnet_axes, pose.position, pose.quaternion)
         now = self.clock.monotonic_ns()
         captured = self.loop.start_ns + int(round(pose.capture_time_s / self.args.speed * 1e9))
+        if self._natnet_zero_ns is None:
+            self._natnet_zero_ns = captured
         body = BodySample(NATNET_BODY_ID, tuple(float(v) for v in p_m), q_m)
-        self.natnet.send_frame(frame_of_data(pose.seq, [body], pose.capture_time_s, captured, now, now))
+        self.natnet.send_frame(frame_of_data(pose.seq, [body], (captured - self._natnet_zero_ns) / 1e9, captured,
+                                             now, now))
         self.published["natnet"] += 1
 
     def sim_time_of_realtime(self, t_rt: float) -> float:

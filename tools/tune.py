@@ -76,11 +76,19 @@ def parse_grid(items: list[str], base: dict) -> list[tuple[str, tuple[int, ...] 
     return grid
 
 
+def _typed(old, value: float):
+    """value in the base's type: a whole number stays an integer where the base has one (neurons = 5), anything
+    else is a float (a base's k_v = 2 must not turn 2.7 into 2)."""
+    if isinstance(old, int) and not isinstance(old, bool) and float(value).is_integer():
+        return int(value)
+    return float(value)
+
+
 def apply(base: dict, grid, combo) -> dict:
     values = {k: (list(v) if isinstance(v, list) else v) for k, v in base.items()}
     for (key, indices, _), value in zip(grid, combo):
         if indices is None:
-            values[key] = type(base[key])(value) if not isinstance(base[key], list) else [value] * len(base[key])
+            values[key] = _typed(base[key], value) if not isinstance(base[key], list) else [value] * len(base[key])
         else:
             for i in indices:
                 values[key][i] = value

@@ -46,7 +46,7 @@ from sitl.vehicle_profile import load_profile
 from tools.batch_flight import FlightSetup, fly
 from tools.metrics import position_error_rms, tracking_rms
 from tools.stability import attitude_margins
-from tools.tune import dump_gains, parse_grid, robust_margin
+from tools.tune import apply, dump_gains, parse_grid, robust_margin
 
 RULE_PATH = Path(__file__).resolve().parent / "tuning.toml"
 
@@ -81,18 +81,9 @@ def candidates(rule: dict, scheme: str, budget: int) -> list[dict]:
         points = sobol.random_base2(int(math.log2(budget)))
     else:
         points = sobol.random(budget) if budget > 0 else np.zeros((0, len(space)))
-    out = [base]
-    for p in points:
-        values = {k: (list(v) if isinstance(v, list) else v) for k, v in base.items()}
-        for (key, idx, low, high), u in zip(space, p):
-            g = float(math.exp(math.log(low) + u * (math.log(high) - math.log(low))))
-            if idx is None:
-                values[key] = [g] * len(values[key]) if isinstance(values[key], list) else g
-            else:
-                for i in idx:
-                    values[key][i] = g
-        out.append(values)
-    return out
+    grid = [(key, idx, None) for key, idx, _, _ in space]
+    lows, highs = np.log([s[2] for s in space]), np.log([s[3] for s in space])
+    return [base] + [apply(base, grid, [float(g) for g in np.exp(lows + u * (highs - lows))]) for u in points]
 
 
 # Bump when what an evaluation means changes (feasibility, objective): older cache lines stop matching.
