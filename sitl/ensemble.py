@@ -90,15 +90,9 @@ class Ensemble:
         azimuths = {r.name: float(rng.uniform(-math.pi, math.pi)) for r in self.ranges if r.mode == "com_offset"}
         flight_seed = int(seq.generate_state(1)[0])
         changes: dict[str, object] = {}
-        base = self.base.values
         for r in self.ranges:
-            if r.mode == "value":
-                changes |= {key: values[r.name] for key in r.keys}
-            elif r.mode == "scale":
-                for key in r.keys:
-                    sec, _, field = key.partition(".")
-                    v = base[sec][field]
-                    changes[key] = [x * values[r.name] for x in v] if isinstance(v, tuple) else v * values[r.name]
+            if r.mode != "com_offset":
+                changes |= _changes(self.base, r, values[r.name])
         scenario = self.base.with_changes(changes) if changes else self.base
         com = [r for r in self.ranges if r.mode == "com_offset"]
         if com:   # after the rest: the torque needs the draw's mass
@@ -154,18 +148,25 @@ def load_ensemble(name_or_path: str | Path) -> Ensemble:
     return Ensemble(where, head["description"], base, int(head["seed"]), tuple(ranges))
 
 
-def _checked_end(base: Scenario, r: Range, value: float, where: str) -> None:
-    changes = {}
+def _changes(base: Scenario, r: Range, value: float) -> dict[str, object]:
+    """The scenario changes a "value" or "scale" range makes for its drawn number."""
+    changes: dict[str, object] = {}
     for key in r.keys:
         sec, _, field = key.partition(".")
         v = base.values[sec][field]
         if r.mode == "value":
-            if isinstance(v, tuple):
-                raise ConfigError(f"{where}: ranges.{r.name}: {key} is a vector: use mode \"scale\"")
             changes[key] = value
         else:
             changes[key] = [x * value for x in v] if isinstance(v, tuple) else v * value
+    return changes
+
+
+def _checked_end(base: Scenario, r: Range, value: float, where: str) -> None:
+    for key in r.keys:
+        sec, _, field = key.partition(".")
+        if r.mode == "value" and isinstance(base.values[sec][field], tuple):
+            raise ConfigError(f"{where}: ranges.{r.name}: {key} is a vector: use mode \"scale\"")
     try:
-        base.with_changes(changes)
+        base.with_changes(_changes(base, r, value))
     except ConfigError as e:
         raise ConfigError(f"{where}: ranges.{r.name} = {value}: {e}") from None

@@ -380,7 +380,7 @@ def _as_read(value: float) -> float:
     return float(np.float32(value))
 
 
-def command_path(profile: VehicleProfile) -> tuple:
+def command_path(profile: VehicleProfile, ep) -> tuple:
     """The command path's figures, as each end of the live link has them: the outer loop's encoder from the
     vehicle's parameters as read over MAVLink (float32) and the profile (outer_loop.main), the vehicle's
     decoding, GUID_TIMEOUT, QB_YAW_TC and vertical controller from its own table (sitl.simulation)."""
@@ -395,7 +395,6 @@ def command_path(profile: VehicleProfile) -> tuple:
     enc_direct = np.array([_as_read(store["QB_DIR_F_MAX"]), trp, trp, ty])
     veh_climb = climb_scale(store)
     veh_ds = direct_scale(store)
-    ep = profile.embedded()
     vertical = vertical_controller_of(profile, ep)
     return (enc_scale, enc_direct, np.array([veh_climb.up_m_s, veh_climb.down_m_s]),
             np.array([veh_ds.thrust_max_n, *veh_ds.torque_max_nm]), float(store["QB_YAW_TC"]),
@@ -451,7 +450,7 @@ def fly(setup: FlightSetup) -> FlightResult:
     est_mem = new_memory()
     log = np.full(((n_steps - 1) // log_div + 1, len(LOG_COLUMNS)), np.nan)
     counters = np.zeros(len(COUNTERS), dtype=np.int64)
-    path = command_path(profile)
+    path = command_path(profile, ep)
     # Each link's delay line holds what is in flight at once: its longest latency's worth of samples.
     pose_cap = int(np.max(mocap.latency_s, initial=0.0) / mocap_period) + 8
     cmd_cap = int(np.max(cmd_delay, initial=0.0) / (dt * control_div)) + 8

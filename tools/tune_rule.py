@@ -67,7 +67,7 @@ def space_of(rule: dict, scheme: str, base: dict) -> list[tuple[str, tuple[int, 
     for item, low, high in rule[scheme]["space"]:
         (key, idx, _), = parse_grid([f"{item}={low}"], base)
         if not 0 < low < high:
-            raise ConfigError(f"{RULE_PATH}: [{scheme}] {item}: needs 0 < low < high")
+            raise ConfigError(f"tuning rule [{scheme}] {item}: needs 0 < low < high")
         out.append((key, idx, float(low), float(high)))
     return out
 
