@@ -23,7 +23,7 @@ same arrays for the processes and the tests.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
@@ -175,9 +175,13 @@ class DecodedTarget:
     body_rates_flu: tuple[float, float, float] | None
     climb_rate_m_s: float | None                   # None when thrust is collective thrust
     thrust: float | None                           # collective thrust in [-1, 1], or None
+    # the array decode_fields wrote, when decoded from the wire: the translator reads it as it is
+    array: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     def packed(self) -> np.ndarray:
         """The target array (TARGET_*) the compiled guided translator reads."""
+        if self.array is not None:
+            return self.array
         a = np.zeros(TARGET_SIZE)
         flags = 0
         if self.euler_w is not None:
@@ -201,8 +205,8 @@ class DecodedTarget:
         rates = tuple(float(v) for v in a[TARGET_RATES:TARGET_RATES + 3]) if flags & TARGET_HAS_RATES else None
         value = float(a[TARGET_CLIMB_OR_THRUST])
         if flags & TARGET_HAS_THRUST:
-            return DecodedTarget(euler, rates, None, value)
-        return DecodedTarget(euler, rates, value, None)
+            return DecodedTarget(euler, rates, None, value, a)
+        return DecodedTarget(euler, rates, value, None, a)
 
 
 class RejectedTarget(ValueError):
