@@ -189,6 +189,7 @@ class Vehicle:
         self.vertical = profile.vertical
         self.shaping_slowdown = 1.0   # the accel-limit check slows the climb shaping by this factor
         self.imu_period_s = 1.0 / profile.rate_hz
+        self._plants: dict[tuple[str, float], Tf] = {}
 
     def embedded_tilt(self, axis: int) -> Tf:
         """theta/theta_d of the embedded loop (6) through the rotor lag, with rotational damping and input shaping."""
@@ -214,7 +215,14 @@ class Vehicle:
         return Tf(P([self.g]), S * S + self.d[axis] * S)
 
     def normalized_plant(self, axis: str) -> Tf:
-        """Position (or yaw) per unit normalized command u, with the embedded controller in the loop."""
+        """Position (or yaw) per unit normalized command u, with the embedded controller in the loop; built once
+        per axis and shaping (the margin search asks for it hundreds of times)."""
+        key = (axis, self.shaping_slowdown)
+        if key not in self._plants:
+            self._plants[key] = self._normalized_plant(axis)
+        return self._plants[key]
+
+    def _normalized_plant(self, axis: str) -> Tf:
         tr = self.rotor.den
         if axis in ("x", "y"):
             i = 1 if axis == "x" else 0
@@ -253,20 +261,23 @@ AXES = ("x", "y", "z", "psi")
 IMU_LOOP = "attitude loop"   # closed on the IMU, not on the mocap: its margin is a phase margin
 
 
-def loops(law: Law, veh: Vehicle, timing: Timing, est) -> dict[str, list[tuple[str, Tf]]]:
-    """axis -> [(case label, loop transfer function L(s) including the sensing path)], from the law's own
-    linearization (its spec's: outer_loop.laws.contract) and this vehicle."""
-    lin = law.spec.linearization(law.values)
+def loops(law: Law, veh: Vehicle, timing: Timing, est, lin=None, axes=AXES) -> dict[str, list[tuple[str, Tf]]]:
+    """axis -> [(case label, loop transfer function L(s) including the sensing path)] for each of `axes`, from
+    the law's own linearization (its spec's: outer_loop.laws.contract; `lin` if the caller has it already)
+    and this vehicle."""
+    lin = law.spec.linearization(law.values) if lin is None else lin
 
     def controller(i: int, m) -> Tf:
         """The law's command on axis i per unit of the true coordinate, through the estimator."""
         return Tf(P(list(m.num)), P(list(m.den))) * estimator_sensing(timing, est.q[i], est.r[i], m.a1, m.a0)
     if law.command_kind == NORMALIZED:
         return {axis: [(m.case, controller(i, m) * veh.normalized_plant(axis)) for m in lin.axes[axis]]
-                for i, axis in enumerate(AXES)}
+                for i, axis in enumerate(AXES) if axis in axes}
     inner = delay(timing.inner_delay_s)
     out: dict[str, list[tuple[str, Tf]]] = {}
     for i, axis in enumerate(AXES[:3]):
+        if axis not in axes:
+            continue
         if axis == "z":
             body = Tf(ONE, (S + veh.d[2]) * S * veh.m) * veh.rotor
             out[axis] = [(m.case, controller(2, m) * body) for m in lin.axes[axis]]
@@ -274,7 +285,8 @@ def loops(law: Law, veh: Vehicle, timing: Timing, est) -> dict[str, list[tuple[s
         att = 1 if axis == "x" else 0       # x is driven by pitch, y by roll
         g_att = _attitude_closed_loop(lin.attitude[att], veh, att, inner)
         out[axis] = [(m.case, controller(i, m) * g_att * veh.translation(i)) for m in lin.axes[axis]]
-    out["psi"] = [(IMU_LOOP, _attitude_open_loop(lin.attitude[2], veh, 2, inner))]
+    if "psi" in axes:
+        out["psi"] = [(IMU_LOOP, _attitude_open_loop(lin.attitude[2], veh, 2, inner))]
     return out
 
 
@@ -331,9 +343,11 @@ def latency_margins(law: Law, veh: Vehicle, timing: Timing, est) -> dict[tuple[s
     """(axis, case) -> the extra mocap latency [s] at which that loop first goes unstable (inf beyond
     MARGIN_LIMIT_S): stepped in MARGIN_STEP_S, then bisected to 0.1 ms. The estimator keeps
     compensating the latency it is given, as it does in flight."""
-    def unstable_at(extra):
+    lin = law.spec.linearization(law.values)
+
+    def unstable_at(extra, axes=AXES):
         return {(axis, case): max_real_pole(loop) >= 0.0
-                for axis, cases in loops(law, veh, timing.with_extra_latency(extra), est).items()
+                for axis, cases in loops(law, veh, timing.with_extra_latency(extra), est, lin, axes).items()
                 for case, loop in cases if case != IMU_LOOP}
 
     first = unstable_at(0.0)
@@ -342,12 +356,12 @@ def latency_margins(law: Law, veh: Vehicle, timing: Timing, est) -> dict[tuple[s
     lo = 0.0
     while pending and lo < MARGIN_LIMIT_S:
         hi = lo + MARGIN_STEP_S
-        now = unstable_at(hi)
+        now = unstable_at(hi, {k[0] for k in pending})
         for k in [k for k in pending if now[k]]:
             a, b = lo, hi
             while b - a > 1e-4:
                 mid = 0.5 * (a + b)
-                a, b = (a, mid) if unstable_at(mid)[k] else (mid, b)
+                a, b = (a, mid) if unstable_at(mid, (k[0],))[k] else (mid, b)
             out[k] = b
             pending.discard(k)
         lo = hi
@@ -368,10 +382,11 @@ def accel_limit_margin(law: Law, veh: Vehicle, timing: Timing, est) -> float:
     large enough to saturate it. 1.0 means unstable as it is."""
     if veh.vertical is None:
         return math.inf
+    lin = law.spec.linearization(law.values)
     try:
         for f in np.geomspace(1.0, SLOWDOWN_LIMIT, 40):
             veh.shaping_slowdown = float(f)
-            if any(max_real_pole(loop) >= 0.0 for case, loop in loops(law, veh, timing, est)["z"]
+            if any(max_real_pole(loop) >= 0.0 for case, loop in loops(law, veh, timing, est, lin, ("z",))["z"]
                    if case in ("", TYPICAL)):
                 return float(f)
         return math.inf
