@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from bridge import actuator_target, attitude_target
 from bridge.external_nav import pose_of_message
+from sitl import mavlink_ftp
 from sitl.autopilot import LAND, CommandRefused
 from sitl.guided_target import TargetOutOfRange, check_ranges
 from sitl.params import SetRefused
@@ -61,6 +62,7 @@ class MavlinkServer:
             "SET_ACTUATOR_CONTROL_TARGET": self._set_actuator_control_target,
             "VISION_POSITION_ESTIMATE": self._external_nav, "ATT_POS_MOCAP": self._external_nav,
             "SET_GPS_GLOBAL_ORIGIN": self._set_gps_global_origin,
+            "FILE_TRANSFER_PROTOCOL": self._file_transfer,
         }
         # CLOCK_REALTIME [s] -> simulation time; set by the process (it owns the clock). External
         # navigation poses are stamped on the realtime clock, as sitl stamps its mocap poses.
@@ -312,6 +314,18 @@ class MavlinkServer:
     def _timesync(self, peer, m) -> None:
         if m.tc1 == 0:  # a request: answer with our time in tc1 and theirs in ts1
             self._send(peer, _ENC.timesync_encode(self.sim.t_ns, m.ts1))
+
+    def _file_transfer(self, peer, m) -> None:
+        """MAVLink FTP: no files here (sitl.mavlink_ftp), so a ground station falls back at once."""
+        if m.target_network != 0 or not self._for_us(m):
+            self._reject("not_for_us")
+            return
+        answer = mavlink_ftp.reply(m.payload)
+        if answer is None:
+            self._reject("ftp_not_a_request")
+            return
+        self._send(peer, _ENC.file_transfer_protocol_encode(0, m.get_srcSystem(), m.get_srcComponent(),
+                                                            list(answer)))
 
     def _mission_request_list(self, peer, m) -> None:
         if self._for_us(m):

@@ -49,13 +49,11 @@ class Console:
         self.proc.stdin.flush()
 
     def close(self) -> None:
+        """SIGKILL: through a pipe MAVProxy's own `exit` took more than 10 s to end it and SIGTERM more than 5 s;
+        it keeps nothing this test reads."""
         if self.proc.poll() is None:
-            try:
-                self.type("exit")
-                self.proc.wait(10)
-            except (OSError, subprocess.TimeoutExpired):
-                self.proc.kill()
-                self.proc.wait()
+            self.proc.kill()
+            self.proc.wait()
 
 
 def test_mavproxy_shows_mode_armed_state_and_attitude_and_commands_the_vehicle(tmp_path):

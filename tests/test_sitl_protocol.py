@@ -145,6 +145,31 @@ def test_timesync_missions_home_and_health(client):
     assert st.onboard_control_sensors_health == st.onboard_control_sensors_present
 
 
+def test_mavlink_ftp_gets_the_answers_of_a_vehicle_without_files(client):
+    """A ground station asking for @PARAM/param.pck (MAVProxy does, before PARAM_REQUEST_LIST) hears at once
+    that there is no such file, with the request's seq + 1 and opcode; a session reset is acknowledged, an
+    unknown opcode named as such, and an ACK sent to the vehicle is not answered."""
+    from sitl import mavlink_ftp as ftp
+
+    def ask(seq, opcode, data=b"", answered=True):
+        head = ftp.HEADER.pack(seq, 3, opcode, len(data), 0, 0, 0, 0)
+        client.mav.file_transfer_protocol_send(0, client.target_system, 1,
+                                               list((head + data).ljust(ftp.PAYLOAD_SIZE, b"\0")))
+        msg = recv(client, "FILE_TRANSFER_PROTOCOL", timeout=2.0 if answered else 0.5)
+        if msg is None:
+            return None
+        assert (msg.target_system, msg.target_component) == (client.mav.srcSystem, client.mav.srcComponent)
+        return ftp.HEADER.unpack_from(bytes(msg.payload)), bytes(msg.payload)[ftp.HEADER.size:]
+
+    (seq, session, opcode, size, req, *_), data = ask(7, ftp.OPEN_FILE_RO, b"@PARAM/param.pck")
+    assert (seq, session, opcode, size, req, data[0]) == (8, 3, ftp.NAK, 1, ftp.OPEN_FILE_RO, ftp.ERR_FILE_NOT_FOUND)
+    (seq, _, opcode, size, req, *_), _ = ask(0xFFFF, ftp.RESET_SESSIONS)
+    assert (seq, opcode, size, req) == (0, ftp.ACK, 0, ftp.RESET_SESSIONS)
+    (_, _, opcode, _, req, *_), data = ask(1, 99)
+    assert (opcode, req, data[0]) == (ftp.NAK, 99, ftp.ERR_UNKNOWN_COMMAND)
+    assert ask(2, ftp.ACK, answered=False) is None
+
+
 def test_arming_refused_in_land_then_accepted_and_disarmed(client):
     set_mode(client, "LAND")
     ack = command(client, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
