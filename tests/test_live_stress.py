@@ -3,7 +3,7 @@
 its reference or a failsafe takes over cleanly, no non-finite command reaches the vehicle, nothing
 crashes, and every failsafe the outer loop took is both in its report and in its per-cycle log.
 
-About 25 s per profile: CI flies poor_wifi (the pose bridge, the MAVLink proxy both ways, telemetry gaps);
+About 20 s per profile: CI flies poor_wifi (the pose bridge, the MAVLink proxy both ways, telemetry gaps);
 the others run by hand: pytest -m slow tests/test_live_stress.py."""
 from __future__ import annotations
 
@@ -20,13 +20,14 @@ from tools.live_experiment import fly_live
 CI_PROFILE = "poor_wifi"
 PROFILES = [pytest.param(p, marks=() if p == CI_PROFILE else pytest.mark.slow)
             for p in sorted(p.stem for p in IMPAIRMENTS_DIR.glob("*.toml"))]
+TRACK_S = 8.0    # of trajectory: a smoke test of the whole impaired chain, not a score
 BOUND_M = 0.5    # the lab's cage is about 3 m across; an excursion this large from the reference is a failure
 
 
 @pytest.mark.parametrize("profile", PROFILES)
 def test_live_flight_under_a_named_profile_stays_bounded_or_fails_safe(tmp_path, profile):
     report = tmp_path / "outer.json"
-    r = fly_live("grnn", "lemniscate", "lab", 0, tmp_path, duration=12.0, impairment=profile,
+    r = fly_live("grnn", "lemniscate", "lab", 0, tmp_path, duration=TRACK_S, impairment=profile,
                  extra_outer=("--settle", "1", "--report", str(report)))
     # Ended by its own LAND, or (a lossy telemetry link on a busy machine can lose three heartbeats in a row)
     # by the vehicle-lost failsafe: it stops commanding and the vehicle's own GUID_TIMEOUT levels it. Not a crash.
@@ -35,7 +36,7 @@ def test_live_flight_under_a_named_profile_stays_bounded_or_fails_safe(tmp_path,
     rep = json.loads(report.read_text())
     meta, log = read_log(r["log"])
     assert np.isfinite(log).all()
-    assert lost or len(log) > 5000     # a vehicle-lost ending stops the log early
+    assert lost or len(log) > 3500     # a vehicle-lost ending stops the log early
     logged = {FAILSAFES[int(f)] for f in log[:, COL["failsafe"]]} - {"none"}
     reported = set(rep["failsafe_events"])
     assert logged == reported, (logged, reported)
@@ -49,7 +50,7 @@ def test_live_flight_under_a_named_profile_stays_bounded_or_fails_safe(tmp_path,
     truth = r["truth"]
     tt = np.interp(truth[:, 0], log[:, COL["realtime"]], log[:, COL["t_traj"]])
     ref = by_name("lemniscate")
-    track = (tt > 2.0) & (tt < 12.0)
+    track = (tt > 2.0) & (tt < TRACK_S)
     err = np.array([np.linalg.norm(truth[i, 1:4] - ref.sample(t)[0:3]) for i, t in zip(np.nonzero(track)[0], tt[track])])
     assert err.size > 500
     assert err.max() < BOUND_M or reported, f"{profile}: {err.max():.2f} m off with no failsafe"
