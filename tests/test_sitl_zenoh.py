@@ -1,6 +1,7 @@
 """Mocap and ground truth from the live `sitl`, received by a second Zenoh peer on an explicit loopback endpoint."""
 from __future__ import annotations
 
+import json
 import threading
 import time
 
@@ -33,11 +34,34 @@ def collect(endpoint: str, keys: list[str], seconds: float) -> dict[str, list[tu
     return got
 
 
+def _steady_stretches(seq: np.ndarray, cap: np.ndarray, rate_hz: float, slips: int) -> list[slice]:
+    """The stretches between sitl's loop slips: frame k is captured at the first 2 ms step at or after k / rate
+    on a clock whose zero moves forward at each slip (bridge.realtime.DeadlineClock re-anchors once it is too
+    far behind to catch up: a busy machine's doing, counted in sitl's report, not an error). Within a stretch
+    the stamps sit within one step of the grid; between stretches they only move forward, and never more
+    often than sitl slipped."""
+    offset = cap - seq / rate_hz
+    jumps = np.nonzero(np.abs(np.diff(offset)) > 0.002 + 1e-6)[0]
+    assert np.all(np.diff(offset)[jumps] > 0), "a capture stamp went back in time"
+    assert len(jumps) <= slips, (len(jumps), slips)
+    edges = [0, *(jumps + 1), len(seq)]
+    stretches = [slice(a, b) for a, b in zip(edges, edges[1:]) if b - a >= 2]
+    for st in stretches:
+        assert np.ptp(offset[st]) < 0.002 + 1e-6
+    return stretches
+
+
+def _rate(seq, cap, stretches) -> float:
+    return sum(seq[st][-1] - seq[st][0] for st in stretches) / sum(cap[st][-1] - cap[st][0] for st in stretches)
+
+
 def test_poses_arrive_at_the_scenario_rate_with_rising_sequence_numbers(tmp_path):
     lab = load_scenario("lab").mocap
     keys = VehicleKeys()
-    with sitl(tmp_path, scenario="lab") as v:
+    rep = tmp_path / "sitl.json"
+    with sitl(tmp_path, "--report", str(rep), scenario="lab") as v:
         got = collect(v.zenoh_endpoint, [keys.mocap_pose, keys.truth_pose], 4.0)
+    slips = json.loads(rep.read_text())["timing"]["slips"]
     poses = [pc.decode(p) for _, p in got[keys.mocap_pose]]
     assert len(poses) > 60
     assert all(len(p) == pc.SIZE for _, p in got[keys.mocap_pose])
@@ -45,14 +69,11 @@ def test_poses_arrive_at_the_scenario_rate_with_rising_sequence_numbers(tmp_path
     seq = np.array([p.seq for p in poses])
     cap = np.array([p.capture_time_s for p in poses])
     assert np.all(np.diff(seq) > 0)   # 1 ms jitter cannot reorder 33 ms frames
-    # Frame k is captured at the first 2 ms step at or after k / rate, stamped on the realtime clock.
-    offset = cap - seq / lab["rate_hz"]
-    assert np.ptp(offset) < 0.002 + 1e-6
+    stretches = _steady_stretches(seq, cap, lab["rate_hz"], slips)
     assert abs(cap[-1] - time.time()) < 10.0
-    span = cap[-1] - cap[0]
-    rate = (seq[-1] - seq[0]) / span            # frames captured per second, drops included
-    received = (len(poses) - 1) / span
-    assert rate == pytest.approx(lab["rate_hz"], rel=0.01)
+    # frames captured per second of the vehicle's clock (drops included), and received per second
+    assert _rate(seq, cap, stretches) == pytest.approx(lab["rate_hz"], rel=0.01)
+    received = sum(len(seq[st]) - 1 for st in stretches) / sum(cap[st][-1] - cap[st][0] for st in stretches)
     assert received == pytest.approx(lab["rate_hz"] * (1 - lab["dropout_probability"]), rel=0.05)
     # At rest on the floor, with the scenario's noise.
     pos = np.array([p.position for p in poses])
@@ -64,6 +85,6 @@ def test_poses_arrive_at_the_scenario_rate_with_rising_sequence_numbers(tmp_path
     t_cap = np.array([t.capture_time_s for t in truth])
     t_seq = np.array([t.seq for t in truth])
     # captured at 100 Hz of simulated time; a busy machine may drop one on the way (congestion control DROP)
-    assert (t_seq[-1] - t_seq[0]) / (t_cap[-1] - t_cap[0]) == pytest.approx(100.0, rel=0.01)
+    assert _rate(t_seq, t_cap, _steady_stretches(t_seq, t_cap, 100.0, slips)) == pytest.approx(100.0, rel=0.01)
     assert len(truth) >= 0.95 * (t_seq[-1] - t_seq[0] + 1)
     assert all(np.allclose(t.position, 0.0) for t in truth)
