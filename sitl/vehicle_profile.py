@@ -74,6 +74,7 @@ PROFILE_SCHEMA = {
     # What the outer loop flies this vehicle with: a gain set per scheme ("" = refused, refused_why says why).
     "outer_loop": {
         "ecpd": Text(), "grnn": Text(), "amrc": Text(), "annc": Text(),
+        "amrc_embedded": Text(), "annc_embedded": Text(),
         "refused_why": Text(),
     },
     # The responses measured on the vehicle this profile describes (outer_loop.identify): sitl's emulation

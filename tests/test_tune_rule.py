@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from tools.tune_rule import candidates, load_rule, space_of, tune
+from tools.tune_rule import REFINE_STEP, _Compass, candidates, gains_at, load_rule, space_of, tune
 from bridge.config import load_toml
 from outer_loop.laws import LAWS, gains_path
 
@@ -45,13 +45,13 @@ def _small(rule, **head):
 
 def test_a_run_resumes_from_its_cache_and_only_feasible_candidates_have_an_objective(tmp_path):
     rule, cache = _small(load_rule()), tmp_path / "cache.jsonl"
-    first = tune(rule, ["ecpd"], 2, cache, workers=1, progress=lambda m: None)["ecpd"]
+    first = tune(rule, ["ecpd"], 2, cache, workers=1, progress=lambda m: None, refine=0)["ecpd"]
     assert len(first) == 3 and len(cache.read_text().splitlines()) == 3
     for e in first:
         assert e["feasible"] == math.isfinite(e["objective"])
         assert e["feasible"] or e["why"]
     said = []
-    again = tune(rule, ["ecpd"], 2, cache, workers=1, progress=said.append)["ecpd"]
+    again = tune(rule, ["ecpd"], 2, cache, workers=1, progress=said.append, refine=0)["ecpd"]
     assert "0 to evaluate" in said[0]
     assert [e["objective"] for e in again] == [e["objective"] for e in first]
     rows = [json.loads(line) for line in cache.read_text().splitlines()]
@@ -65,7 +65,7 @@ def test_the_delay_margin_floor_keeps_a_candidate_off_the_ensemble(tmp_path):
 
 
 def test_the_command_in_a_tuned_files_source_writes_the_same_file_again(tmp_path):
-    """End to end on a small rule (one training draw, one experiment, a budget of 4): the file tools.tune_rule
+    """End to end on a small rule (one training draw, one experiment, a budget of 4 + 2): the file tools.tune_rule
     writes names the command that made it, and that command makes it again, byte for byte."""
     import re
     import shlex
@@ -85,7 +85,7 @@ def test_the_command_in_a_tuned_files_source_writes_the_same_file_again(tmp_path
         assert p.returncode == 0, p.stderr
         return p.stdout
 
-    run(["--rule", str(tmp_path / "small.toml"), "--schemes", "ecpd", "--budget", "4", "--cache", "",
+    run(["--rule", str(tmp_path / "small.toml"), "--schemes", "ecpd", "--budget", "4", "--refine", "2", "--cache", "",
          "--workers", "1", "--out-dir", str(tmp_path / "a")])
     first = (tmp_path / "a" / "ecpd_rule.toml").read_text()
     command = re.search(r"Found by `python -m tools\.tune_rule ([^`]*)`", first).group(1)
@@ -94,9 +94,10 @@ def test_the_command_in_a_tuned_files_source_writes_the_same_file_again(tmp_path
     assert (tmp_path / "b" / "ecpd_rule.toml").read_text() == first.replace(str(tmp_path / "a"), str(tmp_path / "b"))
 
 
-def test_every_shipped_rule_set_is_the_candidate_its_source_names():
-    """outer_loop/gains/*_rule.toml: the values are candidate N of the rule's sequence for that scheme and
-    budget, as the source says (flying the whole rule again is `pytest -m slow`)."""
+def test_every_shipped_rule_set_is_the_point_its_source_names():
+    """outer_loop/gains/*_rule.toml: the values are the gains at the point of the scheme's box the source
+    names (flying the whole rule again is `pytest -m slow`)."""
+    import ast
     import re
 
     from outer_loop.laws import GAINS_DIR
@@ -106,8 +107,44 @@ def test_every_shipped_rule_set_is_the_candidate_its_source_names():
     assert {p.stem for p in shipped} == {f"{s}_rule" for s in LAWS}
     for path in shipped:
         values = load_toml(path)
-        m = re.search(r"candidate (\d+) of tools\.tune_rule\.candidates\(rule, '(\w+)', (\d+)\)", values["source"])
-        index, scheme, budget = int(m.group(1)), m.group(2), int(m.group(3))
-        expected = candidates(rule, scheme, budget)[index]
+        m = re.search(r"the point u = (\[[^]]*\]) of its box \(tools\.tune_rule\.gains_at\(rule, '(\w+)', u\)\)",
+                      values["source"])
+        assert m, values["source"]
+        expected = gains_at(rule, m.group(2), ast.literal_eval(m.group(1)))
         assert {k: v for k, v in values.items() if k not in ("name", "source")} == \
             {k: v for k, v in expected.items() if k not in ("name", "source")}, path
+
+
+def test_the_compass_search_spends_exactly_its_budget_and_walks_downhill():
+    """On a bowl from a corner of the box: every poll point is new and inside the box, the budget is spent to
+    the evaluation, the current point is the best seen, and it ends near the bottom."""
+    c = np.array([0.3, 0.7, 0.55])
+    f = lambda u: float(np.sum((u - c) ** 2))   # noqa: E731
+    start = np.array([1.0, 0.0, 1.0])
+    search = _Compass(start, f(start), 120)
+    spent, seen = 0, [f(start)]
+    while points := search.poll():
+        assert all(np.all((0 <= p) & (p <= 1)) for p in points)
+        spent += len(points)
+        seen += [f(p) for p in points]
+        search.take(points, seen[-len(points):])
+        assert search.best == min(seen) == f(search.u)
+    assert spent == 120 and len({tuple(p) for p in search.path}) == 120
+    assert np.abs(search.u - c).max() < 0.01, search.u   # from 0.7 off
+
+
+def test_the_second_stage_refines_the_best_feasible_candidate_and_resumes_from_the_cache(tmp_path):
+    rule, cache = _small(load_rule()), tmp_path / "cache.jsonl"
+    first = tune(rule, ["ecpd"], 4, cache, workers=1, progress=lambda m: None, refine=3)["ecpd"]
+    sampled = [e for e in first[1:5] if e["feasible"]]
+    assert sampled, "no feasible Sobol candidate on the small rule: nothing to refine"
+    assert len(first) == 8
+    start = np.array(min(sampled, key=lambda e: e["objective"])["u"])
+    for e in first[5:]:   # the first poll: one axis moved by the first step
+        moved = np.abs(np.array(e["u"]) - start)
+        assert np.count_nonzero(moved) == 1 and moved.max() <= REFINE_STEP + 1e-12
+        assert e["values"] == gains_at(rule, "ecpd", e["u"])
+    said = []
+    again = tune(rule, ["ecpd"], 4, cache, workers=1, progress=said.append, refine=3)["ecpd"]
+    assert "0 to evaluate" in said[0] and not any("evaluated" in m for m in said)
+    assert [e["u"] for e in again] == [e["u"] for e in first]

@@ -1,12 +1,14 @@
 """The one tuning rule (tools/tuning.toml) for all four schemes: equal budget, seeded, on the training ensemble.
 
-    python -m tools.tune_rule [--schemes ecpd,grnn,amrc,annc] [--budget N] [--cache results/tune_rule.jsonl]
-                              [--out-dir DIR]
+    python -m tools.tune_rule [--schemes ecpd,grnn,amrc,annc] [--budget N] [--refine N]
+                              [--cache results/tune_rule.jsonl] [--out-dir DIR]
 
-For each scheme, its base gain set and `budget` candidates from a scrambled
-Sobol sequence (seeded) over its search box, log-uniform in every gain; a
-component list (`k_p[0,1]`) sets those components together. A candidate is
-feasible when
+Two stages, the same number of evaluations for every scheme. First, its base
+gain set and `budget` candidates from a scrambled Sobol sequence (seeded) over
+its search box, log-uniform in every gain; a component list (`k_p[0,1]`) sets
+those components together. Then `refine` more, from a compass search that
+starts at the best feasible Sobol point (a global sample alone left sets 30 %
+better than its winner unfound). A candidate is feasible when
 1. tools.stability's mocap-path delay margin is at least the rule's floor on
    every axis, and a direct law's own roll and pitch loops keep at least the
    delay margin of the embedded attitude loop it replaces (on the IMU:
@@ -17,8 +19,9 @@ feasible when
 Objective: the rule's percentile of pos~ over all those flights; the feasible
 candidate with the lowest wins (ties: the earlier). Every evaluation is
 appended to the cache (one JSON line: scheme, values, margin, objective), so a
-stopped run resumes where it was; the winners are written as gain files whose
-`source` records the command and the rule.
+stopped run resumes where it was (the search retraces its steps from the
+cache); the winners are written as gain files whose `source` records the
+command, the rule and the winner's point in its box.
 """
 from __future__ import annotations
 
@@ -72,27 +75,42 @@ def space_of(rule: dict, scheme: str, base: dict) -> list[tuple[str, tuple[int, 
     return out
 
 
+def gains_at(rule: dict, scheme: str, u) -> dict:
+    """The complete gain table at the point u of the scheme's box, in unit coordinates (0: a gain's low end,
+    1: its high end, log-uniform in between)."""
+    base = load_toml(gains_path(rule[scheme]["base"]))
+    space = space_of(rule, scheme, base)
+    grid = [(key, idx, None) for key, idx, _, _ in space]
+    lows, highs = np.log([s[2] for s in space]), np.log([s[3] for s in space])
+    return apply(base, grid, [float(g) for g in np.exp(lows + np.asarray(u, dtype=float) * (highs - lows))])
+
+
+def sobol_points(rule: dict, scheme: str, budget: int) -> np.ndarray:
+    """(budget, dims) unit coordinates of the first stage: a scrambled Sobol sequence, seeded; the first 2^k
+    points of a longer run are a shorter run's."""
+    dims = len(rule[scheme]["space"])
+    sobol = qmc.Sobol(dims, scramble=True, seed=int(rule["rule"]["seed"]))
+    if budget > 0 and budget & (budget - 1) == 0:   # a power of two keeps Sobol's balance
+        return sobol.random_base2(int(math.log2(budget)))
+    return sobol.random(budget) if budget > 0 else np.zeros((0, dims))
+
+
 def candidates(rule: dict, scheme: str, budget: int) -> list[dict]:
     """The base set, then `budget` Sobol points of the box (log-uniform), each a complete gain table."""
     base = load_toml(gains_path(rule[scheme]["base"]))
-    space = space_of(rule, scheme, base)
-    sobol = qmc.Sobol(len(space), scramble=True, seed=int(rule["rule"]["seed"]))
-    if budget > 0 and budget & (budget - 1) == 0:   # a power of two keeps Sobol's balance
-        points = sobol.random_base2(int(math.log2(budget)))
-    else:
-        points = sobol.random(budget) if budget > 0 else np.zeros((0, len(space)))
-    grid = [(key, idx, None) for key, idx, _, _ in space]
-    lows, highs = np.log([s[2] for s in space]), np.log([s[3] for s in space])
-    return [base] + [apply(base, grid, [float(g) for g in np.exp(lows + u * (highs - lows))]) for u in points]
+    space_of(rule, scheme, base)    # the box is checked against the base before anything is drawn
+    return [base] + [gains_at(rule, scheme, u) for u in sobol_points(rule, scheme, budget)]
 
 
 # Bump when what an evaluation means changes (feasibility, objective): older cache lines stop matching.
-RULE_VERSION = 2
+RULE_VERSION = 3
+# What of the rule's head an evaluation depends on (not the budget, the seed or the search).
+EVALUATION_KEYS = ("ensemble", "split", "draws", "experiments", "min_delay_margin_ms", "objective_percentile")
 
 
 def _key(scheme: str, values: dict, head: dict) -> str:
-    """A candidate under a rule: its gains, the rule's head (ensemble, draws, floors, objective), the version."""
-    text = json.dumps([RULE_VERSION, head, values], sort_keys=True)
+    """A candidate under a rule: its gains, what of the rule's head an evaluation depends on, the version."""
+    text = json.dumps([RULE_VERSION, {k: head[k] for k in EVALUATION_KEYS}, values], sort_keys=True)
     return scheme + ":" + hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
@@ -130,58 +148,129 @@ def _read_cache(path: Path | None) -> dict[str, dict]:
     for line in path.read_text().splitlines():
         try:
             e = json.loads(line)
-            out[e["key"]] = e
+            out[e["key"]] = e | {"objective": math.inf if e.get("objective") is None else e["objective"]}
         except (json.JSONDecodeError, KeyError):
             continue   # a torn last line from a run that was stopped: evaluated again
     return out
 
 
+def _evaluate_all(jobs: list, done: dict, cache: Path | None, pool, progress, stage: str) -> None:
+    """Evaluate the jobs not in `done` (in order, in the pool if there is one), appending each to the cache."""
+    todo = [j for j in jobs if _key(j[0], j[1], j[2]) not in done]
+    if not todo:
+        return
+    evaluated = pool.map(evaluate, todo) if pool is not None else map(evaluate, todo)
+    out = cache.open("a") if cache is not None else None
+    try:
+        for n, entry in enumerate(evaluated, 1):
+            done[entry["key"]] = entry
+            if out is not None:
+                out.write(json.dumps({k: (None if isinstance(v, float) and math.isinf(v) else v)
+                                      for k, v in entry.items()}) + "\n")
+                out.flush()
+            if n % 10 == 0 or n == len(todo):
+                progress(f"tune_rule: {stage}: {n}/{len(todo)} evaluated")
+    finally:
+        if out is not None:
+            out.close()
+
+
+# The second stage's compass search: first, largest and smallest step, in unit coordinates of the box.
+REFINE_STEP, REFINE_MAX_STEP, REFINE_MIN_STEP = 0.125, 0.25, 1.0 / 512
+
+
+class _Compass:
+    """A compass (pattern) search in the unit box from the first stage's best feasible point: each round
+    polls +-step along every axis (clipped to the box, points already visited skipped); it moves to the best
+    poll point if that one improves on the current point (and doubles the step, up to a quarter of the
+    box), else halves the step. Every new point costs one
+    evaluation of the budget; the search is a function of the evaluations alone, so a run resumed from the
+    cache retraces it."""
+
+    def __init__(self, u0, objective: float, budget: int):
+        self.u, self.best, self.left = np.asarray(u0, dtype=float), objective, budget
+        self.step = REFINE_STEP
+        self.visited = {tuple(self.u)}
+        self.path: list[np.ndarray] = []     # every evaluated point, in order
+
+    def poll(self) -> list[np.ndarray]:
+        while self.left > 0 and self.step >= REFINE_MIN_STEP:
+            points = []
+            for d in range(self.u.size):
+                for sign in (1.0, -1.0):
+                    p = self.u.copy()
+                    p[d] = min(1.0, max(0.0, p[d] + sign * self.step))
+                    if tuple(p) not in self.visited and all(not np.array_equal(p, q) for q in points):
+                        points.append(p)
+            if points:
+                return points[:self.left]
+            self.step /= 2.0
+        return []
+
+    def take(self, points: list[np.ndarray], objectives: list[float]) -> None:
+        self.left -= len(points)
+        self.visited.update(tuple(p) for p in points)
+        self.path.extend(points)
+        k = int(np.argmin(objectives)) if objectives else -1
+        if k >= 0 and objectives[k] < self.best:
+            self.u, self.best = points[k], objectives[k]
+            self.step = min(REFINE_MAX_STEP, 2.0 * self.step)   # a move that paid: stride out
+        else:
+            self.step /= 2.0
+
+
 def tune(rule: dict, schemes: list[str], budget: int, cache: Path | None, workers: int, vehicle: str = "qball2",
-         progress=print) -> dict[str, list[dict]]:
-    """scheme -> its evaluations in candidate order (the cache's where present)."""
+         progress=print, refine: int | None = None) -> dict[str, list[dict]]:
+    """scheme -> its evaluations: the base, the `budget` Sobol candidates, then the compass search's `refine`
+    points (the rule's `refine` by default), each entry with its unit coordinates `u` (None for the base)."""
     done = _read_cache(cache)
     head = rule["rule"]
-    jobs, order = [], {}
+    refine = int(head.get("refine", 0)) if refine is None else refine
+    job = lambda scheme, values: (scheme, values, head, vehicle)   # noqa: E731
+    first: dict[str, list[tuple]] = {}
     for scheme in schemes:
-        order[scheme] = []
-        for values in candidates(rule, scheme, budget):
-            k = _key(scheme, values, head)
-            order[scheme].append(k)
-            if k not in done:
-                jobs.append((scheme, values, head, vehicle))
-    progress(f"tune_rule: {sum(len(v) for v in order.values())} candidates, {len(jobs)} to evaluate"
+        us = sobol_points(rule, scheme, budget)
+        first[scheme] = [(None, candidates(rule, scheme, 0)[0])] + [(u, gains_at(rule, scheme, u)) for u in us]
+    n_first = sum(len(v) for v in first.values())
+    cached = sum(_key(s, v, head) in done for s, c in first.items() for _, v in c)
+    progress(f"tune_rule: {n_first} candidates, {n_first - cached} to evaluate"
              + (f" ({len(done)} cached in {cache})" if done else ""))
-    if jobs:
-        with contextlib.ExitStack() as stack:
-            if workers > 1:   # spawn, not fork: the parent may hold numba threads fork would copy half-alive
-                pool = stack.enter_context(ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")))
-                evaluated = pool.map(evaluate, jobs)
-            else:
-                evaluated = map(evaluate, jobs)
-            out = cache.open("a") if cache is not None else None
-            try:
-                for n, entry in enumerate(evaluated, 1):
-                    done[entry["key"]] = entry
-                    if out is not None:
-                        out.write(json.dumps({k: (None if isinstance(v, float) and math.isinf(v) else v)
-                                              for k, v in entry.items()}) + "\n")
-                        out.flush()
-                    if n % 10 == 0 or n == len(jobs):
-                        progress(f"tune_rule: {n}/{len(jobs)} evaluated")
-            finally:
-                if out is not None:
-                    out.close()
-    for e in done.values():
-        if e.get("objective") is None:
-            e["objective"] = math.inf
-    return {s: [done[k] for k in order[s]] for s in schemes}
+    out: dict[str, list[dict]] = {}
+    with contextlib.ExitStack() as stack:
+        pool = None
+        if workers > 1:   # spawn, not fork: the parent may hold numba threads fork would copy half-alive
+            pool = stack.enter_context(ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")))
+        _evaluate_all([job(s, v) for s, c in first.items() for _, v in c], done, cache, pool, progress, "sampled")
+        searches = {}
+        for scheme, cands in first.items():
+            out[scheme] = [dict(done[_key(scheme, v, head)], u=None if u is None else [float(x) for x in u])
+                           for u, v in cands]
+            sampled = [e for e in out[scheme][1:] if e["feasible"]]
+            if refine > 0 and sampled:
+                start = min(sampled, key=lambda e: e["objective"])
+                searches[scheme] = _Compass(start["u"], start["objective"], refine)
+        while True:
+            polls = {scheme: c.poll() for scheme, c in searches.items()}
+            polls = {scheme: p for scheme, p in polls.items() if p}
+            if not polls:
+                break
+            jobs = [job(scheme, gains_at(rule, scheme, u)) for scheme, ps in polls.items() for u in ps]
+            _evaluate_all(jobs, done, cache, pool, progress, "refined")
+            for scheme, ps in polls.items():
+                entries = [dict(done[_key(scheme, gains_at(rule, scheme, u), head)], u=[float(x) for x in u])
+                           for u in ps]
+                out[scheme].extend(entries)
+                searches[scheme].take(ps, [e["objective"] for e in entries])
+    return out
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rule", default=str(RULE_PATH), help="the rule file (default: tools/tuning.toml)")
     ap.add_argument("--schemes", default=",".join(LAWS))
-    ap.add_argument("--budget", type=int, help="candidates per scheme (default: the rule's)")
+    ap.add_argument("--budget", type=int, help="Sobol candidates per scheme (default: the rule's)")
+    ap.add_argument("--refine", type=int, help="compass-search evaluations per scheme after them (default: the "
+                                               "rule's)")
     ap.add_argument("--cache", default="results/tune_rule.jsonl", help="evaluations so far ('' for none)")
     ap.add_argument("--out-dir", help="write each scheme's winner here as <scheme>_rule.toml")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
@@ -196,19 +285,20 @@ def main(argv=None) -> int:
         print(f"tune_rule: {exc}", file=sys.stderr)
         return 2
     budget = int(rule["rule"]["budget"]) if args.budget is None else args.budget
+    refine = int(rule["rule"].get("refine", 0)) if args.refine is None else args.refine
     cache = Path(args.cache) if args.cache else None
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     results = tune(rule, schemes, budget, cache, args.workers,
-                   progress=lambda m: print(m, file=sys.stderr, flush=True))
+                   progress=lambda m: print(m, file=sys.stderr, flush=True), refine=refine)
     head = rule["rule"]
     print(f"rule: {head['ensemble']} {head['split']} draws 0-{head['draws'] - 1}, {', '.join(head['experiments'])}; "
-          f"{budget} candidates + the base per scheme; feasible: delay margin >= {head['min_delay_margin_ms']:g} ms "
+          f"the base, {budget} Sobol candidates and {refine} compass-search points per scheme; feasible: delay margin >= {head['min_delay_margin_ms']:g} ms "
           f"and no failed flight; objective: p{head['objective_percentile']} of pos~  "
           f"({time.perf_counter() - t0:.0f} s)")
-    print(f"{'scheme':8}{'feasible':>10}{'base objective':>16}{'best objective':>16}{'its margin':>12}  why the base "
-          "is out (if it is)")
+    print(f"{'scheme':8}{'feasible':>10}{'base objective':>16}{'sampled best':>14}{'best objective':>16}"
+          f"{'its margin':>12}  why the base is out (if it is)")
     command = "python -m tools.tune_rule " + " ".join(shlex.quote(a) for a in (argv if argv is not None
                                                                                  else sys.argv[1:]))
     for scheme, entries in results.items():
@@ -216,21 +306,25 @@ def main(argv=None) -> int:
         base = entries[0]
         best = min(feasible, key=lambda e: e["objective"]) if feasible else None
         best_index = entries.index(best) if best is not None else -1
+        sampled = [e["objective"] for e in entries[:budget + 1] if e["feasible"]]
         print(f"{scheme:8}{len(feasible):>5}/{len(entries):<4}{base['objective']:>16.5f}"
-              f"{(best['objective'] if best else math.inf):>16.5f}"
+              f"{(min(sampled) if sampled else math.inf):>14.5f}{(best['objective'] if best else math.inf):>16.5f}"
               f"{(best['delay_margin_s'] * 1e3 if best else 0.0):>9.1f} ms  {base['why']}")
         if best is not None and args.out_dir:
             out = Path(args.out_dir) / f"{scheme}_rule.toml"
             out.parent.mkdir(parents=True, exist_ok=True)
             values = dict(best["values"], name=out.stem)
             rule_name = "tools/tuning.toml" if Path(args.rule).resolve() == RULE_PATH else args.rule
+            where = ("its base set" if best["u"] is None else
+                     f"the point u = {best['u']!r} of its box (tools.tune_rule.gains_at(rule, {scheme!r}, u))")
+            stage = ("the base" if best_index == 0 else "Sobol" if best_index <= budget else "compass search")
             values["source"] = (f"Found by `{command.strip()}` under {rule_name}'s rule (ensemble "
                                 f"{head['ensemble']}, {head['split']} draws 0-{head['draws'] - 1}, "
-                                f"{head['experiments']}, {budget} Sobol candidates seeded {head['seed']} + "
-                                f"{rule[scheme]['base']}): candidate {best_index} of "
-                                f"tools.tune_rule.candidates(rule, {scheme!r}, {budget}) (0: the base), "
-                                f"{len(feasible)} of {len(entries)} feasible; p{head['objective_percentile']} pos~ "
-                                f"{best['objective']:.5f} m, delay margin {best['delay_margin_s'] * 1e3:.1f} ms.")
+                                f"{head['experiments']}; {rule[scheme]['base']}, {budget} Sobol candidates seeded "
+                                f"{head['seed']}, {refine} compass-search points): {where}, evaluation "
+                                f"{best_index} of {len(entries)} ({stage}), {len(feasible)} feasible; "
+                                f"p{head['objective_percentile']} pos~ {best['objective']:.5f} m, delay margin "
+                                f"{best['delay_margin_s'] * 1e3:.1f} ms.")
             out.write_text(dump_gains(values, list(load_toml(gains_path(rule[scheme]["base"])))))
             Law(out, np.random.default_rng(0))   # what it wrote must load
             print(f"  -> {out}")

@@ -4,7 +4,7 @@ Each law module exports one spec (outer_loop.laws.contract.LawSpec): its
 compiled kernel with the contract in outer_loop.laws.common, its gains
 declared once (the file schema and the kernel's record), its memory, its
 command kind, its default gain set and its linearization. `LAWS` is the
-registry of the four; `Law` wraps one with its gains and memory: the batch
+registry: the paper's four and two like-for-like variants; `Law` wraps one with its gains and memory: the batch
 experiment hands `law.gains` and `law.memory` to its compiled loop
 (outer_loop.laws.dispatch), the live process calls `law.step` - the same
 code either way.
@@ -17,19 +17,22 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from bridge.config import ConfigError, load_toml
-from outer_loop.laws import amrc, annc, ecpd, grnn
+from outer_loop.laws import amrc, amrc_embedded, annc, annc_embedded, ecpd, grnn
 from outer_loop.laws.common import DIRECT, NORMALIZED
 from outer_loop.laws.contract import LawSpec
 
 GAINS_DIR = Path(__file__).resolve().parent.parent / "gains"
 
-# The order of the paper's tables: the baseline first, the paper's law last.
-LAWS: dict[str, LawSpec] = {spec.name: spec for spec in (ecpd.SPEC, amrc.SPEC, annc.SPEC, grnn.SPEC)}
+# The paper's four in the order of its tables (the baseline first, the paper's law last), then the direct
+# laws' position loops flown through the embedded attitude loop (the like-for-like comparison).
+LAWS: dict[str, LawSpec] = {spec.name: spec for spec in (ecpd.SPEC, amrc.SPEC, annc.SPEC, grnn.SPEC,
+                                                         amrc_embedded.SPEC, annc_embedded.SPEC)}
+PAPER_SCHEMES = ("ecpd", "amrc", "annc", "grnn")
 
 
 def default_gain_sets() -> list[str]:
-    """The gain set each law flies when none is named, in the tables' order."""
-    return [spec.default_gains for spec in LAWS.values()]
+    """The gain set each of the paper's schemes flies when none is named, in the tables' order."""
+    return [LAWS[name].default_gains for name in PAPER_SCHEMES]
 
 
 class Command(NamedTuple):
@@ -101,4 +104,4 @@ class Law:
         return Command(self.command_kind, out, bool(ok))
 
 
-__all__ = ["Law", "LAWS", "Command", "NORMALIZED", "DIRECT", "default_gain_sets", "gains_path"]
+__all__ = ["Law", "LAWS", "PAPER_SCHEMES", "Command", "NORMALIZED", "DIRECT", "default_gain_sets", "gains_path"]

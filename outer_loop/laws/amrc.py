@@ -94,6 +94,25 @@ def regressor(omega, omega_r, omega_r_dot, y):
 
 
 @njit(cache=True)
+def position_force(gains, m_hat, state, ref, dt, f):
+    """Position loop (69): the force f asked for (world frame, N), and the mass adaptation of m_hat[0] (kept
+    inside its bounds). Shared by AMRC and its position loop flown through the embedded attitude loop
+    (outer_loop.laws.amrc_embedded)."""
+    g = gains.g
+    m = m_hat[0]
+    yp_ptd, yp_pt = 0.0, 0.0
+    for i in range(3):
+        yp = ref[8 + i] + (g if i == 2 else 0.0)
+        pt = ref[i] - state[i]
+        ptd = ref[4 + i] - state[4 + i]
+        f[i] = m * yp + gains.k_p[i] * pt + gains.k_d[i] * ptd
+        yp_ptd += yp * ptd
+        yp_pt += yp * pt
+    m += dt * gains.gamma_p * (yp_ptd + gains.epsilon * yp_pt)
+    m_hat[0] = min(gains.mass_hi, max(gains.mass_lo, m))
+
+
+@njit(cache=True)
 def amrc_step(gains, mem, state, ref, dt, out):
     if not inputs_finite(state, ref):
         return False
@@ -105,18 +124,7 @@ def amrc_step(gains, mem, state, ref, dt, out):
     eta_dot = state[11:14]
     psi_d = ref[3]
 
-    # Position loop (69) and the mass adaptation.
-    m = mem.m_hat[0]
-    yp_ptd, yp_pt = 0.0, 0.0
-    for i in range(3):
-        yp = ref[8 + i] + (g if i == 2 else 0.0)
-        pt = ref[i] - state[i]
-        ptd = ref[4 + i] - state[4 + i]
-        f[i] = m * yp + gains.k_p[i] * pt + gains.k_d[i] * ptd
-        yp_ptd += yp * ptd
-        yp_pt += yp * pt
-    m += dt * gains.gamma_p * (yp_ptd + gains.epsilon * yp_pt)
-    mem.m_hat[0] = min(gains.mass_hi, max(gains.mass_lo, m))
+    position_force(gains, mem.m_hat, state, ref, dt, f)
     fz = max(f[2], 0.1 * mem.m_hat[0] * g)  # never ask to fly upside down
     spd, cpd = math.sin(psi_d), math.cos(psi_d)
     lim = gains.tilt_max

@@ -94,6 +94,28 @@ def _sign(v):
 
 
 @njit(cache=True)
+def position_acceleration(gains, w, p, state, ref, dt, x_in, gamma, acc):
+    """Position loop (72): the acceleration asked for, acc = f^(X_in) + k_v gamma + xi_d'' (world frame,
+    without gravity), and the weights' adaptation (kept inside |W_ij| <= w_max). Shared by ANNC and its
+    position loop flown through the embedded attitude loop (outer_loop.laws.annc_embedded)."""
+    for i in range(3):
+        e = ref[i] - state[i]
+        ed = ref[4 + i] - state[4 + i]
+        x_in[i], x_in[3 + i] = e, ed
+        gamma[i] = ed + gains.lam[i] * e
+    activations(gains, x_in, p)
+    for k in range(3):
+        f_hat = 0.0
+        for i in range(N_NEURONS):
+            f_hat += w[i, k] * p[i]
+        acc[k] = f_hat + gains.k_v * gamma[k] + ref[8 + k]
+    for i in range(N_NEURONS):
+        for k in range(3):
+            wik = w[i, k] + dt * gains.adapt * p[i] * gamma[k]
+            w[i, k] = min(gains.w_max, max(-gains.w_max, wik))
+
+
+@njit(cache=True)
 def annc_step(gains, mem, state, ref, dt, out):
     if not inputs_finite(state, ref):
         return False
@@ -105,22 +127,7 @@ def annc_step(gains, mem, state, ref, dt, out):
     eta_dot = state[11:14]
     m, g = gains.m, gains.g
 
-    # Position loop (72).
-    for i in range(3):
-        e = ref[i] - state[i]
-        ed = ref[4 + i] - state[4 + i]
-        x_in[i], x_in[3 + i] = e, ed
-        gamma[i] = ed + gains.lam[i] * e
-    activations(gains, x_in, mem.p)
-    for k in range(3):
-        f_hat = 0.0
-        for i in range(N_NEURONS):
-            f_hat += mem.w[i, k] * mem.p[i]
-        acc[k] = f_hat + gains.k_v * gamma[k] + ref[8 + k]
-    for i in range(N_NEURONS):
-        for k in range(3):
-            w = mem.w[i, k] + dt * gains.adapt * mem.p[i] * gamma[k]
-            mem.w[i, k] = min(gains.w_max, max(-gains.w_max, w))
+    position_acceleration(gains, mem.w, mem.p, state, ref, dt, x_in, gamma, acc)
     az = max(g + acc[2], 0.1 * g)   # never ask to fly upside down
     cc = max(math.cos(eta[0]) * math.cos(eta[1]), 0.5)
     thrust = min(gains.thrust_max, m * az / cc)
