@@ -70,3 +70,19 @@ def test_the_paper_vehicle_flies_each_laws_default_set():
     flown = load_profile("qball2").values["outer_loop"]
     assert {name: flown[name] for name in LAWS} == {name: spec.default_gains for name, spec in LAWS.items()}
     assert default_gain_sets() == [LAWS[n].default_gains for n in ("ecpd", "amrc", "annc", "grnn")]
+
+
+def test_a_scheme_the_paper_did_not_fly_gets_no_paper_column_and_no_bracketed_p_imp():
+    """The like-for-like schemes have no column in the paper's tables: the experiment's table prints theirs
+    beside the paper's four without inventing one."""
+    from tools.experiment import SUMMARY_KEYS, Scheme, format_table, summarize
+
+    schemes = [Scheme("ecpd", "ecpd_paper", "ecpd_paper"), Scheme("amrc_embedded", "amrc_embedded_paper",
+                                                                  "amrc_embedded_paper")]
+    rows = [{"experiment": "lemniscate", "scheme": s.label, "diverged": False, "pose_lost": False,
+             "takeoff_failed": False, **{k: 0.01 * (i + 1) for k in SUMMARY_KEYS}} for i, s in enumerate(schemes)]
+    table = format_table(summarize(rows), schemes, "lemniscate", "lab")
+    head = table.splitlines()[1]
+    assert "paper ECPD" in head and "paper AMRC_EMBEDDED" not in head
+    p_imp = next(line for line in table.splitlines() if line.startswith("  AMRC_EMBEDDED:amrc_embedded_paper"))
+    assert "(" not in p_imp and "-100.0" in p_imp    # twice ECPD's error: -100 %, no paper figure beside it

@@ -41,7 +41,7 @@ def variant(tmp_path, base: str, **changes) -> str:
 
 @pytest.mark.parametrize("gains, stable", [
     ("ecpd_paper", True), ("grnn_paper", False), ("grnn_stable", True),
-    ("amrc_paper", True), ("amrc_tuned", True), ("annc_paper", True),
+    ("amrc_paper", True), ("amrc_rule", True), ("annc_paper", True),
 ])
 def test_verdict_of_named_gain_sets_matches_simulation(gains, stable):
     assert is_stable(gains) is stable

@@ -107,12 +107,22 @@ def test_generic_tuner_applies_its_robustness_rule_and_records_it(tmp_path):
     Law(out, np.random.default_rng(0))
 
 
-@pytest.mark.slow   # 40 s of batch flights on both cores: by hand, with the report it checks (issue 15 rebuilds it)
-def test_report_regenerates_tables_stability_and_figures(tmp_path):
-    p = run("tools.report", "--seeds", "2", "--sensitivity-seeds", "1", "--map-seeds", "1", "--probe-seeds", "1",
-            "--map-x", "mocap.latency_s=0:0.15:4", "--map-y", "mocap.loss=0:0.3:3", "--out", str(tmp_path))
+@pytest.mark.slow   # minutes of batch flights on both cores: by hand, with the report it checks
+def test_report_leads_with_the_claims_regenerates_everything_and_repeats_itself(tmp_path):
+    args = ["--seeds", "2", "--draws", "3", "--sensitivity-seeds", "1", "--map-seeds", "1", "--probe-seeds", "1",
+            "--map-x", "mocap.latency_s=0:0.15:4", "--map-y", "mocap.loss=0:0.3:3"]
+    p = run("tools.report", *args, "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
     md = (tmp_path / "REPRODUCTION.md").read_text()
+    again = run("tools.report", *args, "--out", str(tmp_path / "again"))
+    assert again.returncode == 0, again.stderr
+    assert (tmp_path / "again" / "REPRODUCTION.md").read_text() == md      # the same command, the same report
+    sections = [line for line in md.splitlines() if line.startswith("## ")]
+    assert sections[0] == "## The paper's claims, measured"
+    for needle in ("| GRNN has the smallest x~, y~, z~, psi~", "| ECPD has the largest position error",
+                   "one rule, like for like: `ecpd_rule`, `amrc_embedded_rule`", "the network is what improves",
+                   "### Control effort", "### Margins", "| `amrc_rule` |", "**holds", "Rankings by pos~"):
+        assert needle in md, needle
     # The mass-mismatch variants: with the firmware's own mass ECPD's integrator-less climb loop does not
     # sag, so GRNN cannot improve z; 8 % heavier, ECPD sags and GRNN's z P_imp is large.
     mass_rows = md.split("(`plant.mass_scale`)")[1].split("\n\n")[1].splitlines()[2:]
@@ -120,7 +130,7 @@ def test_report_regenerates_tables_stability_and_figures(tmp_path):
     assert z_lemniscate["1.0"] < 0 < 80 < z_lemniscate["1.08"]
     for needle in ("## The printed gain sets", "## Every scheme tuned by the same rule", "## Stability analysis",
                    "## What sets GRNN's P_imp% (measured)", "## Robustness to the timing of a real lab",
-                   "| `grnn_stable` | lemniscate |", "kick probe: stability lost at", "- lemniscate x~: ", "paper 51.1 %",
+                   "| `grnn_rule` | lemniscate |", "kick probe: stability lost at", "- lemniscate x~: ", "paper 51.1 %",
                    "`grnn_paper` 2 of 2 per experiment", "Ranking by pos~", "| paper GRNN |", "(51)"):
         assert needle in md, needle
     for sub in ("printed", "tuned"):
@@ -128,10 +138,10 @@ def test_report_regenerates_tables_stability_and_figures(tmp_path):
             assert (tmp_path / "figures" / sub / f"{exp}_errors.png").read_bytes()[:4] == b"\x89PNG"
     for name in ("sweep_lemniscate", "sweep_circle", "sweep_kick"):
         assert (tmp_path / "figures" / "robustness" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
-    # The probe's measured loss of stability is within 20 % of the predicted margin for both schemes.
+    # The probe's measured loss of stability is within 20 % of the predicted margin for every scheme.
     probe = md.split("kick probe: stability lost at")[1].split("![")[0]
     probe_rows = [r for r in probe.splitlines() if r.startswith("| `")]
-    assert len(probe_rows) == 2, probe_rows
+    assert len(probe_rows) == 4, probe_rows
     for r in probe_rows:
         assert abs(float(r.split("|")[4].strip(" %+"))) <= 20, r
 

@@ -176,11 +176,11 @@ def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario
     """One experiment's table: simulated columns, the paper's beside them (when the paper flew it), P_imp%,
     the ranking."""
     paper = paper_results().get(experiment)
-    laws = _unique_laws(schemes) if paper is not None else []
+    laws = [s for s in _unique_laws(schemes) if s.law in paper] if paper is not None else []   # the paper's
     n = summary[(experiment, schemes[0].label)]["x"][2]
     lines = [f"Experiment {experiment} - scenario {scenario} - RMS over 10-35 s"
              + (f" (mean ± 95 % CI over {n} {'draws' if 'ensemble' in scenario else 'seeds'})" if n > 1 else "")]
-    w = 20
+    w = max(20, 2 + max(len(s.label) for s in schemes))
     head = f"{'':12}" + "".join(f"{s.label:>{w}}" for s in schemes) + "".join(
         f"{'paper ' + s.law.upper():>12}" for s in laws)
     lines.append(head)
@@ -202,7 +202,7 @@ def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario
                 sim = improvement_percent(summary[(experiment, base.label)][key][0],
                                           summary[(experiment, s.label)][key][0])
                 cell = f"{name.split()[0]} {sim:6.1f}"
-                if paper is not None:
+                if paper is not None and s.law in paper:
                     cell += f" ({improvement_percent(paper['ecpd'][key], paper[s.law][key]):5.1f})"
                 cells.append(cell)
             lines.append(f"  {s.label:22} " + "   ".join(cells))

@@ -434,6 +434,15 @@ def deciding(vs: list[AxisVerdict]) -> list[AxisVerdict]:
     return [v for v in vs if v.case in ("", TYPICAL, IMU_LOOP)]
 
 
+def mocap_path_margin(vs: list[AxisVerdict]) -> float:
+    """The smallest delay margin [s] of the loops closed through the mocap (a direct law's attitude loops,
+    closed on the IMU, are not); 0 if any deciding case, those included, is unstable."""
+    sel = deciding(vs)
+    if not all(v.stable for v in sel):
+        return 0.0
+    return min((v.delay_margin_s for v in sel if v.case != IMU_LOOP), default=math.inf)
+
+
 def smallest_margin(vs: list[AxisVerdict], axes=AXES) -> float:
     """The deciding cases' smallest delay margin over `axes` [s]; 0 if any of them is unstable."""
     sel = [v for v in deciding(vs) if v.axis in axes]

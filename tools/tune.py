@@ -17,7 +17,7 @@ Procedure:
    10-35 s (tools.metrics.position_rms). The feasible candidate with the
    lowest objective wins; ties go to the earlier grid point.
 
-    python -m tools.tune --base annc_paper --grid k_v=1.257,2.5,4 --grid lambda[0,1]=2.55,4 --out annc_tuned.toml
+    python -m tools.tune --base annc_paper --grid k_v=1.257,2.5,4 --grid lambda[0,1]=2.55,4 --out annc_try.toml
 """
 from __future__ import annotations
 

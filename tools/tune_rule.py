@@ -9,9 +9,10 @@ its search box, log-uniform in every gain; a component list (`k_p[0,1]`) sets
 those components together. Then `refine` more, from a compass search that
 starts at the best feasible Sobol point (a global sample alone left sets 30 %
 better than its winner unfound). A candidate is feasible when
-1. tools.stability's mocap-path delay margin is at least the rule's floor on
-   every axis, and a direct law's own roll and pitch loops keep at least the
-   delay margin of the embedded attitude loop it replaces (on the IMU:
+1. every loop is stable, tools.stability's delay margin of the loops closed
+   through the mocap is at least the rule's floor on every axis, and a direct
+   law's own roll, pitch and yaw loops keep at least the delay margin of the
+   embedded attitude loop it replaces (on the IMU:
    tools.stability.attitude_margins); it is not flown otherwise; and
 2. it flies every training draw of the ensemble (sitl.ensemble) on every
    experiment without diverging, a LAND failsafe or a failed take-off (it is
@@ -48,8 +49,8 @@ from sitl.ensemble import load_ensemble
 from sitl.vehicle_profile import load_profile
 from tools.batch_flight import FlightSetup, fly
 from tools.metrics import position_error_rms, tracking_rms
-from tools.stability import attitude_margins
-from tools.tune import apply, dump_gains, parse_grid, robust_margin
+from tools.stability import attitude_margins, mocap_path_margin, verdicts
+from tools.tune import apply, dump_gains, parse_grid
 
 RULE_PATH = Path(__file__).resolve().parent / "tuning.toml"
 
@@ -103,7 +104,9 @@ def candidates(rule: dict, scheme: str, budget: int) -> list[dict]:
 
 
 # Bump when what an evaluation means changes (feasibility, objective): older cache lines stop matching.
-RULE_VERSION = 3
+# 4: the delay-margin floor is the mocap path's only; a direct law's attitude loops, yaw included, are held
+# to the embedded loop's margin (version 3 counted the yaw attitude loop against the mocap floor).
+RULE_VERSION = 4
 # What of the rule's head an evaluation depends on (not the budget, the seed or the search).
 EVALUATION_KEYS = ("ensemble", "split", "draws", "experiments", "min_delay_margin_ms", "objective_percentile")
 
@@ -118,13 +121,13 @@ def evaluate(job) -> dict:
     """One candidate: its delay margin, then its training flights until the first failure; runs in a worker."""
     scheme, values, rule_head, vehicle = job
     ensemble = load_ensemble(rule_head["ensemble"])
-    margin = robust_margin(values, ensemble.base.path, vehicle)
+    margin = mocap_path_margin(verdicts(values, ensemble.base.path, vehicle)[1])
     entry = {"scheme": scheme, "key": _key(scheme, values, rule_head), "values": values, "delay_margin_s": margin}
     if margin < rule_head["min_delay_margin_ms"] / 1e3:
         return entry | {"feasible": False, "why": "delay margin", "objective": math.inf, "flights": 0}
     att = attitude_margins(values, ensemble.base.path, vehicle)
-    if att:   # a direct law closes its own attitude loop: no less margin there than the embedded loop has
-        entry["attitude_margin_s"] = min(att["roll"], att["pitch"])
+    if att:   # a direct law closes its own attitude loops: no less margin there than the embedded loop has
+        entry["attitude_margin_s"] = min(att["roll"], att["pitch"], att["yaw"])
         if entry["attitude_margin_s"] < att["embedded"]:
             return entry | {"feasible": False, "why": "attitude margin", "objective": math.inf, "flights": 0}
     profile = load_profile(vehicle)

@@ -37,13 +37,16 @@ def _fly_briefly(names: tuple[str, ...]) -> None:
 
 
 def warm(workers: int = 2) -> float:
-    """Fly every law's batch flight briefly on every shipped vehicle class (the model, the estimator, the laws,
-    the command path, the vertical controller), split over `workers` processes; returns the seconds it took.
+    """Fly each of the paper's laws' batch flight briefly on every shipped vehicle class (the model, the estimator,
+    the laws, the command path, the vertical controller), split over `workers` processes; returns the seconds
+    it took.
     The batch loop is compiled once per law (it is typed on the law's gains), so the laws are what is split:
     with an empty cache, two processes took 37-41 s here where one took 58 s."""
-    from outer_loop.laws import LAWS
+    from outer_loop.laws import PAPER_SCHEMES
 
-    names = [*LAWS, ARDUCOPTER]
+    # The like-for-like variants (amrc_embedded, annc_embedded) compile on first use: only the tuner and the
+    # report fly them, and each law costs this warm-up about 9 s of compiling.
+    names = [*PAPER_SCHEMES, ARDUCOPTER]
     groups = [tuple(names[i::workers]) for i in range(workers)]
     t0 = time.perf_counter()
     if workers <= 1:
