@@ -38,16 +38,21 @@ from outer_loop.laws.attitude import (commanded_attitude, w_inverse_transpose_ti
 from outer_loop.laws.common import DIRECT, inputs_finite
 from outer_loop.laws.contract import AttitudeModel, AxisModel, Gain, GainDeclaration, LawSpec, Linearization
 
-GAINS = GainDeclaration("annc", "AnncGains", __name__, [
-    Gain("mass_kg", Num(0.1, 100.0), fields=("m",)),
-    Gain("gravity_m_s2", Num(0.0, 20.0), fields=("g",)),
-    Gain("inertia_kg_m2", Num(1e-5, 10.0, length=3), fields=("j",)),
+# The position loop's gains (72), (74): ANNC's and those of its position loop through the embedded attitude
+# loop (outer_loop.laws.annc_embedded).
+POSITION_GAINS = [
     Gain("centres", Num(-100.0, 100.0, length=7)),
     Gain("sigma", Num(1e-3, 1e3, length=6), fields=("inv_sigma2",),
          to_record=lambda sigma: (1.0 / np.array(sigma) ** 2,)),
     Gain("adapt_gain", Num(0.0, 1e3), fields=("adapt",)),
     Gain("lambda", Num(0.0, 1e3, length=3), fields=("lam",)),
     Gain("k_v", Num(0.0, 1e3)),
+]
+GAINS = GainDeclaration("annc", "AnncGains", __name__, [
+    Gain("mass_kg", Num(0.1, 100.0), fields=("m",)),
+    Gain("gravity_m_s2", Num(0.0, 20.0), fields=("g",)),
+    Gain("inertia_kg_m2", Num(1e-5, 10.0, length=3), fields=("j",)),
+    *POSITION_GAINS,
     Gain("k_w", Num(0.0, 1e3)),
     Gain("rho_w", Num(0.0, 10.0)),
     Gain("k_eta", Num(0.0, 1e3)),

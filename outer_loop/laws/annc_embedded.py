@@ -17,18 +17,13 @@ import numpy as np
 from numba import njit
 
 from bridge.config import Num
-from outer_loop.laws.annc import N_NEURONS, network_h, position_acceleration
+from outer_loop.laws.annc import N_NEURONS, POSITION_GAINS, network_h, position_acceleration
 from outer_loop.laws.common import NORMALIZED, inputs_finite, normalized_command, tracking_errors
 from outer_loop.laws.contract import AXES, AxisModel, Gain, GainDeclaration, LawSpec, Linearization
 
 GAINS = GainDeclaration("annc_embedded", "AnncEmbeddedGains", __name__, [
     Gain("k_u", Num(1e-3, 1e4, length=4)),          # the embedded controller's scale, as ECPD's
-    Gain("centres", Num(-100.0, 100.0, length=7)),
-    Gain("sigma", Num(1e-3, 1e3, length=6), fields=("inv_sigma2",),
-         to_record=lambda sigma: (1.0 / np.array(sigma) ** 2,)),
-    Gain("adapt_gain", Num(0.0, 1e3), fields=("adapt",)),
-    Gain("lambda", Num(0.0, 1e3, length=3), fields=("lam",)),
-    Gain("k_v", Num(0.0, 1e3)),
+    *POSITION_GAINS,
     Gain("weight_max", Num(0.0, 1e3), fields=("w_max",)),
     Gain("k_p_yaw", Num(0.0, 1e4)),                  # ECPD's yaw PD
     Gain("k_d_yaw", Num(0.0, 1e4)),
