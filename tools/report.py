@@ -445,7 +445,7 @@ def departure_lines(scenario_name: str, printed_summary: dict, printed_schemes: 
     sc, profile = load_scenario(scenario_name), load_profile("qball2")
     plant, embedded = sc.plant(profile), profile.values["embedded"]
     paper_g, stable_g = load_gains("grnn_paper"), load_gains("grnn_stable")
-    fails = [a for (a, _), ok in zip(AXES, condition_51(paper_g)) if not ok]
+    fails = [name.split("~")[0] for (_, name), ok in zip(AXES, condition_51(paper_g)) if not ok]
     m = sc.mocap
     paper = paper_results()
     ratio_lines = []
@@ -479,10 +479,10 @@ def departure_lines(scenario_name: str, printed_summary: dict, printed_schemes: 
         "the seeds above: " + "; ".join(ratio_lines) + f"; ECPD's x and y over the paper's: {ecpd_xy}.",
         "- **Who closes the attitude loop**: AMRC and ANNC close their own on the simulated IMU "
         f"({sc.values['imu']['angle_noise_rad'] * 1e3:g} mrad, {sc.values['imu']['gyro_noise_rad_s']:g} rad/s "
-        f"noise), one {profile.rate_hz:g} Hz step old; ECPD and GRNN fly through the embedded loop (3)-(6). "
-        "A direct law's attitude feed-forward removes the embedded loop's lag of the commanded tilt, which is "
-        "what a comparison of the paper's four mixes with the position law: the claim table's like-for-like "
-        "rows fly AMRC's and ANNC's position loops through the embedded loop to separate the two.",
+        f"noise), one {profile.rate_hz:g} Hz step old, with their own attitude feed-forward; ECPD and GRNN fly "
+        "through the embedded loop (3)-(6), which lags the commanded tilt. A comparison of the paper's four "
+        "therefore changes the position law and the attitude loop at once: the claim table's like-for-like rows "
+        "fly AMRC's and ANNC's position loops through the embedded loop to separate the two.",
         "- **Reconstructed parts** (the paper only references them): AMRC's regressor Y_eta (Slotine-Li in body "
         "rates), Gamma_eta's missing entry, the derivative of the commanded attitude; ANNC's network input "
         "X_in = (xi~, xi~'), its centres, the body-torque form of (73); documented in outer_loop/laws/amrc.py "
