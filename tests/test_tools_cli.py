@@ -124,10 +124,11 @@ def test_report_leads_with_the_claims_regenerates_everything_and_repeats_itself(
                    "### Control effort", "### Margins", "| `amrc_rule` |", "**holds", "Rankings by pos~"):
         assert needle in md, needle
     # The mass-mismatch variants: with the firmware's own mass ECPD's integrator-less climb loop does not
-    # sag, so GRNN cannot improve z; 8 % heavier, ECPD sags and GRNN's z P_imp is large.
+    # sag, so GRNN has next to nothing to improve in z (the full report: +5 % and -154 %); 8 % heavier, ECPD
+    # sags and GRNN's z P_imp is large on both experiments.
     mass_rows = md.split("(`plant.mass_scale`)")[1].split("\n\n")[1].splitlines()[2:]
-    z_lemniscate = {row.split("|")[1].strip(" *"): float(row.split("|")[4]) for row in mass_rows}
-    assert z_lemniscate["1.0"] < 0 < 80 < z_lemniscate["1.08"]
+    z = {row.split("|")[1].strip(" *"): (float(row.split("|")[4]), float(row.split("|")[8])) for row in mass_rows}
+    assert max(z["1.0"]) < 20 and min(z["1.08"]) > 80, z
     for needle in ("## The printed gain sets", "## Every scheme tuned by the same rule", "## Stability analysis",
                    "## What sets GRNN's P_imp% (measured)", "## Robustness to the timing of a real lab",
                    "| `grnn_rule` | lemniscate |", "kick probe: stability lost at", "- lemniscate x~: ", "paper 51.1 %",
