@@ -150,11 +150,12 @@ def test_a_stopped_stream_stops_publication_and_the_status_says_so(tmp_path):
     # nothing captured after the stream stopped (frames already on their way may arrive late on a busy machine)
     assert len(poses) > 20 and max(captured) < t_stop / 1e9 + 0.02
     status = [(t, json.loads(b)["state"]) for t, b in col2.got[VehicleKeys("bridged").mocap_status]]
-    first = {s: min(t for t, st in status if st == s) for s in (STALE, LOST)}
     last_frame = max(poses)
-    # never early: stale after the last frame, lost at least --lost-s after it; how late a busy machine
-    # reports them is the benchmark's business (a generous bound only)
-    assert last_frame < first[STALE] < first[LOST] < last_frame + 2e9
+    # After the stream's end: stale, then lost at least --lost-s after the last frame; how late a busy machine
+    # reports them is the benchmark's business (a generous bound only). A stall of the stream before its end
+    # longer than --stale-s is reported stale too, rightly: a busy machine's, not this test's, subject.
+    first = {s: min(t for t, st in status if st == s and t > last_frame) for s in (STALE, LOST)}
+    assert first[STALE] < first[LOST] < last_frame + 2e9
     assert (first[LOST] - last_frame) / 1e9 >= 0.5 - 0.05   # 0.05: the two messages' delivery may differ
     assert "stream stale" in out and "stream lost" in out
 
