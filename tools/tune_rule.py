@@ -185,10 +185,9 @@ REFINE_STEP, REFINE_MAX_STEP, REFINE_MIN_STEP = 0.125, 0.25, 1.0 / 512
 class _Compass:
     """A compass (pattern) search in the unit box from the first stage's best feasible point: each round
     polls +-step along every axis (clipped to the box, points already visited skipped); it moves to the best
-    poll point if that one improves on the current point (and doubles the step, up to a quarter of the
-    box), else halves the step. Every new point costs one
-    evaluation of the budget; the search is a function of the evaluations alone, so a run resumed from the
-    cache retraces it."""
+    poll point if that one improves on the current point (and doubles the step, up to a quarter of the box),
+    else halves the step. Every new point costs one evaluation of the budget; the search is a function of the
+    evaluations alone, so a run resumed from the cache retraces it."""
 
     def __init__(self, u0, objective: float, budget: int):
         self.u, self.best, self.left = np.asarray(u0, dtype=float), objective, budget
