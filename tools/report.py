@@ -227,11 +227,9 @@ def robustness_lines(scenario: str, map_seeds: int, probe_seeds: int, figs: Path
 
 def network_off(gain_set: str):
     """A GRNN set's PD part alone: the network's adaptation gains and initial weights zero (Phi^ stays 0)."""
-    from bridge.config import load_toml
-    from outer_loop.laws import gains_path
     from tools.experiment import Scheme
 
-    values = dict(load_toml(gains_path(gain_set)), b3=0.0, b4=0.0, b5=0.0, init_weight_range=0.0,
+    values = dict(load_gains(gain_set), b3=0.0, b4=0.0, b5=0.0, init_weight_range=0.0,
                   name=f"{gain_set}_network_off")
     return Scheme("grnn", values["name"], values)
 
@@ -255,7 +253,7 @@ def claim_lines(ensemble_name: str, draws: int, workers) -> list[str]:
     paper = paper_results()
     fams = [(name, claims.Family(name, {role: schemes[g].label for role, g in sets.items()}), sets)
             for name, sets in FAMILIES]
-    c51 = {g: condition_51(load_gains(g)) for _, _, sets in fams for g in [sets["grnn"]]}
+    c51 = {sets["grnn"]: condition_51(load_gains(sets["grnn"])) for _, _, sets in fams}
 
     def row(claim: str, fam_name: str, sets: dict, fn) -> str:
         cells = [fn(exp).cell() for exp in EXPERIMENTS]
