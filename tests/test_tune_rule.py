@@ -7,7 +7,6 @@ import json
 import math
 
 import numpy as np
-import pytest
 
 from tools.tune_rule import REFINE_STEP, _Compass, candidates, gains_at, load_rule, space_of, tune
 from bridge.config import load_toml
