@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import signal
 import subprocess
 import sys
@@ -156,8 +157,11 @@ def test_a_stopped_stream_stops_publication_and_the_status_says_so(tmp_path):
     # longer than --stale-s is reported stale too, rightly: a busy machine's, not this test's, subject.
     first = {s: min(t for t, st in status if st == s and t > last_frame) for s in (STALE, LOST)}
     assert first[STALE] < first[LOST] < last_frame + 2e9
-    assert (first[LOST] - last_frame) / 1e9 >= 0.5 - 0.05   # 0.05: the two messages' delivery may differ
-    assert "stream stale" in out and "stream lost" in out
+    # lost no earlier than --lost-s after the last frame, by the bridge's own clock (what the subscriber sees
+    # adds each message's delivery, which a busy machine stretches: 0.32 s once, for the last pose)
+    ages = [float(m) for m in re.findall(r"stream lost \(last frame ([0-9.]+) s ago\)", out)]
+    assert ages and ages[-1] >= 0.5, out
+    assert "stream stale" in out
 
 
 def test_converter_stamps_orders_and_refuses():
