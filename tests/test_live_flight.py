@@ -125,15 +125,19 @@ def _outer(tmp_path, v, *extra, report=None):
     return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), log
 
 
-def _wait_phase(log, phase: str, timeout: float = 40.0) -> None:
+def _wait_phase(proc, log, phase: str, timeout: float = 120.0) -> None:
+    """Until the outer loop's log shows `phase`; a generous deadline (a busy machine starts and climbs slowly:
+    40 s was once too short beside tools.cpu_load), and an outer loop that ended first is named at once."""
     t_end = time.monotonic() + timeout
     while time.monotonic() < t_end:
         if log.exists() and log.stat().st_size > 1000:
             _, rows = read_log(log)
             if len(rows) and PHASES[int(rows[-1, COL["phase"]])] == phase:
                 return
+        if proc.poll() is not None:
+            raise AssertionError(f"outer-loop ended ({proc.returncode}) before {phase}:\n{proc.stderr.read()}")
         time.sleep(0.1)
-    raise AssertionError(f"outer-loop never reached {phase}")
+    raise AssertionError(f"outer-loop never reached {phase} in {timeout:g} s")
 
 
 def _lockstep(tmp_path, *outer):
@@ -167,7 +171,7 @@ def test_killing_outer_loop_leaves_sitl_level_and_holding(tmp_path):
         watch.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                     mavutil.mavlink.MAVLINK_MSG_ID_ATTITUDE, 20000, 0, 0, 0, 0, 0)
         proc, log = _outer(tmp_path, v, "--duration", "30")
-        _wait_phase(log, "track")
+        _wait_phase(proc, log, "track")
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
         samples, texts = [], []
