@@ -256,11 +256,12 @@ def tune(rule: dict, schemes: list[str], budget: int, cache: Path | None, worker
             polls = {scheme: p for scheme, p in polls.items() if p}
             if not polls:
                 break
-            jobs = [job(scheme, gains_at(rule, scheme, u)) for scheme, ps in polls.items() for u in ps]
-            _evaluate_all(jobs, done, cache, pool, progress, "refined")
+            tables = {scheme: [gains_at(rule, scheme, u) for u in ps] for scheme, ps in polls.items()}
+            _evaluate_all([job(scheme, v) for scheme, vs in tables.items() for v in vs], done, cache, pool,
+                          progress, "refined")
             for scheme, ps in polls.items():
-                entries = [dict(done[_key(scheme, gains_at(rule, scheme, u), head)], u=[float(x) for x in u])
-                           for u in ps]
+                entries = [dict(done[_key(scheme, v, head)], u=[float(x) for x in u])
+                           for u, v in zip(ps, tables[scheme])]
                 out[scheme].extend(entries)
                 searches[scheme].take(ps, [e["objective"] for e in entries])
     return out
