@@ -20,6 +20,7 @@ changes, checked against the scenario schema like any scenario file.
 """
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -110,6 +111,22 @@ class Ensemble:
 
     def draws(self, profile: VehicleProfile, split: str, n: int) -> list[Draw]:
         return [self.draw(profile, split, k) for k in range(n)]
+
+    def corners(self, keys: tuple[str, ...], worse_high: tuple[str, ...]) -> list[Scenario]:
+        """The base scenario at every combination of the ends of the ranges that set any of `keys` (a key,
+        or a section's prefix such as "plant."); a range setting only keys of `worse_high` (one that only
+        gets worse as it grows) at its high end alone. For a check that must hold on every plant the
+        ensemble can draw (tools.tune_rule's margins); the base alone when no range matches."""
+        hit = lambda k, ks: any(k == p or (p.endswith(".") and k.startswith(p)) for p in ks)   # noqa: E731
+        ends = [[(r, r.high)] if all(hit(k, worse_high) for k in r.keys) else [(r, r.low), (r, r.high)]
+                for r in self.ranges if r.mode != "com_offset" and any(hit(k, keys) for k in r.keys)]
+        out = []
+        for combo in itertools.product(*ends):
+            changes: dict[str, object] = {}
+            for r, value in combo:
+                changes |= _changes(self.base, r, value)
+            out.append(self.base.with_changes(changes) if changes else self.base)
+        return out
 
 
 def load_ensemble(name_or_path: str | Path) -> Ensemble:

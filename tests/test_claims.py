@@ -14,7 +14,7 @@ def _summary(errors: dict, half: float = 0.001, failed: dict | None = None, p90:
     for role in claims.ROLES:
         cell = {k: (errors.get(role, {}).get(k, 1.0), half, 20) for k in KEYS}
         f = (failed or {}).get(role, 0)
-        cell |= {"failed": f, "diverged": f, "pose_lost": 0, "takeoff_failed": 0,
+        cell |= {"failed": f, "diverged": f, "pose_lost": 0, "takeoff_failed": 0, "lost_track": 0,
                  "pos_p90": (p90 or {}).get(role, cell["pos"][0])}
         out[("lemniscate", role.upper())] = cell
     return out

@@ -77,3 +77,30 @@ def test_experiment_flies_the_ensembles_split_and_counts_its_failures(tmp_path):
     e = load_ensemble("lab")
     assert [r["seed"] for r in rows] == [d.seed for d in e.draws(PROFILE, "train", 2)]
     assert [r["scenario"] for r in rows] == ["lab[lab train 0]", "lab[lab train 1]"]
+
+
+def test_a_bounded_flight_off_its_track_is_a_failed_flight_with_its_score_kept():
+    from tools.experiment import summarize
+    from tools.metrics import LOST_TRACK_POS_RMS_M, lost_track
+
+    def row(pos):
+        return {"experiment": "lemniscate", "scheme": "ECPD", "diverged": False, "pose_lost": False,
+                "takeoff_failed": False, "lost_track": lost_track(pos),
+                **{k: pos for k in ("x", "y", "z", "psi_deg", "pos", "F", "tau_x", "tau_y", "tau_z")}}
+    cell = summarize([row(0.03), row(2 * LOST_TRACK_POS_RMS_M), row(0.04)])[("lemniscate", "ECPD")]
+    assert cell["failed"] == cell["lost_track"] == 1 and cell["diverged"] == 0
+    assert math.isclose(cell["pos"][0], (0.03 + 0.5 + 0.04) / 3)   # the score stays in the mean
+    assert not lost_track(math.inf) and not lost_track(LOST_TRACK_POS_RMS_M)
+
+
+def test_the_corners_are_every_end_of_the_ranges_asked_for_and_only_the_worse_end_of_a_monotone_one():
+    e = load_ensemble("lab")
+    corners = e.corners(keys=("mocap.latency_s", "plant."), worse_high=("mocap.latency_s",))
+    got = sorted((c.values["mocap"]["latency_s"], c.values["plant"]["rotor_bandwidth_scale"],
+                  c.values["plant"]["mass_scale"]) for c in corners)
+    r = {x.name: x for x in e.ranges}
+    lat, rot, mass = r["mocap_latency"], r["rotor_bandwidth"], r["mass_mismatch"]
+    assert got == sorted((lat.high, a, b) for a in (rot.low, rot.high) for b in (mass.low, mass.high))
+    # the rest of the scenario is the base's
+    assert all(c.values["mocap"]["position_noise_m"] == e.base.values["mocap"]["position_noise_m"] for c in corners)
+    assert e.corners(keys=("no.such",), worse_high=()) == [e.base]

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from tools.tune_rule import REFINE_STEP, _Compass, candidates, gains_at, load_rule, space_of, tune
+from tools.tune_rule import REFINE_STEP, _Compass, candidates, evaluate, gains_at, load_rule, space_of, tune
 from bridge.config import load_toml
 from outer_loop.laws import LAWS, gains_path
 
@@ -61,6 +61,17 @@ def test_the_delay_margin_floor_keeps_a_candidate_off_the_ensemble(tmp_path):
     rule = _small(load_rule(), min_delay_margin_ms=1e5)
     (base,) = tune(rule, ["ecpd"], 0, None, workers=1, progress=lambda m: None)["ecpd"]
     assert not base["feasible"] and base["why"] == "delay margin" and base["flights"] == 0
+
+
+def test_a_set_stable_on_the_base_plant_but_not_at_the_ensembles_worst_corner_is_not_flown():
+    # ECPD with k_p,z = 40: 37.7 ms of margin on the base lab, unstable with the slowest rotors at 40 ms latency
+    # (the previous rule's winner, which held a bounded limit cycle on one test draw)
+    rule = _small(load_rule())
+    values = load_toml(gains_path("ecpd_paper")) | {"k_p": [8.27, 8.27, 40.0, 3.0], "k_d": [2.77, 2.77, 5.54, 1.5]}
+    e = evaluate(("ecpd", values, rule["rule"], "qball2"))
+    assert e["delay_margin_s"] * 1e3 >= rule["rule"]["min_delay_margin_ms"]
+    assert e["corner_margin_s"] * 1e3 < rule["rule"]["corner_min_delay_margin_ms"]
+    assert not e["feasible"] and e["why"] == "corner delay margin" and e["flights"] == 0
 
 
 def test_the_command_in_a_tuned_files_source_writes_the_same_file_again(tmp_path):
@@ -134,7 +145,7 @@ def test_the_compass_search_spends_exactly_its_budget_and_walks_downhill():
 
 def test_the_second_stage_refines_the_best_feasible_candidate_and_resumes_from_the_cache(tmp_path):
     rule, cache = _small(load_rule()), tmp_path / "cache.jsonl"
-    first = tune(rule, ["ecpd"], 4, cache, workers=1, progress=lambda m: None, refine=3)["ecpd"]
+    first = tune(rule, ["grnn"], 4, cache, workers=1, progress=lambda m: None, refine=3)["grnn"]
     sampled = [e for e in first[1:5] if e["feasible"]]
     assert sampled, "no feasible Sobol candidate on the small rule: nothing to refine"
     assert len(first) == 8
@@ -142,8 +153,8 @@ def test_the_second_stage_refines_the_best_feasible_candidate_and_resumes_from_t
     for e in first[5:]:   # the first poll: one axis moved by the first step
         moved = np.abs(np.array(e["u"]) - start)
         assert np.count_nonzero(moved) == 1 and moved.max() <= REFINE_STEP + 1e-12
-        assert e["values"] == gains_at(rule, "ecpd", e["u"])
+        assert e["values"] == gains_at(rule, "grnn", e["u"])
     said = []
-    again = tune(rule, ["ecpd"], 4, cache, workers=1, progress=said.append, refine=3)["ecpd"]
+    again = tune(rule, ["grnn"], 4, cache, workers=1, progress=said.append, refine=3)["grnn"]
     assert "0 to evaluate" in said[0] and not any("evaluated" in m for m in said)
     assert [e["u"] for e in again] == [e["u"] for e in first]

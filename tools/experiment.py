@@ -31,7 +31,8 @@ from sitl.ensemble import SPLITS, load_ensemble
 from sitl.scenario import Scenario, load_scenario
 from sitl.vehicle_profile import load_profile
 from tools.batch_flight import FlightSetup, fly
-from tools.metrics import improvement_percent, mean_ci95, position_error_rms, tracking_rms
+from tools.metrics import (LOST_TRACK_POS_RMS_M, improvement_percent, lost_track, mean_ci95, position_error_rms,
+                           tracking_rms)
 
 PAPER_FILE = Path(__file__).parent / "paper_results.toml"
 _CELL = {"x": Num(0, 10), "y": Num(0, 10), "z": Num(0, 10), "psi_deg": Num(0, 100)}
@@ -69,11 +70,12 @@ def _fly_one(job) -> dict:
     profile, scenario = _loaded(vehicle, scenario_arg)
     r = fly(FlightSetup(profile, scenario, s.gains, by_name(exp), seed=seed, **setup_kw))
     rms = tracking_rms(r)
+    pos = position_error_rms(rms)
     return {"experiment": exp, "scheme": s.label, "law": s.law, "gain_set": s.gain_set,
             "gains_file": s.gains, "scenario": scenario.name, "seed": seed,
             "diverged": r.diverged, "pose_lost": r.pose_lost, "takeoff_failed": r.takeoff_failed,
-            "flown_s": (r.steps - 1) / profile.rate_hz,
-            **rms, "pos": position_error_rms(rms), **{f"count_{k}": v for k, v in r.counters.items()}}
+            "lost_track": lost_track(pos), "flown_s": (r.steps - 1) / profile.rate_hz,
+            **rms, "pos": pos, **{f"count_{k}": v for k, v in r.counters.items()}}
 
 
 _CACHE: dict = {}
@@ -149,8 +151,11 @@ def summarize(rows: list[dict]) -> dict:
             mean, half = mean_ci95([r[key] for r in rs])
             cell[key] = (mean, half, len(rs))
         cell["diverged"] = sum(r["diverged"] for r in rs)
-        # any run without a score: diverged, ended by the pose's LAND failsafe, or never off the ground
-        cell["failed"] = sum(bool(r["diverged"] or r["pose_lost"] or r["takeoff_failed"]) for r in rs)
+        # any run without a score (diverged, ended by the pose's LAND failsafe, never off the ground) or one
+        # that stayed bounded off its trajectory (metrics.LOST_TRACK_POS_RMS_M; its score is kept)
+        cell["lost_track"] = sum(bool(r.get("lost_track", False)) for r in rs)
+        cell["failed"] = sum(bool(r["diverged"] or r["pose_lost"] or r["takeoff_failed"] or r.get("lost_track"))
+                             for r in rs)
         cell["pose_lost"] = sum(r["pose_lost"] for r in rs)
         cell["takeoff_failed"] = sum(r["takeoff_failed"] for r in rs)
         pos = np.array([r["pos"] for r in rs])
@@ -217,7 +222,7 @@ def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario
         if cell["failed"]:
             lines.append(f"  {s.label}: {cell['failed']} of {cell['x'][2]} runs failed: {cell['diverged']} diverged, "
                          f"{cell['pose_lost']} ended by the pose's LAND failsafe, {cell['takeoff_failed']} never "
-                         "took off")
+                         f"took off, {cell['lost_track']} lost the track (pos~ > {LOST_TRACK_POS_RMS_M:g} m)")
     return "\n".join(lines)
 
 

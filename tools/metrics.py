@@ -10,6 +10,11 @@ from tools.batch_flight import COL, FlightResult
 
 AXES = ("x", "y", "z", "psi")
 WINDOW_S = (10.0, 35.0)
+# A flight that stays bounded but tracks with a position error RMS above this has lost its trajectory (half
+# the lemniscate's x amplitude, a third of the circle's radius): a loop that lost stability and sits in a
+# bounded limit cycle (the tilt clamp and |u| <= 1 keep it far below the 10 m divergence rule). Counted as
+# a failed flight by the tuning rule and the experiment tables, its score kept.
+LOST_TRACK_POS_RMS_M = 0.25
 
 
 def tracking_rms(result: FlightResult, window: tuple[float, float] = WINDOW_S) -> dict[str, float]:
@@ -41,6 +46,12 @@ def tracking_rms(result: FlightResult, window: tuple[float, float] = WINDOW_S) -
 def position_error_rms(scores: dict[str, float]) -> float:
     """RMS of the 3-D position error vector [m]: sqrt(x~^2 + y~^2 + z~^2) of the per-axis RMS."""
     return math.sqrt(scores["x"] ** 2 + scores["y"] ** 2 + scores["z"] ** 2)
+
+
+def lost_track(pos_rms: float) -> bool:
+    """A bounded flight whose pos~ [m] says it did not track (LOST_TRACK_POS_RMS_M); False for inf (a
+    diverged or ended flight is counted as that)."""
+    return math.isfinite(pos_rms) and pos_rms > LOST_TRACK_POS_RMS_M
 
 
 def mean_ci95(values) -> tuple[float, float]:

@@ -27,7 +27,7 @@ from outer_loop.cycle import LOST_POSE_S, STALE_POSE_S
 from outer_loop.laws.grnn import condition_51
 from tools import stability
 from tools.experiment import flight_jobs, paper_results, ranking, run_all, run_jobs, scheme_of, summarize
-from tools.metrics import improvement_percent
+from tools.metrics import LOST_TRACK_POS_RMS_M, improvement_percent
 
 PRINTED = ("ecpd_paper", "amrc_paper", "annc_paper", "grnn_paper", "grnn_stable")
 TUNED = ("ecpd_rule", "amrc_rule", "annc_rule", "grnn_rule")
@@ -297,7 +297,8 @@ def claim_lines(ensemble_name: str, draws: int, workers) -> list[str]:
     if failed:
         lines += ["", "Failed test flights: " + "; ".join(
             f"`{g}` {exp} {c['failed']} of {c['x'][2]} ({c['diverged']} diverged, {c['pose_lost']} pose lost, "
-            f"{c['takeoff_failed']} no take-off)" for g, exp, c in failed) + "."]
+            f"{c['takeoff_failed']} no take-off, {c['lost_track']} lost the track: pos~ > "
+            f"{LOST_TRACK_POS_RMS_M:g} m)" for g, exp, c in failed) + "."]
     lines += ["", "### Control effort (the paper's Fig. 6)", "",
               "RMS of the thrust F [N] and the body torques tau [N m] each scheme made the rotors produce, on the "
               "same test draws (lemniscate / circle):", "",

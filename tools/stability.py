@@ -47,12 +47,21 @@ from scipy.linalg import solve_discrete_are
 from outer_loop.estimator import load_estimator
 from outer_loop.laws import NORMALIZED, Law
 from outer_loop.laws.grnn import TYPICAL
-from sitl.scenario import load_scenario
+from sitl.scenario import Scenario, load_scenario
 from sitl.vehicle_profile import load_profile
 
 P = np.poly1d
 S = P([1.0, 0.0])
 ONE = P([1.0])
+
+# The scenario fields this linear model reads (timing_of, Vehicle): a key, or a section's prefix. Of them,
+# the mocap latency only ever costs margin (the delay margin falls one for one with it).
+LINEAR_MODEL_KEYS = ("mocap.latency_s", "mocap.rate_hz", "plant.")
+WORSE_WHEN_HIGHER = ("mocap.latency_s",)
+
+
+def _scenario(scenario: str | Scenario) -> Scenario:
+    return scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
 
 
 def pade(delay: float, order: int | None = None) -> tuple[P, P]:
@@ -394,9 +403,10 @@ def accel_limit_margin(law: Law, veh: Vehicle, timing: Timing, est) -> float:
         veh.shaping_slowdown = 1.0
 
 
-def verdicts(gains: str | dict, scenario: str = "lab", vehicle: str = "qball2", control_rate_hz: float = 500.0):
+def verdicts(gains: str | dict, scenario: str | Scenario = "lab", vehicle: str = "qball2",
+             control_rate_hz: float = 500.0):
     law = Law(gains, np.random.default_rng(0))
-    profile, sc = load_profile(vehicle), load_scenario(scenario)
+    profile, sc = load_profile(vehicle), _scenario(scenario)
     veh = Vehicle(profile, sc)
     t = timing_of(sc, profile, control_rate_hz)
     est = load_estimator()
@@ -411,7 +421,7 @@ def verdicts(gains: str | dict, scenario: str = "lab", vehicle: str = "qball2", 
     return law, out, t
 
 
-def attitude_margins(gains: str | dict, scenario: str = "lab", vehicle: str = "qball2",
+def attitude_margins(gains: str | dict, scenario: str | Scenario = "lab", vehicle: str = "qball2",
                      control_rate_hz: float = 500.0) -> dict[str, float]:
     """Delay margins [s] (phase margin / crossover) of the attitude loops on the IMU: a direct law's own roll,
     pitch and yaw loops, and the vehicle's embedded loop (6) on roll and pitch ("embedded"), which the
@@ -419,7 +429,7 @@ def attitude_margins(gains: str | dict, scenario: str = "lab", vehicle: str = "q
     law = Law(gains, np.random.default_rng(0))
     if law.command_kind == NORMALIZED:
         return {}
-    profile, sc = load_profile(vehicle), load_scenario(scenario)
+    profile, sc = load_profile(vehicle), _scenario(scenario)
     veh = Vehicle(profile, sc)
     inner = delay(timing_of(sc, profile, control_rate_hz).inner_delay_s)
     lin = law.spec.linearization(law.values)

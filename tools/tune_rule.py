@@ -10,13 +10,17 @@ those components together. Then `refine` more, from a compass search that
 starts at the best feasible Sobol point (a global sample alone left sets 30 %
 better than its winner unfound). A candidate is feasible when
 1. every loop is stable, tools.stability's delay margin of the loops closed
-   through the mocap is at least the rule's floor on every axis, and a direct
+   through the mocap is at least the rule's floor on every axis of the base
+   plant, and at least the rule's corner floor at every corner of the
+   ensemble's ranges that the linear model reads (Ensemble.corners: the
+   highest latency, both ends of rotor bandwidth and mass); and a direct
    law's own roll, pitch and yaw loops keep at least the delay margin of the
-   embedded attitude loop it replaces (on the IMU:
-   tools.stability.attitude_margins); it is not flown otherwise; and
+   embedded attitude loop it replaces, on the base plant and at every corner
+   (on the IMU: tools.stability.attitude_margins); it is not flown otherwise;
 2. it flies every training draw of the ensemble (sitl.ensemble) on every
-   experiment without diverging, a LAND failsafe or a failed take-off (it is
-   dropped at its first failure).
+   experiment without diverging, a LAND failsafe, a failed take-off or losing
+   the track (pos~ above tools.metrics.LOST_TRACK_POS_RMS_M: a bounded limit
+   cycle); it is dropped at its first failure.
 Objective: the rule's percentile of pos~ over all those flights; the feasible
 candidate with the lowest wins (ties: the earlier). Every evaluation is
 appended to the cache (one JSON line: scheme, values, margin, objective), so a
@@ -48,8 +52,8 @@ from outer_loop.references import by_name
 from sitl.ensemble import load_ensemble
 from sitl.vehicle_profile import load_profile
 from tools.batch_flight import FlightSetup, fly
-from tools.metrics import position_error_rms, tracking_rms
-from tools.stability import attitude_margins, mocap_path_margin, verdicts
+from tools.metrics import lost_track, position_error_rms, tracking_rms
+from tools.stability import LINEAR_MODEL_KEYS, WORSE_WHEN_HIGHER, attitude_margins, mocap_path_margin, verdicts
 from tools.tune import apply, dump_gains, parse_grid
 
 RULE_PATH = Path(__file__).resolve().parent / "tuning.toml"
@@ -106,9 +110,11 @@ def candidates(rule: dict, scheme: str, budget: int) -> list[dict]:
 # Bump when what an evaluation means changes (feasibility, objective): older cache lines stop matching.
 # 4: the delay-margin floor is the mocap path's only; a direct law's attitude loops, yaw included, are held
 # to the embedded loop's margin (version 3 counted the yaw attitude loop against the mocap floor).
-RULE_VERSION = 4
+# 5: the margins are also held at the ensemble's corners, and a flight that loses the track fails.
+RULE_VERSION = 5
 # What of the rule's head an evaluation depends on (not the budget, the seed or the search).
-EVALUATION_KEYS = ("ensemble", "split", "draws", "experiments", "min_delay_margin_ms", "objective_percentile")
+EVALUATION_KEYS = ("ensemble", "split", "draws", "experiments", "min_delay_margin_ms",
+                   "corner_min_delay_margin_ms", "objective_percentile")
 
 
 def _key(scheme: str, values: dict, head: dict) -> str:
@@ -121,25 +127,39 @@ def evaluate(job) -> dict:
     """One candidate: its delay margin, then its training flights until the first failure; runs in a worker."""
     scheme, values, rule_head, vehicle = job
     ensemble = load_ensemble(rule_head["ensemble"])
-    margin = mocap_path_margin(verdicts(values, ensemble.base.path, vehicle)[1])
+    margin = mocap_path_margin(verdicts(values, ensemble.base, vehicle)[1])
     entry = {"scheme": scheme, "key": _key(scheme, values, rule_head), "values": values, "delay_margin_s": margin}
+
+    def infeasible(why: str, flights: int = 0) -> dict:
+        return entry | {"feasible": False, "why": why, "objective": math.inf, "flights": flights}
+
     if margin < rule_head["min_delay_margin_ms"] / 1e3:
-        return entry | {"feasible": False, "why": "delay margin", "objective": math.inf, "flights": 0}
-    att = attitude_margins(values, ensemble.base.path, vehicle)
-    if att:   # a direct law closes its own attitude loops: no less margin there than the embedded loop has
-        entry["attitude_margin_s"] = min(att["roll"], att["pitch"], att["yaw"])
-        if entry["attitude_margin_s"] < att["embedded"]:
-            return entry | {"feasible": False, "why": "attitude margin", "objective": math.inf, "flights": 0}
+        return infeasible("delay margin")
+    corners = ensemble.corners(LINEAR_MODEL_KEYS, WORSE_WHEN_HIGHER)
+    entry["corner_margin_s"] = min(mocap_path_margin(verdicts(values, c, vehicle)[1]) for c in corners)
+    if entry["corner_margin_s"] < rule_head["corner_min_delay_margin_ms"] / 1e3:
+        return infeasible("corner delay margin")
+    for k, plant in enumerate([ensemble.base] + corners):
+        att = attitude_margins(values, plant, vehicle)
+        if not att:
+            break   # a normalized law: the vehicle's embedded loop closes the attitude
+        # a direct law closes its own attitude loops: no less margin there than the embedded loop has
+        own = min(att["roll"], att["pitch"], att["yaw"])
+        if k == 0:
+            entry["attitude_margin_s"] = own
+        if own < att["embedded"]:
+            return infeasible("attitude margin" + ("" if k == 0 else " (corner)"))
     profile = load_profile(vehicle)
     pos = []
     for draw in ensemble.draws(profile, rule_head["split"], int(rule_head["draws"])):
         for exp in rule_head["experiments"]:
             r = fly(FlightSetup(profile, draw.scenario, values, by_name(exp), seed=draw.seed))
-            if r.diverged or r.pose_lost or r.takeoff_failed:
-                why = "diverged" if r.diverged else "pose lost" if r.pose_lost else "no take-off"
-                return entry | {"feasible": False, "why": f"{why}: {exp}, {draw.split} draw {draw.index}",
-                                "objective": math.inf, "flights": len(pos) + 1}
-            pos.append(position_error_rms(tracking_rms(r)))
+            p = position_error_rms(tracking_rms(r))
+            if r.diverged or r.pose_lost or r.takeoff_failed or lost_track(p):
+                why = ("diverged" if r.diverged else "pose lost" if r.pose_lost else "no take-off"
+                       if r.takeoff_failed else "lost the track")
+                return infeasible(f"{why}: {exp}, {draw.split} draw {draw.index}", len(pos) + 1)
+            pos.append(p)
     return entry | {"feasible": True, "why": "", "flights": len(pos),
                     "objective": float(np.percentile(pos, rule_head["objective_percentile"]))}
 
@@ -298,7 +318,7 @@ def main(argv=None) -> int:
     head = rule["rule"]
     print(f"rule: {head['ensemble']} {head['split']} draws 0-{head['draws'] - 1}, {', '.join(head['experiments'])}; "
           f"the base, {budget} Sobol candidates and {refine} compass-search points per scheme; feasible: delay margin >= {head['min_delay_margin_ms']:g} ms "
-          f"and no failed flight; objective: p{head['objective_percentile']} of pos~  "
+          f"(>= {head['corner_min_delay_margin_ms']:g} ms at the ensemble's corners) and no failed flight; objective: p{head['objective_percentile']} of pos~  "
           f"({time.perf_counter() - t0:.0f} s)")
     print(f"{'scheme':8}{'feasible':>10}{'base objective':>16}{'sampled best':>14}{'best objective':>16}"
           f"{'its margin':>12}  why the base is out (if it is)")
