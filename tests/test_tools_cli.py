@@ -164,3 +164,24 @@ def test_every_installed_program_answers_help():
         with pytest.raises(SystemExit) as done:
             main(["--help"])
         assert done.value.code == 0, name
+
+
+def test_compile_venv_skips_only_what_no_process_imports(tmp_path):
+    from tools.compile_venv import SKIPPED, main
+    sp = "/x/.venv/lib/python3.11/site-packages/"
+    for kept in ("pymavlink/dialects/v20/ardupilotmega.py", "pymavlink/dialects/v10/ardupilotmega.py",
+                 "pymavlink/dialects/v20/common.py", "pymavlink/dialects/v20/__init__.py", "pymavlink/mavutil.py",
+                 "numpy/testing/__init__.py", "scipy/signal/_ltisys.py", "_pytest/main.py"):
+        assert not SKIPPED.search(sp + kept), kept
+    for skipped in ("pymavlink/dialects/v20/all.py", "pymavlink/dialects/v10/storm32.py",
+                    "scipy/optimize/tests/test_minimize.py", "numba/tests/test_x.py", "pip/_internal/main.py",
+                    "setuptools/dist.py"):
+        assert SKIPPED.search(sp + skipped), skipped
+    # a tree with one good and one broken module: compiled where it can be, the failure reported
+    lib = tmp_path / "venv" / "lib" / "python3.11" / "site-packages"
+    lib.mkdir(parents=True)
+    (lib / "good.py").write_text("X = 1\n")
+    assert main([str(tmp_path / "venv")]) == 0 and list((lib / "__pycache__").glob("good.*.pyc"))
+    (lib / "bad.py").write_text("def (:\n")
+    assert main([str(tmp_path / "venv")]) == 1
+    assert main([str(tmp_path / "nothing")]) == 2

@@ -1,0 +1,46 @@
+"""Byte-compile a virtual environment on every core, less what no process of the project imports.
+
+    python -m tools.compile_venv [VENV]      (default: the running interpreter's prefix)
+
+Why at all: where PYTHONDONTWRITEBYTECODE is set (as on the CI machine) Python never writes a .pyc, so
+every process the suite starts (several hundred) would compile scipy, numba and pymavlink from source on
+import. pip compiles one file at a time; compileall's workers use every core.
+
+Why not everything: pymavlink ships every dialect pre-generated, 36 MB of source next to the two
+`ardupilotmega` modules (v1, v2) the programs, MAVProxy and MAVSDK's tests import; the packages' own test
+suites and pip's and setuptools' sources are never imported by a run. Together they are about half of the
+venv's Python source. A module left out still imports: it is compiled in memory when imported.
+"""
+from __future__ import annotations
+
+import argparse
+import compileall
+import re
+import sys
+from pathlib import Path
+
+# Searched in each file's full path (compileall's rx).
+SKIPPED = re.compile(
+    r"/pymavlink/dialects/v[12]0/(?!(ardupilotmega|common|minimal|__init__)\.py$)"
+    r"|/site-packages/[^/]+/(.+/)?tests/"
+    r"|/site-packages/(pip|setuptools)/")
+
+
+def compile_venv(venv: Path, workers: int = 0) -> bool:
+    """compileall over the venv's lib directory, quietly; False if a file failed to compile."""
+    return bool(compileall.compile_dir(venv / "lib", quiet=1, workers=workers, rx=SKIPPED))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("venv", nargs="?", default=sys.prefix)
+    args = ap.parse_args(argv)
+    venv = Path(args.venv)
+    if not (venv / "lib").is_dir():
+        print(f"compile_venv: {venv} has no lib directory: not a virtual environment", file=sys.stderr)
+        return 2
+    return 0 if compile_venv(venv) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
