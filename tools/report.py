@@ -311,14 +311,20 @@ def claim_lines(ensemble_name: str, draws: int, workers) -> list[str]:
     lines += ["", "### Margins", "",
               "Delay margin of the mocap path (tools.stability: the smallest over the loops closed through the "
               "mocap of the added latency at which one goes unstable) and, for a direct law, of its own attitude "
-              "loops on the IMU beside the embedded loop's it replaces:", "",
-              "| gain set | mocap-path delay margin [ms] | attitude-loop margin (roll, pitch, yaw) [ms] | embedded "
-              "loop's [ms] |", "|---|---|---|---|"]
+              "loops on the IMU beside the embedded loop's it replaces; on the base plant and, for the mocap "
+              "path, the smallest over the ensemble's corners (its highest latency with both ends of rotor "
+              "bandwidth and of mass):", "",
+              "| gain set | mocap-path delay margin [ms] | at the ensemble's corners [ms] | attitude-loop margin "
+              "(roll, pitch, yaw) [ms] | embedded loop's [ms] |", "|---|---|---|---|---|"]
+
+    def margin_ms(m: float) -> str:
+        return "unstable" if m == 0 else f"{m * 1e3:.1f}"
+
     for g in names:
-        _, vs, _ = stability.verdicts(g, ensemble.base.path)
-        dm = stability.mocap_path_margin(vs)
-        att = stability.attitude_margins(g, ensemble.base.path)
-        lines.append(f"| `{g}` | {'unstable' if dm == 0 else f'{dm * 1e3:.1f}'} | "
+        _, vs, _ = stability.verdicts(g, ensemble.base)
+        att = stability.attitude_margins(g, ensemble.base)
+        lines.append(f"| `{g}` | {margin_ms(stability.mocap_path_margin(vs))} | "
+                     f"{margin_ms(stability.corner_margin(g, ensemble))} | "
                      + (f"{att['roll'] * 1e3:.1f}, {att['pitch'] * 1e3:.1f}, {att['yaw'] * 1e3:.1f} | "
                         f"{att['embedded'] * 1e3:.1f}" if att else "- (the embedded loop's) | -") + " |")
     return lines
@@ -332,9 +338,12 @@ def rule_lines() -> list[str]:
             f"command and its point in the box): every scheme evaluates its base set, {head['budget']} Sobol "
             f"points of its box (seeded {head['seed']}) and {head.get('refine', 0)} compass-search points on "
             f"{head['draws']} {head['split']} draws of the ensemble `{head['ensemble']}` ({', '.join(head['experiments'])}); "
-            f"feasible only with a mocap-path delay margin of at least {head['min_delay_margin_ms']:g} ms, for a "
-            "direct law an attitude loop with at least the embedded loop's margin, and no failed flight; the "
-            f"objective is the p{head['objective_percentile']} of pos~ over those flights. ECPD is tuned too."]
+            f"feasible only with a mocap-path delay margin of at least {head['min_delay_margin_ms']:g} ms on the "
+            f"base plant and {head['corner_min_delay_margin_ms']:g} ms at every corner of the ensemble the linear "
+            "model reads (the highest latency, both ends of rotor bandwidth and of mass), for a direct law "
+            "attitude loops with at least the embedded loop's margin there too, and no failed flight (diverged, "
+            f"ended by a failsafe, or off its track: pos~ > {LOST_TRACK_POS_RMS_M:g} m); the objective is the "
+            f"p{head['objective_percentile']} of pos~ over those flights. ECPD is tuned too."]
 
 
 def load_gains(gain_set: str) -> dict:

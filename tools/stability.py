@@ -453,6 +453,17 @@ def mocap_path_margin(vs: list[AxisVerdict]) -> float:
     return min((v.delay_margin_s for v in sel if v.case != IMU_LOOP), default=math.inf)
 
 
+def ensemble_corners(ensemble) -> list[Scenario]:
+    """The corners of a plant ensemble (sitl.ensemble) that this model can tell apart: every end of the ranges
+    it reads, the latency at its high end only."""
+    return ensemble.corners(LINEAR_MODEL_KEYS, WORSE_WHEN_HIGHER)
+
+
+def corner_margin(gains: str | dict, ensemble, vehicle: str = "qball2", control_rate_hz: float = 500.0) -> float:
+    """The smallest mocap-path delay margin [s] over the ensemble's corners (0 if unstable at any)."""
+    return min(mocap_path_margin(verdicts(gains, c, vehicle, control_rate_hz)[1]) for c in ensemble_corners(ensemble))
+
+
 def smallest_margin(vs: list[AxisVerdict], axes=AXES) -> float:
     """The deciding cases' smallest delay margin over `axes` [s]; 0 if any of them is unstable."""
     sel = [v for v in deciding(vs) if v.axis in axes]

@@ -53,7 +53,7 @@ from sitl.ensemble import load_ensemble
 from sitl.vehicle_profile import load_profile
 from tools.batch_flight import FlightSetup, fly
 from tools.metrics import lost_track, position_error_rms, tracking_rms
-from tools.stability import LINEAR_MODEL_KEYS, WORSE_WHEN_HIGHER, attitude_margins, mocap_path_margin, verdicts
+from tools.stability import attitude_margins, corner_margin, ensemble_corners, mocap_path_margin, verdicts
 from tools.tune import apply, dump_gains, parse_grid
 
 RULE_PATH = Path(__file__).resolve().parent / "tuning.toml"
@@ -135,11 +135,10 @@ def evaluate(job) -> dict:
 
     if margin < rule_head["min_delay_margin_ms"] / 1e3:
         return infeasible("delay margin")
-    corners = ensemble.corners(LINEAR_MODEL_KEYS, WORSE_WHEN_HIGHER)
-    entry["corner_margin_s"] = min(mocap_path_margin(verdicts(values, c, vehicle)[1]) for c in corners)
+    entry["corner_margin_s"] = corner_margin(values, ensemble, vehicle)
     if entry["corner_margin_s"] < rule_head["corner_min_delay_margin_ms"] / 1e3:
         return infeasible("corner delay margin")
-    for k, plant in enumerate([ensemble.base] + corners):
+    for k, plant in enumerate([ensemble.base] + ensemble_corners(ensemble)):
         att = attitude_margins(values, plant, vehicle)
         if not att:
             break   # a normalized law: the vehicle's embedded loop closes the attitude
