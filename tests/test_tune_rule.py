@@ -144,8 +144,10 @@ def test_the_compass_search_spends_exactly_its_budget_and_walks_downhill():
 
 
 def test_the_second_stage_refines_the_best_feasible_candidate_and_resumes_from_the_cache(tmp_path):
-    rule, cache = _small(load_rule()), tmp_path / "cache.jsonl"
-    first = tune(rule, ["grnn"], 4, cache, workers=1, progress=lambda m: None, refine=3)["grnn"]
+    # the mechanics on ECPD, the cheapest law to fly, with the corner floor off so that its first four Sobol
+    # points hold a feasible one to refine
+    rule, cache = _small(load_rule(), corner_min_delay_margin_ms=0.0), tmp_path / "cache.jsonl"
+    first = tune(rule, ["ecpd"], 4, cache, workers=1, progress=lambda m: None, refine=3)["ecpd"]
     sampled = [e for e in first[1:5] if e["feasible"]]
     assert sampled, "no feasible Sobol candidate on the small rule: nothing to refine"
     assert len(first) == 8
@@ -153,8 +155,8 @@ def test_the_second_stage_refines_the_best_feasible_candidate_and_resumes_from_t
     for e in first[5:]:   # the first poll: one axis moved by the first step
         moved = np.abs(np.array(e["u"]) - start)
         assert np.count_nonzero(moved) == 1 and moved.max() <= REFINE_STEP + 1e-12
-        assert e["values"] == gains_at(rule, "grnn", e["u"])
+        assert e["values"] == gains_at(rule, "ecpd", e["u"])
     said = []
-    again = tune(rule, ["grnn"], 4, cache, workers=1, progress=said.append, refine=3)["grnn"]
+    again = tune(rule, ["ecpd"], 4, cache, workers=1, progress=said.append, refine=3)["ecpd"]
     assert "0 to evaluate" in said[0] and not any("evaluated" in m for m in said)
     assert [e["u"] for e in again] == [e["u"] for e in first]
