@@ -1,5 +1,16 @@
-"""Suite-wide set-up: the numba cache is filled once, by the controller, before the xdist workers start."""
+"""Suite-wide set-up: the numba cache is filled once, by the controller, before the xdist workers start; the
+files run longest first."""
 from __future__ import annotations
+
+from pathlib import Path
+
+# The files that take longest (pytest --durations=0, idle, 2 cores), longest first: the workers take whole
+# files in this order, then the rest in collection order, so no long file starts last and leaves two workers
+# idle. Only the order depends on this list: a stale entry costs time, never a result.
+LONGEST_FIRST = ("test_live_flight.py", "test_tools_cli.py", "test_live_stress.py", "test_tune_rule.py",
+                 "test_sitl_protocol.py", "test_sitl_clients.py", "test_mocap_bridge.py", "test_impairment.py",
+                 "test_mavlink_impairment_proxy.py", "test_trajectories.py", "test_vision_forwarder.py",
+                 "test_telemetry_bridge.py", "test_impairment_bridge.py")
 
 
 def pytest_configure(config):
@@ -8,3 +19,9 @@ def pytest_configure(config):
     from tools.warm_cache import warm
 
     warm()
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
+    order = {item: n for n, item in enumerate(items)}
+    items.sort(key=lambda item: (rank.get(Path(str(item.fspath)).name, len(rank)), order[item]))

@@ -4,7 +4,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import t as student_t
+# Student's t quantile from scipy.special: scipy.stats would cost every tool process 0.5 s more to import
+from scipy.special import stdtrit
 
 from tools.batch_flight import COL, FlightResult
 
@@ -61,7 +62,7 @@ def mean_ci95(values) -> tuple[float, float]:
         return math.inf, 0.0
     if len(v) < 2:
         return float(v.mean()), 0.0
-    half = float(student_t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / math.sqrt(len(v)))
+    half = float(stdtrit(len(v) - 1, 0.975) * v.std(ddof=1) / math.sqrt(len(v)))
     return float(v.mean()), half
 
 
