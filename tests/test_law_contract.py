@@ -10,7 +10,7 @@ import pytest
 from bridge.config import ConfigError, load_toml
 from outer_loop.laws import DIRECT, LAWS, NORMALIZED, Law, default_gain_sets, gains_path
 from outer_loop.laws.common import STATE_SIZE
-from outer_loop.laws.dispatch import law_step
+from outer_loop.laws.dispatch import law_step, slots
 from sitl.vehicle_profile import load_profile
 
 
@@ -38,7 +38,7 @@ def test_each_spec_declares_its_gains_once_and_its_default_set_flies(name):
     cmd = law.step(state, ref, 0.002)
     assert cmd.valid and cmd.kind == spec.command_kind and np.all(np.isfinite(cmd.values))
     out = np.zeros(4)
-    assert law_step(again.gains, again.memory, state, ref, 0.002, out) and np.allclose(out, cmd.values)
+    assert law_step(*slots(again), state, ref, 0.002, out) and np.allclose(out, cmd.values)
     # a non-finite input is never flown
     state[0] = np.nan
     assert not law.step(state, ref, 0.002).valid

@@ -1,4 +1,4 @@
-"""The experiment, tuning and benchmark commands, run as a user runs them."""
+"""The experiment and benchmark commands, run as a user runs them (the tuners: tests/test_tuners_cli.py)."""
 from __future__ import annotations
 
 import json
@@ -7,9 +7,6 @@ import sys
 
 import numpy as np
 import pytest
-
-from bridge.config import load_toml
-from outer_loop.laws import Law
 
 
 def run(*args, cwd=None):
@@ -59,17 +56,6 @@ def test_experiment_refuses_a_bad_gain_file(tmp_path):
     assert f"{bad}: k_p[3] is not finite" in p.stderr
 
 
-def test_tuner_writes_a_loadable_gain_file_with_its_provenance(tmp_path):
-    out = tmp_path / "grnn_try.toml"
-    p = run("tools.tune_grnn", "--grid", "b1=2.5", "--grid", "b3=2", "--grid", "init_rho=3",
-            "--seeds", "1", "--workers", "1", "--out", str(out))
-    assert p.returncode == 0, p.stderr
-    values = load_toml(out)
-    assert values["name"] == "grnn_try" and values["b1"] == 2.5 and values["b3"] == 2.0
-    assert "tools.tune_grnn --grid b1=2.5" in values["source"]
-    assert "network off" in values["source"]
-    Law(out, np.random.default_rng(0))  # valid
-
 
 def test_benchmark_reports_median_and_real_time_factor():
     p = run("tools.bench_batch", "--runs", "5", "--duration", "5")
@@ -92,19 +78,6 @@ def test_monte_carlo_reports_95_percent_intervals_that_match_the_runs(tmp_path):
         assert f"{x.mean():.4f}±{half:.4f}" in p.stdout
         assert len(set(x)) == 3          # the seeds really vary the runs
 
-
-def test_generic_tuner_applies_its_robustness_rule_and_records_it(tmp_path):
-    out = tmp_path / "annc_try.toml"
-    p = run("tools.tune", "--base", "annc_paper", "--grid", "k_v=1.257,8", "--seeds", "1",
-            "--experiments", "hover", "--workers", "1", "--out", str(out))
-    assert p.returncode == 0, p.stderr
-    values = load_toml(out)
-    # k_v = 8 is unstable by the linear analysis (and in simulation): never chosen
-    assert values["k_v"] == 1.257 and values["name"] == "annc_try"
-    assert "delay margin >= 35 ms" in values["source"] and "tools.tune --base annc_paper" in values["source"]
-    lines = [line for line in p.stdout.splitlines() if line.strip().startswith("8 ")]
-    assert lines and "inf" in lines[0]
-    Law(out, np.random.default_rng(0))
 
 
 @pytest.mark.slow   # minutes of batch flights on both cores: by hand, with the report it checks

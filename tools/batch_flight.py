@@ -60,7 +60,7 @@ from outer_loop.flight_plan import (HOLD_S, TAKEOFF_TIMEOUT_S, liftoff_climb, ne
                                     plan_on_ground, plan_phase, plan_reference, plan_start, plan_takeoff_failed,
                                     trajectory_time)
 from outer_loop.laws import Law
-from outer_loop.laws.dispatch import law_step
+from outer_loop.laws.dispatch import law_step, slots
 from outer_loop.laws.common import NORMALIZED, STATE_SIZE
 from outer_loop.references import Reference, reference_at
 from sitl.ground import ground_contact
@@ -101,7 +101,7 @@ _WIRE_ATTITUDE, _WIRE_CONTROLS = 0, 1
 
 
 @njit(cache=True)
-def _fly(law_gains, law_mem, command_kind,
+def _fly(law_id, law_gains, law_mem, command_kind,
          plant, ep, dp, est_params, est_mem, ref, plan, start_w, preflight_s, events_on_trajectory,
          enc_scale, enc_direct, veh_climb, veh_direct, yaw_tc_s, guid_timeout_s, thrust_max_n, vp,
          x, n_steps, dt, substeps, control_divider, log_divider, mocap_period,
@@ -189,7 +189,7 @@ def _fly(law_gains, law_mem, command_kind,
             lifting = plan_ph == TAKEOFF and plan_on_ground(plan) and command_kind == NORMALIZED
             ok = True
             if TAKEOFF <= plan_ph <= HOLD and usable and not lifting:
-                ok = law_step(law_gains, law_mem, est, r12, dt_control, cmd)
+                ok = law_step(law_id, law_gains, law_mem, est, r12, dt_control, cmd)
                 if not ok:
                     counters[4] += 1
             phase, failsafe, action = decide(plan_ph, age, stale_pose_s, lost_pose_s, ok, False,
@@ -454,7 +454,7 @@ def fly(setup: FlightSetup) -> FlightResult:
     # Each link's delay line holds what is in flight at once: its longest latency's worth of samples.
     pose_cap = int(np.max(mocap.latency_s, initial=0.0) / mocap_period) + 8
     cmd_cap = int(np.max(cmd_delay, initial=0.0) / (dt * control_div)) + 8
-    steps, status = _fly(law.gains, law.memory, law.command_kind,
+    steps, status = _fly(*slots(law), law.command_kind,
                          plant, ep, dp, setup.estimator._replace(accel_max=accel_bound(profile.values)),
                          est_mem, setup.reference, plan, np.zeros(4), setup.preflight_s,
                          scenario.event_clock == "trajectory", *path,

@@ -4,7 +4,7 @@
 
 A fresh checkout has no compiled kernels: the first batch flight, sitl or
 outer-loop compiles them. The test suite runs this once before its workers
-start (tests/conftest.py), so three workers and the processes they spawn load
+start (tests/conftest.py), so the workers and the processes they spawn load
 the cache instead of each compiling the same kernels at once.
 """
 from __future__ import annotations
@@ -36,24 +36,16 @@ def _fly_briefly(names: tuple[str, ...]) -> None:
                             duration_s=0.1, settle_s=0.0))
 
 
-def warm(workers: int = 2) -> float:
-    """Fly each of the paper's laws' batch flight briefly on every shipped vehicle class (the model, the estimator,
-    the laws, the command path, the vertical controller), split over `workers` processes; returns the seconds
-    it took.
-    The batch loop is compiled once per law (it is typed on the law's gains), so the laws are what is split:
-    with an empty cache, two processes took 37-41 s here where one took 58 s."""
+def warm() -> float:
+    """Fly the paper's first law's batch flight briefly on every shipped vehicle class (the model, the estimator,
+    every law, the command path, the vertical controller: the batch loop is compiled once for all the laws,
+    outer_loop.laws.dispatch); returns the seconds it took. In a process of its own: the caller (pytest's
+    controller, say) may hold threads that a fork would copy half-alive, and need not hold the compiler."""
     from outer_loop.laws import PAPER_SCHEMES
 
-    # The like-for-like variants (amrc_embedded, annc_embedded) compile on first use: only the tuner and the
-    # report fly them, and each law costs this warm-up about 9 s of compiling.
-    names = [*PAPER_SCHEMES, ARDUCOPTER]
-    groups = [tuple(names[i::workers]) for i in range(workers)]
     t0 = time.perf_counter()
-    if workers <= 1:
-        _fly_briefly(tuple(names))
-    else:   # spawn: the caller (pytest's controller, say) may hold threads a fork would copy half-alive
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            list(pool.map(_fly_briefly, groups))
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        pool.submit(_fly_briefly, (PAPER_SCHEMES[0], ARDUCOPTER)).result()
     return time.perf_counter() - t0
 
 

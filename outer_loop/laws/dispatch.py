@@ -1,32 +1,62 @@
-"""One compiled entry point for every law: `law_step` picks the kernel from the type of the gains.
+"""One compiled entry point for every law: law_step(law_id, gains, memories, state, ref, dt, out).
 
-Compiled loops (tools.batch_flight) call law_step(gains, memory, state, ref, dt, out)
-instead of taking the kernel as a function argument: numba resolves the
-overload at compile time from the gains' record class (the registry's: each
-law's spec names its record and its kernel), and the loop stays cacheable on
-disk (a function-typed argument is not).
+The batch loop (tools.batch_flight) is compiled once for all the laws: it takes every law's gains record and
+memory as two tuples (`slots`: the flown law's own, and a placeholder for each of the others that is never
+stepped) with the flown law's index, and law_step calls that law's kernel. Typed on the flown law's record
+instead, the loop was compiled again for each law (about 8 s apiece on 2 cores); a function-typed argument
+would not be cacheable on disk.
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
+import numpy as np
 from numba import types
 from numba.extending import overload
 
-from outer_loop.laws import LAWS
+from outer_loop.laws import LAWS, Law
 
-_BY_RECORD = {spec.gains.record: spec.kernel for spec in LAWS.values()}
+ORDER = tuple(LAWS)   # law_id -> the law's name
 
 
-def law_step(gains, mem, state, ref, dt, out):
+def law_id(name: str) -> int:
+    return ORDER.index(name)
+
+
+@lru_cache(maxsize=None)
+def _placeholders() -> tuple[tuple, tuple]:
+    """Every law's default gains and a memory for them: the loop's argument types, never stepped."""
+    laws = [Law(LAWS[name].default_gains, np.random.default_rng(0)) for name in ORDER]
+    return tuple(law.gains for law in laws), tuple(law.memory for law in laws)
+
+
+def slots(law: Law) -> tuple[int, tuple, tuple]:
+    """(law_id, gains, memories) for the batch loop: the law's own record and memory in its slot."""
+    k = law_id(law.name)
+    gains, memories = _placeholders()
+    return k, gains[:k] + (law.gains,) + gains[k + 1:], memories[:k] + (law.memory,) + memories[k + 1:]
+
+
+def law_step(law_id, gains, memories, state, ref, dt, out):
     """Pure-Python form, for callers outside compiled code."""
-    return _BY_RECORD[type(gains)](gains, mem, state, ref, dt, out)
+    return LAWS[ORDER[law_id]].kernel(gains[law_id], memories[law_id], state, ref, dt, out)
+
+
+def _chain(kernels):
+    """impl(law_id, ...): `if law_id == i: return kernel_i(gains[i], memories[i], ...)` for every law. A tuple
+    of records of different types is indexed by constants only, hence the generated branches."""
+    lines = ["def impl(law_id, gains, memories, state, ref, dt, out):"]
+    for i in range(len(kernels)):
+        lines += [f"    if law_id == {i}:",
+                  f"        return kernel_{i}(gains[{i}], memories[{i}], state, ref, dt, out)"]
+    lines.append("    return False")
+    namespace = {f"kernel_{i}": k for i, k in enumerate(kernels)}
+    exec("\n".join(lines), namespace)   # noqa: S102 (our own text, built from the registry above)
+    return namespace["impl"]
 
 
 @overload(law_step)
-def _law_step(gains, mem, state, ref, dt, out):
-    if not isinstance(gains, types.BaseNamedTuple) or gains.instance_class not in _BY_RECORD:
+def _law_step(law_id, gains, memories, state, ref, dt, out):
+    if not (isinstance(law_id, types.Integer) and isinstance(gains, types.BaseTuple) and len(gains) == len(ORDER)):
         return None
-    kernel = _BY_RECORD[gains.instance_class]
-
-    def impl(gains, mem, state, ref, dt, out):
-        return kernel(gains, mem, state, ref, dt, out)
-    return impl
+    return _chain([LAWS[name].kernel for name in ORDER])

@@ -1,0 +1,32 @@
+"""tools.tune_rule end to end, as a user runs it (a file of its own: the suite's longest single test)."""
+from __future__ import annotations
+
+
+def test_the_command_in_a_tuned_files_source_writes_the_same_file_again(tmp_path):
+    """End to end on a small rule (one training draw, one experiment, a budget of 4 + 2): the file tools.tune_rule
+    writes names the command that made it, and that command makes it again, byte for byte."""
+    import re
+    import shlex
+    import subprocess
+    import sys
+
+    from tests.sitl_harness import ROOT
+
+    rule = (ROOT / "tools" / "tuning.toml").read_text()
+    rule = re.sub(r"^draws = .*$", "draws = 1", rule, flags=re.M)
+    rule = re.sub(r'^experiments = .*$', 'experiments = ["lemniscate"]', rule, flags=re.M)
+    (tmp_path / "small.toml").write_text(rule)
+
+    def run(args):
+        p = subprocess.run([sys.executable, "-m", "tools.tune_rule", *args], cwd=ROOT, capture_output=True,
+                           text=True, timeout=300)
+        assert p.returncode == 0, p.stderr
+        return p.stdout
+
+    run(["--rule", str(tmp_path / "small.toml"), "--schemes", "ecpd", "--budget", "4", "--refine", "2", "--cache", "",
+         "--workers", "1", "--out-dir", str(tmp_path / "a")])
+    first = (tmp_path / "a" / "ecpd_rule.toml").read_text()
+    command = re.search(r"Found by `python -m tools\.tune_rule ([^`]*)`", first).group(1)
+    again = [str(tmp_path / "b") if a == str(tmp_path / "a") else a for a in shlex.split(command)]
+    run(again)
+    assert (tmp_path / "b" / "ecpd_rule.toml").read_text() == first.replace(str(tmp_path / "a"), str(tmp_path / "b"))
