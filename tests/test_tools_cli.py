@@ -56,7 +56,6 @@ def test_experiment_refuses_a_bad_gain_file(tmp_path):
     assert f"{bad}: k_p[3] is not finite" in p.stderr
 
 
-
 def test_benchmark_reports_median_and_real_time_factor():
     p = run("tools.bench_batch", "--runs", "5", "--duration", "5")
     assert p.returncode == 0, p.stderr
@@ -67,7 +66,7 @@ def test_monte_carlo_reports_95_percent_intervals_that_match_the_runs(tmp_path):
     from scipy import stats
 
     p = run("tools.experiment", "--experiments", "circle", "--seeds", "3", "--no-figures", "--workers", "2",
-            "--out", str(tmp_path))
+            "--duration", "12", "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
     rows = json.loads((tmp_path / "results.json").read_text())
     assert len(rows) == 4 * 3 and {r["law"] for r in rows} == {"ecpd", "amrc", "annc", "grnn"}
