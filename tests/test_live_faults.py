@@ -162,7 +162,7 @@ def test_live_flight_through_the_impaired_pose_path_matches_batch(tmp_path, impa
     run by hand with -m slow)."""
     r = fly_live("grnn", "lemniscate", "lab", 0, tmp_path, impairment=impairment)
     assert r["returncode"] == 0, r["stderr"]
-    batch = batch_score("grnn_stable", "lemniscate", "lab", 0, impairment)
+    batch = batch_score("grnn_stable", "lemniscate", "lab", 0, impairment, preflight_s=r["plan_zero_sim_s"])
     assert r["score"]["pos"] == pytest.approx(batch["pos"], rel=0.25)
 
 

@@ -12,6 +12,7 @@ import pytest
 from outer_loop.flight_log import COL, read_log
 from tests.live_harness import fly, lands_disarms_and_matches_the_batch_run
 from tools.batch_flight import PREFLIGHT_S
+from tools.live_experiment import plan_zero_sim_s
 
 
 @pytest.fixture(scope="module")
@@ -32,13 +33,12 @@ def test_live_grnn_lands_disarms_and_matches_the_batch_run_on_every_axis(live):
 
 
 def test_the_batch_flight_starts_its_plan_when_the_live_one_does(live):
-    """tools.batch_flight.PREFLIGHT_S is where the live pair's plan starts on sitl's clock (its default
-    warm-up, then the outer loop's reads, poses, mode change and arming)."""
+    """tools.batch_flight.PREFLIGHT_S is where the lockstep pair's plan starts on sitl's clock (its default
+    warm-up, then the outer loop's reads, poses, mode change and arming); a real-time pair starts later
+    (the outer loop's start-up) and live-experiment flies its batch twin from where it did."""
     rep = json.loads((live["out"] / "sitl-grnn-lemniscate.json").read_text())
     _, log = read_log(live["grnn"]["log"])
-    plan_zero_rt = log[0, COL["realtime"]] - log[0, COL["t_plan"]]
-    plan_zero_sim = (plan_zero_rt - rep["clock"]["sim_zero_realtime_ns"] / 1e9) * rep["clock"]["speed"]
-    assert plan_zero_sim == pytest.approx(PREFLIGHT_S, abs=0.01)
+    assert plan_zero_sim_s(rep, log) == pytest.approx(PREFLIGHT_S, abs=0.01)
 
 
 def test_the_aligned_outer_loop_delivers_one_command_to_every_tick(live):

@@ -53,7 +53,8 @@ def main(argv=None) -> int:
             live = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, Path(tmp), impairment=profile,
                             extra_outer=("--report", str(report)))
             events = json.loads(report.read_text())["failsafe_events"] if report.exists() else {}
-        batch = batch_score(gains, args.trajectory, args.scenario, args.seed, profile)
+        batch = batch_score(gains, args.trajectory, args.scenario, args.seed, profile,
+                            preflight_s=live.get("plan_zero_sim_s"))   # this flight's batch twin
         failsafes = {k: v for k, v in events.items() if k != "planned_land"}
         if live.get("score") is None:
             print(f"{profile:16s}" + f"{'no score: ' + str(live.get('score_error') or live['returncode']):>48s}"

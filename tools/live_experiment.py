@@ -98,9 +98,10 @@ def score_window(duration: float) -> tuple[float, float]:
 
 
 def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int, impairment: str | None = None,
-                duration: float = WINDOW_S[1], settle_s: float = 4.0) -> dict:
-    """The batch flight standing for a live one (the same plan: settle_s as outer-loop's --settle), scored
-    over the same window."""
+                duration: float = WINDOW_S[1], settle_s: float = 4.0, preflight_s: float | None = None) -> dict:
+    """The batch flight standing for a live one (the same plan: settle_s as outer-loop's --settle; preflight_s
+    when the live plan started on sitl's clock, plan_zero_sim_s: tools.batch_flight.PREFLIGHT_S, the lockstep
+    pair's, by default), scored over the same window."""
     from sitl.scenario import load_scenario
     from sitl.vehicle_profile import load_profile
     from tools.batch_flight import FlightSetup, fly
@@ -108,9 +109,10 @@ def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int, im
 
     from bridge.impairment import load_impairment
 
+    timing = {} if preflight_s is None else {"preflight_s": preflight_s}
     r = fly(FlightSetup(load_profile("qball2"), load_scenario(scenario), scheme_gains, by_name(trajectory), seed=seed,
                         duration_s=duration, impairment=load_impairment(impairment) if impairment else None,
-                        settle_s=settle_s))
+                        settle_s=settle_s, **timing))
     rms = tracking_rms(r, score_window(duration))
     return rms | {"pos": position_error_rms(rms), "diverged": r.diverged}
 
@@ -209,6 +211,10 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     sitl_report_path = out / f"sitl-{scheme}-{trajectory}.json"
     if sitl_report_path.exists():
         result["events"] = events_alignment(json.loads(sitl_report_path.read_text()), scenario)
+        if log_path.exists() and log_path.stat().st_size > 0:
+            _, rows = read_log(log_path)
+            if len(rows):
+                result["plan_zero_sim_s"] = plan_zero_sim_s(json.loads(sitl_report_path.read_text()), rows)
     if layout == "hardware":
         sitl_report = json.loads((out / f"sitl-{scheme}-{trajectory}.json").read_text())
         result["hardware"] = {"external_nav": sitl_report["external_nav"], "natnet": sitl_report["natnet"]} | {
@@ -221,6 +227,15 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         except ValueError as exc:     # a flight a failsafe ended before the window: no score, and why
             result["score"], result["score_error"] = None, str(exc)
     return result
+
+
+def plan_zero_sim_s(sitl_report: dict, log: np.ndarray) -> float:
+    """When the outer loop's plan started, on sitl's simulation clock [s]: the batch flight's preflight_s for
+    this flight. Its seeded gusts and sensor noise run from sitl's boot, so a batch flight whose plan starts
+    elsewhere flies them against other moments of the trajectory (real time: the outer loop's start-up)."""
+    plan_zero_rt = log[0, COL["realtime"]] - log[0, COL["t_plan"]]
+    clock = sitl_report["clock"]
+    return float((plan_zero_rt - clock["sim_zero_realtime_ns"] / 1e9) * clock["speed"])
 
 
 def events_alignment(sitl_report: dict, scenario: str) -> dict:
@@ -354,8 +369,12 @@ def main(argv=None) -> int:
     if live is None:
         print(f"live-experiment: no score: {r['score_error']}", file=sys.stderr)
         return 1
-    batch = batch_score(gains, args.trajectory, args.scenario, args.seed, args.impairment)
-    print(f"\nExperiment {args.trajectory} - scenario {args.scenario} - seed {args.seed} - RMS over 10-35 s")
+    # the batch flight of this one: its plan starts when the live one's did on sitl's clock
+    batch = batch_score(gains, args.trajectory, args.scenario, args.seed, args.impairment,
+                        preflight_s=r.get("plan_zero_sim_s"))
+    print(f"\nExperiment {args.trajectory} - scenario {args.scenario} - seed {args.seed} - RMS over 10-35 s"
+          + (f" (the plan started {r['plan_zero_sim_s']:.2f} s after sitl's boot, live and batch)"
+             if "plan_zero_sim_s" in r else ""))
     print(f"{'':12}{'live':>12}{'batch':>12}{'live/batch':>12}")
     for key, name in (("x", "x~ [m]"), ("y", "y~ [m]"), ("z", "z~ [m]"), ("psi_deg", "psi~ [deg]"),
                       ("pos", "pos~ [m]")):
