@@ -24,5 +24,4 @@ def pytest_configure(config):
 
 def pytest_collection_modifyitems(session, config, items):
     rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
-    order = {item: n for n, item in enumerate(items)}
-    items.sort(key=lambda item: (rank.get(Path(str(item.fspath)).name, len(rank)), order[item]))
+    items.sort(key=lambda item: rank.get(Path(str(item.fspath)).name, len(rank)))   # stable: files stay whole

@@ -209,19 +209,17 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     result = {"returncode": outer.returncode, "stdout": outer.stdout, "stderr": outer.stderr,
               "log": str(log_path), "truth": samples}
     sitl_report_path = out / f"sitl-{scheme}-{trajectory}.json"
-    if sitl_report_path.exists():
-        result["events"] = events_alignment(json.loads(sitl_report_path.read_text()), scenario)
-        if log_path.exists() and log_path.stat().st_size > 0:
-            _, rows = read_log(log_path)
-            if len(rows):
-                result["plan_zero_sim_s"] = plan_zero_sim_s(json.loads(sitl_report_path.read_text()), rows)
+    sitl_report = json.loads(sitl_report_path.read_text()) if sitl_report_path.exists() else None
+    if sitl_report is not None:
+        result["events"] = events_alignment(sitl_report, scenario)
     if layout == "hardware":
-        sitl_report = json.loads((out / f"sitl-{scheme}-{trajectory}.json").read_text())
         result["hardware"] = {"external_nav": sitl_report["external_nav"], "natnet": sitl_report["natnet"]} | {
             name: json.loads((out / f"{name}.json").read_text()) for name in HARDWARE_PROGRAMS
             if (out / f"{name}.json").exists()}
     if outer.returncode == 0 and duration >= WINDOW_S[0] + 5.0:   # shorter flights (stress tests): no score
         _, log = read_log(log_path)
+        if sitl_report is not None and len(log):   # where the batch twin's plan starts
+            result["plan_zero_sim_s"] = plan_zero_sim_s(sitl_report, log)
         try:
             result["score"] = score(samples, log, trajectory, score_window(duration))
         except ValueError as exc:     # a flight a failsafe ended before the window: no score, and why

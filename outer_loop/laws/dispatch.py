@@ -19,7 +19,8 @@ from outer_loop.laws import LAWS, Law
 ORDER = tuple(LAWS)   # law_id -> the law's name
 
 
-def law_id(name: str) -> int:
+def index_of(name: str) -> int:
+    """The law's law_id."""
     return ORDER.index(name)
 
 
@@ -32,7 +33,7 @@ def _placeholders() -> tuple[tuple, tuple]:
 
 def slots(law: Law) -> tuple[int, tuple, tuple]:
     """(law_id, gains, memories) for the batch loop: the law's own record and memory in its slot."""
-    k = law_id(law.name)
+    k = index_of(law.name)
     gains, memories = _placeholders()
     return k, gains[:k] + (law.gains,) + gains[k + 1:], memories[:k] + (law.memory,) + memories[k + 1:]
 
