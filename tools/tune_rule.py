@@ -1,14 +1,15 @@
 """The one tuning rule (tools/tuning.toml) for all four schemes: equal budget, seeded, on the training ensemble.
 
-    python -m tools.tune_rule [--schemes ecpd,grnn,amrc,annc] [--budget N] [--refine N]
+    python -m tools.tune_rule [--schemes ecpd,grnn,amrc,annc] [--budget N] [--refine N] [--starts N]
                               [--cache results/tune_rule.jsonl] [--out-dir DIR]
 
 Two stages, the same number of evaluations for every scheme. First, its base
 gain set and `budget` candidates from a scrambled Sobol sequence (seeded) over
 its search box, log-uniform in every gain; a component list (`k_p[0,1]`) sets
-those components together. Then `refine` more, from a compass search that
-starts at the best feasible Sobol point (a global sample alone left sets 30 %
-better than its winner unfound). A candidate is feasible when
+those components together. Then `refine` more from each of `starts` compass
+searches, started at the best feasible Sobol points (a global sample alone
+left sets 30 % better than its winner unfound; one search alone hung on where
+the best Sobol point lay: a GRNN set 18 % better than its winner was left). A candidate is feasible when
 1. every loop is stable, tools.stability's delay margin of the loops closed
    through the mocap is at least the rule's floor on every axis of the base
    plant, and at least the rule's corner floor at every corner of the
@@ -241,12 +242,14 @@ class _Compass:
 
 
 def tune(rule: dict, schemes: list[str], budget: int, cache: Path | None, workers: int, vehicle: str = "qball2",
-         progress=print, refine: int | None = None) -> dict[str, list[dict]]:
-    """scheme -> its evaluations: the base, the `budget` Sobol candidates, then the compass search's `refine`
-    points (the rule's `refine` by default), each entry with its unit coordinates `u` (None for the base)."""
+         progress=print, refine: int | None = None, starts: int | None = None) -> dict[str, list[dict]]:
+    """scheme -> its evaluations: the base, the `budget` Sobol candidates, then `refine` points of a compass
+    search from each of the `starts` best feasible Sobol points (the rule's by default; fewer if fewer are
+    feasible), each entry with its unit coordinates `u` (None for the base)."""
     done = _read_cache(cache)
     head = rule["rule"]
     refine = int(head.get("refine", 0)) if refine is None else refine
+    starts = int(head.get("starts", 1)) if starts is None else starts
     job = lambda scheme, values: (scheme, values, head, vehicle)   # noqa: E731
     first: dict[str, list[tuple]] = {}
     for scheme in schemes:
@@ -266,23 +269,23 @@ def tune(rule: dict, schemes: list[str], budget: int, cache: Path | None, worker
         for scheme, cands in first.items():
             out[scheme] = [dict(done[_key(scheme, v, head)], u=None if u is None else [float(x) for x in u])
                            for u, v in cands]
-            sampled = [e for e in out[scheme][1:] if e["feasible"]]
-            if refine > 0 and sampled:
-                start = min(sampled, key=lambda e: e["objective"])
-                searches[scheme] = _Compass(start["u"], start["objective"], refine)
+            sampled = sorted((e for e in out[scheme][1:] if e["feasible"]), key=lambda e: e["objective"])
+            if refine > 0:   # one search per start: a single one hung on where the best Sobol point lay
+                for k, start in enumerate(sampled[:starts]):
+                    searches[(scheme, k)] = _Compass(start["u"], start["objective"], refine)
         while True:
-            polls = {scheme: c.poll() for scheme, c in searches.items()}
-            polls = {scheme: p for scheme, p in polls.items() if p}
+            polls = {key: c.poll() for key, c in searches.items()}
+            polls = {key: p for key, p in polls.items() if p}
             if not polls:
                 break
-            tables = {scheme: [gains_at(rule, scheme, u) for u in ps] for scheme, ps in polls.items()}
-            _evaluate_all([job(scheme, v) for scheme, vs in tables.items() for v in vs], done, cache, pool,
+            tables = {key: [gains_at(rule, key[0], u) for u in ps] for key, ps in polls.items()}
+            _evaluate_all([job(key[0], v) for key, vs in tables.items() for v in vs], done, cache, pool,
                           progress, "refined")
-            for scheme, ps in polls.items():
-                entries = [dict(done[_key(scheme, v, head)], u=[float(x) for x in u])
-                           for u, v in zip(ps, tables[scheme])]
-                out[scheme].extend(entries)
-                searches[scheme].take(ps, [e["objective"] for e in entries])
+            for key, ps in polls.items():
+                entries = [dict(done[_key(key[0], v, head)], u=[float(x) for x in u])
+                           for u, v in zip(ps, tables[key])]
+                out[key[0]].extend(entries)
+                searches[key].take(ps, [e["objective"] for e in entries])
     return out
 
 
@@ -291,8 +294,10 @@ def main(argv=None) -> int:
     ap.add_argument("--rule", default=str(RULE_PATH), help="the rule file (default: tools/tuning.toml)")
     ap.add_argument("--schemes", default=",".join(LAWS))
     ap.add_argument("--budget", type=int, help="Sobol candidates per scheme (default: the rule's)")
-    ap.add_argument("--refine", type=int, help="compass-search evaluations per scheme after them (default: the "
+    ap.add_argument("--refine", type=int, help="evaluations of each compass search after them (default: the "
                                                "rule's)")
+    ap.add_argument("--starts", type=int, help="compass searches per scheme, from its best feasible Sobol points "
+                                               "(default: the rule's)")
     ap.add_argument("--cache", default="results/tune_rule.jsonl", help="evaluations so far ('' for none)")
     ap.add_argument("--out-dir", help="write each scheme's winner here as <scheme>_rule.toml")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
@@ -308,15 +313,17 @@ def main(argv=None) -> int:
         return 2
     budget = int(rule["rule"]["budget"]) if args.budget is None else args.budget
     refine = int(rule["rule"].get("refine", 0)) if args.refine is None else args.refine
+    starts = int(rule["rule"].get("starts", 1)) if args.starts is None else args.starts
     cache = Path(args.cache) if args.cache else None
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     results = tune(rule, schemes, budget, cache, args.workers,
-                   progress=lambda m: print(m, file=sys.stderr, flush=True), refine=refine)
+                   progress=lambda m: print(m, file=sys.stderr, flush=True), refine=refine, starts=starts)
     head = rule["rule"]
     print(f"rule: {head['ensemble']} {head['split']} draws 0-{head['draws'] - 1}, {', '.join(head['experiments'])}; "
-          f"the base, {budget} Sobol candidates and {refine} compass-search points per scheme; feasible: delay margin >= {head['min_delay_margin_ms']:g} ms "
+          f"the base, {budget} Sobol candidates and {starts} x {refine} compass-search points per scheme; "
+          f"feasible: delay margin >= {head['min_delay_margin_ms']:g} ms "
           f"(>= {head['corner_min_delay_margin_ms']:g} ms at the ensemble's corners) and no failed flight; objective: p{head['objective_percentile']} of pos~  "
           f"({time.perf_counter() - t0:.0f} s)")
     print(f"{'scheme':8}{'feasible':>10}{'base objective':>16}{'sampled best':>14}{'best objective':>16}"
@@ -343,7 +350,7 @@ def main(argv=None) -> int:
             values["source"] = (f"Found by `{command.strip()}` under {rule_name}'s rule (ensemble "
                                 f"{head['ensemble']}, {head['split']} draws 0-{head['draws'] - 1}, "
                                 f"{head['experiments']}; {rule[scheme]['base']}, {budget} Sobol candidates seeded "
-                                f"{head['seed']}, {refine} compass-search points): {where}, evaluation "
+                                f"{head['seed']}, {starts} compass searches of {refine} points): {where}, evaluation "
                                 f"{best_index} of {len(entries)} ({stage}), {len(feasible)} feasible; "
                                 f"p{head['objective_percentile']} pos~ {best['objective']:.5f} m, delay margin "
                                 f"{best['delay_margin_s'] * 1e3:.1f} ms.")
