@@ -118,7 +118,7 @@ def test_the_second_stage_refines_the_best_feasible_candidate_and_resumes_from_t
     # the mechanics on ECPD, the cheapest law to fly, with the corner floor off so that its first four Sobol
     # points hold a feasible one to refine
     rule, cache = _small(load_rule(), corner_min_delay_margin_ms=0.0), tmp_path / "cache.jsonl"
-    first = tune(rule, ["ecpd"], 4, cache, workers=1, progress=lambda m: None, refine=3)["ecpd"]
+    first = tune(rule, ["ecpd"], 4, cache, workers=1, progress=lambda m: None, refine=3, starts=1)["ecpd"]
     sampled = [e for e in first[1:5] if e["feasible"]]
     assert sampled, "no feasible Sobol candidate on the small rule: nothing to refine"
     assert len(first) == 8
@@ -128,6 +128,29 @@ def test_the_second_stage_refines_the_best_feasible_candidate_and_resumes_from_t
         assert np.count_nonzero(moved) == 1 and moved.max() <= REFINE_STEP + 1e-12
         assert e["values"] == gains_at(rule, "ecpd", e["u"])
     said = []
-    again = tune(rule, ["ecpd"], 4, cache, workers=1, progress=said.append, refine=3)["ecpd"]
+    again = tune(rule, ["ecpd"], 4, cache, workers=1, progress=said.append, refine=3, starts=1)["ecpd"]
     assert "0 to evaluate" in said[0] and not any("evaluated" in m for m in said)
     assert [e["u"] for e in again] == [e["u"] for e in first]
+
+
+def test_each_start_gets_its_own_compass_search_and_the_same_budget(monkeypatch):
+    """The second stage's searches on an injected objective (no flights): one from each of the best feasible
+    Sobol points, `refine` evaluations each, each first poll one step from its own start."""
+    import tools.tune_rule as tr
+
+    def fake(job):   # smallest at k_p,xy = 5, k_p,z = 20; infeasible above k_d,xy = 6
+        scheme, values, head, _ = job
+        obj = math.log(values["k_p"][0] / 5.0) ** 2 + math.log(values["k_p"][2] / 20.0) ** 2
+        ok = values["k_d"][0] <= 6.0
+        return {"scheme": scheme, "key": tr._key(scheme, values, head), "values": values, "delay_margin_s": 0.1,
+                "feasible": ok, "why": "" if ok else "fake", "objective": obj if ok else math.inf, "flights": 0}
+    monkeypatch.setattr(tr, "evaluate", fake)
+    rule = load_rule()
+    out = tune(rule, ["ecpd"], 8, None, workers=1, progress=lambda m: None, refine=5, starts=2)["ecpd"]
+    assert len(out) == 1 + 8 + 2 * 5
+    sampled = sorted((e for e in out[1:9] if e["feasible"]), key=lambda e: e["objective"])
+    for start, polled in ((sampled[0], out[9:14]), (sampled[1], out[14:19])):   # the first round: 5 points each
+        for e in polled:
+            moved = np.abs(np.array(e["u"]) - np.array(start["u"]))
+            assert np.count_nonzero(moved) == 1 and moved.max() <= REFINE_STEP + 1e-12
+    assert min(e["objective"] for e in out[9:]) < sampled[0]["objective"]   # the searches found better

@@ -336,7 +336,8 @@ def rule_lines() -> list[str]:
     head = load_rule()["rule"]
     return [f"The rule (tools/tuning.toml, `python -m tools.tune_rule`; each file's `source` records its "
             f"command and its point in the box): every scheme evaluates its base set, {head['budget']} Sobol "
-            f"points of its box (seeded {head['seed']}) and {head.get('refine', 0)} compass-search points on "
+            f"points of its box (seeded {head['seed']}) and {head.get('refine', 0)} points of each of "
+            f"{head.get('starts', 1)} compass searches (from its best feasible Sobol points) on "
             f"{head['draws']} {head['split']} draws of the ensemble `{head['ensemble']}` ({', '.join(head['experiments'])}); "
             f"feasible only with a mocap-path delay margin of at least {head['min_delay_margin_ms']:g} ms on the "
             f"base plant and {head['corner_min_delay_margin_ms']:g} ms at every corner of the ensemble the linear "
