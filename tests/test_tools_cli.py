@@ -78,7 +78,6 @@ def test_monte_carlo_reports_95_percent_intervals_that_match_the_runs(tmp_path):
         assert len(set(x)) == 3          # the seeds really vary the runs
 
 
-
 @pytest.mark.slow   # minutes of batch flights on both cores: by hand, with the report it checks
 def test_report_leads_with_the_claims_regenerates_everything_and_repeats_itself(tmp_path):
     args = ["--seeds", "2", "--draws", "3", "--sensitivity-seeds", "1", "--map-seeds", "1", "--probe-seeds", "1",

@@ -320,11 +320,12 @@ def claim_lines(ensemble_name: str, draws: int, workers) -> list[str]:
     def margin_ms(m: float) -> str:
         return "unstable" if m == 0 else f"{m * 1e3:.1f}"
 
+    corners = stability.ensemble_corners(ensemble)
     for g in names:
         _, vs, _ = stability.verdicts(g, ensemble.base)
         att = stability.attitude_margins(g, ensemble.base)
         lines.append(f"| `{g}` | {margin_ms(stability.mocap_path_margin(vs))} | "
-                     f"{margin_ms(stability.corner_margin(g, ensemble))} | "
+                     f"{margin_ms(stability.corner_margin(g, corners))} | "
                      + (f"{att['roll'] * 1e3:.1f}, {att['pitch'] * 1e3:.1f}, {att['yaw'] * 1e3:.1f} | "
                         f"{att['embedded'] * 1e3:.1f}" if att else "- (the embedded loop's) | -") + " |")
     return lines

@@ -459,9 +459,11 @@ def ensemble_corners(ensemble) -> list[Scenario]:
     return ensemble.corners(LINEAR_MODEL_KEYS, WORSE_WHEN_HIGHER)
 
 
-def corner_margin(gains: str | dict, ensemble, vehicle: str = "qball2", control_rate_hz: float = 500.0) -> float:
-    """The smallest mocap-path delay margin [s] over the ensemble's corners (0 if unstable at any)."""
-    return min(mocap_path_margin(verdicts(gains, c, vehicle, control_rate_hz)[1]) for c in ensemble_corners(ensemble))
+def corner_margin(gains: str | dict, corners: list[Scenario], vehicle: str = "qball2",
+                  control_rate_hz: float = 500.0) -> float:
+    """The smallest mocap-path delay margin [s] over an ensemble's corners (ensemble_corners; 0 if unstable at
+    any)."""
+    return min(mocap_path_margin(verdicts(gains, c, vehicle, control_rate_hz)[1]) for c in corners)
 
 
 def smallest_margin(vs: list[AxisVerdict], axes=AXES) -> float:

@@ -136,10 +136,11 @@ def evaluate(job) -> dict:
 
     if margin < rule_head["min_delay_margin_ms"] / 1e3:
         return infeasible("delay margin")
-    entry["corner_margin_s"] = corner_margin(values, ensemble, vehicle)
+    corners = ensemble_corners(ensemble)
+    entry["corner_margin_s"] = corner_margin(values, corners, vehicle)
     if entry["corner_margin_s"] < rule_head["corner_min_delay_margin_ms"] / 1e3:
         return infeasible("corner delay margin")
-    for k, plant in enumerate([ensemble.base] + ensemble_corners(ensemble)):
+    for k, plant in enumerate([ensemble.base] + corners):
         att = attitude_margins(values, plant, vehicle)
         if not att:
             break   # a normalized law: the vehicle's embedded loop closes the attitude
@@ -203,11 +204,11 @@ REFINE_STEP, REFINE_MAX_STEP, REFINE_MIN_STEP = 0.125, 0.25, 1.0 / 512
 
 
 class _Compass:
-    """A compass (pattern) search in the unit box from the first stage's best feasible point: each round
-    polls +-step along every axis (clipped to the box, points already visited skipped); it moves to the best
-    poll point if that one improves on the current point (and doubles the step, up to a quarter of the box),
-    else halves the step. Every new point costs one evaluation of the budget; the search is a function of the
-    evaluations alone, so a run resumed from the cache retraces it."""
+    """A compass (pattern) search in the unit box from a start (one of the first stage's best feasible points):
+    each round polls +-step along every axis (clipped to the box, points already visited skipped); it moves to
+    the best poll point if that one improves on the current point (and doubles the step, up to a quarter of the
+    box), else halves the step. Every new point costs one evaluation of the budget; the search is a function of
+    the evaluations alone, so a run resumed from the cache retraces it."""
 
     def __init__(self, u0, objective: float, budget: int):
         self.u, self.best, self.left = np.asarray(u0, dtype=float), objective, budget
@@ -324,7 +325,8 @@ def main(argv=None) -> int:
     print(f"rule: {head['ensemble']} {head['split']} draws 0-{head['draws'] - 1}, {', '.join(head['experiments'])}; "
           f"the base, {budget} Sobol candidates and {starts} x {refine} compass-search points per scheme; "
           f"feasible: delay margin >= {head['min_delay_margin_ms']:g} ms "
-          f"(>= {head['corner_min_delay_margin_ms']:g} ms at the ensemble's corners) and no failed flight; objective: p{head['objective_percentile']} of pos~  "
+          f"(>= {head['corner_min_delay_margin_ms']:g} ms at the ensemble's corners) and no failed flight; "
+          f"objective: p{head['objective_percentile']} of pos~  "
           f"({time.perf_counter() - t0:.0f} s)")
     print(f"{'scheme':8}{'feasible':>10}{'base objective':>16}{'sampled best':>14}{'best objective':>16}"
           f"{'its margin':>12}  why the base is out (if it is)")
