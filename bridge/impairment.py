@@ -13,9 +13,12 @@ sample spacing does, as on a real network. An impairment never alters what
 a sample carries (capture time, sequence number): only when, whether and
 how often it arrives.
 
-`LinkImpairment.draw` makes the per-sample decisions from the caller's
-generator, so the batch emulation and the live bridge (one seed) apply the
-same sequence.
+`LinkDrawStream` makes the per-sample decisions: sample i's on one link is a
+function of the seed, the link's name and i alone (its block of LINK_BLOCK
+samples has its own generator), so the batch emulation, which numbers the
+pose link's samples by mocap frame, and the live pose bridge, which numbers
+them by the pose's sequence number (= frame number), apply the same decision
+to the same frame, whichever frames the bridge happened to see.
 """
 from __future__ import annotations
 
@@ -52,6 +55,10 @@ SCHEMA = {
         "cpu_load_duty": Num(0.0, 1.0),
     },
 }
+
+
+LINK_BLOCK = 4096   # samples per generator: batch and live draw whole blocks
+LINK_STREAMS = {"mocap": 1, "command": 2, "telemetry": 3}   # a link's stream, beside the flight seed
 
 
 class LinkDraws(NamedTuple):
@@ -107,6 +114,43 @@ class LinkImpairment:
             return self.loss
         bad = self.burst_enter / (self.burst_enter + self.burst_exit)
         return 1.0 - (1.0 - self.loss) * (1.0 - bad * self.burst_loss)
+
+
+class LinkDrawStream:
+    """The decisions of one link under one seed, addressed by sample number.
+
+    Block b (samples b * LINK_BLOCK ...) is drawn by LinkImpairment.draw from
+    its own generator, SeedSequence([seed, LINK_STREAMS[link], b]): any sample
+    is reached without drawing the ones before it (a bridge that starts late,
+    or a hostile sequence number, costs one block). The burst chain starts
+    good at each block's first sample (its memory is a few samples, a block is
+    minutes)."""
+
+    def __init__(self, link: LinkImpairment, seed: int, name: str):
+        if name not in LINK_STREAMS:
+            raise ValueError(f"no link {name!r} (one of {', '.join(LINK_STREAMS)})")
+        if not 0 <= seed < 2**63:
+            raise ValueError(f"seed {seed} is outside 0 .. 2^63 - 1")
+        self.link, self.seed, self.stream = link, int(seed), LINK_STREAMS[name]
+        self._block, self._draws = -1, None
+
+    def block(self, b: int) -> LinkDraws:
+        if b != self._block:
+            rng = np.random.default_rng(np.random.SeedSequence([self.seed, self.stream, int(b)]))
+            self._block, self._draws = b, self.link.draw(rng, LINK_BLOCK)
+        return self._draws
+
+    def at(self, i: int) -> tuple[float, bool, bool]:
+        """Sample i's (added latency, lost, duplicated); i >= 0."""
+        if i < 0:
+            raise ValueError(f"sample number {i} is negative")
+        d, k = self.block(i // LINK_BLOCK), i % LINK_BLOCK
+        return float(d.added_latency_s[k]), bool(d.lost[k]), bool(d.duplicated[k])
+
+    def first(self, n: int) -> LinkDraws:
+        """Samples 0 .. n-1, as the batch emulation takes them."""
+        blocks = [LinkDraws(*(np.copy(a) for a in self.block(b))) for b in range(max(1, -(-n // LINK_BLOCK)))]
+        return LinkDraws(*(np.concatenate(parts)[:n] for parts in zip(*blocks)))
 
 
 def rate_capped(send_times_s: np.ndarray, cap_hz: float) -> np.ndarray:

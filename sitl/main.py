@@ -142,7 +142,6 @@ class SitlProcess:
         self.busy_ns = 0
         self.setpoints_per_tick = [0, 0, 0]   # ticks that read 0, 1, 2+ setpoints while a client streams
         self.stop_reason: str | None = None
-        self._realtime_offset_ns = clock.time_ns() - clock.monotonic_ns()
         self._next_status_t = 0.0
         self._end_tick = None
 
@@ -165,7 +164,7 @@ class SitlProcess:
             # wall = zero + t_sim / speed (a slip moves the zero).
             "clock": {"speed": self.args.speed, "dt_s": sim.dt,
                       "sim_zero_monotonic_ns": self.loop.start_ns,
-                      "sim_zero_realtime_ns": self.loop.start_ns + self._realtime_offset_ns},
+                      "sim_zero_realtime_ns": self.loop.start_ns + self._realtime_offset_ns()},
             "links": self.endpoint.counters(),
             "signing": self.args.signing_key is not None,
             "mavlink": self.server.counters(),
@@ -222,7 +221,7 @@ class SitlProcess:
     def realtime_of(self, t_sim: float) -> float:
         """The CLOCK_REALTIME instant [s] at which the simulation reaches t_sim (poses are stamped with it,
         as a real mocap system stamps its frames, so a client compares them with its own clock)."""
-        return (self.loop.start_ns + self._realtime_offset_ns) / 1e9 + t_sim / self.args.speed
+        return (self.loop.start_ns + self._realtime_offset_ns()) / 1e9 + t_sim / self.args.speed
 
     def _serve_natnet(self, pose) -> None:
         """One frame to the NatNet clients: mocap axes, stamped as Motive stamps (mid-exposure = capture,
@@ -249,7 +248,14 @@ class SitlProcess:
         """Inverse of realtime_of (an external pose's capture time -> simulation time)."""
         if self.loop is None:
             return float("nan")
-        return (t_rt - (self.loop.start_ns + self._realtime_offset_ns) / 1e9) * self.args.speed
+        return (t_rt - (self.loop.start_ns + self._realtime_offset_ns()) / 1e9) * self.args.speed
+
+    def _realtime_offset_ns(self) -> int:
+        """CLOCK_REALTIME - CLOCK_MONOTONIC now. Read at every use, never once at boot: the loop runs on the
+        monotonic clock, the clients judge a pose's age on their realtime clock, and a slewed or stepped
+        realtime clock (NTP; seen here on a fresh VM: realtime ran 0.5 % fast for minutes) would otherwise
+        age every pose by the drift so far - 5 ms/s took a live flight into the stale-pose failsafe."""
+        return self.clock.time_ns() - self.clock.monotonic_ns()
 
     def _put(self, pub, pose, what: str) -> None:
         try:

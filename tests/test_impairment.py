@@ -3,12 +3,13 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
 
 from bridge.config import ConfigError
-from bridge.impairment import LinkImpairment, load_impairment, rate_capped
+from bridge.impairment import LINK_BLOCK, LinkDrawStream, LinkImpairment, load_impairment, rate_capped
 from outer_loop.references import by_name
 from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile
@@ -39,6 +40,53 @@ def test_gilbert_elliott_bursts_give_the_stationary_loss_in_runs():
     assert abs(d.lost.mean() - link.mean_loss()) < 0.01
     runs = np.diff(np.flatnonzero(np.diff(np.r_[0, d.lost.astype(int), 0])))[::2]
     assert runs.mean() == pytest.approx(1 / 0.1, rel=0.15)        # mean burst length 1 / p_exit
+
+
+def test_a_sample_draws_the_same_decision_however_it_is_reached():
+    """Sample i's decision depends on (seed, link, i) only: the batch's first(n), a relay that starts late
+    and one that reads backwards see the same numbers; another seed or link is another stream."""
+    link = LinkImpairment(latency_s=0.03, jitter_s=0.005, loss=0.2, burst_enter=0.01, burst_exit=0.3, duplicate=0.1)
+    n = 2 * LINK_BLOCK + 100
+    batch = LinkDrawStream(link, 7, "mocap").first(n)
+    assert len(batch.lost) == n and 0.15 < batch.lost.mean() < 0.35
+    late = LinkDrawStream(link, 7, "mocap")
+    for i in (n - 1, LINK_BLOCK + 3, LINK_BLOCK - 1, 5, 0):   # across blocks, in any order
+        assert late.at(i) == (batch.added_latency_s[i], batch.lost[i], batch.duplicated[i])
+    for other in (LinkDrawStream(link, 8, "mocap"), LinkDrawStream(link, 7, "command")):
+        assert not np.array_equal(other.first(n).added_latency_s, batch.added_latency_s)
+    with pytest.raises(ValueError, match="no link"):
+        LinkDrawStream(link, 7, "video")
+    with pytest.raises(ValueError, match="seed"):
+        LinkDrawStream(link, -1, "mocap")
+    with pytest.raises(ValueError, match="negative"):
+        late.at(-1)
+
+
+def test_the_relay_gives_frame_k_the_batch_decision_for_frame_k():
+    """The live pose bridge numbers samples by the pose's sequence number, so a bridge that first hears
+    frame 5000 still applies the batch emulation's draws to each frame; unnumbered payloads go on from the
+    last number."""
+    from bridge.lab.impaired_relay import ImpairedRelay
+
+    link = LinkImpairment(latency_s=0.001, loss=0.3)
+    entries = []
+    relay = ImpairedRelay(link, 3, "mocap", lambda payload: None, entries.append)
+    try:
+        for k in range(5000, 5200):
+            relay.submit(b"pose", {"seq": k}, k)
+        relay.submit(b"junk", {"seq": -1})   # numbered 5200
+        deadline = time.monotonic() + 10.0   # every kept sample is recorded once it is sent
+        while len(entries) < 201 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        relay.close()
+    batch = LinkDrawStream(link, 3, "mocap").first(5201)
+    by_seq = {e["seq"]: e for e in entries if e["seq"] >= 0}
+    assert sorted(by_seq) == list(range(5000, 5200))
+    assert [by_seq[k]["lost"] for k in range(5000, 5200)] == list(batch.lost[5000:5200])
+    assert [by_seq[k]["delay"] for k in range(5000, 5200)] == list(batch.added_latency_s[5000:5200])
+    junk = next(e for e in entries if e["seq"] == -1)
+    assert junk["delay"] == batch.added_latency_s[5200] and junk["lost"] == batch.lost[5200]
 
 
 def test_rate_cap_keeps_at_most_the_cap():

@@ -101,6 +101,78 @@ def test_killing_outer_loop_leaves_sitl_level_and_holding(tmp_path):
     assert len(rows) > 500 and np.isfinite(rows).all()    # SIGKILL lost at most the cycle being written
 
 
+def test_a_terminated_live_experiment_stops_every_process_it_started(tmp_path):
+    """SIGTERM to a program flying live (kill PID) stops sitl, the bridge and the outer loop it started: a
+    signal's default action would leave them flying and holding their ports."""
+    script = ("import json, sys; from pathlib import Path; from tools.live_experiment import fly_live; "
+              "fly_live('ecpd', 'hover', 'lab', 0, Path(sys.argv[1]), duration=60, impairment='clean_lab', "
+              "on_start=lambda info: print(json.dumps(info['pids']), flush=True))")
+    p = subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    try:
+        pids = json.loads(p.stdout.readline())
+        assert set(pids) == {"sitl", "bridge.lab.impairment_bridge"}
+        outer = []
+        for _ in range(400):   # until the outer loop runs: the last process it starts
+            outer = [c for c in _children(p.pid) if c not in pids.values()]
+            if outer:
+                break
+            time.sleep(0.05)
+        assert outer, "the outer loop never started"
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(timeout=60) == 128 + signal.SIGTERM
+    finally:
+        if p.poll() is None:
+            p.kill()
+    for pid in [*pids.values(), *outer]:
+        assert not _alive(pid), (pid, pids, outer)
+
+
+def test_a_sigterm_while_a_process_starts_waits_until_it_is_listed():
+    """The signal lands inside Popen (here on purpose): the child is listed first, then the run unwinds and
+    stops it; raised inside Popen, it would have been nobody's to stop."""
+    script = """if True:
+        import os, signal, subprocess, sys
+        from tools.live_experiment import Started
+        real = subprocess.Popen
+        def popen(*args, **kwargs):
+            proc = real(*args, **kwargs)
+            os.kill(os.getpid(), signal.SIGTERM)   # handled before Popen returns
+            return proc
+        subprocess.Popen = popen
+        started = Started()
+        try:
+            with started.stopping_on_sigterm():
+                started.start([sys.executable, "-c", "import time; time.sleep(60)"], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+                print("not stopped", flush=True)
+        finally:
+            print(" ".join(str(p.pid) for p in started.procs), flush=True)
+            started.stop_all()
+    """
+    p = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 128 + signal.SIGTERM, p.stderr
+    (line,) = p.stdout.split("\n")[:-1]
+    (child,) = [int(pid) for pid in line.split()]
+    assert not _alive(child)
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for task in os.listdir(f"/proc/{pid}/task"):
+        with open(f"/proc/{pid}/task/{task}/children") as f:
+            kids += [int(c) for c in f.read().split()]
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    """Still running (a zombie its parent has not reaped yet counts as gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
 def test_malformed_pose_payloads_are_counted_and_the_flight_goes_on(tmp_path):
     """Random bytes on the pose key at 50 Hz from take-off to landing: every one refused and counted, the
     flight as planned."""

@@ -92,3 +92,27 @@ def test_poses_arrive_at_the_scenario_rate_with_rising_sequence_numbers(tmp_path
     assert _rate(t_seq, t_cap, _steady_stretches(t_seq, t_cap, 100.0, slips)) == pytest.approx(100.0, rel=0.01)
     assert 0.5 * (t_seq[-1] - t_seq[0] + 1) <= len(truth) <= t_seq[-1] - t_seq[0] + 1
     assert all(np.allclose(t.position, 0.0) for t in truth)
+
+
+def test_pose_stamps_follow_a_slewed_realtime_clock():
+    """The loop runs on the monotonic clock, a client judges a pose's age on its realtime clock: when
+    realtime is slewed or stepped (NTP), the stamps follow it, so a pose's age stays the mocap latency (a
+    fixed boot-time offset aged every pose by the drift: 5 ms/s was seen on a fresh VM)."""
+    from bridge.local_session import LocalSession
+    from tools.lockstep import LockstepSitl
+
+    v = LockstepSitl(("--scenario", "nominal"))
+    ages: list[float] = []
+    sub = LocalSession(v.router)
+    sub.declare_subscriber(v.keys.mocap_pose,
+                           lambda s: ages.append(v.clock.time() - pc.decode(s.payload.to_bytes()).capture_time_s))
+    v.advance(1.0)
+    calm = max(ages)
+    assert 0.0 <= calm < 0.1
+    for _ in range(20):   # realtime gains 25 ms on monotonic every 0.1 s, then a 0.3 s step back
+        v.clock.realtime_offset_ns += 25_000_000
+        v.advance(0.1)
+    v.clock.realtime_offset_ns -= 300_000_000
+    ages.clear()
+    v.advance(1.0)
+    assert len(ages) > 20 and max(ages) <= calm + 1e-6 and min(ages) >= 0.0

@@ -51,7 +51,8 @@ from bridge.attitude_target import (ACCEPTED as ATTITUDE_ACCEPTED, TARGET_SIZE, 
                                     to_wire_float32)
 from bridge.command_encoding import SCALE_UP, CommandScale, encode_level_climb, encode_normalized, scale_array
 from bridge.delay_line import delay_pop, delay_push, new_delay_line
-from bridge.impairment import Impairment, LinkImpairment, rate_capped
+from bridge.impairment import Impairment, LinkDrawStream, rate_capped
+from bridge.realtime import LOOP_JITTER_STREAM
 from outer_loop.estimator import (ACCEPTED, EstimatorParams, accel_bound, estimator_output, estimator_update,
                                   load_estimator, new_memory)
 from outer_loop.cycle import (HOLD, LAND_NOW, LEVEL, LOST_POSE_S, PLANNED_LAND, STALE_POSE, STALE_POSE_S, TAKEOFF,
@@ -412,9 +413,9 @@ def fly(setup: FlightSetup) -> FlightResult:
     flight_s = setup.preflight_s + setup.takeoff_timeout_s + setup.settle_s + setup.duration_s + setup.hold_s
     n_steps = int(round(flight_s * rate)) + 1
     # The live streams, spawned as sitl spawns them (sitl.simulation: wind, IMU, mocap) and the law's generator as
-    # outer-loop seeds it; the impairment's own streams after them, so impairing a link reshuffles nothing.
-    rng_wind, rng_imu, rng_mocap, _, rng_link = (np.random.default_rng(s)
-                                                 for s in np.random.SeedSequence(setup.seed).spawn(5))
+    # outer-loop seeds it. Each impaired link has its own stream (bridge.impairment.LinkDrawStream, numbered as
+    # the live relays number it), so impairing a link reshuffles nothing.
+    rng_wind, rng_imu, rng_mocap = (np.random.default_rng(s) for s in np.random.SeedSequence(setup.seed).spawn(3))
     rng_law = np.random.default_rng(setup.seed)
 
     plant = scenario.plant(profile)
@@ -430,18 +431,18 @@ def fly(setup: FlightSetup) -> FlightResult:
     n_control = (n_steps - 1) // control_div + 1
     cmd_delay, cmd_lost = np.zeros(n_control), np.zeros(n_control, dtype=np.bool_)
     if setup.impairment is not None and not setup.impairment.mocap.is_clean:
-        mocap, duplicated = impair_mocap(mocap, setup.impairment.mocap, mocap_period, rng_link)
+        mocap, duplicated = impair_mocap(mocap, LinkDrawStream(setup.impairment.mocap, setup.seed, "mocap"),
+                                         mocap_period)
     if setup.impairment is not None and not setup.impairment.command.is_clean:
-        # The command link's own stream, so impairing one link never reshuffles the other's draws.
-        rng_cmd = np.random.default_rng(np.random.SeedSequence(setup.seed).spawn(6)[5])
-        d = setup.impairment.command.draw(rng_cmd, n_control)
+        # Numbered by control cycle; the live proxy numbers command frames by arrival (heartbeats among them).
+        d = LinkDrawStream(setup.impairment.command, setup.seed, "command").first(n_control)
         keep = rate_capped(np.arange(n_control) * dt * control_div, setup.impairment.command.rate_cap_hz)
         cmd_delay, cmd_lost = d.added_latency_s, d.lost | ~keep
     if setup.impairment is not None and setup.impairment.loop_jitter_s > 0:
         # Loop-period jitter (bridge.realtime.DeadlineClock puts each wake off by |N(0, s)|): the outer
         # loop's cycle runs late, so its command reaches the vehicle that much later. The late
         # estimate it would have computed is the same prediction a little further on (second order).
-        rng_jit = np.random.default_rng(np.random.SeedSequence(setup.seed).spawn(7)[6])
+        rng_jit = np.random.default_rng([setup.seed, LOOP_JITTER_STREAM])   # the live loops' stream
         cmd_delay = cmd_delay + np.abs(rng_jit.normal(0.0, setup.impairment.loop_jitter_s, n_control))
 
     start = np.asarray(setup.start_w, dtype=float)
@@ -472,15 +473,16 @@ def fly(setup: FlightSetup) -> FlightResult:
                         dict(zip(COUNTERS, (int(c) for c in counters))) | {"frames_duplicated": duplicated}, law)
 
 
-def impair_mocap(mocap: MocapDraws, link: LinkImpairment, period_s: float, rng: np.random.Generator):
+def impair_mocap(mocap: MocapDraws, stream: LinkDrawStream, period_s: float):
     """The pose link's impairment applied to the scenario's mocap draws: more latency, more loss, a rate cap.
+    Frame k takes the stream's sample k, as the live pose bridge gives it to the pose numbered k.
 
     A duplicate arrives after its original with the same capture time, so the
     estimator refuses it as not newer: it changes nothing flown and is only
     counted (returned), as the live bridge's duplicates are."""
     n = len(mocap.latency_s)
-    d = link.draw(rng, n)
-    keep = rate_capped(np.arange(n) * period_s, link.rate_cap_hz)
+    d = stream.first(n)
+    keep = rate_capped(np.arange(n) * period_s, stream.link.rate_cap_hz)
     dropped = mocap.dropped | d.lost | ~keep
     return (MocapDraws(mocap.latency_s + d.added_latency_s, dropped, mocap.noise),
             int(np.sum(d.duplicated & ~dropped)))

@@ -13,8 +13,10 @@ scenario and seed is printed beside it; figures go to --out.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import signal
 import socket
 import subprocess
 import sys
@@ -117,6 +119,51 @@ def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int, im
     return rms | {"pos": position_error_rms(rms), "diverged": r.diverged}
 
 
+class Started:
+    """Every process a live flight starts, stopped by PID in reverse order of starting (`stop_all`); while
+    a flight runs in the main thread (`stopping_on_sigterm`), SIGTERM unwinds as Ctrl-C does (SystemExit),
+    so the caller's cleanup runs: a signal's default action would leave sitl and the rest flying. A SIGTERM
+    that comes while a process is being started waits until it is on the list (raised inside Popen, the
+    child would be nobody's to stop)."""
+
+    def __init__(self):
+        self.procs: list[subprocess.Popen] = []
+        self._starting = False
+        self._exit_code: int | None = None
+
+    def start(self, cmd: list[str], **popen) -> subprocess.Popen:
+        self._starting = True
+        try:
+            proc = subprocess.Popen(cmd, cwd=ROOT, **popen)
+            self.procs.append(proc)
+        finally:
+            self._starting = False
+        if self._exit_code is not None:
+            sys.exit(self._exit_code)
+        return proc
+
+    def stop_all(self) -> None:
+        for proc in reversed(self.procs):
+            stop_process(proc)
+
+    def _on_sigterm(self, signum, _frame) -> None:
+        if self._starting:
+            self._exit_code = 128 + signum
+        else:
+            sys.exit(128 + signum)
+
+    @contextlib.contextmanager
+    def stopping_on_sigterm(self):
+        if threading.current_thread() is not threading.main_thread():   # only there can a handler be set
+            yield
+            return
+        before = signal.signal(signal.SIGTERM, self._on_sigterm)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGTERM, before)
+
+
 def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, gains: str | None = None,
              duration: float = 35.0, extra_outer: tuple = (), extra_sitl: tuple = (),
              impairment: str | None = None, layout: str = "direct", on_start=None) -> dict:
@@ -148,65 +195,67 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     imp = load_impairment(impairment) if impairment else None   # a malformed file stops here
     mav, zen = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{zen}"
-    helpers: list[subprocess.Popen] = []     # bridge, proxy, load: stopped by PID in the end
+    started = Started()      # sitl, proxy, load, bridge, the lab's programs, the outer loop: stopped by PID
+    helpers: list[subprocess.Popen] = []     # all but sitl and the outer loop
     direct = ("--direct",) if LAWS[scheme].command_kind == DIRECT else ()   # sitl must accept thrust/torques
     jitter = ("--loop-jitter-s", str(imp.loop_jitter_s)) if imp is not None and imp.loop_jitter_s > 0 else ()
     natnet = free_port() if layout == "hardware" else None
     hardware = ("--natnet", f"127.0.0.1:{natnet}", "--no-zenoh-poses") if natnet else ()
     sitl_log = open(out / f"sitl-{scheme}-{trajectory}.log", "w")
-    sitl = subprocess.Popen([sys.executable, "-m", "sitl.main", "--scenario", scenario, "--seed", str(seed),
-                             "--mavlink", f"tcpin:127.0.0.1:{mav}", "--zenoh-listen", endpoint,
-                             "--report", str(out / f"sitl-{scheme}-{trajectory}.json"), *direct, *jitter,
-                             *hardware, *extra_sitl],
-                            cwd=ROOT, stdout=sitl_log, stderr=subprocess.STDOUT)
     truth = None
     log_path = out / f"outer-{scheme}-{trajectory}.qblog"
     vehicle_url = f"tcp:127.0.0.1:{mav}"
+    on_sigterm = started.stopping_on_sigterm()
+    on_sigterm.__enter__()
     try:
+        sitl = started.start([sys.executable, "-m", "sitl.main", "--scenario", scenario, "--seed", str(seed),
+                              "--mavlink", f"tcpin:127.0.0.1:{mav}", "--zenoh-listen", endpoint,
+                              "--report", str(out / f"sitl-{scheme}-{trajectory}.json"), *direct, *jitter,
+                              *hardware, *extra_sitl],
+                             stdout=sitl_log, stderr=subprocess.STDOUT)
         _wait_port(mav, sitl)
         truth = TruthRecorder(endpoint)
         pose_args: tuple = ("--zenoh-connect", endpoint)
         if layout == "hardware":
-            pose_args = _start_hardware_layout(helpers, out, natnet, vehicle_url, endpoint)
+            pose_args = _start_hardware_layout(started, helpers, out, natnet, vehicle_url, endpoint)
         if imp is not None and not (imp.command.is_clean and imp.telemetry.is_clean):
             proxy_port = free_port()
-            proxy = subprocess.Popen([sys.executable, "-m", "bridge.lab.mavlink_impairment_proxy", "--impairment",
-                                      impairment, "--seed", str(seed), "--listen", f"127.0.0.1:{proxy_port}",
-                                      "--mavlink", f"127.0.0.1:{mav}", "--record", str(out / "applied_mavlink.jsonl")],
-                                     cwd=ROOT, stdout=subprocess.PIPE, text=True)
+            proxy = started.start([sys.executable, "-m", "bridge.lab.mavlink_impairment_proxy", "--impairment",
+                                   impairment, "--seed", str(seed), "--listen", f"127.0.0.1:{proxy_port}",
+                                   "--mavlink", f"127.0.0.1:{mav}", "--record", str(out / "applied_mavlink.jsonl")],
+                                  stdout=subprocess.PIPE, text=True)
             helpers.append(proxy)
             proxy.stdout.readline()
             vehicle_url = f"tcp:127.0.0.1:{proxy_port}"
         if imp is not None and imp.cpu_load_workers > 0:
-            helpers.append(subprocess.Popen([sys.executable, "-m", "tools.cpu_load", "--impairment", impairment,
-                                             "--seconds", str(duration + 120)], cwd=ROOT,
-                                            stdout=subprocess.DEVNULL))
+            helpers.append(started.start([sys.executable, "-m", "tools.cpu_load", "--impairment", impairment,
+                                          "--seconds", str(duration + 120)], stdout=subprocess.DEVNULL))
         if impairment:
             own = f"tcp/127.0.0.1:{free_port()}"
-            bridge = subprocess.Popen([sys.executable, "-m", "bridge.lab.impairment_bridge", "--impairment", impairment,
-                                       "--seed", str(seed), "--pose-in", VehicleKeys().mocap_pose,
-                                       "--pose-out", IMPAIRED_KEY, "--record", str(out / "applied.jsonl"),
-                                       "--zenoh-connect", endpoint, "--zenoh-listen", own],
-                                      cwd=ROOT, stdout=subprocess.PIPE, text=True)
+            bridge = started.start([sys.executable, "-m", "bridge.lab.impairment_bridge", "--impairment", impairment,
+                                    "--seed", str(seed), "--pose-in", VehicleKeys().mocap_pose,
+                                    "--pose-out", IMPAIRED_KEY, "--record", str(out / "applied.jsonl"),
+                                    "--zenoh-connect", endpoint, "--zenoh-listen", own],
+                                   stdout=subprocess.PIPE, text=True)
             helpers.append(bridge)
             bridge.stdout.readline()
             pose_args = ("--zenoh-connect", endpoint, "--zenoh-connect", own, "--pose-key", IMPAIRED_KEY)
         if on_start is not None:
             on_start({"endpoint": endpoint, "pids": {"sitl": sitl.pid, **{str(h.args[2]): h.pid for h in helpers}}})
-        outer = subprocess.run([sys.executable, "-m", "outer_loop.main", "--scheme", scheme, "--trajectory", trajectory,
-                                "--mavlink", vehicle_url, *pose_args, *jitter, "--align-to-poses", str(CYCLE_OFFSET_S),
-                                "--duration", str(duration), "--log", str(log_path), "--seed", str(seed),
-                                *(("--gains", gains) if gains else ()), *extra_outer],
-                               cwd=ROOT, capture_output=True, text=True, timeout=duration + 120)
+        outer = started.start([sys.executable, "-m", "outer_loop.main", "--scheme", scheme, "--trajectory", trajectory,
+                               "--mavlink", vehicle_url, *pose_args, *jitter, "--align-to-poses", str(CYCLE_OFFSET_S),
+                               "--duration", str(duration), "--log", str(log_path), "--seed", str(seed),
+                               *(("--gains", gains) if gains else ()), *extra_outer],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        outer_stdout, outer_stderr = outer.communicate(timeout=duration + 120)
         samples = truth.array()
     finally:
-        for h in helpers:
-            stop_process(h)
+        started.stop_all()   # the outer loop (if it still runs), the helpers, sitl
         if truth is not None:
             truth.close()
-        stop_process(sitl)
         sitl_log.close()
-    result = {"returncode": outer.returncode, "stdout": outer.stdout, "stderr": outer.stderr,
+        on_sigterm.__exit__(None, None, None)
+    result = {"returncode": outer.returncode, "stdout": outer_stdout, "stderr": outer_stderr,
               "log": str(log_path), "truth": samples}
     sitl_report_path = out / f"sitl-{scheme}-{trajectory}.json"
     sitl_report = json.loads(sitl_report_path.read_text()) if sitl_report_path.exists() else None
@@ -264,7 +313,7 @@ LAYOUTS = ("direct", "hardware")
 HARDWARE_PROGRAMS = ("mocap_bridge", "vision_forwarder", "telemetry_bridge")
 
 
-def _start_hardware_layout(helpers: list, out: Path, natnet_port: int, vehicle_url: str, sitl_endpoint: str):
+def _start_hardware_layout(started: Started, helpers: list, out: Path, natnet_port: int, vehicle_url: str, sitl_endpoint: str):
     """Start the lab's programs around sitl (see fly_live); return the outer loop's pose flags."""
     bridge_endpoint = f"tcp/127.0.0.1:{free_port()}"
     commands = {
@@ -276,8 +325,8 @@ def _start_hardware_layout(helpers: list, out: Path, natnet_port: int, vehicle_u
     }
     for name, cmd in commands.items():
         with open(out / f"{name}.log", "w") as log:   # the child keeps its own copy of the descriptor
-            p = subprocess.Popen([sys.executable, "-m", *cmd, "--report", str(out / f"{name}.json")], cwd=ROOT,
-                                 stdout=subprocess.PIPE, stderr=log, text=True)
+            p = started.start([sys.executable, "-m", *cmd, "--report", str(out / f"{name}.json")],
+                              stdout=subprocess.PIPE, stderr=log, text=True)
         helpers.append(p)
         first = p.stdout.readline()
         if not first:

@@ -1,7 +1,9 @@
 """The mechanism both live impairment programs share: decide per sample, hold it, send it when due, record.
 
-Each submitted payload gets its draw from the link's seeded generator
-(bridge.impairment.LinkImpairment.draw, taken in blocks): lost, or held for
+Each submitted payload gets its draw from the link's seeded stream
+(bridge.impairment.LinkDrawStream), by the sample number the caller gives
+(the pose bridge: the pose's sequence number, which is the mocap frame the
+batch emulation numbers its draws by) or else by arrival: lost, or held for
 its added latency and then sent - twice when duplicated - by one sender
 thread that sleeps until the earliest due time. The rate cap applies at
 sending. Every decision and the time it was really carried out go to
@@ -16,19 +18,18 @@ import time
 import numpy as np
 
 from bridge.delay_line import DelayLine
-from bridge.impairment import LinkImpairment
+from bridge.impairment import LinkDrawStream, LinkImpairment
 
-_BLOCK = 4096
 DUPLICATE_GAP_S = 1e-4
 
 
 class ImpairedRelay:
-    def __init__(self, link: LinkImpairment, seed: int, send, record=None):
+    def __init__(self, link: LinkImpairment, seed: int, stream: str, send, record=None):
         self.link = link
-        self.rng = np.random.default_rng(seed)
+        self.draws = LinkDrawStream(link, seed, stream)
+        self._next = 0   # the sample number of a payload submitted without one
         self.send = send
         self.record = record or (lambda entry: None)
-        self._draws, self._i = None, _BLOCK
         self._held = DelayLine()   # (payload, entry) until due; equal due times in the order submitted
         self._cv = threading.Condition()
         self._stop = False
@@ -37,17 +38,13 @@ class ImpairedRelay:
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
-    def _draw(self) -> tuple[float, bool, bool]:
-        if self._i >= _BLOCK:
-            self._draws, self._i = self.link.draw(self.rng, _BLOCK), 0
-        d, i = self._draws, self._i
-        self._i += 1
-        return float(d.added_latency_s[i]), bool(d.lost[i]), bool(d.duplicated[i])
-
-    def submit(self, payload: bytes, meta: dict) -> None:
-        """A sample to impair; meta (e.g. its sequence number) goes into its record."""
+    def submit(self, payload: bytes, meta: dict, sample: int | None = None) -> None:
+        """A sample to impair, numbered `sample` (>= 0) or else the one after the last; meta (e.g. its
+        sequence number) goes into its record."""
         t_rx = time.monotonic()
-        delay, lost, dup = self._draw()
+        i = self._next if sample is None else sample
+        self._next = i + 1
+        delay, lost, dup = self.draws.at(i)
         self.counts["received"] += 1
         entry = meta | {"t_rx": t_rx, "delay": delay, "lost": lost, "dup": dup}
         if lost:

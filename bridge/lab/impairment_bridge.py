@@ -7,9 +7,11 @@
 This machine's kernel has no netem, so the impairment of a link is applied
 by a program in its path. This one takes the pose link's part of an
 impairment file (bridge.impairment): each sample gets its draw (added
-latency with jitter, loss incl. bursts, duplication, rate cap) from a seeded
-generator, and is republished byte for byte - capture time and sequence
-number untouched - when its time comes. Every decision and the time it was
+latency with jitter, loss incl. bursts, duplication, rate cap) from the
+link's seeded stream by the pose's sequence number - the frame number, by
+which the batch emulation numbers its draws (bridge.impairment.LinkDrawStream),
+so frame k gets the same decision in both - and is republished byte for
+byte, capture time and sequence number untouched, when its time comes. Every decision and the time it was
 really carried out go to --record (JSON lines), so a run reports the
 impairment it got beside the one it asked for (bridge.lab.impaired_relay.applied_summary).
 The outer loop then subscribes to --pose-out instead of the original key.
@@ -61,11 +63,12 @@ def main(argv=None) -> int:
         with lock:
             out.write(json.dumps(entry) + "\n")
 
-    relay = ImpairedRelay(imp.mocap, args.seed, pub.put, record if out else None)
+    relay = ImpairedRelay(imp.mocap, args.seed, "mocap", pub.put, record if out else None)
 
     def on_sample(sample):
         payload = bytes(sample.payload.to_bytes())
-        relay.submit(payload, pose_meta(payload))
+        meta = pose_meta(payload)
+        relay.submit(payload, meta, meta["seq"] if meta["seq"] >= 0 else None)   # frame k gets frame k's draw
     sub = session.declare_subscriber(args.pose_in, on_sample)
     print(f"impairment-bridge: {args.pose_in} -> {args.pose_out} under {imp.name}", flush=True)
     stop = threading.Event()

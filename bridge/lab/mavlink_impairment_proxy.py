@@ -13,7 +13,8 @@ vehicle's udpin endpoint answers there). Both as ArduPilot's SITL and
 MAVProxy name them. Bytes are cut into MAVLink frames by pymavlink's parser (robust
 mode: junk passes through as it came); client -> vehicle frames get the
 impairment file's `command` link, vehicle -> client frames its `telemetry`
-link, each from its own seeded generator (bridge.impairment). A frame is
+link, each from its own seeded stream (bridge.impairment.LinkDrawStream,
+numbered by arrival). A frame is
 forwarded byte for byte when its time comes, so sequence numbers and
 contents are untouched; every decision and when it was carried out go to
 --record (JSON lines), as bridge.lab.impairment_bridge does for poses.
@@ -42,7 +43,7 @@ class Direction:
         self.name = name
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
-        self.relay = ImpairedRelay(link, seed, send, record)
+        self.relay = ImpairedRelay(link, seed, name, send, record)   # name: the link's stream
         self.errors = 0
 
     @property
@@ -102,7 +103,7 @@ def serve_one(listener: socket.socket, vehicle: tuple[str, int], imp, seed: int,
     for s in (client, upstream):
         s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     cmd = Direction("command", imp.command, seed, upstream.sendall, record)
-    tel = Direction("telemetry", imp.telemetry, seed + 1, client.sendall, record)
+    tel = Direction("telemetry", imp.telemetry, seed, client.sendall, record)
     done = threading.Event()
     threads = [threading.Thread(target=_pump, args=(client, cmd, done), daemon=True),
                threading.Thread(target=_pump, args=(upstream, tel, done), daemon=True)]
@@ -129,7 +130,7 @@ def serve_udp(listen: tuple[str, int], vehicle: tuple[str, int], imp, seed: int,
         vsock.sendto(frame, vehicle)
 
     cmd = Direction("command", imp.command, seed, to_vehicle, record)
-    tel = Direction("telemetry", imp.telemetry, seed + 1, to_client, record)
+    tel = Direction("telemetry", imp.telemetry, seed, to_client, record)
 
     def pump(sock: socket.socket, direction: Direction, learn: bool) -> None:
         sock.settimeout(0.2)
