@@ -53,7 +53,7 @@ def test_telemetry_frames_get_the_requested_latency_jitter_and_loss(tmp_path):
         try:
             assert proxy.stdout.readline().startswith("mavlink-impairment-proxy:")
             m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255)
-            assert m.wait_heartbeat(timeout=10) is not None
+            assert m.wait_heartbeat(timeout=60)   # a generous deadline: a busy machine starts slowly is not None
             for name in STREAMS:   # on a lossy link a ground station asks again when the ACK is lost
                 for attempt in range(5):
                     try:
@@ -93,13 +93,15 @@ def test_command_frames_over_udp_get_the_requested_latency_jitter_and_loss(tmp_p
             assert proxy.stdout.readline().startswith("mavlink-impairment-proxy: udp")
             m = mavutil.mavlink_connection(f"udpout:127.0.0.1:{udp_proxy}", source_system=255)
             # As a ground station does: heartbeats at 1 Hz until the vehicle answers (the impaired command
-            # link loses 5 % of them, and the vehicle's udpin learns where to answer from what arrives).
-            for _ in range(10):
+            # link loses 5 % of them, and the vehicle's udpin learns where to answer from what arrives). A
+            # generous deadline: 10 s was once too short with the suite beside tools.cpu_load.
+            t_end = time.monotonic() + 60.0
+            while True:
                 m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
                 if m.wait_heartbeat(timeout=1) is not None:
                     break
-            else:
-                raise AssertionError("no HEARTBEAT from the vehicle through the proxy in 10 s")
+                if time.monotonic() > t_end:
+                    raise AssertionError("no HEARTBEAT from the vehicle through the proxy in 60 s")
             t0 = time.monotonic()
             for k in range(FRAMES + 500):
                 while time.monotonic() < t0 + k * 1e-3:
