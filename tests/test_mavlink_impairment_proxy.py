@@ -53,7 +53,7 @@ def test_telemetry_frames_get_the_requested_latency_jitter_and_loss(tmp_path):
         try:
             assert proxy.stdout.readline().startswith("mavlink-impairment-proxy:")
             m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255)
-            assert m.wait_heartbeat(timeout=60)   # a generous deadline: a busy machine starts slowly is not None
+            assert m.wait_heartbeat(timeout=60) is not None   # a generous deadline: a busy machine starts slowly
             for name in STREAMS:   # on a lossy link a ground station asks again when the ACK is lost
                 for attempt in range(5):
                     try:
