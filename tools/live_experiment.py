@@ -196,7 +196,6 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     mav, zen = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{zen}"
     started = Started()      # sitl, proxy, load, bridge, the lab's programs, the outer loop: stopped by PID
-    helpers: list[subprocess.Popen] = []     # all but sitl and the outer loop
     direct = ("--direct",) if LAWS[scheme].command_kind == DIRECT else ()   # sitl must accept thrust/torques
     jitter = ("--loop-jitter-s", str(imp.loop_jitter_s)) if imp is not None and imp.loop_jitter_s > 0 else ()
     natnet = free_port() if layout == "hardware" else None
@@ -217,19 +216,18 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         truth = TruthRecorder(endpoint)
         pose_args: tuple = ("--zenoh-connect", endpoint)
         if layout == "hardware":
-            pose_args = _start_hardware_layout(started, helpers, out, natnet, vehicle_url, endpoint)
+            pose_args = _start_hardware_layout(started, out, natnet, vehicle_url, endpoint)
         if imp is not None and not (imp.command.is_clean and imp.telemetry.is_clean):
             proxy_port = free_port()
             proxy = started.start([sys.executable, "-m", "bridge.lab.mavlink_impairment_proxy", "--impairment",
                                    impairment, "--seed", str(seed), "--listen", f"127.0.0.1:{proxy_port}",
                                    "--mavlink", f"127.0.0.1:{mav}", "--record", str(out / "applied_mavlink.jsonl")],
                                   stdout=subprocess.PIPE, text=True)
-            helpers.append(proxy)
             proxy.stdout.readline()
             vehicle_url = f"tcp:127.0.0.1:{proxy_port}"
         if imp is not None and imp.cpu_load_workers > 0:
-            helpers.append(started.start([sys.executable, "-m", "tools.cpu_load", "--impairment", impairment,
-                                          "--seconds", str(duration + 120)], stdout=subprocess.DEVNULL))
+            started.start([sys.executable, "-m", "tools.cpu_load", "--impairment", impairment,
+                           "--seconds", str(duration + 120)], stdout=subprocess.DEVNULL)
         if impairment:
             own = f"tcp/127.0.0.1:{free_port()}"
             bridge = started.start([sys.executable, "-m", "bridge.lab.impairment_bridge", "--impairment", impairment,
@@ -237,11 +235,11 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
                                     "--pose-out", IMPAIRED_KEY, "--record", str(out / "applied.jsonl"),
                                     "--zenoh-connect", endpoint, "--zenoh-listen", own],
                                    stdout=subprocess.PIPE, text=True)
-            helpers.append(bridge)
             bridge.stdout.readline()
             pose_args = ("--zenoh-connect", endpoint, "--zenoh-connect", own, "--pose-key", IMPAIRED_KEY)
         if on_start is not None:
-            on_start({"endpoint": endpoint, "pids": {"sitl": sitl.pid, **{str(h.args[2]): h.pid for h in helpers}}})
+            on_start({"endpoint": endpoint, "pids": {"sitl": sitl.pid,   # then the helpers; the outer loop is next
+                                                      **{str(h.args[2]): h.pid for h in started.procs[1:]}}})
         outer = started.start([sys.executable, "-m", "outer_loop.main", "--scheme", scheme, "--trajectory", trajectory,
                                "--mavlink", vehicle_url, *pose_args, *jitter, "--align-to-poses", str(CYCLE_OFFSET_S),
                                "--duration", str(duration), "--log", str(log_path), "--seed", str(seed),
@@ -250,7 +248,7 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         outer_stdout, outer_stderr = outer.communicate(timeout=duration + 120)
         samples = truth.array()
     finally:
-        started.stop_all()   # the outer loop (if it still runs), the helpers, sitl
+        started.stop_all()   # the outer loop (if it still runs), the helpers, sitl: the reverse of starting
         if truth is not None:
             truth.close()
         sitl_log.close()
@@ -313,7 +311,7 @@ LAYOUTS = ("direct", "hardware")
 HARDWARE_PROGRAMS = ("mocap_bridge", "vision_forwarder", "telemetry_bridge")
 
 
-def _start_hardware_layout(started: Started, helpers: list, out: Path, natnet_port: int, vehicle_url: str, sitl_endpoint: str):
+def _start_hardware_layout(started: Started, out: Path, natnet_port: int, vehicle_url: str, sitl_endpoint: str):
     """Start the lab's programs around sitl (see fly_live); return the outer loop's pose flags."""
     bridge_endpoint = f"tcp/127.0.0.1:{free_port()}"
     commands = {
@@ -327,7 +325,6 @@ def _start_hardware_layout(started: Started, helpers: list, out: Path, natnet_po
         with open(out / f"{name}.log", "w") as log:   # the child keeps its own copy of the descriptor
             p = started.start([sys.executable, "-m", *cmd, "--report", str(out / f"{name}.json")],
                               stdout=subprocess.PIPE, stderr=log, text=True)
-        helpers.append(p)
         first = p.stdout.readline()
         if not first:
             raise RuntimeError(f"{name} did not start: {(out / f'{name}.log').read_text()}")
