@@ -13,7 +13,6 @@ import time
 import numpy as np
 import pytest
 
-from bridge.impairment import load_impairment
 from bridge.keys import VehicleKeys
 from outer_loop.flight_log import COL, FAILSAFES, PHASES, read_log
 from tests.sitl_harness import ROOT, free_port, mavutil, sitl
@@ -197,7 +196,7 @@ def test_malformed_pose_payloads_are_counted_and_the_flight_goes_on(tmp_path):
 
 @pytest.mark.slow   # the stress tests (tests/test_live_stress.py) fly every profile; this one is their ancestor
 def test_a_flight_through_the_poor_wifi_pose_path_under_cpu_load_stays_bounded(tmp_path):
-    """Poses through the impairment bridge (poor_wifi), a busy worker beside: the flight completes,
+    """Poses through the impairment bridge (poor_wifi), two busy workers beside: the flight completes,
     every logged value is finite, every failsafe taken is in the report."""
     report = tmp_path / "outer.json"
     record = tmp_path / "applied.jsonl"
@@ -208,14 +207,11 @@ def test_a_flight_through_the_poor_wifi_pose_path_under_cpu_load_stays_bounded(t
                                    "--record", str(record), "--zenoh-connect", v.zenoh_endpoint,
                                    "--zenoh-listen", own],
                                   cwd=ROOT, stdout=subprocess.PIPE, text=True)
-        # One busy worker (loaded_cpu's duty) holds a core against the flight; the profile's second one only
-        # burned the suite's CPU (the suite's own workers load the other core).
-        load = subprocess.Popen([sys.executable, "-m", "tools.cpu_load", "--workers", "1", "--duty",
-                                 str(load_impairment("loaded_cpu").cpu_load_duty), "--seconds", "120"],
-                                cwd=ROOT, stdout=subprocess.PIPE, text=True)
+        load = subprocess.Popen([sys.executable, "-m", "tools.cpu_load", "--impairment", "loaded_cpu",
+                                 "--seconds", "120"], cwd=ROOT, stdout=subprocess.PIPE, text=True)
         try:
             assert bridge.stdout.readline().startswith("impairment-bridge:")
-            proc, log = _outer(tmp_path, v, "--duration", "6", "--settle", "2", "--zenoh-connect", own,
+            proc, log = _outer(tmp_path, v, "--duration", "10", "--settle", "2", "--zenoh-connect", own,
                                "--pose-key", "impaired/qball2_0/mocap/pose", report=report)
             code = proc.wait(120)
         finally:
@@ -224,11 +220,11 @@ def test_a_flight_through_the_poor_wifi_pose_path_under_cpu_load_stays_bounded(t
                 p.wait(20)
     assert code == 0, proc.stderr.read()
     _, rows = read_log(log)
-    assert np.isfinite(rows).all() and len(rows) > 4000   # 500 Hz: take-off, settle, 6 s, landing
+    assert np.isfinite(rows).all() and len(rows) > 5000
     rep = json.loads(report.read_text())
     assert "planned_land" in rep["failsafe_events"]
     applied = [json.loads(line) for line in record.read_text().splitlines()]
-    assert len(applied) > 250 and 0.02 < np.mean([e["lost"] for e in applied]) < 0.12
+    assert len(applied) > 300 and 0.02 < np.mean([e["lost"] for e in applied]) < 0.12
 
 
 @pytest.mark.slow
