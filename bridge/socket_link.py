@@ -10,11 +10,9 @@ it connects itself.
 """
 from __future__ import annotations
 
-import os
 import socket
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402  (MAVLINK20 first)
+from bridge.mavlink_v2 import mavutil
 
 
 class SocketConnection(mavutil.mavfile):

@@ -13,7 +13,6 @@ still get through; the caller decides what a gap means for its law.
 from __future__ import annotations
 
 import math
-import os
 from collections import deque
 
 import numpy as np
@@ -21,9 +20,7 @@ import numpy as np
 from bridge import frames, mavlink_signing
 from bridge.clock import SYSTEM
 from bridge.identities import SYSTEM_IDS
-
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402  (MAVLINK20 first)
+from bridge.mavlink_v2 import mavutil
 
 M = mavutil.mavlink
 GUIDED_NOGPS, LAND = 20, 9

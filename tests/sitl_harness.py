@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import os
 import socket
 import subprocess
 import sys
@@ -11,10 +10,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402  (MAVLINK20 must be set first)
-
-from tools.live_experiment import free_port  # noqa: E402,F401  (the tests take it from here)
+from bridge.mavlink_v2 import mavutil
+from tools.live_experiment import free_port  # noqa: F401  (the tests take it from here)
 
 ROOT = Path(__file__).resolve().parents[1]
 

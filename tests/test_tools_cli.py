@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -142,7 +143,8 @@ def test_compile_venv_skips_only_what_no_process_imports(tmp_path):
     sp = "/x/.venv/lib/python3.11/site-packages/"
     for kept in ("pymavlink/dialects/v20/ardupilotmega.py", "pymavlink/dialects/v10/ardupilotmega.py",
                  "pymavlink/dialects/v20/common.py", "pymavlink/dialects/v20/__init__.py", "pymavlink/mavutil.py",
-                 "numpy/testing/__init__.py", "scipy/signal/_ltisys.py", "_pytest/main.py"):
+                 "pymavlink/dialects/v10/all.py", "numpy/testing/__init__.py", "scipy/signal/_ltisys.py",
+                 "_pytest/main.py"):
         assert not SKIPPED.search(sp + kept), kept
     for skipped in ("pymavlink/dialects/v20/all.py", "pymavlink/dialects/v10/storm32.py",
                     "scipy/optimize/tests/test_minimize.py", "numba/tests/test_x.py", "pip/_internal/main.py",
@@ -156,3 +158,20 @@ def test_compile_venv_skips_only_what_no_process_imports(tmp_path):
     (lib / "bad.py").write_text("def (:\n")
     assert main([str(tmp_path / "venv")]) == 1
     assert main([str(tmp_path / "nothing")]) == 2
+
+
+def test_the_programs_import_nothing_the_venv_compile_skips():
+    # A skipped module still imports, compiled from source in memory each time: mavutil's unconditional
+    # import of the v1 `all` dialect and its default MAVLINK_DIALECT=all cost every MAVLink program 1 s so.
+    from tools.compile_venv import SKIPPED
+    from tools.live_experiment import ROOT
+    programs = ("outer_loop.main", "sitl.main", "bridge.lab.vision_forwarder", "bridge.lab.telemetry_bridge",
+                "bridge.lab.mavlink_impairment_proxy", "tools.live_experiment")
+    code = (f"import sys; import {', '.join(programs)}\n"
+            "for m in list(sys.modules.values()): print(getattr(m, '__file__', None) or '')")
+    env = {k: v for k, v in os.environ.items() if k not in ("MAVLINK_DIALECT", "MAVLINK20")}
+    files = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
+                           check=True).stdout.split()
+    assert any(f.endswith("mavutil.py") for f in files)
+    loaded = [f for f in files if SKIPPED.search(f)]
+    assert not loaded, loaded

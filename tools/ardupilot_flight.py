@@ -44,12 +44,10 @@ import numpy as np
 
 from bridge import frames
 from bridge.lab import runbook
+from bridge.mavlink_v2 import mavutil
 from outer_loop.flight_log import COL, PHASES, read_log
 from outer_loop.references import by_name
 from tools.live_experiment import ROOT, TruthRecorder, free_port, score, score_window, stop_process
-
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
 
 LAYOUTS = ("gps", "mocap")
 SIM_STAND_INS = {"gps": {}, "mocap": {"SIM_GPS1_ENABLE": 0}}

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import tempfile
@@ -21,10 +20,8 @@ import threading
 import time
 from pathlib import Path
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-
-from tools.live_experiment import free_port  # noqa: E402
+from bridge.mavlink_v2 import mavutil
+from tools.live_experiment import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -7,7 +7,8 @@ every process the suite starts (several hundred) would compile scipy, numba and 
 import. pip compiles one file at a time; compileall's workers use every core.
 
 Why not everything: pymavlink ships every dialect pre-generated, 36 MB of source next to the two
-`ardupilotmega` modules (v1, v2) the programs, MAVProxy and MAVSDK's tests import; the packages' own test
+`ardupilotmega` modules (v1, v2) the programs, MAVProxy and MAVSDK's tests import, and the v1 `all`
+that mavutil imports unconditionally (for PyInstaller; 0.4 s per process from source); the packages' own test
 suites and pip's and setuptools' sources are never imported by a run. Together they are about half of the
 venv's Python source. A module left out still imports: it is compiled in memory when imported.
 """
@@ -21,7 +22,8 @@ from pathlib import Path
 
 # Searched in each file's full path (compileall's rx).
 SKIPPED = re.compile(
-    r"/pymavlink/dialects/v[12]0/(?!(ardupilotmega|common|minimal|__init__)\.py$)"
+    r"/pymavlink/dialects/v10/(?!(ardupilotmega|common|minimal|all|__init__)\.py$)"
+    r"|/pymavlink/dialects/v20/(?!(ardupilotmega|common|minimal|__init__)\.py$)"
     r"|/site-packages/[^/]+/(.+/)?tests/"
     r"|/site-packages/(pip|setuptools)/")
 

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import threading
 import time
@@ -39,11 +38,9 @@ import time
 from bridge import cli, frames, mavlink_signing
 from bridge.identities import SYSTEM_IDS
 from bridge.keys import DEFAULT_PREFIX, VehicleKeys
+from bridge.mavlink_v2 import mavutil
 from bridge.realtime import on_stop_signals
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
-
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402  (MAVLINK20 first)
 
 M = mavutil.mavlink
 TOPICS = ("attitude", "position", "mode", "armed", "battery", "statustext")

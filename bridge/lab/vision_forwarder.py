@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import threading
 import time
@@ -34,11 +33,9 @@ from bridge.external_nav import (MESSAGES, VISION_POSITION_ESTIMATE, OriginSette
                                  message_fields)
 from bridge.identities import SYSTEM_IDS
 from bridge.keys import DEFAULT_PREFIX, VehicleKeys
+from bridge.mavlink_v2 import mavutil
 from bridge.realtime import on_stop_signals
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
-
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402  (MAVLINK20 first)
 
 M = mavutil.mavlink
 MIN_RATE_HZ = 4.0
