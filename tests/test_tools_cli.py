@@ -154,9 +154,9 @@ def test_compile_venv_skips_only_what_no_process_imports(tmp_path):
     lib = tmp_path / "venv" / "lib" / "python3.11" / "site-packages"
     lib.mkdir(parents=True)
     (lib / "good.py").write_text("X = 1\n")
-    assert main([str(tmp_path / "venv")]) == 0 and list((lib / "__pycache__").glob("good.*.pyc"))
+    assert main([str(tmp_path / "venv"), "--no-project"]) == 0 and list((lib / "__pycache__").glob("good.*.pyc"))
     (lib / "bad.py").write_text("def (:\n")
-    assert main([str(tmp_path / "venv")]) == 1
+    assert main([str(tmp_path / "venv"), "--no-project"]) == 1
     assert main([str(tmp_path / "nothing")]) == 2
 
 
