@@ -3,16 +3,15 @@
     python -m tools.warm_cache
 
 A fresh checkout has no compiled kernels: the first batch flight, sitl or
-outer-loop compiles them. The test suite runs this once before its workers
-start (tests/conftest.py), so the workers and the processes they spawn load
-the cache instead of each compiling the same kernels at once.
+outer-loop compiles them. The test suite runs this once, as a process of its
+own, while its workers start and collect; each worker's first test waits for
+it (tests/conftest.py), so the workers and the processes they spawn load the
+cache instead of each compiling the same kernels at once.
 """
 from __future__ import annotations
 
-import multiprocessing
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 
 ARDUCOPTER = "arducopter_quad"
 
@@ -39,13 +38,12 @@ def _fly_briefly(names: tuple[str, ...]) -> None:
 def warm() -> float:
     """Fly the paper's first law's batch flight briefly on every shipped vehicle class (the model, the estimator,
     every law, the command path, the vertical controller: the batch loop is compiled once for all the laws,
-    outer_loop.laws.dispatch); returns the seconds it took. In a process of its own: the caller (pytest's
-    controller, say) may hold threads that a fork would copy half-alive, and need not hold the compiler."""
+    outer_loop.laws.dispatch); returns the seconds it took. In this process: run it as a program where the
+    caller should not hold the compiler (the test suite does)."""
     from outer_loop.laws import PAPER_SCHEMES
 
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        pool.submit(_fly_briefly, (PAPER_SCHEMES[0], ARDUCOPTER)).result()
+    _fly_briefly((PAPER_SCHEMES[0], ARDUCOPTER))
     return time.perf_counter() - t0
 
 
