@@ -7,11 +7,23 @@ outer-loop compiles them. The test suite runs this once, as a process of its
 own, while its workers start and collect; each worker's first test waits for
 it (tests/conftest.py), so the workers and the processes they spawn load the
 cache instead of each compiling the same kernels at once.
+
+Two processes compile at once: this one the batch loop (which compiles nearly every
+kernel, as its callees), a second one a tenth of a second of a lockstep flight
+(sitl's and outer-loop's live code in one process, tools.lockstep). The two trees
+share most kernels; whichever process reaches one first caches it, and the other
+loads it from there (numba's cache is safe to share: each entry is written whole).
+From an empty cache on 2 idle cores (NUMBA_CACHE_DIR an empty directory): 30.7 s, against 46.9 s for the
+batch loop alone in one process.
 """
 from __future__ import annotations
 
+import multiprocessing
 import sys
+import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 ARDUCOPTER = "arducopter_quad"
 
@@ -35,15 +47,27 @@ def _fly_briefly(names: tuple[str, ...]) -> None:
                             duration_s=0.1, settle_s=0.0))
 
 
+def _fly_lockstep_briefly(scheme: str) -> None:
+    """A tenth of a second of trajectory flown by sitl's and outer-loop's own code, in lockstep."""
+    from tools.lockstep import fly
+
+    with tempfile.TemporaryDirectory(prefix="warm-cache-") as out:
+        fly(scheme, "lemniscate", "lab", 0, Path(out), duration=0.1)
+
+
 def warm() -> float:
     """Fly the paper's first law's batch flight briefly on every shipped vehicle class (the model, the estimator,
     every law, the command path, the vertical controller: the batch loop is compiled once for all the laws,
-    outer_loop.laws.dispatch); returns the seconds it took. In this process: run it as a program where the
-    caller should not hold the compiler (the test suite does)."""
+    outer_loop.laws.dispatch), and beside it the GRNN's lockstep flight; returns the seconds it took. The
+    batch part runs in this process: run it as a program where the caller should not hold the compiler (the
+    test suite does)."""
     from outer_loop.laws import PAPER_SCHEMES
 
     t0 = time.perf_counter()
-    _fly_briefly((PAPER_SCHEMES[0], ARDUCOPTER))
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        live = pool.submit(_fly_lockstep_briefly, "grnn")
+        _fly_briefly((PAPER_SCHEMES[0], ARDUCOPTER))
+        live.result()
     return time.perf_counter() - t0
 
 
