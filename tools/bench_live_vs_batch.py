@@ -2,6 +2,7 @@
 
     python -m tools.bench_live_vs_batch [--scheme grnn] [--trajectory lemniscate] [--profiles a,b]
     python -m tools.bench_live_vs_batch --lockstep [--duration 20]
+    python -m tools.bench_live_vs_batch --lockstep --profiles pose_moderate[,b] [--seeds 0,1,2]
 
 For each profile (bridge/impairments), one live flight through the whole impairment
 (tools.live_experiment.fly_live: the pose bridge, the MAVLink proxy, loop jitter, busy
@@ -12,7 +13,12 @@ flight decides its failsafes on its own draws). About a minute per profile.
 
 With --lockstep: the two programs in lockstep (tools.lockstep: their real parts, faster
 than real time, no impairment) against batch, for the four schemes on the lemniscate and
-the circle, as signed per-axis differences (about 30 s in all).
+the circle, as signed per-axis differences (about 30 s in all). With --lockstep and
+--profiles: the lockstep pair under each profile's pose link and loop jitter (the live
+pose bridge's relay on the simulated clock) against its batch twin, for each seed: the
+impaired pipeline without the host's real-time scheduling, which tells a live flight's
+difference from its batch twin that is the host's from one that is the code's. A profile
+that impairs the MAVLink links or loads the CPU is named and skipped (live only).
 """
 from __future__ import annotations
 
@@ -37,8 +43,13 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--profiles", help="comma-separated (default: every file in bridge/impairments)")
     ap.add_argument("--lockstep", action="store_true", help="lockstep against batch, four schemes, two trajectories")
+    ap.add_argument("--seeds", help="comma-separated, with --lockstep --profiles (default: --seed)")
     ap.add_argument("--duration", type=float, default=35.0, help="seconds of trajectory (scored from 10 s)")
     args = ap.parse_args(argv)
+    if args.lockstep and args.profiles:
+        seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else [args.seed]
+        return lockstep_impaired_table(args.scheme, args.trajectory, args.scenario, seeds, args.profiles.split(","),
+                                       args.duration)
     if args.lockstep:
         return lockstep_table(args.scenario, args.seed, args.duration)
     profiles = args.profiles.split(",") if args.profiles else sorted(p.stem for p in IMPAIRMENTS_DIR.glob("*.toml"))
@@ -87,6 +98,41 @@ def lockstep_table(scenario: str, seed: int, duration: float) -> int:
             worst = max(worst, max(abs(v) for v in d))
             print(f"{trajectory:12s}{scheme:8s}" + "".join(f"{v:+10.2f}" for v in d))
     print(f"largest |lockstep/batch - 1|: {worst:.2f} %")
+    return 0
+
+
+def lockstep_impaired_table(scheme: str, trajectory: str, scenario: str, seeds: list[int], profiles: list[str],
+                            duration: float) -> int:
+    from bridge.impairment import load_impairment
+    from tools import lockstep
+
+    gains = LAWS[scheme].default_gains
+    print(f"{scheme.upper()}:{gains} on {trajectory}, scenario {scenario}; lockstep/batch RMS over 10-{duration:g} s, "
+          "the pose link and loop jitter of each profile")
+    print(f"{'profile':16s}{'seed':>6s}" + "".join(f"{a + ' ls/b':>12s}" for a in AXES) + "   lockstep failsafes")
+    worst = 0.0
+    for profile in profiles:
+        imp = load_impairment(profile)
+        if not (imp.command.is_clean and imp.telemetry.is_clean and imp.cpu_load_workers == 0):
+            print(f"{profile:16s}  impairs the MAVLink links or loads the CPU: a live flight only")
+            continue
+        for seed in seeds:
+            with tempfile.TemporaryDirectory() as tmp:
+                report = Path(tmp) / "outer.json"
+                flown = lockstep.fly(scheme, trajectory, scenario, seed, Path(tmp), duration=duration,
+                                     impairment=profile, extra_outer=("--report", str(report)))
+                events = json.loads(report.read_text())["failsafe_events"] if report.exists() else {}
+            failsafes = {k: v for k, v in events.items() if k != "planned_land"}
+            if flown.get("score") is None:
+                print(f"{profile:16s}{seed:6d}  no score: {flown.get('score_error') or flown['returncode']}"
+                      f"   {failsafes or 'none'}")
+                continue
+            batch = batch_score(gains, trajectory, scenario, seed, profile, duration=duration)
+            ratios = [flown["score"][a] / batch[a] if batch[a] > 0 else float("inf") for a in AXES]
+            if not failsafes:
+                worst = max(worst, max(abs(r - 1.0) for r in ratios))
+            print(f"{profile:16s}{seed:6d}" + "".join(f"{r:12.3f}" for r in ratios) + f"   {failsafes or 'none'}")
+    print(f"largest |lockstep/batch - 1| over the flights without a failsafe: {worst * 100:.1f} %")
     return 0
 
 

@@ -14,9 +14,12 @@ included). Between them, only what the network did is replaced:
   thread; each of its waits runs sitl's steps due before its wake.
 
 What this does not contain: the host's scheduling (no lateness, no jitter:
-timing is measured by the benchmarks, tools.bench_live), network loss and
-latency (the impairment programs, flown in real time), and signals (a stop
-is asked for with `stop_outer_loop`).
+timing is measured by the benchmarks, tools.bench_live), the impaired MAVLink
+links and busy workers (flown in real time, tools.live_experiment), and
+signals (a stop is asked for with `stop_outer_loop`). An impairment file's
+pose link and loop jitter it does apply (`fly(..., impairment=)`): the pose
+bridge's own relay (bridge.lab.impaired_relay) on the lockstep clock, so a
+live flight's impaired run can be told from the host's part in it.
 """
 from __future__ import annotations
 
@@ -33,6 +36,9 @@ from bridge.local_session import LocalRouter, LocalSession
 from bridge.realtime import DeadlineClock
 from bridge.socket_link import SocketConnection
 from outer_loop.laws import DIRECT, LAWS
+
+
+RELEASE_PERIOD_S = 0.0005   # the impaired pose relay's release step: a quarter of the outer loop's cycle
 
 
 class OuterLoopKilled(BaseException):
@@ -141,6 +147,25 @@ class LockstepSitl:
         """A Zenoh session of its own on the flight's router (a publisher, a recorder)."""
         return LocalSession(self.router)
 
+    def impair_poses(self, link, seed: int, out_key: str) -> None:
+        """sitl's mocap poses republished on out_key through the pose link's impairment, as
+        bridge.lab.impairment_bridge does live (the same relay, draws by sequence number), each pose sent
+        when due to within RELEASE_PERIOD_S of simulated time."""
+        from bridge.lab.impaired_relay import ImpairedRelay
+        from bridge.lab.impairment_bridge import pose_meta
+
+        session = self.session()
+        relay = ImpairedRelay(link, seed, "mocap", session.declare_publisher(out_key).put, clock=self.clock,
+                              threaded=False)
+
+        def on_pose(sample):
+            payload = bytes(sample.payload.to_bytes())
+            meta = pose_meta(payload)
+            relay.submit(payload, meta, meta["seq"] if meta["seq"] >= 0 else None)
+        session.declare_subscriber(self.keys.mocap_pose, on_pose)
+        self.every(RELEASE_PERIOD_S, relay.release_due)
+        self.pose_relay = relay
+
     def every(self, period_s: float, fn) -> None:
         """fn() every period_s of simulated time, until it returns False (it may raise OuterLoopKilled)."""
         self.clock.add_loop(DeadlineClock(int(round(period_s * 1e9)), clock=self.clock), fn)
@@ -216,20 +241,31 @@ class LockstepFlight(LockstepSitl):
 
 
 def fly(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, duration: float = 35.0,
-        extra_outer: tuple = (), extra_sitl: tuple = ()) -> dict:
+        extra_outer: tuple = (), extra_sitl: tuple = (), impairment: str | None = None) -> dict:
     """One lockstep flight laid out as tools.live_experiment.fly_live lays out a live one (the same file
-    names in `out`, the same result keys, the same score)."""
-    from tools.live_experiment import CYCLE_OFFSET_S, WINDOW_S, events_alignment, score, score_window
+    names in `out`, the same result keys, the same score). An impairment file applies as fly_live applies
+    it, the pose link and the loop jitter; one that impairs the MAVLink links or loads the CPU is refused
+    (those need the real-time programs)."""
+    from bridge.impairment import load_impairment
+    from tools.live_experiment import CYCLE_OFFSET_S, IMPAIRED_KEY, WINDOW_S, events_alignment, score, score_window
     from outer_loop.flight_log import read_log
 
+    imp = load_impairment(impairment) if impairment else None
+    if imp is not None and not (imp.command.is_clean and imp.telemetry.is_clean and imp.cpu_load_workers == 0):
+        raise ValueError(f"impairment {imp.name}: lockstep impairs the pose link and the loops' timing only; "
+                         "its MAVLink links or busy workers need a live flight (tools.live_experiment)")
     out.mkdir(parents=True, exist_ok=True)
     direct = ("--direct",) if LAWS[scheme].command_kind == DIRECT else ()   # sitl must accept thrust/torques
+    jitter = ("--loop-jitter-s", str(imp.loop_jitter_s)) if imp is not None and imp.loop_jitter_s > 0 else ()
+    poses = ("--pose-key", IMPAIRED_KEY) if imp is not None else ()
     sitl_report = out / f"sitl-{scheme}-{trajectory}.json"
     log_path = out / f"outer-{scheme}-{trajectory}.qblog"
     flight = LockstepFlight(
-        ("--scenario", scenario, "--seed", str(seed), "--report", str(sitl_report), *direct, *extra_sitl),
+        ("--scenario", scenario, "--seed", str(seed), "--report", str(sitl_report), *direct, *jitter, *extra_sitl),
         ("--scheme", scheme, "--trajectory", trajectory, "--duration", str(duration), "--log", str(log_path),
-         "--seed", str(seed), "--align-to-poses", str(CYCLE_OFFSET_S), *extra_outer))
+         "--seed", str(seed), "--align-to-poses", str(CYCLE_OFFSET_S), *poses, *jitter, *extra_outer))
+    if imp is not None:
+        flight.impair_poses(imp.mocap, seed, IMPAIRED_KEY)
     result = flight.fly()
     result["sitl"] = flight.stop_sitl()
     result["events"] = events_alignment(result["sitl"], scenario)
