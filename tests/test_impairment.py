@@ -89,6 +89,33 @@ def test_the_relay_gives_frame_k_the_batch_decision_for_frame_k():
     assert junk["delay"] == batch.added_latency_s[5200] and junk["lost"] == batch.lost[5200]
 
 
+def test_an_unthreaded_relay_sends_each_sample_when_its_clock_reaches_it():
+    """threaded=False (tools.lockstep): nothing goes out until release_due is called at or after a sample's due
+    time on the relay's clock; lost samples never, duplicates twice, each recorded at its real delay."""
+    from bridge.clock import LockstepClock
+    from bridge.lab.impaired_relay import ImpairedRelay
+
+    link = LinkImpairment(latency_s=0.03, jitter_s=0.005, loss=0.2, duplicate=0.1)
+    clock, sent, entries = LockstepClock(), [], []
+    relay = ImpairedRelay(link, 5, "mocap", sent.append, entries.append, clock=clock, threaded=False)
+    t0 = clock.monotonic()
+    for k in range(100):
+        relay.submit(bytes([k]), {"seq": k}, k)
+    draws = LinkDrawStream(link, 5, "mocap").first(100)
+    step_s = 0.0005
+    for n in range(1, 200):      # 0.1 s on the relay's clock, in steps
+        clock.now_ns += int(step_s * 1e9)
+        due_by_now = {k for k in range(100) if not draws.lost[k] and draws.added_latency_s[k] <= n * step_s + 1e-12}
+        assert relay.release_due()
+        assert {p[0] for p in sent} == due_by_now
+    kept = [k for k in range(100) if not draws.lost[k]]
+    assert sorted(p[0] for p in sent) == sorted(kept + [k for k in kept if draws.duplicated[k]])
+    applied = {e["seq"]: e["applied"] for e in entries if e["sent"] is not None}
+    for k in kept:   # sent at the first step at or after its due time
+        assert draws.added_latency_s[k] <= applied[k] < draws.added_latency_s[k] + step_s + 1e-9
+    assert clock.monotonic() - t0 == pytest.approx(199 * step_s)
+
+
 def test_rate_cap_keeps_at_most_the_cap():
     t = np.arange(0, 10, 1 / 120)
     keep = rate_capped(t, 30.0)

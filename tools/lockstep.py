@@ -267,6 +267,8 @@ def fly(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, durat
     if imp is not None:
         flight.impair_poses(imp.mocap, seed, IMPAIRED_KEY)
     result = flight.fly()
+    if imp is not None:
+        result["pose_link"] = dict(flight.pose_relay.counts)   # what the relay did: received, lost, sent...
     result["sitl"] = flight.stop_sitl()
     result["events"] = events_alignment(result["sitl"], scenario)
     if result["returncode"] == 0 and duration >= WINDOW_S[0] + 5.0:   # as fly_live scores
