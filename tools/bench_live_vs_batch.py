@@ -1,6 +1,6 @@
 """Live against batch under every shipped impairment profile: the batch flight stands for the live one.
 
-    python -m tools.bench_live_vs_batch [--scheme grnn] [--trajectory lemniscate] [--profiles a,b]
+    python -m tools.bench_live_vs_batch [--scheme grnn] [--trajectory lemniscate] [--profiles a,b] [--repeats N]
     python -m tools.bench_live_vs_batch --lockstep [--duration 20]
     python -m tools.bench_live_vs_batch --lockstep --profiles pose_moderate[,b] [--seeds 0,1,2]
 
@@ -9,7 +9,10 @@ For each profile (bridge/impairments), one live flight through the whole impairm
 workers, in real time) and the batch flight of the same scenario, seed and profile
 (tools.batch_flight); per axis the live/batch RMS ratio over 10-35 s, and whether the
 live run hit a failsafe (a run that did is not a like-for-like comparison: the batch
-flight decides its failsafes on its own draws). About a minute per profile.
+flight decides its failsafes on its own draws). About a minute per profile and repeat;
+with --repeats N each profile flies N times on the same seed, and the spread of the live
+RMS over those flights (largest / smallest, per axis) says how far the host's own timing
+moves a live flight that nothing else changes.
 
 With --lockstep: the two programs in lockstep (tools.lockstep: their real parts, faster
 than real time, no impairment) against batch, for the four schemes on the lemniscate and
@@ -43,6 +46,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--profiles", help="comma-separated (default: every file in bridge/impairments)")
     ap.add_argument("--lockstep", action="store_true", help="lockstep against batch, four schemes, two trajectories")
+    ap.add_argument("--repeats", type=int, default=1, help="live flights per profile, same seed")
     ap.add_argument("--seeds", help="comma-separated, with --lockstep --profiles (default: --seed)")
     ap.add_argument("--duration", type=float, default=35.0, help="seconds of trajectory (scored from 10 s)")
     args = ap.parse_args(argv)
@@ -57,25 +61,33 @@ def main(argv=None) -> int:
     print(f"{args.scheme.upper()}:{gains} on {args.trajectory}, scenario {args.scenario}, seed {args.seed}; "
           "live/batch RMS over 10-35 s")
     print(f"{'profile':16s}" + "".join(f"{a + ' l/b':>12s}" for a in AXES) + "   live failsafes")
-    worst = 0.0
+    worst, spread = 0.0, {}
     for profile in profiles:
-        with tempfile.TemporaryDirectory() as tmp:
-            report = Path(tmp) / "outer.json"
-            live = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, Path(tmp), impairment=profile,
-                            extra_outer=("--report", str(report)))
-            events = json.loads(report.read_text())["failsafe_events"] if report.exists() else {}
-        batch = batch_score(gains, args.trajectory, args.scenario, args.seed, profile,
-                            preflight_s=live.get("plan_zero_sim_s"))   # this flight's batch twin
-        failsafes = {k: v for k, v in events.items() if k != "planned_land"}
-        if live.get("score") is None:
-            print(f"{profile:16s}" + f"{'no score: ' + str(live.get('score_error') or live['returncode']):>48s}"
-                  + f"   {failsafes or 'none'}")
-            continue
-        ratios = [live["score"][a] / batch[a] if batch[a] > 0 else float("inf") for a in AXES]
-        if not failsafes:
-            worst = max(worst, max(abs(r - 1.0) for r in ratios))
-        print(f"{profile:16s}" + "".join(f"{r:12.3f}" for r in ratios) + f"   {failsafes or 'none'}")
-    print(f"largest |live/batch - 1| over the profiles without a failsafe: {worst * 100:.1f} %")
+        scores = []
+        for _ in range(args.repeats):
+            with tempfile.TemporaryDirectory() as tmp:
+                report = Path(tmp) / "outer.json"
+                live = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, Path(tmp),
+                                impairment=profile, extra_outer=("--report", str(report)))
+                events = json.loads(report.read_text())["failsafe_events"] if report.exists() else {}
+            failsafes = {k: v for k, v in events.items() if k != "planned_land"}
+            if live.get("score") is None:
+                print(f"{profile:16s}" + f"{'no score: ' + str(live.get('score_error') or live['returncode']):>48s}"
+                      + f"   {failsafes or 'none'}")
+                continue
+            batch = batch_score(gains, args.trajectory, args.scenario, args.seed, profile,
+                                preflight_s=live.get("plan_zero_sim_s"))   # this flight's batch twin
+            ratios = [live["score"][a] / batch[a] if batch[a] > 0 else float("inf") for a in AXES]
+            if not failsafes:
+                worst = max(worst, max(abs(r - 1.0) for r in ratios))
+                scores.append([live["score"][a] for a in AXES])
+            print(f"{profile:16s}" + "".join(f"{r:12.3f}" for r in ratios) + f"   {failsafes or 'none'}")
+        if len(scores) > 1:
+            spread[profile] = [max(col) / min(col) for col in zip(*scores)]
+    print(f"largest |live/batch - 1| over the flights without a failsafe: {worst * 100:.1f} %")
+    for profile, s in spread.items():
+        print(f"{profile}: live RMS largest/smallest over its flights without a failsafe, same seed: "
+              + "  ".join(f"{a} {v:.3f}" for a, v in zip(AXES, s)))
     return 0
 
 
