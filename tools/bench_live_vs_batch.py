@@ -14,6 +14,14 @@ with --repeats N each profile flies N times on the same seed, and the spread of 
 RMS over those flights (largest / smallest, per axis) says how far the host's own timing
 moves a live flight that nothing else changes.
 
+For a profile that impairs the pose link only, a second comparison: the live flight's
+poses reach its outer loop later than the lockstep pair's do under the same profile (the
+real Zenoh hops, sitl -> pose bridge -> outer loop, and the bridge's sender thread: the
+"+ms" column, the median pose age while tracking, live minus lockstep), and the batch
+twin is flown again with that much more pose latency ("at +ms"). It is a diagnosis, not
+the standing comparison: it says whether what the batch flight leaves out is the host's
+transport latency, measured on this very flight.
+
 With --lockstep: the two programs in lockstep (tools.lockstep: their real parts, faster
 than real time, no impairment) against batch, for the four schemes on the lemniscate and
 the circle, as signed per-axis differences (about 30 s in all). With --lockstep and
@@ -26,16 +34,37 @@ that impairs the MAVLink links or loads the CPU is named and skipped (live only)
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import tempfile
 from pathlib import Path
 
-from bridge.impairment import IMPAIRMENTS_DIR
+import numpy as np
+
+from bridge.impairment import IMPAIRMENTS_DIR, load_impairment
 from outer_loop.laws import LAWS
+from outer_loop.flight_log import COL, PHASES, read_log
 from tools.live_experiment import batch_score, fly_live
 
 AXES = ("x", "y", "z", "psi_deg")
+
+
+def tracking_pose_age_ms(log_path) -> float:
+    """The median age of the pose each cycle used while tracking [ms] (outer-loop's pose_age_ms)."""
+    _, log = read_log(log_path)
+    track = log[:, COL["phase"]] == PHASES.index("track")
+    return float(np.median(log[track, COL["pose_age_ms"]]))
+
+
+def pose_only(imp) -> bool:
+    return imp.command.is_clean and imp.telemetry.is_clean and imp.cpu_load_workers == 0
+
+
+def with_pose_latency(imp, extra_s: float):
+    """The same impairment with extra_s more pose latency: the same draws (the jitter, losses and bursts
+    come from the same stream in the same order), each pose extra_s later."""
+    return dataclasses.replace(imp, mocap=dataclasses.replace(imp.mocap, latency_s=imp.mocap.latency_s + extra_s))
 
 
 def main(argv=None) -> int:
@@ -60,16 +89,24 @@ def main(argv=None) -> int:
     gains = LAWS[args.scheme].default_gains
     print(f"{args.scheme.upper()}:{gains} on {args.trajectory}, scenario {args.scenario}, seed {args.seed}; "
           "live/batch RMS over 10-35 s")
-    print(f"{'profile':16s}" + "".join(f"{a + ' l/b':>12s}" for a in AXES) + "   live failsafes")
+    print(f"{'profile':16s}" + "".join(f"{a + ' l/b':>12s}" for a in AXES) + f"{'+ms':>7s}"
+          + "".join(f"{a + ' at +ms':>13s}" for a in AXES) + "   live failsafes")
     worst, spread = 0.0, {}
     for profile in profiles:
-        scores = []
+        from tools import lockstep
+
+        imp, scores, lockstep_age = load_impairment(profile), [], None
+        if pose_only(imp):
+            with tempfile.TemporaryDirectory() as tmp:
+                lockstep_age = tracking_pose_age_ms(lockstep.fly(args.scheme, args.trajectory, args.scenario,
+                                                                 args.seed, Path(tmp), impairment=profile)["log"])
         for _ in range(args.repeats):
             with tempfile.TemporaryDirectory() as tmp:
                 report = Path(tmp) / "outer.json"
                 live = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, Path(tmp),
                                 impairment=profile, extra_outer=("--report", str(report)))
                 events = json.loads(report.read_text())["failsafe_events"] if report.exists() else {}
+                live_age = tracking_pose_age_ms(live["log"]) if live.get("score") is not None else None
             failsafes = {k: v for k, v in events.items() if k != "planned_land"}
             if live.get("score") is None:
                 print(f"{profile:16s}" + f"{'no score: ' + str(live.get('score_error') or live['returncode']):>48s}"
@@ -81,7 +118,14 @@ def main(argv=None) -> int:
             if not failsafes:
                 worst = max(worst, max(abs(r - 1.0) for r in ratios))
                 scores.append([live["score"][a] for a in AXES])
-            print(f"{profile:16s}" + "".join(f"{r:12.3f}" for r in ratios) + f"   {failsafes or 'none'}")
+            at_measured = ""
+            if lockstep_age is not None:
+                extra_ms = live_age - lockstep_age
+                twin = batch_score(gains, args.trajectory, args.scenario, args.seed, with_pose_latency(imp, extra_ms / 1e3),
+                                   preflight_s=live.get("plan_zero_sim_s"))
+                at_measured = f"{extra_ms:7.2f}" + "".join(f"{live['score'][a] / twin[a]:13.3f}" for a in AXES)
+            print(f"{profile:16s}" + "".join(f"{r:12.3f}" for r in ratios) + f"{at_measured:59s}"
+                  + f"   {failsafes or 'none'}")
         if len(scores) > 1:
             spread[profile] = [max(col) / min(col) for col in zip(*scores)]
     print(f"largest |live/batch - 1| over the flights without a failsafe: {worst * 100:.1f} %")
@@ -115,7 +159,6 @@ def lockstep_table(scenario: str, seed: int, duration: float) -> int:
 
 def lockstep_impaired_table(scheme: str, trajectory: str, scenario: str, seeds: list[int], profiles: list[str],
                             duration: float) -> int:
-    from bridge.impairment import load_impairment
     from tools import lockstep
 
     gains = LAWS[scheme].default_gains
@@ -124,8 +167,7 @@ def lockstep_impaired_table(scheme: str, trajectory: str, scenario: str, seeds: 
     print(f"{'profile':16s}{'seed':>6s}" + "".join(f"{a + ' ls/b':>12s}" for a in AXES) + "   lockstep failsafes")
     worst = 0.0
     for profile in profiles:
-        imp = load_impairment(profile)
-        if not (imp.command.is_clean and imp.telemetry.is_clean and imp.cpu_load_workers == 0):
+        if not pose_only(load_impairment(profile)):
             print(f"{profile:16s}  impairs the MAVLink links or loads the CPU: a live flight only")
             continue
         for seed in seeds:
@@ -134,6 +176,7 @@ def lockstep_impaired_table(scheme: str, trajectory: str, scenario: str, seeds: 
                 flown = lockstep.fly(scheme, trajectory, scenario, seed, Path(tmp), duration=duration,
                                      impairment=profile, extra_outer=("--report", str(report)))
                 events = json.loads(report.read_text())["failsafe_events"] if report.exists() else {}
+                live_age = tracking_pose_age_ms(live["log"]) if live.get("score") is not None else None
             failsafes = {k: v for k, v in events.items() if k != "planned_land"}
             if flown.get("score") is None:
                 print(f"{profile:16s}{seed:6d}  no score: {flown.get('score_error') or flown['returncode']}"

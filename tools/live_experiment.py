@@ -99,11 +99,11 @@ def score_window(duration: float) -> tuple[float, float]:
     return WINDOW_S[0], min(WINDOW_S[1], duration)
 
 
-def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int, impairment: str | None = None,
+def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int, impairment=None,
                 duration: float = WINDOW_S[1], settle_s: float = 4.0, preflight_s: float | None = None) -> dict:
     """The batch flight standing for a live one (the same plan: settle_s as outer-loop's --settle; preflight_s
     when the live plan started on sitl's clock, plan_zero_sim_s: tools.batch_flight.PREFLIGHT_S, the lockstep
-    pair's, by default), scored over the same window."""
+    pair's, by default), scored over the same window. impairment: a name, a file or a loaded Impairment."""
     from sitl.scenario import load_scenario
     from sitl.vehicle_profile import load_profile
     from tools.batch_flight import FlightSetup, fly
@@ -113,8 +113,8 @@ def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int, im
 
     timing = {} if preflight_s is None else {"preflight_s": preflight_s}
     r = fly(FlightSetup(load_profile("qball2"), load_scenario(scenario), scheme_gains, by_name(trajectory), seed=seed,
-                        duration_s=duration, impairment=load_impairment(impairment) if impairment else None,
-                        settle_s=settle_s, **timing))
+                        duration_s=duration, settle_s=settle_s, **timing,
+                        impairment=load_impairment(impairment) if isinstance(impairment, (str, Path)) else impairment))
     rms = tracking_rms(r, score_window(duration))
     return rms | {"pos": position_error_rms(rms), "diverged": r.diverged}
 
