@@ -17,7 +17,7 @@ moves a live flight that nothing else changes.
 For a profile that impairs the pose link only, a second comparison: the live flight's
 poses reach its outer loop later than the lockstep pair's do under the same profile (the
 real Zenoh hops, sitl -> pose bridge -> outer loop, and the bridge's sender thread: the
-"+ms" column, the median pose age while tracking, live minus lockstep), and the batch
+"+ms" column, the mean pose age while tracking, live minus lockstep), and the batch
 twin is flown again with that much more pose latency ("at +ms"). It is a diagnosis, not
 the standing comparison: it says whether what the batch flight leaves out is the host's
 transport latency, measured on this very flight.
@@ -51,10 +51,12 @@ AXES = ("x", "y", "z", "psi_deg")
 
 
 def tracking_pose_age_ms(log_path) -> float:
-    """The median age of the pose each cycle used while tracking [ms] (outer-loop's pose_age_ms)."""
+    """The mean age of the pose each cycle used while tracking [ms] (outer-loop's pose_age_ms). The mean,
+    not the median: a cycle's age moves in steps of its period, and the median of such values jumps a whole
+    step where the mean moves smoothly."""
     _, log = read_log(log_path)
     track = log[:, COL["phase"]] == PHASES.index("track")
-    return float(np.median(log[track, COL["pose_age_ms"]]))
+    return float(np.mean(log[track, COL["pose_age_ms"]]))
 
 
 def pose_only(imp) -> bool:
@@ -63,7 +65,8 @@ def pose_only(imp) -> bool:
 
 def with_pose_latency(imp, extra_s: float):
     """The same impairment with extra_s more pose latency: the same draws (the jitter, losses and bursts
-    come from the same stream in the same order), each pose extra_s later."""
+    come from the same stream in the same order), each pose extra_s later (less where the jitter had
+    clipped its added latency at zero)."""
     return dataclasses.replace(imp, mocap=dataclasses.replace(imp.mocap, latency_s=imp.mocap.latency_s + extra_s))
 
 
