@@ -19,10 +19,10 @@ batch loop alone in one process.
 from __future__ import annotations
 
 import multiprocessing
+import signal
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 ARDUCOPTER = "arducopter_quad"
@@ -64,14 +64,25 @@ def warm() -> float:
     from outer_loop.laws import PAPER_SCHEMES
 
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        live = pool.submit(_fly_lockstep_briefly, "grnn")
+    # spawn, not fork: this process may hold numba's threads, which a fork would copy half-alive
+    live = multiprocessing.get_context("spawn").Process(target=_fly_lockstep_briefly, args=("grnn",),
+                                                        name="warm-cache-lockstep")
+    live.start()
+    try:
         _fly_briefly((PAPER_SCHEMES[0], ARDUCOPTER))
-        live.result()
+        live.join()
+    finally:
+        if live.is_alive():   # the batch part failed, or we were stopped: the child is ours to stop
+            live.terminate()
+            live.join()
+    if live.exitcode != 0:
+        raise RuntimeError(f"the lockstep part of the warm-up ended with exit code {live.exitcode}")
     return time.perf_counter() - t0
 
 
 def main() -> int:
+    # A SIGTERM (the test suite stopping early) unwinds as an exception does, so warm() stops its child.
+    signal.signal(signal.SIGTERM, lambda _sig, _frame: sys.exit(128 + signal.SIGTERM))
     print(f"numba kernels compiled or loaded in {warm():.1f} s")
     return 0
 
