@@ -183,6 +183,12 @@ class Impairment:
     def name(self) -> str:
         return Path(self.path).stem
 
+    @property
+    def pose_only(self) -> bool:
+        """Nothing but the pose link and the loops' timing: what the lockstep pair can fly (tools.lockstep);
+        impaired MAVLink links and busy workers need the real-time programs."""
+        return self.command.is_clean and self.telemetry.is_clean and self.cpu_load_workers == 0
+
     def with_mocap(self, **changes) -> "Impairment":
         """A copy with some mocap-link fields changed (the sweep's grid points)."""
         return replace(self, mocap=replace(self.mocap, **changes))

@@ -50,7 +50,6 @@ def pytest_configure(config):
     os.environ[WARM_DONE_ENV] = str(done)
 
 
-
 def pytest_unconfigure(config):
     proc = config.stash.get(_WARM_PROC, None)
     if proc is None:

@@ -34,7 +34,6 @@ that impairs the MAVLink links or loads the CPU is named and skipped (live only)
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import tempfile
@@ -59,15 +58,11 @@ def tracking_pose_age_ms(log_path) -> float:
     return float(np.mean(log[track, COL["pose_age_ms"]]))
 
 
-def pose_only(imp) -> bool:
-    return imp.command.is_clean and imp.telemetry.is_clean and imp.cpu_load_workers == 0
-
-
 def with_pose_latency(imp, extra_s: float):
     """The same impairment with extra_s more pose latency: the same draws (the jitter, losses and bursts
     come from the same stream in the same order), each pose extra_s later (less where the jitter had
     clipped its added latency at zero)."""
-    return dataclasses.replace(imp, mocap=dataclasses.replace(imp.mocap, latency_s=imp.mocap.latency_s + extra_s))
+    return imp.with_mocap(latency_s=imp.mocap.latency_s + extra_s)
 
 
 def main(argv=None) -> int:
@@ -94,12 +89,12 @@ def main(argv=None) -> int:
           "live/batch RMS over 10-35 s")
     print(f"{'profile':16s}" + "".join(f"{a + ' l/b':>12s}" for a in AXES) + f"{'+ms':>7s}"
           + "".join(f"{a + ' at +ms':>13s}" for a in AXES) + "   live failsafes")
+    from tools import lockstep
+
     worst, spread = 0.0, {}
     for profile in profiles:
-        from tools import lockstep
-
         imp, scores, lockstep_age = load_impairment(profile), [], None
-        if pose_only(imp):
+        if imp.pose_only:
             with tempfile.TemporaryDirectory() as tmp:
                 lockstep_age = tracking_pose_age_ms(lockstep.fly(args.scheme, args.trajectory, args.scenario,
                                                                  args.seed, Path(tmp), impairment=profile)["log"])
@@ -124,8 +119,8 @@ def main(argv=None) -> int:
             at_measured = ""
             if lockstep_age is not None:
                 extra_ms = live_age - lockstep_age
-                twin = batch_score(gains, args.trajectory, args.scenario, args.seed, with_pose_latency(imp, extra_ms / 1e3),
-                                   preflight_s=live.get("plan_zero_sim_s"))
+                twin = batch_score(gains, args.trajectory, args.scenario, args.seed,
+                                   with_pose_latency(imp, extra_ms / 1e3), preflight_s=live.get("plan_zero_sim_s"))
                 at_measured = f"{extra_ms:7.2f}" + "".join(f"{live['score'][a] / twin[a]:13.3f}" for a in AXES)
             print(f"{profile:16s}" + "".join(f"{r:12.3f}" for r in ratios) + f"{at_measured:59s}"
                   + f"   {failsafes or 'none'}")
@@ -170,7 +165,7 @@ def lockstep_impaired_table(scheme: str, trajectory: str, scenario: str, seeds: 
     print(f"{'profile':16s}{'seed':>6s}" + "".join(f"{a + ' ls/b':>12s}" for a in AXES) + "   lockstep failsafes")
     worst = 0.0
     for profile in profiles:
-        if not pose_only(load_impairment(profile)):
+        if not load_impairment(profile).pose_only:
             print(f"{profile:16s}  impairs the MAVLink links or loads the CPU: a live flight only")
             continue
         for seed in seeds:
@@ -179,7 +174,6 @@ def lockstep_impaired_table(scheme: str, trajectory: str, scenario: str, seeds: 
                 flown = lockstep.fly(scheme, trajectory, scenario, seed, Path(tmp), duration=duration,
                                      impairment=profile, extra_outer=("--report", str(report)))
                 events = json.loads(report.read_text())["failsafe_events"] if report.exists() else {}
-                live_age = tracking_pose_age_ms(live["log"]) if live.get("score") is not None else None
             failsafes = {k: v for k, v in events.items() if k != "planned_land"}
             if flown.get("score") is None:
                 print(f"{profile:16s}{seed:6d}  no score: {flown.get('score_error') or flown['returncode']}"

@@ -63,6 +63,7 @@ class LockstepSitl:
         self._watch = LocalSession(self.router)
         self._watch.declare_subscriber(self.keys.truth_pose, self._on_truth)
         self.sitl_alive = True
+        self.pose_relay = None      # the impaired pose link's relay, once impair_poses has set it up
         self.sitl.start()
         self.clock.add_loop(self.sitl.loop, self.sitl.step)
 
@@ -251,7 +252,7 @@ def fly(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, durat
     from outer_loop.flight_log import read_log
 
     imp = load_impairment(impairment) if impairment else None
-    if imp is not None and not (imp.command.is_clean and imp.telemetry.is_clean and imp.cpu_load_workers == 0):
+    if imp is not None and not imp.pose_only:
         raise ValueError(f"impairment {imp.name}: lockstep impairs the pose link and the loops' timing only; "
                          "its MAVLink links or busy workers need a live flight (tools.live_experiment)")
     out.mkdir(parents=True, exist_ok=True)

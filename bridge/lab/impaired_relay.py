@@ -7,9 +7,10 @@ batch emulation numbers its draws by) or else by arrival: lost, or held for
 its added latency and then sent - twice when duplicated - when due: by one
 sender thread that sleeps until the earliest due time (the live programs),
 or by whoever calls `release_due` (threaded=False: tools.lockstep, each
-step of its simulated clock). The rate cap applies at sending. Every decision and the time it was really carried out go to
-`record` (a callable taking a dict), so a run can report what it applied
-next to what it asked for. Payloads are never altered.
+step of its simulated clock). The rate cap applies at sending. Every
+decision and the time it was really carried out go to `record` (a callable
+taking a dict), so a run can report what it applied next to what it asked
+for. Payloads are never altered.
 """
 from __future__ import annotations
 
