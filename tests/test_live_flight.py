@@ -77,24 +77,24 @@ def test_grnn_beats_ecpd_live(live, live_ecpd):
     assert live["grnn"]["score"]["pos"] < live_ecpd["score"]["pos"]
 
 
-def test_under_the_pose_link_of_an_impairment_file_the_pipeline_matches_its_batch_twin(tmp_path):
-    """The live pose bridge's relay on the lockstep clock (pose_moderate: 30 ms more, 5 ms of jitter, 5 % lost):
-    the programs' own parts and the batch loop meet the same losses and delays frame for frame, so every
-    axis agrees within 5 % as it does unimpaired; the live flights' spread under this profile is the host's."""
+def test_under_the_pose_link_of_an_impairment_file_the_pipeline_matches_its_batch_twin():
+    """The live pose bridge's relay on the lockstep clock (pose_moderate: 30 ms more, 5 ms of jitter, 5 % lost),
+    as tools.bench_live_vs_batch --lockstep --profiles flies it: the programs' own parts and the batch loop meet
+    the same losses and delays frame for frame, so every axis agrees within 5 % as it does unimpaired; the live
+    flights' spread under this profile is the host's."""
     from outer_loop.laws import LAWS
-    from tests.live_harness import AXES, LIVE_S, SETTLE_S
-    from tools import lockstep
+    from tests.live_harness import LIVE_S, SETTLE_S
+    from tools.bench_live_vs_batch import lockstep_against_batch
     from tools.live_experiment import batch_score
 
-    r = lockstep.fly("grnn", "lemniscate", "lab", 0, tmp_path, duration=LIVE_S, impairment="pose_moderate",
-                     extra_outer=("--settle", str(SETTLE_S)))
-    assert r["returncode"] == 0, r["stderr"]
+    r = lockstep_against_batch("grnn", "lemniscate", "lab", 0, "pose_moderate", duration=LIVE_S, settle_s=SETTLE_S)
     link = r["pose_link"]
     assert link["received"] > 30 * (LIVE_S + SETTLE_S)          # every mocap frame of the flight went through it
     assert 0.03 < link["lost"] / link["received"] < 0.07         # pose_moderate's 5 %
-    batch = batch_score(LAWS["grnn"].default_gains, "lemniscate", "lab", 0, "pose_moderate", duration=LIVE_S,
-                        settle_s=SETTLE_S)
+    assert r["failsafes"] == {} and r["ratios"] is not None, r
+    impaired = batch_score(LAWS["grnn"].default_gains, "lemniscate", "lab", 0, "pose_moderate", duration=LIVE_S,
+                           settle_s=SETTLE_S)
     clean = batch_score(LAWS["grnn"].default_gains, "lemniscate", "lab", 0, duration=LIVE_S, settle_s=SETTLE_S)
-    assert batch["x"] > 1.2 * clean["x"]     # the profile matters to the score: agreeing is not trivial
-    for axis in AXES:
-        assert r["score"][axis] == pytest.approx(batch[axis], rel=0.05), (axis, r["score"], batch)
+    assert impaired["x"] > 1.2 * clean["x"]     # the profile matters to the score: agreeing is not trivial
+    for axis, ratio in r["ratios"].items():
+        assert ratio == pytest.approx(1.0, abs=0.05), (axis, r["ratios"])

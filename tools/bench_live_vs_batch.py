@@ -155,13 +155,31 @@ def lockstep_table(scenario: str, seed: int, duration: float) -> int:
     return 0
 
 
-def lockstep_impaired_table(scheme: str, trajectory: str, scenario: str, seeds: list[int], profiles: list[str],
-                            duration: float) -> int:
+def lockstep_against_batch(scheme: str, trajectory: str, scenario: str, seed: int, profile: str,
+                           duration: float = 35.0, settle_s: float = 4.0) -> dict:
+    """One lockstep flight under a pose-only profile and its batch twin: the per-axis ratios ("ratios", None
+    without a score, and why in "no_score"), the lockstep outer loop's failsafes but the planned landing, and
+    what the pose relay did ("pose_link")."""
     from tools import lockstep
 
-    gains = LAWS[scheme].default_gains
-    print(f"{scheme.upper()}:{gains} on {trajectory}, scenario {scenario}; lockstep/batch RMS over 10-{duration:g} s, "
-          "the pose link and loop jitter of each profile")
+    with tempfile.TemporaryDirectory() as tmp:
+        report = Path(tmp) / "outer.json"
+        flown = lockstep.fly(scheme, trajectory, scenario, seed, Path(tmp), duration=duration, impairment=profile,
+                             extra_outer=("--settle", str(settle_s), "--report", str(report)))
+        events = json.loads(report.read_text())["failsafe_events"] if report.exists() else {}
+    out = {"failsafes": {k: v for k, v in events.items() if k != "planned_land"}, "pose_link": flown["pose_link"],
+           "ratios": None, "no_score": flown.get("score_error") or flown["returncode"]}
+    if flown.get("score") is not None:
+        batch = batch_score(LAWS[scheme].default_gains, trajectory, scenario, seed, profile, duration=duration,
+                            settle_s=settle_s)
+        out["ratios"] = {a: flown["score"][a] / batch[a] if batch[a] > 0 else float("inf") for a in AXES}
+    return out
+
+
+def lockstep_impaired_table(scheme: str, trajectory: str, scenario: str, seeds: list[int], profiles: list[str],
+                            duration: float) -> int:
+    print(f"{scheme.upper()}:{LAWS[scheme].default_gains} on {trajectory}, scenario {scenario}; lockstep/batch RMS "
+          f"over 10-{duration:g} s, the pose link and loop jitter of each profile")
     print(f"{'profile':16s}{'seed':>6s}" + "".join(f"{a + ' ls/b':>12s}" for a in AXES) + "   lockstep failsafes")
     worst = 0.0
     for profile in profiles:
@@ -169,21 +187,14 @@ def lockstep_impaired_table(scheme: str, trajectory: str, scenario: str, seeds: 
             print(f"{profile:16s}  impairs the MAVLink links or loads the CPU: a live flight only")
             continue
         for seed in seeds:
-            with tempfile.TemporaryDirectory() as tmp:
-                report = Path(tmp) / "outer.json"
-                flown = lockstep.fly(scheme, trajectory, scenario, seed, Path(tmp), duration=duration,
-                                     impairment=profile, extra_outer=("--report", str(report)))
-                events = json.loads(report.read_text())["failsafe_events"] if report.exists() else {}
-            failsafes = {k: v for k, v in events.items() if k != "planned_land"}
-            if flown.get("score") is None:
-                print(f"{profile:16s}{seed:6d}  no score: {flown.get('score_error') or flown['returncode']}"
-                      f"   {failsafes or 'none'}")
+            r = lockstep_against_batch(scheme, trajectory, scenario, seed, profile, duration)
+            failsafes = r["failsafes"] or "none"
+            if r["ratios"] is None:
+                print(f"{profile:16s}{seed:6d}  no score: {r['no_score']}   {failsafes}")
                 continue
-            batch = batch_score(gains, trajectory, scenario, seed, profile, duration=duration)
-            ratios = [flown["score"][a] / batch[a] if batch[a] > 0 else float("inf") for a in AXES]
-            if not failsafes:
-                worst = max(worst, max(abs(r - 1.0) for r in ratios))
-            print(f"{profile:16s}{seed:6d}" + "".join(f"{r:12.3f}" for r in ratios) + f"   {failsafes or 'none'}")
+            if not r["failsafes"]:
+                worst = max(worst, max(abs(v - 1.0) for v in r["ratios"].values()))
+            print(f"{profile:16s}{seed:6d}" + "".join(f"{r['ratios'][a]:12.3f}" for a in AXES) + f"   {failsafes}")
     print(f"largest |lockstep/batch - 1| over the flights without a failsafe: {worst * 100:.1f} %")
     return 0
 
