@@ -1,4 +1,4 @@
-"""Byte-compile a virtual environment and the project's own packages on every core, but what nothing imports.
+"""Byte-compile a virtual environment and the project's own packages on every core, except what nothing imports.
 
     python -m tools.compile_venv [VENV] [--no-project]      (default: the running interpreter's prefix)
 
