@@ -153,17 +153,13 @@ class LockstepSitl:
         bridge.lab.impairment_bridge does live (the same relay, draws by sequence number), each pose sent
         when due to within RELEASE_PERIOD_S of simulated time."""
         from bridge.lab.impaired_relay import ImpairedRelay
-        from bridge.lab.impairment_bridge import pose_meta
+        from bridge.lab.impairment_bridge import submit_pose
 
         session = self.session()
         relay = ImpairedRelay(link, seed, "mocap", session.declare_publisher(out_key).put, clock=self.clock,
                               threaded=False)
-
-        def on_pose(sample):
-            payload = bytes(sample.payload.to_bytes())
-            meta = pose_meta(payload)
-            relay.submit(payload, meta, meta["seq"] if meta["seq"] >= 0 else None)
-        session.declare_subscriber(self.keys.mocap_pose, on_pose)
+        session.declare_subscriber(self.keys.mocap_pose,
+                                   lambda sample: submit_pose(relay, bytes(sample.payload.to_bytes())))
         self.every(RELEASE_PERIOD_S, relay.release_due)
         self.pose_relay = relay
 

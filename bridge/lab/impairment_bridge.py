@@ -11,9 +11,10 @@ latency with jitter, loss incl. bursts, duplication, rate cap) from the
 link's seeded stream by the pose's sequence number - the frame number, by
 which the batch emulation numbers its draws (bridge.impairment.LinkDrawStream),
 so frame k gets the same decision in both - and is republished byte for
-byte, capture time and sequence number untouched, when its time comes. Every decision and the time it was
-really carried out go to --record (JSON lines), so a run reports the
-impairment it got beside the one it asked for (bridge.lab.impaired_relay.applied_summary).
+byte, capture time and sequence number untouched, when its time comes.
+Every decision and the time it was really carried out go to --record (JSON
+lines), so a run reports the impairment it got beside the one it asked for
+(bridge.lab.impaired_relay.applied_summary).
 The outer loop then subscribes to --pose-out instead of the original key.
 """
 from __future__ import annotations
@@ -41,6 +42,13 @@ def pose_meta(payload: bytes) -> dict:
         return {"seq": -1}
 
 
+def submit_pose(relay: ImpairedRelay, payload: bytes) -> None:
+    """A pose to the relay, numbered by its sequence number, so frame k gets the batch's draw for frame k
+    (a payload that is no pose takes the number after the last)."""
+    meta = pose_meta(payload)
+    relay.submit(payload, meta, meta["seq"] if meta["seq"] >= 0 else None)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--impairment", required=True, help="a name in bridge/impairments or a file")
@@ -65,11 +73,8 @@ def main(argv=None) -> int:
 
     relay = ImpairedRelay(imp.mocap, args.seed, "mocap", pub.put, record if out else None)
 
-    def on_sample(sample):
-        payload = bytes(sample.payload.to_bytes())
-        meta = pose_meta(payload)
-        relay.submit(payload, meta, meta["seq"] if meta["seq"] >= 0 else None)   # frame k gets frame k's draw
-    sub = session.declare_subscriber(args.pose_in, on_sample)
+    sub = session.declare_subscriber(args.pose_in,
+                                     lambda sample: submit_pose(relay, bytes(sample.payload.to_bytes())))
     print(f"impairment-bridge: {args.pose_in} -> {args.pose_out} under {imp.name}", flush=True)
     stop = threading.Event()
     on_stop_signals(lambda _name: stop.set())
