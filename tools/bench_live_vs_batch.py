@@ -58,6 +58,17 @@ def tracking_pose_age_ms(log_path) -> float:
     return float(np.mean(log[track, COL["pose_age_ms"]]))
 
 
+def ratios(score: dict, batch: dict) -> list[float]:
+    """Per axis (AXES), a flight's RMS over its batch twin's."""
+    return [score[a] / batch[a] if batch[a] > 0 else float("inf") for a in AXES]
+
+
+def unplanned_failsafes(report: Path) -> dict:
+    """The failsafes an outer-loop --report counted, but its planned landing."""
+    events = json.loads(report.read_text())["failsafe_events"] if report.exists() else {}
+    return {k: v for k, v in events.items() if k != "planned_land"}
+
+
 def with_pose_latency(imp, extra_s: float):
     """The same impairment with extra_s more pose latency: the same draws (the jitter, losses and bursts
     come from the same stream in the same order), each pose extra_s later (less where the jitter had
@@ -84,52 +95,53 @@ def main(argv=None) -> int:
     if args.lockstep:
         return lockstep_table(args.scenario, args.seed, args.duration)
     profiles = args.profiles.split(",") if args.profiles else sorted(p.stem for p in IMPAIRMENTS_DIR.glob("*.toml"))
-    gains = LAWS[args.scheme].default_gains
-    print(f"{args.scheme.upper()}:{gains} on {args.trajectory}, scenario {args.scenario}, seed {args.seed}; "
-          "live/batch RMS over 10-35 s")
-    print(f"{'profile':16s}" + "".join(f"{a + ' l/b':>12s}" for a in AXES) + f"{'+ms':>7s}"
-          + "".join(f"{a + ' at +ms':>13s}" for a in AXES) + "   live failsafes")
+    return live_table(args.scheme, args.trajectory, args.scenario, args.seed, profiles, args.repeats)
+
+
+def live_table(scheme: str, trajectory: str, scenario: str, seed: int, profiles: list[str], repeats: int) -> int:
     from tools import lockstep
 
+    gains = LAWS[scheme].default_gains
+    print(f"{scheme.upper()}:{gains} on {trajectory}, scenario {scenario}, seed {seed}; live/batch RMS over 10-35 s")
+    print(f"{'profile':16s}" + "".join(f"{a + ' l/b':>12s}" for a in AXES) + f"{'+ms':>7s}"
+          + "".join(f"{a + ' at +ms':>13s}" for a in AXES) + "   live failsafes")
     worst, spread = 0.0, {}
     for profile in profiles:
         imp, scores, lockstep_age = load_impairment(profile), [], None
         if imp.pose_only:
             with tempfile.TemporaryDirectory() as tmp:
-                lockstep_age = tracking_pose_age_ms(lockstep.fly(args.scheme, args.trajectory, args.scenario,
-                                                                 args.seed, Path(tmp), impairment=profile)["log"])
-        for _ in range(args.repeats):
+                lockstep_age = tracking_pose_age_ms(lockstep.fly(scheme, trajectory, scenario, seed, Path(tmp),
+                                                                 impairment=profile)["log"])
+        for _ in range(repeats):
             with tempfile.TemporaryDirectory() as tmp:
                 report = Path(tmp) / "outer.json"
-                live = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, Path(tmp),
-                                impairment=profile, extra_outer=("--report", str(report)))
-                events = json.loads(report.read_text())["failsafe_events"] if report.exists() else {}
+                live = fly_live(scheme, trajectory, scenario, seed, Path(tmp), impairment=profile,
+                                extra_outer=("--report", str(report)))
+                failsafes = unplanned_failsafes(report)
                 live_age = tracking_pose_age_ms(live["log"]) if live.get("score") is not None else None
-            failsafes = {k: v for k, v in events.items() if k != "planned_land"}
             if live.get("score") is None:
                 print(f"{profile:16s}" + f"{'no score: ' + str(live.get('score_error') or live['returncode']):>48s}"
                       + f"   {failsafes or 'none'}")
                 continue
-            batch = batch_score(gains, args.trajectory, args.scenario, args.seed, profile,
-                                preflight_s=live.get("plan_zero_sim_s"))   # this flight's batch twin
-            ratios = [live["score"][a] / batch[a] if batch[a] > 0 else float("inf") for a in AXES]
+            twin_timing = {"preflight_s": live.get("plan_zero_sim_s")}   # this flight's batch twin
+            r = ratios(live["score"], batch_score(gains, trajectory, scenario, seed, profile, **twin_timing))
             if not failsafes:
-                worst = max(worst, max(abs(r - 1.0) for r in ratios))
+                worst = max(worst, max(abs(v - 1.0) for v in r))
                 scores.append([live["score"][a] for a in AXES])
             at_measured = ""
             if lockstep_age is not None:
                 extra_ms = live_age - lockstep_age
-                twin = batch_score(gains, args.trajectory, args.scenario, args.seed,
-                                   with_pose_latency(imp, extra_ms / 1e3), preflight_s=live.get("plan_zero_sim_s"))
-                at_measured = f"{extra_ms:7.2f}" + "".join(f"{live['score'][a] / twin[a]:13.3f}" for a in AXES)
-            print(f"{profile:16s}" + "".join(f"{r:12.3f}" for r in ratios) + f"{at_measured:59s}"
+                twin = batch_score(gains, trajectory, scenario, seed, with_pose_latency(imp, extra_ms / 1e3),
+                                   **twin_timing)
+                at_measured = f"{extra_ms:7.2f}" + "".join(f"{v:13.3f}" for v in ratios(live["score"], twin))
+            print(f"{profile:16s}" + "".join(f"{v:12.3f}" for v in r) + f"{at_measured:59s}"
                   + f"   {failsafes or 'none'}")
         if len(scores) > 1:
             spread[profile] = [max(col) / min(col) for col in zip(*scores)]
     print(f"largest |live/batch - 1| over the flights without a failsafe: {worst * 100:.1f} %")
-    for profile, s in spread.items():
+    for profile, v in spread.items():
         print(f"{profile}: live RMS largest/smallest over its flights without a failsafe, same seed: "
-              + "  ".join(f"{a} {v:.3f}" for a, v in zip(AXES, s)))
+              + "  ".join(f"{a} {x:.3f}" for a, x in zip(AXES, v)))
     return 0
 
 
@@ -166,13 +178,13 @@ def lockstep_against_batch(scheme: str, trajectory: str, scenario: str, seed: in
         report = Path(tmp) / "outer.json"
         flown = lockstep.fly(scheme, trajectory, scenario, seed, Path(tmp), duration=duration, impairment=profile,
                              extra_outer=("--settle", str(settle_s), "--report", str(report)))
-        events = json.loads(report.read_text())["failsafe_events"] if report.exists() else {}
-    out = {"failsafes": {k: v for k, v in events.items() if k != "planned_land"}, "pose_link": flown["pose_link"],
-           "ratios": None, "no_score": flown.get("score_error") or flown["returncode"]}
+        failsafes = unplanned_failsafes(report)
+    out = {"failsafes": failsafes, "pose_link": flown["pose_link"], "ratios": None,
+           "no_score": flown.get("score_error") or flown["returncode"]}
     if flown.get("score") is not None:
         batch = batch_score(LAWS[scheme].default_gains, trajectory, scenario, seed, profile, duration=duration,
                             settle_s=settle_s)
-        out["ratios"] = {a: flown["score"][a] / batch[a] if batch[a] > 0 else float("inf") for a in AXES}
+        out["ratios"] = dict(zip(AXES, ratios(flown["score"], batch)))
     return out
 
 
