@@ -20,7 +20,9 @@ real Zenoh hops, sitl -> pose bridge -> outer loop, and the bridge's sender thre
 "+ms" column, the mean pose age while tracking, live minus lockstep), and the batch
 twin is flown again with that much more pose latency ("at +ms"). It is a diagnosis, not
 the standing comparison: it says whether what the batch flight leaves out is the host's
-transport latency, measured on this very flight.
+transport latency, measured on this very flight. Every live flight also says how punctual
+its host was: the share of CPU the hypervisor stole while it flew ("stolen",
+tools.host_cpu) and the worse of sitl's and the outer loop's wake-up lateness p99 [ms].
 
 With --lockstep: the two programs in lockstep (tools.lockstep: their real parts, faster
 than real time, no impairment) against batch, for the four schemes on the lemniscate and
@@ -56,6 +58,14 @@ def tracking_pose_age_ms(log_path) -> float:
     _, log = read_log(log_path)
     track = log[:, COL["phase"]] == PHASES.index("track")
     return float(np.mean(log[track, COL["pose_age_ms"]]))
+
+
+def host_columns(host: dict) -> str:
+    """The flight's host timing (tools.live_experiment.host_timing): the CPU share the hypervisor stole [%] and
+    the worse of the two loops' lateness p99 [ms]."""
+    stolen = "n/a" if host["stolen_share"] is None else f"{100 * host['stolen_share']:.1f}%"
+    late = [v for v in (host["sitl_lateness_p99_ms"], host["outer_lateness_p99_ms"]) if v is not None]
+    return f"{stolen:>8s}" + (f"{max(late):10.2f}" if late else f"{'n/a':>10s}")
 
 
 def ratios(score: dict, batch: dict) -> list[float]:
@@ -104,7 +114,7 @@ def live_table(scheme: str, trajectory: str, scenario: str, seed: int, profiles:
     gains = LAWS[scheme].default_gains
     print(f"{scheme.upper()}:{gains} on {trajectory}, scenario {scenario}, seed {seed}; live/batch RMS over 10-35 s")
     print(f"{'profile':16s}" + "".join(f"{a + ' l/b':>12s}" for a in AXES) + f"{'+ms':>7s}"
-          + "".join(f"{a + ' at +ms':>13s}" for a in AXES) + "   live failsafes")
+          + "".join(f"{a + ' at +ms':>13s}" for a in AXES) + f"{'stolen':>8s}{'late p99':>10s}   live failsafes")
     worst, spread = 0.0, {}
     for profile in profiles:
         imp, scores, lockstep_age = load_impairment(profile), [], None
@@ -135,7 +145,7 @@ def live_table(scheme: str, trajectory: str, scenario: str, seed: int, profiles:
                                    **twin_timing)
                 at_measured = f"{extra_ms:7.2f}" + "".join(f"{v:13.3f}" for v in ratios(live["score"], twin))
             print(f"{profile:16s}" + "".join(f"{v:12.3f}" for v in r) + f"{at_measured:59s}"
-                  + f"   {failsafes or 'none'}")
+                  + host_columns(live["host"]) + f"   {failsafes or 'none'}")
         if len(scores) > 1:
             spread[profile] = [max(col) / min(col) for col in zip(*scores)]
     print(f"largest |live/batch - 1| over the flights without a failsafe: {worst * 100:.1f} %")

@@ -33,6 +33,7 @@ from outer_loop.flight_log import COL, read_log
 from outer_loop.laws import DIRECT, LAWS
 from outer_loop.main import QBALL_PROFILE, SCHEMES, default_gains, load_vehicle_scale
 from outer_loop.references import by_name, check_feasible
+from tools.host_cpu import cpu_ticks, stolen_share
 from tools.metrics import WINDOW_S, position_error_rms
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -206,6 +207,7 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     vehicle_url = f"tcp:127.0.0.1:{mav}"
     on_sigterm = started.stopping_on_sigterm()
     on_sigterm.__enter__()
+    ticks_before = cpu_ticks()
     try:
         sitl = started.start([sys.executable, "-m", "sitl.main", "--scenario", scenario, "--seed", str(seed),
                               "--mavlink", f"tcpin:127.0.0.1:{mav}", "--zenoh-listen", endpoint,
@@ -253,10 +255,12 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
             truth.close()
         sitl_log.close()
         on_sigterm.__exit__(None, None, None)
+    stolen = stolen_share(ticks_before, cpu_ticks())
     result = {"returncode": outer.returncode, "stdout": outer_stdout, "stderr": outer_stderr,
               "log": str(log_path), "truth": samples}
     sitl_report_path = out / f"sitl-{scheme}-{trajectory}.json"
     sitl_report = json.loads(sitl_report_path.read_text()) if sitl_report_path.exists() else None
+    result["host"] = host_timing(stolen, sitl_report, log_path)
     if sitl_report is not None:
         result["events"] = events_alignment(sitl_report, scenario)
     if layout == "hardware":
@@ -272,6 +276,30 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         except ValueError as exc:     # a flight a failsafe ended before the window: no score, and why
             result["score"], result["score_error"] = None, str(exc)
     return result
+
+
+def host_timing(stolen: float | None, sitl_report: dict | None, log_path: Path) -> dict:
+    """How punctual the host let the flight be: the share of CPU its hypervisor stole while the programs ran
+    (tools.host_cpu; None where it cannot be read), and the p99 of sitl's and the outer loop's wake-up
+    lateness [ms] (None for a program that left no record)."""
+    sitl_p99 = None
+    if sitl_report is not None and "timing" in sitl_report:
+        sitl_p99 = sitl_report["timing"]["lateness_us"]["p99"] / 1e3
+    outer_p99 = None
+    if log_path.exists():
+        _, log = read_log(log_path)
+        if len(log):
+            outer_p99 = float(np.percentile(log[:, COL["lateness_us"]], 99)) / 1e3
+    return {"stolen_share": stolen, "sitl_lateness_p99_ms": sitl_p99, "outer_lateness_p99_ms": outer_p99}
+
+
+def describe_host(host: dict) -> str:
+    """One line for a flight's host timing (host_timing)."""
+    def ms(v):
+        return "n/a" if v is None else f"{v:.2f} ms"
+    stolen = "n/a" if host["stolen_share"] is None else f"{100 * host['stolen_share']:.1f} %"
+    return (f"host: {stolen} of the CPU stolen by the hypervisor; loop lateness p99 "
+            f"sitl {ms(host['sitl_lateness_p99_ms'])}, outer loop {ms(host['outer_lateness_p99_ms'])}")
 
 
 def plan_zero_sim_s(sitl_report: dict, log: np.ndarray) -> float:
@@ -424,6 +452,7 @@ def main(argv=None) -> int:
                       ("pos", "pos~ [m]")):
         print(f"{name:12}{live[key]:12.4f}{batch[key]:12.4f}{live[key] / batch[key]:12.2f}")
     path = figure(r, args.trajectory, out, f"{args.scheme.upper()} ({gains}) live, {args.trajectory}, {args.scenario}")
+    print(describe_host(r["host"]))
     print(f"\nlogs: {r['log']}  figure: {path}")
     return 0
 

@@ -1,0 +1,47 @@
+"""tools.host_cpu: the hypervisor's stolen share of the CPU, from /proc/stat's counters."""
+from __future__ import annotations
+
+import pytest
+
+from tools.host_cpu import cpu_ticks, parse_cpu_line, stolen_share
+
+# The layout of a real /proc/stat (Linux 6.1): the aggregate line, per-CPU lines, then other counters.
+STAT = """cpu  1616375 0 146399 993194 4677 0 7696 108268 0 0
+cpu0 757618 0 67821 554701 553 0 3187 54157 0 0
+cpu1 858757 0 78578 438492 4124 0 4509 54110 0 0
+intr 1 2 3
+ctxt 99
+"""
+
+
+def test_the_aggregate_line_gives_steal_and_the_sum_of_the_eight_counters():
+    assert parse_cpu_line(STAT) == (108268, 1616375 + 146399 + 993194 + 4677 + 7696 + 108268)
+
+
+def test_the_share_is_the_stolen_part_of_the_ticks_between_two_readings():
+    assert stolen_share((100, 1000), (150, 1200)) == pytest.approx(50 / 200)
+    assert stolen_share(None, (150, 1200)) is None
+    assert stolen_share((100, 1000), (100, 1000)) is None   # no time between: no share, not a division by zero
+
+
+@pytest.mark.parametrize("text", ["", "intr 1 2\n", "cpu  1 2 3 4\n", "cpu0 1 2 3 4 5 6 7 8\n"])
+def test_a_stat_without_a_full_aggregate_line_is_refused(text):
+    with pytest.raises(ValueError):
+        parse_cpu_line(text)
+
+
+def test_an_unreadable_stat_reads_as_none(tmp_path):
+    assert cpu_ticks(tmp_path / "missing") is None
+    (tmp_path / "stat").write_text("garbage\n")
+    assert cpu_ticks(tmp_path / "stat") is None
+
+
+def test_this_machines_counters_move_forward():
+    before = cpu_ticks()
+    if before is None:
+        pytest.skip("no /proc/stat here")
+    sum(i * i for i in range(200_000))   # some CPU between the readings; the counters never go back
+    after = cpu_ticks()
+    assert after[1] >= before[1] and after[0] >= before[0]
+    share = stolen_share(before, after)
+    assert share is None or 0.0 <= share <= 1.0
