@@ -114,7 +114,7 @@ def live_table(scheme: str, trajectory: str, scenario: str, seed: int, profiles:
     gains = LAWS[scheme].default_gains
     print(f"{scheme.upper()}:{gains} on {trajectory}, scenario {scenario}, seed {seed}; live/batch RMS over 10-35 s")
     print(f"{'profile':16s}" + "".join(f"{a + ' l/b':>12s}" for a in AXES) + f"{'+ms':>7s}"
-          + "".join(f"{a + ' at +ms':>13s}" for a in AXES) + f"{'stolen':>8s}{'late p99':>10s}   live failsafes")
+          + "".join(f"{a + ' at +ms':>15s}" for a in AXES) + f"{'stolen':>8s}{'late p99':>10s}   live failsafes")
     worst, spread = 0.0, {}
     for profile in profiles:
         imp, scores, lockstep_age = load_impairment(profile), [], None
@@ -143,8 +143,8 @@ def live_table(scheme: str, trajectory: str, scenario: str, seed: int, profiles:
                 extra_ms = live_age - lockstep_age
                 twin = batch_score(gains, trajectory, scenario, seed, with_pose_latency(imp, extra_ms / 1e3),
                                    **twin_timing)
-                at_measured = f"{extra_ms:7.2f}" + "".join(f"{v:13.3f}" for v in ratios(live["score"], twin))
-            print(f"{profile:16s}" + "".join(f"{v:12.3f}" for v in r) + f"{at_measured:59s}"
+                at_measured = f"{extra_ms:7.2f}" + "".join(f"{v:15.3f}" for v in ratios(live["score"], twin))
+            print(f"{profile:16s}" + "".join(f"{v:12.3f}" for v in r) + f"{at_measured:67s}"
                   + host_columns(live["host"]) + f"   {failsafes or 'none'}")
         if len(scores) > 1:
             spread[profile] = [max(col) / min(col) for col in zip(*scores)]
