@@ -11,6 +11,13 @@ module that owns that, so they measure lateness the same way. It lives in
   SCHED_FIFO a spinning process on two cores starves everything else.
 - SCHED_FIFO is asked for when the process may have it (root or
   CAP_SYS_NICE / RLIMIT_RTPRIO); the policy actually obtained is reported.
+- The kernel's CPU latency QoS (/dev/cpu_dma_latency) is asked to keep every
+  idle CPU able to wake within a bound, 0 us by default: idle CPUs poll
+  instead of sleeping (cyclictest and real-time tuning guides do the same).
+  On a virtual machine this matters most: a vCPU that halts between two
+  ticks waits for its hypervisor to run it again, and that wait shows as
+  stolen time that no priority inside the guest wins back. That polling is
+  the kernel's idle loop, not ours: any runnable task still gets the CPU.
 - LatenessStats keeps a 1 us histogram (no allocation per sample), so
   percentiles over an hour-long run cost the same as over a second.
 """
@@ -19,6 +26,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,11 +39,67 @@ class Scheduling:
     policy: str     # "SCHED_FIFO" or "SCHED_OTHER"
     priority: int
     reason: str     # why we did not get SCHED_FIFO ("" when we did)
+    cpu_latency: "CpuLatencyHold | None" = None   # held for the process's life when asked for
 
     def describe(self) -> str:
-        if self.policy == "SCHED_FIFO":
-            return f"SCHED_FIFO priority {self.priority}"
-        return f"SCHED_OTHER ({self.reason})"
+        policy = (f"SCHED_FIFO priority {self.priority}" if self.policy == "SCHED_FIFO"
+                  else f"SCHED_OTHER ({self.reason})")
+        return policy if self.cpu_latency is None else f"{policy}; {self.cpu_latency.describe()}"
+
+
+CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
+CPU_LATENCY_MAX_US = 2_000_000_000   # the kernel's default target (PM_QOS_CPU_LATENCY_DEFAULT_VALUE): no bound
+
+
+class CpuLatencyHold:
+    """A request to the kernel's CPU latency QoS, held while this object's file stays open (the kernel drops
+    the request when it closes, at close() or when the process ends), and what came of it."""
+
+    def __init__(self, max_us: int, device: str = CPU_LATENCY_DEVICE):
+        self.requested_us, self.fd, self.reason, self.in_force_us = max_us, None, "", None
+        if not 0 <= max_us <= CPU_LATENCY_MAX_US:
+            raise ValueError(f"CPU latency {max_us} us: not in [0, {CPU_LATENCY_MAX_US}]")
+        try:
+            fd = os.open(device, os.O_RDWR)
+        except OSError as e:
+            self.reason = f"refused: {device}: {e.strerror or e}"
+            return
+        try:
+            os.write(fd, struct.pack("=i", max_us))
+            os.lseek(fd, 0, os.SEEK_SET)
+            got = os.read(fd, 4)   # the target now in force: the least of every holder's
+            self.in_force_us = struct.unpack("=i", got)[0] if len(got) == 4 else None
+        except OSError as e:
+            os.close(fd)
+            self.reason = f"refused: {device}: {e.strerror or e}"
+            return
+        self.fd, self.reason = fd, ""
+
+    @property
+    def held(self) -> bool:
+        return self.fd is not None
+
+    def describe(self) -> str:
+        if not self.held:
+            return f"CPU latency not bounded ({self.reason})"
+        return f"CPU latency held at {self.requested_us} us" + (
+            f" ({self.in_force_us} us in force)" if self.in_force_us not in (None, self.requested_us) else "")
+
+    def close(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
+
+
+def add_cpu_latency_arg(ap, default: int = 0) -> None:
+    """--cpu-latency-us for a program whose loop must wake on time (CpuLatencyHold)."""
+    from bridge import cli
+
+    ap.add_argument("--cpu-latency-us", type=cli.integer(-1, CPU_LATENCY_MAX_US), default=default,
+                    help="ask the kernel (/dev/cpu_dma_latency) to keep every idle CPU's wake-up within this "
+                         "while the program runs: 0 keeps idle CPUs polling, which costs power and spares a "
+                         f"virtual machine's loops the hypervisor's wake-up delays; -1 = do not ask (default {default})")
+
 
 
 # The link-impairment programs emulate a network: they only wait and forward, and must not be delayed by the
@@ -50,17 +114,20 @@ def add_network_priority_arg(ap) -> None:
     ap.add_argument("--rt-priority", type=cli.integer(0, 99), default=NETWORK_RT_PRIORITY,
                     help="SCHED_FIFO priority to ask for (0 = do not): above the loops', as a network is not "
                          "slowed by their CPU use")
+    add_cpu_latency_arg(ap)
 
 
-def request_realtime(priority: int | None) -> Scheduling:
-    """Ask for SCHED_FIFO at `priority` (None: do not ask); report what we got."""
+def request_realtime(priority: int | None, cpu_latency_us: int = -1) -> Scheduling:
+    """Ask for SCHED_FIFO at `priority` (None: do not ask) and, with cpu_latency_us >= 0, hold the CPU latency
+    QoS at that bound for the rest of the process (CpuLatencyHold); report what we got."""
+    hold = CpuLatencyHold(cpu_latency_us) if cpu_latency_us >= 0 else None
     if priority is None:
-        return Scheduling("SCHED_OTHER", 0, "not requested")
+        return Scheduling("SCHED_OTHER", 0, "not requested", hold)
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except (PermissionError, OSError) as e:
-        return Scheduling("SCHED_OTHER", 0, f"SCHED_FIFO refused: {e.strerror or e}")
-    return Scheduling("SCHED_FIFO", priority, "")
+        return Scheduling("SCHED_OTHER", 0, f"SCHED_FIFO refused: {e.strerror or e}", hold)
+    return Scheduling("SCHED_FIFO", priority, "", hold)
 
 
 class LatenessStats:

@@ -54,8 +54,8 @@ from bridge.config import Num, Text, check, load_toml
 from bridge.identities import SYSTEM_IDS
 from bridge.keys import VehicleKeys
 from bridge.clock import SYSTEM
-from bridge.realtime import (LOOP_JITTER_STREAM, DeadlineClock, aligned_start_ns, on_stop_signals, percentiles,
-                             request_realtime)
+from bridge.realtime import (LOOP_JITTER_STREAM, DeadlineClock, add_cpu_latency_arg, aligned_start_ns,
+                             on_stop_signals, percentiles, request_realtime)
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, declare_ring_subscriber, open_session
 from outer_loop.commander import GUIDED_NOGPS, LAND as LAND_MODE, Commander, Refused, VehicleLost
 from outer_loop.cycle import (DISARMED, DONE, EXIT_DISARMED, EXIT_FAILED_AFTER_ARMING, EXIT_FLOWN,
@@ -202,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--loop-jitter-s", type=cli.number(0.0, 0.1), default=0.0,
                     help="put each loop wake off by |N(0, this)| (an impairment file's process.loop_jitter_s)")
     ap.add_argument("--rt-priority", type=cli.integer(0, 99), default=40, help="SCHED_FIFO priority to ask for (0 = do not)")
+    add_cpu_latency_arg(ap)
     ap.add_argument("--report", metavar="FILE", type=cli.out_file,
                     help="write the run's figures (timing, latencies, failsafes) as JSON")
     mavlink_signing.key_file_arg(ap, "outer-loop")
@@ -435,7 +436,7 @@ class OuterLoop:
     # -- the loop --------------------------------------------------------------------------------
     def fly(self) -> int:
         args, plan, c = self.args, self.plan, self.commander
-        sched = request_realtime(args.rt_priority or None)
+        sched = request_realtime(args.rt_priority or None, args.cpu_latency_us)
         period_ns = int(round(1e9 / args.rate))
         start_ns = None
         if args.align_to_poses is not None and self.last_capture_s is not None:

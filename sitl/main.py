@@ -28,7 +28,8 @@ from bridge.keys import VehicleKeys
 from bridge.mavlink_endpoint import Endpoint
 from bridge.natnet_server import BodySample, NatNetServer, frame_of_data
 from bridge.clock import SYSTEM
-from bridge.realtime import LOOP_JITTER_STREAM, DeadlineClock, on_stop_signals, request_realtime
+from bridge.realtime import (LOOP_JITTER_STREAM, DeadlineClock, add_cpu_latency_arg, on_stop_signals,
+                             request_realtime)
 from bridge.zenoh_session import add_zenoh_args, flags_from_args, open_session
 from sitl.autopilot import CRITICAL, INFO
 from sitl.simulation import Simulation
@@ -81,6 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="put each loop wake off by |N(0, this)| (an impairment file's process.loop_jitter_s)")
     ap.add_argument("--rt-priority", type=cli.integer(0, 99), default=50,
                     help="SCHED_FIFO priority to ask for (0 = do not ask)")
+    add_cpu_latency_arg(ap)
     ap.add_argument("--duration", type=cli.number(0.0, 1e7, above=True), help="stop after this many simulated seconds")
     ap.add_argument("--report", metavar="FILE", type=cli.out_file,
                     help="write the final status (timing, counters) as JSON")
@@ -270,7 +272,7 @@ class SitlProcess:
     def start(self) -> None:
         """The loop's clock starts here: simulation time 0 is now."""
         args, sim = self.args, self.sim
-        self.scheduling = request_realtime(args.rt_priority or None)
+        self.scheduling = request_realtime(args.rt_priority or None, args.cpu_latency_us)
         period_ns = int(round(sim.dt_ns / args.speed))
         print(f"sitl: {sim.profile.name} sysid {self.sysid} on {', '.join(l.url for l in self.endpoint.links)}; "
               f"poses on {self.keys.mocap_pose}; scenario {sim.scenario.name}; {self.scheduling.describe()}",

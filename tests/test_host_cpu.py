@@ -45,3 +45,17 @@ def test_this_machines_counters_move_forward():
     assert after[1] >= before[1] and after[0] >= before[0]
     share = stolen_share(before, after)
     assert share is None or 0.0 <= share <= 1.0
+
+
+def test_the_benchmark_counts_a_flight_on_time_only_when_both_loops_kept_their_schedule():
+    from tools.bench_live_vs_batch import ON_TIME_P99_MS, host_columns, kept_time
+
+    def host(sitl, outer, stolen=0.01):
+        return {"stolen_share": stolen, "sitl_lateness_p99_ms": sitl, "outer_lateness_p99_ms": outer}
+
+    assert kept_time(host(0.1, 0.2))
+    assert not kept_time(host(0.1, ON_TIME_P99_MS))   # the bound itself is late
+    assert not kept_time(host(ON_TIME_P99_MS * 20, 0.2))
+    assert not kept_time(host(None, 0.2))   # a loop that left no record kept nothing
+    assert host_columns(host(0.1, 0.25, 0.123)).split() == ["12.3%", "0.25"]
+    assert host_columns(host(None, None, None)).split() == ["n/a", "n/a"]

@@ -22,7 +22,10 @@ twin is flown again with that much more pose latency ("at +ms"). It is a diagnos
 the standing comparison: it says whether what the batch flight leaves out is the host's
 transport latency, measured on this very flight. Every live flight also says how punctual
 its host was: the share of CPU the hypervisor stole while it flew ("stolen",
-tools.host_cpu) and the worse of sitl's and the outer loop's wake-up lateness p99 [ms].
+tools.host_cpu) and the worse of sitl's and the outer loop's wake-up lateness p99 [ms];
+the summary gives the largest departure over all flights without a failsafe, and again over
+those whose two loops kept time (lateness p99 under 1 ms): a flight its host did not let
+run in real time says more about the host than about the batch flight.
 
 With --lockstep: the two programs in lockstep (tools.lockstep: their real parts, faster
 than real time, no impairment) against batch, for the four schemes on the lemniscate and
@@ -58,6 +61,17 @@ def tracking_pose_age_ms(log_path) -> float:
     _, log = read_log(log_path)
     track = log[:, COL["phase"]] == PHASES.index("track")
     return float(np.mean(log[track, COL["pose_age_ms"]]))
+
+
+# A loop kept its schedule through a flight when its wake-up lateness p99 stayed under half its 2 ms period;
+# in a slow phase of a virtual machine's host (tools.host_cpu) it grows to many periods.
+ON_TIME_P99_MS = 1.0
+
+
+def kept_time(host: dict) -> bool:
+    """Whether both loops kept their schedule (tools.live_experiment.host_timing)."""
+    late = (host["sitl_lateness_p99_ms"], host["outer_lateness_p99_ms"])
+    return all(v is not None and v < ON_TIME_P99_MS for v in late)
 
 
 def host_columns(host: dict) -> str:
@@ -115,7 +129,7 @@ def live_table(scheme: str, trajectory: str, scenario: str, seed: int, profiles:
     print(f"{scheme.upper()}:{gains} on {trajectory}, scenario {scenario}, seed {seed}; live/batch RMS over 10-35 s")
     print(f"{'profile':16s}" + "".join(f"{a + ' l/b':>12s}" for a in AXES) + f"{'+ms':>7s}"
           + "".join(f"{a + ' at +ms':>15s}" for a in AXES) + f"{'stolen':>8s}{'late p99':>10s}   live failsafes")
-    worst, spread = 0.0, {}
+    worst, worst_on_time, flights, on_time, spread = 0.0, 0.0, 0, 0, {}
     for profile in profiles:
         imp, scores, lockstep_age = load_impairment(profile), [], None
         if imp.pose_only:
@@ -131,13 +145,17 @@ def live_table(scheme: str, trajectory: str, scenario: str, seed: int, profiles:
                 live_age = tracking_pose_age_ms(live["log"]) if live.get("score") is not None else None
             if live.get("score") is None:
                 print(f"{profile:16s}" + f"{'no score: ' + str(live.get('score_error') or live['returncode']):>48s}"
-                      + f"   {failsafes or 'none'}")
+                      + " " * 74 + host_columns(live["host"]) + f"   {failsafes or 'none'}")
                 continue
             twin_timing = {"preflight_s": live.get("plan_zero_sim_s")}   # this flight's batch twin
             r = ratios(live["score"], batch_score(gains, trajectory, scenario, seed, profile, **twin_timing))
             if not failsafes:
+                flights += 1
                 worst = max(worst, max(abs(v - 1.0) for v in r))
                 scores.append([live["score"][a] for a in AXES])
+                if kept_time(live["host"]):
+                    on_time += 1
+                    worst_on_time = max(worst_on_time, max(abs(v - 1.0) for v in r))
             at_measured = ""
             if lockstep_age is not None:
                 extra_ms = live_age - lockstep_age
@@ -148,7 +166,9 @@ def live_table(scheme: str, trajectory: str, scenario: str, seed: int, profiles:
                   + host_columns(live["host"]) + f"   {failsafes or 'none'}")
         if len(scores) > 1:
             spread[profile] = [max(col) / min(col) for col in zip(*scores)]
-    print(f"largest |live/batch - 1| over the flights without a failsafe: {worst * 100:.1f} %")
+    print(f"largest |live/batch - 1| over the {flights} flights without a failsafe: {worst * 100:.1f} %")
+    print(f"  over the {on_time} of them whose loops kept time (lateness p99 under {ON_TIME_P99_MS:g} ms in both): "
+          + (f"{worst_on_time * 100:.1f} %" if on_time else "none did"))
     for profile, v in spread.items():
         print(f"{profile}: live RMS largest/smallest over its flights without a failsafe, same seed: "
               + "  ".join(f"{a} {x:.3f}" for a, x in zip(AXES, v)))

@@ -1,12 +1,17 @@
-"""How late the live `sitl` loop wakes: 60 s runs with and without SCHED_FIFO, under a client's load.
+"""How late the live `sitl` loop wakes: 60 s runs with and without SCHED_FIFO and the CPU latency bound.
 
 Each run starts `sitl` as its own process (loopback ports picked free), connects
 a pymavlink client that arms it in GUIDED_NOGPS, streams hover setpoints at
 100 Hz and takes ATTITUDE and LOCAL_POSITION_NED at 50 Hz (the load a real
 outer loop and ground station put on it), and at the end reads the report sitl
-writes on exit: lateness percentiles, period jitter, misses, loop slips.
+writes on exit: lateness percentiles, period jitter, misses, loop slips, and the
+share of CPU the host's hypervisor stole meanwhile (tools.host_cpu).
 
-    .venv/bin/python -m tools.bench_sitl_timing              # 60 s each, FIFO then OTHER
+Policies: `bounded` is sitl's default (SCHED_FIFO and the kernel's CPU latency QoS held
+at 0 us, so idle CPUs poll: bridge.realtime.CpuLatencyHold), `fifo` SCHED_FIFO alone,
+`other` neither.
+
+    .venv/bin/python -m tools.bench_sitl_timing              # 60 s each: bounded, fifo, other
     .venv/bin/python -m tools.bench_sitl_timing --seconds 10 --policies other
 """
 from __future__ import annotations
@@ -21,9 +26,13 @@ import time
 from pathlib import Path
 
 from bridge.mavlink_v2 import mavutil
+from tools.host_cpu import cpu_ticks, stolen_share
 from tools.live_experiment import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
+POLICIES = {"bounded": ("--rt-priority", "50", "--cpu-latency-us", "0"),
+            "fifo": ("--rt-priority", "50", "--cpu-latency-us", "-1"),
+            "other": ("--rt-priority", "0", "--cpu-latency-us", "-1")}
 
 
 def _load(url: str, stop: threading.Event) -> None:
@@ -48,13 +57,14 @@ def _load(url: str, stop: threading.Event) -> None:
     m.close()
 
 
-def run(seconds: float, fifo: bool) -> dict:
+def run(seconds: float, policy: str) -> dict:
     port, zport = free_port(), free_port()
     with tempfile.TemporaryDirectory() as tmp:
         rep = Path(tmp) / "report.json"
         cmd = [sys.executable, "-m", "sitl.main", "--scenario", "lab", "--duration", str(seconds),
                "--mavlink", f"tcpin:127.0.0.1:{port}", "--zenoh-listen", f"tcp/127.0.0.1:{zport}",
-               "--rt-priority", "50" if fifo else "0", "--report", str(rep)]
+               *POLICIES[policy], "--report", str(rep)]
+        ticks = cpu_ticks()
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         stop = threading.Event()
         try:
@@ -69,26 +79,32 @@ def run(seconds: float, fifo: bool) -> dict:
             if proc.poll() is None:
                 proc.terminate()
                 proc.wait(10)
+        stolen = stolen_share(ticks, cpu_ticks())
         report = json.loads(rep.read_text())
-    return {"scheduling": report["scheduling"], "timing": report["timing"], "stdout": first + out,
+    return {"scheduling": report["scheduling"], "timing": report["timing"], "stolen_share": stolen,
+            "stdout": first + out,
             "setpoints": report["autopilot"]["setpoints"]}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
-    ap.add_argument("--policies", default="fifo,other", help="comma list of fifo, other")
+    ap.add_argument("--policies", default="bounded,fifo,other", help=f"comma list of {', '.join(POLICIES)}")
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     args = ap.parse_args(argv)
     results = {}
-    print(f"{'scheduling':34s} {'p50':>6s} {'p90':>6s} {'p99':>6s} {'p99.9':>7s} {'max':>8s} us "
-          f"{'misses':>7s} {'>1ms':>5s} {'samples':>8s}")
-    for policy in args.policies.split(","):
-        r = run(args.seconds, policy == "fifo")
+    policies = args.policies.split(",")
+    if unknown := set(policies) - set(POLICIES):
+        ap.error(f"unknown policies {sorted(unknown)}: choose from {', '.join(POLICIES)}")
+    print(f"{'scheduling':58s} {'p50':>6s} {'p90':>6s} {'p99':>6s} {'p99.9':>7s} {'max':>8s} us "
+          f"{'misses':>7s} {'>1ms':>5s} {'samples':>8s} {'stolen':>7s}")
+    for policy in policies:
+        r = run(args.seconds, policy)
         results[policy] = r
         t, lat = r["timing"], r["timing"]["lateness_us"]
-        print(f"{r['scheduling']:34s} {lat['p50']:6.0f} {lat['p90']:6.0f} {lat['p99']:6.0f} {lat['p99.9']:7.0f} "
-              f"{lat['max']:8.0f}    {t['misses']:7d} {t['over_1ms']:5d} {t['samples']:8d}", flush=True)
+        stolen = "n/a" if r["stolen_share"] is None else f"{100 * r['stolen_share']:.1f}%"
+        print(f"{r['scheduling']:58s} {lat['p50']:6.0f} {lat['p90']:6.0f} {lat['p99']:6.0f} {lat['p99.9']:7.0f} "
+              f"{lat['max']:8.0f}    {t['misses']:7d} {t['over_1ms']:5d} {t['samples']:8d} {stolen:>7s}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
     return 0

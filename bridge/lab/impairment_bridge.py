@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     add_network_priority_arg(ap)
     add_zenoh_args(ap, default_listen=())
     args = ap.parse_args(argv)
-    request_realtime(args.rt_priority or None)   # before zenoh's and the relay's threads start: they inherit it
+    request_realtime(args.rt_priority or None, args.cpu_latency_us)   # before zenoh's and the relay's threads start: they inherit it
     imp = cli.start("impairment-bridge", lambda: load_impairment(args.impairment))   # names file and key
     session = cli.start("impairment-bridge", lambda: open_session(client_flags_from_args(args)))
     pub = session.declare_publisher(args.pose_out, express=True)

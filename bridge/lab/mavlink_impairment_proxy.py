@@ -176,7 +176,7 @@ def main(argv=None) -> int:
     ap.add_argument("--record", type=cli.out_file, help="JSON lines of every frame's decision and when it was carried out")
     add_network_priority_arg(ap)
     args = ap.parse_args(argv)
-    request_realtime(args.rt_priority or None)   # before any thread starts: they inherit it
+    request_realtime(args.rt_priority or None, args.cpu_latency_us)   # before any thread starts: they inherit it
     imp = cli.start("mavlink-impairment-proxy", lambda: load_impairment(args.impairment))   # before any socket
     (host, port), (vhost, vport) = args.listen, args.mavlink
     out = open(args.record, "w") if args.record else None
