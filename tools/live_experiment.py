@@ -167,7 +167,8 @@ class Started:
 
 def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, gains: str | None = None,
              duration: float = 35.0, extra_outer: tuple = (), extra_sitl: tuple = (),
-             impairment: str | None = None, layout: str = "direct", on_start=None) -> dict:
+             impairment: str | None = None, layout: str = "direct", on_start=None,
+             cpu_latency_us: int | None = None) -> dict:
     """One live flight; returns the score, the outer loop's exit code and where the logs are.
 
     With an impairment file the whole file is applied, as the batch run applies it: the poses
@@ -184,7 +185,10 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     telemetry on Zenoh. What each of them counted is returned under "hardware".
 
     on_start, if given, is called once everything but the outer loop runs, with the Zenoh endpoint
-    sitl listens on and the PIDs started so far (a soak test watches them from there)."""
+    sitl listens on and the PIDs started so far (a soak test watches them from there).
+
+    cpu_latency_us, if given, is every real-time program's --cpu-latency-us (sitl, the outer loop and the
+    impairment programs; None: their default, a 0 us bound; -1: none)."""
     from bridge.impairment import load_impairment
 
     if layout not in LAYOUTS:
@@ -198,6 +202,7 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     endpoint = f"tcp/127.0.0.1:{zen}"
     started = Started()      # sitl, proxy, load, bridge, the lab's programs, the outer loop: stopped by PID
     direct = ("--direct",) if LAWS[scheme].command_kind == DIRECT else ()   # sitl must accept thrust/torques
+    latency = () if cpu_latency_us is None else ("--cpu-latency-us", str(cpu_latency_us))
     jitter = ("--loop-jitter-s", str(imp.loop_jitter_s)) if imp is not None and imp.loop_jitter_s > 0 else ()
     natnet = free_port() if layout == "hardware" else None
     hardware = ("--natnet", f"127.0.0.1:{natnet}", "--no-zenoh-poses") if natnet else ()
@@ -212,7 +217,7 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         sitl = started.start([sys.executable, "-m", "sitl.main", "--scenario", scenario, "--seed", str(seed),
                               "--mavlink", f"tcpin:127.0.0.1:{mav}", "--zenoh-listen", endpoint,
                               "--report", str(out / f"sitl-{scheme}-{trajectory}.json"), *direct, *jitter,
-                              *hardware, *extra_sitl],
+                              *hardware, *latency, *extra_sitl],
                              stdout=sitl_log, stderr=subprocess.STDOUT)
         _wait_port(mav, sitl)
         truth = TruthRecorder(endpoint)
@@ -223,7 +228,8 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
             proxy_port = free_port()
             proxy = started.start([sys.executable, "-m", "bridge.lab.mavlink_impairment_proxy", "--impairment",
                                    impairment, "--seed", str(seed), "--listen", f"127.0.0.1:{proxy_port}",
-                                   "--mavlink", f"127.0.0.1:{mav}", "--record", str(out / "applied_mavlink.jsonl")],
+                                   "--mavlink", f"127.0.0.1:{mav}", "--record", str(out / "applied_mavlink.jsonl"),
+                                   *latency],
                                   stdout=subprocess.PIPE, text=True)
             proxy.stdout.readline()
             vehicle_url = f"tcp:127.0.0.1:{proxy_port}"
@@ -235,7 +241,7 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
             bridge = started.start([sys.executable, "-m", "bridge.lab.impairment_bridge", "--impairment", impairment,
                                     "--seed", str(seed), "--pose-in", VehicleKeys().mocap_pose,
                                     "--pose-out", IMPAIRED_KEY, "--record", str(out / "applied.jsonl"),
-                                    "--zenoh-connect", endpoint, "--zenoh-listen", own],
+                                    "--zenoh-connect", endpoint, "--zenoh-listen", own, *latency],
                                    stdout=subprocess.PIPE, text=True)
             bridge.stdout.readline()
             pose_args = ("--zenoh-connect", endpoint, "--zenoh-connect", own, "--pose-key", IMPAIRED_KEY)
@@ -245,7 +251,7 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         outer = started.start([sys.executable, "-m", "outer_loop.main", "--scheme", scheme, "--trajectory", trajectory,
                                "--mavlink", vehicle_url, *pose_args, *jitter, "--align-to-poses", str(CYCLE_OFFSET_S),
                                "--duration", str(duration), "--log", str(log_path), "--seed", str(seed),
-                               *(("--gains", gains) if gains else ()), *extra_outer],
+                               *(("--gains", gains) if gains else ()), *latency, *extra_outer],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         outer_stdout, outer_stderr = outer.communicate(timeout=duration + 120)
         samples = truth.array()
