@@ -8,6 +8,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from bridge import pose_codec
 from bridge.impairment import load_impairment
@@ -68,3 +69,38 @@ def test_applied_latency_jitter_and_loss_match_the_request(tmp_path):
     # drops some under this 2.5 kHz burst when the machine is busy (its congestion control for puts): how
     # many is a benchmark's figure (tools.bench_zenoh), so this asks only that most arrive and none is added.
     assert set(got) <= seqs and len(set(got)) >= 0.9 * len(seqs)
+
+
+def test_a_poses_latency_counts_from_its_publish_stamp_and_an_unusable_stamp_from_its_arrival():
+    """The link's latency counts from when the publisher sent the pose (the batch counts it from the frame's
+    emission), so the hop to the bridge is inside it; without a stamp the bridge can trust, from arrival."""
+    from bridge.clock import LockstepClock
+    from bridge.impairment import LinkImpairment
+    from bridge.lab.impaired_relay import ImpairedRelay
+    from bridge.lab.impairment_bridge import MAX_STAMP_AGE_S, publish_age_s, submit_pose
+
+    now = 10**18
+    assert publish_age_s(now - 3_000_000, now) == 0.003
+    assert publish_age_s(0, now) is None                      # never stamped
+    assert publish_age_s(now + 1_000_000, now) is None        # from the future: another clock
+    assert publish_age_s(now - int(2e9 * MAX_STAMP_AGE_S), now) is None   # too old to be a hop: another clock
+
+    clock, sent, entries = LockstepClock(), [], []
+    relay = ImpairedRelay(LinkImpairment(latency_s=0.03), 0, "mocap", sent.append, entries.append, clock=clock,
+                          threaded=False)
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    stamped = pose_codec.encode(pose_codec.Pose(7, 1.0, np.zeros(3), q, publish_time_ns=clock.time_ns() - 4_000_000))
+    submit_pose(relay, stamped)                      # sent 4 ms ago: due in 26 ms
+    submit_pose(relay, stamped, from_publish=False)  # the same counted from now: due in 30 ms
+    submit_pose(relay, b"junk")                      # no pose: impaired in arrival order, timed from arrival
+    assert relay.counts["arrival_timed"] == 2
+    for step_ms in range(1, 31):
+        clock.now_ns += 1_000_000
+        relay.release_due()
+        if step_ms == 26:
+            assert sent == [stamped]
+    assert sent[1:] == [stamped, b"junk"]            # equal due times go in the order submitted
+    by_order = [e for e in entries if e["sent"] is not None]
+    assert [e["applied"] for e in by_order[:2]] == pytest.approx([0.03, 0.03])   # both at the latency asked
+    assert by_order[0]["t_rx"] - by_order[0]["t_in"] == pytest.approx(0.004)
+    assert [e["seq"] for e in entries] == [7, 7, -1]

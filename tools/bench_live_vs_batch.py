@@ -16,8 +16,9 @@ moves a live flight that nothing else changes.
 
 For a profile that impairs the pose link only, a second comparison: the live flight's
 poses reach its outer loop later than the lockstep pair's do under the same profile (the
-real Zenoh hops, sitl -> pose bridge -> outer loop, and the bridge's sender thread: the
-"+ms" column, the mean pose age while tracking, live minus lockstep), and the batch
+real Zenoh hop from the pose bridge to the outer loop, the bridge's sender thread, and sitl's
+own lateness; the hop from sitl to the bridge lies inside the latency asked for, which the
+bridge counts from each pose's publish stamp: the "+ms" column, the mean pose age while tracking, live minus lockstep), and the batch
 twin is flown again with that much more pose latency ("at +ms"). It is a diagnosis, not
 the standing comparison: it says whether what the batch flight leaves out is the host's
 transport latency, measured on this very flight. Every live flight also says how punctual

@@ -4,7 +4,11 @@ Each submitted payload gets its draw from the link's seeded stream
 (bridge.impairment.LinkDrawStream), by the sample number the caller gives
 (the pose bridge: the pose's sequence number, which is the mocap frame the
 batch emulation numbers its draws by) or else by arrival: lost, or held for
-its added latency and then sent - twice when duplicated - when due: by one
+its added latency and then sent - twice when duplicated - when due. The
+latency counts from when the sample entered the link: the time its sender
+sent it when the caller knows it (the pose bridge: the pose's publish stamp),
+as a network emulator on the sender's interface would, or else its arrival
+here, which adds the hop to the relay on top. Due samples are sent by one
 sender thread that sleeps until the earliest due time (the live programs),
 or by whoever calls `release_due` (threaded=False: tools.lockstep, each
 step of its simulated clock). The rate cap applies at sending. Every
@@ -38,28 +42,31 @@ class ImpairedRelay:
         self._cv = threading.Condition()
         self._stop = False
         self._last_sent = -np.inf
-        self.counts = {"received": 0, "lost": 0, "duplicated": 0, "capped": 0, "sent": 0}
+        self.counts = {"received": 0, "lost": 0, "duplicated": 0, "capped": 0, "sent": 0, "arrival_timed": 0}
         self._thread = threading.Thread(target=self._run, daemon=True) if threaded else None
         if self._thread is not None:
             self._thread.start()
 
-    def submit(self, payload: bytes, meta: dict, sample: int | None = None) -> None:
-        """A sample to impair, numbered `sample` (>= 0) or else the one after the last; meta (e.g. its
+    def submit(self, payload: bytes, meta: dict, sample: int | None = None, sent_ago_s: float | None = None) -> None:
+        """A sample to impair, numbered `sample` (>= 0) or else the one after the last, that its sender sent
+        `sent_ago_s` before now (its latency counts from then; None: from now, its arrival); meta (e.g. its
         sequence number) goes into its record."""
         t_rx = self.clock.monotonic()
         i = self._next if sample is None else sample
         self._next = i + 1
         delay, lost, dup = self.draws.at(i)
         self.counts["received"] += 1
-        entry = meta | {"t_rx": t_rx, "delay": delay, "lost": lost, "dup": dup}
+        self.counts["arrival_timed"] += sent_ago_s is None
+        t_in = t_rx if sent_ago_s is None else t_rx - sent_ago_s   # when it entered the link
+        entry = meta | {"t_rx": t_rx, "t_in": t_in, "delay": delay, "lost": lost, "dup": dup}
         if lost:
             self.counts["lost"] += 1
             self.record(entry | {"sent": None})
             return
         self.counts["duplicated"] += dup
-        self._push(t_rx + delay, payload, entry)
+        self._push(t_in + delay, payload, entry)
         if dup:
-            self._push(t_rx + delay + DUPLICATE_GAP_S, payload, None)
+            self._push(t_in + delay + DUPLICATE_GAP_S, payload, None)
 
     def pass_through(self, payload: bytes) -> None:
         """Send at once, undecided (bytes that are not a sample: junk between frames)."""
@@ -106,7 +113,7 @@ class ImpairedRelay:
             return False
         self.counts["sent"] += 1
         if entry is not None:
-            self.record(entry | {"sent": now, "applied": now - entry["t_rx"]})
+            self.record(entry | {"sent": now, "applied": now - entry["t_in"]})
         return True
 
     def close(self) -> None:

@@ -11,7 +11,13 @@ latency with jitter, loss incl. bursts, duplication, rate cap) from the
 link's seeded stream by the pose's sequence number - the frame number, by
 which the batch emulation numbers its draws (bridge.impairment.LinkDrawStream),
 so frame k gets the same decision in both - and is republished byte for
-byte, capture time and sequence number untouched, when its time comes.
+byte, capture time and sequence number untouched, when its time comes. Its
+added latency counts from the pose's publish stamp, when its publisher sent
+it, as the batch emulation counts it from the frame's emission: the hop to
+this bridge is then inside the latency asked for, not added to it. A stamp
+that is missing, in the future or older than MAX_STAMP_AGE_S (a publisher
+whose realtime clock is not this host's) falls back to the pose's arrival,
+counted as "arrival_timed"; --delay-from arrival does so for every pose.
 Every decision and the time it was really carried out go to --record (JSON
 lines), so a run reports the impairment it got beside the one it asked for
 (bridge.lab.impaired_relay.applied_summary).
@@ -33,20 +39,27 @@ from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_se
 
 
 
-def pose_meta(payload: bytes) -> dict:
-    """What the record says about a pose: its sequence number (-1 for a payload that is no pose: passed on
-    as it came, since impairing is not filtering)."""
+MAX_STAMP_AGE_S = 0.5   # beyond any hop on a working network; an older stamp is a clock that is not ours
+
+
+def publish_age_s(publish_time_ns: int, now_realtime_ns: int) -> float | None:
+    """How long ago a pose's publisher sent it, from its publish stamp (None: no usable stamp)."""
+    age = (now_realtime_ns - publish_time_ns) / 1e9
+    return age if publish_time_ns > 0 and 0.0 <= age <= MAX_STAMP_AGE_S else None
+
+
+def submit_pose(relay: ImpairedRelay, payload: bytes, from_publish: bool = True) -> None:
+    """A pose to the relay, numbered by its sequence number, so frame k gets the batch's draw for frame k, its
+    latency counted from its publish stamp (from_publish; else, or without a usable stamp, from its arrival).
+    A payload that is no pose is passed on as it came, since impairing is not filtering: it takes the number
+    after the last, and its record says seq -1."""
     try:
-        return {"seq": pose_codec.decode(payload).seq}
+        pose = pose_codec.decode(payload)
     except pose_codec.PoseDecodeError:
-        return {"seq": -1}
-
-
-def submit_pose(relay: ImpairedRelay, payload: bytes) -> None:
-    """A pose to the relay, numbered by its sequence number, so frame k gets the batch's draw for frame k
-    (a payload that is no pose takes the number after the last)."""
-    meta = pose_meta(payload)
-    relay.submit(payload, meta, meta["seq"] if meta["seq"] >= 0 else None)
+        relay.submit(payload, {"seq": -1})
+        return
+    ago = publish_age_s(pose.publish_time_ns, relay.clock.time_ns()) if from_publish else None
+    relay.submit(payload, {"seq": pose.seq}, pose.seq, ago)
 
 
 def main(argv=None) -> int:
@@ -57,6 +70,9 @@ def main(argv=None) -> int:
     ap.add_argument("--pose-out", required=True, type=cli.key_expr)
     ap.add_argument("--record", type=cli.out_file, help="JSON lines of every decision and when it was carried out")
     ap.add_argument("--duration", type=cli.number(0.0, 1e7, above=True), help="stop after this many seconds")
+    ap.add_argument("--delay-from", choices=("publish", "arrival"), default="publish",
+                    help="count each pose's added latency from its publish stamp (default: the link from its "
+                         "sender) or from its arrival here (a publisher whose clock is not synchronised)")
     add_network_priority_arg(ap)
     add_zenoh_args(ap, default_listen=())
     args = ap.parse_args(argv)
@@ -74,7 +90,8 @@ def main(argv=None) -> int:
     relay = ImpairedRelay(imp.mocap, args.seed, "mocap", pub.put, record if out else None)
 
     sub = session.declare_subscriber(args.pose_in,
-                                     lambda sample: submit_pose(relay, bytes(sample.payload.to_bytes())))
+                                     lambda sample: submit_pose(relay, bytes(sample.payload.to_bytes()),
+                                                                args.delay_from == "publish"))
     print(f"impairment-bridge: {args.pose_in} -> {args.pose_out} under {imp.name}", flush=True)
     stop = threading.Event()
     on_stop_signals(lambda _name: stop.set())
