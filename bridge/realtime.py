@@ -11,9 +11,10 @@ module that owns that, so they measure lateness the same way. It lives in
   SCHED_FIFO a spinning process on two cores starves everything else.
 - SCHED_FIFO is asked for when the process may have it (root or
   CAP_SYS_NICE / RLIMIT_RTPRIO); the policy actually obtained is reported.
-- The kernel's CPU latency QoS (/dev/cpu_dma_latency) is asked to keep every
-  idle CPU able to wake within a bound, 0 us by default: idle CPUs poll
-  instead of sleeping (cyclictest and real-time tuning guides do the same).
+- The kernel's CPU latency QoS (/dev/cpu_dma_latency) can be asked to keep
+  every idle CPU able to wake within a bound (--cpu-latency-us; at 0 us idle
+  CPUs poll instead of sleeping, as cyclictest and real-time tuning guides
+  have them do).
   On a virtual machine this matters most: a vCPU that halts between two
   ticks waits for its hypervisor to run it again, and that wait shows as
   stolen time that no priority inside the guest wins back. That polling is
@@ -91,15 +92,18 @@ class CpuLatencyHold:
             self.fd = None
 
 
-def add_cpu_latency_arg(ap, default: int = 0) -> None:
-    """--cpu-latency-us for a program whose loop must wake on time (CpuLatencyHold)."""
+def add_cpu_latency_arg(ap) -> None:
+    """--cpu-latency-us for a program whose loop must wake on time (CpuLatencyHold). Not asked by default: the
+    bound is system-wide while held and costs power, and where CPUs share a core (a virtual machine's vCPUs
+    often do) the polling slows the other processes' work; a flight that must keep time asks for it
+    (tools.live_experiment does)."""
     from bridge import cli
 
-    ap.add_argument("--cpu-latency-us", type=cli.integer(-1, CPU_LATENCY_MAX_US), default=default,
+    ap.add_argument("--cpu-latency-us", type=cli.integer(-1, CPU_LATENCY_MAX_US), default=-1,
                     help="ask the kernel (/dev/cpu_dma_latency) to keep every idle CPU's wake-up within this "
-                         "while the program runs: 0 keeps idle CPUs polling, which costs power and spares a "
-                         f"virtual machine's loops the hypervisor's wake-up delays; -1 = do not ask (default {default})")
-
+                         "while the program runs: 0 keeps idle CPUs polling, which spares a virtual machine's "
+                         "loops the hypervisor's wake-up delays and costs power and the other processes' "
+                         "throughput; -1 = do not ask (the default)")
 
 
 # The link-impairment programs emulate a network: they only wait and forward, and must not be delayed by the

@@ -55,8 +55,8 @@ def test_on_this_kernel_the_target_in_force_is_the_bound_while_it_is_held():
 
 
 @pytest.mark.parametrize("parser", [sitl_parser, outer_parser])
-def test_both_loops_hold_a_zero_bound_by_default_and_minus_one_asks_for_none(parser):
-    assert parser().parse_args([]).cpu_latency_us == 0
-    assert parser().parse_args(["--cpu-latency-us", "-1"]).cpu_latency_us == -1
+def test_both_loops_ask_for_a_bound_only_when_told(parser):
+    assert parser().parse_args([]).cpu_latency_us == -1
+    assert parser().parse_args(["--cpu-latency-us", "0"]).cpu_latency_us == 0
     with pytest.raises(SystemExit):
         parser().parse_args(["--cpu-latency-us", "-2"])

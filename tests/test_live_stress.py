@@ -48,7 +48,7 @@ def test_live_flight_under_a_named_profile_stays_bounded_or_fails_safe(tmp_path,
     assert host["sitl_lateness_p99_ms"] == sitl["timing"]["lateness_us"]["p99"] / 1e3
     assert host["outer_lateness_p99_ms"] == pytest.approx(np.percentile(log[:, COL["lateness_us"]], 99) / 1e3)
     assert host["stolen_share"] is None or 0.0 <= host["stolen_share"] <= 1.0
-    assert "CPU latency" in sitl["scheduling"]   # held at its default bound, or why not
+    assert "CPU latency" in sitl["scheduling"]   # fly_live asks for the bound: held, or why not
     if lost:
         return   # the vehicle's own GUID_TIMEOUT flew the rest: nothing of the outer loop's left to score
     # Truth against the reference while tracking, unless a failsafe was flying the vehicle.

@@ -2,11 +2,10 @@
 
     python -m tools.bench_cpu_latency [--pairs 4] [--profile pose_moderate] [--scheme grnn]
 
-sitl, outer-loop and the impairment programs hold the kernel's CPU latency QoS at 0 us by
-default (bridge.realtime.CpuLatencyHold: idle CPUs poll instead of halting). Each pair
-flies the same live flight (tools.live_experiment.fly_live, the same scenario and seed)
-once with the bound and once with every program's --cpu-latency-us -1, one after the
-other, so a host whose speed changes from minute to minute weighs on both arms alike. Per
+A live flight (tools.live_experiment.fly_live) has sitl, outer-loop and the impairment
+programs hold the kernel's CPU latency QoS at 0 us (bridge.realtime.CpuLatencyHold: idle
+CPUs poll instead of halting). Each pair flies the same live flight (the same scenario and
+seed) once so and once with every program's --cpu-latency-us -1, one after the other, so a host whose speed changes from minute to minute weighs on both arms alike. Per
 flight: the CPU share the hypervisor stole (tools.host_cpu), both loops' lateness p99,
 and live/batch per axis against the flight's batch twin.
 """
@@ -24,7 +23,7 @@ from outer_loop.laws import LAWS
 from tools.bench_live_vs_batch import AXES, ratios
 from tools.live_experiment import batch_score, fly_live
 
-ARMS = (("held", None), ("none", -1))
+ARMS = (("held", 0), ("none", -1))
 
 
 def main(argv=None) -> int:

@@ -7,9 +7,9 @@ outer loop and ground station put on it), and at the end reads the report sitl
 writes on exit: lateness percentiles, period jitter, misses, loop slips, and the
 share of CPU the host's hypervisor stole meanwhile (tools.host_cpu).
 
-Policies: `bounded` is sitl's default (SCHED_FIFO and the kernel's CPU latency QoS held
-at 0 us, so idle CPUs poll: bridge.realtime.CpuLatencyHold), `fifo` SCHED_FIFO alone,
-`other` neither.
+Policies: `bounded` is how a live flight runs sitl (SCHED_FIFO and the kernel's CPU latency
+QoS held at 0 us, so idle CPUs poll: bridge.realtime.CpuLatencyHold; tools.live_experiment),
+`fifo` sitl's own default (SCHED_FIFO alone), `other` neither.
 
     .venv/bin/python -m tools.bench_sitl_timing              # 60 s each: bounded, fifo, other
     .venv/bin/python -m tools.bench_sitl_timing --seconds 10 --policies other

@@ -168,7 +168,7 @@ class Started:
 def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, gains: str | None = None,
              duration: float = 35.0, extra_outer: tuple = (), extra_sitl: tuple = (),
              impairment: str | None = None, layout: str = "direct", on_start=None,
-             cpu_latency_us: int | None = None) -> dict:
+             cpu_latency_us: int = 0) -> dict:
     """One live flight; returns the score, the outer loop's exit code and where the logs are.
 
     With an impairment file the whole file is applied, as the batch run applies it: the poses
@@ -187,8 +187,9 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     on_start, if given, is called once everything but the outer loop runs, with the Zenoh endpoint
     sitl listens on and the PIDs started so far (a soak test watches them from there).
 
-    cpu_latency_us, if given, is every real-time program's --cpu-latency-us (sitl, the outer loop and the
-    impairment programs; None: their default, a 0 us bound; -1: none)."""
+    cpu_latency_us is every real-time program's --cpu-latency-us (sitl, the outer loop and the impairment
+    programs): 0 by default, so idle CPUs poll while the flight lasts and its loops keep time on a virtual
+    machine (bridge.realtime.CpuLatencyHold); -1 asks for no bound."""
     from bridge.impairment import load_impairment
 
     if layout not in LAYOUTS:
@@ -202,7 +203,7 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     endpoint = f"tcp/127.0.0.1:{zen}"
     started = Started()      # sitl, proxy, load, bridge, the lab's programs, the outer loop: stopped by PID
     direct = ("--direct",) if LAWS[scheme].command_kind == DIRECT else ()   # sitl must accept thrust/torques
-    latency = () if cpu_latency_us is None else ("--cpu-latency-us", str(cpu_latency_us))
+    latency = ("--cpu-latency-us", str(cpu_latency_us))
     jitter = ("--loop-jitter-s", str(imp.loop_jitter_s)) if imp is not None and imp.loop_jitter_s > 0 else ()
     natnet = free_port() if layout == "hardware" else None
     hardware = ("--natnet", f"127.0.0.1:{natnet}", "--no-zenoh-poses") if natnet else ()

@@ -56,7 +56,7 @@ class LockstepSitl:
 
         self.clock = LockstepClock()
         self.router = LocalRouter()
-        sitl_args = build_parser().parse_args([*sitl_argv, "--rt-priority", "0", "--cpu-latency-us", "-1"])
+        sitl_args = build_parser().parse_args([*sitl_argv, "--rt-priority", "0"])
         self.sitl = SitlProcess(sitl_args, self.clock, LocalSession(self.router), mavlink_sockets=[])
         self.keys = self.sitl.keys
         self.truth: list[tuple] = []     # (capture realtime [s], x, y, z, psi) of every truth pose
@@ -206,7 +206,7 @@ class LockstepFlight(LockstepSitl):
         vehicle_end, outer_end = socket.socketpair()
         self._outer_end = outer_end
         self.sitl.endpoint.attach(vehicle_end, "lockstep:outer-loop")
-        self.outer_args = parse_args([*outer_argv, "--rt-priority", "0", "--cpu-latency-us", "-1"])
+        self.outer_args = parse_args([*outer_argv, "--rt-priority", "0"])
         self.outer = OuterLoop(self.outer_args, self.clock, LocalSession(self.router),
                                connect=lambda sysid, comp: SocketConnection(outer_end, "lockstep:sitl", sysid, comp))
 
