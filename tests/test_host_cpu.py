@@ -59,3 +59,15 @@ def test_the_benchmark_counts_a_flight_on_time_only_when_both_loops_kept_their_s
     assert not kept_time(host(None, 0.2))   # a loop that left no record kept nothing
     assert host_columns(host(0.1, 0.25, 0.123)).split() == ["12.3%", "0.25"]
     assert host_columns(host(None, None, None)).split() == ["n/a", "n/a"]
+
+
+def test_a_flight_whose_records_are_missing_or_unreadable_still_reports_its_host(tmp_path):
+    from tools.live_experiment import host_timing
+
+    bad = tmp_path / "outer.qblog"
+    bad.write_bytes(b"not a log")
+    for log in (tmp_path / "missing.qblog", bad):
+        h = host_timing(0.02, None, log)
+        assert h == {"stolen_share": 0.02, "sitl_lateness_p99_ms": None, "outer_lateness_p99_ms": None}
+    h = host_timing(None, {"timing": {"lateness_us": {"p99": 1500.0}}}, bad)
+    assert h["sitl_lateness_p99_ms"] == 1.5

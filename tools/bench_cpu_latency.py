@@ -5,9 +5,10 @@
 A live flight (tools.live_experiment.fly_live) has sitl, outer-loop and the impairment
 programs hold the kernel's CPU latency QoS at 0 us (bridge.realtime.CpuLatencyHold: idle
 CPUs poll instead of halting). Each pair flies the same live flight (the same scenario and
-seed) once so and once with every program's --cpu-latency-us -1, one after the other, so a host whose speed changes from minute to minute weighs on both arms alike. Per
-flight: the CPU share the hypervisor stole (tools.host_cpu), both loops' lateness p99,
-and live/batch per axis against the flight's batch twin.
+seed) once so and once with every program's --cpu-latency-us -1, one after the other, so a
+host whose speed changes from minute to minute weighs on both arms alike. Per flight: the
+CPU share the hypervisor stole (tools.host_cpu), both loops' lateness p99, and live/batch
+per axis against the flight's batch twin.
 """
 from __future__ import annotations
 

@@ -16,17 +16,18 @@ moves a live flight that nothing else changes.
 
 For a profile that impairs the pose link only, a second comparison: the live flight's
 poses reach its outer loop later than the lockstep pair's do under the same profile (the
-real Zenoh hop from the pose bridge to the outer loop, the bridge's sender thread, and sitl's
-own lateness; the hop from sitl to the bridge lies inside the latency asked for, which the
-bridge counts from each pose's publish stamp: the "+ms" column, the mean pose age while tracking, live minus lockstep), and the batch
-twin is flown again with that much more pose latency ("at +ms"). It is a diagnosis, not
-the standing comparison: it says whether what the batch flight leaves out is the host's
-transport latency, measured on this very flight. Every live flight also says how punctual
-its host was: the share of CPU the hypervisor stole while it flew ("stolen",
-tools.host_cpu) and the worse of sitl's and the outer loop's wake-up lateness p99 [ms];
-the summary gives the largest departure over all flights without a failsafe, and again over
-those whose two loops kept time (lateness p99 under 1 ms): a flight its host did not let
-run in real time says more about the host than about the batch flight.
+real Zenoh hop from the pose bridge to the outer loop, the bridge's sender thread, and
+sitl's own lateness; the hop from sitl to the bridge lies inside the latency asked for,
+which the bridge counts from each pose's publish stamp: the "+ms" column, the mean pose
+age while tracking, live minus lockstep), and the batch twin is flown again with that much
+more pose latency ("at +ms"). It is a diagnosis, not the standing comparison: it says
+whether what the batch flight leaves out is the host's transport latency, measured on this
+very flight. Every live flight also says how punctual its host was: the share of CPU the
+hypervisor stole while it flew ("stolen", tools.host_cpu) and the worse of sitl's and the
+outer loop's wake-up lateness p99 [ms]; the summary gives the largest departure over all
+flights without a failsafe, and again over those whose two loops kept time (lateness p99
+under 1 ms): a flight its host did not let run in real time says more about the host than
+about the batch flight.
 
 With --lockstep: the two programs in lockstep (tools.lockstep: their real parts, faster
 than real time, no impairment) against batch, for the four schemes on the lemniscate and

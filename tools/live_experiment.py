@@ -288,15 +288,18 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
 def host_timing(stolen: float | None, sitl_report: dict | None, log_path: Path) -> dict:
     """How punctual the host let the flight be: the share of CPU its hypervisor stole while the programs ran
     (tools.host_cpu; None where it cannot be read), and the p99 of sitl's and the outer loop's wake-up
-    lateness [ms] (None for a program that left no record)."""
+    lateness [ms] (None for a program that left no record, or one that cannot be read: the flight's result
+    stands without it)."""
     sitl_p99 = None
     if sitl_report is not None and "timing" in sitl_report:
         sitl_p99 = sitl_report["timing"]["lateness_us"]["p99"] / 1e3
     outer_p99 = None
-    if log_path.exists():
+    try:
         _, log = read_log(log_path)
-        if len(log):
-            outer_p99 = float(np.percentile(log[:, COL["lateness_us"]], 99)) / 1e3
+    except (OSError, ValueError):
+        log = np.empty((0, len(COL)))
+    if len(log):
+        outer_p99 = float(np.percentile(log[:, COL["lateness_us"]], 99)) / 1e3
     return {"stolen_share": stolen, "sitl_lateness_p99_ms": sitl_p99, "outer_lateness_p99_ms": outer_p99}
 
 

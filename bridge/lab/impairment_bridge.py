@@ -37,8 +37,6 @@ from bridge.impairment import load_impairment
 from bridge.realtime import add_network_priority_arg, on_stop_signals, request_realtime
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
 
-
-
 MAX_STAMP_AGE_S = 0.5   # beyond any hop on a working network; an older stamp is a clock that is not ours
 
 
@@ -76,7 +74,8 @@ def main(argv=None) -> int:
     add_network_priority_arg(ap)
     add_zenoh_args(ap, default_listen=())
     args = ap.parse_args(argv)
-    request_realtime(args.rt_priority or None, args.cpu_latency_us)   # before zenoh's and the relay's threads start: they inherit it
+    # before zenoh's and the relay's threads start: they inherit it
+    request_realtime(args.rt_priority or None, args.cpu_latency_us)
     imp = cli.start("impairment-bridge", lambda: load_impairment(args.impairment))   # names file and key
     session = cli.start("impairment-bridge", lambda: open_session(client_flags_from_args(args)))
     pub = session.declare_publisher(args.pose_out, express=True)
