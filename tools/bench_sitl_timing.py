@@ -47,13 +47,16 @@ def _load(url: str, stop: threading.Event) -> None:
         m.wait_heartbeat(timeout=1.5)
     thrust = 0.6
     t0 = time.monotonic()
-    while not stop.is_set():
-        if time.monotonic() - t0 > 2.0:
-            thrust = 0.5
-        m.mav.set_attitude_target_send(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, thrust)
-        while m.recv_match(blocking=False) is not None:
-            pass
-        time.sleep(0.01)
+    try:
+        while not stop.is_set():
+            if time.monotonic() - t0 > 2.0:
+                thrust = 0.5
+            m.mav.set_attitude_target_send(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, thrust)
+            while m.recv_match(blocking=False) is not None:
+                pass
+            time.sleep(0.01)
+    except OSError:
+        pass   # sitl ended its run and closed the link: the load ends with it
     m.close()
 
 
@@ -90,7 +93,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--policies", default="bounded,fifo,other", help=f"comma list of {', '.join(POLICIES)}")
-    ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON (each policy: its runs)")
     args = ap.parse_args(argv)
     results = {}
     policies = args.policies.split(",")
@@ -100,7 +103,7 @@ def main(argv=None) -> int:
           f"{'misses':>7s} {'>1ms':>5s} {'samples':>8s} {'stolen':>7s}")
     for policy in policies:
         r = run(args.seconds, policy)
-        results[policy] = r
+        results.setdefault(policy, []).append(r)   # a policy named twice is run twice
         t, lat = r["timing"], r["timing"]["lateness_us"]
         stolen = "n/a" if r["stolen_share"] is None else f"{100 * r['stolen_share']:.1f}%"
         print(f"{r['scheduling']:58s} {lat['p50']:6.0f} {lat['p90']:6.0f} {lat['p99']:6.0f} {lat['p99.9']:7.0f} "
