@@ -314,11 +314,13 @@ class SitlProcess:
         return self.stop_reason is None
 
     def run(self) -> int:
-        self.start()
         # Everything built so far lives for the whole run: keep it out of the
         # collector's generations, so a collection costs less inside the loop.
+        # Before the loop's clock starts: the collection itself takes tens of
+        # milliseconds, which after start() made the first ticks late.
         gc.collect()
         gc.freeze()
+        self.start()
         while self.stop_reason is None:
             self.loop.wait()
             self.step()

@@ -235,3 +235,23 @@ def test_deadline_clock_keeps_absolute_deadlines():
     # Never early; how late is the machine's business (tools.bench_sitl_timing), not a test's.
     assert elapsed >= 200 * 1_000_000
     assert clock.stats.count == 200
+
+
+def test_sitl_collects_and_freezes_the_heap_before_its_loop_clock_starts(monkeypatch):
+    """The collection takes tens of milliseconds in a process with numba, zenoh and pymavlink loaded: done
+    after the loop's clock started, it made every run's first ticks late by that much."""
+    import gc
+    from types import SimpleNamespace
+
+    from sitl.main import SitlProcess
+
+    order = []
+    monkeypatch.setattr(gc, "collect", lambda *a: order.append("collect"))
+    monkeypatch.setattr(gc, "freeze", lambda: order.append("freeze"))
+    proc = SimpleNamespace(stop_reason=None)
+    proc.start = lambda: order.append("start")
+    proc.loop = SimpleNamespace(wait=lambda: order.append("wait"))
+    proc.step = lambda: (order.append("step"), setattr(proc, "stop_reason", "done"))
+    proc.shutdown = lambda: order.append("shutdown") or 0
+    assert SitlProcess.run(proc) == 0
+    assert order == ["collect", "freeze", "start", "wait", "step", "shutdown"]
