@@ -74,7 +74,7 @@ class CpuLatencyHold:
             os.close(fd)
             self.reason = f"refused: {device}: {e.strerror or e}"
             return
-        self.fd, self.reason = fd, ""
+        self.fd = fd
 
     @property
     def held(self) -> bool:

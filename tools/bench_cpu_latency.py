@@ -22,6 +22,7 @@ import numpy as np
 
 from outer_loop.laws import LAWS
 from tools.bench_live_vs_batch import AXES, ratios
+from tools.host_cpu import percent
 from tools.live_experiment import batch_score, fly_live
 
 ARMS = (("held", 0), ("none", -1))
@@ -51,8 +52,7 @@ def main(argv=None) -> int:
             h = r["host"]
             if h["stolen_share"] is not None:
                 stolen[arm].append(h["stolen_share"])
-            share = "n/a" if h["stolen_share"] is None else f"{100 * h['stolen_share']:.1f}%"
-            line = (f"{start:9s}{arm:6s}{share:>8s}"
+            line = (f"{start:9s}{arm:6s}{percent(h['stolen_share']):>8s}"
                     + "".join("       n/a" if v is None else f"{v:10.2f}"
                               for v in (h["sitl_lateness_p99_ms"], h["outer_lateness_p99_ms"])) + "   ")
             if r.get("score") is None:

@@ -51,6 +51,7 @@ import numpy as np
 from bridge.impairment import IMPAIRMENTS_DIR, load_impairment
 from outer_loop.laws import LAWS
 from outer_loop.flight_log import COL, PHASES, read_log
+from tools.host_cpu import percent
 from tools.live_experiment import batch_score, fly_live
 
 AXES = ("x", "y", "z", "psi_deg")
@@ -79,7 +80,7 @@ def kept_time(host: dict) -> bool:
 def host_columns(host: dict) -> str:
     """The flight's host timing (tools.live_experiment.host_timing): the CPU share the hypervisor stole [%] and
     the worse of the two loops' lateness p99 [ms]."""
-    stolen = "n/a" if host["stolen_share"] is None else f"{100 * host['stolen_share']:.1f}%"
+    stolen = percent(host["stolen_share"])
     late = [v for v in (host["sitl_lateness_p99_ms"], host["outer_lateness_p99_ms"]) if v is not None]
     return f"{stolen:>8s}" + (f"{max(late):10.2f}" if late else f"{'n/a':>10s}")
 
@@ -152,12 +153,13 @@ def live_table(scheme: str, trajectory: str, scenario: str, seed: int, profiles:
             twin_timing = {"preflight_s": live.get("plan_zero_sim_s")}   # this flight's batch twin
             r = ratios(live["score"], batch_score(gains, trajectory, scenario, seed, profile, **twin_timing))
             if not failsafes:
+                departure = max(abs(v - 1.0) for v in r)
                 flights += 1
-                worst = max(worst, max(abs(v - 1.0) for v in r))
+                worst = max(worst, departure)
                 scores.append([live["score"][a] for a in AXES])
                 if kept_time(live["host"]):
                     on_time += 1
-                    worst_on_time = max(worst_on_time, max(abs(v - 1.0) for v in r))
+                    worst_on_time = max(worst_on_time, departure)
             at_measured = ""
             if lockstep_age is not None:
                 extra_ms = live_age - lockstep_age

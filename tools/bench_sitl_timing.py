@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 from bridge.mavlink_v2 import mavutil
-from tools.host_cpu import cpu_ticks, stolen_share
+from tools.host_cpu import cpu_ticks, percent, stolen_share
 from tools.live_experiment import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -105,9 +105,9 @@ def main(argv=None) -> int:
         r = run(args.seconds, policy)
         results.setdefault(policy, []).append(r)   # a policy named twice is run twice
         t, lat = r["timing"], r["timing"]["lateness_us"]
-        stolen = "n/a" if r["stolen_share"] is None else f"{100 * r['stolen_share']:.1f}%"
         print(f"{r['scheduling']:58s} {lat['p50']:6.0f} {lat['p90']:6.0f} {lat['p99']:6.0f} {lat['p99.9']:7.0f} "
-              f"{lat['max']:8.0f}    {t['misses']:7d} {t['over_1ms']:5d} {t['samples']:8d} {stolen:>7s}", flush=True)
+              f"{lat['max']:8.0f}    {t['misses']:7d} {t['over_1ms']:5d} {t['samples']:8d} {percent(r['stolen_share']):>7s}",
+              flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
     return 0

@@ -40,6 +40,11 @@ def cpu_ticks(path: Path = PROC_STAT) -> tuple[int, int] | None:
         return None
 
 
+def percent(share: float | None, sep: str = "") -> str:
+    """A share as a percentage to a tenth ("n/a" for None), for the tables that print it."""
+    return "n/a" if share is None else f"{100 * share:.1f}{sep}%"
+
+
 def stolen_share(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
     """The fraction of CPU time stolen between two readings (None without both, or with no time between)."""
     if before is None or after is None or after[1] <= before[1]:

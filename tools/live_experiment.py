@@ -33,7 +33,7 @@ from outer_loop.flight_log import COL, read_log
 from outer_loop.laws import DIRECT, LAWS
 from outer_loop.main import QBALL_PROFILE, SCHEMES, default_gains, load_vehicle_scale
 from outer_loop.references import by_name, check_feasible
-from tools.host_cpu import cpu_ticks, stolen_share
+from tools.host_cpu import cpu_ticks, percent, stolen_share
 from tools.metrics import WINDOW_S, position_error_rms
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -307,8 +307,7 @@ def describe_host(host: dict) -> str:
     """One line for a flight's host timing (host_timing)."""
     def ms(v):
         return "n/a" if v is None else f"{v:.2f} ms"
-    stolen = "n/a" if host["stolen_share"] is None else f"{100 * host['stolen_share']:.1f} %"
-    return (f"host: {stolen} of the CPU stolen by the hypervisor; loop lateness p99 "
+    return (f"host: {percent(host['stolen_share'], ' ')} of the CPU stolen by the hypervisor; loop lateness p99 "
             f"sitl {ms(host['sitl_lateness_p99_ms'])}, outer loop {ms(host['outer_lateness_p99_ms'])}")
 
 
