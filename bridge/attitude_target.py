@@ -59,14 +59,6 @@ class ClimbScale:
     down_m_s: float
 
 
-@dataclass(frozen=True)
-class ClimbScale:
-    """WPNAV_SPEED_UP / WPNAV_SPEED_DN of the vehicle, in m/s."""
-
-    up_m_s: float
-    down_m_s: float
-
-
 @njit(cache=True)
 def thrust_to_climb_rate(thrust: float, up_m_s: float, down_m_s: float) -> float:
     """ArduCopter's reading of the thrust field as a climb rate [m/s] (up positive)."""

@@ -53,6 +53,7 @@ from bridge.command_encoding import CommandScale, NonFiniteCommand, NormalizedEn
 from bridge.config import Num, Text, check, load_toml
 from bridge.identities import SYSTEM_IDS
 from bridge.keys import VehicleKeys
+from bridge.kernel_watch import KernelWatch, OverrunWarning
 from bridge.clock import SYSTEM
 from bridge.realtime import (LOOP_JITTER_STREAM, DeadlineClock, add_cpu_latency_arg, aligned_start_ns,
                              on_stop_signals, percentiles, request_realtime)
@@ -69,6 +70,7 @@ from outer_loop.laws import LAWS, NORMALIZED, Law
 from outer_loop.laws.common import STATE_SIZE
 from outer_loop.pose_input import RING as POSE_RING, PoseInput
 from outer_loop import identify
+from outer_loop.rehearsal import rehearse
 from outer_loop.references import TrajectoryError, by_name, check_feasible
 
 SCHEMES = tuple(sorted(LAWS))
@@ -291,13 +293,6 @@ class OuterLoop:
         c.wait_vehicle(30.0)
         if self.profile is None:
             self._configure(self._detect_profile())
-        # Compile (or load from numba's cache) the law and estimator kernels now, on throwaway copies,
-        # so the first cycle of the loop does not stall for it.
-        Law(self.law.path, np.random.default_rng(0)).step(np.zeros(STATE_SIZE), np.zeros(12), 1.0 / self.args.rate)
-        warm = PoseEstimator(self.estimator.params)
-        warm.update(0.0, np.zeros(4))
-        warm.output(0.01)
-        decide(TRACK, 0.0, 0.2, 1.0, True, False, False, True, -1, False, False, False, False)
         direct = self.law.command_kind != NORMALIZED
         if not self.args.shadow:   # a shadow run asks for nothing: it takes what the vehicle streams anyway
             # The direct laws close their attitude loop on ATTITUDE; the others only need enough traffic
@@ -312,6 +307,10 @@ class OuterLoop:
         self.encoder.reset_yaw(float(self.start_w[3]))
         self.plan = FlightPlan(self.trajectory, self.start_w, self.args.duration, self.args.settle,
                                takeoff_timeout_s=self.args.takeoff_timeout_s, climb_request=not direct)
+        # Compile (or load from numba's cache) every kernel the cycle can call, on throwaway copies, so that
+        # the loop never stalls for it (outer_loop.rehearsal; the loop's kernel watch checks it did).
+        rehearse(self.law, self.estimator, self.plan, self.encoder, self.direct_scale if direct else None,
+                 self.args.rate)
         self.log = FlightLogWriter(self.args.log, {
             "scheme": self.law.name, "gain_set": self.law.gain_set, "trajectory": self.trajectory.name,
             "rate_hz": self.args.rate, "takeoff": "closed on the measured position", "duration_s": self.args.duration,
@@ -460,6 +459,7 @@ class OuterLoop:
         next_status = 0.0
         est = np.zeros(8)
         row = self.log.row
+        overruns = OverrunWarning("outer-loop", KernelWatch(("outer_loop", "bridge")))
         code = EXIT_FLOWN
         try:
             while True:
@@ -526,6 +526,7 @@ class OuterLoop:
                 elif action == STOP and landing_cause < 0 and failsafe != NONE:
                     self._count(FAILSAFES[failsafe])
                 t_out = timebase.monotonic_ns()
+                overruns.check(t_out - t0, t_out, lambda p=phase, t=t: f"in {PHASES[p]} at plan time {t:.3f} s")
                 self.in_out_us.append((t_out - t0) / 1e3)
                 self.recent_in_out_us.append(self.in_out_us[-1])
                 sent = self.encoder.sent if kind in (NORMALIZED, -2, -3) else (0.0, 0.0, 0.0)
@@ -551,7 +552,7 @@ class OuterLoop:
                         plan0_realtime + plan.track_start_s, self.plan_id)))
         finally:
             self.log.close()
-            self.final = {"timing": clock.stats.summary(), "scheduling": sched.describe()}
+            self.final = {"timing": clock.stats.summary() | overruns.summary(), "scheduling": sched.describe()}
         self._status("done", "none", est, np.zeros(12), clock, sched)
         return code
 

@@ -51,8 +51,12 @@ class CaptureEndpoint:
 
 
 class InProcessSitl:
-    def __init__(self, scenario: str = "nominal", warmup_s: float = 0.0, seed: int = 0):
-        self.sim = Simulation(load_profile("qball2"), load_scenario(scenario), seed, SYSID, warmup_s=warmup_s)
+    """profile and scenario: names (or files) as sitl takes them, or loaded ones."""
+
+    def __init__(self, scenario="nominal", warmup_s: float = 0.0, seed: int = 0, profile="qball2"):
+        profile = load_profile(profile) if isinstance(profile, str) else profile
+        scenario = load_scenario(scenario) if isinstance(scenario, str) else scenario
+        self.sim = Simulation(profile, scenario, seed, SYSID, warmup_s=warmup_s)
         self.ep = CaptureEndpoint()
         self.server = MavlinkServer(self.sim, self.ep, Telemetry(self.sim, Origin(*LAB_ORIGIN), uid=1), SYSID)
         self.client = mav2.MAVLink(None, srcSystem=255, srcComponent=190)

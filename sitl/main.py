@@ -31,10 +31,12 @@ from bridge.clock import SYSTEM
 from bridge.realtime import (LOOP_JITTER_STREAM, DeadlineClock, add_cpu_latency_arg, on_stop_signals,
                              request_realtime)
 from bridge.zenoh_session import add_zenoh_args, flags_from_args, open_session
+from bridge.kernel_watch import KernelWatch, OverrunWarning
 from sitl.autopilot import CRITICAL, INFO
 from sitl.simulation import Simulation
 from sitl.mavlink_server import MavlinkServer
 from sitl.mocap_emulator import truth_pose
+from sitl.rehearsal import rehearse
 from sitl.scenario import load_scenario
 from sitl.telemetry import Origin, Telemetry
 from sitl.vehicle_profile import load_profile
@@ -105,10 +107,8 @@ class SitlProcess:
         self.sysid = args.sysid if args.sysid is not None else args.instance + 1
         self.keys = VehicleKeys(args.vehicle_id or f"{profile.name}_{args.instance}", args.key_prefix)
         x0, y0, z0, yaw0 = args.start
-        # Compile (or load from numba's cache) everything the step uses before the clock starts.
-        warm = Simulation(profile, scenario, args.seed)
-        for _ in range(3):
-            warm.step()
+        # Compile (or load from numba's cache) every kernel the loop can call before its clock starts.
+        rehearse(profile, scenario, args.seed)
         self.sim = Simulation(profile, scenario, args.seed, self.sysid, args.direct, args.warmup,
                            (x0, y0, z0), yaw0, source_id=args.instance)
         urls = args.mavlink or ([] if mavlink_sockets is not None else [f"tcpin:127.0.0.1:{5760 + 10 * args.instance}"])
@@ -141,6 +141,7 @@ class SitlProcess:
             self.natnet = NatNetServer(host, port, [(args.natnet_body, NATNET_BODY_ID)], clock.monotonic)
         self.scheduling = None
         self.loop = None
+        self.overruns: OverrunWarning | None = None
         self.busy_ns = 0
         self.setpoints_per_tick = [0, 0, 0]   # ticks that read 0, 1, 2+ setpoints while a client streams
         self.stop_reason: str | None = None
@@ -161,7 +162,7 @@ class SitlProcess:
             "system_status": ap.system_status, "guided_timeout": ap.timed_out,
             "position_w": [float(v) for v in sim.vehicle.x[0:3]],
             "scheduling": self.scheduling.describe(),
-            "timing": self.loop.stats.summary() | {"slips": self.loop.slips},
+            "timing": self.loop.stats.summary() | {"slips": self.loop.slips} | self.overruns.summary(),
             # Poses carry sim time; this maps it to this host's clocks:
             # wall = zero + t_sim / speed (a slip moves the zero).
             "clock": {"speed": self.args.speed, "dt_s": sim.dt,
@@ -281,6 +282,7 @@ class SitlProcess:
         self.loop = DeadlineClock(period_ns, jitter_s=args.loop_jitter_s,
                                   rng=np.random.default_rng([args.seed, LOOP_JITTER_STREAM]), clock=self.clock)
         self._end_tick = None if args.duration is None else int(round(args.duration / sim.dt))
+        self.overruns = OverrunWarning("sitl", KernelWatch())
 
     def step(self) -> bool:
         """One tick of the loop (its deadline just reached); False once the run should end."""
@@ -306,12 +308,19 @@ class SitlProcess:
             self._next_status_t += 1.0
             sim.bad_inputs = self.bad_inputs()
             self._put_status()
-        busy = self.clock.monotonic_ns() - t0
+        t1 = self.clock.monotonic_ns()
+        busy = t1 - t0
+        self.overruns.check(busy, t1, self._doing)
         self.busy_ns += busy
         sim.load_permille = 0.99 * sim.load_permille + 0.01 * (1000.0 * busy / self.loop.period_ns)
         if self._end_tick is not None and sim.tick >= self._end_tick:
             self.stop_reason = "duration reached"
         return self.stop_reason is None
+
+    def _doing(self) -> str:
+        ap = self.sim.autopilot
+        return (f"stepping t_sim {self.sim.t:.3f} s in {ap.mode_name}, {'armed' if ap.armed else 'disarmed'}, "
+                f"{'landed' if self.sim.vehicle.landed else 'flying'}")
 
     def run(self) -> int:
         # Everything built so far lives for the whole run: keep it out of the

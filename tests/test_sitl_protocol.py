@@ -86,7 +86,7 @@ def test_parameter_set_is_echoed_and_bad_values_are_refused(client):
     set_param(client, "WPNAV_SPEED_DN", 150.0)
     for name, value in (("WPNAV_SPEED_UP", 5000.0), ("WPNAV_SPEED_UP", float("nan")), ("SYSID_THISMAV", 7.0)):
         client.mav.param_set_send(client.target_system, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
-        pv = recv(client, "PARAM_VALUE", cond=lambda p: p.param_id == name)
+        pv = recv(client, "PARAM_VALUE", cond=lambda p, name=name: p.param_id == name)
         assert pv is not None and pv.param_value == {"WPNAV_SPEED_UP": 250.0, "SYSID_THISMAV": 1.0}[name]
 
 
@@ -258,14 +258,14 @@ def test_direct_thrust_and_torque_only_when_enabled():
     for enabled in (False, True):
         v, m = _lockstep_armed(*(("--direct",) if enabled else ()), params=[("GUID_TIMEOUT", 0.5)])
         lift = actuator_target.encode(1.15 * weight, (0.0, 0.0, 0.0), scale)
-        z = _latest(v.stream(m, 1.5, lambda mav: mav.set_actuator_control_target_send(0, 0, 1, 1, lift)),
+        z = _latest(v.stream(m, 1.5, lambda mav, lift=lift: mav.set_actuator_control_target_send(0, 0, 1, 1, lift)),
                     "LOCAL_POSITION_NED").z
         if not enabled:
             assert z == pytest.approx(0.0, abs=1e-6)   # ignored: still on the ground
             continue
         assert z < -0.1   # lifted off on thrust alone
         roll = actuator_target.encode(weight, (0.02, 0.0, 0.0), scale)
-        att = _latest(v.stream(m, 0.2, lambda mav: mav.set_actuator_control_target_send(0, 0, 1, 1, roll)), "ATTITUDE")
+        att = _latest(v.stream(m, 0.2, lambda mav, roll=roll: mav.set_actuator_control_target_send(0, 0, 1, 1, roll)), "ATTITUDE")
         assert att.rollspeed > 0.05    # a positive roll torque rolls right (FLU x = FRD x)
         att = _latest(v.stream(m, 2.0), "ATTITUDE")   # GUID_TIMEOUT 0.5 s: back to the embedded controller, levelled
         assert abs(att.roll) < math.radians(2) and abs(att.pitch) < math.radians(2)
