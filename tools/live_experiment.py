@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge import frames, pose_codec
+from bridge import cli, frames, pose_codec
 from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, open_session
 from outer_loop.flight_log import COL, read_log
@@ -95,8 +95,14 @@ def score(truth: np.ndarray, log: np.ndarray, trajectory: str, window=WINDOW_S) 
     return out
 
 
+SHORT_FLIGHT_S = WINDOW_S[0] + 5.0
+
+
 def score_window(duration: float) -> tuple[float, float]:
-    """The paper's 10-35 s, cut at the end of a shorter trajectory (a shorter test flight)."""
+    """The paper's 10-35 s, cut at the end of a shorter trajectory; a trajectory shorter than 15 s is scored
+    over its last two thirds (the first third is the transient the paper's 10 s leave out)."""
+    if duration < SHORT_FLIGHT_S:
+        return duration / 3.0, duration
     return WINDOW_S[0], min(WINDOW_S[1], duration)
 
 
@@ -274,7 +280,7 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         result["hardware"] = {"external_nav": sitl_report["external_nav"], "natnet": sitl_report["natnet"]} | {
             name: json.loads((out / f"{name}.json").read_text()) for name in HARDWARE_PROGRAMS
             if (out / f"{name}.json").exists()}
-    if outer.returncode == 0 and duration >= WINDOW_S[0] + 5.0:   # shorter flights (stress tests): no score
+    if outer.returncode == 0:
         _, log = read_log(log_path)
         if sitl_report is not None and len(log):   # where the batch twin's plan starts
             result["plan_zero_sim_s"] = plan_zero_sim_s(sitl_report, log)
@@ -415,13 +421,16 @@ def figure(result: dict, trajectory: str, out: Path, title: str) -> Path:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 epilog="exit codes: 0 scored; 1 flown but not scored (the reason in one line); "
+                                        "2 refused before flying; otherwise the outer loop's (outer-loop --help)")
     ap.add_argument("--scheme", default="grnn", choices=SCHEMES)
     ap.add_argument("--gains")
     ap.add_argument("--trajectory", default="lemniscate")
     ap.add_argument("--scenario", default="lab")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--duration", type=float, default=35.0)
+    ap.add_argument("--duration", type=cli.number(0.1, 3600.0), default=35.0,
+                    help="seconds of trajectory (scored over 10-35 s of it; under 15 s, over its last two thirds)")
     ap.add_argument("--impairment", help="an impairment file (bridge/impairments), applied whole: pose link, "
                     "command and telemetry links, loop jitter and CPU load")
     ap.add_argument("--layout", choices=LAYOUTS, default="direct",
@@ -446,14 +455,16 @@ def main(argv=None) -> int:
     if r["returncode"] != 0:
         print(r["stderr"].strip(), file=sys.stderr)
         return r["returncode"]
-    live = r["score"]
-    if live is None:
-        print(f"live-experiment: no score: {r['score_error']}", file=sys.stderr)
+    live = r.get("score")
+    if live is None:   # flown and landed, but nothing to score (exit 1): say why in one line
+        print(f"live-experiment: no score: {r.get('score_error', 'the flight left no log')}; logs: {r['log']}",
+              file=sys.stderr)
         return 1
     # the batch flight of this one: its plan starts when the live one's did on sitl's clock
     batch = batch_score(gains, args.trajectory, args.scenario, args.seed, args.impairment,
-                        preflight_s=r.get("plan_zero_sim_s"))
-    print(f"\nExperiment {args.trajectory} - scenario {args.scenario} - seed {args.seed} - RMS over 10-35 s"
+                        duration=args.duration, preflight_s=r.get("plan_zero_sim_s"))
+    w0, w1 = score_window(args.duration)
+    print(f"\nExperiment {args.trajectory} - scenario {args.scenario} - seed {args.seed} - RMS over {w0:g}-{w1:g} s"
           + (f" (the plan started {r['plan_zero_sim_s']:.2f} s after sitl's boot, live and batch)"
              if "plan_zero_sim_s" in r else ""))
     print(f"{'':12}{'live':>12}{'batch':>12}{'live/batch':>12}")

@@ -244,7 +244,7 @@ def fly(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, durat
     it, the pose link and the loop jitter; one that impairs the MAVLink links or loads the CPU is refused
     (those need the real-time programs)."""
     from bridge.impairment import load_impairment
-    from tools.live_experiment import CYCLE_OFFSET_S, IMPAIRED_KEY, WINDOW_S, events_alignment, score, score_window
+    from tools.live_experiment import CYCLE_OFFSET_S, IMPAIRED_KEY, events_alignment, score, score_window
     from outer_loop.flight_log import read_log
 
     imp = load_impairment(impairment) if impairment else None
@@ -268,7 +268,7 @@ def fly(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, durat
         result["pose_link"] = dict(flight.pose_relay.counts)   # what the relay did: received, lost, sent...
     result["sitl"] = flight.stop_sitl()
     result["events"] = events_alignment(result["sitl"], scenario)
-    if result["returncode"] == 0 and duration >= WINDOW_S[0] + 5.0:   # as fly_live scores
+    if result["returncode"] == 0:   # as fly_live scores
         _, log = read_log(log_path)
         try:
             result["score"] = score(result["truth"], log, trajectory, score_window(duration))

@@ -1,0 +1,26 @@
+"""live-experiment as a user runs it: any duration its flag accepts ends in a table or a one-line reason."""
+from __future__ import annotations
+
+import re
+
+from tools.live_experiment import main, score_window
+
+
+def test_a_12_s_flight_is_scored_over_its_last_two_thirds(tmp_path, capsys):
+    code = main(["--scheme", "ecpd", "--trajectory", "lemniscate", "--duration", "12", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "RMS over 4-12 s" in out
+    rows = {m.group(1): (float(m.group(2)), float(m.group(3))) for m in
+            re.finditer(r"^(x~|y~|z~) \[m\]\s+(\S+)\s+(\S+)", out, re.M)}
+    assert set(rows) == {"x~", "y~", "z~"}
+    for live, batch in rows.values():   # both flights scored over the same window, and close to each other
+        assert 0.0 < live < 0.2 and 0.0 < batch < 0.2
+        assert abs(live / batch - 1.0) < 0.25
+
+
+def test_the_window_follows_the_duration():
+    assert score_window(35.0) == (10.0, 35.0)
+    assert score_window(60.0) == (10.0, 35.0)
+    assert score_window(20.0) == (10.0, 20.0)
+    assert score_window(12.0) == (4.0, 12.0)
