@@ -14,7 +14,7 @@ Speeds here are m/s (ArduPilot's parameters are cm/s: divide by 100 on reading).
 Attitude in and out is in W/FLU; frames are converted by bridge.frames only.
 
 Both ends are compiled kernels on flat arrays (encode_fields, decode_fields),
-so the batch loop (tools.batch_flight) flies the same bytes' worth of command
+so the batch loop (tools.flights.batch_flight) flies the same bytes' worth of command
 as the live pair: the 8 wire fields (WIRE: q w x y z, body rates FRD, thrust)
 rounded to float32 as MAVLink carries them (to_wire_float32), decoded into
 a target array (TARGET_*). The dataclasses below are the Python face of the

@@ -6,7 +6,7 @@ code runs two ways:
   for the stamps that cross hosts (pose capture times, the plan's zero), and
   clock_nanosleep on absolute deadlines.
 - `LockstepClock`: a simulated time for both programs in one process
-  (tools.lockstep). The outer loop is the one thread; each of its sleeps
+  (tools.flights.lockstep). The outer loop is the one thread; each of its sleeps
   first runs every fixed-rate loop registered with the clock (sitl's step)
   whose deadline falls before the wake, in deadline order, with the clock
   set to that deadline. Nothing waits on the host, so a flight runs as fast

@@ -2,7 +2,7 @@
 
 The one implementation of "this sample arrives later, or not at all" that the
 motion-capture emulator (sitl.mocap_emulator), the batch loop's pose and
-command links (tools.batch_flight) and the live impairment relay
+command links (tools.flights.batch_flight) and the live impairment relay
 (bridge.lab.impaired_relay) share. A jitter larger than the sample spacing
 reorders samples, as on a real network; equal due times keep their order.
 

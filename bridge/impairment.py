@@ -185,7 +185,7 @@ class Impairment:
 
     @property
     def pose_only(self) -> bool:
-        """Nothing but the pose link and the loops' timing: what the lockstep pair can fly (tools.lockstep);
+        """Nothing but the pose link and the loops' timing: what the lockstep pair can fly (tools.flights.lockstep);
         impaired MAVLink links and busy workers need the real-time programs."""
         return self.command.is_clean and self.telemetry.is_clean and self.cpu_load_workers == 0
 

@@ -96,7 +96,7 @@ def add_cpu_latency_arg(ap) -> None:
     """--cpu-latency-us for a program whose loop must wake on time (CpuLatencyHold). Not asked by default: the
     bound is system-wide while held and costs power, and where CPUs share a core (a virtual machine's vCPUs
     often do) the polling slows the other processes' work; a flight that must keep time asks for it
-    (tools.live_experiment does)."""
+    (tools.flights.live_experiment does)."""
     from bridge import cli
 
     ap.add_argument("--cpu-latency-us", type=cli.integer(-1, CPU_LATENCY_MAX_US), default=-1,

@@ -1,6 +1,6 @@
 """A MAVLink connection over a stream socket that is already connected (one end of a socketpair).
 
-The lockstep pipeline (tools.lockstep) joins `outer-loop`'s Commander, or
+The lockstep pipeline (tools.flights.lockstep) joins `outer-loop`'s Commander, or
 any pymavlink client, to `sitl`'s endpoint with a socketpair: the bytes are
 the real frames, delivered by the kernel before send() returns (a Unix
 stream socket has no network stack to schedule), so a run does not depend

@@ -2,7 +2,7 @@
 
 One pure function (`decide`, compiled; no clock: the pose age and every other
 fact come in as arguments), used by the `outer-loop` process
-(outer_loop/main.py) and by the batch loop (tools/batch_flight.py), so a
+(outer_loop/main.py) and by the batch loop (tools/flights/batch_flight.py), so a
 batch flight flies the live failsafe policy by construction.
 
 Facts, highest priority first, and what each makes of the cycle:

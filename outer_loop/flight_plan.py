@@ -26,7 +26,7 @@ plan asks for LAND. A take-off that has not arrived after `takeoff_timeout_s`
 (TAKEOFF_TIMEOUT_S by default: the vehicle never lifted) goes to LAND as well.
 
 The plan is compiled (plan_advance, plan_phase, plan_reference on a PlanData
-of arrays): the batch loop (tools.batch_flight) flies these functions, and
+of arrays): the batch loop (tools.flights.batch_flight) flies these functions, and
 FlightPlan, the live process's object, runs the same functions' Python
 bodies (no per-call typing cost in a 500 Hz Python loop).
 """

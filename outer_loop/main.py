@@ -232,7 +232,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 class OuterLoop:
     """The process's parts, built from its flags. `clock`, `session` and `connect` are where the lockstep
-    pipeline (tools.lockstep) joins it: a simulated clock, an in-process session and a MAVLink connection
+    pipeline (tools.flights.lockstep) joins it: a simulated clock, an in-process session and a MAVLink connection
     maker (see Commander); by default the host's clock, a Zenoh session from the flags and --mavlink."""
 
     def __init__(self, args, clock=SYSTEM, session=None, connect=None):

@@ -116,7 +116,7 @@ class Ensemble:
         """The base scenario at every combination of the ends of the ranges that set any of `keys` (a key,
         or a section's prefix such as "plant."); a range setting only keys of `worse_high` (one that only
         gets worse as it grows) at its high end alone. For a check that must hold on every plant the
-        ensemble can draw (tools.tune_rule's margins); the base alone when no range matches."""
+        ensemble can draw (tools.study.tune_rule's margins); the base alone when no range matches."""
         hit = lambda k, ks: any(k == p or (p.endswith(".") and k.startswith(p)) for p in ks)   # noqa: E731
         ends = [[(r, r.high)] if all(hit(k, worse_high) for k in r.keys) else [(r, r.low), (r, r.high)]
                 for r in self.ranges if r.mode != "com_offset" and any(hit(k, keys) for k in r.keys)]

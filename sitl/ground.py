@@ -1,6 +1,6 @@
 """The floor under the live vehicle: it starts there, lands there, and cannot fall through.
 
-The live `sitl` and the batch flights (tools.batch_flight) start on the
+The live `sitl` and the batch flights (tools.flights.batch_flight) start on the
 ground, disarmed, as a real vehicle does. The contact is a
 constraint applied after each physics step, not a spring (a stiff spring at
 a 2 ms step would ring): touching down stops the vehicle (an inelastic

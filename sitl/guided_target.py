@@ -31,7 +31,7 @@ The vehicle clamps the tilt and climb it flies to its physical limits
 from rates is clamped here too, so it cannot wind up beyond them.
 
 Compiled kernels on a state array (GS_*) and the decoded target's array, so
-the batch loop (tools.batch_flight) flies this same translation.
+the batch loop (tools.flights.batch_flight) flies this same translation.
 """
 from __future__ import annotations
 

@@ -95,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 class SitlProcess:
     """The process's parts, built from its flags. `clock`, `session` and `mavlink_sockets` are where the
-    lockstep pipeline (tools.lockstep) joins it: a simulated clock, an in-process session, socketpair ends
+    lockstep pipeline (tools.flights.lockstep) joins it: a simulated clock, an in-process session, socketpair ends
     as MAVLink links (each `(name, socket)`); by default the host's clock, a Zenoh session from the flags
     and the --mavlink links."""
 

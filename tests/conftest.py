@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-# The files that take longest (pytest --durations=0 beside tools.cpu_load, 2 cores), longest first: the
+# The files that take longest (pytest --durations=0 beside bridge.lab.cpu_load, 2 cores), longest first: the
 # workers take whole files in this order, then the rest in collection order, so no long file starts last and
 # leaves the other workers idle. Only the order depends on this list: a stale entry costs time, never a result.
 LONGEST_FIRST = ("test_tune_rule_command.py", "test_no_compile_in_loop.py", "test_live_flight.py", "test_sweep.py", "test_live_stress.py",

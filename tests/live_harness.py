@@ -1,4 +1,4 @@
-"""The lockstep live flights the live-vs-batch tests share (tools.lockstep): fly one, and check that it landed,
+"""The lockstep live flights the live-vs-batch tests share (tools.flights.lockstep): fly one, and check that it landed,
 disarmed and scored within 5 % of the batch flight of the same plan, seed and scenario on every axis."""
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import pytest
 
 from outer_loop.flight_log import COL, PHASES, read_log
 from outer_loop.laws import LAWS
-from tools import lockstep
-from tools.live_experiment import batch_score
+from tools.flights import lockstep
+from tools.flights.live_experiment import batch_score
 
 LIVE_S = 20.0   # of trajectory: scored over 10-20 s, live and batch alike (the README's flight does the full 35 s)
 SETTLE_S = 2.0
@@ -31,7 +31,7 @@ def lands_disarms_and_matches_the_batch_run(r, scheme, out, trajectory="lemnisca
     assert log[:, COL["t_traj"]].max() >= LIVE_S
     rep = json.loads((out / f"{scheme}-{trajectory}.json").read_text())
     assert rep["exit_code"] == 0 and rep["failsafe_events"] == {"planned_land": 1}
-    # The batch loop flies the same plan on the same seeded draws (tools.batch_flight): every axis within 5 %.
+    # The batch loop flies the same plan on the same seeded draws (tools.flights.batch_flight): every axis within 5 %.
     batch = batch_score(LAWS[scheme].default_gains, trajectory, "lab", 0, duration=LIVE_S, settle_s=SETTLE_S)
     for axis in AXES:
         assert r["score"][axis] == pytest.approx(batch[axis], rel=0.05), (axis, r["score"], batch)

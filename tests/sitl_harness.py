@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bridge.mavlink_v2 import mavutil
-from tools.live_experiment import free_port  # noqa: F401  (the tests take it from here)
+from tools.flights.live_experiment import free_port  # noqa: F401  (the tests take it from here)
 
 ROOT = Path(__file__).resolve().parents[1]
 

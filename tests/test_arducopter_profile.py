@@ -1,14 +1,14 @@
 """sitl's ArduCopter-class profile against the real autopilot it stands for, and the take-off on both profiles.
 
 The real figures are the profile's [measured] table (outer-loop --identify against the ArduCopter SITL
-binary); sitl's are measured by the same identify flight, in process (tools.response_probe)."""
+binary); sitl's are measured by the same identify flight, in process (tools.bench.response_probe)."""
 from __future__ import annotations
 
 import pytest
 
 from sitl.params import vehicle_params
 from sitl.vehicle_profile import load_profile
-from tools.response_probe import measure
+from tools.bench.response_probe import measure
 
 
 @pytest.fixture(scope="module")
@@ -46,10 +46,10 @@ def test_amrc_and_annc_are_refused_on_arducopter_with_the_reason():
 def test_outer_loop_tells_an_arducopter_by_its_parameters_and_refuses_amrc_there(tmp_path):
     """Against `sitl --vehicle arducopter_quad`: outer-loop's --vehicle auto picks the ArduCopter-class profile, and AMRC
     (direct thrust and torques) is refused before anything is armed, with the reason, the report written
-    (both programs from their own flags, in lockstep: tools.lockstep)."""
+    (both programs from their own flags, in lockstep: tools.flights.lockstep)."""
     import json
 
-    from tools.lockstep import LockstepFlight
+    from tools.flights.lockstep import LockstepFlight
 
     report = tmp_path / "outer.json"
     flight = LockstepFlight(("--vehicle", "arducopter_quad"),
@@ -65,7 +65,7 @@ def test_outer_loop_refuses_a_vehicle_whose_attitude_shaping_differs_from_its_pr
     """The profile's lean lag is mostly ATC_INPUT_TC: against a vehicle reporting 0.15 s, a profile that says
     0.3 s is refused before arming, naming the parameter (as WPNAV_SPEED_UP/DN and WPNAV_ACCEL_Z are)."""
     from sitl.vehicle_profile import VEHICLES_DIR
-    from tools.lockstep import LockstepFlight
+    from tools.flights.lockstep import LockstepFlight
 
     text = (VEHICLES_DIR / "arducopter_quad.toml").read_text()
     assert "input_tc_s = 0.15 " in text

@@ -14,9 +14,9 @@ import pytest
 from bridge import frames, pose_codec
 from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, open_session
-from sitl.ardupilot_mocap import FDM_VERSION, FdmError, StepClock, StepLine, parse_fdm, state_of_fdm
+from tools.flights.ardupilot_mocap import FDM_VERSION, FdmError, StepClock, StepLine, parse_fdm, state_of_fdm
 from tests.sitl_harness import ROOT
-from tools.live_experiment import free_port
+from tools.flights.live_experiment import free_port
 
 ORIGIN = frames.LAB_ORIGIN
 
@@ -98,7 +98,7 @@ def test_the_program_publishes_poses_from_fdm_packets(tmp_path):
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         fdm_port = s.getsockname()[1]
-    proc = subprocess.Popen([sys.executable, "-m", "sitl.ardupilot_mocap", "--fdm", f"127.0.0.1:{fdm_port}",
+    proc = subprocess.Popen([sys.executable, "-m", "tools.flights.ardupilot_mocap", "--fdm", f"127.0.0.1:{fdm_port}",
                              "--scenario", "nominal", "--rate-hz", "50", "--zenoh-listen", zen, "--duration", "20"],
                             cwd=ROOT, stdout=subprocess.PIPE, text=True)
     got, truth = [], []

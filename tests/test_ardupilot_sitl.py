@@ -1,4 +1,4 @@
-"""outer-loop against the real ArduCopter SITL binary (tools.ardupilot_flight), both layouts of docs/HARDWARE.md.
+"""outer-loop against the real ArduCopter SITL binary (tools.flights.ardupilot_flight), both layouts of docs/HARDWARE.md.
 
 Run by hand: ARDUPILOT_SITL=/path/to/arducopter python -m pytest -m ardupilot tests/test_ardupilot_sitl.py
 (about 90 s a flight). Without ARDUPILOT_SITL every test here is skipped, saying so. The bounds are issue
@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from bridge.lab import runbook
-from tools.ardupilot_flight import fly
+from tools.flights.ardupilot_flight import fly
 
 BINARY = os.environ.get("ARDUPILOT_SITL")
 pytestmark = [pytest.mark.ardupilot,

@@ -13,7 +13,7 @@ import pytest
 from bridge import pose_codec as pc
 from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, add_zenoh_args, flags_from_args, open_session, zenoh_config
-from tools.live_experiment import free_port
+from tools.flights.live_experiment import free_port
 
 
 def pose(seq=7, t=12.5):

@@ -1,8 +1,8 @@
-"""tools.claims: each verdict from a summary built by hand, where the right answer is known."""
+"""tools.study.claims: each verdict from a summary built by hand, where the right answer is known."""
 from __future__ import annotations
 
-from tools import claims
-from tools.claims import FAILS, HOLDS, PARTLY, Family
+from tools.study import claims
+from tools.study.claims import FAILS, HOLDS, PARTLY, Family
 
 FAM = Family("f", {r: r.upper() for r in claims.ROLES})
 KEYS = ("x", "y", "z", "psi_deg", "pos", "F", "tau_x", "tau_y", "tau_z")

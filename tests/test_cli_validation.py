@@ -75,7 +75,7 @@ def test_an_exception_after_arming_levels_and_lands_the_vehicle_then_exits_8(mon
     from pymavlink import mavutil
 
     from outer_loop.laws import Law
-    from tools.lockstep import LockstepFlight
+    from tools.flights.lockstep import LockstepFlight
 
     real_step = Law.step
     calls = [0]
@@ -112,7 +112,7 @@ def test_an_exception_after_arming_levels_and_lands_the_vehicle_then_exits_8(mon
 
 def test_an_exception_before_arming_only_refuses(monkeypatch, tmp_path):
     """The same bug before arming (while the command encoding is built): exit 2, nothing sent to fly."""
-    from tools.lockstep import LockstepFlight
+    from tools.flights.lockstep import LockstepFlight
 
     monkeypatch.setattr(outer.OuterLoop, "_build_encoding", lambda self, direct: (_ for _ in ()).throw(RuntimeError("x")))
     flight = LockstepFlight((), ("--scheme", "ecpd", "--log", str(tmp_path / "o.qblog")))

@@ -1,4 +1,4 @@
-"""The one delay line (bridge.delay_line) and the command path the batch loop flies (tools.batch_flight).
+"""The one delay line (bridge.delay_line) and the command path the batch loop flies (tools.flights.batch_flight).
 
 The delay line: release order, ties, the full line, growth. The wire: what the batch loop
 decodes is bit for bit what sitl decodes from the MAVLink frame outer-loop sends."""

@@ -13,8 +13,8 @@ from outer_loop.references import by_name
 from sitl.rigid_body import derivative
 from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile
-from tools.batch_flight import FlightSetup, fly
-from tools.metrics import tracking_rms
+from tools.flights.batch_flight import FlightSetup, fly
+from tools.flights.metrics import tracking_rms
 
 PROFILE = load_profile("qball2")
 

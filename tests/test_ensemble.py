@@ -66,7 +66,7 @@ def test_a_bad_ensemble_file_names_the_range_and_the_key(tmp_path, change, messa
 
 
 def test_experiment_flies_the_ensembles_split_and_counts_its_failures(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "tools.experiment", "--ensemble", "lab", "--split", "train",
+    p = subprocess.run([sys.executable, "-m", "tools.study.experiment", "--ensemble", "lab", "--split", "train",
                         "--draws", "2", "--gains", "ecpd_paper", "--experiments", "lemniscate", "--duration", "12",
                         "--workers", "1", "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True,
                        timeout=300)
@@ -80,8 +80,8 @@ def test_experiment_flies_the_ensembles_split_and_counts_its_failures(tmp_path):
 
 
 def test_a_bounded_flight_off_its_track_is_a_failed_flight_with_its_score_kept():
-    from tools.experiment import summarize
-    from tools.metrics import LOST_TRACK_POS_RMS_M, lost_track
+    from tools.study.experiment import summarize
+    from tools.flights.metrics import LOST_TRACK_POS_RMS_M, lost_track
 
     def row(pos):
         return {"experiment": "lemniscate", "scheme": "ECPD", "diverged": False, "pose_lost": False,

@@ -1,6 +1,6 @@
 """The hardware layout on loopback: sitl as the autopilot with its Zenoh poses off, its NatNet mocap server
 read by mocap-bridge, the pose forwarded to it as VISION_POSITION_ESTIMATE, telemetry on Zenoh, and
-outer-loop flying GRNN from the bridged poses (tools.live_experiment.fly_live, layout "hardware").
+outer-loop flying GRNN from the bridged poses (tools.flights.live_experiment.fly_live, layout "hardware").
 
 Each flight is about a minute, so these run by hand: pytest -m slow tests/test_hil_layout.py"""
 from __future__ import annotations
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from outer_loop.flight_log import COL, FAILSAFES, PHASES, read_log
-from tools.live_experiment import fly_live
+from tools.flights.live_experiment import fly_live
 
 
 @pytest.mark.slow

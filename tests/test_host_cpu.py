@@ -1,9 +1,9 @@
-"""tools.host_cpu: the hypervisor's stolen share of the CPU, from /proc/stat's counters."""
+"""tools.flights.host_cpu: the hypervisor's stolen share of the CPU, from /proc/stat's counters."""
 from __future__ import annotations
 
 import pytest
 
-from tools.host_cpu import cpu_ticks, parse_cpu_line, stolen_share
+from tools.flights.host_cpu import cpu_ticks, parse_cpu_line, stolen_share
 
 # The layout of a real /proc/stat (Linux 6.1): the aggregate line, per-CPU lines, then other counters.
 STAT = """cpu  1616375 0 146399 993194 4677 0 7696 108268 0 0
@@ -48,7 +48,7 @@ def test_this_machines_counters_move_forward():
 
 
 def test_the_benchmark_counts_a_flight_on_time_only_when_both_loops_kept_their_schedule():
-    from tools.bench_live_vs_batch import ON_TIME_P99_MS, host_columns, kept_time
+    from tools.bench.bench_live_vs_batch import ON_TIME_P99_MS, host_columns, kept_time
 
     def host(sitl, outer, stolen=0.01):
         return {"stolen_share": stolen, "sitl_lateness_p99_ms": sitl, "outer_lateness_p99_ms": outer}
@@ -62,7 +62,7 @@ def test_the_benchmark_counts_a_flight_on_time_only_when_both_loops_kept_their_s
 
 
 def test_a_flight_whose_records_are_missing_or_unreadable_still_reports_its_host(tmp_path):
-    from tools.live_experiment import host_timing
+    from tools.flights.live_experiment import host_timing
 
     bad = tmp_path / "outer.qblog"
     bad.write_bytes(b"not a log")

@@ -13,8 +13,8 @@ from bridge.impairment import LINK_BLOCK, LinkDrawStream, LinkImpairment, load_i
 from outer_loop.references import by_name
 from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile
-from tools.batch_flight import FlightSetup, fly
-from tools.metrics import tracking_rms
+from tools.flights.batch_flight import FlightSetup, fly
+from tools.flights.metrics import tracking_rms
 
 N = 20_000
 
@@ -90,7 +90,7 @@ def test_the_relay_gives_frame_k_the_batch_decision_for_frame_k():
 
 
 def test_an_unthreaded_relay_sends_each_sample_when_its_clock_reaches_it():
-    """threaded=False (tools.lockstep): nothing goes out until release_due is called at or after a sample's due
+    """threaded=False (tools.flights.lockstep): nothing goes out until release_due is called at or after a sample's due
     time on the relay's clock; lost samples never, duplicates twice, each recorded at its real delay."""
     from bridge.clock import LockstepClock
     from bridge.lab.impaired_relay import ImpairedRelay
@@ -129,7 +129,7 @@ def test_a_malformed_file_names_the_file_and_the_key(tmp_path):
     bad.write_text(text.replace("loss = 0.03", "loss = 1.7", 1))
     with pytest.raises(ConfigError, match=r"bad.toml: mocap.loss"):
         load_impairment(str(bad))
-    p = subprocess.run([sys.executable, "-m", "tools.sweep", "--base", str(bad), "--x", "mocap.latency_s=0,0.1"],
+    p = subprocess.run([sys.executable, "-m", "tools.study.sweep", "--base", str(bad), "--x", "mocap.latency_s=0,0.1"],
                        capture_output=True, text=True, timeout=60)
     assert p.returncode != 0 and "bad.toml: mocap.loss" in p.stderr
 

@@ -67,7 +67,7 @@ def test_applied_latency_jitter_and_loss_match_the_request(tmp_path):
     seqs = set(e["seq"] for e in entries if e["sent"] is not None)
     # Payloads republished unaltered (sequence numbers intact); nothing it dropped arrives. Zenoh itself
     # drops some under this 2.5 kHz burst when the machine is busy (its congestion control for puts): how
-    # many is a benchmark's figure (tools.bench_zenoh), so this asks only that most arrive and none is added.
+    # many is a benchmark's figure (tools.bench.bench_zenoh), so this asks only that most arrive and none is added.
     assert set(got) <= seqs and len(set(got)) >= 0.9 * len(seqs)
 
 

@@ -75,7 +75,7 @@ def test_the_paper_vehicle_flies_each_laws_default_set():
 def test_a_scheme_the_paper_did_not_fly_gets_no_paper_column_and_no_bracketed_p_imp():
     """The like-for-like schemes have no column in the paper's tables: the experiment's table prints theirs
     beside the paper's four without inventing one."""
-    from tools.experiment import SUMMARY_KEYS, Scheme, format_table, summarize
+    from tools.study.experiment import SUMMARY_KEYS, Scheme, format_table, summarize
 
     schemes = [Scheme("ecpd", "ecpd_paper", "ecpd_paper"), Scheme("amrc_embedded", "amrc_embedded_paper",
                                                                   "amrc_embedded_paper")]

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import re
 
-from tools.live_experiment import main, score_window
+from tools.flights.live_experiment import main, score_window
 
 
 def test_a_12_s_flight_is_scored_over_its_last_two_thirds(tmp_path, capsys):

@@ -1,5 +1,5 @@
 """A live flight's faults and hostile input: the vehicle's or the outer loop's death, garbage on the pose key,
-another client's mode switch, disarm or parameter change. Most in lockstep (tools.lockstep); the real-time
+another client's mode switch, disarm or parameter change. Most in lockstep (tools.flights.lockstep); the real-time
 smoke test kills a real outer-loop process beside a real sitl over TCP and Zenoh."""
 from __future__ import annotations
 
@@ -16,8 +16,8 @@ import pytest
 from bridge.keys import VehicleKeys
 from outer_loop.flight_log import COL, FAILSAFES, PHASES, read_log
 from tests.sitl_harness import ROOT, free_port, mavutil, sitl
-from tools.live_experiment import batch_score, fly_live
-from tools.lockstep import LockstepFlight
+from tools.flights.live_experiment import batch_score, fly_live
+from tools.flights.lockstep import LockstepFlight
 
 
 def _outer(tmp_path, v, *extra, report=None):
@@ -31,7 +31,7 @@ def _outer(tmp_path, v, *extra, report=None):
 
 def _wait_phase(proc, log, phase: str, timeout: float = 120.0) -> None:
     """Until the outer loop's log shows `phase`; a generous deadline (a busy machine starts and climbs slowly:
-    40 s was once too short beside tools.cpu_load), and an outer loop that ended first is named at once."""
+    40 s was once too short beside bridge.lab.cpu_load), and an outer loop that ended first is named at once."""
     t_end = time.monotonic() + timeout
     while time.monotonic() < t_end:
         if log.exists() and log.stat().st_size > 1000:
@@ -104,7 +104,7 @@ def test_killing_outer_loop_leaves_sitl_level_and_holding(tmp_path):
 def test_a_terminated_live_experiment_stops_every_process_it_started(tmp_path):
     """SIGTERM to a program flying live (kill PID) stops the sitl and the outer loop it started: a
     signal's default action would leave them flying and holding their ports."""
-    script = ("import json, sys; from pathlib import Path; from tools.live_experiment import fly_live; "
+    script = ("import json, sys; from pathlib import Path; from tools.flights.live_experiment import fly_live; "
               "fly_live('ecpd', 'hover', 'lab', 0, Path(sys.argv[1]), duration=60, "
               "on_start=lambda info: print(json.dumps(info['pids']), flush=True))")
     p = subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], cwd=ROOT, stdout=subprocess.PIPE, text=True)
@@ -132,7 +132,7 @@ def test_a_sigterm_while_a_process_starts_waits_until_it_is_listed():
     stops it; raised inside Popen, it would have been nobody's to stop."""
     script = """if True:
         import os, signal, subprocess, sys
-        from tools.live_experiment import Started
+        from tools.flights.live_experiment import Started
         real = subprocess.Popen
         def popen(*args, **kwargs):
             proc = real(*args, **kwargs)
@@ -207,7 +207,7 @@ def test_a_flight_through_the_poor_wifi_pose_path_under_cpu_load_stays_bounded(t
                                    "--record", str(record), "--zenoh-connect", v.zenoh_endpoint,
                                    "--zenoh-listen", own],
                                   cwd=ROOT, stdout=subprocess.PIPE, text=True)
-        load = subprocess.Popen([sys.executable, "-m", "tools.cpu_load", "--impairment", "loaded_cpu",
+        load = subprocess.Popen([sys.executable, "-m", "bridge.lab.cpu_load", "--impairment", "loaded_cpu",
                                  "--seconds", "120"], cwd=ROOT, stdout=subprocess.PIPE, text=True)
         try:
             assert bridge.stdout.readline().startswith("impairment-bridge:")

@@ -1,4 +1,4 @@
-"""End to end in lockstep (tools.lockstep: both programs' real parts in this process, on one simulated clock,
+"""End to end in lockstep (tools.flights.lockstep: both programs' real parts in this process, on one simulated clock,
 the same on every run): `outer-loop` flies `sitl`'s lemniscate (the README's first flight, 20 s of it), lands, and
 matches the batch flight that stands for it; the plan, the scenario events and the command timing agree.
 Faults and hostile input during a flight: tests/test_live_faults.py."""
@@ -11,8 +11,8 @@ import pytest
 
 from outer_loop.flight_log import COL, read_log
 from tests.live_harness import fly, lands_disarms_and_matches_the_batch_run
-from tools.batch_flight import PREFLIGHT_S
-from tools.live_experiment import plan_zero_sim_s
+from tools.flights.batch_flight import PREFLIGHT_S
+from tools.flights.live_experiment import plan_zero_sim_s
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +33,7 @@ def test_live_grnn_lands_disarms_and_matches_the_batch_run_on_every_axis(live):
 
 
 def test_the_batch_flight_starts_its_plan_when_the_live_one_does(live):
-    """tools.batch_flight.PREFLIGHT_S is where the lockstep pair's plan starts on sitl's clock (its default
+    """tools.flights.batch_flight.PREFLIGHT_S is where the lockstep pair's plan starts on sitl's clock (its default
     warm-up, then the outer loop's reads, poses, mode change and arming); a real-time pair starts later
     (the outer loop's start-up) and live-experiment flies its batch twin from where it did."""
     rep = json.loads((live["out"] / "sitl-grnn-lemniscate.json").read_text())
@@ -42,7 +42,7 @@ def test_the_batch_flight_starts_its_plan_when_the_live_one_does(live):
 
 
 def test_the_aligned_outer_loop_delivers_one_command_to_every_tick(live):
-    """outer-loop --align-to-poses (as live-experiment and tools.lockstep fly it) wakes after each of sitl's
+    """outer-loop --align-to-poses (as live-experiment and tools.flights.lockstep fly it) wakes after each of sitl's
     ticks: every tick while it streams reads exactly one setpoint, none missed its tick."""
     ticks = json.loads((live["out"] / "sitl-grnn-lemniscate.json").read_text())["setpoints_per_tick"]
     assert ticks["1"] > 10_000 and ticks["0"] == 0 and ticks["2+"] == 0, ticks
@@ -79,13 +79,13 @@ def test_grnn_beats_ecpd_live(live, live_ecpd):
 
 def test_under_the_pose_link_of_an_impairment_file_the_pipeline_matches_its_batch_twin():
     """The live pose bridge's relay on the lockstep clock (pose_moderate: 30 ms more, 5 ms of jitter, 5 % lost),
-    as tools.bench_live_vs_batch --lockstep --profiles flies it: the programs' own parts and the batch loop meet
+    as tools.bench.bench_live_vs_batch --lockstep --profiles flies it: the programs' own parts and the batch loop meet
     the same losses and delays frame for frame, so every axis agrees within 5 % as it does unimpaired; the live
     flights' spread under this profile is the host's."""
     from outer_loop.laws import LAWS
     from tests.live_harness import LIVE_S, SETTLE_S
-    from tools.bench_live_vs_batch import lockstep_against_batch
-    from tools.live_experiment import batch_score
+    from tools.bench.bench_live_vs_batch import lockstep_against_batch
+    from tools.flights.live_experiment import batch_score
 
     r = lockstep_against_batch("grnn", "lemniscate", "lab", 0, "pose_moderate", duration=LIVE_S, settle_s=SETTLE_S)
     link = r["pose_link"]

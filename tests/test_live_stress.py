@@ -1,5 +1,5 @@
 """Stress tests, flown live under every named impairment profile (bridge/impairments), the whole file applied
-(pose link, MAVLink links, loop jitter, CPU load: tools.live_experiment.fly_live): the vehicle stays near
+(pose link, MAVLink links, loop jitter, CPU load: tools.flights.live_experiment.fly_live): the vehicle stays near
 its reference or a failsafe takes over cleanly, no non-finite command reaches the vehicle, nothing
 crashes, and every failsafe the outer loop took is both in its report and in its per-cycle log.
 
@@ -15,7 +15,7 @@ import pytest
 from bridge.impairment import IMPAIRMENTS_DIR
 from outer_loop.flight_log import COL, FAILSAFES, read_log
 from outer_loop.references import by_name
-from tools.live_experiment import fly_live
+from tools.flights.live_experiment import fly_live
 
 CI_PROFILE = "poor_wifi"
 PROFILES = [pytest.param(p, marks=() if p == CI_PROFILE else pytest.mark.slow)

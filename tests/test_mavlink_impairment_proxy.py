@@ -32,7 +32,7 @@ def impaired_link_file(tmp_path, link: str, following: str):
 
 def assert_applied_matches_request(entries):
     """What the proxy decided matches the request, and it carried each decision out, never early. How late
-    a busy machine carries them out is a benchmark's figure (tools.bench_live), not a test's."""
+    a busy machine carries them out is a benchmark's figure (tools.bench.bench_live), not a test's."""
     carried = [e for e in entries if e.get("sent") is not None]
     drawn = np.array([e["delay"] for e in carried])
     assert len(entries) >= FRAMES
@@ -94,7 +94,7 @@ def test_command_frames_over_udp_get_the_requested_latency_jitter_and_loss(tmp_p
             m = mavutil.mavlink_connection(f"udpout:127.0.0.1:{udp_proxy}", source_system=255)
             # As a ground station does: heartbeats at 1 Hz until the vehicle answers (the impaired command
             # link loses 5 % of them, and the vehicle's udpin learns where to answer from what arrives). A
-            # generous deadline: 10 s was once too short with the suite beside tools.cpu_load.
+            # generous deadline: 10 s was once too short with the suite beside bridge.lab.cpu_load.
             t_end = time.monotonic() + 60.0
             while True:
                 m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)

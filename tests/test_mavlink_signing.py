@@ -12,7 +12,7 @@ from bridge import mavlink_signing
 from bridge.config import ConfigError
 from bridge.identities import SYSTEM_IDS
 from bridge.mavlink_endpoint import Peer, _new_parser, _parse
-from tools.lockstep import LockstepFlight
+from tools.flights.lockstep import LockstepFlight
 
 KEY = hashlib.sha256(b"lab passphrase").digest()
 
@@ -83,7 +83,7 @@ def test_the_key_file_is_hex_or_a_passphrase_and_must_be_private(tmp_path):
 
 
 def test_a_signed_sitl_ignores_an_unsigned_client_and_the_signed_outer_loop_flies(tmp_path):
-    """Both programs with the key, in lockstep (tools.lockstep: the same frames over a socketpair): the
+    """Both programs with the key, in lockstep (tools.flights.lockstep: the same frames over a socketpair): the
     signed outer loop flies; an unsigned client's commands, its own identity's included, are neither acted
     on nor answered."""
     key_file = tmp_path / "key"

@@ -116,8 +116,8 @@ def test_bridged_poses_match_sitls_own_frame_for_frame(tmp_path, axes):
     # from sitl's transmit stamp to the bridge's receipt (loopback and the library's thread), not removed,
     # as with a real server.
     residual = np.array([p.capture_time_s - direct[p.seq].capture_time_s for p in common])
-    # Never before the true capture; how long the hop takes is the machine's load (tools.bench_live measures
-    # it): a median under 6 ms, asserted here once, was 27 ms beside tools.cpu_load.
+    # Never before the true capture; how long the hop takes is the machine's load (tools.bench.bench_live measures
+    # it): a median under 6 ms, asserted here once, was 27 ms beside bridge.lab.cpu_load.
     assert residual.min() >= 0.0
     psi = frames.euler_from_quat(common[-1].quaternion)[2]
     assert psi == pytest.approx(START[3], abs=0.02)

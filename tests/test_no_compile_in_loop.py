@@ -12,7 +12,7 @@ import pytest
 from numba import njit
 
 from bridge.kernel_watch import KernelWatch, OverrunWarning
-from tools.live_experiment import fly_live
+from tools.flights.live_experiment import fly_live
 
 
 @pytest.mark.parametrize("scheme", ["grnn", "annc"])

@@ -25,7 +25,7 @@ from outer_loop.pose_input import PoseInput
 from sitl.inprocess import InProcessSitl
 from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile
-from tools.mavlink_fuzz import HANDLED, M
+from tools.bench.mavlink_fuzz import HANDLED, M
 
 # PROPERTY_EXAMPLES=3000 for a thorough search by hand; the suite's default keeps each test to seconds.
 EXAMPLES = int(os.environ.get("PROPERTY_EXAMPLES", "150"))

@@ -1,6 +1,6 @@
 """`outer-loop --shadow`: the whole pipeline on the real poses, every command it would send logged, none sent.
 
-A normal flight is flown and its poses recorded (tools.pose_replay); the recording is then replayed, shifted
+A normal flight is flown and its poses recorded (bridge.lab.pose_replay); the recording is then replayed, shifted
 to now, into a shadow run lined up with it (--plan-start-realtime) against a fresh, disarmed sitl whose
 MAVLink traffic is recorded (--tlog). On the wire only HEARTBEAT and parameter reads leave the shadow run
 (flown in lockstep); its logged commands are the normal run's (the replay comparison flies twice in real
@@ -21,8 +21,8 @@ from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, open_session
 from outer_loop.flight_log import COL, PHASES, read_log
 from tests.sitl_harness import ROOT, free_port, mavutil, sitl
-from tools.lockstep import LockstepFlight
-from tools.pose_replay import Recorder, replay
+from tools.flights.lockstep import LockstepFlight
+from bridge.lab.pose_replay import Recorder, replay
 
 ALLOWED = {"HEARTBEAT", "PARAM_REQUEST_READ"}
 OUTER = (SYSTEM_IDS["outer-loop"], mavutil.mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
@@ -46,7 +46,7 @@ def _sent_by_outer_loop(tlog) -> set[str]:
 
 
 def test_on_the_wire_a_shadow_run_sends_only_heartbeats_and_parameter_reads(tmp_path):
-    """In lockstep (tools.lockstep: the same frames over a socketpair, sitl's --tlog recording them)."""
+    """In lockstep (tools.flights.lockstep: the same frames over a socketpair, sitl's --tlog recording them)."""
     tlog, log = tmp_path / "shadow.tlog", tmp_path / "shadow.qblog"
     flight = LockstepFlight(("--warmup", "0.5", "--tlog", str(tlog)),
                             ("--scheme", "grnn", "--trajectory", "lemniscate", "--duration", "2", "--settle", "1",

@@ -1,4 +1,4 @@
-"""A pymavlink client flies `sitl` as it would an ArduCopter in GUIDED_NOGPS (in lockstep: tools.lockstep, the
+"""A pymavlink client flies `sitl` as it would an ArduCopter in GUIDED_NOGPS (in lockstep: tools.flights.lockstep, the
 client's frames over a socketpair to sitl's own code, simulated time)."""
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from pymavlink import mavutil
 
 from bridge import frames
-from tools.lockstep import LockstepSitl
+from tools.flights.lockstep import LockstepSitl
 
 M = mavutil.mavlink
 

@@ -1,14 +1,14 @@
-"""3.5 x 10^4 hostile frames at a hovering `sitl`, through its link layer (in lockstep: tools.lockstep, the
+"""3.5 x 10^4 hostile frames at a hovering `sitl`, through its link layer (in lockstep: tools.flights.lockstep, the
 bytes over a socketpair to sitl's own endpoint): nothing crashes, nothing non-finite is flown, every bad frame
-is counted exactly. (10^6, in process: `python -m tools.fuzz_bench`.)"""
+is counted exactly. (10^6, in process: `python -m tools.bench.fuzz_bench`.)"""
 from __future__ import annotations
 
 from collections import Counter
 
 import numpy as np
 
-from tools.lockstep import LockstepSitl
-from tools.mavlink_fuzz import chaos_stream, exact_stream
+from tools.flights.lockstep import LockstepSitl
+from tools.bench.mavlink_fuzz import chaos_stream, exact_stream
 
 N_EXACT = 25_000
 N_CHAOS = 5_000
@@ -71,5 +71,5 @@ def test_hostile_frames_are_counted_and_the_hover_holds():
     assert all(np.isfinite(after["position_w"]))
     assert abs(after["position_w"][2] - z0) < 0.1
     assert after["mocap"]["encode_errors"] == 0
-    # The loop's timing under this load is a benchmark's figure (`python -m tools.mavlink_fuzz`,
-    # `python -m tools.bench_sitl_timing`), not a test's: it depends on what else the machine runs.
+    # The loop's timing under this load is a benchmark's figure (`python -m tools.bench.mavlink_fuzz`,
+    # `python -m tools.bench.bench_sitl_timing`), not a test's: it depends on what else the machine runs.

@@ -232,7 +232,7 @@ def test_deadline_clock_keeps_absolute_deadlines():
     for _ in range(200):
         clock.wait()
     elapsed = monotonic_ns() - clock.start_ns
-    # Never early; how late is the machine's business (tools.bench_sitl_timing), not a test's.
+    # Never early; how late is the machine's business (tools.bench.bench_sitl_timing), not a test's.
     assert elapsed >= 200 * 1_000_000
     assert clock.stats.count == 200
 

@@ -1,5 +1,5 @@
 """The MAVLink surface of the live `sitl`, as an ArduCopter client sees it: pymavlink on loopback against the
-process, and (the flights) against its own code in lockstep (tools.lockstep: a socketpair, simulated time)."""
+process, and (the flights) against its own code in lockstep (tools.flights.lockstep: a socketpair, simulated time)."""
 from __future__ import annotations
 
 import json
@@ -15,7 +15,7 @@ from bridge import actuator_target, attitude_target, frames
 from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, open_session
 from tests.sitl_harness import arm_with_retries, command, report, set_interval, set_mode, set_param, sitl
-from tools.lockstep import LockstepSitl
+from tools.flights.lockstep import LockstepSitl
 
 M = mavutil.mavlink
 
@@ -201,7 +201,7 @@ def _status(vehicle) -> dict:
 
 
 def _lockstep_armed(*sitl_argv, params=(), streams=("ATTITUDE", "LOCAL_POSITION_NED", "ATTITUDE_TARGET")):
-    """sitl in lockstep (tools.lockstep: its own code, a client over a socketpair, simulated time), the
+    """sitl in lockstep (tools.flights.lockstep: its own code, a client over a socketpair, simulated time), the
     parameters set, the streams asked for at 50 Hz, in GUIDED_NOGPS and armed, as a client does it."""
     v = LockstepSitl(("--warmup", "0.5", "--scenario", "nominal", *sitl_argv))
     m = v.client()

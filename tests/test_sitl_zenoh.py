@@ -74,7 +74,7 @@ def test_poses_arrive_at_the_scenario_rate_with_rising_sequence_numbers(tmp_path
     # frames captured per second of the vehicle's clock (drops included), and received per second
     assert _rate(seq, cap, stretches) == pytest.approx(lab["rate_hz"], rel=0.01)
     # Received: at most what the emulator kept (its dropouts), and most of it; how many a busy machine's Zenoh
-    # drops on the way (congestion control DROP: 28.0 of 29.7 per second once beside tools.cpu_load) is a
+    # drops on the way (congestion control DROP: 28.0 of 29.7 per second once beside bridge.lab.cpu_load) is a
     # benchmark's figure, not this test's.
     received = sum(len(seq[st]) - 1 for st in stretches) / sum(cap[st][-1] - cap[st][0] for st in stretches)
     kept = lab["rate_hz"] * (1 - lab["dropout_probability"])
@@ -99,7 +99,7 @@ def test_pose_stamps_follow_a_slewed_realtime_clock():
     realtime is slewed or stepped (NTP), the stamps follow it, so a pose's age stays the mocap latency (a
     fixed boot-time offset aged every pose by the drift: 5 ms/s was seen on a fresh VM)."""
     from bridge.local_session import LocalSession
-    from tools.lockstep import LockstepSitl
+    from tools.flights.lockstep import LockstepSitl
 
     v = LockstepSitl(("--scenario", "nominal"))
     ages: list[float] = []

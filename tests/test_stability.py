@@ -12,11 +12,11 @@ from outer_loop.laws import gains_path
 from outer_loop.references import by_name
 from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile
-from tools.batch_flight import FlightSetup, fly
-from tools.metrics import position_error_rms, tracking_rms
+from tools.flights.batch_flight import FlightSetup, fly
+from tools.flights.metrics import position_error_rms, tracking_rms
 from outer_loop.laws.grnn import condition_51
-from tools.stability import is_stable, pade
-from tools.tune import dump_gains
+from tools.study.stability import is_stable, pade
+from tools.study.tune import dump_gains
 
 PROFILE, LAB = load_profile("qball2"), load_scenario("lab")
 UNSETTLED_M = 1.0   # a run that does not diverge but whose position RMS exceeds this is a limit cycle, not tracking
@@ -74,7 +74,7 @@ def test_pade_matches_the_delay_at_low_frequency():
 
 
 def test_command_prints_poles_margins_and_the_verdict():
-    p = subprocess.run([sys.executable, "-m", "tools.stability", "--gains", "grnn_paper", "--gains", "ecpd_paper"],
+    p = subprocess.run([sys.executable, "-m", "tools.study.stability", "--gains", "grnn_paper", "--gains", "ecpd_paper"],
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     assert "GRNN:grnn_paper" in p.stdout and "verdict: UNSTABLE" in p.stdout and "verdict: stable" in p.stdout
@@ -88,7 +88,7 @@ def test_sensing_model_matches_the_estimator_as_it_runs(latency, w):
     import numpy as np
 
     from outer_loop.estimator import PoseEstimator, estimator_output, load_estimator
-    from tools.stability import Timing, estimator_sensing
+    from tools.study.stability import Timing, estimator_sensing
 
     est = load_estimator()
     period, control = 1 / 30, 1 / 500
@@ -120,11 +120,11 @@ def test_sensing_model_matches_the_estimator_as_it_runs(latency, w):
 
 @pytest.mark.parametrize("gains", ["ecpd_paper", "grnn_stable"])
 def test_kick_probe_loses_stability_within_20_percent_of_the_predicted_delay_margin(gains):
-    """Hover, one small push (tools.kick_probe): the oscillation decays at 0.8x the predicted x/y delay
+    """Hover, one small push (tools.study.kick_probe): the oscillation decays at 0.8x the predicted x/y delay
     margin of added mocap latency and does not at 1.2x."""
     from bridge.impairment import load_impairment
-    from tools import kick_probe
-    from tools.sweep import predicted_margin_s
+    from tools.study import kick_probe
+    from tools.study.sweep import predicted_margin_s
 
     margin = predicted_margin_s(gains, "lab")
     assert 0.035 < margin < 0.5
@@ -137,7 +137,7 @@ def test_kick_probe_loses_stability_within_20_percent_of_the_predicted_delay_mar
 
 
 def test_each_normalized_scheme_has_an_arducopter_gain_set_the_analysis_calls_stable_with_margin():
-    from tools.stability import ACCEL_LIMIT_MARGIN_MIN, deciding, smallest_margin, verdicts
+    from tools.study.stability import ACCEL_LIMIT_MARGIN_MIN, deciding, smallest_margin, verdicts
 
     for gains in ("ecpd_arducopter", "grnn_arducopter"):
         _, vs, _ = verdicts(gains, vehicle="arducopter_quad")
@@ -150,7 +150,7 @@ def test_a_height_loop_that_a_slower_climb_shaping_destabilizes_is_called_unstab
     """A stiff PD (large k_p, little k_d) is linearly stable on ArduCopter's climb path but goes unstable
     when its acceleration-limited shaping slows: a limit cycle once errors saturate it."""
     from outer_loop.laws import Law
-    from tools.stability import ACCEL_LIMIT_MARGIN_MIN, verdicts
+    from tools.study.stability import ACCEL_LIMIT_MARGIN_MIN, verdicts
 
     import numpy as np
 
@@ -166,11 +166,11 @@ def test_a_height_loop_that_a_slower_climb_shaping_destabilizes_is_called_unstab
 
 
 def test_a_direct_laws_attitude_margin_falls_as_its_attitude_gain_rises_and_is_held_to_the_embedded_loops():
-    """tools.stability.attitude_margins: a direct law's roll/pitch loops on the IMU, beside the embedded loop (6)
+    """tools.study.stability.attitude_margins: a direct law's roll/pitch loops on the IMU, beside the embedded loop (6)
     they replace (the same figure for every direct law); a normalized law flies through (6) and has none."""
     from bridge.config import load_toml
     from outer_loop.laws import gains_path
-    from tools.stability import attitude_margins
+    from tools.study.stability import attitude_margins
 
     base = load_toml(gains_path("amrc_paper"))
     m = [attitude_margins(dict(base, k_s=[x * f for x in base["k_s"]])) for f in (1.0, 3.0, 10.0)]

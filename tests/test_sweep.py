@@ -1,4 +1,4 @@
-"""tools.sweep run as a user runs it: the robustness map's flights, its figure and its resumption."""
+"""tools.study.sweep run as a user runs it: the robustness map's flights, its figure and its resumption."""
 from __future__ import annotations
 
 import subprocess
@@ -6,7 +6,7 @@ import sys
 
 
 def test_sweep_writes_maps_and_resumes_from_its_results(tmp_path):
-    args = [sys.executable, "-m", "tools.sweep", "--schemes", "ecpd_paper", "--experiments", "circle",
+    args = [sys.executable, "-m", "tools.study.sweep", "--schemes", "ecpd_paper", "--experiments", "circle",
             "--x", "mocap.latency_s=0,0.1", "--y", "mocap.loss=0,0.2", "--seeds", "1", "--out", str(tmp_path)]
     p = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr

@@ -15,7 +15,7 @@ def run(*args, cwd=None):
 
 
 def test_experiment_prints_the_table_beside_the_paper_and_writes_results(tmp_path):
-    p = run("tools.experiment", "--experiments", "lemniscate", "--seeds", "2", "--out", str(tmp_path),
+    p = run("tools.study.experiment", "--experiments", "lemniscate", "--seeds", "2", "--out", str(tmp_path),
             "--gains", "ecpd_paper", "--gains", "grnn_stable", "--workers", "1")
     assert p.returncode == 0, p.stderr
     out = p.stdout
@@ -40,7 +40,7 @@ def test_experiment_prints_the_table_beside_the_paper_and_writes_results(tmp_pat
 
 
 def test_experiment_reports_divergence_of_the_printed_gains(tmp_path):
-    p = run("tools.experiment", "--experiments", "circle", "--gains", "ecpd_paper", "--gains", "grnn_paper",
+    p = run("tools.study.experiment", "--experiments", "circle", "--gains", "ecpd_paper", "--gains", "grnn_paper",
             "--no-figures", "--workers", "1", "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
     assert "diverged" in p.stdout and "GRNN:grnn_paper: 1 of 1 runs failed: 1 diverged" in p.stdout
@@ -52,13 +52,13 @@ def test_experiment_refuses_a_bad_gain_file(tmp_path):
     bad = tmp_path / "g.toml"
     bad.write_text('law = "ecpd"\nname = "x"\nsource = "t"\nk_u = [1.0, 1.0, 1.0, 1.0]\n'
                    'k_p = [1.0, 1.0, 1.0, nan]\nk_d = [1.0, 1.0, 1.0, 1.0]\n')
-    p = run("tools.experiment", "--gains", str(bad), "--out", str(tmp_path))
+    p = run("tools.study.experiment", "--gains", str(bad), "--out", str(tmp_path))
     assert p.returncode == 2
     assert f"{bad}: k_p[3] is not finite" in p.stderr
 
 
 def test_benchmark_reports_median_and_real_time_factor():
-    p = run("tools.bench_batch", "--runs", "5", "--duration", "5")
+    p = run("tools.bench.bench_batch", "--runs", "5", "--duration", "5")
     assert p.returncode == 0, p.stderr
     assert "median of 5:" in p.stdout and "real-time factor" in p.stdout
 
@@ -66,7 +66,7 @@ def test_benchmark_reports_median_and_real_time_factor():
 def test_monte_carlo_reports_95_percent_intervals_that_match_the_runs(tmp_path):
     from scipy import stats
 
-    p = run("tools.experiment", "--experiments", "circle", "--seeds", "3", "--no-figures", "--workers", "2",
+    p = run("tools.study.experiment", "--experiments", "circle", "--seeds", "3", "--no-figures", "--workers", "2",
             "--duration", "12", "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
     rows = json.loads((tmp_path / "results.json").read_text())
@@ -83,10 +83,10 @@ def test_monte_carlo_reports_95_percent_intervals_that_match_the_runs(tmp_path):
 def test_report_leads_with_the_claims_regenerates_everything_and_repeats_itself(tmp_path):
     args = ["--seeds", "2", "--draws", "3", "--sensitivity-seeds", "1", "--map-seeds", "1", "--probe-seeds", "1",
             "--map-x", "mocap.latency_s=0:0.15:4", "--map-y", "mocap.loss=0:0.3:3"]
-    p = run("tools.report", *args, "--out", str(tmp_path))
+    p = run("tools.study.report", *args, "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
     md = (tmp_path / "REPRODUCTION.md").read_text()
-    again = run("tools.report", *args, "--out", str(tmp_path / "again"))
+    again = run("tools.study.report", *args, "--out", str(tmp_path / "again"))
     assert again.returncode == 0, again.stderr
     assert (tmp_path / "again" / "REPRODUCTION.md").read_text() == md      # the same command, the same report
     sections = [line for line in md.splitlines() if line.startswith("## ")]
@@ -164,9 +164,9 @@ def test_the_programs_import_nothing_the_venv_compile_skips():
     # A skipped module still imports, compiled from source in memory each time: mavutil's unconditional
     # import of the v1 `all` dialect and its default MAVLINK_DIALECT=all cost every MAVLink program 1 s so.
     from tools.compile_venv import SKIPPED
-    from tools.live_experiment import ROOT
+    from tools.flights.live_experiment import ROOT
     programs = ("outer_loop.main", "sitl.main", "bridge.lab.vision_forwarder", "bridge.lab.telemetry_bridge",
-                "bridge.lab.mavlink_impairment_proxy", "tools.live_experiment")
+                "bridge.lab.mavlink_impairment_proxy", "tools.flights.live_experiment")
     code = (f"import sys; import {', '.join(programs)}\n"
             "for m in list(sys.modules.values()): print(getattr(m, '__file__', None) or '')")
     env = {k: v for k, v in os.environ.items() if k not in ("MAVLINK_DIALECT", "MAVLINK20")}

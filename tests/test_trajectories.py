@@ -14,7 +14,7 @@ from outer_loop.references import (TrajectoryError, by_name, check_feasible, cir
 from sitl.vehicle_profile import load_profile
 from outer_loop.flight_log import COL, PHASES, read_log
 from tests.sitl_harness import ROOT
-from tools.lockstep import LockstepFlight
+from tools.flights.lockstep import LockstepFlight
 
 LIMITS = load_profile("qball2").values["limits"]
 
@@ -132,18 +132,18 @@ def _run(*args, timeout=300):
 def test_a_custom_trajectory_file_flies_in_batch_without_paper_columns_and_an_impossible_one_is_refused(tmp_path):
     f = tmp_path / "square.toml"
     f.write_text(SQUARE)
-    r = _run("tools.experiment", "--experiments", str(f), "--gains", "ecpd_paper", "--gains", "grnn_stable",
+    r = _run("tools.study.experiment", "--experiments", str(f), "--gains", "ecpd_paper", "--gains", "grnn_stable",
              "--duration", "12", "--no-figures", "--workers", "1", "--out", str(tmp_path / "out"))
     assert r.returncode == 0, r.stderr
     assert f"Experiment {f}" in r.stdout and "ranking by pos~" in r.stdout
     assert "paper ECPD" not in r.stdout and "paper's P_imp%" not in r.stdout   # the paper has no table for it
-    bad = _run("tools.experiment", "--experiments", str(_fast_circle(tmp_path)), "--no-figures",
+    bad = _run("tools.study.experiment", "--experiments", str(_fast_circle(tmp_path)), "--no-figures",
                "--out", str(tmp_path / "bad"))
     assert bad.returncode == 2 and "needs a tilt of" in bad.stderr
 
 
 def test_a_custom_trajectory_file_flies_live_and_an_impossible_one_is_refused_before_arming(tmp_path):
-    """outer-loop's own flags (parsed by its parser) against sitl, in lockstep (tools.lockstep): the file's
+    """outer-loop's own flags (parsed by its parser) against sitl, in lockstep (tools.flights.lockstep): the file's
     trajectory is the one flown; an infeasible one is refused before anything is armed."""
     f = tmp_path / "square.toml"
     f.write_text(SQUARE)
@@ -166,7 +166,7 @@ def test_a_custom_trajectory_file_flies_live_and_an_impossible_one_is_refused_be
 
 
 def test_the_stability_tool_checks_trajectories_against_the_vehicle_too(tmp_path):
-    ok = _run("tools.stability", "--gains", "ecpd_paper", "--trajectory", "lemniscate")
+    ok = _run("tools.study.stability", "--gains", "ecpd_paper", "--trajectory", "lemniscate")
     assert ok.returncode == 0 and "trajectory lemniscate: within qball2's limits" in ok.stdout, ok.stderr
-    bad = _run("tools.stability", "--gains", "ecpd_paper", "--trajectory", str(_fast_circle(tmp_path)))
+    bad = _run("tools.study.stability", "--gains", "ecpd_paper", "--trajectory", str(_fast_circle(tmp_path)))
     assert bad.returncode == 1 and "needs a tilt of" in bad.stdout

@@ -1,4 +1,4 @@
-"""The one tuning rule (tools.tune_rule): the same budget and box semantics for every scheme, the training
+"""The one tuning rule (tools.study.tune_rule): the same budget and box semantics for every scheme, the training
 split only, feasibility by delay margin then flights, and a cache a stopped run resumes from."""
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from tools.tune_rule import REFINE_STEP, _Compass, candidates, evaluate, gains_at, load_rule, space_of, tune
+from tools.study.tune_rule import REFINE_STEP, _Compass, candidates, evaluate, gains_at, load_rule, space_of, tune
 from bridge.config import load_toml
 from outer_loop.laws import LAWS, gains_path
 
@@ -88,7 +88,7 @@ def test_every_shipped_rule_set_is_the_point_its_source_names():
     assert {p.stem for p in shipped} == {f"{s}_rule" for s in LAWS}
     for path in shipped:
         values = load_toml(path)
-        m = re.search(r"the point u = (\[[^]]*\]) of its box \(tools\.tune_rule\.gains_at\(rule, '(\w+)', u\)\)",
+        m = re.search(r"the point u = (\[[^]]*\]) of its box \(tools\.study\.tune_rule\.gains_at\(rule, '(\w+)', u\)\)",
                       values["source"])
         assert m, values["source"]
         expected = gains_at(rule, m.group(2), ast.literal_eval(m.group(1)))
@@ -136,7 +136,7 @@ def test_the_second_stage_refines_the_best_feasible_candidate_and_resumes_from_t
 def test_each_start_gets_its_own_compass_search_and_the_same_budget(monkeypatch):
     """The second stage's searches on an injected objective (no flights): one from each of the best feasible
     Sobol points, `refine` evaluations each, each first poll one step from its own start."""
-    import tools.tune_rule as tr
+    import tools.study.tune_rule as tr
 
     def fake(job):   # smallest at k_p,xy = 5, k_p,z = 20; infeasible above k_d,xy = 6
         scheme, values, head, _ = job

@@ -61,11 +61,11 @@ def test_forwarded_poses_match_sitls_truth_and_bad_parameters_are_named(tmp_path
 
 @pytest.mark.parametrize("message", external_nav.MESSAGES)
 def test_sitl_reads_either_message_and_measures_it_against_its_truth(message):
-    """sitl's own code in lockstep (tools.lockstep): its truth poses, turned into the message as
+    """sitl's own code in lockstep (tools.flights.lockstep): its truth poses, turned into the message as
     vision-forwarder turns them (external_nav.message_fields) and sent back at 30 Hz, are counted by kind
     and compared with its truth at their capture times."""
     from bridge import pose_codec
-    from tools.lockstep import LockstepSitl
+    from tools.flights.lockstep import LockstepSitl
 
     v = LockstepSitl(("--start", "0.5,-1.0,0,1.0", "--scenario", "lab"))
     m = v.client()

@@ -10,7 +10,7 @@ cache instead of each compiling the same kernels at once.
 
 Two processes compile at once: this one the batch loop (which compiles nearly every
 kernel, as its callees), a second one a tenth of a second of a lockstep flight
-(sitl's and outer-loop's live code in one process, tools.lockstep). The two trees
+(sitl's and outer-loop's live code in one process, tools.flights.lockstep). The two trees
 share most kernels; whichever process reaches one first caches it, and the other
 loads it from there (numba's cache is safe to share: each entry is written whole).
 From an empty cache on 2 idle cores (NUMBA_CACHE_DIR an empty directory): 30.7 s, against 46.9 s for the
@@ -35,7 +35,7 @@ def _fly_briefly(names: tuple[str, ...]) -> None:
     from outer_loop.references import by_name
     from sitl.scenario import load_scenario
     from sitl.vehicle_profile import load_profile
-    from tools.batch_flight import FlightSetup, fly
+    from tools.flights.batch_flight import FlightSetup, fly
 
     lab = load_scenario("lab")
     for name in names:
@@ -49,7 +49,7 @@ def _fly_briefly(names: tuple[str, ...]) -> None:
 
 def _fly_lockstep_briefly(scheme: str) -> None:
     """A tenth of a second of trajectory flown by sitl's and outer-loop's own code, in lockstep."""
-    from tools.lockstep import fly
+    from tools.flights.lockstep import fly
 
     with tempfile.TemporaryDirectory(prefix="warm-cache-") as out:
         fly(scheme, "lemniscate", "lab", 0, Path(out), duration=0.1)

@@ -10,7 +10,7 @@ sent it when the caller knows it (the pose bridge: the pose's publish stamp),
 as a network emulator on the sender's interface would, or else its arrival
 here, which adds the hop to the relay on top. Due samples are sent by one
 sender thread that sleeps until the earliest due time (the live programs),
-or by whoever calls `release_due` (threaded=False: tools.lockstep, each
+or by whoever calls `release_due` (threaded=False: tools.flights.lockstep, each
 step of its simulated clock). The rate cap applies at sending. Every
 decision and the time it was really carried out go to `record` (a callable
 taking a dict), so a run can report what it applied next to what it asked

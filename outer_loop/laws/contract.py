@@ -3,7 +3,7 @@ memory, its kernel, its command kind, its default gain set, its linearization.
 
 A law module exports one `SPEC = LawSpec(...)`; outer_loop.laws builds the
 registry from the four, and everything else (the live process, the batch
-loop's dispatch, the tuner, tools.stability, the experiment's default
+loop's dispatch, the tuner, tools.study.stability, the experiment's default
 columns) reads the registry instead of naming laws.
 
 A gain is declared by its key in the gain file, its range (bridge.config.Num)
@@ -75,7 +75,7 @@ AXES = ("x", "y", "z", "psi")
 @dataclass(frozen=True)
 class AxisModel:
     """One axis of a law about zero error: its command is num(s)/den(s) (a1 s + a0) applied to the axis's
-    error as the estimator senses it (polynomials highest power first; tools.stability adds the sensing
+    error as the estimator senses it (polynomials highest power first; tools.study.stability adds the sensing
     path and the vehicle). `case` names a variant (the GRNN's |H|^2 bounds), "" if there is one."""
     case: str
     num: tuple
@@ -94,7 +94,7 @@ class AttitudeModel:
 
 @dataclass(frozen=True)
 class Linearization:
-    """What tools.stability needs of a law. Normalized laws: axes x, y, z, psi (the command u per axis).
+    """What tools.study.stability needs of a law. Normalized laws: axes x, y, z, psi (the command u per axis).
     Direct laws: axes x, y, z (x and y: the commanded tilt per unit error, the thrust's share in z) and
     the attitude loops (roll, pitch, yaw). `notes`: the law's own conditions, printed with its verdict."""
     axes: dict
@@ -110,7 +110,7 @@ class LawSpec:
     new_memory: Callable[[Any, dict, np.random.Generator], Any]   # (record, values, rng) -> memory
     command_kind: int                # common.NORMALIZED (u) or common.DIRECT (F, tau)
     default_gains: str               # the gain set flown when none is named (the paper's vehicle)
-    linearization: Callable[[dict], Linearization]   # from the gain file's values (tools.stability)
+    linearization: Callable[[dict], Linearization]   # from the gain file's values (tools.study.stability)
 
 
 def mass_inside_bounds(v: dict, where: str) -> None:

@@ -1,6 +1,6 @@
 """One compiled entry point for every law: law_step(law_id, gains, memories, state, ref, dt, out).
 
-The batch loop (tools.batch_flight) is compiled once for all the laws: it takes every law's gains record and
+The batch loop (tools.flights.batch_flight) is compiled once for all the laws: it takes every law's gains record and
 memory as two tuples (`slots`: the flown law's own, and a placeholder for each of the others that is never
 stepped) with the flown law's index, and law_step calls that law's kernel. Typed on the flown law's record
 instead, the loop was compiled again for each law (about 8 s apiece on 2 cores); a function-typed argument

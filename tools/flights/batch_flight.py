@@ -1,0 +1,488 @@
+"""One batch flight: the live flight's stand-in, the vehicle, its sensors and an outer-loop law in one compiled loop.
+
+The loop wires the same pure pieces the live processes use (sitl's rigid body,
+embedded controller, mixer, floor and disturbances; outer_loop's estimator,
+flight plan, reference, cycle decision and law kernels) with the sensor timing
+emulated, and flies the live flight:
+- the vehicle rests disarmed on the floor at `start_w` (sitl's --start) for
+  `preflight_s` (the live pair's boot, parameter reads and arming), then the
+  outer loop's plan (outer_loop.flight_plan) takes it off, settles, flies the
+  trajectory, holds and lands, each cycle decided by outer_loop.cycle.decide
+  as the live process decides it (a stale pose gets the level setpoint, a lost
+  one ends the flight as LAND would: status POSE_LOST);
+- the vehicle (sitl.vehicle.vehicle_step: IMU, embedded controller, mixer,
+  rigid body by RK4 with `substeps` per step) steps at the profile's rate (500 Hz);
+- motion capture captures the true pose every 1/rate s, adds noise, and
+  delivers it `latency` later (or drops it), to the estimator;
+- the outer loop runs every `control_divider` physics steps on the estimate
+  predicted to now, and its command takes the live command path, compiled:
+  outer-loop's encoder (bridge.command_encoding: the lean clamp, its own yaw
+  target, the climb as thrust), the wire's float32 fields, the command link's
+  delay or loss (an impairment file's `command` link; none by default), then
+  the vehicle's decoding (bridge.attitude_target, bridge.actuator_target) and
+  sitl's autopilot: disarmed until the plan starts, GUID_TIMEOUT's hold, the
+  guided translator (sitl.guided_target: the yaw target, the altitude hold)
+  and, on an ArduCopter-class profile, its take-off gate and vertical
+  controller (sitl.vertical_controller);
+- both links are the one delay line (bridge.delay_line) the mocap emulator
+  and the live impairment relay use.
+Not flown here: ground-station traffic, parameter reads, the live process's
+own scheduling (tools.flights.lockstep flies the real programs for that) and the
+landing detector's disarm (the flight ends when LAND takes over).
+The log's time `t` is the trajectory's own (negative before it starts), so a
+window such as 10-35 s is the live run's; `t_sim` is the simulation's.
+
+A seed fixes every random draw: gusts, IMU noise and mocap draws from the
+streams sitl spawns from it, in sitl's order and blocks; the GRNN's initial
+weights from the generator outer-loop seeds with it; impairments from streams
+of their own. So a run repeats bit for bit, and the same seed flies the same
+disturbances live and in batch.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from bridge.actuator_target import decode_controls, encode_controls
+from bridge.attitude_target import (ACCEPTED as ATTITUDE_ACCEPTED, TARGET_SIZE, WIRE_SIZE, ClimbScale, decode_fields,
+                                    to_wire_float32)
+from bridge.command_encoding import SCALE_UP, CommandScale, encode_level_climb, encode_normalized, scale_array
+from bridge.delay_line import delay_pop, delay_push, new_delay_line
+from bridge.impairment import Impairment, LinkDrawStream, rate_capped
+from bridge.realtime import LOOP_JITTER_STREAM
+from outer_loop.estimator import (ACCEPTED, EstimatorParams, accel_bound, estimator_output, estimator_update,
+                                  load_estimator, new_memory)
+from outer_loop.cycle import (HOLD, LAND_NOW, LEVEL, LOST_POSE_S, PLANNED_LAND, STALE_POSE, STALE_POSE_S, TAKEOFF,
+                              WAIT, decide, pose_usable)
+from outer_loop.flight_plan import (HOLD_S, TAKEOFF_TIMEOUT_S, liftoff_climb, new_plan, plan_advance,
+                                    plan_on_ground, plan_phase, plan_reference, plan_start, plan_takeoff_failed,
+                                    trajectory_time)
+from outer_loop.laws import Law
+from outer_loop.laws.dispatch import law_step, slots
+from outer_loop.laws.common import NORMALIZED, STATE_SIZE
+from outer_loop.references import Reference, reference_at
+from sitl.ground import ground_contact
+from sitl.guided_target import GS_SIZE, NO_VERTICAL, guided_climb_asked, guided_hold, guided_inputs, guided_set
+from sitl.params import ParamStore, climb_scale, direct_scale, vehicle_params
+from sitl.rigid_body import euler_and_rates, hover_state
+from sitl.scenario import Scenario
+from sitl.sensors import MocapDraws, draw_imu, draw_mocap_frames
+from sitl.vehicle import DIRECT, new_scratch, vehicle_step
+from sitl.vehicle_profile import VehicleProfile
+from sitl.vertical_controller import new_vertical_state, takeoff_gate, vertical_controller_of
+from sitl.wind import DrydenWind
+
+# Log columns (one row every `log_divider` steps).
+LOG_COLUMNS = (
+    "t",
+    "x", "y", "z", "psi",                 # truth, W [m], [rad]
+    "x_d", "y_d", "z_d", "psi_d",         # reference
+    "phi", "theta",                       # truth attitude [rad]
+    "u0", "u1", "u2", "u3",               # outer-loop command (u, or F and tau when direct)
+    "F", "tau_x", "tau_y", "tau_z",       # thrust [N] and body torques [N m] asked of the rotors
+    "x_hat", "y_hat", "z_hat", "psi_hat",  # the estimator's output
+    "t_sim",                              # simulation time [s] (t is the trajectory's own)
+    "phase",                              # the outer loop's (outer_loop.cycle's numbers; WAIT before the plan)
+)
+COL = {name: i for i, name in enumerate(LOG_COLUMNS)}
+
+# Counter slots returned by the loop.
+COUNTERS = ("frames_captured", "frames_dropped", "frames_delivered", "frames_rejected",
+            "commands_invalid", "control_steps", "commands_lost", "stale_pose_cycles")
+# POSE_LOST: the outer loop's LAND failsafe took over (outer_loop.cycle); TAKEOFF_FAILED: the vehicle had not
+# reached the trajectory's start when the take-off timed out, and the plan landed it.
+DONE, DIVERGED, POSE_LOST, TAKEOFF_FAILED = 1, 2, 3, 4
+DIVERGENCE_M = 10.0  # a position error this large (or a non-finite state) ends the run
+
+# What a command-link sample carries (cmd_kind): SET_ATTITUDE_TARGET's fields, or the actuator controls.
+_WIRE_ATTITUDE, _WIRE_CONTROLS = 0, 1
+
+
+@njit(cache=True)
+def _fly(law_id, law_gains, law_mem, command_kind,
+         plant, ep, dp, est_params, est_mem, ref, plan, start_w, preflight_s, events_on_trajectory,
+         enc_scale, enc_direct, veh_climb, veh_direct, yaw_tc_s, guid_timeout_s, thrust_max_n, vp,
+         x, n_steps, dt, substeps, control_divider, log_divider, mocap_period,
+         wind, imu_noise, mocap_latency, mocap_dropped, mocap_noise, cmd_delay, cmd_lost,
+         stale_pose_s, lost_pose_s, pose_line, pose_capture, pose_values, cmd_line, cmd_kind, cmd_fields,
+         s, log, counters):
+    eta = np.zeros(6)
+    est = np.zeros(STATE_SIZE)
+    r12 = np.zeros(12)
+    cmd = np.zeros(4)
+    targets = np.zeros(4)
+    meas = np.zeros(4)
+    zero3 = np.zeros(3)
+    # The outer loop's encoder: its yaw target, the wire fields of this cycle, what it asked (phi, theta, zdot).
+    yaw_target = np.zeros(1)
+    fields = np.zeros(WIRE_SIZE)
+    asked = np.zeros(3)
+    # The vehicle: sitl's guided translator, its vertical controller (ArduCopter class), a direct wrench.
+    gs = np.zeros(GS_SIZE)
+    target = np.zeros(TARGET_SIZE)
+    decoded = np.zeros(TARGET_SIZE)
+    vs = new_vertical_state()
+    wrench = np.zeros(4)
+    direct_active = False
+    last_arrival = -1.0
+    timed_out = False
+    p_due, p_order, p_used, p_count = pose_line
+    c_due, c_order, c_used, c_count = cmd_line
+    frame = 0
+    n_frames = mocap_latency.shape[0]
+    dt_control = dt * control_divider
+    climb_max = enc_scale[SCALE_UP]
+    ground_z = x[2]
+    landed = True
+    started = False
+    cycle = -1
+    for i in range(n_steps):
+        t = i * dt
+        tp = t - preflight_s   # plan time: the plan starts once the vehicle is armed (live: prepare())
+        euler_and_rates(x, eta)
+
+        # Motion capture: capture, then deliver what has arrived by now (in arrival order).
+        while frame < n_frames and t >= frame * mocap_period:
+            counters[0] += 1
+            slot = -1 if mocap_dropped[frame] else delay_push(p_due, p_order, p_used, p_count,
+                                                               t + mocap_latency[frame])
+            if slot < 0:
+                counters[1] += 1
+            else:
+                pose_capture[slot] = t
+                for k in range(3):
+                    pose_values[slot, k] = x[k] + mocap_noise[frame, k]
+                pose_values[slot, 3] = eta[2] + mocap_noise[frame, 5]
+            frame += 1
+        while True:
+            slot = delay_pop(p_due, p_order, p_used, t)
+            if slot < 0:
+                break
+            counters[2] += 1
+            for k in range(4):
+                meas[k] = pose_values[slot, k]
+            if estimator_update(est_params, est_mem, pose_capture[slot], meas) != ACCEPTED:
+                counters[3] += 1
+
+        # Outer loop: the live process's cycle (outer_loop.main), from the plan's start.
+        phase = WAIT
+        if tp >= 0.0 and i % control_divider == 0:
+            cycle += 1
+            counters[5] += 1
+            age = estimator_output(est_mem, t, est)
+            for k in range(6):   # the attitude the vehicle's IMU measured at its last step
+                est[8 + k] = s.eta_meas[k]
+            if not started:   # where the vehicle rests is where the plan starts
+                for k in range(4):
+                    start_w[k] = est[k]
+                plan_start(plan, start_w, command_kind == NORMALIZED)
+                yaw_target[0] = start_w[3]   # live: the encoder's yaw target starts at the start pose's
+                started = True
+            usable = pose_usable(age, lost_pose_s)
+            if usable:
+                plan_advance(plan, tp, est[0:3], est[4:7])   # the take-off waits for the vehicle to follow
+            plan_ph = plan_phase(plan, tp)
+            if plan_reference(plan, plan_ph, r12):
+                reference_at(ref, trajectory_time(plan, tp), r12)
+            lifting = plan_ph == TAKEOFF and plan_on_ground(plan) and command_kind == NORMALIZED
+            ok = True
+            if TAKEOFF <= plan_ph <= HOLD and usable and not lifting:
+                ok = law_step(law_id, law_gains, law_mem, est, r12, dt_control, cmd)
+                if not ok:
+                    counters[4] += 1
+            phase, failsafe, action = decide(plan_ph, age, stale_pose_s, lost_pose_s, ok, False,
+                                             command_kind != NORMALIZED, True, -1, False, False, False, False)
+            if action == LAND_NOW:   # LAND takes over: the flight is over (planned, or the pose was lost)
+                if failsafe != PLANNED_LAND:
+                    return i + 1, POSE_LOST
+                return i + 1, TAKEOFF_FAILED if plan_takeoff_failed(plan) else DONE
+            if failsafe == STALE_POSE:
+                counters[7] += 1
+            # The outer loop's encoder, then the wire (float32 fields), as outer-loop sends them.
+            wire = _WIRE_ATTITUDE
+            if action == LEVEL:   # failsafe: a level setpoint through the vehicle's own attitude loop, any law
+                encode_level_climb(enc_scale, 0.0, yaw_target, fields, asked)
+            elif lifting:   # on the ground: a plain climb request, the law not stepped
+                encode_level_climb(enc_scale, liftoff_climb(tp, climb_max), yaw_target, fields, asked)
+            elif command_kind == NORMALIZED:
+                if not encode_normalized(enc_scale, cmd, zero3, dt_control, yaw_target, fields, asked):
+                    encode_level_climb(enc_scale, 0.0, yaw_target, fields, asked)
+            else:
+                encode_controls(cmd[0], cmd[1], cmd[2], cmd[3], enc_direct[0], enc_direct[1:4], fields)
+                wire = _WIRE_CONTROLS
+            to_wire_float32(fields)
+            # The command link: the setpoint reaches the vehicle cmd_delay later, or never.
+            slot = -1 if cmd_lost[cycle] else delay_push(c_due, c_order, c_used, c_count, t + cmd_delay[cycle])
+            if slot < 0:
+                counters[6] += 1
+            else:
+                cmd_kind[slot] = wire
+                for k in range(WIRE_SIZE):
+                    cmd_fields[slot, k] = fields[k]
+        # The vehicle reads what has arrived by now, in arrival order, as sitl's MAVLink server does.
+        while True:
+            slot = delay_pop(c_due, c_order, c_used, t)
+            if slot < 0:
+                break
+            last_arrival, timed_out = t, False
+            if cmd_kind[slot] == _WIRE_CONTROLS:
+                direct_active = decode_controls(cmd_fields[slot], veh_direct[0], veh_direct[1:4], wrench)
+                if not direct_active:
+                    guided_hold(gs)
+            elif decode_fields(0, cmd_fields[slot], veh_climb[0], veh_climb[1], False,
+                               decoded) == ATTITUDE_ACCEPTED:
+                guided_set(gs, target, decoded)
+                direct_active = False
+            else:
+                guided_hold(gs)
+                direct_active = False
+        # sitl's autopilot: disarmed before the plan, GUID_TIMEOUT's hold, the take-off gate, the translator.
+        if tp < 0.0:
+            vehicle_kind = DIRECT
+            for k in range(4):
+                targets[k] = 0.0
+        else:
+            if last_arrival >= 0.0 and not timed_out and t - last_arrival > guid_timeout_s:
+                timed_out, direct_active = True, False
+                guided_hold(gs)
+            if direct_active:
+                vehicle_kind = DIRECT
+                for k in range(4):
+                    targets[k] = wrench[k]
+            elif vp.shape[0] > 0 and not takeoff_gate(vs, vp, tp, t, guided_climb_asked(gs, target), landed,
+                                                      x[2], x[5]):
+                vehicle_kind = DIRECT
+                for k in range(4):
+                    targets[k] = 0.0
+            else:
+                vehicle_kind = guided_inputs(gs, target, vs, vp, ep.tilt_max_rad, thrust_max_n, dt, eta[2], x[2],
+                                             x[5], landed, yaw_tc_s, targets)
+
+        row_index = i // log_divider if i % log_divider == 0 else -1
+        if row_index >= 0:  # the state at t, before this step moves it
+            row = log[row_index]
+            row[0] = trajectory_time(plan, tp) if started else -plan.times[0]
+            row[1], row[2], row[3], row[4] = x[0], x[1], x[2], eta[2]
+            row[9], row[10] = eta[0], eta[1]
+            for k in range(4):
+                row[5 + k] = r12[k]
+                row[11 + k] = cmd[k]
+                row[19 + k] = est[k]
+            row[23] = t
+            row[24] = phase
+
+        # The scenario's events count from the trajectory's zero (as sitl times them from the plan's), or
+        # from the simulation's (event_clock = "simulation").
+        t_events = (trajectory_time(plan, tp) if started else -plan.times[0]) if events_on_trajectory else t
+        was_landed = landed
+        x0, y0 = x[0], x[1]
+        vehicle_step(plant, ep, dp, x, t_events, targets, vehicle_kind, imu_noise[i], wind[i], dt, substeps, s)
+        landed = ground_contact(x, ground_z)
+        if was_landed and landed:   # static friction: resting skids do not creep (sitl.vehicle.Vehicle)
+            x[0], x[1] = x0, y0
+
+        if row_index >= 0:  # what the embedded controller asked of the rotors at t
+            for k in range(4):
+                log[row_index, 15 + k] = s.wrench[k]
+
+        err = 0.0
+        for k in range(3):
+            err += (x[k] - r12[k]) ** 2
+        if started and not (err < DIVERGENCE_M * DIVERGENCE_M):  # also catches NaN
+            return i + 1, DIVERGED
+    return n_steps, DONE
+
+
+# sitl's boot to the outer loop's plan start, as the lockstep pair runs: sitl's default --warmup (1 s) before
+# it accepts arming, and the outer loop's parameter reads, start poses, mode change and arming retries around
+# it (tools.flights.lockstep; tests/test_live_flight.py checks it). A real-time pair starts later by the outer loop's
+# own start-up; live-experiment flies its batch twin from that flight's start (live_experiment.plan_zero_sim_s).
+PREFLIGHT_S = 1.36
+
+
+@dataclass
+class FlightSetup:
+    """Everything a batch flight needs; a seed fixes every random draw.
+
+    The flight is the live one's: the vehicle rests disarmed on the floor at `start_w` (sitl's --start)
+    for `preflight_s`, then the outer loop's plan (outer_loop.flight_plan) takes it off to the
+    trajectory's start, settles for `settle_s` (outer-loop's --settle), flies `duration_s` of the
+    trajectory, holds its last point for `hold_s` and lands."""
+
+    profile: VehicleProfile
+    scenario: Scenario
+    gains: str | dict                      # a gain file (name or path), or its table (outer_loop.laws.Law)
+    reference: Reference
+    seed: int = 0
+    duration_s: float = 35.0
+    control_rate_hz: float = 500.0
+    substeps: int = 1
+    log_rate_hz: float = 100.0
+    estimator: EstimatorParams = field(default_factory=load_estimator)
+    impairment: Impairment | None = None   # link impairment on top of the scenario (bridge.impairment)
+    stale_pose_s: float = STALE_POSE_S     # the outer loop's pose failsafes, as live (outer_loop.cycle)
+    lost_pose_s: float = LOST_POSE_S
+    settle_s: float = 4.0
+    hold_s: float = HOLD_S
+    start_w: tuple = (0.0, 0.0, 0.0, 0.0)
+    preflight_s: float = PREFLIGHT_S
+    takeoff_timeout_s: float = TAKEOFF_TIMEOUT_S
+
+
+@dataclass
+class FlightResult:
+    setup: FlightSetup
+    law_name: str
+    gain_set: str
+    status: int
+    steps: int
+    log: np.ndarray          # (rows, len(LOG_COLUMNS)), only rows actually flown
+    counters: dict[str, int]
+    law: Any                 # the law object, with its adapted memory
+
+    @property
+    def diverged(self) -> bool:
+        return self.status == DIVERGED
+
+    @property
+    def pose_lost(self) -> bool:
+        """The LAND failsafe took over before the end (the pose was older than lost_pose_s)."""
+        return self.status == POSE_LOST
+
+    @property
+    def takeoff_failed(self) -> bool:
+        """The vehicle never reached the trajectory's start (the take-off timed out and the plan landed it)."""
+        return self.status == TAKEOFF_FAILED
+
+    @property
+    def failsafe_taken(self) -> bool:
+        """Any failsafe: the pose's LAND or at least one cycle of its stale-pose level setpoint, or the
+        take-off's time-out."""
+        return self.pose_lost or self.takeoff_failed or self.counters["stale_pose_cycles"] > 0
+
+    def column(self, name: str) -> np.ndarray:
+        return self.log[:, COL[name]]
+
+
+def _dividers(rate_hz: float, setup: FlightSetup) -> tuple[int, int]:
+    control = setup.control_rate_hz
+    log = setup.log_rate_hz
+    cdiv, ldiv = rate_hz / control, rate_hz / log
+    if abs(cdiv - round(cdiv)) > 1e-9 or abs(ldiv - round(ldiv)) > 1e-9:
+        raise ValueError(f"control ({control} Hz) and log ({log} Hz) rates must divide the "
+                         f"vehicle rate ({rate_hz} Hz)")
+    return int(round(cdiv)), int(round(ldiv))
+
+
+def _as_read(value: float) -> float:
+    """A REAL32 parameter as a client reads it off the wire (PARAM_VALUE carries float32)."""
+    return float(np.float32(value))
+
+
+def command_path(profile: VehicleProfile, ep) -> tuple:
+    """The command path's figures, as each end of the live link has them: the outer loop's encoder from the
+    vehicle's parameters as read over MAVLink (float32) and the profile (outer_loop.main), the vehicle's
+    decoding, GUID_TIMEOUT, QB_YAW_TC and vertical controller from its own table (sitl.simulation)."""
+    store = ParamStore(vehicle_params(profile, direct_enabled=True))
+    lim = profile.values["limits"]
+    cs = profile.values["command_scale"]
+    up, down = _as_read(store["WPNAV_SPEED_UP"]) / 100.0, _as_read(store["WPNAV_SPEED_DN"]) / 100.0
+    tilt = min(np.radians(store["ANGLE_MAX"] / 100.0), lim["tilt_max_rad"])
+    enc_scale = scale_array(CommandScale(cs["pitch_max_rad"], cs["roll_max_rad"], cs["climb_max_m_s"],
+                                         cs["yaw_rate_max_rad_s"]), ClimbScale(up, down), tilt)
+    trp, ty = _as_read(store["QB_DIR_TRP_MAX"]), _as_read(store["QB_DIR_TY_MAX"])
+    enc_direct = np.array([_as_read(store["QB_DIR_F_MAX"]), trp, trp, ty])
+    veh_climb = climb_scale(store)
+    veh_ds = direct_scale(store)
+    vertical = vertical_controller_of(profile, ep)
+    return (enc_scale, enc_direct, np.array([veh_climb.up_m_s, veh_climb.down_m_s]),
+            np.array([veh_ds.thrust_max_n, *veh_ds.torque_max_nm]), float(store["QB_YAW_TC"]),
+            float(store["GUID_TIMEOUT"]), 4.0 * ep.rotor_force_max_n,
+            vertical.params if vertical is not None else NO_VERTICAL)
+
+
+def fly(setup: FlightSetup) -> FlightResult:
+    """Fly one batch flight and return its log."""
+    profile, scenario = setup.profile, setup.scenario
+    rate = profile.rate_hz
+    dt = 1.0 / rate
+    control_div, log_div = _dividers(rate, setup)
+    flight_s = setup.preflight_s + setup.takeoff_timeout_s + setup.settle_s + setup.duration_s + setup.hold_s
+    n_steps = int(round(flight_s * rate)) + 1
+    # The live streams, spawned as sitl spawns them (sitl.simulation: wind, IMU, mocap) and the law's generator as
+    # outer-loop seeds it. Each impaired link has its own stream (bridge.impairment.LinkDrawStream, numbered as
+    # the live relays number it), so impairing a link reshuffles nothing.
+    rng_wind, rng_imu, rng_mocap = (np.random.default_rng(s) for s in np.random.SeedSequence(setup.seed).spawn(3))
+    rng_law = np.random.default_rng(setup.seed)
+
+    plant = scenario.plant(profile)
+    ep = profile.embedded()
+    dp = scenario.disturbances(profile)
+    law = Law(setup.gains, rng_law)
+    wind = DrydenWind(scenario.wind, dt, rng_wind).series(n_steps)
+    imu = draw_imu(scenario.imu, rng_imu, n_steps)
+    mocap_period = 1.0 / scenario.mocap["rate_hz"]
+    n_frames = int(flight_s / mocap_period) + 2
+    mocap = draw_mocap_frames(scenario.mocap, rng_mocap, n_frames)
+    duplicated = 0
+    n_control = (n_steps - 1) // control_div + 1
+    cmd_delay, cmd_lost = np.zeros(n_control), np.zeros(n_control, dtype=np.bool_)
+    if setup.impairment is not None and not setup.impairment.mocap.is_clean:
+        mocap, duplicated = impair_mocap(mocap, LinkDrawStream(setup.impairment.mocap, setup.seed, "mocap"),
+                                         mocap_period)
+    if setup.impairment is not None and not setup.impairment.command.is_clean:
+        # Numbered by control cycle; the live proxy numbers command frames by arrival (heartbeats among them).
+        d = LinkDrawStream(setup.impairment.command, setup.seed, "command").first(n_control)
+        keep = rate_capped(np.arange(n_control) * dt * control_div, setup.impairment.command.rate_cap_hz)
+        cmd_delay, cmd_lost = d.added_latency_s, d.lost | ~keep
+    if setup.impairment is not None and setup.impairment.loop_jitter_s > 0:
+        # Loop-period jitter (bridge.realtime.DeadlineClock puts each wake off by |N(0, s)|): the outer
+        # loop's cycle runs late, so its command reaches the vehicle that much later. The late
+        # estimate it would have computed is the same prediction a little further on (second order).
+        rng_jit = np.random.default_rng([setup.seed, LOOP_JITTER_STREAM])   # the live loops' stream
+        cmd_delay = cmd_delay + np.abs(rng_jit.normal(0.0, setup.impairment.loop_jitter_s, n_control))
+
+    start = np.asarray(setup.start_w, dtype=float)
+    x = hover_state(start[0:3], start[3], plant)
+    x[13:17] = 0.0          # resting on the floor, rotors stopped (sitl.vehicle.Vehicle(on_ground=True))
+    plan = new_plan(setup.reference, setup.duration_s, setup.settle_s, setup.hold_s, setup.takeoff_timeout_s)
+    est_mem = new_memory()
+    log = np.full(((n_steps - 1) // log_div + 1, len(LOG_COLUMNS)), np.nan)
+    counters = np.zeros(len(COUNTERS), dtype=np.int64)
+    path = command_path(profile, ep)
+    # Each link's delay line holds what is in flight at once: its longest latency's worth of samples.
+    pose_cap = int(np.max(mocap.latency_s, initial=0.0) / mocap_period) + 8
+    cmd_cap = int(np.max(cmd_delay, initial=0.0) / (dt * control_div)) + 8
+    steps, status = _fly(*slots(law), law.command_kind,
+                         plant, ep, dp, setup.estimator._replace(accel_max=accel_bound(profile.values)),
+                         est_mem, setup.reference, plan, np.zeros(4), setup.preflight_s,
+                         scenario.event_clock == "trajectory", *path,
+                         x, n_steps, dt, setup.substeps, control_div, log_div, mocap_period,
+                         wind, imu, mocap.latency_s, mocap.dropped, mocap.noise, cmd_delay, cmd_lost,
+                         setup.stale_pose_s, setup.lost_pose_s,
+                         new_delay_line(pose_cap), np.zeros(pose_cap), np.zeros((pose_cap, 4)),
+                         new_delay_line(cmd_cap), np.zeros(cmd_cap, dtype=np.int64), np.zeros((cmd_cap, WIRE_SIZE)),
+                         new_scratch(), log, counters)
+    rows = (steps - 1) // log_div + 1
+    if np.isnan(log[rows - 1, COL["t_sim"]]):   # ended inside the control step, before its row was written
+        rows -= 1
+    return FlightResult(setup, law.name, law.gain_set, status, steps, log[:rows],
+                        dict(zip(COUNTERS, (int(c) for c in counters))) | {"frames_duplicated": duplicated}, law)
+
+
+def impair_mocap(mocap: MocapDraws, stream: LinkDrawStream, period_s: float):
+    """The pose link's impairment applied to the scenario's mocap draws: more latency, more loss, a rate cap.
+    Frame k takes the stream's sample k, as the live pose bridge gives it to the pose numbered k.
+
+    A duplicate arrives after its original with the same capture time, so the
+    estimator refuses it as not newer: it changes nothing flown and is only
+    counted (returned), as the live bridge's duplicates are."""
+    n = len(mocap.latency_s)
+    d = stream.first(n)
+    keep = rate_capped(np.arange(n) * period_s, stream.link.rate_cap_hz)
+    dropped = mocap.dropped | d.lost | ~keep
+    return (MocapDraws(mocap.latency_s + d.added_latency_s, dropped, mocap.noise),
+            int(np.sum(d.duplicated & ~dropped)))

@@ -1,0 +1,80 @@
+"""Figures of merit of docs/MODEL.md: RMS of the tracking errors over a window, and P_imp%."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+# Student's t quantile from scipy.special: scipy.stats would cost every tool process 0.5 s more to import
+from scipy.special import stdtrit
+
+from tools.flights.batch_flight import COL, FlightResult
+
+AXES = ("x", "y", "z", "psi")
+WINDOW_S = (10.0, 35.0)
+# A flight that stays bounded but tracks with a position error RMS above this has lost its trajectory (half
+# the lemniscate's x amplitude, a third of the circle's radius): a loop that lost stability and sits in a
+# bounded limit cycle (the tilt clamp and |u| <= 1 keep it far below the 10 m divergence rule). Counted as
+# a failed flight by the tuning rule and the experiment tables, its score kept.
+LOST_TRACK_POS_RMS_M = 0.25
+
+
+def tracking_rms(result: FlightResult, window: tuple[float, float] = WINDOW_S) -> dict[str, float]:
+    """RMS of x~, y~, z~ [m] and psi~ [deg] over the window; inf for a run that diverged, that the
+    LAND failsafe ended, or that never took off.
+
+    Also the RMS of the thrust F [N] and the torques [N m] asked of the rotors.
+    """
+    keys = ("x", "y", "z", "psi_deg", "F", "tau_x", "tau_y", "tau_z")
+    if result.diverged or result.pose_lost or result.takeoff_failed:
+        return {k: math.inf for k in keys}
+    log = result.log
+    t = log[:, COL["t"]]
+    m = (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
+    if not m.any():
+        raise ValueError(f"no samples in the window {window} (flight lasted {t[-1]:.1f} s)")
+
+    def rms(v: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(v[m] ** 2)))
+
+    out = {a: rms(log[:, COL[a]] - log[:, COL[a + "_d"]]) for a in ("x", "y", "z")}
+    dpsi = (log[:, COL["psi"]] - log[:, COL["psi_d"]] + math.pi) % (2 * math.pi) - math.pi
+    out["psi_deg"] = math.degrees(rms(dpsi))
+    for k in ("F", "tau_x", "tau_y", "tau_z"):
+        out[k] = rms(log[:, COL[k]])
+    return out
+
+
+def position_error_rms(scores: dict[str, float]) -> float:
+    """RMS of the 3-D position error vector [m]: sqrt(x~^2 + y~^2 + z~^2) of the per-axis RMS."""
+    return math.sqrt(scores["x"] ** 2 + scores["y"] ** 2 + scores["z"] ** 2)
+
+
+def lost_track(pos_rms: float) -> bool:
+    """A bounded flight whose pos~ [m] says it did not track (LOST_TRACK_POS_RMS_M); False for inf (a
+    diverged or ended flight is counted as that)."""
+    return math.isfinite(pos_rms) and pos_rms > LOST_TRACK_POS_RMS_M
+
+
+def mean_ci95(values) -> tuple[float, float]:
+    """Mean and the half-width of its 95 % confidence interval (Student t; 0 for one value)."""
+    v = np.asarray(values, dtype=float)
+    if not np.isfinite(v).all():
+        return math.inf, 0.0
+    if len(v) < 2:
+        return float(v.mean()), 0.0
+    half = float(stdtrit(len(v) - 1, 0.975) * v.std(ddof=1) / math.sqrt(len(v)))
+    return float(v.mean()), half
+
+
+def position_rms(scores: dict[str, float]) -> float:
+    """One number for tuning: the mean of the x, y, z RMS [m]."""
+    return (scores["x"] + scores["y"] + scores["z"]) / 3.0
+
+
+def improvement_percent(baseline: float, scheme: float) -> float:
+    """P_imp% = (RMS_ECPD - RMS_scheme) / RMS_ECPD * 100."""
+    if not math.isfinite(baseline) or baseline == 0.0:
+        return math.nan
+    if not math.isfinite(scheme):
+        return -math.inf
+    return (baseline - scheme) / baseline * 100.0
