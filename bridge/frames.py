@@ -33,17 +33,28 @@ def wrap_angle(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def quat_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
-    """ZYX Euler (rad) -> unit quaternion (w, x, y, z) of R = Rz Ry Rx."""
+@njit(cache=True)
+def quat_of_euler(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
+    """ZYX Euler (rad) -> unit quaternion (w, x, y, z) of R = Rz Ry Rx (the compiled form; quat_from_euler
+    is its array face)."""
     cr, sr = math.cos(phi / 2), math.sin(phi / 2)
     cp, sp = math.cos(theta / 2), math.sin(theta / 2)
     cy, sy = math.cos(psi / 2), math.sin(psi / 2)
-    return np.array([
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ])
+    return (cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy)
+
+
+def quat_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
+    """ZYX Euler (rad) -> unit quaternion (w, x, y, z) of R = Rz Ry Rx."""
+    return np.array(quat_of_euler(float(phi), float(theta), float(psi)))
+
+
+@njit(cache=True)
+def yaw_of_quat(w: float, x: float, y: float, z: float) -> float:
+    """The ZYX yaw psi [rad] of a unit quaternion (w, x, y, z)."""
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def euler_from_quat(q: np.ndarray) -> tuple[float, float, float]:
@@ -51,8 +62,7 @@ def euler_from_quat(q: np.ndarray) -> tuple[float, float, float]:
     w, x, y, z = (float(v) for v in q)
     phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return phi, theta, psi
+    return phi, theta, yaw_of_quat(w, x, y, z)
 
 
 def world_to_ned(v: np.ndarray) -> np.ndarray:
@@ -189,15 +199,18 @@ def world_to_mocap(axes: str, position, quat_wxyz) -> tuple[np.ndarray, tuple[fl
     return p, (float(q[1]), float(q[2]), float(q[3]), float(q[0]))
 
 
+@njit(cache=True)
+def quat_product(aw, ax, ay, az, bw, bx, by, bz) -> tuple[float, float, float, float]:
+    """The Hamilton product a b of two quaternions (w, x, y, z) (the compiled form; quat_multiply is its
+    array face)."""
+    return (aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw)
+
+
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ])
+    return np.array(quat_product(*(float(v) for v in a), *(float(v) for v in b)))
 
 
 def _qconj(q: np.ndarray) -> np.ndarray:

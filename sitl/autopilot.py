@@ -25,9 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from bridge.attitude_target import DecodedTarget
-from sitl.guided_target import GuidedTranslator
+from sitl.guided_target import GuidedTranslator, setpoint_timed_out
 from sitl.params import FORCE_ARM_MAGIC, ParamStore
-from sitl.vehicle import ATTITUDE_THRUST, DIRECT, TARGETS
+from sitl.vehicle import DIRECT, TARGETS
 
 STABILIZE, GUIDED, LAND, GUIDED_NOGPS = 0, 4, 9, 20
 MODE_NAMES = {STABILIZE: "STABILIZE", GUIDED: "GUIDED", LAND: "LAND", GUIDED_NOGPS: "GUIDED_NOGPS"}
@@ -169,17 +169,10 @@ class Autopilot:
             out[:] = 0.0
             self._landed_since = None
             return DIRECT
-        vertical = self.translator.vertical
-        if vertical is not None and self.mode in GUIDED_MODES + (LAND,) and self.direct is None:
-            kind = self._arducopter_step(t, dt, yaw_now, z_now, zdot_now, landed, out)
-        elif self.mode in GUIDED_MODES and self.direct is not None:
-            out[:] = self.direct
-            kind = DIRECT
-        elif self.mode in GUIDED_MODES:
-            kind = self.translator.inputs(dt, yaw_now, z_now, zdot_now, landed, self.params["QB_YAW_TC"], out)
-        elif self.mode == LAND:
-            out[:] = (0.0, 0.0, -self.params["LAND_SPEED"] / 100.0, 0.0)
-            kind = TARGETS
+        if self.mode in GUIDED_MODES or self.mode == LAND:   # the one armed step (sitl.guided_target.armed_step)
+            kind = self.translator.armed_step(self.mode == LAND, self.params["LAND_SPEED"] / 100.0, self.direct,
+                                              t - self._armed_t, t, dt, yaw_now, z_now, zdot_now, landed,
+                                              self.params["QB_YAW_TC"], out)
         else:  # STABILIZE, no pilot: throttle down on the ground, hover in the air
             if landed:
                 out[:] = 0.0
@@ -190,25 +183,10 @@ class Autopilot:
         self._landing_checks(t, landed, kind, out)
         return kind
 
-    def _arducopter_step(self, t: float, dt: float, yaw_now: float, z_now: float, zdot_now: float, landed: bool,
-                         out: np.ndarray) -> int:
-        """An ArduCopter-class vehicle in a guided mode or LAND: its take-off (sitl.vertical_controller.takeoff_gate)
-        and its vertical controller."""
-        vc = self.translator.vertical
-        asked = -self.params["LAND_SPEED"] / 100.0 if self.mode == LAND else self.translator.climb_asked()
-        if not vc.takeoff_gate(t - self._armed_t, t, asked, landed, z_now, zdot_now):
-            out[:] = 0.0
-            return DIRECT
-        if self.mode == LAND:
-            self.translator.hold()
-            out[:] = (0.0, 0.0, vc.thrust(dt, asked, z_now, zdot_now, 1.0), 0.0)
-            return ATTITUDE_THRUST
-        return self.translator.inputs(dt, yaw_now, z_now, zdot_now, landed, self.params["QB_YAW_TC"], out)
-
     def _check_timeout(self, t: float) -> None:
         if self.mode not in GUIDED_MODES or self.last_setpoint_t is None or self.timed_out:
             return
-        if t - self.last_setpoint_t > self.params["GUID_TIMEOUT"]:
+        if setpoint_timed_out(t, self.last_setpoint_t, self.params["GUID_TIMEOUT"]):
             self.timed_out = True
             self.translator.hold()
             self.direct = None

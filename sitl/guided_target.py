@@ -43,8 +43,8 @@ from numba import njit
 from bridge.attitude_target import (TARGET_CLIMB_OR_THRUST, TARGET_EULER, TARGET_FLAGS, TARGET_HAS_ATTITUDE,
                                     TARGET_HAS_RATES, TARGET_HAS_THRUST, TARGET_RATES, TARGET_SIZE, DecodedTarget)
 from bridge.frames import wrap_angle
-from sitl.vertical_controller import vertical_thrust
-from sitl.vehicle import ATTITUDE_THRUST, TARGETS
+from sitl.vertical_controller import takeoff_gate, vertical_thrust
+from sitl.vehicle import ATTITUDE_THRUST, DIRECT, TARGETS
 
 MAX_BODY_RATE_RAD_S = 100.0  # beyond any airframe: a field this large is an error, not a command
 # Altitude hold without a target (the role of ArduCopter's PSC_POSZ/PSC_VELZ loops): climb rate =
@@ -170,6 +170,46 @@ def guided_inputs(gs, target, vs, vp, tilt_max_rad, thrust_max_n, dt, yaw_now, z
     return TARGETS
 
 
+@njit(cache=True)
+def setpoint_timed_out(t, last_setpoint_t, timeout_s):
+    """GUID_TIMEOUT: a setpoint was taken (last_setpoint_t, NaN for none yet) and none since for timeout_s."""
+    return not math.isnan(last_setpoint_t) and t - last_setpoint_t > timeout_s
+
+
+@njit(cache=True)
+def armed_step(gs, target, vs, vp, tilt_max_rad, thrust_max_n, land, land_speed_m_s, direct_active, wrench,
+               t_since_armed, t, dt, yaw_now, z_now, zdot_now, landed, yaw_tc_s, out):
+    """An armed vehicle's step in a guided mode (or LAND: `land`): what it flies, into out[4]; returns the
+    vehicle_step kind. The one form of it: sitl's autopilot (sitl.autopilot) and the batch flight
+    (tools.flights.batch_flight) both call it.
+
+    Direct thrust and torques (`wrench`, while direct_active) go straight to the mixer. An ArduCopter-class
+    vehicle (vp not empty) waits at its take-off gate (sitl.vertical_controller.takeoff_gate, on the time
+    since arming), then flies every climb rate through its vertical controller; in LAND it descends at
+    land_speed_m_s, level. Otherwise the guided translator turns the target into the embedded inputs (LAND:
+    level, the descent rate as the climb)."""
+    if direct_active and not land:
+        for k in range(4):
+            out[k] = wrench[k]
+        return DIRECT
+    if vp.shape[0] > 0:
+        asked = -land_speed_m_s if land else guided_climb_asked(gs, target)
+        if not takeoff_gate(vs, vp, t_since_armed, t, asked, landed, z_now, zdot_now):
+            for k in range(4):
+                out[k] = 0.0
+            return DIRECT
+        if land:
+            guided_hold(gs)
+            out[0], out[1], out[3] = 0.0, 0.0, 0.0
+            out[2] = vertical_thrust(vs, vp, dt, asked, z_now, zdot_now, 1.0)
+            return ATTITUDE_THRUST
+    elif land:
+        out[0], out[1], out[2], out[3] = 0.0, 0.0, -land_speed_m_s, 0.0
+        return TARGETS
+    return guided_inputs(gs, target, vs, vp, tilt_max_rad, thrust_max_n, dt, yaw_now, z_now, zdot_now, landed,
+                         yaw_tc_s, out)
+
+
 class GuidedTranslator:
     """The simulation's face of the compiled translator: its state arrays, and the vertical controller if any."""
 
@@ -183,6 +223,7 @@ class GuidedTranslator:
         self._target = np.zeros(TARGET_SIZE)
         self._vs = vertical.state if vertical is not None else np.zeros(0)
         self._vp = vertical.params if vertical is not None else NO_VERTICAL
+        self._no_wrench = np.zeros(4)
 
     @property
     def roll_t(self) -> float:
@@ -210,3 +251,12 @@ class GuidedTranslator:
         """Write this step's embedded inputs into out[4]; return the vehicle_step kind."""
         return guided_inputs(self.state, self._target, self._vs, self._vp, self.tilt_max_rad, self.thrust_max_n, dt,
                              yaw_now, z_now, zdot_now, bool(landed), yaw_tc_s, out)
+
+    def armed_step(self, land: bool, land_speed_m_s: float, wrench: np.ndarray | None, t_since_armed: float,
+                   t: float, dt: float, yaw_now: float, z_now: float, zdot_now: float, landed: bool, yaw_tc_s: float,
+                   out: np.ndarray) -> int:
+        """armed_step on this translator's state; wrench: the direct thrust and torques flown, or None."""
+        return armed_step(self.state, self._target, self._vs, self._vp, self.tilt_max_rad, self.thrust_max_n,
+                          bool(land), float(land_speed_m_s), wrench is not None,
+                          self._no_wrench if wrench is None else wrench, float(t_since_armed), float(t), float(dt),
+                          float(yaw_now), float(z_now), float(zdot_now), bool(landed), float(yaw_tc_s), out)

@@ -64,15 +64,17 @@ from outer_loop.laws import Law
 from outer_loop.laws.dispatch import law_step, slots
 from outer_loop.laws.common import NORMALIZED, STATE_SIZE
 from outer_loop.references import Reference, reference_at
+from bridge.frames import yaw_of_quat
 from sitl.ground import ground_contact
-from sitl.guided_target import GS_SIZE, NO_VERTICAL, guided_climb_asked, guided_hold, guided_inputs, guided_set
+from sitl.mocap_emulator import NEED_DRAWS, POSE_SIZE, capture_frames, frame_due
+from sitl.guided_target import GS_SIZE, NO_VERTICAL, armed_step, guided_hold, guided_set, setpoint_timed_out
 from sitl.params import ParamStore, climb_scale, direct_scale, vehicle_params
 from sitl.rigid_body import euler_and_rates, hover_state
 from sitl.scenario import Scenario
 from sitl.sensors import MocapDraws, draw_imu, draw_mocap_frames
 from sitl.vehicle import DIRECT, new_scratch, vehicle_step
 from sitl.vehicle_profile import VehicleProfile
-from sitl.vertical_controller import new_vertical_state, takeoff_gate, vertical_controller_of
+from sitl.vertical_controller import new_vertical_state, vertical_controller_of
 from sitl.wind import DrydenWind
 
 # Log columns (one row every `log_divider` steps).
@@ -127,11 +129,12 @@ def _fly(law_id, law_gains, law_mem, command_kind,
     vs = new_vertical_state()
     wrench = np.zeros(4)
     direct_active = False
-    last_arrival = -1.0
+    last_arrival = np.nan   # the last setpoint's arrival (NaN: none yet)
     timed_out = False
     p_due, p_order, p_used, p_count = pose_line
     c_due, c_order, c_used, c_count = cmd_line
-    frame = 0
+    capture = np.zeros(2, dtype=np.int64)   # the next mocap frame, frames dropped (capture_frames)
+    pose_seq = np.zeros(pose_capture.shape[0], dtype=np.int64)
     n_frames = mocap_latency.shape[0]
     dt_control = dt * control_divider
     climb_max = enc_scale[SCALE_UP]
@@ -144,26 +147,23 @@ def _fly(law_id, law_gains, law_mem, command_kind,
         tp = t - preflight_s   # plan time: the plan starts once the vehicle is armed (live: prepare())
         euler_and_rates(x, eta)
 
-        # Motion capture: capture, then deliver what has arrived by now (in arrival order).
-        while frame < n_frames and t >= frame * mocap_period:
-            counters[0] += 1
-            slot = -1 if mocap_dropped[frame] else delay_push(p_due, p_order, p_used, p_count,
-                                                               t + mocap_latency[frame])
-            if slot < 0:
-                counters[1] += 1
-            else:
-                pose_capture[slot] = t
-                for k in range(3):
-                    pose_values[slot, k] = x[k] + mocap_noise[frame, k]
-                pose_values[slot, 3] = eta[2] + mocap_noise[frame, 5]
-            frame += 1
+        # Motion capture (sitl's own kernel, sitl.mocap_emulator), then deliver what has arrived by now (in
+        # arrival order): the position and the yaw of the pose's quaternion, as the live outer loop reads them.
+        # (Called only when a frame is due: a call passes a dozen arrays, each reference-counted.)
+        if capture[0] < n_frames and frame_due(capture[0], mocap_period, t):
+            if capture_frames(capture[0], 0, t, x, mocap_period, mocap_latency, mocap_dropped, mocap_noise,
+                              p_due, p_order, p_used, p_count, pose_capture, pose_seq, pose_values, True,
+                              capture) == NEED_DRAWS:
+                capture[0] = n_frames   # past the frames drawn (the flight is sized to need none): no more
+            counters[0], counters[1] = capture[0], capture[1]
         while True:
             slot = delay_pop(p_due, p_order, p_used, t)
             if slot < 0:
                 break
             counters[2] += 1
-            for k in range(4):
-                meas[k] = pose_values[slot, k]
+            p = pose_values[slot]
+            meas[0], meas[1], meas[2] = p[0], p[1], p[2]
+            meas[3] = yaw_of_quat(p[3], p[4], p[5], p[6])
             if estimator_update(est_params, est_mem, pose_capture[slot], meas) != ACCEPTED:
                 counters[3] += 1
 
@@ -239,27 +239,19 @@ def _fly(law_id, law_gains, law_mem, command_kind,
             else:
                 guided_hold(gs)
                 direct_active = False
-        # sitl's autopilot: disarmed before the plan, GUID_TIMEOUT's hold, the take-off gate, the translator.
+        # sitl's autopilot: disarmed before the plan, GUID_TIMEOUT's hold, then its one armed step
+        # (sitl.guided_target.armed_step: direct controls, the take-off gate, the translator).
         if tp < 0.0:
             vehicle_kind = DIRECT
             for k in range(4):
                 targets[k] = 0.0
         else:
-            if last_arrival >= 0.0 and not timed_out and t - last_arrival > guid_timeout_s:
+            if not timed_out and setpoint_timed_out(t, last_arrival, guid_timeout_s):
                 timed_out, direct_active = True, False
                 guided_hold(gs)
-            if direct_active:
-                vehicle_kind = DIRECT
-                for k in range(4):
-                    targets[k] = wrench[k]
-            elif vp.shape[0] > 0 and not takeoff_gate(vs, vp, tp, t, guided_climb_asked(gs, target), landed,
-                                                      x[2], x[5]):
-                vehicle_kind = DIRECT
-                for k in range(4):
-                    targets[k] = 0.0
-            else:
-                vehicle_kind = guided_inputs(gs, target, vs, vp, ep.tilt_max_rad, thrust_max_n, dt, eta[2], x[2],
-                                             x[5], landed, yaw_tc_s, targets)
+            # armed at the plan's start: the take-off gate counts from there (plan time)
+            vehicle_kind = armed_step(gs, target, vs, vp, ep.tilt_max_rad, thrust_max_n, False, 0.0, direct_active,
+                                      wrench, tp, t, dt, eta[2], x[2], x[5], landed, yaw_tc_s, targets)
 
         row_index = i // log_divider if i % log_divider == 0 else -1
         if row_index >= 0:  # the state at t, before this step moves it
@@ -463,7 +455,7 @@ def fly(setup: FlightSetup) -> FlightResult:
                          x, n_steps, dt, setup.substeps, control_div, log_div, mocap_period,
                          wind, imu, mocap.latency_s, mocap.dropped, mocap.noise, cmd_delay, cmd_lost,
                          setup.stale_pose_s, setup.lost_pose_s,
-                         new_delay_line(pose_cap), np.zeros(pose_cap), np.zeros((pose_cap, 4)),
+                         new_delay_line(pose_cap), np.zeros(pose_cap), np.zeros((pose_cap, POSE_SIZE)),
                          new_delay_line(cmd_cap), np.zeros(cmd_cap, dtype=np.int64), np.zeros((cmd_cap, WIRE_SIZE)),
                          new_scratch(), log, counters)
     rows = (steps - 1) // log_div + 1
