@@ -1,2 +1,53 @@
-"""The flight runners: batch (compiled, one process), lockstep (the real programs on one simulated clock),
-live (the real programs in real time) and against ArduPilot's SITL binary, with their scoring."""
+"""The flight runners, and one way to call them: `fly(scheme, trajectory, ...)` returns a Flight
+(tools.flights.result) however it was flown.
+
+- how="batch": the compiled loop (tools.flights.batch_flight), in this process, about 300 times faster
+  than real time;
+- how="lockstep": the real `sitl` and `outer-loop` code in this process on one simulated clock
+  (tools.flights.lockstep): the live programs' code paths, the same on every run;
+- how="live": both as real processes in real time over TCP and Zenoh (tools.flights.live_experiment).
+
+    from tools.flights import fly
+    flight = fly("grnn", "lemniscate", scenario="lab", seed=0)
+    print(flight.status, flight.scores())
+"""
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+HOW = ("batch", "lockstep", "live")
+
+
+def fly(scheme: str, trajectory: str = "lemniscate", scenario: str = "lab", seed: int = 0, how: str = "batch",
+        gains: str | None = None, duration_s: float = 35.0, out: str | Path | None = None):
+    """Fly `scheme` (a law: ecpd, amrc, annc, grnn, amrc_embedded, annc_embedded) on the QBall 2 over a
+    trajectory (a name or a file) and a scenario (a name or a file), with its default gain set or `gains`.
+    lockstep and live flights write their logs to `out` (a new temporary directory by default)."""
+    from outer_loop.laws import LAWS
+    from tools.flights.result import of_batch, of_process
+
+    if how not in HOW:
+        raise ValueError(f"how={how!r}: one of {HOW}")
+    if scheme not in LAWS:
+        raise ValueError(f"scheme {scheme!r}: one of {tuple(LAWS)}")
+    gain_set = gains or LAWS[scheme].default_gains
+    if how == "batch":
+        from outer_loop.references import by_name
+        from sitl.scenario import load_scenario
+        from sitl.vehicle_profile import load_profile
+        from tools.flights.batch_flight import FlightSetup, fly as fly_batch
+
+        return of_batch(fly_batch(FlightSetup(load_profile("qball2"), load_scenario(scenario), gain_set,
+                                              by_name(trajectory), seed=seed, duration_s=duration_s)))
+    out = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix=f"qball-{how}-"))
+    if how == "lockstep":
+        from tools.flights import lockstep
+
+        r = lockstep.fly(scheme, trajectory, scenario, seed, out, duration=duration_s,
+                         extra_outer=("--gains", gain_set))
+    else:
+        from tools.flights.live_experiment import fly_live
+
+        r = fly_live(scheme, trajectory, scenario, seed, out, gain_set, duration_s)
+    return of_process(r, how, scheme, trajectory)

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
 import signal
 import socket
 import subprocess
@@ -34,7 +33,7 @@ from outer_loop.laws import DIRECT, LAWS
 from outer_loop.main import QBALL_PROFILE, SCHEMES, default_gains, load_vehicle_scale
 from outer_loop.references import by_name, check_feasible
 from tools.flights.host_cpu import cpu_ticks, percent, stolen_share
-from tools.flights.metrics import WINDOW_S, position_error_rms
+from tools.flights.metrics import WINDOW_S, position_error_rms, tracking_scores, window_mask
 
 ROOT = Path(__file__).resolve().parents[2]
 IMPAIRED_KEY = "impaired/qball2_0/mocap/pose"
@@ -82,15 +81,10 @@ def score(truth: np.ndarray, log: np.ndarray, trajectory: str, window=WINDOW_S) 
     rt, t_traj = log[:, COL["realtime"]], log[:, COL["t_traj"]]
     # Each truth sample's trajectory time, from the log's realtime -> trajectory-time map.
     tt = np.interp(truth[:, 0], rt, t_traj)
-    m = (tt >= window[0]) & (tt <= window[1])
-    if m.sum() < 10:
-        raise ValueError(f"only {int(m.sum())} truth samples in the window {window}")
-    refs = np.array([ref.sample(t) for t in tt[m]])
-    err = truth[m, 1:5] - refs[:, 0:4]
-    err[:, 3] = (err[:, 3] + math.pi) % (2 * math.pi) - math.pi
-    out = {a: float(np.sqrt(np.mean(err[:, i] ** 2))) for i, a in enumerate(("x", "y", "z"))}
-    out["psi_deg"] = math.degrees(float(np.sqrt(np.mean(err[:, 3] ** 2))))
-    out["pos"] = position_error_rms(out)
+    m = window_mask(tt, window)
+    refs = np.zeros((len(tt), 4))
+    refs[m] = [ref.sample(t)[0:4] for t in tt[m]]   # the reference only where it is scored
+    out = tracking_scores(tt, truth[:, 1:5], refs, window, min_samples=10)
     out["samples"] = int(m.sum())
     return out
 
@@ -436,6 +430,9 @@ def main(argv=None) -> int:
     ap.add_argument("--layout", choices=LAYOUTS, default="direct",
                     help="hardware: sitl as the autopilot with a NatNet mocap server, and the lab's bridges")
     ap.add_argument("--out", default="results/live")
+    ap.add_argument("--gcs", metavar="URL", type=cli.mavlink_url, action="append", default=[],
+                    help="one more MAVLink link of sitl's for a ground station (udpout:127.0.0.1:14550 for "
+                         "MAVProxy's or QGroundControl's default), repeatable")
     args = ap.parse_args(argv)
     out = Path(args.out)
     gains = args.gains or default_gains(load_vehicle_scale(QBALL_PROFILE), args.scheme)
@@ -448,7 +445,8 @@ def main(argv=None) -> int:
         print(f"live-experiment: {e}", file=sys.stderr)
         return 2
     r = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, out, args.gains, args.duration,
-                 impairment=args.impairment, layout=args.layout)
+                 impairment=args.impairment, layout=args.layout,
+                 extra_sitl=tuple(a for url in args.gcs for a in ("--mavlink", url)))
     print(r["stdout"].strip())
     if "warning" in r.get("events", {}):
         print(f"live-experiment: WARNING: {r['events']['warning']}", file=sys.stderr)

@@ -18,29 +18,43 @@ WINDOW_S = (10.0, 35.0)
 LOST_TRACK_POS_RMS_M = 0.25
 
 
-def tracking_rms(result: FlightResult, window: tuple[float, float] = WINDOW_S) -> dict[str, float]:
-    """RMS of x~, y~, z~ [m] and psi~ [deg] over the window; inf for a run that diverged, that the
-    LAND failsafe ended, or that never took off.
+def window_mask(t: np.ndarray, window: tuple[float, float]) -> np.ndarray:
+    """The samples of trajectory time t inside the window (its ends included, to a rounding)."""
+    return (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
 
-    Also the RMS of the thrust F [N] and the torques [N m] asked of the rotors.
-    """
+
+def tracking_scores(t: np.ndarray, truth: np.ndarray, reference: np.ndarray,
+                    window: tuple[float, float] = WINDOW_S, min_samples: int = 1) -> dict[str, float]:
+    """The one scoring function: RMS of x~, y~, z~ [m], psi~ [deg] (wrapped) and pos~ [m] over the window of
+    trajectory time t, truth against reference ((n, 4): x, y, z [m], psi [rad]). Every runner's flight is
+    scored by it (tools.flights.result.Flight.scores); ValueError with fewer than min_samples in the window."""
+    m = window_mask(np.asarray(t), window)
+    if m.sum() < min_samples:
+        raise ValueError(f"only {int(m.sum())} samples in the window {window}"
+                         + (f" (the flight's trajectory time reached {float(np.max(t)):.1f} s)" if len(t) else ""))
+    err = np.asarray(truth)[m, 0:4] - np.asarray(reference)[m, 0:4]
+    err[:, 3] = (err[:, 3] + math.pi) % (2 * math.pi) - math.pi
+    out = {a: float(np.sqrt(np.mean(err[:, i] ** 2))) for i, a in enumerate(("x", "y", "z"))}
+    out["psi_deg"] = math.degrees(float(np.sqrt(np.mean(err[:, 3] ** 2))))
+    out["pos"] = position_error_rms(out)
+    return out
+
+
+def tracking_rms(result: FlightResult, window: tuple[float, float] = WINDOW_S) -> dict[str, float]:
+    """A batch flight's tracking_scores (less pos~), inf for a run that diverged, that the LAND failsafe
+    ended, or that never took off; also the RMS of the thrust F [N] and the torques [N m] asked of the
+    rotors."""
     keys = ("x", "y", "z", "psi_deg", "F", "tau_x", "tau_y", "tau_z")
     if result.diverged or result.pose_lost or result.takeoff_failed:
         return {k: math.inf for k in keys}
     log = result.log
     t = log[:, COL["t"]]
-    m = (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
-    if not m.any():
-        raise ValueError(f"no samples in the window {window} (flight lasted {t[-1]:.1f} s)")
-
-    def rms(v: np.ndarray) -> float:
-        return float(np.sqrt(np.mean(v[m] ** 2)))
-
-    out = {a: rms(log[:, COL[a]] - log[:, COL[a + "_d"]]) for a in ("x", "y", "z")}
-    dpsi = (log[:, COL["psi"]] - log[:, COL["psi_d"]] + math.pi) % (2 * math.pi) - math.pi
-    out["psi_deg"] = math.degrees(rms(dpsi))
+    out = tracking_scores(t, log[:, [COL[a] for a in ("x", "y", "z", "psi")]],
+                          log[:, [COL[a] for a in ("x_d", "y_d", "z_d", "psi_d")]], window)
+    del out["pos"]
+    m = window_mask(t, window)
     for k in ("F", "tau_x", "tau_y", "tau_z"):
-        out[k] = rms(log[:, COL[k]])
+        out[k] = float(np.sqrt(np.mean(log[m, COL[k]] ** 2)))
     return out
 
 
