@@ -98,3 +98,27 @@ def test_under_the_pose_link_of_an_impairment_file_the_pipeline_matches_its_batc
     assert impaired["x"] > 1.2 * clean["x"]     # the profile matters to the score: agreeing is not trivial
     for axis, ratio in r["ratios"].items():
         assert ratio == pytest.approx(1.0, abs=0.05), (axis, r["ratios"])
+
+
+def test_a_lockstep_flight_and_its_batch_twin_are_one_flight_type_scored_alike(live):
+    """tools.flights.result: the lockstep flight and the batch flight become the same Flight, scored by the one
+    scoring function; the lockstep Flight's score is the live runner's own, and the two flights agree."""
+    from outer_loop.laws import LAWS
+    from outer_loop.references import by_name
+    from sitl.scenario import load_scenario
+    from sitl.vehicle_profile import load_profile
+    from tests.live_harness import LIVE_S, SETTLE_S
+    from tools.flights.batch_flight import FlightSetup, fly as fly_batch
+    from tools.flights.result import of_batch, of_process
+
+    lock = of_process(live["grnn"], "lockstep", "grnn", "lemniscate")
+    batch = of_batch(fly_batch(FlightSetup(load_profile("qball2"), load_scenario("lab"), LAWS["grnn"].default_gains,
+                                           by_name("lemniscate"), duration_s=LIVE_S, settle_s=SETTLE_S)))
+    assert lock.status == batch.status == "flown" and lock.exit_code == batch.exit_code == 0
+    assert lock.gain_set == batch.gain_set == "grnn_stable"
+    window = (10.0, LIVE_S)
+    for axis in ("x", "y", "z", "psi_deg"):
+        assert lock.scores(window)[axis] == pytest.approx(live["grnn"]["score"][axis], rel=1e-9)
+        assert lock.scores(window)[axis] == pytest.approx(batch.scores(window)[axis], rel=0.05)
+    assert lock.commands.shape[1] == batch.commands.shape[1] == 5
+    assert "planned_land" in lock.failsafes and batch.failsafes == {"planned_land": 1}
