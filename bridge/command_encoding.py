@@ -90,37 +90,39 @@ class NormalizedEncoder:
         self.scale = scale
         self.climb = climb
         self.tilt_max_rad = tilt_max_rad
-        self._scale = scale_array(scale, climb, tilt_max_rad)
-        self._yaw = np.array([wrap_angle(yaw0_rad)])
-        self._fields = np.zeros(WIRE_SIZE)
-        self._sent = np.zeros(3)
+        # The arrays the compiled encoders work on (outer_loop.cycle_step takes them as they are): the scale
+        # (SCALE_*), the yaw target, the wire fields of the last command, what it asked (phi, theta, zdot).
+        self.scale_array = scale_array(scale, climb, tilt_max_rad)
+        self.yaw = np.array([wrap_angle(yaw0_rad)])
+        self.fields = np.zeros(WIRE_SIZE)
+        self.asked = np.zeros(3)
         self._extra = np.zeros(3)
 
     @property
     def yaw_target(self) -> float:
-        return float(self._yaw[0])
+        return float(self.yaw[0])
 
     @property
     def sent(self) -> tuple[float, float, float]:
         """What was last asked of the vehicle: (phi, theta, zdot), the climb limited to its scale."""
-        return float(self._sent[0]), float(self._sent[1]), float(self._sent[2])
+        return float(self.asked[0]), float(self.asked[1]), float(self.asked[2])
 
     def reset_yaw(self, yaw_rad: float) -> None:
-        self._yaw[0] = wrap_angle(yaw_rad)
+        self.yaw[0] = wrap_angle(yaw_rad)
 
     def encode(self, u, dt: float, extra=(0.0, 0.0, 0.0)) -> attitude_target.AttitudeTarget:
         """The SET_ATTITUDE_TARGET fields for u (+ extra: d_phi, d_theta, d_zdot), advancing the yaw target by
         dt; the lean clamped to the vehicle's tilt limit."""
         self._extra[:] = extra
-        if not encode_normalized(self._scale, np.asarray(u, dtype=float), self._extra, dt, self._yaw,
-                                 self._fields, self._sent):
+        if not encode_normalized(self.scale_array, np.asarray(u, dtype=float), self._extra, dt, self.yaw,
+                                 self.fields, self.asked):
             raise NonFiniteCommand(f"non-finite command {list(u)}")
-        return attitude_target.AttitudeTarget.of_fields(0, self._fields)
+        return attitude_target.AttitudeTarget.of_fields(0, self.fields)
 
     def climb_level(self, climb_m_s: float) -> attitude_target.AttitudeTarget:
         """Level, yaw held, this climb rate: what a take-off asks for before the vehicle has left the ground."""
-        encode_level_climb(self._scale, climb_m_s, self._yaw, self._fields, self._sent)
-        return attitude_target.AttitudeTarget.of_fields(0, self._fields)
+        encode_level_climb(self.scale_array, climb_m_s, self.yaw, self.fields, self.asked)
+        return attitude_target.AttitudeTarget.of_fields(0, self.fields)
 
     def level(self) -> attitude_target.AttitudeTarget:
         """Level, zero climb, yaw held: the failsafe setpoint."""

@@ -44,6 +44,16 @@ def signature_counts(packages=PACKAGES) -> dict[str, int]:
     return {name: len(d.overloads) for name, d in project_kernels(packages).items()}
 
 
+def entry_point(kernel: Dispatcher, args: tuple):
+    """The compiled specialization of `kernel` for these arguments' types (compiled now if it is not yet),
+    to call directly from a loop: a call through the dispatcher types every argument first, which for the
+    outer loop's cycle (tuples of records holding arrays) cost 98 us a call against 7 us here."""
+    sig = tuple(kernel.typeof_pyval(a) for a in args)
+    if sig not in kernel.overloads:
+        kernel.compile(sig)
+    return kernel.overloads[sig].entry_point
+
+
 class KernelWatch:
     """The project's kernels' signature counts at a moment (the loop's start), and what was added since."""
 

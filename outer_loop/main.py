@@ -48,12 +48,12 @@ import numpy as np
 
 from bridge import cli, mavlink_signing, plan_epoch
 from bridge.actuator_target import DirectScale
-from bridge.attitude_target import ClimbScale
-from bridge.command_encoding import CommandScale, NonFiniteCommand, NormalizedEncoder, encode_direct
+from bridge.attitude_target import AttitudeTarget, ClimbScale
+from bridge.command_encoding import CommandScale, NormalizedEncoder
 from bridge.config import Num, Text, check, load_toml
 from bridge.identities import SYSTEM_IDS
 from bridge.keys import VehicleKeys
-from bridge.kernel_watch import KernelWatch, OverrunWarning
+from bridge.kernel_watch import KernelWatch, OverrunWarning, entry_point
 from bridge.clock import SYSTEM
 from bridge.realtime import (LOOP_JITTER_STREAM, DeadlineClock, add_cpu_latency_arg, aligned_start_ns,
                              on_stop_signals, percentiles, request_realtime)
@@ -61,12 +61,15 @@ from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, declare
 from outer_loop.commander import GUIDED_NOGPS, LAND as LAND_MODE, Commander, Refused, VehicleLost
 from outer_loop.cycle import (DISARMED, DONE, EXIT_DISARMED, EXIT_FAILED_AFTER_ARMING, EXIT_FLOWN,
                               EXIT_MODE_TAKEN, EXIT_NO_POSES, EXIT_REFUSED, EXIT_VEHICLE_LOST,
-                              HOLD, LAND_NOW, LAW, LEVEL, LOST_POSE_S, MODE_CHANGED, NONE, PARAM_CHANGED, STALE_POSE_S,
-                              STOP, TAKEOFF, TRACK, WAIT, decide, exit_code, pose_usable)
+                              LAND_NOW, LAW, LEVEL, LOST_POSE_S, MODE_CHANGED, NONE, PARAM_CHANGED, STALE_POSE_S,
+                              STOP, exit_code)
+from outer_loop.cycle_step import (ACTION, FAILSAFE, FLAGS, INVALID_ENCODING, OUT_SIZE as CYCLE_OUT_SIZE, PHASE, SENT,
+                                   SENT_CLIMB, SENT_LEVEL, SENT_NOTHING, cycle_step)
 from outer_loop.estimator import PoseEstimator, load_estimator
 from outer_loop.flight_log import FAILSAFES, PHASES, FlightLogWriter, read_log
 from outer_loop.flight_plan import TAKEOFF_TIMEOUT_S, FlightPlan
-from outer_loop.laws import LAWS, NORMALIZED, Law
+from outer_loop.laws import DIRECT, LAWS, NORMALIZED, Law
+from outer_loop.laws.dispatch import slots
 from outer_loop.laws.common import STATE_SIZE
 from outer_loop.pose_input import RING as POSE_RING, PoseInput
 from outer_loop import identify
@@ -83,7 +86,6 @@ LAND_WAIT_S = 30.0
 START_POSES = 10            # consistent poses needed before arming
 START_POSE_TIMEOUT_S = 10.0
 CLOCK_POSES = 30            # poses the clock offset is measured over (--pose-clock stream): the fastest arrival
-_NO_REFERENCE = np.zeros(12)
 
 
 class FlightRefused(RuntimeError):
@@ -240,6 +242,7 @@ class OuterLoop:
         self.clock = clock
         key = mavlink_signing.key_from_args(args)
         self.profile = self.law = self.estimator = None
+        self.direct_scale: DirectScale | None = None   # the vehicle's, for a direct law (_build_encoding)
         if args.vehicle != AUTO_PROFILE:     # else: once the vehicle's parameters have told which
             self._configure(load_vehicle_scale(args.vehicle))
         self.trajectory = by_name(args.trajectory)
@@ -309,8 +312,7 @@ class OuterLoop:
                                takeoff_timeout_s=self.args.takeoff_timeout_s, climb_request=not direct)
         # Compile (or load from numba's cache) every kernel the cycle can call, on throwaway copies, so that
         # the loop never stalls for it (outer_loop.rehearsal; the loop's kernel watch checks it did).
-        rehearse(self.law, self.estimator, self.plan, self.encoder, self.direct_scale if direct else None,
-                 self.args.rate)
+        rehearse(self.law, self.estimator, self.plan, self.encoder, self.enc_direct(), self.args.rate)
         self.log = FlightLogWriter(self.args.log, {
             "scheme": self.law.name, "gain_set": self.law.gain_set, "trajectory": self.trajectory.name,
             "rate_hz": self.args.rate, "takeoff": "closed on the measured position", "duration_s": self.args.duration,
@@ -364,6 +366,12 @@ class OuterLoop:
                                     f": the vehicle reports {', '.join(missing) or 'QB_DIRECT_ENABLE = 0'}")
             self.direct_scale = DirectScale(p["QB_DIR_F_MAX"], (p["QB_DIR_TRP_MAX"],) * 2 + (p["QB_DIR_TY_MAX"],))
         self.flown_params = dict(p)
+
+    def enc_direct(self) -> np.ndarray:
+        """The vehicle's direct full scale (thrust [N], roll, pitch, yaw torque [N m]) as the cycle kernel takes
+        it (ones for a normalized law, which never encodes controls)."""
+        ds = self.direct_scale
+        return np.array([ds.thrust_max_n, *ds.torque_max_nm] if ds is not None else [1.0] * 4, dtype=float)
 
     def _check_profile_params(self, p: dict, prof: dict) -> None:
         """The vehicle's parameters the profile's figures (and the gain sets analysed on them) depend on.
@@ -458,6 +466,13 @@ class OuterLoop:
         next_land_command = 0.0
         next_status = 0.0
         est = np.zeros(8)
+        # What the cycle kernel works on: the law as the compiled dispatch takes it, the encoder's own arrays.
+        law_id, law_gains, law_mem = slots(self.law)
+        enc = self.encoder
+        enc_direct = self.enc_direct()
+        extra, ref_now, cmd, values = np.zeros(3), np.zeros(12), np.zeros(4), np.zeros(4)
+        out = np.zeros(CYCLE_OUT_SIZE, dtype=np.int64)
+        step = None   # cycle_step's compiled specialization, taken at the first cycle
         row = self.log.row
         overruns = OverrunWarning("outer-loop", KernelWatch(("outer_loop", "bridge")))
         code = EXIT_FLOWN
@@ -478,27 +493,28 @@ class OuterLoop:
                 now = timebase.time()
                 est, age = self.estimator.output(now)
                 t = (t0 - t_plan0) / 1e9
-                if t >= 0.0 and pose_usable(age, args.lost_pose_s):
-                    plan.advance(t, est[0:3], est[4:7])    # the take-off waits for the vehicle to follow
-                plan_phase = PHASES.index(plan.phase(t)) if t >= 0.0 else WAIT
-                cmd = None
-                lifting = plan_phase == TAKEOFF and plan.on_ground and not direct
-                if landing_cause < 0 and TAKEOFF <= plan_phase <= HOLD and pose_usable(age, args.lost_pose_s) \
-                        and not lifting:
-                    ref_now = plan.reference(t)
-                    state[0:8] = est
-                    if direct:   # only the direct-torque laws close an attitude loop here
-                        att = c.attitude_w()
-                        if att is not None:
-                            state[8:14] = att
-                    cmd = self.law.step(state, ref_now, dt)
+                state[0:8] = est
+                if direct:   # only the direct-torque laws close an attitude loop here
+                    att = c.attitude_w()
+                    if att is not None:
+                        state[8:14] = att
+                if args.identify and t >= 0.0 and plan.phase(t) == "track":
+                    extra[:] = identify.excitation(plan.trajectory_time(t))
                 else:
-                    ref_now = _NO_REFERENCE
-                phase, failsafe, action = decide(
-                    plan_phase, age, args.stale_pose_s, args.lost_pose_s, cmd is None or cmd.valid,
-                    c.telemetry_gap(), direct, c.armed, landing_cause, taken_over, bool(c.changed_params),
-                    self.stop_signal is not None, args.shadow)
-                kind, values = -1, (0.0, 0.0, 0.0, 0.0)
+                    extra[:] = 0.0
+                # The cycle, the one kernel the batch flight flies too (outer_loop.cycle_step).
+                # (every scalar of the type outer_loop.rehearsal compiled it for; its compiled specialization
+                # called directly, bridge.kernel_watch.entry_point)
+                cycle_args = (law_id, law_gains, law_mem, self.law.command_kind, plan.data, self.trajectory, float(t),
+                              float(dt), 1.0 / args.rate, state, float(age), float(args.stale_pose_s),
+                              float(args.lost_pose_s), bool(c.telemetry_gap()), bool(c.armed), int(landing_cause),
+                              bool(taken_over), bool(c.changed_params), self.stop_signal is not None,
+                              bool(args.shadow), enc.scale_array, enc_direct, enc.yaw, extra, ref_now, cmd, values,
+                              enc.fields, enc.asked, out)
+                if step is None:
+                    step = entry_point(cycle_step, cycle_args)
+                step(*cycle_args)
+                phase, failsafe, action, kind = int(out[PHASE]), int(out[FAILSAFE]), int(out[ACTION]), int(out[SENT])
                 if action == LAND_NOW:
                     mono = timebase.monotonic()
                     if landing_cause < 0:
@@ -511,25 +527,21 @@ class OuterLoop:
                     if mono >= next_land_command and c.custom_mode != LAND_MODE:
                         c.land()   # repeated each second until the heartbeat says LAND: a command can be lost
                         next_land_command = mono + 1.0
-                elif action == LEVEL:
+                elif failsafe != NONE and action in (LEVEL, LAW, STOP) and (action != STOP or landing_cause < 0):
                     self._count(FAILSAFES[failsafe])
-                    kind, values = self._send_level()
-                elif action == LAW:
-                    if failsafe != NONE:
-                        self._count(FAILSAFES[failsafe])
-                    if lifting:   # on the ground: a plain climb request, the law not stepped
-                        kind, values = self._send_climb(plan.liftoff_climb(t, self.encoder.climb.up_m_s))
+                if out[FLAGS] & INVALID_ENCODING:
+                    self._count("invalid_command")
+                if kind != SENT_NOTHING and not args.shadow:
+                    if kind == DIRECT:
+                        c.send_direct(enc.fields)
                     else:
-                        extra = identify.excitation(plan.trajectory_time(t)) if args.identify and phase == TRACK \
-                            else (0.0, 0.0, 0.0)
-                        kind, values = self._send(cmd, extra)
-                elif action == STOP and landing_cause < 0 and failsafe != NONE:
-                    self._count(FAILSAFES[failsafe])
+                        c.send_attitude_target(AttitudeTarget.of_fields(0, enc.fields))
+                    self.sent += kind != SENT_LEVEL
                 t_out = timebase.monotonic_ns()
                 overruns.check(t_out - t0, t_out, lambda p=phase, t=t: f"in {PHASES[p]} at plan time {t:.3f} s")
                 self.in_out_us.append((t_out - t0) / 1e3)
                 self.recent_in_out_us.append(self.in_out_us[-1])
-                sent = self.encoder.sent if kind in (NORMALIZED, -2, -3) else (0.0, 0.0, 0.0)
+                sent = enc.sent if kind in (NORMALIZED, SENT_LEVEL, SENT_CLIMB) else (0.0, 0.0, 0.0)
                 att = c.attitude_w() if args.identify else None   # logged for the identification only
                 row[:] = (t, plan.trajectory_time(t), now, phase, *est, *ref_now[0:4], kind,
                           *values, age * 1e3 if math.isfinite(age) else -1.0, self.latest_seq,
@@ -555,36 +567,6 @@ class OuterLoop:
             self.final = {"timing": clock.stats.summary() | overruns.summary(), "scheduling": sched.describe()}
         self._status("done", "none", est, np.zeros(12), clock, sched)
         return code
-
-    def _send(self, cmd, extra=(0.0, 0.0, 0.0)) -> tuple[int, tuple]:
-        """Encode and send (in shadow: encode only, so the encoder's state runs as it would)."""
-        try:
-            if cmd.kind == NORMALIZED:
-                msg = self.encoder.encode(cmd.values, 1.0 / self.args.rate, extra)
-                if not self.args.shadow:
-                    self.commander.send_attitude_target(msg)
-            else:
-                controls = encode_direct(cmd.values, self.direct_scale)
-                if not self.args.shadow:
-                    self.commander.send_direct(controls)
-        except NonFiniteCommand:
-            self._count("invalid_command")
-            return self._send_level()
-        self.sent += not self.args.shadow
-        return cmd.kind, tuple(float(v) for v in cmd.values)
-
-    def _send_climb(self, climb_m_s: float) -> tuple[int, tuple]:
-        msg = self.encoder.climb_level(climb_m_s)
-        if not self.args.shadow:
-            self.commander.send_attitude_target(msg)
-        self.sent += not self.args.shadow
-        return -3, (0.0, 0.0, climb_m_s, 0.0)
-
-    def _send_level(self) -> tuple[int, tuple]:
-        level = self.encoder.level()
-        if not self.args.shadow:
-            self.commander.send_attitude_target(level)
-        return -2, (0.0, 0.0, 0.0, 0.0)
 
     def emergency_land(self, why: str) -> None:
         """After arming, on anything unexpected: the level setpoint, then LAND, a few times (a frame can be

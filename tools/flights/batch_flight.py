@@ -46,28 +46,28 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from bridge.actuator_target import decode_controls, encode_controls
+from bridge.actuator_target import decode_controls
 from bridge.attitude_target import (ACCEPTED as ATTITUDE_ACCEPTED, TARGET_SIZE, WIRE_SIZE, ClimbScale, decode_fields,
                                     to_wire_float32)
-from bridge.command_encoding import SCALE_UP, CommandScale, encode_level_climb, encode_normalized, scale_array
+from bridge.command_encoding import CommandScale, scale_array
 from bridge.delay_line import delay_pop, delay_push, new_delay_line
+from bridge.frames import yaw_of_quat
 from bridge.impairment import Impairment, LinkDrawStream, rate_capped
 from bridge.realtime import LOOP_JITTER_STREAM
+from outer_loop.cycle import LAND_NOW, LOST_POSE_S, PLANNED_LAND, STALE_POSE, STALE_POSE_S, WAIT
+from outer_loop.cycle_step import ACTION, FAILSAFE, FLAGS, LAW_INVALID, OUT_SIZE as CYCLE_OUT_SIZE, PHASE, SENT, \
+    cycle_step
 from outer_loop.estimator import (ACCEPTED, EstimatorParams, accel_bound, estimator_output, estimator_update,
                                   load_estimator, new_memory)
-from outer_loop.cycle import (HOLD, LAND_NOW, LEVEL, LOST_POSE_S, PLANNED_LAND, STALE_POSE, STALE_POSE_S, TAKEOFF,
-                              WAIT, decide, pose_usable)
-from outer_loop.flight_plan import (HOLD_S, TAKEOFF_TIMEOUT_S, liftoff_climb, new_plan, plan_advance,
-                                    plan_on_ground, plan_phase, plan_reference, plan_start, plan_takeoff_failed,
-                                    trajectory_time)
+from outer_loop.flight_plan import HOLD_S, TAKEOFF_TIMEOUT_S, new_plan, plan_start, plan_takeoff_failed, \
+    trajectory_time
 from outer_loop.laws import Law
-from outer_loop.laws.dispatch import law_step, slots
-from outer_loop.laws.common import NORMALIZED, STATE_SIZE
-from outer_loop.references import Reference, reference_at
-from bridge.frames import yaw_of_quat
+from outer_loop.laws.common import DIRECT as DIRECT_KIND, NORMALIZED, STATE_SIZE
+from outer_loop.laws.dispatch import slots
+from outer_loop.references import Reference
 from sitl.ground import ground_contact
-from sitl.mocap_emulator import NEED_DRAWS, POSE_SIZE, capture_frames, frame_due
 from sitl.guided_target import GS_SIZE, NO_VERTICAL, armed_step, guided_hold, guided_set, setpoint_timed_out
+from sitl.mocap_emulator import NEED_DRAWS, POSE_SIZE, capture_frames, frame_due
 from sitl.params import ParamStore, climb_scale, direct_scale, vehicle_params
 from sitl.rigid_body import euler_and_rates, hover_state
 from sitl.scenario import Scenario
@@ -118,6 +118,8 @@ def _fly(law_id, law_gains, law_mem, command_kind,
     targets = np.zeros(4)
     meas = np.zeros(4)
     zero3 = np.zeros(3)
+    values = np.zeros(4)
+    cycle_out = np.zeros(CYCLE_OUT_SIZE, dtype=np.int64)
     # The outer loop's encoder: its yaw target, the wire fields of this cycle, what it asked (phi, theta, zdot).
     yaw_target = np.zeros(1)
     fields = np.zeros(WIRE_SIZE)
@@ -137,7 +139,6 @@ def _fly(law_id, law_gains, law_mem, command_kind,
     pose_seq = np.zeros(pose_capture.shape[0], dtype=np.int64)
     n_frames = mocap_latency.shape[0]
     dt_control = dt * control_divider
-    climb_max = enc_scale[SCALE_UP]
     ground_z = x[2]
     landed = True
     started = False
@@ -181,38 +182,22 @@ def _fly(law_id, law_gains, law_mem, command_kind,
                 plan_start(plan, start_w, command_kind == NORMALIZED)
                 yaw_target[0] = start_w[3]   # live: the encoder's yaw target starts at the start pose's
                 started = True
-            usable = pose_usable(age, lost_pose_s)
-            if usable:
-                plan_advance(plan, tp, est[0:3], est[4:7])   # the take-off waits for the vehicle to follow
-            plan_ph = plan_phase(plan, tp)
-            if plan_reference(plan, plan_ph, r12):
-                reference_at(ref, trajectory_time(plan, tp), r12)
-            lifting = plan_ph == TAKEOFF and plan_on_ground(plan) and command_kind == NORMALIZED
-            ok = True
-            if TAKEOFF <= plan_ph <= HOLD and usable and not lifting:
-                ok = law_step(law_id, law_gains, law_mem, est, r12, dt_control, cmd)
-                if not ok:
-                    counters[4] += 1
-            phase, failsafe, action = decide(plan_ph, age, stale_pose_s, lost_pose_s, ok, False,
-                                             command_kind != NORMALIZED, True, -1, False, False, False, False)
-            if action == LAND_NOW:   # LAND takes over: the flight is over (planned, or the pose was lost)
+            # The live process's cycle, the one kernel (outer_loop.cycle_step); the vehicle always armed and
+            # in our mode here, its telemetry never silent.
+            cycle_step(law_id, law_gains, law_mem, command_kind, plan, ref, tp, dt_control, dt_control, est, age,
+                       stale_pose_s, lost_pose_s, False, True, -1, False, False, False, False,
+                       enc_scale, enc_direct, yaw_target, zero3, r12, cmd, values, fields, asked, cycle_out)
+            phase, failsafe = cycle_out[PHASE], cycle_out[FAILSAFE]
+            if cycle_out[FLAGS] & LAW_INVALID:
+                counters[4] += 1
+            if cycle_out[ACTION] == LAND_NOW:   # LAND takes over: the flight is over (planned, or the pose was lost)
                 if failsafe != PLANNED_LAND:
                     return i + 1, POSE_LOST
                 return i + 1, TAKEOFF_FAILED if plan_takeoff_failed(plan) else DONE
             if failsafe == STALE_POSE:
                 counters[7] += 1
-            # The outer loop's encoder, then the wire (float32 fields), as outer-loop sends them.
-            wire = _WIRE_ATTITUDE
-            if action == LEVEL:   # failsafe: a level setpoint through the vehicle's own attitude loop, any law
-                encode_level_climb(enc_scale, 0.0, yaw_target, fields, asked)
-            elif lifting:   # on the ground: a plain climb request, the law not stepped
-                encode_level_climb(enc_scale, liftoff_climb(tp, climb_max), yaw_target, fields, asked)
-            elif command_kind == NORMALIZED:
-                if not encode_normalized(enc_scale, cmd, zero3, dt_control, yaw_target, fields, asked):
-                    encode_level_climb(enc_scale, 0.0, yaw_target, fields, asked)
-            else:
-                encode_controls(cmd[0], cmd[1], cmd[2], cmd[3], enc_direct[0], enc_direct[1:4], fields)
-                wire = _WIRE_CONTROLS
+            # the wire (float32 fields), as outer-loop sends them
+            wire = _WIRE_CONTROLS if cycle_out[SENT] == DIRECT_KIND else _WIRE_ATTITUDE
             to_wire_float32(fields)
             # The command link: the setpoint reaches the vehicle cmd_delay later, or never.
             slot = -1 if cmd_lost[cycle] else delay_push(c_due, c_order, c_used, c_count, t + cmd_delay[cycle])
