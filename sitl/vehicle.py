@@ -81,6 +81,19 @@ def vehicle_step(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps
     return mass
 
 
+@njit(cache=True)
+def vehicle_step_on_floor(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps, s, ground_z, landed):
+    """vehicle_step over a floor at ground_z (sitl.ground): returns whether the vehicle rests on it after the
+    step. A vehicle that rested on it before and after keeps its x, y (static friction: resting skids do not
+    creep). The one form of it: the live Vehicle and the batch flight both call it."""
+    x0, y0 = x[0], x[1]
+    vehicle_step(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps, s)
+    now = ground_contact(x, ground_z)
+    if landed and now:
+        x[0], x[1] = x0, y0
+    return now
+
+
 class Vehicle:
     """A simulated vehicle with its own state; step() advances it by one period.
 
@@ -111,15 +124,13 @@ class Vehicle:
         self._still = np.zeros(3)
 
     def step(self, cmd, kind: int = TARGETS, imu_noise=None, wind_w=None) -> None:
-        xy = self.x[0:2].copy()
-        vehicle_step(self.plant, self.ep, self.dp, self.x, self.t, np.asarray(cmd, dtype=float), kind,
-                     self._quiet if imu_noise is None else imu_noise,
-                     self._still if wind_w is None else wind_w, self.dt, self.substeps, self.scratch)
-        if self.ground_z is not None:
-            was_landed = self.landed
-            self.landed = ground_contact(self.x, self.ground_z)
-            if was_landed and self.landed:
-                self.x[0:2] = xy   # static friction: resting skids do not creep
+        inputs = (self.plant, self.ep, self.dp, self.x, self.t, np.asarray(cmd, dtype=float), kind,
+                  self._quiet if imu_noise is None else imu_noise, self._still if wind_w is None else wind_w,
+                  self.dt, self.substeps, self.scratch)
+        if self.ground_z is None:
+            vehicle_step(*inputs)
+        else:
+            self.landed = bool(vehicle_step_on_floor(*inputs, float(self.ground_z), bool(self.landed)))
         self.t += self.dt
 
     def euler(self) -> np.ndarray:

@@ -65,14 +65,13 @@ from outer_loop.laws import Law
 from outer_loop.laws.common import DIRECT as DIRECT_KIND, NORMALIZED, STATE_SIZE
 from outer_loop.laws.dispatch import slots
 from outer_loop.references import Reference
-from sitl.ground import ground_contact
 from sitl.guided_target import GS_SIZE, NO_VERTICAL, armed_step, guided_hold, guided_set, setpoint_timed_out
 from sitl.mocap_emulator import NEED_DRAWS, POSE_SIZE, capture_frames, frame_due
 from sitl.params import ParamStore, climb_scale, direct_scale, vehicle_params
 from sitl.rigid_body import euler_and_rates, hover_state
 from sitl.scenario import Scenario
 from sitl.sensors import MocapDraws, draw_imu, draw_mocap_frames
-from sitl.vehicle import DIRECT, new_scratch, vehicle_step
+from sitl.vehicle import DIRECT, new_scratch, vehicle_step_on_floor
 from sitl.vehicle_profile import VehicleProfile
 from sitl.vertical_controller import new_vertical_state, vertical_controller_of
 from sitl.wind import DrydenWind
@@ -254,12 +253,8 @@ def _fly(law_id, law_gains, law_mem, command_kind,
         # The scenario's events count from the trajectory's zero (as sitl times them from the plan's), or
         # from the simulation's (event_clock = "simulation").
         t_events = (trajectory_time(plan, tp) if started else -plan.times[0]) if events_on_trajectory else t
-        was_landed = landed
-        x0, y0 = x[0], x[1]
-        vehicle_step(plant, ep, dp, x, t_events, targets, vehicle_kind, imu_noise[i], wind[i], dt, substeps, s)
-        landed = ground_contact(x, ground_z)
-        if was_landed and landed:   # static friction: resting skids do not creep (sitl.vehicle.Vehicle)
-            x[0], x[1] = x0, y0
+        landed = vehicle_step_on_floor(plant, ep, dp, x, t_events, targets, vehicle_kind, imu_noise[i], wind[i], dt,
+                                       substeps, s, ground_z, landed)
 
         if row_index >= 0:  # what the embedded controller asked of the rotors at t
             for k in range(4):
