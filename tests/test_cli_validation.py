@@ -74,18 +74,22 @@ def test_an_exception_after_arming_levels_and_lands_the_vehicle_then_exits_8(mon
     outer loop sends the level setpoint and LAND, exits 8, and the vehicle lands and disarms itself."""
     from pymavlink import mavutil
 
-    from outer_loop.laws import Law
+    import outer_loop.main
     from tools.flights.lockstep import LockstepFlight
 
-    real_step = Law.step
+    real_entry_point = outer_loop.main.entry_point
     calls = [0]
 
-    def step(self, *a):
-        calls[0] += 1
-        if calls[0] > 3000:   # about 2 s of the trajectory at 500 Hz, after the take-off's
-            raise RuntimeError("a bug met in flight")
-        return real_step(self, *a)
-    monkeypatch.setattr(Law, "step", step)
+    def entry_point(kernel, args):   # the loop's cycle (outer_loop.cycle_step), failing 2 s into the trajectory
+        step = real_entry_point(kernel, args)
+
+        def failing(*a):
+            calls[0] += 1
+            if calls[0] > 5000:   # about 2 s of the trajectory at 500 Hz, after the take-off's and settle's
+                raise RuntimeError("a bug met in flight")
+            return step(*a)
+        return failing
+    monkeypatch.setattr(outer_loop.main, "entry_point", entry_point)
     tlog = tmp_path / "sitl.tlog"
     flight = LockstepFlight(("--warmup", "0.5", "--tlog", str(tlog)),
                             ("--scheme", "ecpd", "--trajectory", "hover", "--settle", "0.5", "--duration", "20",

@@ -86,3 +86,27 @@ def test_a_scheme_the_paper_did_not_fly_gets_no_paper_column_and_no_bracketed_p_
     assert "paper ECPD" in head and "paper AMRC_EMBEDDED" not in head
     p_imp = next(line for line in table.splitlines() if line.startswith("  AMRC_EMBEDDED:amrc_embedded_paper"))
     assert "(" not in p_imp and "-100.0" in p_imp    # twice ECPD's error: -100 %, no paper figure beside it
+
+
+def test_a_table_cell_says_what_happened_to_a_flight_without_a_score():
+    """A run that never took off, lost its pose or diverged is named in its cells (not 'diverged' for all,
+    nor a 'nan' P_imp%); one that stayed bounded off its trajectory keeps its score, marked."""
+    import math
+
+    from tools.study.experiment import SUMMARY_KEYS, Scheme, format_table, summarize
+
+    schemes = [Scheme("ecpd", "ecpd_paper", "ecpd_paper"), Scheme("grnn", "grnn_stable", "grnn_stable"),
+               Scheme("annc", "annc_paper", "annc_paper")]
+    fail = {"takeoff_failed": False, "pose_lost": False, "diverged": False}
+
+    def row(s, scores, **how):
+        return {"experiment": "circle", "scheme": s.label, **fail, **how, **{k: scores for k in SUMMARY_KEYS}}
+
+    rows = [row(schemes[0], math.inf, takeoff_failed=True), row(schemes[1], 0.3, lost_track=True),
+            row(schemes[2], math.inf, pose_lost=True)]
+    table = format_table(summarize(rows), schemes, "circle", "lab")
+    x_row = next(line for line in table.splitlines() if line.startswith("x~"))
+    assert "never took off" in x_row and "lost the pose" in x_row and "0.3000 (lost the track)" in x_row
+    assert "diverged" not in x_row
+    p_imp = "\n".join(line for line in table.splitlines() if line.startswith("  GRNN") or line.startswith("  ANNC"))
+    assert "nan" not in p_imp and "n/a" in p_imp   # the baseline never took off: no improvement to state

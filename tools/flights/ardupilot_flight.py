@@ -47,7 +47,7 @@ from bridge.lab import runbook
 from bridge.mavlink_v2 import mavutil
 from outer_loop.flight_log import COL, PHASES, read_log
 from outer_loop.references import by_name
-from tools.flights.live_experiment import ROOT, TruthRecorder, free_port, score, score_window, stop_process
+from tools.flights.live_experiment import ROOT, TruthRecorder, free_port, run_label, score, score_window, stop_process
 
 LAYOUTS = ("gps", "mocap")
 SIM_STAND_INS = {"gps": {}, "mocap": {"SIM_GPS1_ENABLE": 0}}
@@ -217,7 +217,7 @@ def fly(binary: Path, layout: str, scheme: str, out: Path, trajectory: str = "le
             start("vision_forwarder", [sys.executable, "-m", "bridge.lab.vision_forwarder", "--mavlink",
                                        f"udpin:127.0.0.1:{ports['vision']}", "--rate-hz", "50", "--zenoh-connect",
                                        zen, "--report", str(out / "vision_forwarder.json")])
-        log_path = out / f"outer-{scheme}-{trajectory}.qblog"
+        log_path = out / f"outer-{run_label(scheme, trajectory)}.qblog"
         outer_cmd = [sys.executable, "-m", "outer_loop.main", "--scheme", scheme, "--trajectory", trajectory,
                      "--mavlink", f"udpin:127.0.0.1:{ports['outer']}", "--zenoh-connect", zen,
                      "--duration", str(duration), "--log", str(log_path), "--arm-timeout-s", "120",

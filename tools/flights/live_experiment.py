@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import re
 import signal
 import socket
 import subprocess
@@ -43,6 +44,14 @@ IMPAIRED_KEY = "impaired/qball2_0/mocap/pose"
 # publish_to_decode_ms): at 0.8 ms over a tenth of the poses waited a further cycle (p90 2.65 ms), at 1.2 ms
 # fewer than a tenth (p90 1.2 ms), and 99.5 % of the ticks still read exactly one setpoint.
 CYCLE_OFFSET_S = 0.0012
+
+
+def run_label(scheme: str, trajectory: str) -> str:
+    """What a flight's files are named after: the scheme and the trajectory's name (a file's stem, never its
+    path: a trajectory given as dir/file.toml or /abs/file.csv names its files file), in [A-Za-z0-9_.-]."""
+    name = trajectory if "/" not in trajectory and not trajectory.endswith((".toml", ".csv")) \
+        else Path(trajectory).stem
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", f"{scheme}-{name}")
 
 
 def free_port() -> int:
@@ -207,9 +216,10 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     jitter = ("--loop-jitter-s", str(imp.loop_jitter_s)) if imp is not None and imp.loop_jitter_s > 0 else ()
     natnet = free_port() if layout == "hardware" else None
     hardware = ("--natnet", f"127.0.0.1:{natnet}", "--no-zenoh-poses") if natnet else ()
-    sitl_log = open(out / f"sitl-{scheme}-{trajectory}.log", "w")
+    label = run_label(scheme, trajectory)
+    sitl_log = open(out / f"sitl-{label}.log", "w")
     truth = None
-    log_path = out / f"outer-{scheme}-{trajectory}.qblog"
+    log_path = out / f"outer-{label}.qblog"
     vehicle_url = f"tcp:127.0.0.1:{mav}"
     on_sigterm = started.stopping_on_sigterm()
     on_sigterm.__enter__()
@@ -217,7 +227,7 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     try:
         sitl = started.start([sys.executable, "-m", "sitl.main", "--scenario", scenario, "--seed", str(seed),
                               "--mavlink", f"tcpin:127.0.0.1:{mav}", "--zenoh-listen", endpoint,
-                              "--report", str(out / f"sitl-{scheme}-{trajectory}.json"), *direct, *jitter,
+                              "--report", str(out / f"sitl-{label}.json"), *direct, *jitter,
                               *hardware, *latency, *extra_sitl],
                              stdout=sitl_log, stderr=subprocess.STDOUT)
         _wait_port(mav, sitl)
@@ -252,7 +262,8 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
         outer = started.start([sys.executable, "-m", "outer_loop.main", "--scheme", scheme, "--trajectory", trajectory,
                                "--mavlink", vehicle_url, *pose_args, *jitter, "--align-to-poses", str(CYCLE_OFFSET_S),
                                "--duration", str(duration), "--log", str(log_path), "--seed", str(seed),
-                               *(("--gains", gains) if gains else ()), *latency, *extra_outer],
+                               *(("--gains", gains) if gains else ()), *latency,
+                               "--report", str(out / f"outer-{label}.json"), *extra_outer],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         outer_stdout, outer_stderr = outer.communicate(timeout=duration + 120)
         samples = truth.array()
@@ -265,7 +276,7 @@ def fly_live(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, 
     stolen = stolen_share(ticks_before, cpu_ticks())
     result = {"returncode": outer.returncode, "stdout": outer_stdout, "stderr": outer_stderr,
               "log": str(log_path), "truth": samples}
-    sitl_report_path = out / f"sitl-{scheme}-{trajectory}.json"
+    sitl_report_path = out / f"sitl-{label}.json"
     sitl_report = json.loads(sitl_report_path.read_text()) if sitl_report_path.exists() else None
     result["host"] = host_timing(stolen, sitl_report, log_path)
     if sitl_report is not None:
@@ -408,7 +419,7 @@ def figure(result: dict, trajectory: str, out: Path, title: str) -> Path:
     axes[1].legend(fontsize=7)
     fig.suptitle(title)
     fig.tight_layout()
-    path = out / f"live_{trajectory}.png"
+    path = out / f"live_{run_label('x', trajectory)[2:]}.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -436,14 +447,18 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     out = Path(args.out)
     gains = args.gains or default_gains(load_vehicle_scale(QBALL_PROFILE), args.scheme)
-    print(f"live flight: {args.scheme.upper()}:{gains} on {args.trajectory}, scenario {args.scenario}, "
-          f"seed {args.seed} (take-off, settle, {args.duration:g} s of trajectory, landing) ...", flush=True)
-    try:   # the vehicle (outer-loop) would refuse it too, after connecting; say so before starting anything
-        from sitl.vehicle_profile import load_profile
-        check_feasible(by_name(args.trajectory), load_profile("qball2").values["limits"], args.duration)
-    except ValueError as e:
+    from sitl.scenario import load_scenario
+    from sitl.vehicle_profile import load_profile
+
+    try:   # the files, and the trajectory within the vehicle's limits (outer-loop would refuse it too, after
+        # connecting): said before anything starts
+        trajectory, scenario = by_name(args.trajectory), load_scenario(args.scenario)
+        check_feasible(trajectory, load_profile("qball2").values["limits"], args.duration)
+    except (ValueError, OSError) as e:
         print(f"live-experiment: {e}", file=sys.stderr)
         return 2
+    print(f"live flight: {args.scheme.upper()}:{gains} on {trajectory.name}, scenario {scenario.name}, "
+          f"seed {args.seed} (take-off, settle, {args.duration:g} s of trajectory, landing) ...", flush=True)
     r = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, out, args.gains, args.duration,
                  impairment=args.impairment, layout=args.layout,
                  extra_sitl=tuple(a for url in args.gcs for a in ("--mavlink", url)))
@@ -462,14 +477,14 @@ def main(argv=None) -> int:
     batch = batch_score(gains, args.trajectory, args.scenario, args.seed, args.impairment,
                         duration=args.duration, preflight_s=r.get("plan_zero_sim_s"))
     w0, w1 = score_window(args.duration)
-    print(f"\nExperiment {args.trajectory} - scenario {args.scenario} - seed {args.seed} - RMS over {w0:g}-{w1:g} s"
-          + (f" (the plan started {r['plan_zero_sim_s']:.2f} s after sitl's boot, live and batch)"
+    print(f"\nExperiment {trajectory.name} - scenario {scenario.name} - seed {args.seed} - RMS over {w0:g}-{w1:g} s"
+          + (f" (the plan began at t_sim {r['plan_zero_sim_s']:.2f} s on sitl's clock, live and batch)"
              if "plan_zero_sim_s" in r else ""))
     print(f"{'':12}{'live':>12}{'batch':>12}{'live/batch':>12}")
     for key, name in (("x", "x~ [m]"), ("y", "y~ [m]"), ("z", "z~ [m]"), ("psi_deg", "psi~ [deg]"),
                       ("pos", "pos~ [m]")):
         print(f"{name:12}{live[key]:12.4f}{batch[key]:12.4f}{live[key] / batch[key]:12.2f}")
-    path = figure(r, args.trajectory, out, f"{args.scheme.upper()} ({gains}) live, {args.trajectory}, {args.scenario}")
+    path = figure(r, args.trajectory, out, f"{args.scheme.upper()} ({gains}) live, {trajectory.name}, {scenario.name}")
     print(describe_host(r["host"]))
     print(f"\nlogs: {r['log']}  figure: {path}")
     return 0

@@ -244,7 +244,8 @@ def fly(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, durat
     it, the pose link and the loop jitter; one that impairs the MAVLink links or loads the CPU is refused
     (those need the real-time programs)."""
     from bridge.impairment import load_impairment
-    from tools.flights.live_experiment import CYCLE_OFFSET_S, IMPAIRED_KEY, events_alignment, score, score_window
+    from tools.flights.live_experiment import (CYCLE_OFFSET_S, IMPAIRED_KEY, events_alignment, run_label, score,
+                                              score_window)
     from outer_loop.flight_log import read_log
 
     imp = load_impairment(impairment) if impairment else None
@@ -255,8 +256,9 @@ def fly(scheme: str, trajectory: str, scenario: str, seed: int, out: Path, durat
     direct = ("--direct",) if LAWS[scheme].command_kind == DIRECT else ()   # sitl must accept thrust/torques
     jitter = ("--loop-jitter-s", str(imp.loop_jitter_s)) if imp is not None and imp.loop_jitter_s > 0 else ()
     poses = ("--pose-key", IMPAIRED_KEY) if imp is not None else ()
-    sitl_report = out / f"sitl-{scheme}-{trajectory}.json"
-    log_path = out / f"outer-{scheme}-{trajectory}.qblog"
+    label = run_label(scheme, trajectory)
+    sitl_report = out / f"sitl-{label}.json"
+    log_path = out / f"outer-{label}.qblog"
     flight = LockstepFlight(
         ("--scenario", scenario, "--seed", str(seed), "--report", str(sitl_report), *direct, *jitter, *extra_sitl),
         ("--scheme", scheme, "--trajectory", trajectory, "--duration", str(duration), "--log", str(log_path),

@@ -171,10 +171,35 @@ def ranking(summary: dict, schemes: list, experiment: str, key: str = "pos") -> 
     return [s for _, s in cells], separate
 
 
-def _fmt(mean: float, half: float, n: int) -> str:
+# What happened to a run with no score, in a table cell's words (a cell's counts of each, summarize()).
+_FAILURE_WORDS = (("takeoff_failed", "never took off"), ("pose_lost", "lost the pose"), ("diverged", "diverged"))
+
+
+def _fmt(mean: float, half: float, n: int, cell: dict | None = None) -> str:
+    """A cell: mean ± 95 % CI, or what happened to its runs when some have no score (never took off, lost
+    the pose and landed, diverged: one word when all its failed runs failed alike, else the counts); runs that
+    stayed bounded off their trajectory keep their score and are counted beside it."""
     if not math.isfinite(mean):
-        return "diverged"
-    return f"{mean:.4f}" + (f"±{half:.4f}" if n > 1 else "")
+        causes = [(cell[key], word) for key, word in _FAILURE_WORDS if cell is not None and cell[key]]
+        if not causes:
+            return "diverged"
+        if len(causes) == 1 and (causes[0][0] == n or n == 1):
+            return causes[0][1]
+        return ", ".join(f"{k} {word}" for k, word in causes)
+    text = f"{mean:.4f}" + (f"±{half:.4f}" if n > 1 else "")
+    lost = cell.get("lost_track", 0) if cell is not None else 0
+    if lost:
+        text += " (lost the track)" if n == 1 else f" ({lost} lost the track)"
+    return text
+
+
+def _fmt_improvement(value: float) -> str:
+    """P_imp%: 'n/a' where the baseline has no score, 'failed' where the scheme has none."""
+    if math.isnan(value):
+        return "   n/a"
+    if not math.isfinite(value):
+        return "failed"
+    return f"{value:6.1f}"
 
 
 def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario: str) -> str:
@@ -185,12 +210,15 @@ def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario
     n = summary[(experiment, schemes[0].label)]["x"][2]
     lines = [f"Experiment {experiment} - scenario {scenario} - RMS over 10-35 s"
              + (f" (mean ± 95 % CI over {n} {'draws' if 'ensemble' in scenario else 'seeds'})" if n > 1 else "")]
-    w = max(20, 2 + max(len(s.label) for s in schemes))
+    w = max(20, 2 + max(len(s.label) for s in schemes),
+            2 + max(len(_fmt(*c[key], c)) for c in (summary[(experiment, s.label)] for s in schemes)
+                    for key, _ in TABLE_KEYS + (("pos", ""),)))
     head = f"{'':12}" + "".join(f"{s.label:>{w}}" for s in schemes) + "".join(
         f"{'paper ' + s.law.upper():>12}" for s in laws)
     lines.append(head)
     for key, name in TABLE_KEYS + (("pos", "pos~ [m]"),):
-        line = f"{name:12}" + "".join(f"{_fmt(*summary[(experiment, s.label)][key]):>{w}}" for s in schemes)
+        cells = [summary[(experiment, s.label)] for s in schemes]
+        line = f"{name:12}" + "".join(f"{_fmt(*c[key], c):>{w}}" for c in cells)
         if key != "pos":
             line += "".join(f"{paper[s.law][key]:>12.4f}" for s in laws)
         else:
@@ -206,7 +234,7 @@ def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario
             for key, name in TABLE_KEYS:
                 sim = improvement_percent(summary[(experiment, base.label)][key][0],
                                           summary[(experiment, s.label)][key][0])
-                cell = f"{name.split()[0]} {sim:6.1f}"
+                cell = f"{name.split()[0]} {_fmt_improvement(sim)}"
                 if paper is not None and s.law in paper:
                     cell += f" ({improvement_percent(paper['ecpd'][key], paper[s.law][key]):5.1f})"
                 cells.append(cell)
