@@ -48,7 +48,12 @@ class OptionalTable:
     schema: Mapping[str, Any]
 
 
-Schema = Mapping[str, Union[Num, Text, Flag, OptionalTable, "Mapping[str, Any]"]]
+@dataclass(frozen=True)
+class TextTable:
+    """A table whose keys are the file's own (checked by whoever reads it), each value a string."""
+
+
+Schema = Mapping[str, Union[Num, Text, Flag, OptionalTable, TextTable, "Mapping[str, Any]"]]
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
@@ -70,11 +75,25 @@ def load_toml(path: str | Path) -> dict[str, Any]:
 def check(table: Mapping[str, Any], schema: Schema, where: str, prefix: str = "") -> dict[str, Any]:
     """Validate `table` against `schema`; return plain values (vectors as tuples).
 
-    `where` names the file in error messages; `prefix` is the dotted path so far.
+    `where` names the file in error messages; `prefix` is the dotted path so far. Every missing key is named
+    at once (a file written for an earlier version lacks all its later keys, not one), as is every unknown
+    one; a wrong value stops at the first.
     """
-    unknown = sorted(set(table) - set(schema))
+    missing: list[str] = []
+    unknown: list[str] = []
+    out = _check(table, schema, where, prefix, missing, unknown)
+    problems = []
+    if missing:
+        problems.append(f"missing key{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
     if unknown:
-        raise ConfigError(f"{where}: unknown key {prefix}{unknown[0]}")
+        problems.append(f"unknown key{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}")
+    if problems:
+        raise ConfigError(f"{where}: {'; '.join(problems)}")
+    return out
+
+
+def _check(table: Mapping[str, Any], schema: Schema, where: str, prefix: str, missing: list, unknown: list):
+    unknown += [f"{prefix}{k}" for k in sorted(set(table) - set(schema))]
     out: dict[str, Any] = {}
     for key, spec in schema.items():
         name = f"{prefix}{key}"
@@ -84,12 +103,17 @@ def check(table: Mapping[str, Any], schema: Schema, where: str, prefix: str = ""
                 continue
             spec = spec.schema
         if key not in table:
-            raise ConfigError(f"{where}: missing key {name}")
+            missing.append(name)
+            continue
         value = table[key]
-        if isinstance(spec, Mapping):
+        if isinstance(spec, TextTable):
+            if not isinstance(value, Mapping) or not all(isinstance(v, str) for v in value.values()):
+                raise ConfigError(f"{where}: {name} must be a table of strings")
+            out[key] = dict(value)
+        elif isinstance(spec, Mapping):
             if not isinstance(value, Mapping):
                 raise ConfigError(f"{where}: {name} must be a table")
-            out[key] = check(value, spec, where, f"{name}.")
+            out[key] = _check(value, spec, where, f"{name}.", missing, unknown)
         elif isinstance(spec, Num):
             out[key] = _check_num(value, spec, where, name)
         elif isinstance(spec, Text):

@@ -22,14 +22,13 @@ State layout (float64[8]) handed to the laws: [0:4] x^w = (x, y, z, psi),
 from __future__ import annotations
 
 import math
-from importlib import resources
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
-from bridge.config import Num, Text, load, load_toml
+from bridge.config import Num, Text, load
 
 DEFAULT_FILE = Path(__file__).parent / "estimator.toml"
 
@@ -73,7 +72,9 @@ def accel_bound(profile: dict) -> np.ndarray:
 
 
 def _default_profile() -> dict:
-    return load_toml(resources.files("sitl") / "vehicles" / "qball2.toml")
+    from bridge.vehicle_profile import load_profile
+
+    return load_profile("qball2").values
 
 
 def load_estimator(path: str | Path = DEFAULT_FILE, profile: dict | None = None) -> EstimatorParams:

@@ -40,8 +40,6 @@ import os
 import sys
 import traceback
 from collections import deque
-from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -50,9 +48,9 @@ from bridge import cli, mavlink_signing, plan_epoch
 from bridge.actuator_target import DirectScale
 from bridge.attitude_target import AttitudeTarget, ClimbScale
 from bridge.command_encoding import CommandScale, NormalizedEncoder
-from bridge.config import Num, Text, check, load_toml
 from bridge.identities import SYSTEM_IDS
 from bridge.keys import VehicleKeys
+from bridge.vehicle_profile import VehicleProfile, load_profile
 from bridge.kernel_watch import KernelWatch, OverrunWarning, entry_point
 from bridge.clock import SYSTEM
 from bridge.realtime import (LOOP_JITTER_STREAM, DeadlineClock, add_cpu_latency_arg, aligned_start_ns,
@@ -68,7 +66,7 @@ from outer_loop.cycle_step import (ACTION, FAILSAFE, FLAGS, INVALID_ENCODING, OU
 from outer_loop.estimator import PoseEstimator, load_estimator
 from outer_loop.flight_log import FAILSAFES, PHASES, FlightLogWriter, read_log
 from outer_loop.flight_plan import TAKEOFF_TIMEOUT_S, FlightPlan
-from outer_loop.laws import DIRECT, LAWS, NORMALIZED, Law
+from outer_loop.laws import DIRECT, LAWS, NORMALIZED, Law, NotFlownHere, gains_for
 from outer_loop.laws.dispatch import slots
 from outer_loop.laws.common import STATE_SIZE
 from outer_loop.pose_input import RING as POSE_RING, PoseInput
@@ -92,58 +90,16 @@ class FlightRefused(RuntimeError):
     pass
 
 
-_PROFILE_PART = {"command_scale": {k: Num(0.0, 100.0) for k in
-                                   ("pitch_max_rad", "roll_max_rad", "climb_max_m_s", "yaw_rate_max_rad_s")},
-                 "limits": {"tilt_max_rad": Num(0.01, 1.5)},
-                 # what the estimator's innovation gate needs: the largest acceleration the vehicle can have
-                 "body": {"mass_kg": Num(0.01, 1000.0), "inertia_kg_m2": Num(1e-6, 1e3, length=3)},
-                 "rotors": {"force_max_n": Num(0.01, 1e4), "yaw_torque_max_nm": Num(1e-4, 1e3)},
-                 "outer_loop": {k: Text() for k in (*LAWS, "refused_why")},
-                 # the attitude input shaping the lean lag depends on (ATC_INPUT_TC on ArduCopter; 0: none)
-                 "embedded": {"input_tc_s": Num(0.0, 10.0)}}
-# the profile's figures the vehicle's own parameters must agree with (what its gain sets were analysed on)
-_PROFILE_LIMITS = {"climb_up_max_m_s": Num(0.0, 100.0), "climb_down_max_m_s": Num(0.0, 100.0),
-                   "yaw_rate_max_rad_s": Num(0.0, 100.0)}
-_PROFILE_VERTICAL = {"accel_max_m_s2": Num(0.0, 100.0)}
 AUTO_PROFILE = "auto"
 QBALL_PROFILE, ARDUCOPTER_PROFILE = "qball2", "arducopter_quad"
 
 
-@dataclass(frozen=True)
-class VehicleScale:
-    path: str
-    values: dict
-    name: str     # the profile's name (sitl names its Zenoh vehicle id after it)
-
-
-def load_vehicle_scale(name_or_path: str) -> VehicleScale:
-    """The command scale, tilt limit and acceleration bound of a vehicle profile (the file sitl flies),
-    checked, nothing else read.
-
-    A bare name is a profile shipped with the sitl package (read as data: the outer
-    loop imports no simulator code)."""
-    path = Path(name_or_path)
-    if "/" not in name_or_path and not name_or_path.endswith(".toml"):
-        path = Path(str(resources.files("sitl") / "vehicles" / f"{name_or_path}.toml"))
-    raw = load_toml(path)
-    part = {k: {kk: raw.get(k, {}).get(kk) for kk in v} for k, v in _PROFILE_PART.items()}
-    values = check(part, _PROFILE_PART, str(path))
-    values["limits"] |= check({k: raw.get("limits", {}).get(k) for k in _PROFILE_LIMITS}, _PROFILE_LIMITS,
-                              str(path), "limits.")
-    vertical = raw.get("vertical")
-    values["vertical"] = None if vertical is None else check(
-        {k: vertical.get(k) for k in _PROFILE_VERTICAL}, _PROFILE_VERTICAL, str(path), "vertical.")
-    name = raw.get("name")
-    return VehicleScale(str(path), values, name if isinstance(name, str) and name else path.stem)
-
-
-def default_gains(profile: VehicleScale, scheme: str) -> str:
-    """The gain set the profile names for the scheme; FlightRefused (with the profile's reason) if none."""
-    name = profile.values["outer_loop"][scheme]
-    if not name:
-        raise FlightRefused(f"{scheme.upper()} is not flown on {Path(profile.path).stem}: "
-                            f"{profile.values['outer_loop']['refused_why']}")
-    return name
+def default_gains(profile: VehicleProfile, scheme: str) -> str:
+    """outer_loop.laws.gains_for, refused as the process refuses (FlightRefused)."""
+    try:
+        return gains_for(profile, scheme)
+    except NotFlownHere as e:
+        raise FlightRefused(str(e)) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -158,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--mavlink", default="tcp:127.0.0.1:5760", type=cli.mavlink_url,
                     help="pymavlink URL of the vehicle's MAVLink link")
     ap.add_argument("--vehicle", default=AUTO_PROFILE,
-                    help="vehicle profile (its command scale, limits and gain sets): a name in sitl/vehicles or a file;"
+                    help="vehicle profile (its command scale, limits and gain sets): a name in bridge/vehicles or a file;"
                          f" {AUTO_PROFILE} (default): {QBALL_PROFILE} if the vehicle reports the QBall's QB_* command "
                          f"scale, else {ARDUCOPTER_PROFILE}")
     ap.add_argument("--pose-key", type=cli.key_expr, help="Zenoh key of the poses (default: the vehicle id's mocap key)")
@@ -174,7 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="Zenoh vehicle id (default <profile>_0, as sitl names instance 0 of --vehicle; qball2_0 "
                          "with --vehicle auto)")
     ap.add_argument("--key-prefix", type=cli.key_chunk, default="qball")
-    ap.add_argument("--rate", type=cli.number(50.0, 2000.0), default=500.0, help="controller rate [Hz]")
+    ap.add_argument("--rate", type=cli.number(50.0, 2000.0),
+                    help="controller rate [Hz] (default: the vehicle profile's outer_loop.rate_hz)")
     ap.add_argument("--duration", type=cli.number(0.0, 3600.0, above=True), default=35.0,
                     help="trajectory length [s]")
     ap.add_argument("--shadow", action="store_true",
@@ -244,7 +201,7 @@ class OuterLoop:
         self.profile = self.law = self.estimator = None
         self.direct_scale: DirectScale | None = None   # the vehicle's, for a direct law (_build_encoding)
         if args.vehicle != AUTO_PROFILE:     # else: once the vehicle's parameters have told which
-            self._configure(load_vehicle_scale(args.vehicle))
+            self._configure(load_profile(args.vehicle))
         self.trajectory = by_name(args.trajectory)
         default_id = f"{'qball2' if self.profile is None else self.profile.name}_0"
         self.keys = VehicleKeys(args.vehicle_id or default_id, args.key_prefix)
@@ -274,21 +231,23 @@ class OuterLoop:
         self.log: FlightLogWriter | None = None
         self.final: dict = {}
 
-    def _configure(self, profile: VehicleScale) -> None:
+    def _configure(self, profile: VehicleProfile) -> None:
         """The profile, the law and the estimator it implies."""
         self.profile = profile
+        if self.args.rate is None:   # the rate the profile flies (and its gain sets were analysed) at
+            self.args.rate = float(profile.values["outer_loop"]["rate_hz"])
         gains = self.args.gains or default_gains(profile, self.args.scheme)
         self.law = Law(gains, np.random.default_rng(self.args.seed))
         if self.law.name != self.args.scheme:
             raise FlightRefused(f"gain file {self.law.path} is for {self.law.name}, not {self.args.scheme}")
         self.estimator = PoseEstimator(load_estimator(profile=profile.values))
 
-    def _detect_profile(self) -> VehicleScale:
+    def _detect_profile(self) -> VehicleProfile:
         """--vehicle auto: the QBall's embedded controller reports its QB_* command scale; ArduCopter has none."""
         name = QBALL_PROFILE if SCALE_PARAMS[0] in self.commander.read_params([SCALE_PARAMS[0]], 3.0) \
             else ARDUCOPTER_PROFILE
         self._say(f"profile {name} (from the vehicle's parameters)")
-        return load_vehicle_scale(name)
+        return load_profile(name)
 
     # -- before take-off: everything that can fail fails here, before arming ---------------------
     def prepare(self) -> None:

@@ -48,7 +48,7 @@ READ_BUDGET_FRACTION = 0.3    # of a period, for reading and handling input: a f
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="sitl", description=__doc__.splitlines()[0])
-    ap.add_argument("--vehicle", default="qball2", help="vehicle profile: a name in sitl/vehicles or a file")
+    ap.add_argument("--vehicle", default="qball2", help="vehicle profile: a name in bridge/vehicles or a file")
     ap.add_argument("--scenario", default="lab", help="a name in sitl/scenarios or a file (default lab)")
     ap.add_argument("--mavlink", action="append", metavar="URL", type=cli.mavlink_url,
                     help="tcpin:/tcp:/udpin:/udpout:HOST:PORT, repeatable (default tcpin:127.0.0.1:5760+10*instance)")

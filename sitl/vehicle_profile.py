@@ -1,91 +1,15 @@
-"""Vehicle profiles: load a profile file and turn it into the compiled models' parameters.
-
-A profile is a TOML file (see vehicles/qball2.toml): the plant's physics, the
-embedded controller's own nominal model and gains, the normalized-command scale
-(7)-(10) and the physical limits. Validation is strict (bridge.config).
+"""The simulator's view of a vehicle profile (bridge.vehicle_profile reads and checks the file): the
+compiled models' parameter records of the plant and of the embedded controller.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
-from bridge.config import ConfigError, Num, OptionalTable, Text, load
-
-VEHICLES_DIR = Path(__file__).parent / "vehicles"
-
-_POS = Num(1e-6, 1e6)
-_VEC3_POS = Num(1e-6, 1e6, length=3)
-
-PROFILE_SCHEMA = {
-    "name": Text(),
-    "body": {
-        "mass_kg": Num(0.01, 100.0),
-        "gravity_m_s2": Num(0.1, 30.0),
-        "inertia_kg_m2": Num(1e-5, 100.0, length=3),
-        "arm_length_m": Num(0.01, 5.0),
-        "drag_per_s": Num(0.0, 10.0, length=3),
-        "rot_damping_per_s": Num(0.0, 50.0, length=3),
-    },
-    "rotors": {
-        "bandwidth_rad_s": Num(0.1, 1e4),
-        "force_max_n": _POS,
-        "yaw_torque_max_nm": _POS,
-    },
-    "embedded": {
-        "mass_kg": Num(0.01, 100.0),
-        "inertia_kg_m2": Num(1e-5, 100.0, length=3),
-        "omega_roll_rad_s": Num(0.1, 500.0),
-        "omega_pitch_rad_s": Num(0.1, 500.0),
-        "xi_roll": Num(0.01, 20.0),
-        "xi_pitch": Num(0.01, 20.0),
-        "tau_climb_s": Num(0.001, 100.0),
-        "tau_yaw_rate_s": Num(0.001, 100.0),
-        "input_tc_s": Num(0.0, 10.0),
-        "rate_hz": Num(10.0, 10000.0),
-    },
-    "command_scale": {
-        "pitch_max_rad": Num(1e-3, 10.0),
-        "roll_max_rad": Num(1e-3, 10.0),
-        "climb_max_m_s": Num(1e-3, 100.0),
-        "yaw_rate_max_rad_s": Num(1e-3, 100.0),
-    },
-    "limits": {
-        "tilt_max_rad": Num(1e-3, 1.4),
-        "climb_up_max_m_s": Num(1e-3, 100.0),
-        "climb_down_max_m_s": Num(1e-3, 100.0),
-        "yaw_rate_max_rad_s": Num(1e-3, 100.0),
-    },
-    # An autopilot whose climb goes through a vertical position controller (ArduCopter's AC_PosControl
-    # U axis in GUIDED_NOGPS) instead of the first-order climb loop (5): sitl flies it when present.
-    "vertical": OptionalTable({
-        "accel_max_m_s2": Num(0.1, 20.0),     # WPNAV_ACCEL_Z / 100
-        "jerk_max_m_s3": Num(0.1, 100.0),     # PSC_JERK_Z
-        "pos_p_per_s": Num(0.01, 20.0),       # PSC_POSZ_P
-        "vel_p_per_s": Num(0.01, 50.0),       # PSC_VELZ_P
-        "vel_i_per_s2": Num(0.0, 50.0),       # PSC_VELZ_I
-        "accz_p": Num(0.0, 10.0),             # PSC_ACCZ_P (1/1000 throttle per cm/s/s)
-        "accz_i": Num(0.0, 10.0),             # PSC_ACCZ_I
-        "arming_delay_s": Num(0.0, 10.0),     # motors wait this long after arming before they spin up
-        "spool_up_s": Num(0.0, 10.0),         # MOT_SPOOL_TIME: ground idle to full range
-    }),
-    # What the outer loop flies this vehicle with: a gain set per scheme ("" = refused, refused_why says why).
-    "outer_loop": {
-        "ecpd": Text(), "grnn": Text(), "amrc": Text(), "annc": Text(),
-        "amrc_embedded": Text(), "annc_embedded": Text(),
-        "refused_why": Text(),
-    },
-    # The responses measured on the vehicle this profile describes (outer_loop.identify): sitl's emulation
-    # is checked against them (tests/test_arducopter_profile.py).
-    "measured": OptionalTable({
-        "lean_lag_s": Num(0.0, 5.0),
-        "climb_lag_s": Num(0.0, 10.0),
-        "liftoff_delay_s": Num(0.0, 30.0),
-        "source": Text(),
-    }),
-}
+from bridge import vehicle_profile as _file
+from bridge.vehicle_profile import PROFILE_SCHEMA, VEHICLES_DIR, resolve  # noqa: F401  (the file's, here too)
 
 
 class PlantParams(NamedTuple):
@@ -128,24 +52,8 @@ class EmbeddedParams(NamedTuple):
     rotor_yaw_torque_per_n_m: float
 
 
-@dataclass(frozen=True)
-class VehicleProfile:
-    """A validated profile file."""
-
-    path: str
-    values: dict[str, Any]
-
-    @property
-    def name(self) -> str:
-        return self.values["name"]
-
-    @property
-    def vertical(self) -> dict | None:
-        return self.values["vertical"]
-
-    @property
-    def rate_hz(self) -> float:
-        return self.values["embedded"]["rate_hz"]
+class VehicleProfile(_file.VehicleProfile):
+    """A validated profile file, with the simulator's records of it."""
 
     def plant(self, mass_scale: float = 1.0, inertia_scale=(1.0, 1.0, 1.0),
               drag_scale: float = 1.0, rotor_bandwidth_scale: float = 1.0) -> PlantParams:
@@ -197,20 +105,7 @@ class VehicleProfile:
                          s["yaw_rate_max_rad_s"] / e["tau_yaw_rate_s"]])
 
 
-def resolve(name_or_path: str | Path, directory: Path, suffix: str = ".toml") -> Path:
-    """A bare name is looked up in `directory`; anything else is a path."""
-    text = str(name_or_path)
-    if "/" not in text and not text.endswith(suffix):
-        return directory / f"{text}{suffix}"
-    return Path(text)
-
-
 def load_profile(name_or_path: str | Path) -> VehicleProfile:
-    path = resolve(name_or_path, VEHICLES_DIR)
-    values = load(path, PROFILE_SCHEMA)
-    # Ranges are checked per key; this is the one cross-key check: a vehicle
-    # whose rotors cannot lift it is a typo, not a vehicle.
-    hover = values["body"]["mass_kg"] * values["body"]["gravity_m_s2"]
-    if 4 * values["rotors"]["force_max_n"] <= hover:
-        raise ConfigError(f"{path}: rotors.force_max_n: four rotors cannot lift the mass")
-    return VehicleProfile(str(path), values)
+    """A profile by name (bridge/vehicles) or file, checked (bridge.vehicle_profile.load_profile)."""
+    p = _file.load_profile(name_or_path)
+    return VehicleProfile(p.path, p.values)

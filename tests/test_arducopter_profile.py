@@ -34,7 +34,8 @@ def test_an_arducopter_class_vehicle_reports_arducopters_parameters_not_the_qbal
 
 
 def test_amrc_and_annc_are_refused_on_arducopter_with_the_reason():
-    from outer_loop.main import FlightRefused, default_gains, load_vehicle_scale
+    from bridge.vehicle_profile import load_profile as load_vehicle_scale
+    from outer_loop.main import FlightRefused, default_gains
 
     profile = load_vehicle_scale("arducopter_quad")
     assert default_gains(profile, "ecpd") == "ecpd_arducopter"

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from bridge.config import ConfigError, load_toml
-from outer_loop.laws import DIRECT, LAWS, NORMALIZED, Law, default_gain_sets, gains_path
+from outer_loop.laws import DIRECT, LAWS, NORMALIZED, Law, NotFlownHere, default_gain_sets, gains_for, gains_path
+from tests.sitl_harness import ROOT
 from outer_loop.laws.common import STATE_SIZE
 from outer_loop.laws.dispatch import law_step, slots
 from sitl.vehicle_profile import load_profile
@@ -66,10 +67,28 @@ def test_a_gain_out_of_its_declared_range_is_refused_from_a_file_or_from_values(
 
 
 def test_the_paper_vehicle_flies_each_laws_default_set():
-    """The QBall profile's gain set per scheme is the registry's default (they cannot drift apart)."""
-    flown = load_profile("qball2").values["outer_loop"]
-    assert {name: flown[name] for name in LAWS} == {name: spec.default_gains for name, spec in LAWS.items()}
+    """The QBall profile names no law (law_defaults): every registered scheme flies its registry default
+    there, so a law added to outer_loop/laws flies the QBall without a line elsewhere."""
+    profile = load_profile("qball2")
+    assert profile.values["outer_loop"]["gains"] == {} and profile.values["outer_loop"]["law_defaults"]
+    assert {name: gains_for(profile, name) for name in LAWS} == {n: s.default_gains for n, s in LAWS.items()}
     assert default_gain_sets() == [LAWS[n].default_gains for n in ("ecpd", "amrc", "annc", "grnn")]
+
+
+def test_another_vehicle_flies_only_the_sets_its_profile_names():
+    profile = load_profile("arducopter_quad")
+    assert gains_for(profile, "ecpd") == "ecpd_arducopter" and gains_for(profile, "grnn") == "grnn_arducopter"
+    for scheme in ("amrc", "annc", "amrc_embedded", "annc_embedded"):   # not named, no law defaults: refused
+        with pytest.raises(NotFlownHere, match="SET_ACTUATOR_CONTROL_TARGET"):
+            gains_for(profile, scheme)
+
+
+def test_a_profile_naming_a_law_no_one_registered_is_refused(tmp_path):
+    text = (ROOT / "bridge" / "vehicles" / "qball2.toml").read_text().replace(
+        "\n[outer_loop.gains]\n", '\n[outer_loop.gains]\npid = "pid_paper"\n')
+    (tmp_path / "v.toml").write_text(text)
+    with pytest.raises(NotFlownHere, match="pid: no such law"):
+        gains_for(load_profile(tmp_path / "v.toml"), "ecpd")
 
 
 def test_a_scheme_the_paper_did_not_fly_gets_no_paper_column_and_no_bracketed_p_imp():

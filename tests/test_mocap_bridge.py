@@ -137,9 +137,9 @@ def test_a_stopped_stream_stops_publication_and_the_status_says_so(tmp_path):
         assert bridge.stdout.readline().startswith("mocap-bridge: ")
         col2 = Collector((own,), [VehicleKeys("bridged").mocap_pose, VehicleKeys("bridged").mocap_status])
         time.sleep(1.5)
-        t_stop = time.time_ns()
         v.proc.send_signal(signal.SIGKILL)      # the mocap server dies mid-stream
         v.proc.wait(10)
+        t_stop = time.time_ns()                 # from here on it sends nothing
         time.sleep(1.5)
         bridge.send_signal(signal.SIGTERM)
         out, err = bridge.communicate(timeout=20)
@@ -147,9 +147,10 @@ def test_a_stopped_stream_stops_publication_and_the_status_says_so(tmp_path):
     assert bridge.returncode == 0, err
     got = col2.got[VehicleKeys("bridged").mocap_pose]
     poses = [t for t, _ in got]
-    captured = [pc.decode(b).capture_time_s for _, b in got]
-    # nothing captured after the stream stopped (frames already on their way may arrive late on a busy machine)
-    assert len(poses) > 20 and max(captured) < t_stop / 1e9 + 0.02
+    # nothing published after the stream stopped but what was already on its way: a frame's capture stamp is
+    # sitl's schedule, which a loaded machine's slips move (once 49 ms past the kill), so the bound is on
+    # when the poses arrived, with room for a busy machine's delivery
+    assert len(poses) > 20 and max(poses) < t_stop + 0.5e9
     status = [(t, json.loads(b)["state"]) for t, b in col2.got[VehicleKeys("bridged").mocap_status]]
     last_frame = max(poses)
     # After the stream's end: stale, then lost at least --lost-s after the last frame; how late a busy machine

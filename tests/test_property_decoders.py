@@ -163,7 +163,7 @@ def test_the_natnet_server_answers_or_counts_any_datagram(datagram):
 
 ROOT = Path(__file__).resolve().parents[1]
 FILES = {"scenario": (ROOT / "sitl/scenarios/lab.toml", load_scenario),
-         "profile": (ROOT / "sitl/vehicles/qball2.toml", load_profile),
+         "profile": (ROOT / "bridge/vehicles/qball2.toml", load_profile),
          "impairment": (ROOT / "bridge/impairments/poor_wifi.toml", load_impairment),
          "gains": (ROOT / "outer_loop/gains/grnn_stable.toml", lambda p: Law(p, np.random.default_rng(0)))}
 

@@ -175,3 +175,12 @@ def test_the_programs_import_nothing_the_venv_compile_skips():
     assert any(f.endswith("mavutil.py") for f in files)
     loaded = [f for f in files if SKIPPED.search(f)]
     assert not loaded, loaded
+
+
+def test_experiment_on_the_arducopter_profile_runs_as_written(tmp_path):
+    """The rate and the gain sets come from the vehicle's profile: no --control-rate, no --gains."""
+    p = run("tools.study.experiment", "--vehicle", "arducopter_quad", "--experiments", "lemniscate", "--no-figures",
+            "--workers", "1", "--out", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    assert "ECPD:ecpd_arducopter" in p.stdout and "GRNN:grnn_arducopter" in p.stdout
+    assert "AMRC" not in p.stdout   # not flown on this vehicle (its profile says why)

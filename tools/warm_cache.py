@@ -41,7 +41,7 @@ def _fly_briefly(names: tuple[str, ...]) -> None:
     for name in names:
         if name == ARDUCOPTER:
             fly(FlightSetup(load_profile(ARDUCOPTER), lab, "ecpd_arducopter", by_name("lemniscate"), duration_s=0.1,
-                            settle_s=0.0, control_rate_hz=400.0))
+                            settle_s=0.0))
         else:
             fly(FlightSetup(load_profile("qball2"), lab, LAWS[name].default_gains, by_name("lemniscate"),
                             duration_s=0.1, settle_s=0.0))

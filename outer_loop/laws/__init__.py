@@ -30,6 +30,25 @@ LAWS: dict[str, LawSpec] = {spec.name: spec for spec in (ecpd.SPEC, amrc.SPEC, a
 PAPER_SCHEMES = ("ecpd", "amrc", "annc", "grnn")
 
 
+class NotFlownHere(ValueError):
+    """A vehicle profile flies no gain set of this scheme (its outer_loop table says why)."""
+
+
+def gains_for(profile, scheme: str) -> str:
+    """The gain set `scheme` flies on a vehicle (bridge.vehicle_profile.VehicleProfile): the profile's
+    [outer_loop.gains], else with law_defaults the law's own default set; NotFlownHere, with the profile's
+    reason, otherwise. A profile naming a scheme no law registers is refused too: the registry is here."""
+    fly = profile.values["outer_loop"]
+    unknown = sorted(set(fly["gains"]) - set(LAWS))
+    if unknown:
+        raise NotFlownHere(f"{profile.path}: outer_loop.gains names {', '.join(unknown)}: no such law "
+                           f"(outer_loop/laws registers {', '.join(LAWS)})")
+    name = fly["gains"].get(scheme, LAWS[scheme].default_gains if fly["law_defaults"] else "")
+    if not name:
+        raise NotFlownHere(f"{scheme.upper()} is not flown on {profile.name}: {fly['refused_why']}")
+    return name
+
+
 def default_gain_sets() -> list[str]:
     """The gain set each of the paper's schemes flies when none is named, in the tables' order."""
     return [LAWS[name].default_gains for name in PAPER_SCHEMES]
@@ -104,4 +123,5 @@ class Law:
         return Command(self.command_kind, out, bool(ok))
 
 
-__all__ = ["Law", "LAWS", "PAPER_SCHEMES", "Command", "NORMALIZED", "DIRECT", "default_gain_sets", "gains_path"]
+__all__ = ["Law", "LAWS", "PAPER_SCHEMES", "Command", "NORMALIZED", "DIRECT", "NotFlownHere", "default_gain_sets",
+           "gains_for", "gains_path"]

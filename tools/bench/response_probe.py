@@ -26,7 +26,7 @@ from outer_loop import identify
 from outer_loop.estimator import PoseEstimator, load_estimator
 from outer_loop.flight_log import COL, COLUMNS, PHASES
 from outer_loop.flight_plan import TRACK, FlightPlan
-from outer_loop.laws import Law
+from outer_loop.laws import Law, gains_for
 from outer_loop.references import by_name
 from sitl.autopilot import GUIDED_NOGPS
 from sitl.simulation import Simulation
@@ -42,7 +42,7 @@ def measure(vehicle: str, scenario: str = "nominal", seed: int = 0) -> dict:
     ap = sim.autopilot
     ap.set_mode(GUIDED_NOGPS, 0.0)
     ap.arm(0.0)
-    law = Law(v["outer_loop"]["ecpd"], np.random.default_rng(seed))
+    law = Law(gains_for(profile, "ecpd"), np.random.default_rng(seed))
     est = PoseEstimator(load_estimator(profile=v))
     x0 = sim.vehicle.x
     plan = FlightPlan(by_name("hover"), np.array([x0[0], x0[1], x0[2], sim.eta[2]]), identify.EXCITATION_S + 1.0)

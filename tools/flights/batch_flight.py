@@ -290,7 +290,7 @@ class FlightSetup:
     reference: Reference
     seed: int = 0
     duration_s: float = 35.0
-    control_rate_hz: float = 500.0
+    control_rate_hz: float | None = None   # the outer loop's; None: the profile's (outer_loop.rate_hz)
     substeps: int = 1
     log_rate_hz: float = 100.0
     estimator: EstimatorParams = field(default_factory=load_estimator)
@@ -340,7 +340,7 @@ class FlightResult:
 
 
 def _dividers(rate_hz: float, setup: FlightSetup) -> tuple[int, int]:
-    control = setup.control_rate_hz
+    control = setup.control_rate_hz or setup.profile.outer_rate_hz
     log = setup.log_rate_hz
     cdiv, ldiv = rate_hz / control, rate_hz / log
     if abs(cdiv - round(cdiv)) > 1e-9 or abs(ldiv - round(ldiv)) > 1e-9:

@@ -31,7 +31,7 @@ from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, open_session
 from outer_loop.flight_log import COL, read_log
 from outer_loop.laws import DIRECT, LAWS
-from outer_loop.main import QBALL_PROFILE, SCHEMES, default_gains, load_vehicle_scale
+from outer_loop.main import QBALL_PROFILE, SCHEMES, default_gains
 from outer_loop.references import by_name, check_feasible
 from tools.flights.host_cpu import cpu_ticks, percent, stolen_share
 from tools.flights.metrics import WINDOW_S, position_error_rms, tracking_scores, window_mask
@@ -446,10 +446,10 @@ def main(argv=None) -> int:
                          "MAVProxy's or QGroundControl's default), repeatable")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    gains = args.gains or default_gains(load_vehicle_scale(QBALL_PROFILE), args.scheme)
     from sitl.scenario import load_scenario
     from sitl.vehicle_profile import load_profile
 
+    gains = args.gains or default_gains(load_profile(QBALL_PROFILE), args.scheme)
     try:   # the files, and the trajectory within the vehicle's limits (outer-loop would refuse it too, after
         # connecting): said before anything starts
         trajectory, scenario = by_name(args.trajectory), load_scenario(args.scenario)

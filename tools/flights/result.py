@@ -31,12 +31,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from outer_loop.cycle import (EXIT_DISARMED, EXIT_FAILED_AFTER_ARMING, EXIT_FLOWN, EXIT_MODE_TAKEN, EXIT_NO_POSES,
-                              EXIT_REFUSED, EXIT_VEHICLE_LOST)
+                              EXIT_PARAM_CHANGED, EXIT_REFUSED, EXIT_VEHICLE_LOST)
 from outer_loop.flight_log import COL as QCOL, FAILSAFES, PHASES, read_log
 from outer_loop.references import by_name
 from tools.flights.metrics import WINDOW_S, tracking_scores
 
-EXIT_PARAM_CHANGED = 7
 EXIT_OF_STATUS = {"flown": EXIT_FLOWN, "pose_lost": EXIT_FLOWN, "takeoff_failed": EXIT_FLOWN, "stopped": EXIT_FLOWN,
                   "diverged": EXIT_FAILED_AFTER_ARMING, "refused": EXIT_REFUSED, "vehicle_lost": EXIT_VEHICLE_LOST,
                   "no_poses": EXIT_NO_POSES, "mode_taken": EXIT_MODE_TAKEN, "disarmed": EXIT_DISARMED,

@@ -25,7 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from bridge.config import Num, check, load_toml
-from outer_loop.laws import Law, default_gain_sets
+from outer_loop.laws import PAPER_SCHEMES, Law, NotFlownHere, default_gain_sets, gains_for
 from outer_loop.references import by_name, check_trajectories
 from sitl.ensemble import SPLITS, load_ensemble
 from sitl.scenario import Scenario, load_scenario
@@ -277,10 +277,22 @@ def write_results(rows: list[dict], out_dir: Path) -> tuple[Path, Path]:
     return jpath, cpath
 
 
+def profile_gain_sets(profile) -> list[str]:
+    """The gain sets a vehicle flies the paper's four schemes with, in the tables' order (those it flies)."""
+    out = []
+    for scheme in PAPER_SCHEMES:
+        try:
+            out.append(gains_for(profile, scheme))
+        except NotFlownHere:
+            continue
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="Batch reproduction of the paper's Tables 1-2.")
     ap.add_argument("--gains", action="append",
-                    help=f"gain file or name, one table column each (default: {', '.join(default_gain_sets())})")
+                    help=f"gain file or name, one table column each (default: the vehicle profile's sets of the "
+                         f"paper's schemes; the QBall 2's: {', '.join(default_gain_sets())})")
     ap.add_argument("--experiments", default="lemniscate,circle")
     ap.add_argument("--scenario", default="lab")
     ap.add_argument("--vehicle", default="qball2")
@@ -290,17 +302,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--split", choices=SPLITS, default="test", help="the ensemble's draws to fly")
     ap.add_argument("--draws", type=int, default=20, help="how many of the split's draws")
     ap.add_argument("--duration", type=float, default=35.0, help="flight length [s]")
-    ap.add_argument("--control-rate", type=float, default=500.0, help="outer-loop rate [Hz]")
+    ap.add_argument("--control-rate", type=float, help="outer-loop rate [Hz] (default: the vehicle profile's)")
     ap.add_argument("--out", default="results/experiment", help="directory for JSON, CSV and figures")
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--workers", type=int, help="processes to fly in (default: every core)")
     args = ap.parse_args(argv)
 
     try:
-        schemes = [scheme_of(g) for g in (args.gains or default_gain_sets())]
+        profile = load_profile(args.vehicle)
+        schemes = [scheme_of(g) for g in (args.gains or profile_gain_sets(profile))]
         experiments = args.experiments.split(",")
         scenario_name = load_scenario(args.scenario).name
-        profile = load_profile(args.vehicle)
         check_trajectories(experiments, profile.values["limits"], args.duration)
     except (ValueError, OSError) as exc:
         print(f"experiment: {exc}", file=sys.stderr)

@@ -480,7 +480,7 @@ def departure_lines(scenario_name: str, printed_summary: dict, printed_schemes: 
         f"{', '.join(fails) or 'no axis'}. `grnn_stable` (b1 = {stable_g['b1']:g}, b3 = {stable_g['b3']:g}, "
         f"rho(0) = {stable_g['init_rho']:g}, the rest as printed) is the stabilized set; `grnn_rule` is GRNN "
         "under the one tuning rule.",
-        f"- **The plant is a model**: a QBall 2 profile (sitl/vehicles/qball2.toml, each chosen value with its "
+        f"- **The plant is a model**: a QBall 2 profile (bridge/vehicles/qball2.toml, each chosen value with its "
         f"reason) under the `{scenario_name}` scenario: plant mass {plant.mass_kg:.3f} kg against the "
         f"firmware's {embedded['mass_kg']:g} kg, a centre-of-mass torque of {sc.values['bias']['torque_nm']} "
         f"N m, {m['rate_hz']:g} Hz mocap with {m['latency_s'] * 1e3:g} ms latency and "

@@ -128,9 +128,10 @@ class Timing:
         return replace(self, mocap_latency_s=self.mocap_latency_s + extra_s)
 
 
-def timing_of(scenario, profile, control_rate_hz: float) -> Timing:
+def timing_of(scenario, profile, control_rate_hz: float | None = None) -> Timing:
     mc = scenario.mocap
-    return Timing(mc["latency_s"], 1.0 / mc["rate_hz"], 1.0 / control_rate_hz, 1.0 / profile.rate_hz)
+    return Timing(mc["latency_s"], 1.0 / mc["rate_hz"], 1.0 / (control_rate_hz or profile.outer_rate_hz),
+                  1.0 / profile.rate_hz)
 
 
 def _in_w(coeffs: list[float], w: tuple[P, P], degree: int) -> P:
@@ -404,7 +405,7 @@ def accel_limit_margin(law: Law, veh: Vehicle, timing: Timing, est) -> float:
 
 
 def verdicts(gains: str | dict, scenario: str | Scenario = "lab", vehicle: str = "qball2",
-             control_rate_hz: float = 500.0):
+             control_rate_hz: float | None = None):
     law = Law(gains, np.random.default_rng(0))
     profile, sc = load_profile(vehicle), _scenario(scenario)
     veh = Vehicle(profile, sc)
@@ -422,7 +423,7 @@ def verdicts(gains: str | dict, scenario: str | Scenario = "lab", vehicle: str =
 
 
 def attitude_margins(gains: str | dict, scenario: str | Scenario = "lab", vehicle: str = "qball2",
-                     control_rate_hz: float = 500.0) -> dict[str, float]:
+                     control_rate_hz: float | None = None) -> dict[str, float]:
     """Delay margins [s] (phase margin / crossover) of the attitude loops on the IMU: a direct law's own roll,
     pitch and yaw loops, and the vehicle's embedded loop (6) on roll and pitch ("embedded"), which the
     normalized laws fly through; {} for a normalized law."""
@@ -460,7 +461,7 @@ def ensemble_corners(ensemble) -> list[Scenario]:
 
 
 def corner_margin(gains: str | dict, corners: list[Scenario], vehicle: str = "qball2",
-                  control_rate_hz: float = 500.0) -> float:
+                  control_rate_hz: float | None = None) -> float:
     """The smallest mocap-path delay margin [s] over an ensemble's corners (ensemble_corners; 0 if unstable at
     any)."""
     return min(mocap_path_margin(verdicts(gains, c, vehicle, control_rate_hz)[1]) for c in corners)
@@ -482,7 +483,7 @@ def main(argv=None) -> int:
     ap.add_argument("--gains", action="append", required=True)
     ap.add_argument("--scenario", default="lab")
     ap.add_argument("--vehicle", default="qball2")
-    ap.add_argument("--control-rate", type=float, default=500.0)
+    ap.add_argument("--control-rate", type=float, help="outer-loop rate [Hz] (default: the profile's)")
     ap.add_argument("--trajectory", action="append", default=[],
                     help="also check a trajectory (a preset or a file) against the vehicle's limits")
     ap.add_argument("--duration", type=float, default=35.0, help="of each --trajectory [s]")

@@ -109,7 +109,7 @@ def _score(job) -> tuple[float, bool]:
 
 
 def score_all(candidates: list[dict], vehicle, scenario, experiments, seeds, workers=None, desc="candidates",
-              control_rate_hz: float = 500.0):
+              control_rate_hz: float | None = None):
     jobs = [(c, vehicle, scenario, experiments, seeds, control_rate_hz) for c in candidates]
     workers = workers or os.cpu_count() or 1
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
@@ -128,12 +128,15 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
     ap.add_argument("--margin-key", default=default_margin_key, help="a gain that must also be stable at --margin x")
     ap.add_argument("--margin", type=float, default=2.0)
     ap.add_argument("--min-delay-margin", type=float, default=35.0, help="ms, every axis (tools.study.stability)")
-    ap.add_argument("--control-rate", type=float, default=500.0,
-                    help="outer-loop rate [Hz] of the batch flights and the analysis; must divide the vehicle's rate")
+    ap.add_argument("--control-rate", type=float,
+                    help="outer-loop rate [Hz] of the batch flights and the analysis; must divide the vehicle's rate "
+                         "(default: the vehicle profile's)")
     ap.add_argument("--workers", type=int)
     ap.add_argument("--out", required=True)
     ap.add_argument("--name", default=None, help="gain-set name (default: the output file's stem)")
     args = ap.parse_args(argv)
+    if args.control_rate is None:   # the rate the vehicle is flown at (its profile's outer_loop.rate_hz)
+        args.control_rate = load_profile(args.vehicle).outer_rate_hz
 
     base_path = gains_path(args.base)
     base = load_toml(base_path)
@@ -192,7 +195,7 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
     return 0
 
 
-def robust_margin(values: dict, scenario: str, vehicle: str, control_rate_hz: float = 500.0) -> float:
+def robust_margin(values: dict, scenario: str, vehicle: str, control_rate_hz: float | None = None) -> float:
     """The smallest delay margin [s] over the axes (0 if any axis is unstable), by tools.study.stability."""
     from tools.study.stability import smallest_margin, verdicts
 
