@@ -159,6 +159,41 @@ def _spline(name: str, t: np.ndarray, p: np.ndarray, v: np.ndarray | None, where
     return np.asarray(s.x, dtype=float), coeffs
 
 
+def _spline_with_rests(name: str, t: np.ndarray, p: np.ndarray, holds: np.ndarray, where: str):
+    """(breaks, coeffs) through waypoints (t, p), resting holds[k] s at waypoint k: the vehicle reaches it at
+    t[k], stays there, still, until t[k] + holds[k], then moves on. Between rests a clamped C2 spline (at rest
+    at both its ends); a rest is a constant piece. Without a rest this is the one spline through every point."""
+    n = len(t)
+    for k in range(n - 1):
+        if holds[k] > 0.0 and t[k] + holds[k] >= t[k + 1]:   # (times that do not increase: _spline says so)
+            raise TrajectoryError(f"{where}[{k}].hold_s: the rest ({holds[k]:g} s from {t[k]:g} s) runs into "
+                                  f"waypoint {k + 1} at {t[k + 1]:g} s")
+    breaks: list = []
+    coeffs: list = []
+
+    def rest(k):
+        breaks.append(t[k])
+        piece = np.zeros((1, p.shape[1], 4))
+        piece[0, :, 0] = p[k]
+        coeffs.append(piece)
+
+    if holds[0] > 0.0:
+        rest(0)
+    seg_t, seg_p = [t[0] + holds[0]], [p[0]]
+    for k in range(1, n):
+        seg_t.append(t[k])
+        seg_p.append(p[k])
+        if holds[k] > 0.0 or k == n - 1:
+            b, c = _spline(name, np.array(seg_t), np.array(seg_p), None, where)
+            breaks.extend(b[:-1])
+            coeffs.append(c)
+            if holds[k] > 0.0:
+                rest(k)
+            seg_t, seg_p = [t[k] + holds[k]], [p[k]]
+    breaks.append(t[-1] + holds[-1])
+    return np.asarray(breaks, dtype=float), np.ascontiguousarray(np.concatenate(coeffs))
+
+
 def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """t_s, x_m, y_m, z_m, psi_rad columns, and optionally vx_m_s, vy_m_s, vz_m_s, psidot_rad_s."""
     pos_cols = ("t_s", "x_m", "y_m", "z_m", "psi_rad")
@@ -217,7 +252,7 @@ def load_trajectory(path_text: str | Path) -> Reference:
     name = raw.get("name", path.stem)
     if not isinstance(name, str) or not name:
         raise TrajectoryError(f"{path}: name: expected a string")
-    origin = _vector(raw.get("origin"), 4, f"{path}: origin")
+    origin = _vector(raw.get("origin", [0.0, 0.0, 0.0, 0.0]), 4, f"{path}: origin")   # optional: the lab's
     terms = []
     for k, h in enumerate(raw.get("harmonic", [])):
         where = f"{path}: harmonic[{k}]"
@@ -241,7 +276,16 @@ def load_trajectory(path_text: str | Path) -> Reference:
                       for k, w in enumerate(wps)])
         p = np.stack([_vector(w.get("position"), 4, f"{path}: waypoint[{k}].position") for k, w in enumerate(wps)]) \
             if len(wps) else np.zeros((0, 4))
-        breaks, coeffs = _spline(name, t, p, None, f"{path}: waypoint")
+        for k, w in enumerate(wps):
+            unknown = sorted(set(w) - {"t_s", "position", "hold_s"})
+            if unknown:
+                raise TrajectoryError(f"{path}: waypoint[{k}]: unknown key {unknown[0]} (t_s, position, hold_s)")
+        holds = np.array([_number(w.get("hold_s", 0.0), f"{path}: waypoint[{k}].hold_s") for k, w in enumerate(wps)])
+        if np.any(holds < 0.0):
+            raise TrajectoryError(f"{path}: waypoint[{int(np.argmax(holds < 0))}].hold_s: must not be negative")
+        if len(t) < 2:
+            raise TrajectoryError(f"{path}: waypoint: at least two points are needed, got {len(t)}")
+        breaks, coeffs = _spline_with_rests(name, t, p, holds, f"{path}: waypoint")
         ref = ref._replace(breaks=breaks, coeffs=coeffs)
     elif "csv" in raw:
         if not isinstance(raw["csv"], str):

@@ -170,3 +170,25 @@ def test_the_stability_tool_checks_trajectories_against_the_vehicle_too(tmp_path
     assert ok.returncode == 0 and "trajectory lemniscate: within qball2's limits" in ok.stdout, ok.stderr
     bad = _run("tools.study.stability", "--gains", "ecpd_paper", "--trajectory", str(_fast_circle(tmp_path)))
     assert bad.returncode == 1 and "needs a tilt of" in bad.stdout
+
+
+def test_a_waypoint_can_carry_a_rest(tmp_path):
+    """hold_s: the reference reaches the corner at t_s, stays there still for hold_s, then moves on, and never
+    overshoots a corner (a corner given twice, the old way, drifted and overshot the last one by 14.7 cm)."""
+    corners = [(0.0, [0.0, 0.0, 1.0, 0.0]), (4.0, [1.0, 0.0, 1.0, 0.0]), (10.0, [1.0, 1.0, 1.0, 0.0]),
+               (16.0, [0.0, 1.0, 1.0, 0.0])]
+    text = "".join(f"[[waypoint]]\nt_s = {t}\nposition = {p}\nhold_s = 2.0\n" for t, p in corners[:-1])
+    text += f"[[waypoint]]\nt_s = {corners[-1][0]}\nposition = {corners[-1][1]}\n"
+    path = tmp_path / "square.toml"
+    path.write_text(text)
+    ref = by_name(str(path))
+    for t, p in corners[:-1]:
+        for s in np.linspace(t, t + 2.0, 9):   # at the corner, still, for the whole rest
+            r = ref.sample(float(s))
+            assert np.allclose(r[0:4], p, atol=1e-12) and np.allclose(r[4:8], 0.0, atol=1e-12), (s, r)
+    xs = np.array([ref.sample(float(s))[0:2] for s in np.linspace(0.0, 20.0, 2001)])
+    assert xs.min() >= -1e-9 and xs.max() <= 1.0 + 1e-9   # inside the square: no overshoot anywhere
+    assert ref.sample(5.0)[0] > 0.99 and ref.sample(9.0)[1] > 0.5   # it moved on after the rest
+    with pytest.raises(ValueError, match="hold_s"):
+        path.write_text(text.replace("hold_s = 2.0", "hold_s = 5.0", 1))
+        by_name(str(path))
