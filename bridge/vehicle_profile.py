@@ -78,6 +78,8 @@ PROFILE_SCHEMA = {
     # named flies its law's own default gain set, and why one refused is refused.
     "outer_loop": {
         "rate_hz": Num(10.0, 10000.0),
+        # the take-off's plain climb on the ground grows this much per second (outer_loop.flight_plan)
+        "liftoff_climb_ramp_m_s2": Num(0.0, 10.0),
         "law_defaults": Flag(),
         "refused_why": Text(),
         "gains": TextTable(),

@@ -84,7 +84,7 @@ def cycle_step(law_id, law_gains, law_mem, command_kind, plan, ref, t, dt_law, d
     for k in range(4):
         values[k] = 0.0
     if action == LAW and lifting:   # on the ground: a plain climb request, the law not stepped
-        climb = liftoff_climb(t, enc_scale[SCALE_UP])
+        climb = liftoff_climb(plan, t, enc_scale[SCALE_UP])
         encode_level_climb(enc_scale, climb, yaw_target, fields, asked)
         values[2] = climb
         sent = SENT_CLIMB

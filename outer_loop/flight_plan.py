@@ -15,9 +15,13 @@ overshoot with once the vehicle lifts. Until the vehicle is LIFTOFF_M above
 where it rested, the reference stays there and `on_ground` is true: the caller
 then asks the autopilot for a plain climb at TAKEOFF_SPEED_M_S instead of
 stepping its law, so no adaptation or integral action runs on errors the
-vehicle cannot act on (the climb asked grows by LIFTOFF_CLIMB_RAMP_M_S2 per
-second until it lifts: a heavier vehicle on a climb loop without integral
-action needs more than the take-off speed to leave the ground); from lift-off the reference starts where the vehicle is,
+vehicle cannot act on (on a vehicle whose climb loop has no integral action,
+the QBall's, the climb asked grows by the profile's liftoff_climb_ramp_m_s2
+per second until it lifts: a heavier vehicle needs more than the take-off
+speed to leave the ground there; an autopilot with a vertical position
+controller, ArduCopter's, lifts any vehicle it can on the take-off speed, and
+a ramp there only meets the lift-off with a climb far above it: 0.25-0.33 m
+of overshoot on ArduPilot's binary); from lift-off the reference starts where the vehicle is,
 at its climb rate, and the law flies it. The take-off ends when the reference
 arrives; then the start point is held for `settle_s`; then the trajectory runs
 for `duration_s` (its own time starts at 0 there, so a live run's RMS window
@@ -53,9 +57,10 @@ TAKEOFF_ACCEL_M_S2 = 0.5    # half ArduCopter's default WPNAV_ACCEL_Z: the vehic
 TAKEOFF_LEAD_M = 0.15       # the most the reference may lead the vehicle along the take-off line
 TAKEOFF_TIMEOUT_S = 30.0
 LIFTOFF_M = 0.05            # above its resting height, the vehicle has left the ground
-# The plain climb asked for on the ground grows by this much per second (up to the vehicle's climb limit):
-# an autopilot whose climb loop has no integrator (the QBall's) lifts a heavier-than-nominal vehicle only
-# when asked for more than the take-off speed.
+# The plain climb asked for on the ground grows by a ramp per second (the profile's
+# outer_loop.liftoff_climb_ramp_m_s2, up to the vehicle's climb limit; this by default): an autopilot whose
+# climb loop has no integrator (the QBall's) lifts a heavier-than-nominal vehicle only when asked for more
+# than the take-off speed.
 LIFTOFF_CLIMB_RAMP_M_S2 = 0.5
 HOLD_S = 3.0                # long enough to stop (LAND itself holds no position)
 
@@ -68,20 +73,21 @@ class PlanData(NamedTuple):
     start_w: np.ndarray    # (4,) where the vehicle rested (x, y, z, psi)
     first: np.ndarray      # (12,) the trajectory at its t = 0
     last: np.ndarray       # (12,) ... and at its end
-    times: np.ndarray      # (4,) settle_s, duration_s, hold_s, takeoff_timeout_s
+    times: np.ndarray      # (5,) settle_s, duration_s, hold_s, takeoff_timeout_s, the lift-off climb's ramp [m/s2]
     # (10,) leg, s, v, a, last t, takeoff_s (nan: not yet), failed, on_ground, number of legs, the turn
     # from the resting yaw to the trajectory's
     state: np.ndarray
 
 
 def new_plan(trajectory: Reference, duration_s: float = 35.0, settle_s: float = 4.0, hold_s: float = HOLD_S,
-             takeoff_timeout_s: float = TAKEOFF_TIMEOUT_S) -> PlanData:
+             takeoff_timeout_s: float = TAKEOFF_TIMEOUT_S,
+             liftoff_ramp_m_s2: float = LIFTOFF_CLIMB_RAMP_M_S2) -> PlanData:
     """A plan for the trajectory, not started (plan_start gives it where the vehicle rests)."""
     first, last = np.zeros(12), np.zeros(12)
     _sample(trajectory, 0.0, first)
     _sample(trajectory, duration_s, last)
     return PlanData(np.zeros((2, 7)), np.zeros(4), first, last,
-                    np.array([settle_s, duration_s, hold_s, takeoff_timeout_s]), np.zeros(10))
+                    np.array([settle_s, duration_s, hold_s, takeoff_timeout_s, liftoff_ramp_m_s2]), np.zeros(10))
 
 
 @njit(cache=True)
@@ -173,9 +179,9 @@ def plan_takeoff_failed(p):
 
 
 @njit(cache=True)
-def liftoff_climb(t, climb_max_m_s):
+def liftoff_climb(p, t, climb_max_m_s):
     """The plain climb rate to ask for at plan time t while the vehicle is still on the ground."""
-    return min(climb_max_m_s, TAKEOFF_SPEED_M_S + LIFTOFF_CLIMB_RAMP_M_S2 * max(0.0, t))
+    return min(climb_max_m_s, TAKEOFF_SPEED_M_S + p.times[4] * max(0.0, t))
 
 
 @njit(cache=True)
@@ -247,9 +253,11 @@ class FlightPlan:
     """The live process's plan: the compiled functions' bodies on one PlanData."""
 
     def __init__(self, trajectory: Reference, start_w: np.ndarray, duration_s: float = 35.0, settle_s: float = 4.0,
-                 hold_s: float = HOLD_S, takeoff_timeout_s: float = TAKEOFF_TIMEOUT_S, climb_request: bool = True):
+                 hold_s: float = HOLD_S, takeoff_timeout_s: float = TAKEOFF_TIMEOUT_S, climb_request: bool = True,
+                 liftoff_ramp_m_s2: float = LIFTOFF_CLIMB_RAMP_M_S2):
         self.trajectory = trajectory
-        self.data = new_plan(trajectory, duration_s, settle_s, hold_s, takeoff_timeout_s)
+        self.liftoff_ramp_m_s2 = liftoff_ramp_m_s2
+        self.data = new_plan(trajectory, duration_s, settle_s, hold_s, takeoff_timeout_s, liftoff_ramp_m_s2)
         _start(self.data, np.asarray(start_w, dtype=float), climb_request)
         self.start_w, self.first, self.last = self.data.start_w, self.data.first, self.data.last
         self.duration_s, self.settle_s, self.hold_s = duration_s, settle_s, hold_s
@@ -280,7 +288,7 @@ class FlightPlan:
         return _NAMES[_phase(self.data, t)]
 
     def liftoff_climb(self, t: float, climb_max_m_s: float) -> float:
-        return liftoff_climb.py_func(t, climb_max_m_s)
+        return liftoff_climb.py_func(self.data, t, climb_max_m_s)
 
     def trajectory_time(self, t: float) -> float:
         return _traj_time(self.data, t)

@@ -268,7 +268,8 @@ class OuterLoop:
             self.start_w = self.plan_start_pose
         self.encoder.reset_yaw(float(self.start_w[3]))
         self.plan = FlightPlan(self.trajectory, self.start_w, self.args.duration, self.args.settle,
-                               takeoff_timeout_s=self.args.takeoff_timeout_s, climb_request=not direct)
+                               takeoff_timeout_s=self.args.takeoff_timeout_s, climb_request=not direct,
+                               liftoff_ramp_m_s2=self.profile.values["outer_loop"]["liftoff_climb_ramp_m_s2"])
         # Compile (or load from numba's cache) every kernel the cycle can call, on throwaway copies, so that
         # the loop never stalls for it (outer_loop.rehearsal; the loop's kernel watch checks it did).
         rehearse(self.law, self.estimator, self.plan, self.encoder, self.enc_direct(), self.args.rate)

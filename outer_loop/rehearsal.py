@@ -33,7 +33,8 @@ def rehearse(law: Law, estimator: PoseEstimator, plan: FlightPlan, encoder: Norm
     law = Law(law.path, np.random.default_rng(0))
     law_id, gains, memories = slots(law)
     est = PoseEstimator(estimator.params)
-    plan = FlightPlan(plan.trajectory, plan.start_w, plan.duration_s, plan.settle_s, plan.hold_s)
+    plan = FlightPlan(plan.trajectory, plan.start_w, plan.duration_s, plan.settle_s, plan.hold_s,
+                      liftoff_ramp_m_s2=plan.liftoff_ramp_m_s2)
     enc = NormalizedEncoder(encoder.scale, encoder.climb, encoder.tilt_max_rad)
     state, r12, cmd, values = np.zeros(STATE_SIZE), np.zeros(12), np.zeros(4), np.zeros(4)
     out = np.zeros(OUT_SIZE, dtype=np.int64)

@@ -100,3 +100,23 @@ def test_payload_step_is_absorbed_by_grnn_but_not_by_ecpd():
 def test_rates_that_do_not_divide_are_refused():
     with pytest.raises(ValueError, match="must divide"):
         fly(setup("ecpd_paper", hover(), control_rate_hz=300.0))
+
+
+def test_a_flight_that_comes_down_on_the_floor_is_told_from_one_that_does_not():
+    """floor_contact_steps counts the steps a flight rests on the floor after its take-off: none for the
+    paper's flight; many when a payload step heavier than the vehicle can lift lands it mid-trajectory."""
+    import dataclasses
+
+    from outer_loop.references import by_name
+    from sitl.scenario import load_scenario
+    from sitl.vehicle_profile import load_profile
+    from tools.flights.batch_flight import FlightSetup, fly
+
+    profile = load_profile("qball2")
+    clean = fly(FlightSetup(profile, load_scenario("lab"), "ecpd_paper", by_name("lemniscate"), duration_s=15.0))
+    assert not clean.touched_floor and clean.counters["floor_contact_steps"] == 0
+    heavy = load_scenario("payload")
+    heavy = dataclasses.replace(heavy, values=dict(heavy.values, payload=dict(heavy.values["payload"],
+                                                                                 added_mass_kg=3.0)))
+    down = fly(FlightSetup(profile, heavy, "ecpd_paper", by_name("lemniscate"), duration_s=15.0))
+    assert down.touched_floor and down.counters["floor_contact_steps"] > 100

@@ -45,7 +45,8 @@ def measure(vehicle: str, scenario: str = "nominal", seed: int = 0) -> dict:
     law = Law(gains_for(profile, "ecpd"), np.random.default_rng(seed))
     est = PoseEstimator(load_estimator(profile=v))
     x0 = sim.vehicle.x
-    plan = FlightPlan(by_name("hover"), np.array([x0[0], x0[1], x0[2], sim.eta[2]]), identify.EXCITATION_S + 1.0)
+    plan = FlightPlan(by_name("hover"), np.array([x0[0], x0[1], x0[2], sim.eta[2]]), identify.EXCITATION_S + 1.0,
+                      liftoff_ramp_m_s2=v["outer_loop"]["liftoff_climb_ramp_m_s2"])
     climb = ClimbScale(v["limits"]["climb_up_max_m_s"], v["limits"]["climb_down_max_m_s"])
     enc = NormalizedEncoder(CommandScale(**v["command_scale"]), climb, v["limits"]["tilt_max_rad"], float(sim.eta[2]))
     state = np.zeros(14)

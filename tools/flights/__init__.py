@@ -5,7 +5,9 @@
   than real time;
 - how="lockstep": the real `sitl` and `outer-loop` code in this process on one simulated clock
   (tools.flights.lockstep): the live programs' code paths, the same on every run;
-- how="live": both as real processes in real time over TCP and Zenoh (tools.flights.live_experiment).
+- how="live": both as real processes in real time over TCP and Zenoh (tools.flights.live_experiment);
+- how="ardupilot": outer-loop against ArduPilot's own SITL binary (tools.flights.ardupilot_flight; the
+  binary named by `binary` or ARDUPILOT_SITL), in the mocap layout of docs/HARDWARE.md.
 
     from tools.flights import fly
     flight = fly("grnn", "lemniscate", scenario="lab", seed=0)
@@ -16,13 +18,15 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-HOW = ("batch", "lockstep", "live")
+HOW = ("batch", "lockstep", "live", "ardupilot")
 
 
 def fly(scheme: str, trajectory: str = "lemniscate", scenario: str = "lab", seed: int = 0, how: str = "batch",
-        gains: str | None = None, duration_s: float = 35.0, out: str | Path | None = None):
+        gains: str | None = None, duration_s: float = 35.0, out: str | Path | None = None,
+        binary: str | Path | None = None):
     """Fly `scheme` (a law: ecpd, amrc, annc, grnn, amrc_embedded, annc_embedded) on the QBall 2 over a
-    trajectory (a name or a file) and a scenario (a name or a file), with its default gain set or `gains`.
+    trajectory (a name or a file) and a scenario (a name or a file), with its default gain set or `gains`
+    (against ArduPilot: the ArduCopter profile's set, and ArduPilot's own simulator in place of the scenario).
     lockstep and live flights write their logs to `out` (a new temporary directory by default)."""
     from outer_loop.laws import LAWS
     from tools.flights.result import of_batch, of_process
@@ -46,8 +50,19 @@ def fly(scheme: str, trajectory: str = "lemniscate", scenario: str = "lab", seed
 
         r = lockstep.fly(scheme, trajectory, scenario, seed, out, duration=duration_s,
                          extra_outer=("--gains", gain_set))
-    else:
+    elif how == "live":
         from tools.flights.live_experiment import fly_live
 
         r = fly_live(scheme, trajectory, scenario, seed, out, gain_set, duration_s)
+    else:
+        import os
+
+        from tools.flights.ardupilot_flight import fly as fly_ardupilot
+
+        binary = binary or os.environ.get("ARDUPILOT_SITL")
+        if not binary:
+            raise ValueError("how='ardupilot' needs the SITL binary: binary= or ARDUPILOT_SITL (docs/HARDWARE.md)")
+        # the vehicle's own gain sets (its profile's) unless named
+        r = fly_ardupilot(Path(binary), "mocap", scheme, out, trajectory, duration_s,
+                          extra_outer=("--gains", gains) if gains else ())
     return of_process(r, how, scheme, trajectory)

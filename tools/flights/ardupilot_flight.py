@@ -251,7 +251,7 @@ def fly(binary: Path, layout: str, scheme: str, out: Path, trajectory: str = "le
                 time.sleep(0.1)
             time.sleep(0.5)
         samples = truth.array()
-        result |= {"returncode": outer.returncode, "stdout": "".join(lines), "log": str(log_path)}
+        result |= {"returncode": outer.returncode, "stdout": "".join(lines), "log": str(log_path), "truth": samples}
         if t_kill is not None:
             result["after_kill"] = after_kill(monitor, samples, t_kill)
         if log_path.exists() and outer.returncode == 0:

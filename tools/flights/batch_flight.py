@@ -54,7 +54,7 @@ from bridge.delay_line import delay_pop, delay_push, new_delay_line
 from bridge.frames import yaw_of_quat
 from bridge.impairment import Impairment, LinkDrawStream, rate_capped
 from bridge.realtime import LOOP_JITTER_STREAM
-from outer_loop.cycle import LAND_NOW, LOST_POSE_S, PLANNED_LAND, STALE_POSE, STALE_POSE_S, WAIT
+from outer_loop.cycle import HOLD, LAND_NOW, LOST_POSE_S, PLANNED_LAND, SETTLE, STALE_POSE, STALE_POSE_S, WAIT
 from outer_loop.cycle_step import ACTION, FAILSAFE, FLAGS, LAW_INVALID, OUT_SIZE as CYCLE_OUT_SIZE, PHASE, SENT, \
     cycle_step
 from outer_loop.estimator import (ACCEPTED, EstimatorParams, accel_bound, estimator_output, estimator_update,
@@ -91,8 +91,9 @@ LOG_COLUMNS = (
 COL = {name: i for i, name in enumerate(LOG_COLUMNS)}
 
 # Counter slots returned by the loop.
+# floor_contact_steps: steps resting on the floor after the take-off (settle to hold): the flight touched down.
 COUNTERS = ("frames_captured", "frames_dropped", "frames_delivered", "frames_rejected",
-            "commands_invalid", "control_steps", "commands_lost", "stale_pose_cycles")
+            "commands_invalid", "control_steps", "commands_lost", "stale_pose_cycles", "floor_contact_steps")
 # POSE_LOST: the outer loop's LAND failsafe took over (outer_loop.cycle); TAKEOFF_FAILED: the vehicle had not
 # reached the trajectory's start when the take-off timed out, and the plan landed it.
 DONE, DIVERGED, POSE_LOST, TAKEOFF_FAILED = 1, 2, 3, 4
@@ -255,6 +256,8 @@ def _fly(law_id, law_gains, law_mem, command_kind,
         t_events = (trajectory_time(plan, tp) if started else -plan.times[0]) if events_on_trajectory else t
         landed = vehicle_step_on_floor(plant, ep, dp, x, t_events, targets, vehicle_kind, imu_noise[i], wind[i], dt,
                                        substeps, s, ground_z, landed)
+        if landed and SETTLE <= cycle_out[PHASE] <= HOLD:
+            counters[8] += 1
 
         if row_index >= 0:  # what the embedded controller asked of the rotors at t
             for k in range(4):
@@ -328,6 +331,11 @@ class FlightResult:
     def takeoff_failed(self) -> bool:
         """The vehicle never reached the trajectory's start (the take-off timed out and the plan landed it)."""
         return self.status == TAKEOFF_FAILED
+
+    @property
+    def touched_floor(self) -> bool:
+        """The vehicle rested on the floor after its take-off (settle to hold): it came down mid-flight."""
+        return self.counters["floor_contact_steps"] > 0
 
     @property
     def failsafe_taken(self) -> bool:
@@ -420,7 +428,8 @@ def fly(setup: FlightSetup) -> FlightResult:
     start = np.asarray(setup.start_w, dtype=float)
     x = hover_state(start[0:3], start[3], plant)
     x[13:17] = 0.0          # resting on the floor, rotors stopped (sitl.vehicle.Vehicle(on_ground=True))
-    plan = new_plan(setup.reference, setup.duration_s, setup.settle_s, setup.hold_s, setup.takeoff_timeout_s)
+    plan = new_plan(setup.reference, setup.duration_s, setup.settle_s, setup.hold_s, setup.takeoff_timeout_s,
+                    profile.values["outer_loop"]["liftoff_climb_ramp_m_s2"])
     est_mem = new_memory()
     log = np.full(((n_steps - 1) // log_div + 1, len(LOG_COLUMNS)), np.nan)
     counters = np.zeros(len(COUNTERS), dtype=np.int64)

@@ -74,7 +74,7 @@ def _fly_one(job) -> dict:
     return {"experiment": exp, "scheme": s.label, "law": s.law, "gain_set": s.gain_set,
             "gains_file": s.gains, "scenario": scenario.name, "seed": seed,
             "diverged": r.diverged, "pose_lost": r.pose_lost, "takeoff_failed": r.takeoff_failed,
-            "lost_track": lost_track(pos), "flown_s": (r.steps - 1) / profile.rate_hz,
+            "lost_track": lost_track(pos), "touched_floor": r.touched_floor, "flown_s": (r.steps - 1) / profile.rate_hz,
             **rms, "pos": pos, **{f"count_{k}": v for k, v in r.counters.items()}}
 
 
@@ -154,6 +154,7 @@ def summarize(rows: list[dict]) -> dict:
         # any run without a score (diverged, ended by the pose's LAND failsafe, never off the ground) or one
         # that stayed bounded off its trajectory (metrics.LOST_TRACK_POS_RMS_M; its score is kept)
         cell["lost_track"] = sum(bool(r.get("lost_track", False)) for r in rs)
+        cell["touched_floor"] = sum(bool(r.get("touched_floor", False)) for r in rs)
         cell["failed"] = sum(bool(r["diverged"] or r["pose_lost"] or r["takeoff_failed"] or r.get("lost_track"))
                              for r in rs)
         cell["pose_lost"] = sum(r["pose_lost"] for r in rs)
@@ -187,10 +188,10 @@ def _fmt(mean: float, half: float, n: int, cell: dict | None = None) -> str:
             return causes[0][1]
         return ", ".join(f"{k} {word}" for k, word in causes)
     text = f"{mean:.4f}" + (f"±{half:.4f}" if n > 1 else "")
-    lost = cell.get("lost_track", 0) if cell is not None else 0
-    if lost:
-        text += " (lost the track)" if n == 1 else f" ({lost} lost the track)"
-    return text
+    marks = [(cell.get(key, 0), word) for key, word in (("touched_floor", "touched the floor"),
+                                                         ("lost_track", "lost the track"))] if cell else []
+    marks = [word if n == 1 else f"{k} {word}" for k, word in marks if k]
+    return text + (f" ({', '.join(marks)})" if marks else "")
 
 
 def _fmt_improvement(value: float) -> str:
@@ -251,6 +252,9 @@ def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario
             lines.append(f"  {s.label}: {cell['failed']} of {cell['x'][2]} runs failed: {cell['diverged']} diverged, "
                          f"{cell['pose_lost']} ended by the pose's LAND failsafe, {cell['takeoff_failed']} never "
                          f"took off, {cell['lost_track']} lost the track (pos~ > {LOST_TRACK_POS_RMS_M:g} m)")
+        if cell["touched_floor"]:   # a score kept (the vehicle climbed back), not a failure counted above
+            lines.append(f"  {s.label}: {cell['touched_floor']} of {cell['x'][2]} runs touched the floor after "
+                         "their take-off")
     return "\n".join(lines)
 
 
