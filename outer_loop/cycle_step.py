@@ -45,7 +45,10 @@ PHASE, FAILSAFE, ACTION, SENT, FLAGS, OUT_SIZE = range(6)
 LAW_STEPPED, LAW_INVALID, INVALID_ENCODING = 1, 2, 4
 
 
-@njit(cache=True)
+# inline="always": the batch loop calls this every control step, and a call passes every law's gains and memory
+# (tuples of records holding arrays), each array reference-counted on the way in and out (the capture
+# kernel, called the same way every step, cost the batch flight 6 % before it was called only when due).
+@njit(cache=True, inline="always")
 def cycle_step(law_id, law_gains, law_mem, command_kind, plan, ref, t, dt_law, dt_encode, state, age_s,
                stale_s, lost_s, telemetry_gap, armed, landing_cause, taken_over, params_changed, stop, shadow,
                enc_scale, enc_direct, yaw_target, extra, r12, cmd, values, fields, asked, out):
