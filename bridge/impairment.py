@@ -150,7 +150,7 @@ class LinkDrawStream:
     def first(self, n: int) -> LinkDraws:
         """Samples 0 .. n-1, as the batch emulation takes them."""
         blocks = [LinkDraws(*(np.copy(a) for a in self.block(b))) for b in range(max(1, -(-n // LINK_BLOCK)))]
-        return LinkDraws(*(np.concatenate(parts)[:n] for parts in zip(*blocks)))
+        return LinkDraws(*(np.concatenate(parts)[:n] for parts in zip(*blocks, strict=True)))
 
 
 def rate_capped(send_times_s: np.ndarray, cap_hz: float) -> np.ndarray:

@@ -312,7 +312,7 @@ class OuterLoop:
         scale = CommandScale(**{k: prof["command_scale"][k] for k in
                                 ("pitch_max_rad", "roll_max_rad", "climb_max_m_s", "yaw_rate_max_rad_s")})
         for name, mine in zip(SCALE_PARAMS, (scale.pitch_max_rad, scale.roll_max_rad, scale.climb_max_m_s,
-                                             scale.yaw_rate_max_rad_s)):
+                                             scale.yaw_rate_max_rad_s), strict=True):
             if name in p and abs(p[name] - mine) > 1e-4 * max(1.0, abs(mine)):
                 raise FlightRefused(f"the vehicle's {name} = {p[name]:.6g} but profile {self.profile.path} says "
                                     f"{mine:.6g}: the command scale disagrees, refusing to fly")

@@ -322,8 +322,8 @@ def check_feasible(ref: Reference, limits: dict, duration_s: float, gravity_m_s2
     for t in np.arange(0.0, duration_s + 1e-9, 1.0 / FEASIBILITY_RATE_HZ):
         r = ref.sample(float(t))
         need = (math.atan2(math.hypot(r[8], r[9]), max(1e-6, gravity_m_s2 + r[10])), r[6], -r[6], abs(r[7]))
-        worst = [(v, float(t)) if v > w[0] else w for v, w in zip(need, worst)]
-    for (what, limit, unit, conv), (value, t) in zip(bounds, worst):
+        worst = [(v, float(t)) if v > w[0] else w for v, w in zip(need, worst, strict=True)]
+    for (what, limit, unit, conv), (value, t) in zip(bounds, worst, strict=True):
         if value > f * limit:
             raise TrajectoryError(
                 f"trajectory {ref.name!r} is not feasible: it needs a {what} of {conv(value):.3g} {unit} at t = {t:.2f} s;"

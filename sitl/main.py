@@ -174,7 +174,7 @@ class SitlProcess:
             "autopilot": dict(ap.counters),
             # While a client streams setpoints: ticks that read none, one, or more (a 500 Hz client in step
             # with the ticks delivers one to each; none then two is a command that missed its tick).
-            "setpoints_per_tick": dict(zip(("0", "1", "2+"), self.setpoints_per_tick)),
+            "setpoints_per_tick": dict(zip(("0", "1", "2+"), self.setpoints_per_tick, strict=True)),
             "mocap": self.published | {"dropped": sim.mocap.dropped},
             "external_nav": sim.external_nav.summary(),
             "natnet": None if self.natnet is None else self.natnet.counts | {"clients": len(self.natnet.clients)},

@@ -134,7 +134,7 @@ class MocapEmulator:
     def _grow(self) -> None:
         n = len(self._capture_t)
         line = new_delay_line(2 * n)
-        for new, old in zip(line, self._line):   # due, order, used by slot; the push counter as it is
+        for new, old in zip(line, self._line, strict=True):   # due, order, used by slot; the push counter as it is
             new[:len(old)] = old
         self._line = line
         self._capture_t = np.concatenate([self._capture_t, np.zeros(n)])

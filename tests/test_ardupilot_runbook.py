@@ -29,7 +29,7 @@ def test_the_parameter_file_is_the_table_and_the_docs_show_it_as_generated():
     params = runbook.load_runbook()
     lines = runbook.parm_text(params).splitlines()
     assert [ln.split()[0] for ln in lines] == [p.name for p in params]
-    assert all(float(ln.split()[1]) == p.value for ln, p in zip(lines, params))
+    assert all(float(ln.split()[1]) == p.value for ln, p in zip(lines, params, strict=True))
     doc = (ROOT / "docs" / "HARDWARE.md").read_text()
     block = doc.split(runbook.BEGIN, 1)[1].split(runbook.END, 1)[0]
     assert block.strip() == runbook.markdown(params).strip()      # `python -m bridge.lab.runbook --update` rewrites it

@@ -30,9 +30,9 @@ def test_each_spec_declares_its_gains_once_and_its_default_set_flies(name):
     assert law.spec is spec and isinstance(law.gains, record)
     # built from its values instead of the file: the same record, the same memory for the same seed
     again = Law(dict(table), np.random.default_rng(3))
-    for a, b in zip(law.gains, again.gains):
+    for a, b in zip(law.gains, again.gains, strict=True):
         assert np.array_equal(a, b)
-    for a, b in zip(law.memory, again.memory):
+    for a, b in zip(law.memory, again.memory, strict=True):
         assert np.array_equal(a, b)
     # the kernel, through the object and through the batch loop's dispatch, on the reference at rest
     state, ref = np.zeros(STATE_SIZE), np.zeros(12)

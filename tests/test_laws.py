@@ -58,7 +58,7 @@ def test_output_is_clamped_and_non_finite_input_is_refused(gains):
     bad[1] = math.nan
     assert not law.step(bad, ref, 0.002).valid
     if gains.startswith("grnn"):  # the network does not learn from garbage
-        for a, b in zip(before[:3], law.memory[:3]):
+        for a, b in zip(before[:3], law.memory[:3], strict=True):
             assert np.array_equal(a, b)
 
 

@@ -56,6 +56,6 @@ def test_live_flight_under_a_named_profile_stays_bounded_or_fails_safe(tmp_path,
     tt = np.interp(truth[:, 0], log[:, COL["realtime"]], log[:, COL["t_traj"]])
     ref = by_name("lemniscate")
     track = (tt > 2.0) & (tt < TRACK_S)
-    err = np.array([np.linalg.norm(truth[i, 1:4] - ref.sample(t)[0:3]) for i, t in zip(np.nonzero(track)[0], tt[track])])
+    err = np.array([np.linalg.norm(truth[i, 1:4] - ref.sample(t)[0:3]) for i, t in zip(np.nonzero(track)[0], tt[track], strict=True)])
     assert err.size > 500
     assert err.max() < BOUND_M or reported, f"{profile}: {err.max():.2f} m off with no failsafe"

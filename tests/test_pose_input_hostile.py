@@ -135,7 +135,7 @@ def test_the_clock_offset_is_measured_from_the_stream_and_used_when_asked():
         if k == 9:
             assert measured.lock_clock() == pytest.approx(-ahead, abs=1e-6)
     assert measured.rejected == {"clock_unmeasured": 10} and len(got) == 20
-    ages = [t_rx - capture for (capture, _, _), (_, t_rx) in zip(got, stream[10:])]
+    ages = [t_rx - capture for (capture, _, _), (_, t_rx) in zip(got, stream[10:], strict=True)]
     assert min(ages) >= 0.005 - 1e-6 and max(ages) < 0.0062       # the source's own 5 ms latency is kept
 
 

@@ -47,7 +47,7 @@ def _field(ftype: str):
 def mavlink_messages(draw, kinds=HANDLED):
     cls = getattr(M, f"MAVLink_{draw(st.sampled_from(kinds)).lower()}_message")
     args = []
-    for name, ftype in zip(cls.fieldnames, cls.fieldtypes):
+    for name, ftype in zip(cls.fieldnames, cls.fieldtypes, strict=True):
         length = cls.array_lengths[cls.ordered_fieldnames.index(name)]
         if name == "target_system":
             args.append(draw(st.sampled_from([0, 1, 1, 1, 2])))

@@ -1,6 +1,7 @@
 """Mocap and ground truth from the live `sitl`, received by a second Zenoh peer on an explicit loopback endpoint."""
 from __future__ import annotations
 
+import itertools
 import json
 import threading
 import time
@@ -45,7 +46,7 @@ def _steady_stretches(seq: np.ndarray, cap: np.ndarray, rate_hz: float, slips: i
     assert np.all(np.diff(offset)[jumps] > 0), "a capture stamp went back in time"
     assert len(jumps) <= slips, (len(jumps), slips)
     edges = [0, *(jumps + 1), len(seq)]
-    stretches = [slice(a, b) for a, b in zip(edges, edges[1:]) if b - a >= 2]
+    stretches = [slice(a, b) for a, b in itertools.pairwise(edges) if b - a >= 2]
     for st in stretches:
         assert np.ptp(offset[st]) < 0.002 + 1e-6
     return stretches

@@ -74,14 +74,14 @@ def test_waypoints_are_passed_through_smoothly_and_held_at_the_ends(tmp_path):
 def test_a_csv_with_or_without_velocities_is_a_trajectory(tmp_path):
     t = np.linspace(0.0, 10.0, 41)
     x, vx = 0.3 * np.sin(0.5 * t), 0.15 * np.cos(0.5 * t)
-    rows = "\n".join(f"{a},{b},0,1,0,{c},0,0,0" for a, b, c in zip(t, x, vx))
+    rows = "\n".join(f"{a},{b},0,1,0,{c},0,0,0" for a, b, c in zip(t, x, vx, strict=True))
     with_v = tmp_path / "with_v.csv"
     with_v.write_text("t_s,x_m,y_m,z_m,psi_rad,vx_m_s,vy_m_s,vz_m_s,psidot_rad_s\n" + rows + "\n")
     ref = by_name(str(with_v))
     assert ref.sample(5.0)[0] == pytest.approx(0.3 * math.sin(2.5), abs=1e-6)
     assert ref.sample(5.0)[4] == pytest.approx(0.15 * math.cos(2.5), abs=1e-4)
     plain = tmp_path / "plain.csv"
-    plain.write_text("t_s,x_m,y_m,z_m,psi_rad\n" + "\n".join(f"{a},{b},0,1,0" for a, b in zip(t, x)) + "\n")
+    plain.write_text("t_s,x_m,y_m,z_m,psi_rad\n" + "\n".join(f"{a},{b},0,1,0" for a, b in zip(t, x, strict=True)) + "\n")
     assert by_name(str(plain)).sample(5.0)[0] == pytest.approx(0.3 * math.sin(2.5), abs=1e-4)
 
 

@@ -118,7 +118,7 @@ def linearize(values: dict) -> Linearization:
                              (1.0, 0.0), 1.0, values["alpha"][i]) for name, h in cases]
             for i, axis in enumerate(AXES)}
     notes = ("(51) alpha_i (2 b1 - alpha_i^3) > 1/b2^2: " + ", ".join(
-        f"{a}: {'holds' if ok else 'violated'}" for a, ok in zip(AXES, condition_51(values))),)
+        f"{a}: {'holds' if ok else 'violated'}" for a, ok in zip(AXES, condition_51(values), strict=True)),)
     return Linearization(axes, notes=notes)
 
 

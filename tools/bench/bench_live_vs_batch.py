@@ -169,13 +169,13 @@ def live_table(scheme: str, trajectory: str, scenario: str, seed: int, profiles:
             print(f"{profile:16s}" + "".join(f"{v:12.3f}" for v in r) + f"{at_measured:67s}"
                   + host_columns(live["host"]) + f"   {failsafes or 'none'}")
         if len(scores) > 1:
-            spread[profile] = [max(col) / min(col) for col in zip(*scores)]
+            spread[profile] = [max(col) / min(col) for col in zip(*scores, strict=True)]
     print(f"largest |live/batch - 1| over the {flights} flights without a failsafe: {worst * 100:.1f} %")
     print(f"  over the {on_time} of them whose loops kept time (lateness p99 under {ON_TIME_P99_MS:g} ms in both): "
           + (f"{worst_on_time * 100:.1f} %" if on_time else "none did"))
     for profile, v in spread.items():
         print(f"{profile}: live RMS largest/smallest over its flights without a failsafe, same seed: "
-              + "  ".join(f"{a} {x:.3f}" for a, x in zip(AXES, v)))
+              + "  ".join(f"{a} {x:.3f}" for a, x in zip(AXES, v, strict=True)))
     return 0
 
 
@@ -218,7 +218,7 @@ def lockstep_against_batch(scheme: str, trajectory: str, scenario: str, seed: in
     if flown.get("score") is not None:
         batch = batch_score(LAWS[scheme].default_gains, trajectory, scenario, seed, profile, duration=duration,
                             settle_s=settle_s)
-        out["ratios"] = dict(zip(AXES, ratios(flown["score"], batch)))
+        out["ratios"] = dict(zip(AXES, ratios(flown["score"], batch), strict=True))
     return out
 
 

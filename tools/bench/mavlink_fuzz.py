@@ -154,7 +154,7 @@ def random_message(rng: np.random.Generator, kinds=HANDLED):
     cls = getattr(M, f"MAVLink_{kind.lower()}_message")
     args = []
     for name, ftype, length in zip(cls.fieldnames, cls.fieldtypes, [cls.array_lengths[cls.ordered_fieldnames.index(n)]
-                                                                   for n in cls.fieldnames]):
+                                                                   for n in cls.fieldnames], strict=True):
         if length and ftype != "char":
             args.append([_field(rng, ftype, name) for _ in range(length)])
         else:

@@ -451,7 +451,7 @@ def fly(setup: FlightSetup) -> FlightResult:
     if np.isnan(log[rows - 1, COL["t_sim"]]):   # ended inside the control step, before its row was written
         rows -= 1
     return FlightResult(setup, law.name, law.gain_set, status, steps, log[:rows],
-                        dict(zip(COUNTERS, (int(c) for c in counters))) | {"frames_duplicated": duplicated}, law)
+                        dict(zip(COUNTERS, (int(c) for c in counters), strict=True)) | {"frames_duplicated": duplicated}, law)
 
 
 def impair_mocap(mocap: MocapDraws, stream: LinkDrawStream, period_s: float):

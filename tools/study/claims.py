@@ -117,7 +117,7 @@ def adaptation_bounded(summary, exp: str, fam: Family, condition_51: list[bool])
     cell = summary[(exp, fam.labels["grnn"])]
     n = cell["x"][2]
     c51 = "holds" if all(condition_51) else "violated on " + ", ".join(
-        name.rstrip("~") for (_, name), ok in zip(AXES, condition_51) if not ok)
+        name.rstrip("~") for (_, name), ok in zip(AXES, condition_51, strict=True) if not ok)
     text = f"{n - cell['failed']} of {n} draws flown to the end on track; (51) {c51}"
     if cell["failed"]:
         return Verdict(FAILS, text + f"; {cell['diverged']} diverged, {cell['lost_track']} lost the track")

@@ -10,6 +10,7 @@ first seed.
 """
 from __future__ import annotations
 
+import itertools
 import argparse
 import csv
 import json
@@ -168,7 +169,7 @@ def summarize(rows: list[dict]) -> dict:
 def ranking(summary: dict, schemes: list, experiment: str, key: str = "pos") -> tuple[list, bool]:
     """Schemes from best to worst on `key`, and whether neighbouring 95 % intervals are all disjoint."""
     cells = sorted(((summary[(experiment, s.label)][key], s) for s in schemes), key=lambda c: c[0][0])
-    separate = all(a[0][0] + a[0][1] < b[0][0] - b[0][1] for a, b in zip(cells, cells[1:]))
+    separate = all(a[0][0] + a[0][1] < b[0][0] - b[0][1] for a, b in itertools.pairwise(cells))
     return [s for _, s in cells], separate
 
 

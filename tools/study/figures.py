@@ -38,9 +38,9 @@ def _panels(results: list[FlightResult], series, ylabels, title: str, out: Path)
     fig, axes = plt.subplots(4, 1, figsize=(7.5, 8), sharex=True)
     for r in results:
         t = r.column("t")
-        for ax, y in zip(axes, series(r)):
+        for ax, y in zip(axes, series(r), strict=True):
             ax.plot(t, y, lw=0.8, label=_label(r))
-    for ax, name in zip(axes, ylabels):
+    for ax, name in zip(axes, ylabels, strict=True):
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
     axes[0].set_title(title)

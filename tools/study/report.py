@@ -133,9 +133,9 @@ def sensitivity_lines(scenario_name: str, n_seeds: int, workers) -> list[str]:
     jobs = [j for _, _, vs in variants for sc in vs
             for j in flight_jobs([ecpd, grnn], list(EXPERIMENTS), sc, list(range(n_seeds)))]
     rows_all = run_jobs(jobs, progress=False, workers=workers)
-    for (key, what, vs), (_, _, values) in zip(variants, SENSITIVITY):
+    for (key, what, vs), (_, _, values) in zip(variants, SENSITIVITY, strict=True):
         lines += [f"**{what}** (`{key}`)", "", head, "|" + "---|" * (1 + len(cells))]
-        for v, variant in zip(values, vs):
+        for v, variant in zip(values, vs, strict=True):
             sm = summarize([r for r in rows_all if r["scenario"] == variant.name])
             row = []
             for exp, k in cells:
@@ -365,7 +365,7 @@ def stability_lines(gain_sets, scenario: str) -> list[str]:
     law = stability.verdicts("grnn_paper", scenario)[0]
     ok = condition_51(law.values)
     lines += ["", "Condition (51), alpha_i (2 b1 - alpha_i^3) > 1/b2^2, for the printed GRNN gains: "
-              + ", ".join(f"{a} {'holds' if o else 'violated'}" for a, o in zip(stability.AXES, ok)) + "."]
+              + ", ".join(f"{a} {'holds' if o else 'violated'}" for a, o in zip(stability.AXES, ok, strict=True)) + "."]
     return lines
 
 
@@ -455,7 +455,7 @@ def departure_lines(scenario_name: str, printed_summary: dict, printed_schemes: 
     sc, profile = load_scenario(scenario_name), load_profile("qball2")
     plant, embedded = sc.plant(profile), profile.values["embedded"]
     paper_g, stable_g = load_gains("grnn_paper"), load_gains("grnn_stable")
-    fails = [name.split("~")[0] for (_, name), ok in zip(AXES, condition_51(paper_g)) if not ok]
+    fails = [name.split("~")[0] for (_, name), ok in zip(AXES, condition_51(paper_g), strict=True) if not ok]
     m = sc.mocap
     paper = paper_results()
     ratio_lines = []

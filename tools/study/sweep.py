@@ -117,9 +117,9 @@ def summarize(rows, gains, exp, xkey, xs, ykey, ys):
 def thresholds(values: np.ndarray, pos: np.ndarray, unstable: np.ndarray, failsafe: np.ndarray):
     """(first value where the RMS doubles from the first point, first where half the seeds are
     unstable, first where a failsafe takes over in half the seeds); nan: not within the grid."""
-    doubled = next((v for v, p in zip(values, pos) if not np.isfinite(p) or p >= 2 * pos[0]), math.nan)
-    lost = next((v for v, d in zip(values, unstable) if d >= 0.5), math.nan)
-    taken = next((v for v, f in zip(values, failsafe) if f >= 0.5), math.nan)
+    doubled = next((v for v, p in zip(values, pos, strict=True) if not np.isfinite(p) or p >= 2 * pos[0]), math.nan)
+    lost = next((v for v, d in zip(values, unstable, strict=True) if d >= 0.5), math.nan)
+    taken = next((v for v, f in zip(values, failsafe, strict=True) if f >= 0.5), math.nan)
     return doubled, lost, taken
 
 
@@ -168,7 +168,7 @@ def draw(rows, schemes, experiments, xkey, xs, ykey, ys, scenario, out: Path) ->
                 m = predicted_margin_s(g, scenario)
                 line.axvline(m, ls="--", color=line.lines[-1].get_color(), lw=1,
                              label=f"{g}: predicted delay margin {m * 1e3:.0f} ms")
-            for xv, d in zip(xs, div0):
+            for xv, d in zip(xs, div0, strict=True):
                 if d > 0:
                     line.plot(xv, np.nanmax(row0[np.isfinite(row0)]) if np.isfinite(row0).any() else 0, "rx")
         axes[0, -1].set_yscale("log")

@@ -86,7 +86,7 @@ def _typed(old, value: float):
 
 def apply(base: dict, grid, combo) -> dict:
     values = {k: (list(v) if isinstance(v, list) else v) for k, v in base.items()}
-    for (key, indices, _), value in zip(grid, combo):
+    for (key, indices, _), value in zip(grid, combo, strict=True):
         if indices is None:
             values[key] = _typed(base[key], value) if not isinstance(base[key], list) else [value] * len(base[key])
         else:
@@ -166,21 +166,21 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
     names = [k + (f"[{','.join(map(str, i))}]" if i else "") for k, i, _ in grid]
     print("  ".join(f"{n:>12}" for n in names) + f"  {'delay margin':>12}  {'objective [m]':>13}  diverged"
           + (f"  at {args.margin:g}x {args.margin_key}" if args.margin_key else ""))
-    for combo, dm, (j, div), (_, sdiv) in zip(combos, margins, plain, stressed):
+    for combo, dm, (j, div), (_, sdiv) in zip(combos, margins, plain, stressed, strict=True):
         print("  ".join(f"{v:12.4g}" for v in combo) + f"  {dm * 1e3:9.1f} ms  {j:13.5f}  {str(div):>8}"
               + (f"  {str(sdiv):>8}" if args.margin_key else ""))
-    feasible = [i for i, ((_, d), (_, sd)) in enumerate(zip(plain, stressed)) if not d and not sd]
+    feasible = [i for i, ((_, d), (_, sd)) in enumerate(zip(plain, stressed, strict=True)) if not d and not sd]
     if not feasible:
         print("no feasible candidate: widen the grid", file=sys.stderr)
         return 1
     best = min(feasible, key=lambda i: plain[i][0])
-    chosen = dict(zip(names, combos[best]))
+    chosen = dict(zip(names, combos[best], strict=True))
     out = Path(args.out)
     command = "python -m " + ("tools.study.tune" if default_grid is None else "tools.study.tune_grnn") + " " + " ".join(
         shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
     values = dict(candidates[best], name=args.name or out.stem)
     values["source"] = (
-        f"Found by `{command.strip()}`: grid {dict(zip(names, (g[2] for g in grid)))} over {args.base}, "
+        f"Found by `{command.strip()}`: grid {dict(zip(names, (g[2] for g in grid), strict=True))} over {args.base}, "
         f"vehicle {args.vehicle}, scenario {args.scenario}, experiments {experiments}, seeds {seeds}, "
         f"outer loop at {args.control_rate:g} Hz; feasible = linear delay margin "
         f">= {args.min_delay_margin:g} ms on every axis (tools.study.stability), no divergence"

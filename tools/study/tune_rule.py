@@ -284,7 +284,7 @@ def tune(rule: dict, schemes: list[str], budget: int, cache: Path | None, worker
                           progress, "refined")
             for key, ps in polls.items():
                 entries = [dict(done[_key(key[0], v, head)], u=[float(x) for x in u])
-                           for u, v in zip(ps, tables[key])]
+                           for u, v in zip(ps, tables[key], strict=True)]
                 out[key[0]].extend(entries)
                 searches[key].take(ps, [e["objective"] for e in entries])
     return out
