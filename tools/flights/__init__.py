@@ -1,8 +1,8 @@
 """The flight runners, and one way to call them: `fly(scheme, trajectory, ...)` returns a Flight
 (tools.flights.result) however it was flown.
 
-- how="batch": the compiled loop (tools.flights.batch_flight), in this process, about 300 times faster
-  than real time;
+- how="batch": the compiled loop (tools.flights.batch_flight), in this process, far faster than real time
+  (tools.bench.bench_batch measures it);
 - how="lockstep": the real `sitl` and `outer-loop` code in this process on one simulated clock
   (tools.flights.lockstep): the live programs' code paths, the same on every run;
 - how="live": both as real processes in real time over TCP and Zenoh (tools.flights.live_experiment);
