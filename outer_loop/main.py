@@ -165,7 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--rt-priority", type=cli.integer(0, 99), default=40, help="SCHED_FIFO priority to ask for (0 = do not)")
     add_cpu_latency_arg(ap)
     ap.add_argument("--report", metavar="FILE", type=cli.out_file,
-                    help="write the run's figures (timing, latencies, failsafes) as JSON")
+                    help="at exit, write the run's numbers as JSON: exit code, timing and latency percentiles, "
+                         "failsafes, pose counters, kernels compiled in the loop (no plots)")
     mavlink_signing.key_file_arg(ap, "outer-loop")
     add_zenoh_args(ap, default_listen=())
     return ap
