@@ -29,6 +29,7 @@ import numpy as np
 from numba import njit
 
 from bridge.config import Num, Text, load
+from bridge.kernel_watch import entry_point
 
 DEFAULT_FILE = Path(__file__).parent / "estimator.toml"
 
@@ -187,12 +188,9 @@ class PoseEstimator:
 
     def output(self, t_now: float) -> tuple[np.ndarray, float]:
         out = np.zeros(8)
+        args = (self.mem, float(t_now), out)
         if self._output is None:
-            age = estimator_output(self.mem, float(t_now), out)
-            # Call the compiled specialization directly from now on (the live loop runs this at 500 Hz;
-            # the dispatcher's per-call argument typing costs more than the filter).
-            sig = tuple(estimator_output.typeof_pyval(a) for a in (self.mem, float(t_now), out))
-            self._output = estimator_output.overloads[sig].entry_point
-        else:
-            age = self._output(self.mem, float(t_now), out)
-        return out, age
+            # Call the compiled specialization directly (the live loop runs this at 500 Hz; the
+            # dispatcher's per-call argument typing costs more than the filter).
+            self._output = entry_point(estimator_output, args)
+        return out, self._output(*args)

@@ -256,7 +256,6 @@ class FlightPlan:
                  hold_s: float = HOLD_S, takeoff_timeout_s: float = TAKEOFF_TIMEOUT_S, climb_request: bool = True,
                  liftoff_ramp_m_s2: float = LIFTOFF_CLIMB_RAMP_M_S2):
         self.trajectory = trajectory
-        self.liftoff_ramp_m_s2 = liftoff_ramp_m_s2
         self.data = new_plan(trajectory, duration_s, settle_s, hold_s, takeoff_timeout_s, liftoff_ramp_m_s2)
         _start(self.data, np.asarray(start_w, dtype=float), climb_request)
         self.start_w, self.first, self.last = self.data.start_w, self.data.first, self.data.last
@@ -266,6 +265,10 @@ class FlightPlan:
     def advance(self, t: float, position_w, velocity_w=(0.0, 0.0, 0.0)) -> None:
         """Move the take-off reference to plan time t, given the vehicle's measured position and velocity (W)."""
         _advance(self.data, t, np.asarray(position_w, dtype=float), np.asarray(velocity_w, dtype=float))
+
+    @property
+    def liftoff_ramp_m_s2(self) -> float:
+        return float(self.data.times[4])
 
     @property
     def takeoff_s(self) -> float | None:

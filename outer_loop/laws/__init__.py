@@ -17,6 +17,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from bridge.config import ConfigError, load_toml
+from bridge.kernel_watch import entry_point
 from outer_loop.laws import amrc, amrc_embedded, annc, annc_embedded, ecpd, grnn
 from outer_loop.laws.common import DIRECT, NORMALIZED
 from outer_loop.laws.contract import LawSpec
@@ -113,13 +114,10 @@ class Law:
         args = (self.gains, self.memory, np.ascontiguousarray(state, dtype=float),
                 np.ascontiguousarray(reference, dtype=float), float(dt), out)
         if self._entry is None:
-            ok = self.spec.kernel(*args)
             # numba's dispatcher re-types every argument on every call (tens of microseconds for these
             # named tuples of arrays); the live loop calls the compiled specialization directly.
-            sig = tuple(self.spec.kernel.typeof_pyval(a) for a in args)
-            self._entry = self.spec.kernel.overloads[sig].entry_point
-        else:
-            ok = self._entry(*args)
+            self._entry = entry_point(self.spec.kernel, args)
+        ok = self._entry(*args)
         return Command(self.command_kind, out, bool(ok))
 
 

@@ -41,9 +41,8 @@ EXIT_OF_STATUS = {"flown": EXIT_FLOWN, "pose_lost": EXIT_FLOWN, "takeoff_failed"
                   "no_poses": EXIT_NO_POSES, "mode_taken": EXIT_MODE_TAKEN, "disarmed": EXIT_DISARMED,
                   "param_changed": EXIT_PARAM_CHANGED, "failed_after_arming": EXIT_FAILED_AFTER_ARMING}
 STATUSES = tuple(EXIT_OF_STATUS)
-_STATUS_OF_EXIT = {EXIT_REFUSED: "refused", EXIT_VEHICLE_LOST: "vehicle_lost", EXIT_NO_POSES: "no_poses",
-                   EXIT_MODE_TAKEN: "mode_taken", EXIT_DISARMED: "disarmed", EXIT_PARAM_CHANGED: "param_changed",
-                   EXIT_FAILED_AFTER_ARMING: "failed_after_arming"}
+# A process's non-zero exit code -> its status (diverged is the batch's alone and shares 8).
+_STATUS_OF_EXIT = {code: status for status, code in EXIT_OF_STATUS.items() if code and status != "diverged"}
 
 
 @dataclass
