@@ -128,41 +128,55 @@ def test_bridged_poses_match_sitls_own_frame_for_frame(tmp_path, axes):
     assert OK in states
 
 
+def _wait_for(predicate, timeout_s: float, what: str) -> None:
+    t_end = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < t_end, f"waited {timeout_s:g} s for {what}"
+        time.sleep(0.02)
+
+
 def test_a_stopped_stream_stops_publication_and_the_status_says_so(tmp_path):
+    """Judged by order, not by the clock: a busy machine delays everything (once the whole stream reached the
+    subscriber 1.1 s after the server died, its backlog drained in one burst), but nothing it does may put a
+    pose after the bridge has said the stream is lost."""
     natnet_port = free_port()
     report = tmp_path / "bridge.json"
+    pose_key, status_key = VehicleKeys("bridged").mocap_pose, VehicleKeys("bridged").mocap_status
     with sitl(tmp_path, "--natnet", f"127.0.0.1:{natnet_port}", "--no-zenoh-poses") as v:
         own = f"tcp/127.0.0.1:{free_port()}"
         bridge = _bridge(natnet_port, own, "y-up", report, "--stale-s", "0.1", "--lost-s", "0.5")
-        assert bridge.stdout.readline().startswith("mocap-bridge: ")
-        col2 = Collector((own,), [VehicleKeys("bridged").mocap_pose, VehicleKeys("bridged").mocap_status])
-        time.sleep(1.5)
-        v.proc.send_signal(signal.SIGKILL)      # the mocap server dies mid-stream
-        v.proc.wait(10)
-        t_stop = time.time_ns()                 # from here on it sends nothing
-        time.sleep(1.5)
-        bridge.send_signal(signal.SIGTERM)
-        out, err = bridge.communicate(timeout=20)
-        col2.close()
+        try:
+            assert bridge.stdout.readline().startswith("mocap-bridge: ")
+            col2 = Collector((own,), [pose_key, status_key])
+
+            def states() -> list[str]:
+                with col2.lock:
+                    return [json.loads(b)["state"] for _, b in col2.got[status_key]]
+
+            _wait_for(lambda: len(col2.got[pose_key]) > 20, 30, "the bridged stream")
+            v.proc.send_signal(signal.SIGKILL)      # the mocap server dies mid-stream
+            v.proc.wait(10)
+            n_before = len(states())
+            _wait_for(lambda: LOST in states()[n_before:], 30, "the bridge to say the stream is lost")
+            time.sleep(1.0)                         # room for a bridge that went on publishing to show it
+        finally:
+            bridge.send_signal(signal.SIGTERM)
+            out, err = bridge.communicate(timeout=20)
+            col2.close()
     assert bridge.returncode == 0, err
-    got = col2.got[VehicleKeys("bridged").mocap_pose]
-    poses = [t for t, _ in got]
-    # nothing published after the stream stopped but what was already on its way: a frame's capture stamp is
-    # sitl's schedule, which a loaded machine's slips move (once 49 ms past the kill), so the bound is on
-    # when the poses arrived, with room for a busy machine's delivery
-    assert len(poses) > 20 and max(poses) < t_stop + 0.5e9
-    status = [(t, json.loads(b)["state"]) for t, b in col2.got[VehicleKeys("bridged").mocap_status]]
-    last_frame = max(poses)
-    # After the stream's end: stale, then lost at least --lost-s after the last frame; how late a busy machine
-    # reports them is the benchmark's business (a generous bound only). A stall of the stream before its end
-    # longer than --stale-s is reported stale too, rightly: a busy machine's, not this test's, subject.
-    first = {s: min(t for t, st in status if st == s and t > last_frame) for s in (STALE, LOST)}
-    assert first[STALE] < first[LOST] < last_frame + 2e9
-    # lost no earlier than --lost-s after the last frame, by the bridge's own clock (what the subscriber sees
-    # adds each message's delivery, which a busy machine stretches: 0.32 s once, for the last pose)
+    poses = [t for t, _ in col2.got[pose_key]]
+    status = [(t, json.loads(b)["state"]) for t, b in col2.got[status_key]]
+    # The last time the status went to lost: from then on it stays lost, and no pose arrives after it. (Poses
+    # go at real-time priority, the status at the default one, so a pose published before a status is never
+    # delivered after it.) A stall of the stream before its end may be reported lost too, and rightly.
+    i_lost = max(i for i, (_, st) in enumerate(status) if st == LOST and (i == 0 or status[i - 1][1] != LOST))
+    assert all(st == LOST for _, st in status[i_lost:])
+    assert len(poses) > 20 and max(poses) < status[i_lost][0]
+    # lost no earlier than --lost-s after the last frame, by the bridge's own clock, and stale before it
     ages = [float(m) for m in re.findall(r"stream lost \(last frame ([0-9.]+) s ago\)", out)]
     assert ages and ages[-1] >= 0.5, out
     assert "stream stale" in out
+    assert json.loads(report.read_text())["state"] == LOST
 
 
 def test_converter_stamps_orders_and_refuses():
