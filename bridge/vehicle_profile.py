@@ -82,6 +82,9 @@ PROFILE_SCHEMA = {
         "liftoff_climb_ramp_m_s2": Num(0.0, 10.0),
         "law_defaults": Flag(),
         "refused_why": Text(),
+        # ATTITUDE_TARGET's thrust is the climb the vehicle was sent (the QBall's firmware, sitl), not the
+        # throttle its climb controller chose (ArduCopter): outer_loop.target_watch compares it then
+        "target_thrust_is_sent": Flag(),
         "gains": TextTable(),
     },
     # The responses measured on the vehicle this profile describes (outer_loop.identify): sitl's emulation

@@ -13,7 +13,7 @@ still get through; the caller decides what a gap means for its law.
 from __future__ import annotations
 
 import math
-from collections import deque
+from collections import Counter, deque
 
 import numpy as np
 
@@ -26,6 +26,7 @@ M = mavutil.mavlink
 GUIDED_NOGPS, LAND = 20, 9
 MY_COMPONENT = M.MAV_COMP_ID_ONBOARD_COMPUTER
 HEARTBEAT_LOST_S = 3.0
+COMMAND_RESEND_S = 0.5   # a COMMAND_LONG without an ACK this long is sent again
 
 
 class VehicleLost(RuntimeError):
@@ -57,6 +58,7 @@ class Commander:
         if signing_key is not None:
             mavlink_signing.sign_connection(self.conn, signing_key, mavlink_signing.LINK_IDS["outer-loop"])
         self.refused_frames = 0       # BAD_DATA: corrupt, or (signing on) unsigned / badly signed
+        self.bad_targets = 0          # ATTITUDE_TARGETs whose quaternion or thrust is not usable
         self.target = 1
         self.last_rx = 0.0
         self.last_heartbeat = 0.0
@@ -64,6 +66,10 @@ class Commander:
         self.armed = False
         self.landed: bool | None = None
         self.attitude = None          # (t_rx_monotonic, ATTITUDE message)
+        # ATTITUDE_TARGETs not yet judged (outer_loop.target_watch), (t_rx_monotonic, message); a flood keeps
+        # the newest
+        self.target_reports: deque = deque(maxlen=64)
+        self.others_heard: Counter = Counter()   # HEARTBEATs of other systems on this link, by system id
         self.params: dict[str, float] = {}
         # Parameters the command encoding was built on, and what changed since (ArduPilot broadcasts a
         # PARAM_VALUE whenever a parameter is set, by anyone).
@@ -131,6 +137,8 @@ class Commander:
         got = []
         for msg in self._read():
             if msg.get_srcSystem() != self.target and self.last_heartbeat:
+                if msg.get_type() == "HEARTBEAT":
+                    self.others_heard[msg.get_srcSystem()] += 1
                 continue
             now = self.clock.monotonic()
             kind = msg.get_type()
@@ -145,6 +153,8 @@ class Commander:
                 self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
             elif kind == "ATTITUDE":
                 self.attitude = (now, msg)
+            elif kind == "ATTITUDE_TARGET":
+                self.target_reports.append((now, msg))
             elif kind == "EXTENDED_SYS_STATE":
                 self.landed = msg.landed_state == M.MAV_LANDED_STATE_ON_GROUND
             elif kind == "PARAM_VALUE" and (msg.param_id in self._wanted or msg.param_id in self.watched):
@@ -206,12 +216,18 @@ class Commander:
             raise ReadOnlyViolation(f"read-only (shadow) link: refused to send {what}")
 
     def command(self, cmd: int, *params: float, timeout_s: float = 2.0) -> int:
-        """COMMAND_LONG, waiting for its ACK; returns MAV_RESULT (or -1 on no answer)."""
+        """COMMAND_LONG, waiting for its ACK; returns MAV_RESULT (or -1 on no answer). Sent again every
+        COMMAND_RESEND_S without an answer, its confirmation field counting the retries, as the MAVLink
+        command protocol has it: on a lossy link a command or its ACK can be lost."""
         self._may_command(f"COMMAND_LONG {cmd}")
         p = list(params) + [0.0] * (7 - len(params))
-        self.conn.mav.command_long_send(self.target, 1, cmd, 0, *p)
         t_end = self.clock.monotonic() + timeout_s
+        confirmation, next_send = 0, 0.0
         while self.clock.monotonic() < t_end:
+            if self.clock.monotonic() >= next_send and confirmation < 256:
+                self.conn.mav.command_long_send(self.target, 1, cmd, confirmation, *p)
+                confirmation += 1
+                next_send = self.clock.monotonic() + COMMAND_RESEND_S
             for msg in self.poll():
                 if msg.get_type() == "COMMAND_ACK" and msg.command == cmd:
                     return msg.result
@@ -265,6 +281,21 @@ class Commander:
         tth = math.sin(theta) / cth
         return (phi, theta, psi, wx + sphi * tth * wy + cphi * tth * wz, cphi * wy - sphi * wz,
                 (sphi * wy + cphi * wz) / cth)
+
+    def reported_targets_w(self) -> list[tuple[float, float, float, float]]:
+        """The ATTITUDE_TARGETs received since the last call, each (t_rx_monotonic, roll, pitch [rad] in W,
+        thrust); the ones whose quaternion is not a finite unit quaternion are dropped and counted."""
+        out = []
+        while self.target_reports:
+            t, m = self.target_reports.popleft()
+            q = np.array(m.q, dtype=float)
+            n = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else math.nan
+            if not (abs(n - 1.0) < 1e-3 and math.isfinite(m.thrust)):
+                self.bad_targets += 1
+                continue
+            roll, pitch, _ = frames.euler_ned_to_world(*frames.euler_from_quat(q / n))
+            out.append((t, roll, pitch, float(m.thrust)))
+        return out
 
     def watch(self, values: dict[str, float]) -> None:
         """From now on, any PARAM_VALUE that differs from these values is recorded in changed_params."""

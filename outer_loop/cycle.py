@@ -15,7 +15,10 @@ Facts, highest priority first, and what each makes of the cycle:
 | landing (ours) still armed                               | (what started it)| LAND       |      |
 | SIGINT/SIGTERM                                           | signal          | LAND        |      |
 | pose age not finite, negative, or above lost_s           | pose_lost       | LAND        |      |
-| a parameter the command encoding depends on changed      | param_changed   | LAND        |      |
+| a watch's alarm (the process's or the cycle's own):      |                 |             |      |
+|   a parameter the encoding or a failsafe depends on      | param_changed   | LAND        | 7    |
+|   the autopilot flies a target we did not send           | foreign_command | LAND        | 9    |
+|   on the floor after the take-off (FLOOR_CONTACT_S)      | floor_contact   | LAND        | 10   |
 | the plan says land                                       | planned_land    | LAND        |      |
 | before the plan's zero                                   | -               | NOTHING     |      |
 | pose age above stale_s                                   | stale_pose      | LEVEL       |      |
@@ -44,12 +47,16 @@ LOST_POSE_S = 1.0
 WAIT, TAKEOFF, SETTLE, TRACK, HOLD, LAND, DONE_PHASE = range(7)
 # Failsafes, as the flight log numbers them (outer_loop.flight_log.FAILSAFES: append only).
 (NONE, STALE_POSE, POSE_LOST, INVALID_COMMAND, SIGNAL, TELEMETRY_GAP, MODE_CHANGED, DISARMED,
- PARAM_CHANGED, PLANNED_LAND) = range(10)
+ PARAM_CHANGED, PLANNED_LAND, FOREIGN_COMMAND, FLOOR_CONTACT) = range(12)
+NO_ALARM = -1   # decide's alarm when no watch has raised one
 # Actions.
 NOTHING, LAW, LEVEL, LAND_NOW, STOP, DONE = range(6)
 # Exit codes of the process (documented in outer_loop/main.py and the README).
 EXIT_FLOWN, EXIT_REFUSED, EXIT_VEHICLE_LOST, EXIT_NO_POSES, EXIT_MODE_TAKEN, EXIT_DISARMED, \
-    EXIT_PARAM_CHANGED, EXIT_FAILED_AFTER_ARMING = 0, 2, 3, 4, 5, 6, 7, 8
+    EXIT_PARAM_CHANGED, EXIT_FAILED_AFTER_ARMING, EXIT_FOREIGN_COMMAND, EXIT_FLOOR_CONTACT = 0, 2, 3, 4, 5, 6, 7, 8, 9, 10
+# The alarms' exit codes, once their landing is done.
+_EXIT_OF_ALARM = {PARAM_CHANGED: EXIT_PARAM_CHANGED, FOREIGN_COMMAND: EXIT_FOREIGN_COMMAND,
+                  FLOOR_CONTACT: EXIT_FLOOR_CONTACT}
 
 
 @njit(cache=True)
@@ -61,11 +68,12 @@ def pose_usable(age_s: float, lost_s: float) -> bool:
 @njit(cache=True)
 def decide(plan_phase: int, pose_age_s: float, stale_s: float, lost_s: float, command_valid: bool,
            telemetry_gap: bool, direct: bool, armed: bool, landing_cause: int, taken_over: bool,
-           params_changed: bool, stop_signal: bool, shadow: bool):
+           alarm: int, stop_signal: bool, shadow: bool):
     """(phase, failsafe, action) for one cycle; see the module's table.
 
     landing_cause is the failsafe of the cycle that started our landing (-1: not landing): a landing,
-    once started, is carried through whatever the other facts do."""
+    once started, is carried through whatever the other facts do. alarm is a failsafe a watch raised
+    (PARAM_CHANGED, FOREIGN_COMMAND, FLOOR_CONTACT) or NO_ALARM: each lands."""
     if not shadow:
         if taken_over:
             return plan_phase, MODE_CHANGED, STOP
@@ -80,8 +88,8 @@ def decide(plan_phase: int, pose_age_s: float, stale_s: float, lost_s: float, co
         land_because = SIGNAL
     elif not pose_usable(pose_age_s, lost_s):
         land_because = POSE_LOST
-    elif params_changed:
-        land_because = PARAM_CHANGED
+    elif alarm > NONE:   # (NO_ALARM, and NONE itself, raise nothing)
+        land_because = alarm
     elif plan_phase == LAND:
         land_because = PLANNED_LAND
     if land_because >= 0:
@@ -100,5 +108,5 @@ def decide(plan_phase: int, pose_age_s: float, stale_s: float, lost_s: float, co
 def exit_code(action: int, failsafe: int) -> int:
     """The process's exit code when a cycle ends the flight (STOP or DONE) with this failsafe."""
     if action == DONE:
-        return EXIT_PARAM_CHANGED if failsafe == PARAM_CHANGED else EXIT_FLOWN
+        return _EXIT_OF_ALARM.get(failsafe, EXIT_FLOWN)
     return {MODE_CHANGED: EXIT_MODE_TAKEN, DISARMED: EXIT_DISARMED}.get(failsafe, EXIT_FLOWN)

@@ -30,9 +30,9 @@ from numba import njit
 
 from bridge.actuator_target import encode_controls
 from bridge.command_encoding import SCALE_UP, encode_level_climb, encode_normalized
-from outer_loop.cycle import HOLD, LAW, LEVEL, TAKEOFF, WAIT, decide, pose_usable
-from outer_loop.flight_plan import liftoff_climb, plan_advance, plan_on_ground, plan_phase, plan_reference, \
-    trajectory_time
+from outer_loop.cycle import FLOOR_CONTACT, HOLD, LAW, LEVEL, TAKEOFF, WAIT, decide, pose_usable
+from outer_loop.flight_plan import liftoff_climb, plan_advance, plan_floor_contact, plan_on_ground, plan_phase, \
+    plan_reference, trajectory_time
 from outer_loop.laws.common import DIRECT, NORMALIZED
 from outer_loop.laws.dispatch import law_step
 from outer_loop.references import reference_at
@@ -50,7 +50,7 @@ LAW_STEPPED, LAW_INVALID, INVALID_ENCODING = 1, 2, 4
 # kernel, called the same way every step, cost the batch flight 6 % before it was called only when due).
 @njit(cache=True, inline="always")
 def cycle_step(law_id, law_gains, law_mem, command_kind, plan, ref, t, dt_law, dt_encode, state, age_s,
-               stale_s, lost_s, telemetry_gap, armed, landing_cause, taken_over, params_changed, stop, shadow,
+               stale_s, lost_s, telemetry_gap, armed, landing_cause, taken_over, alarm, stop, shadow,
                enc_scale, enc_direct, yaw_target, extra, r12, cmd, values, fields, asked, out):
     """One cycle at plan time t [s] on the estimate `state` (STATE_SIZE; its pose age_s [s]).
 
@@ -80,8 +80,10 @@ def cycle_step(law_id, law_gains, law_mem, command_kind, plan, ref, t, dt_law, d
         flags |= LAW_STEPPED
         if not ok:
             flags |= LAW_INVALID
+    if plan_floor_contact(plan, t, plan_ph, usable, state[2], r12[2]) and alarm <= 0:
+        alarm = FLOOR_CONTACT
     phase, failsafe, action = decide(plan_ph, age_s, stale_s, lost_s, ok, telemetry_gap,
-                                     command_kind != NORMALIZED, armed, landing_cause, taken_over, params_changed,
+                                     command_kind != NORMALIZED, armed, landing_cause, taken_over, alarm,
                                      stop, shadow)
     sent = SENT_NOTHING
     for k in range(4):

@@ -27,7 +27,7 @@ COL = {c: i for i, c in enumerate(COLUMNS)}
 PHASES = ("wait", "takeoff", "settle", "track", "hold", "land", "done")
 # Indexed by outer_loop.cycle's numbers; append only: the log stores the index.
 FAILSAFES = ("none", "stale_pose", "pose_lost", "invalid_command", "signal", "telemetry_gap",
-             "mode_changed", "disarmed", "param_changed", "planned_land")
+             "mode_changed", "disarmed", "param_changed", "planned_land", "foreign_command", "floor_contact")
 
 
 class FlightLogWriter:

@@ -65,7 +65,11 @@ LIFTOFF_CLIMB_RAMP_M_S2 = 0.5
 HOLD_S = 3.0                # long enough to stop (LAND itself holds no position)
 
 # PlanData.state slots
-_LEG, _S, _V, _A, _T, _TAKEOFF_S, _FAILED, _ON_GROUND, _N_LEGS, _DYAW = range(10)
+_LEG, _S, _V, _A, _T, _TAKEOFF_S, _FAILED, _ON_GROUND, _N_LEGS, _DYAW, _FLOOR_SINCE = range(11)
+_STATE_SIZE = 11
+# On the floor this long after the take-off is a floor contact (plan_floor_contact): longer than a HEARTBEAT's
+# period, so that a vehicle someone else disarmed (it falls) is told as that, from the heartbeat, first.
+FLOOR_CONTACT_S = 1.0
 
 
 class PlanData(NamedTuple):
@@ -74,8 +78,8 @@ class PlanData(NamedTuple):
     first: np.ndarray      # (12,) the trajectory at its t = 0
     last: np.ndarray       # (12,) ... and at its end
     times: np.ndarray      # (5,) settle_s, duration_s, hold_s, takeoff_timeout_s, the lift-off climb's ramp [m/s2]
-    # (10,) leg, s, v, a, last t, takeoff_s (nan: not yet), failed, on_ground, number of legs, the turn
-    # from the resting yaw to the trajectory's
+    # (11,) leg, s, v, a, last t, takeoff_s (nan: not yet), failed, on_ground, number of legs, the turn
+    # from the resting yaw to the trajectory's, since when it has been down on the floor (nan: it is not)
     state: np.ndarray
 
 
@@ -87,7 +91,8 @@ def new_plan(trajectory: Reference, duration_s: float = 35.0, settle_s: float = 
     _sample(trajectory, 0.0, first)
     _sample(trajectory, duration_s, last)
     return PlanData(np.zeros((2, 7)), np.zeros(4), first, last,
-                    np.array([settle_s, duration_s, hold_s, takeoff_timeout_s, liftoff_ramp_m_s2]), np.zeros(10))
+                    np.array([settle_s, duration_s, hold_s, takeoff_timeout_s, liftoff_ramp_m_s2]),
+                    np.zeros(_STATE_SIZE))
 
 
 @njit(cache=True)
@@ -98,8 +103,9 @@ def plan_start(p, start_w, climb_request):
     then); a law that commands thrust itself (a direct one) lifts the vehicle by following the reference,
     which then leaves at once (led by at most TAKEOFF_LEAD_M: the thrust it asks stays bounded)."""
     st = p.state
-    for i in range(10):
+    for i in range(_STATE_SIZE):
         st[i] = 0.0
+    st[_FLOOR_SINCE] = math.nan
     for i in range(4):
         p.start_w[i] = start_w[i]
     n = 0
@@ -164,6 +170,24 @@ def plan_advance(p, t, position_w, velocity_w):
             st[_LEG] -= 1.0
             st[_S] = length
             st[_TAKEOFF_S] = t
+
+
+@njit(cache=True)
+def plan_floor_contact(p, t, phase, usable, z_w, z_ref):
+    """Down on the floor after the take-off for FLOOR_CONTACT_S: the measured height z_w [m] below the
+    lift-off height over where the vehicle rested, from settle to hold, while the reference z_ref is well
+    above it (a trajectory that runs along the floor is no contact); a pose not usable judges nothing."""
+    st = p.state
+    ground = p.start_w[2]
+    down = usable and cycle.SETTLE <= phase <= cycle.HOLD and z_w - ground < LIFTOFF_M \
+        and z_ref - ground > 2.0 * LIFTOFF_M
+    if not down:
+        if usable:
+            st[_FLOOR_SINCE] = math.nan
+        return False
+    if math.isnan(st[_FLOOR_SINCE]):
+        st[_FLOOR_SINCE] = t
+    return t - st[_FLOOR_SINCE] >= FLOOR_CONTACT_S
 
 
 @njit(cache=True)

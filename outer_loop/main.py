@@ -11,8 +11,13 @@ of facts and priorities is the reference. In short:
 - pose age not finite, negative or older than --lost-pose-s: LAND;
 - vehicle silent for --link-timeout-s (a telemetry gap): the normalized laws
   fly on (they need only the poses), the direct laws get the level setpoint;
-- a parameter the command encoding was built on changes (PARAM_VALUE from
-  anyone: WPNAV_SPEED_UP/DN, ANGLE_MAX, GUID_OPTIONS, the scale): LAND, exit 7;
+- a parameter the command encoding or a failsafe depends on changes
+  (PARAM_VALUE from anyone: WPNAV_SPEED_UP/DN, ANGLE_MAX, GUID_OPTIONS, the
+  scale; GUID_TIMEOUT, LAND_SPEED, MAV_GCS_SYSID, MAV_OPTIONS and ArduCopter's
+  FS_* set): LAND, exit 7;
+- the autopilot reports a target (ATTITUDE_TARGET) this process did not send
+  (outer_loop.target_watch: another commander): LAND, exit 9;
+- down on the floor after the take-off, the reference above it: LAND, exit 10;
 - the vehicle disarmed by someone else: stop commanding, exit 6;
 - the vehicle taken out of GUIDED_NOGPS for anything but LAND (the safety
   pilot's switch): stop commanding, exit 5;
@@ -29,7 +34,8 @@ file - is checked or opened before arming. Each cycle goes to the log
 goes to Zenoh at 5 Hz. Exit codes: 0 flown, 2 refused to fly (flags,
 parameters, poses, arming), 3 vehicle lost, 4 no poses, 5 mode taken over,
 6 disarmed by someone else, 7 a parameter changed under it (landed),
-8 failed after arming (level + LAND sent).
+8 failed after arming (level + LAND sent), 9 another commander (landed),
+10 floor contact (landed).
 """
 from __future__ import annotations
 
@@ -58,9 +64,9 @@ from bridge.realtime import (LOOP_JITTER_STREAM, DeadlineClock, add_cpu_latency_
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, declare_ring_subscriber, open_session
 from outer_loop.commander import GUIDED_NOGPS, LAND as LAND_MODE, Commander, Refused, VehicleLost
 from outer_loop.cycle import (DISARMED, DONE, EXIT_DISARMED, EXIT_FAILED_AFTER_ARMING, EXIT_FLOWN,
-                              EXIT_MODE_TAKEN, EXIT_NO_POSES, EXIT_REFUSED, EXIT_VEHICLE_LOST,
-                              LAND_NOW, LAW, LEVEL, LOST_POSE_S, MODE_CHANGED, NONE, PARAM_CHANGED, STALE_POSE_S,
-                              STOP, exit_code)
+                              EXIT_MODE_TAKEN, EXIT_NO_POSES, EXIT_REFUSED, EXIT_VEHICLE_LOST, FOREIGN_COMMAND,
+                              LAND_NOW, LAW, LEVEL, LOST_POSE_S, MODE_CHANGED, NO_ALARM, NONE, PARAM_CHANGED,
+                              STALE_POSE_S, STOP, exit_code)
 from outer_loop.cycle_step import (ACTION, FAILSAFE, FLAGS, INVALID_ENCODING, OUT_SIZE as CYCLE_OUT_SIZE, PHASE, SENT,
                                    SENT_CLIMB, SENT_LEVEL, SENT_NOTHING, cycle_step)
 from outer_loop.estimator import PoseEstimator, load_estimator
@@ -73,12 +79,21 @@ from outer_loop.pose_input import RING as POSE_RING, PoseInput
 from outer_loop import identify
 from outer_loop.rehearsal import rehearse
 from outer_loop.references import TrajectoryError, by_name, check_feasible
+from outer_loop.target_watch import TargetWatch, window_for
 
 SCHEMES = tuple(sorted(LAWS))
 SCALE_PARAMS = ("QB_PITCH_MAX", "QB_ROLL_MAX", "QB_CLIMB_MAX", "QB_YAWRATE_MAX")
 DIRECT_PARAMS = ("QB_DIRECT_ENABLE", "QB_DIR_F_MAX", "QB_DIR_TRP_MAX", "QB_DIR_TY_MAX")
 # The parameters the normalized command's meaning depends on (watched in flight: a change lands the vehicle).
 ENCODING_PARAMS = ("WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "ANGLE_MAX", "GUID_OPTIONS")
+# The parameters the failsafes depend on, watched too: how long the last setpoint runs without us, how fast a
+# landing comes down, who counts as the ground station and whether anyone else is refused (sitl has these) ...
+FAILSAFE_PARAMS = ("GUID_TIMEOUT", "LAND_SPEED", "MAV_GCS_SYSID", "MAV_OPTIONS")
+# ... and ArduCopter's own failsafes (the run-book sets them; a vehicle without one of them is not refused for
+# it, its absence only costs the read's time-out)
+ARDUCOPTER_FAILSAFE_PARAMS = ("FS_THR_ENABLE", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_EKF_ACTION", "FS_CRASH_CHECK",
+                              "FS_OPTIONS", "FENCE_ENABLE", "FENCE_ALT_MAX")
+ABSENT_PARAM_WAIT_S = 1.0
 GUID_OPTIONS_THRUST_IS_THRUST = 1 << 3
 LAND_WAIT_S = 30.0
 START_POSES = 10            # consistent poses needed before arming
@@ -199,7 +214,7 @@ class OuterLoop:
         self.args = args
         self.clock = clock
         key = mavlink_signing.key_from_args(args)
-        self.profile = self.law = self.estimator = None
+        self.profile = self.law = self.estimator = self.target_watch = None
         self.direct_scale: DirectScale | None = None   # the vehicle's, for a direct law (_build_encoding)
         if args.vehicle != AUTO_PROFILE:     # else: once the vehicle's parameters have told which
             self._configure(load_profile(args.vehicle))
@@ -242,6 +257,8 @@ class OuterLoop:
         if self.law.name != self.args.scheme:
             raise FlightRefused(f"gain file {self.law.path} is for {self.law.name}, not {self.args.scheme}")
         self.estimator = PoseEstimator(load_estimator(profile=profile.values))
+        self.target_watch = TargetWatch(window_for(profile.values["embedded"]["input_tc_s"]),
+                                        profile.values["outer_loop"]["target_thrust_is_sent"])
 
     def _detect_profile(self) -> VehicleProfile:
         """--vehicle auto: the QBall's embedded controller reports its QB_* command scale; ArduCopter has none."""
@@ -262,6 +279,8 @@ class OuterLoop:
             # to notice a silent vehicle (--link-timeout-s): every message parsed costs the loop time.
             c.request_stream("ATTITUDE", 500.0 if direct else 100.0 if self.args.identify else 20.0)
             c.request_stream("EXTENDED_SYS_STATE", 4.0)
+            if not direct:   # what the autopilot flies, for the command watch (outer_loop.target_watch)
+                c.request_stream("ATTITUDE_TARGET", 20.0)
         self._build_encoding(direct)
         self._wait_start_poses()
         self.start_w = est_start = self.estimator.output(self.clock.time())[0][0:4].copy()
@@ -326,6 +345,9 @@ class OuterLoop:
                 raise FlightRefused(f"{self.law.name.upper()} needs direct thrust/torque (SET_ACTUATOR_CONTROL_TARGET)"
                                     f": the vehicle reports {', '.join(missing) or 'QB_DIRECT_ENABLE = 0'}")
             self.direct_scale = DirectScale(p["QB_DIR_F_MAX"], (p["QB_DIR_TRP_MAX"],) * 2 + (p["QB_DIR_TY_MAX"],))
+        arducopter = prof["vertical"] is not None
+        extra = [n for n in FAILSAFE_PARAMS + (ARDUCOPTER_FAILSAFE_PARAMS if arducopter else ()) if n not in p]
+        p.update(self.commander.read_params(extra, ABSENT_PARAM_WAIT_S))
         self.flown_params = dict(p)
 
     def enc_direct(self) -> np.ndarray:
@@ -469,7 +491,7 @@ class OuterLoop:
                 cycle_args = (law_id, law_gains, law_mem, self.law.command_kind, plan.data, self.trajectory, float(t),
                               float(dt), 1.0 / args.rate, state, float(age), float(args.stale_pose_s),
                               float(args.lost_pose_s), bool(c.telemetry_gap()), bool(c.armed), int(landing_cause),
-                              bool(taken_over), bool(c.changed_params), self.stop_signal is not None,
+                              bool(taken_over), int(self._alarm(landing_cause)), self.stop_signal is not None,
                               bool(args.shadow), enc.scale_array, enc_direct, enc.yaw, extra, ref_now, cmd, values,
                               enc.fields, enc.asked, out)
                 if step is None:
@@ -483,6 +505,11 @@ class OuterLoop:
                         self._count(FAILSAFES[failsafe])
                         if failsafe == PARAM_CHANGED:
                             self._say(f"parameters changed under the flight: {c.changed_params}; landing")
+                        elif failsafe == FOREIGN_COMMAND:
+                            heard = dict(c.others_heard) or "none besides the vehicle"
+                            self._say(f"the autopilot flies a target this process did not send "
+                                      f"({self.target_watch.alarm.describe()}): another commander? systems "
+                                      f"heard on this link: {heard}; landing")
                     if mono - landing_since > LAND_WAIT_S:
                         raise VehicleLost(f"still armed {LAND_WAIT_S:g} s after LAND")
                     if mono >= next_land_command and c.custom_mode != LAND_MODE:
@@ -498,6 +525,9 @@ class OuterLoop:
                     else:
                         c.send_attitude_target(AttitudeTarget.of_fields(0, enc.fields))
                     self.sent += kind != SENT_LEVEL
+                    if kind != DIRECT:
+                        self.target_watch.sent(timebase.monotonic(), float(enc.asked[0]), float(enc.asked[1]),
+                                               float(enc.fields[7]))
                 t_out = timebase.monotonic_ns()
                 overruns.check(t_out - t0, t_out, lambda p=phase, t=t: f"in {PHASES[p]} at plan time {t:.3f} s")
                 self.in_out_us.append((t_out - t0) / 1e3)
@@ -528,6 +558,21 @@ class OuterLoop:
             self.final = {"timing": clock.stats.summary() | overruns.summary(), "scheduling": sched.describe()}
         self._status("done", "none", est, np.zeros(12), clock, sched)
         return code
+
+    def _alarm(self, landing_cause: int) -> int:
+        """The watches' alarm for this cycle (outer_loop.cycle.decide's `alarm`): a parameter changed, or the
+        autopilot flying a target we did not send. Reports are judged only while we fly it in our mode."""
+        c = self.commander
+        reports = c.reported_targets_w()
+        if landing_cause < 0 and c.custom_mode == GUIDED_NOGPS:
+            for report in reports:
+                self.target_watch.reported(*report)
+            self.target_watch.confirm(c.last_heartbeat, True)
+        else:
+            self.target_watch.clear()
+        if c.changed_params:
+            return PARAM_CHANGED
+        return FOREIGN_COMMAND if self.target_watch.alarm is not None else NO_ALARM
 
     def emergency_land(self, why: str) -> None:
         """After arming, on anything unexpected: the level setpoint, then LAND, a few times (a frame can be
@@ -646,6 +691,8 @@ def run(loop: OuterLoop) -> int:
                 "poses": loop.poses.counters(),
                 "estimator_refusals": loop.estimator.refusals if loop.estimator is not None else {},
                 "refused_frames": loop.commander.refused_frames,
+                "target_watch": loop.target_watch.counters() if loop.target_watch is not None else {},
+                "other_systems_heard": {str(k): v for k, v in loop.commander.others_heard.items()},
                 "in_out_us": percentiles(loop.in_out_us),
                 "publish_to_decode_ms": percentiles(loop.poses.transport_ms)}, indent=2))
     return code

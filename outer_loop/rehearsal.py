@@ -17,6 +17,7 @@ import numpy as np
 
 from bridge.command_encoding import NormalizedEncoder
 from outer_loop import identify
+from outer_loop.cycle import NO_ALARM
 from outer_loop.cycle_step import OUT_SIZE, cycle_step
 from outer_loop.estimator import PoseEstimator
 from outer_loop.flight_plan import FlightPlan
@@ -48,6 +49,6 @@ def rehearse(law: Law, estimator: PoseEstimator, plan: FlightPlan, encoder: Norm
             state[0:3] = plan.first[0:3]
         extra = np.array(identify.excitation(max(t, 0.0)))
         cycle_step(law_id, gains, memories, law.command_kind, plan.data, plan.trajectory, float(t), dt, dt, state,
-                   float(age), 0.2, 1.0, False, True, -1, False, False, False, False,
+                   float(age), 0.2, 1.0, False, True, -1, False, NO_ALARM, False, False,
                    enc.scale_array, enc_direct, enc.yaw, extra, r12, cmd, values, enc.fields, enc.asked, out)
         plan.trajectory_time(t)

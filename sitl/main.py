@@ -35,6 +35,7 @@ from bridge.kernel_watch import KernelWatch, OverrunWarning
 from sitl.autopilot import CRITICAL, INFO
 from sitl.simulation import Simulation
 from sitl.mavlink_server import MavlinkServer
+from sitl.params import SetRefused, parse_assignment
 from sitl.mocap_emulator import truth_pose
 from sitl.rehearsal import rehearse
 from sitl.scenario import load_scenario
@@ -44,6 +45,13 @@ from sitl.vehicle_profile import load_profile
 # ArduPilot SITL's default home (CMAC, Canberra); any lab can set its own.
 NATNET_BODY_ID = 1
 READ_BUDGET_FRACTION = 0.3    # of a period, for reading and handling input: a flood cannot take the loop
+
+
+def _assignment(text: str) -> tuple[str, float]:
+    try:
+        return parse_assignment(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -63,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=cli.integer(0, 2**63 - 1), default=0)
     ap.add_argument("--direct", action="store_true",
                     help="accept SET_ACTUATOR_CONTROL_TARGET (sets QB_DIRECT_ENABLE=1) for AMRC/ANNC")
+    ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", type=_assignment,
+                    help="set a parameter at boot, as ArduPilot SITL's --defaults file does (repeatable; checked "
+                         "against the parameter's range; e.g. MAV_GCS_SYSID=245 MAV_OPTIONS=1 refuses everyone else)")
     ap.add_argument("--warmup", type=cli.number(0.0, 600.0), default=1.0,
                     help="seconds after boot before arming is allowed")
     ap.add_argument("--origin", type=cli.geodetic_origin, default=frames.LAB_ORIGIN,
@@ -111,6 +122,11 @@ class SitlProcess:
         rehearse(profile, scenario, args.seed)
         self.sim = Simulation(profile, scenario, args.seed, self.sysid, args.direct, args.warmup,
                            (x0, y0, z0), yaw0, source_id=args.instance)
+        for name, value in args.param:
+            try:
+                self.sim.params.set(name, value)
+            except SetRefused as e:
+                raise ValueError(f"--param: {e}") from None
         urls = args.mavlink or ([] if mavlink_sockets is not None else [f"tcpin:127.0.0.1:{5760 + 10 * args.instance}"])
         key = mavlink_signing.key_from_args(args)
         self.endpoint = Endpoint(urls, self.sysid, 1, args.tlog, signing_key=key, clock=clock)

@@ -8,6 +8,10 @@ Message intervals are per peer, as ArduPilot's are per channel, and in
 simulation time. Everything refused is counted by reason (`rejected`); the
 link layer counts what never parsed (bridge.mavlink_endpoint).
 
+With MAV_OPTIONS bit 0 set, only the ground station (MAV_GCS_SYSID) and the
+vehicle's own system are heard (ArduPilot's accept_packet): anyone else's
+frames are dropped unanswered and counted by sender.
+
 Every field a handler uses is range-checked before use (a message id must fit
 the uint16 of MESSAGE_INTERVAL, an interval the int32 it is answered in), and
 refused with the ACK ArduPilot would send. Behind those checks, a handler that
@@ -27,7 +31,7 @@ from bridge.external_nav import pose_of_message
 from sitl import mavlink_ftp
 from sitl.autopilot import LAND, CommandRefused
 from sitl.guided_target import TargetOutOfRange, check_ranges
-from sitl.params import SetRefused
+from sitl.params import MAV_OPTIONS_GCS_SYSID_ENFORCE, SetRefused
 from sitl.telemetry import ID, REQUESTABLE, STREAM_GROUPS, STREAMABLE
 
 M = mavlink
@@ -49,6 +53,7 @@ class MavlinkServer:
         self.compid = compid
         self.rejected: Counter = Counter()
         self.handled: Counter = Counter()
+        self.refused_sources: Counter = Counter()   # system id -> frames refused under MAV_OPTIONS bit 0
         self._param_queue: dict[int, tuple] = {}   # id(peer) -> (peer, next index)
         self._last_heartbeat_t = -math.inf
         self._handlers = {
@@ -74,7 +79,22 @@ class MavlinkServer:
         tc = getattr(msg, component_field) if component_field else 0
         return ts in (0, self.sysid) and tc in (0, self.compid)
 
+    def _source_accepted(self, msg) -> bool:
+        """ArduPilot's GCS_MAVLINK::accept_packet: our own system, the ground station (MAV_GCS_SYSID), a radio's
+        own messages; anyone else only while MAV_OPTIONS bit 0 (GCS_SYSID_ENFORCE) is clear."""
+        src = msg.get_srcSystem()
+        params = self.sim.params
+        if src == self.sysid or src == int(params["MAV_GCS_SYSID"]):
+            return True
+        if msg.get_msgId() in (M.MAVLINK_MSG_ID_RADIO, M.MAVLINK_MSG_ID_RADIO_STATUS):
+            return True
+        return not int(params["MAV_OPTIONS"]) & MAV_OPTIONS_GCS_SYSID_ENFORCE
+
     def handle(self, peer, msg) -> None:
+        if not self._source_accepted(msg):   # dropped unanswered, as ArduPilot drops it; counted by sender
+            self._reject("not_from_gcs")
+            self.refused_sources[msg.get_srcSystem()] += 1
+            return
         kind = msg.get_type()
         handler = self._handlers.get(kind)
         if handler is None:
@@ -376,7 +396,8 @@ class MavlinkServer:
         self.sim.autopilot.direct_target((thrust, *torque), self.sim.t)
 
     def counters(self) -> dict:
-        return {"rejected": dict(self.rejected), "handled": dict(self.handled)}
+        return {"rejected": dict(self.rejected), "handled": dict(self.handled),
+                "refused_sources": {str(k): v for k, v in self.refused_sources.items()}}
 
 
 def _message_id(value: float) -> int | None:

@@ -26,6 +26,7 @@ REAL32 = mav.MAV_PARAM_TYPE_REAL32
 
 # GUID_OPTIONS bit 3 (value 8): SET_ATTITUDE_TARGET's thrust is collective thrust, not a climb rate.
 GUID_OPTIONS_THRUST_AS_THRUST = 1 << 3
+MAV_OPTIONS_GCS_SYSID_ENFORCE = 1 << 0   # ArduPilot's GCS::Option::GCS_SYSID_ENFORCE
 FORCE_ARM_MAGIC = 21196  # param2 of MAV_CMD_COMPONENT_ARM_DISARM that skips checks (ArduPilot)
 
 
@@ -71,8 +72,11 @@ def vehicle_params(profile, sysid: int = 1, direct_enabled: bool = False) -> lis
                       True),
         ]
     return [
-        ParamSpec("SYSID_THISMAV", sysid, INT16, 1, 255, "MAVLink system id (takes effect at restart)", True),
-        ParamSpec("SYSID_MYGCS", 255, INT16, 1, 255, "ground station system id"),
+        # ArduPilot 4.7's names (SYSID_THISMAV, SYSID_MYGCS and SYSID_ENFORCE before it)
+        ParamSpec("MAV_SYSID", sysid, INT16, 1, 255, "MAVLink system id (takes effect at restart)", True),
+        ParamSpec("MAV_GCS_SYSID", 255, INT16, 1, 255, "ground station system id"),
+        ParamSpec("MAV_OPTIONS", 0, INT16, 0, 2 ** 15 - 1,
+                  "bit 0 (1): accept MAVLink only from MAV_GCS_SYSID and this vehicle's own system"),
         ParamSpec("FRAME_CLASS", 1, INT8, 1, 1, "1 = quad", True),
         ParamSpec("FRAME_TYPE", 0, INT8, 0, 0, "0 = plus", True),
         ParamSpec("SCHED_LOOP_RATE", profile.rate_hz, INT16, 50, 2000, "embedded loop rate [Hz]", True),
@@ -142,6 +146,18 @@ class ParamStore:
             raise SetRefused(f"{name}: {value:g} outside [{spec.lo:g}, {spec.hi:g}]")
         self.values[name] = float(value)
         return self.values[name]
+
+
+def parse_assignment(text: str) -> tuple[str, float]:
+    """NAME=VALUE, as sitl --param takes it (the value checked by ParamStore.set)."""
+    name, sep, value = text.partition("=")
+    name = name.strip().upper()
+    if not sep or not name:
+        raise ValueError(f"{text!r}: expected NAME=VALUE")
+    try:
+        return name, float(value)
+    except ValueError:
+        raise ValueError(f"{text!r}: {value.strip()!r} is not a number") from None
 
 
 def direct_scale(store: ParamStore) -> DirectScale:

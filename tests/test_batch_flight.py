@@ -1,6 +1,8 @@
 """Closed-loop batch flights: hold hover, track, repeat exactly, and the printed GRNN gains."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -56,10 +58,11 @@ def test_grnn_beats_ecpd_on_position_under_lab():
 
 
 def test_printed_grnn_gains_diverge_on_the_lemniscate():
-    """The paper's own condition (51), measured: (66) as printed loses the lemniscate under lab and under nominal."""
+    """The paper's own condition (51), measured: (66) as printed loses the lemniscate under lab and under nominal
+    (it diverges, or comes down on the floor first and the floor-contact failsafe lands it)."""
     for scenario in ("lab", "nominal"):
         r = fly(setup("grnn_paper", by_name("lemniscate"), scenario))
-        assert r.diverged, scenario
+        assert r.diverged or r.touched_floor, scenario
         assert r.steps < 17501
 
 
@@ -103,14 +106,15 @@ def test_rates_that_do_not_divide_are_refused():
 
 
 def test_a_flight_that_comes_down_on_the_floor_is_told_from_one_that_does_not():
-    """floor_contact_steps counts the steps a flight rests on the floor after its take-off: none for the
-    paper's flight; many when a payload step heavier than the vehicle can lift lands it mid-trajectory."""
+    """The cycle's floor-contact failsafe: never on the paper's flight; when a payload step heavier than the
+    vehicle can lift brings it down mid-trajectory, it lands it, and the flight has no score."""
     import dataclasses
 
     from outer_loop.references import by_name
     from sitl.scenario import load_scenario
     from sitl.vehicle_profile import load_profile
     from tools.flights.batch_flight import FlightSetup, fly
+    from tools.flights.result import of_batch
 
     profile = load_profile("qball2")
     clean = fly(FlightSetup(profile, load_scenario("lab"), "ecpd_paper", by_name("lemniscate"), duration_s=15.0))
@@ -119,4 +123,6 @@ def test_a_flight_that_comes_down_on_the_floor_is_told_from_one_that_does_not():
     heavy = dataclasses.replace(heavy, values=dict(heavy.values, payload=dict(heavy.values["payload"],
                                                                                  added_mass_kg=3.0)))
     down = fly(FlightSetup(profile, heavy, "ecpd_paper", by_name("lemniscate"), duration_s=15.0))
-    assert down.touched_floor and down.counters["floor_contact_steps"] > 100
+    assert down.touched_floor
+    assert math.isinf(tracking_rms(down)["x"]) and of_batch(down).status == "floor_contact"
+    assert of_batch(down).failsafes["floor_contact"] == 1 and of_batch(down).exit_code == 10

@@ -10,7 +10,7 @@ from outer_loop import cycle as c
 
 STALE, LOST = c.STALE_POSE_S, c.LOST_POSE_S
 NOMINAL = dict(plan_phase=c.TRACK, pose_age_s=0.01, command_valid=True, telemetry_gap=False, direct=False,
-               armed=True, landing_cause=-1, taken_over=False, params_changed=False, stop_signal=False, shadow=False)
+               armed=True, landing_cause=-1, taken_over=False, alarm=c.NO_ALARM, stop_signal=False, shadow=False)
 
 # Each fact as the change from NOMINAL that makes it true, with the (failsafe, action) it alone leads to.
 FACTS = {
@@ -18,7 +18,9 @@ FACTS = {
     "disarmed": (dict(armed=False), (c.DISARMED, c.STOP)),
     "signal": (dict(stop_signal=True), (c.SIGNAL, c.LAND_NOW)),
     "pose_lost": (dict(pose_age_s=LOST + 0.1), (c.POSE_LOST, c.LAND_NOW)),
-    "params_changed": (dict(params_changed=True), (c.PARAM_CHANGED, c.LAND_NOW)),
+    "params_changed": (dict(alarm=c.PARAM_CHANGED), (c.PARAM_CHANGED, c.LAND_NOW)),
+    "foreign_command": (dict(alarm=c.FOREIGN_COMMAND), (c.FOREIGN_COMMAND, c.LAND_NOW)),
+    "floor_contact": (dict(alarm=c.FLOOR_CONTACT), (c.FLOOR_CONTACT, c.LAND_NOW)),
     "planned_land": (dict(plan_phase=c.LAND), (c.PLANNED_LAND, c.LAND_NOW)),
     "stale_pose": (dict(pose_age_s=STALE + 0.05), (c.STALE_POSE, c.LEVEL)),
     "invalid_command": (dict(command_valid=False), (c.INVALID_COMMAND, c.LEVEL)),
@@ -30,7 +32,7 @@ ORDER = list(FACTS)   # the module's table, highest priority first
 def _decide(**changes):
     a = NOMINAL | changes
     return c.decide(a["plan_phase"], a["pose_age_s"], STALE, LOST, a["command_valid"], a["telemetry_gap"],
-                    a["direct"], a["armed"], a["landing_cause"], a["taken_over"], a["params_changed"],
+                    a["direct"], a["armed"], a["landing_cause"], a["taken_over"], a["alarm"],
                     a["stop_signal"], a["shadow"])
 
 
@@ -47,6 +49,9 @@ def test_each_fact_alone(fact):
 @pytest.mark.parametrize("high, low", list(itertools.combinations(ORDER, 2)))
 def test_the_higher_fact_wins(high, low):
     if {high, low} == {"pose_lost", "stale_pose"}:   # one age cannot be both; lost wins by the age itself
+        return
+    alarms = {"params_changed", "foreign_command", "floor_contact"}
+    if {high, low} <= alarms:   # one alarm a cycle: the watches' single argument
         return
     assert _decide(**(FACTS[low][0] | FACTS[high][0]))[1:] == FACTS[high][1]
 
@@ -82,7 +87,8 @@ def test_a_shadow_run_watches_neither_mode_nor_arming_and_stops_where_it_would_l
 
 @pytest.mark.parametrize("action, failsafe, code", [
     (c.STOP, c.MODE_CHANGED, 5), (c.STOP, c.DISARMED, 6), (c.STOP, c.PLANNED_LAND, 0),
-    (c.DONE, c.PLANNED_LAND, 0), (c.DONE, c.POSE_LOST, 0), (c.DONE, c.SIGNAL, 0), (c.DONE, c.PARAM_CHANGED, 7)])
+    (c.DONE, c.PLANNED_LAND, 0), (c.DONE, c.POSE_LOST, 0), (c.DONE, c.SIGNAL, 0), (c.DONE, c.PARAM_CHANGED, 7),
+    (c.DONE, c.FOREIGN_COMMAND, 9), (c.DONE, c.FLOOR_CONTACT, 10)])
 def test_exit_codes(action, failsafe, code):
     assert c.exit_code(action, failsafe) == code
 
@@ -93,6 +99,6 @@ def test_the_log_names_every_failsafe_the_decision_returns():
     names = {c.NONE: "none", c.STALE_POSE: "stale_pose", c.POSE_LOST: "pose_lost",
              c.INVALID_COMMAND: "invalid_command", c.SIGNAL: "signal", c.TELEMETRY_GAP: "telemetry_gap",
              c.MODE_CHANGED: "mode_changed", c.DISARMED: "disarmed", c.PARAM_CHANGED: "param_changed",
-             c.PLANNED_LAND: "planned_land"}
+             c.PLANNED_LAND: "planned_land", c.FOREIGN_COMMAND: "foreign_command", c.FLOOR_CONTACT: "floor_contact"}
     assert all(FAILSAFES[i] == n for i, n in names.items()) and len(FAILSAFES) == len(names)
     assert PHASES.index("track") == c.TRACK and PHASES.index("land") == c.LAND and PHASES.index("wait") == c.WAIT

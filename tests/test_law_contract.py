@@ -115,18 +115,18 @@ def test_a_table_cell_says_what_happened_to_a_flight_without_a_score():
     from tools.study.experiment import SUMMARY_KEYS, Scheme, format_table, summarize
 
     schemes = [Scheme("ecpd", "ecpd_paper", "ecpd_paper"), Scheme("grnn", "grnn_stable", "grnn_stable"),
-               Scheme("annc", "annc_paper", "annc_paper")]
+               Scheme("annc", "annc_paper", "annc_paper"), Scheme("amrc", "amrc_paper", "amrc_paper")]
     fail = {"takeoff_failed": False, "pose_lost": False, "diverged": False}
 
     def row(s, scores, **how):
         return {"experiment": "circle", "scheme": s.label, **fail, **how, **{k: scores for k in SUMMARY_KEYS}}
 
-    rows = [row(schemes[0], math.inf, takeoff_failed=True), row(schemes[1], 0.3, lost_track=True, touched_floor=True),
-            row(schemes[2], math.inf, pose_lost=True)]
+    rows = [row(schemes[0], math.inf, takeoff_failed=True), row(schemes[1], 0.3, lost_track=True),
+            row(schemes[2], math.inf, pose_lost=True), row(schemes[3], math.inf, touched_floor=True)]
     table = format_table(summarize(rows), schemes, "circle", "lab")
     x_row = next(line for line in table.splitlines() if line.startswith("x~"))
-    assert "never took off" in x_row and "lost the pose" in x_row
-    assert "0.3000 (touched the floor, lost the track)" in x_row
+    assert "never took off" in x_row and "lost the pose" in x_row and "touched the floor" in x_row
+    assert "0.3000 (lost the track)" in x_row
     assert "diverged" not in x_row
     p_imp = "\n".join(line for line in table.splitlines() if line.startswith("  GRNN") or line.startswith("  ANNC"))
     assert "nan" not in p_imp and "n/a" in p_imp   # the baseline never took off: no improvement to state

@@ -106,7 +106,9 @@ def test_bridged_poses_match_sitls_own_frame_for_frame(tmp_path, axes):
     seqs = [p.seq for _, p in bridged]
     assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
     common = [p for _, p in bridged if p.seq in direct]
-    assert len(common) >= len(bridged) - 3                      # the first/last may miss one side
+    # Poses go dropped rather than queued when a link backs up (congestion control DROP): under a busy suite
+    # the subscriber's copy of sitl's own stream once missed 15 of 134; the frames both sides have are the test
+    assert len(common) >= 0.75 * len(bridged)
     for p in common:
         d = direct[p.seq]
         assert np.allclose(p.position, d.position, atol=1e-5)               # float32 on the wire

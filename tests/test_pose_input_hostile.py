@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from bridge import pose_codec as pc
-from outer_loop.cycle import LAND_NOW, LEVEL, LOST_POSE_S, POSE_LOST, STALE_POSE_S, TRACK, decide
+from outer_loop.cycle import LAND_NOW, LEVEL, LOST_POSE_S, NO_ALARM, POSE_LOST, STALE_POSE_S, TRACK, decide
 from outer_loop.estimator import PoseEstimator, load_estimator
 from outer_loop.pose_input import PoseInput
 from tests.test_outer_loop_parts import _ring
@@ -48,13 +48,13 @@ def test_a_future_stamped_pose_is_refused_and_the_real_stream_goes_on():
 @pytest.mark.parametrize("age", [math.nan, -0.5, -1e-9, math.inf, LOST_POSE_S + 0.01])
 def test_the_cycle_lands_on_any_age_that_is_not_finite_non_negative_and_below_the_bound(age):
     phase, failsafe, action = decide(TRACK, age, STALE_POSE_S, LOST_POSE_S, True, False, False, True, -1,
-                                     False, False, False, False)
+                                     False, NO_ALARM, False, False)
     assert (failsafe, action) == (POSE_LOST, LAND_NOW)
 
 
 def test_a_stale_but_usable_age_levels():
     _, _, action = decide(TRACK, STALE_POSE_S + 0.01, STALE_POSE_S, LOST_POSE_S, True, False, False, True, -1,
-                          False, False, False, False)
+                          False, NO_ALARM, False, False)
     assert action == LEVEL
 
 

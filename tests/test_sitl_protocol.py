@@ -76,18 +76,18 @@ def test_parameter_list_is_complete_and_indexed(client):
     count = next(iter(seen.values())).param_count
     assert sorted(seen) == list(range(count))
     names = {pv.param_id: pv.param_value for pv in seen.values()}
-    for name in ("ANGLE_MAX", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "GUID_TIMEOUT", "GUID_OPTIONS", "SYSID_THISMAV"):
+    for name in ("ANGLE_MAX", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "GUID_TIMEOUT", "GUID_OPTIONS", "MAV_SYSID"):
         assert name in names
-    assert names["WPNAV_SPEED_UP"] == 250.0 and names["SYSID_THISMAV"] == 1
+    assert names["WPNAV_SPEED_UP"] == 250.0 and names["MAV_SYSID"] == 1
 
 
 def test_parameter_set_is_echoed_and_bad_values_are_refused(client):
     set_param(client, "WPNAV_SPEED_DN", 120.0)
     set_param(client, "WPNAV_SPEED_DN", 150.0)
-    for name, value in (("WPNAV_SPEED_UP", 5000.0), ("WPNAV_SPEED_UP", float("nan")), ("SYSID_THISMAV", 7.0)):
+    for name, value in (("WPNAV_SPEED_UP", 5000.0), ("WPNAV_SPEED_UP", float("nan")), ("MAV_SYSID", 7.0)):
         client.mav.param_set_send(client.target_system, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
         pv = recv(client, "PARAM_VALUE", cond=lambda p, name=name: p.param_id == name)
-        assert pv is not None and pv.param_value == {"WPNAV_SPEED_UP": 250.0, "SYSID_THISMAV": 1.0}[name]
+        assert pv is not None and pv.param_value == {"WPNAV_SPEED_UP": 250.0, "MAV_SYSID": 1.0}[name]
 
 
 def test_commands_are_acked_when_addressed_to_us_or_component_zero(client):

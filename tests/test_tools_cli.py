@@ -39,11 +39,14 @@ def test_experiment_prints_the_table_beside_the_paper_and_writes_results(tmp_pat
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_experiment_reports_divergence_of_the_printed_gains(tmp_path):
+def test_experiment_reports_the_loss_of_the_printed_gains(tmp_path):
+    """(66) as printed loses the circle: it comes down on the floor, and the floor-contact failsafe lands it."""
     p = run("tools.study.experiment", "--experiments", "circle", "--gains", "ecpd_paper", "--gains", "grnn_paper",
             "--no-figures", "--workers", "1", "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
-    assert "diverged" in p.stdout and "GRNN:grnn_paper: 1 of 1 runs failed: 1 diverged" in p.stdout
+    assert "touched the floor" in p.stdout
+    assert "GRNN:grnn_paper: 1 of 1 runs failed: 0 diverged, 0 ended by the pose's LAND failsafe, 1 by the " \
+           "floor contact's" in p.stdout
     rows = json.loads((tmp_path / "results.json").read_text())
     assert [r["x"] for r in rows if r["gain_set"] == "grnn_paper"] == [None]
 

@@ -54,7 +54,7 @@ from bridge.delay_line import delay_pop, delay_push, new_delay_line
 from bridge.frames import yaw_of_quat
 from bridge.impairment import Impairment, LinkDrawStream, rate_capped
 from bridge.realtime import LOOP_JITTER_STREAM
-from outer_loop.cycle import HOLD, LAND_NOW, LOST_POSE_S, PLANNED_LAND, SETTLE, STALE_POSE, STALE_POSE_S, WAIT
+from outer_loop.cycle import FLOOR_CONTACT, HOLD, LAND_NOW, LOST_POSE_S, NO_ALARM, PLANNED_LAND, SETTLE, STALE_POSE, STALE_POSE_S, WAIT
 from outer_loop.cycle_step import ACTION, FAILSAFE, FLAGS, LAW_INVALID, OUT_SIZE as CYCLE_OUT_SIZE, PHASE, SENT, \
     cycle_step
 from outer_loop.estimator import (ACCEPTED, EstimatorParams, accel_bound, estimator_output, estimator_update,
@@ -95,8 +95,9 @@ COL = {name: i for i, name in enumerate(LOG_COLUMNS)}
 COUNTERS = ("frames_captured", "frames_dropped", "frames_delivered", "frames_rejected",
             "commands_invalid", "control_steps", "commands_lost", "stale_pose_cycles", "floor_contact_steps")
 # POSE_LOST: the outer loop's LAND failsafe took over (outer_loop.cycle); TAKEOFF_FAILED: the vehicle had not
-# reached the trajectory's start when the take-off timed out, and the plan landed it.
-DONE, DIVERGED, POSE_LOST, TAKEOFF_FAILED = 1, 2, 3, 4
+# reached the trajectory's start when the take-off timed out, and the plan landed it; FLOOR_CONTACT_LANDED: the
+# cycle's floor-contact failsafe (outer_loop.cycle_step.on_floor) landed it.
+DONE, DIVERGED, POSE_LOST, TAKEOFF_FAILED, FLOOR_CONTACT_LANDED = 1, 2, 3, 4, 5
 DIVERGENCE_M = 10.0  # a position error this large (or a non-finite state) ends the run
 
 # What a command-link sample carries (cmd_kind): SET_ATTITUDE_TARGET's fields, or the actuator controls.
@@ -185,12 +186,14 @@ def _fly(law_id, law_gains, law_mem, command_kind,
             # The live process's cycle, the one kernel (outer_loop.cycle_step); the vehicle always armed and
             # in our mode here, its telemetry never silent.
             cycle_step(law_id, law_gains, law_mem, command_kind, plan, ref, tp, dt_control, dt_control, est, age,
-                       stale_pose_s, lost_pose_s, False, True, -1, False, False, False, False,
+                       stale_pose_s, lost_pose_s, False, True, -1, False, NO_ALARM, False, False,
                        enc_scale, enc_direct, yaw_target, zero3, r12, cmd, values, fields, asked, cycle_out)
             phase, failsafe = cycle_out[PHASE], cycle_out[FAILSAFE]
             if cycle_out[FLAGS] & LAW_INVALID:
                 counters[4] += 1
             if cycle_out[ACTION] == LAND_NOW:   # LAND takes over: the flight is over (planned, or the pose was lost)
+                if failsafe == FLOOR_CONTACT:
+                    return i + 1, FLOOR_CONTACT_LANDED
                 if failsafe != PLANNED_LAND:
                     return i + 1, POSE_LOST
                 return i + 1, TAKEOFF_FAILED if plan_takeoff_failed(plan) else DONE
@@ -334,14 +337,14 @@ class FlightResult:
 
     @property
     def touched_floor(self) -> bool:
-        """The vehicle rested on the floor after its take-off (settle to hold): it came down mid-flight."""
-        return self.counters["floor_contact_steps"] > 0
+        """The cycle's floor-contact failsafe landed it: it came down on the floor mid-flight."""
+        return self.status == FLOOR_CONTACT_LANDED
 
     @property
     def failsafe_taken(self) -> bool:
-        """Any failsafe: the pose's LAND or at least one cycle of its stale-pose level setpoint, or the
-        take-off's time-out."""
-        return self.pose_lost or self.takeoff_failed or self.counters["stale_pose_cycles"] > 0
+        """Any failsafe: the pose's LAND or at least one cycle of its stale-pose level setpoint, the
+        take-off's time-out, or the floor contact's LAND."""
+        return self.pose_lost or self.takeoff_failed or self.touched_floor or self.counters["stale_pose_cycles"] > 0
 
     def column(self, name: str) -> np.ndarray:
         return self.log[:, COL[name]]

@@ -41,11 +41,11 @@ def tracking_scores(t: np.ndarray, truth: np.ndarray, reference: np.ndarray,
 
 
 def tracking_rms(result: FlightResult, window: tuple[float, float] = WINDOW_S) -> dict[str, float]:
-    """A batch flight's tracking_scores (less pos~), inf for a run that diverged, that the LAND failsafe
-    ended, or that never took off; also the RMS of the thrust F [N] and the torques [N m] asked of the
+    """A batch flight's tracking_scores (less pos~), inf for a run that diverged, that a LAND failsafe
+    ended (the lost pose's, the floor contact's), or that never took off; also the RMS of the thrust F [N] and the torques [N m] asked of the
     rotors."""
     keys = ("x", "y", "z", "psi_deg", "F", "tau_x", "tau_y", "tau_z")
-    if result.diverged or result.pose_lost or result.takeoff_failed:
+    if result.diverged or result.pose_lost or result.takeoff_failed or result.touched_floor:
         return {k: math.inf for k in keys}
     log = result.log
     t = log[:, COL["t"]]

@@ -20,7 +20,9 @@ Statuses, and the outer loop's exit code each stands for (outer_loop.cycle, docs
 | no_poses | no poses at all before arming | 4 |
 | mode_taken | someone else took the vehicle out of the guided mode | 5 |
 | disarmed | someone else disarmed it | 6 |
-| param_changed | a parameter the encoding depends on changed; landed | 7 |
+| param_changed | a parameter the encoding or a failsafe depends on changed; landed | 7 |
+| foreign_command | the autopilot flew a target this outer loop did not send; landed | 9 |
+| floor_contact | on the floor after the take-off, the reference above it; landed | 10 |
 | failed_after_arming | an unexpected error after arming; level and LAND sent | 8 |
 """
 from __future__ import annotations
@@ -30,8 +32,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from outer_loop.cycle import (EXIT_DISARMED, EXIT_FAILED_AFTER_ARMING, EXIT_FLOWN, EXIT_MODE_TAKEN, EXIT_NO_POSES,
-                              EXIT_PARAM_CHANGED, EXIT_REFUSED, EXIT_VEHICLE_LOST)
+from outer_loop.cycle import (EXIT_DISARMED, EXIT_FAILED_AFTER_ARMING, EXIT_FLOOR_CONTACT, EXIT_FLOWN,
+                              EXIT_FOREIGN_COMMAND, EXIT_MODE_TAKEN, EXIT_NO_POSES, EXIT_PARAM_CHANGED, EXIT_REFUSED,
+                              EXIT_VEHICLE_LOST)
 from outer_loop.flight_log import COL as QCOL, FAILSAFES, PHASES, read_log
 from outer_loop.references import by_name
 from tools.flights.metrics import WINDOW_S, tracking_scores
@@ -39,7 +42,8 @@ from tools.flights.metrics import WINDOW_S, tracking_scores
 EXIT_OF_STATUS = {"flown": EXIT_FLOWN, "pose_lost": EXIT_FLOWN, "takeoff_failed": EXIT_FLOWN, "stopped": EXIT_FLOWN,
                   "diverged": EXIT_FAILED_AFTER_ARMING, "refused": EXIT_REFUSED, "vehicle_lost": EXIT_VEHICLE_LOST,
                   "no_poses": EXIT_NO_POSES, "mode_taken": EXIT_MODE_TAKEN, "disarmed": EXIT_DISARMED,
-                  "param_changed": EXIT_PARAM_CHANGED, "failed_after_arming": EXIT_FAILED_AFTER_ARMING}
+                  "param_changed": EXIT_PARAM_CHANGED, "failed_after_arming": EXIT_FAILED_AFTER_ARMING,
+                  "foreign_command": EXIT_FOREIGN_COMMAND, "floor_contact": EXIT_FLOOR_CONTACT}
 STATUSES = tuple(EXIT_OF_STATUS)
 # A process's non-zero exit code -> its status (diverged is the batch's alone and shares 8).
 _STATUS_OF_EXIT = {code: status for status, code in EXIT_OF_STATUS.items() if code and status != "diverged"}
@@ -76,23 +80,23 @@ class Flight:
 
     def scores(self, window: tuple[float, float] = WINDOW_S) -> dict[str, float]:
         """RMS of x~, y~, z~ [m], psi~ [deg] and pos~ [m] over the window of trajectory time (inf for a flight
-        that diverged, lost its pose or never took off)."""
-        if self.status in ("diverged", "pose_lost", "takeoff_failed"):
+        that diverged, lost its pose, came down on the floor or never took off)."""
+        if self.status in ("diverged", "pose_lost", "takeoff_failed", "floor_contact"):
             return {k: math.inf for k in ("x", "y", "z", "psi_deg", "pos")}
         return tracking_scores(self.t, self.truth, self.reference, window)
 
 
 def of_batch(result) -> Flight:
     """A tools.flights.batch_flight.FlightResult as a Flight."""
-    from tools.flights.batch_flight import COL, DIVERGED, POSE_LOST, TAKEOFF_FAILED
+    from tools.flights.batch_flight import COL, DIVERGED, FLOOR_CONTACT_LANDED, POSE_LOST, TAKEOFF_FAILED
 
     log = result.log
-    status = {DIVERGED: "diverged", POSE_LOST: "pose_lost", TAKEOFF_FAILED: "takeoff_failed"}.get(result.status,
-                                                                                                 "flown")
+    status = {DIVERGED: "diverged", POSE_LOST: "pose_lost", TAKEOFF_FAILED: "takeoff_failed",
+              FLOOR_CONTACT_LANDED: "floor_contact"}.get(result.status, "flown")
     stale = result.counters["stale_pose_cycles"]
     failsafes = {"stale_pose": stale} if stale else {}
-    if status != "diverged":   # how the flight ended: the LAND of the lost pose, or the plan's own
-        failsafes["pose_lost" if status == "pose_lost" else "planned_land"] = 1
+    if status != "diverged":   # how the flight ended: the LAND of the lost pose, of the floor contact, or the plan's
+        failsafes[{"pose_lost": "pose_lost", "floor_contact": "floor_contact"}.get(status, "planned_land")] = 1
     t = log[:, COL["t"]]
     return Flight("batch", result.law_name, result.gain_set, result.setup.reference.name, status, t,
                   log[:, [COL[a] for a in ("x", "y", "z", "psi")]], log[:, [COL[a] for a in ("x_d", "y_d", "z_d",

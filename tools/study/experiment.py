@@ -152,12 +152,13 @@ def summarize(rows: list[dict]) -> dict:
             mean, half = mean_ci95([r[key] for r in rs])
             cell[key] = (mean, half, len(rs))
         cell["diverged"] = sum(r["diverged"] for r in rs)
-        # any run without a score (diverged, ended by the pose's LAND failsafe, never off the ground) or one
-        # that stayed bounded off its trajectory (metrics.LOST_TRACK_POS_RMS_M; its score is kept)
+        # any run without a score (diverged, ended by the pose's or the floor contact's LAND failsafe, never
+        # off the ground) or one that stayed bounded off its trajectory (metrics.LOST_TRACK_POS_RMS_M; its
+        # score is kept)
         cell["lost_track"] = sum(bool(r.get("lost_track", False)) for r in rs)
         cell["touched_floor"] = sum(bool(r.get("touched_floor", False)) for r in rs)
-        cell["failed"] = sum(bool(r["diverged"] or r["pose_lost"] or r["takeoff_failed"] or r.get("lost_track"))
-                             for r in rs)
+        cell["failed"] = sum(bool(r["diverged"] or r["pose_lost"] or r["takeoff_failed"] or r.get("touched_floor")
+                                  or r.get("lost_track")) for r in rs)
         cell["pose_lost"] = sum(r["pose_lost"] for r in rs)
         cell["takeoff_failed"] = sum(r["takeoff_failed"] for r in rs)
         pos = np.array([r["pos"] for r in rs])
@@ -174,7 +175,8 @@ def ranking(summary: dict, schemes: list, experiment: str, key: str = "pos") -> 
 
 
 # What happened to a run with no score, in a table cell's words (a cell's counts of each, summarize()).
-_FAILURE_WORDS = (("takeoff_failed", "never took off"), ("pose_lost", "lost the pose"), ("diverged", "diverged"))
+_FAILURE_WORDS = (("takeoff_failed", "never took off"), ("pose_lost", "lost the pose"),
+                  ("touched_floor", "touched the floor"), ("diverged", "diverged"))
 
 
 def _fmt(mean: float, half: float, n: int, cell: dict | None = None) -> str:
@@ -189,8 +191,7 @@ def _fmt(mean: float, half: float, n: int, cell: dict | None = None) -> str:
             return causes[0][1]
         return ", ".join(f"{k} {word}" for k, word in causes)
     text = f"{mean:.4f}" + (f"±{half:.4f}" if n > 1 else "")
-    marks = [(cell.get(key, 0), word) for key, word in (("touched_floor", "touched the floor"),
-                                                         ("lost_track", "lost the track"))] if cell else []
+    marks = [(cell.get(key, 0), word) for key, word in (("lost_track", "lost the track"),)] if cell else []
     marks = [word if n == 1 else f"{k} {word}" for k, word in marks if k]
     return text + (f" ({', '.join(marks)})" if marks else "")
 
@@ -251,11 +252,9 @@ def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario
         cell = summary[(experiment, s.label)]
         if cell["failed"]:
             lines.append(f"  {s.label}: {cell['failed']} of {cell['x'][2]} runs failed: {cell['diverged']} diverged, "
-                         f"{cell['pose_lost']} ended by the pose's LAND failsafe, {cell['takeoff_failed']} never "
-                         f"took off, {cell['lost_track']} lost the track (pos~ > {LOST_TRACK_POS_RMS_M:g} m)")
-        if cell["touched_floor"]:   # a score kept (the vehicle climbed back), not a failure counted above
-            lines.append(f"  {s.label}: {cell['touched_floor']} of {cell['x'][2]} runs touched the floor after "
-                         "their take-off")
+                         f"{cell['pose_lost']} ended by the pose's LAND failsafe, {cell['touched_floor']} by the "
+                         f"floor contact's, {cell['takeoff_failed']} never took off, {cell['lost_track']} lost the "
+                         f"track (pos~ > {LOST_TRACK_POS_RMS_M:g} m)")
     return "\n".join(lines)
 
 
