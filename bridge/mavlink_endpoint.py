@@ -105,11 +105,12 @@ class Peer:
         del self.outbuf[:n]
 
 
-def _new_parser(sysid: int, compid: int, signing_key: bytes | None = None) -> mavlink.MAVLink:
+def _new_parser(sysid: int, compid: int, signing_key: bytes | None = None,
+                signing_streams: mavlink_signing.SigningStreams | None = None) -> mavlink.MAVLink:
     mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
     mav.robust_parsing = True
     if signing_key is not None:
-        mavlink_signing.sign(mav, signing_key, mavlink_signing.LINK_IDS["sitl"])
+        mavlink_signing.sign(mav, signing_key, mavlink_signing.LINK_IDS["sitl"], signing_streams)
     return mav
 
 
@@ -131,11 +132,12 @@ class Link:
     connected to its one peer: the lockstep pipeline's socketpair end (bridge.socket_link)."""
 
     def __init__(self, url: str, sysid: int, compid: int, signing_key: bytes | None = None, clock=SYSTEM,
-                 connected: socket.socket | None = None):
+                 connected: socket.socket | None = None, signing_streams=None):
         self.url = url
         self.clock = clock
         self.sysid, self.compid = sysid, compid
         self.signing_key = signing_key
+        self.signing_streams = signing_streams
         self.peers: list[Peer] = []
         self.retired = PeerCounters()   # what peers that have gone had counted
         self.refused_peers = 0
@@ -162,7 +164,7 @@ class Link:
                 self._udp_peer((self.host, self.port))
 
     def _peer(self, name: str, **kw) -> Peer:
-        p = Peer(name, _new_parser(self.sysid, self.compid, self.signing_key), **kw)
+        p = Peer(name, _new_parser(self.sysid, self.compid, self.signing_key, self.signing_streams), **kw)
         self.peers.append(p)
         return p
 
@@ -293,40 +295,74 @@ def _parse(peer: Peer, data: bytes, handle) -> None:
 
 
 class Tlog:
-    """The standard .tlog: u64 big-endian microseconds since the epoch, then the frame."""
+    """The standard .tlog: u64 big-endian microseconds since the epoch, then the frame.
+
+    Opening it raises (a refusal at start); once running, a write or flush that fails (a full disk) drops
+    the log, as ArduPilot stops logging and flies on: `failed` says why, `dropped` counts the frames not
+    written, and the vehicle's links go on."""
 
     def __init__(self, path: str, clock=SYSTEM):
         self._f = open(path, "ab")
+        self.path = path
         self.clock = clock
         self._next_flush = clock.monotonic() + 1.0
+        self.failed: str | None = None
+        self.dropped = 0
+
+    def _fail(self, e: OSError) -> None:
+        self.failed = f"{self.path}: {e.strerror or e}"
+        try:
+            self._f.close()
+        except OSError:
+            pass   # the buffer it could not flush is lost with the log
 
     def write(self, frame: bytes) -> None:
-        self._f.write(struct.pack(">Q", self.clock.time_ns() // 1000) + frame)
+        if self.failed is not None:
+            self.dropped += 1
+            return
+        try:
+            self._f.write(struct.pack(">Q", self.clock.time_ns() // 1000) + frame)
+        except OSError as e:
+            self.dropped += 1
+            self._fail(e)
 
     def maybe_flush(self) -> None:
-        if self.clock.monotonic() >= self._next_flush:
+        if self.failed is None and self.clock.monotonic() >= self._next_flush:
             self._next_flush = self.clock.monotonic() + 1.0
-            self._f.flush()
+            try:
+                self._f.flush()
+            except OSError as e:
+                self._fail(e)
 
     def close(self) -> None:
-        self._f.flush()
-        self._f.close()
+        if self.failed is None:
+            try:
+                self._f.flush()
+                self._f.close()
+            except OSError as e:
+                self._fail(e)
 
 
 class Endpoint:
     """All links of a vehicle: read with a time budget, send to one peer or all."""
 
     def __init__(self, urls: list[str], sysid: int, compid: int, tlog_path: str | None = None,
-                 signing_key: bytes | None = None, clock=SYSTEM):
+                 signing_key: bytes | None = None, clock=SYSTEM, signing_streams=None):
+        """signing_streams: the vehicle's replay table, shared by every peer (bridge.mavlink_signing); None
+        with a key: one of its own, in memory."""
         self.sysid, self.compid, self.signing_key, self.clock = sysid, compid, signing_key, clock
-        self.links = [Link(u, sysid, compid, signing_key, clock) for u in urls]
+        if signing_key is not None and signing_streams is None:
+            signing_streams = mavlink_signing.SigningStreams()
+        self.signing_streams = signing_streams
+        self.links = [Link(u, sysid, compid, signing_key, clock, signing_streams=signing_streams) for u in urls]
         self.tlog = Tlog(tlog_path, clock) if tlog_path else None
         self.budget_exhausted = 0
         self._rr = 0
 
     def attach(self, sock: socket.socket, name: str) -> None:
         """A link over a stream socket already connected to its peer (a socketpair end)."""
-        self.links.append(Link(name, self.sysid, self.compid, self.signing_key, self.clock, connected=sock))
+        self.links.append(Link(name, self.sysid, self.compid, self.signing_key, self.clock, connected=sock,
+                               signing_streams=self.signing_streams))
 
     def peers(self) -> list[Peer]:
         return [p for link in self.links for p in link.peers if not p.closed]
@@ -375,7 +411,9 @@ class Endpoint:
                     setattr(total, k, getattr(total, k) + v)
         return vars(total) | {"rx_budget_exhausted": self.budget_exhausted,
                               "refused_peers": sum(link.refused_peers for link in self.links),
-                              "peers": {p.name: vars(p.counters).copy() for p in self.peers()}}
+                              "peers": {p.name: vars(p.counters).copy() for p in self.peers()},
+                              "tlog": None if self.tlog is None else {"failed": self.tlog.failed,
+                                                                      "dropped": self.tlog.dropped}}
 
     def close(self) -> None:
         for link in self.links:

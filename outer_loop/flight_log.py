@@ -31,20 +31,50 @@ FAILSAFES = ("none", "stale_pose", "pose_lost", "invalid_command", "signal", "te
 
 
 class FlightLogWriter:
-    def __init__(self, path: str | Path, meta: dict):
+    """Opening it (the header written) raises OSError: before arming, a log that cannot be written is a
+    refusal. Once flying, a record that cannot be written (a full disk, a dead device) never stops the
+    flight: the log stops there (what was written stays readable), on_failure(message) is called once and
+    every later record is counted in `dropped`."""
+
+    def __init__(self, path: str | Path, meta: dict, on_failure=lambda message: None):
         self.path = Path(path)
+        self.on_failure = on_failure
+        self.failed: str | None = None
+        self.dropped = 0
         self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-        os.write(self.fd, MAGIC + json.dumps({"columns": COLUMNS, **meta}).encode() + b"\n")
+        try:
+            _write_all(self.fd, MAGIC + json.dumps({"columns": COLUMNS, **meta}).encode() + b"\n")
+        except OSError:
+            os.close(self.fd)
+            raise
         self.row = np.zeros(len(COLUMNS))
         self.records = 0
 
     def write(self) -> None:
-        os.write(self.fd, self.row.tobytes())
+        if self.failed is not None:
+            self.dropped += 1
+            return
+        try:
+            _write_all(self.fd, self.row.tobytes())
+        except OSError as e:
+            self.failed = f"{self.path}: {e.strerror or e} after {self.records} records"
+            self.dropped += 1
+            self.on_failure(f"log write failed ({self.failed}); flying on without it")
+            return
         self.records += 1
 
     def close(self) -> None:
-        os.fsync(self.fd)
+        try:
+            os.fsync(self.fd)
+        except OSError:
+            pass   # a device that cannot sync (a full disk, /dev/full): what the kernel has is what there is
         os.close(self.fd)
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    """One os.write; a short one (a nearly full disk) is a failure, not a torn record left to retry."""
+    if os.write(fd, data) != len(data):
+        raise OSError(f"short write to fd {fd}")
 
 
 def read_log(path: str | Path) -> tuple[dict, np.ndarray]:

@@ -70,7 +70,7 @@ from outer_loop.cycle import (DISARMED, DONE, EXIT_DISARMED, EXIT_FAILED_AFTER_A
 from outer_loop.cycle_step import (ACTION, FAILSAFE, FLAGS, INVALID_ENCODING, OUT_SIZE as CYCLE_OUT_SIZE, PHASE, SENT,
                                    SENT_CLIMB, SENT_LEVEL, SENT_NOTHING, cycle_step)
 from outer_loop.estimator import PoseEstimator, load_estimator
-from outer_loop.flight_log import FAILSAFES, PHASES, FlightLogWriter, read_log
+from outer_loop.flight_log import COLUMNS as LOG_COLUMNS, FAILSAFES, PHASES, FlightLogWriter, read_log
 from outer_loop.flight_plan import TAKEOFF_TIMEOUT_S, FlightPlan
 from outer_loop.laws import DIRECT, LAWS, NORMALIZED, Law, NotFlownHere, gains_for
 from outer_loop.laws.dispatch import slots
@@ -293,10 +293,7 @@ class OuterLoop:
         # Compile (or load from numba's cache) every kernel the cycle can call, on throwaway copies, so that
         # the loop never stalls for it (outer_loop.rehearsal; the loop's kernel watch checks it did).
         rehearse(self.law, self.estimator, self.plan, self.encoder, self.enc_direct(), self.args.rate)
-        self.log = FlightLogWriter(self.args.log, {
-            "scheme": self.law.name, "gain_set": self.law.gain_set, "trajectory": self.trajectory.name,
-            "rate_hz": self.args.rate, "takeoff": "closed on the measured position", "duration_s": self.args.duration,
-            "phases": PHASES, "failsafes": FAILSAFES, "shadow": self.args.shadow})
+        self._open_log()
         where = ", ".join(f"{v:.2f}" for v in est_start)
         if self.args.shadow:
             print(f"outer-loop: SHADOW run, nothing is sent; {self.law.name.upper()}:{self.law.gain_set} on "
@@ -309,6 +306,30 @@ class OuterLoop:
         c.watch(self.flown_params)
         print(f"outer-loop: armed after {attempts} attempt(s); {self.law.name.upper()}:{self.law.gain_set} on "
               f"{self.trajectory.name}; start ({where})", flush=True)
+
+    def _open_log(self) -> None:
+        """The flight log, before arming: a device without room for the whole flight's records, or one the
+        header cannot be written to, is a refusal (in flight a failed write only stops the log)."""
+        args, plan = self.args, self.plan
+        flight_s = args.takeoff_timeout_s + plan.settle_s + plan.duration_s + plan.hold_s + LAND_WAIT_S
+        need = int(args.rate * flight_s) * 8 * len(LOG_COLUMNS)
+        path = Path(args.log).resolve()
+        if not path.exists() or path.is_file():   # (a device, /dev/null say, has no room to measure)
+            try:
+                st = os.statvfs(path.parent)
+            except OSError as e:
+                raise FlightRefused(f"cannot check the room for the log in {path.parent}: {e.strerror or e}") from None
+            free = st.f_bavail * st.f_frsize
+            if free < need:
+                raise FlightRefused(f"no room for the log: {free / 1e6:.1f} MB free in {path.parent}, the flight's "
+                                    f"{flight_s:.0f} s at {args.rate:g} Hz need {need / 1e6:.1f} MB")
+        try:
+            self.log = FlightLogWriter(args.log, {
+                "scheme": self.law.name, "gain_set": self.law.gain_set, "trajectory": self.trajectory.name,
+                "rate_hz": args.rate, "takeoff": "closed on the measured position", "duration_s": args.duration,
+                "phases": PHASES, "failsafes": FAILSAFES, "shadow": args.shadow}, on_failure=self._say)
+        except OSError as e:
+            raise FlightRefused(f"cannot write the log {args.log}: {e.strerror or e}") from None
 
     def _build_encoding(self, direct: bool) -> None:
         """The command encoding from the vehicle's parameters, each checked against the profile."""
@@ -691,6 +712,8 @@ def run(loop: OuterLoop) -> int:
                 "poses": loop.poses.counters(),
                 "estimator_refusals": loop.estimator.refusals if loop.estimator is not None else {},
                 "refused_frames": loop.commander.refused_frames,
+                "log": {} if loop.log is None else {"records": loop.log.records, "failed": loop.log.failed,
+                                                    "dropped": loop.log.dropped},
                 "target_watch": loop.target_watch.counters() if loop.target_watch is not None else {},
                 "other_systems_heard": {str(k): v for k, v in loop.commander.others_heard.items()},
                 "in_out_us": percentiles(loop.in_out_us),

@@ -100,6 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--report", metavar="FILE", type=cli.out_file,
                     help="write the final status (timing, counters) as JSON")
     mavlink_signing.key_file_arg(ap, "sitl")
+    ap.add_argument("--signing-state", metavar="FILE", type=cli.out_file,
+                    help="with --signing-key: where the newest timestamp of every signed stream is kept across "
+                         "restarts, as ArduPilot stores it (default: beside the key, KEY.streams.json)")
     add_zenoh_args(ap)
     return ap
 
@@ -129,7 +132,13 @@ class SitlProcess:
                 raise ValueError(f"--param: {e}") from None
         urls = args.mavlink or ([] if mavlink_sockets is not None else [f"tcpin:127.0.0.1:{5760 + 10 * args.instance}"])
         key = mavlink_signing.key_from_args(args)
-        self.endpoint = Endpoint(urls, self.sysid, 1, args.tlog, signing_key=key, clock=clock)
+        streams = None
+        if key is not None:   # the replay table, across connections and restarts (bridge.mavlink_signing)
+            streams = mavlink_signing.SigningStreams(args.signing_state or
+                                                     mavlink_signing.state_path_for(args.signing_key))
+        self.write_failures: dict[str, str] = {}
+        self.endpoint = Endpoint(urls, self.sysid, 1, args.tlog, signing_key=key, clock=clock,
+                                 signing_streams=streams)
         for name, sock in mavlink_sockets or ():
             self.endpoint.attach(sock, name)
         self.telemetry = Telemetry(self.sim, Origin(*args.origin), uid=0x51B0_0000 + self.sysid, clock=clock)
@@ -186,6 +195,8 @@ class SitlProcess:
                       "sim_zero_realtime_ns": self.loop.start_ns + self._realtime_offset_ns()},
             "links": self.endpoint.counters(),
             "signing": self.args.signing_key is not None,
+            "signing_refused": {} if self.endpoint.signing_streams is None else self.endpoint.signing_streams.refused,
+            "write_failures": self.write_failures,
             "mavlink": self.server.counters(),
             "autopilot": dict(ap.counters),
             # While a client streams setpoints: ticks that read none, one, or more (a 500 Hz client in step
@@ -320,6 +331,7 @@ class SitlProcess:
         self.server.send_heartbeat_if_due()
         self.server.send_streams()
         self.endpoint.flush()
+        self._check_writes()
         if sim.t >= self._next_status_t:
             self._next_status_t += 1.0
             sim.bad_inputs = self.bad_inputs()
@@ -346,10 +358,39 @@ class SitlProcess:
         gc.collect()
         gc.freeze()
         self.start()
-        while self.stop_reason is None:
-            self.loop.wait()
-            self.step()
+        try:
+            while self.stop_reason is None:
+                self.loop.wait()
+                self.step()
+        except BaseException as e:
+            # Whatever stopped the loop, the process ends: its links and its Zenoh session closed (their
+            # threads would otherwise keep a dead vehicle's port open, deaf to SIGTERM), then the error.
+            self.stop_reason = f"error: {type(e).__name__}: {e}"
+            try:
+                self.shutdown()
+            except Exception:  # noqa: BLE001 - the first error is the one to report
+                pass
+            raise
         return self.shutdown()
+
+    def _check_writes(self) -> None:
+        """What sitl writes as it flies (the tlog, the signing state) never stops it: a failure is said once
+        (STATUSTEXT and stderr) and counted in the status; the vehicle flies on without it."""
+        tlog = self.endpoint.tlog
+        if tlog is not None and tlog.failed is not None and "tlog" not in self.write_failures:
+            self._write_failed("tlog", f"tlog dropped: {tlog.failed}")
+        streams = self.endpoint.signing_streams
+        if streams is not None:
+            try:
+                streams.save_if_due(self.clock.monotonic())
+            except OSError as e:
+                if "signing_state" not in self.write_failures:
+                    self._write_failed("signing_state", f"signing state not saved: {e.strerror or e}")
+
+    def _write_failed(self, what: str, text: str) -> None:
+        self.write_failures[what] = text
+        self.server.statustext(CRITICAL, text)
+        print(f"sitl: {text}; flying on", file=sys.stderr, flush=True)
 
     def shutdown(self) -> int:
         summary = self.loop.stats.one_line()
@@ -358,10 +399,18 @@ class SitlProcess:
         status = self.status() | {"stop_reason": self.stop_reason}
         self.pub_status.put(json.dumps(status).encode())
         if self.args.report:
-            with open(self.args.report, "w", encoding="utf-8") as f:
-                json.dump(status, f, indent=2)
+            try:
+                with open(self.args.report, "w", encoding="utf-8") as f:
+                    json.dump(status, f, indent=2)
+            except OSError as e:
+                print(f"sitl: the report {self.args.report} could not be written: {e.strerror or e}", file=sys.stderr)
         print(f"sitl: stopped ({self.stop_reason}) after {self.sim.t:.1f} s; {self.scheduling.describe()}; "
               f"{summary}; slips {self.loop.slips}; bad inputs {status['bad_inputs']}", flush=True)
+        if self.endpoint.signing_streams is not None:
+            try:
+                self.endpoint.signing_streams.save_if_due(float("inf"))   # whatever changed since the last save
+            except OSError as e:
+                print(f"sitl: signing state not saved: {e.strerror or e}", file=sys.stderr)
         self.endpoint.close()
         if self.natnet is not None:
             self.natnet.close()
