@@ -12,7 +12,11 @@ Layout (little-endian, 24 bytes):
     magic b"QBPE", version u8 (1), 3 pad bytes,
     trajectory_zero_realtime_s f64 (CLOCK_REALTIME seconds), plan_id u32, pad u32.
 plan_id tells one flight's plan from the next (a restarted outer loop draws a
-new one). Every field is range-checked on decode; a bad message raises
+new one), and binds the plan to the commander: anyone can publish on a Zenoh
+key, so the outer loop also sends its plan_id over its MAVLink link (signed,
+where signing is on) as NAMED_VALUE_INT PLAN_BINDING, once a second from
+arming, and sitl takes a plan only when its id is the one the system that
+armed it sent (a stranger's plan is refused and counted). Every field is range-checked on decode; a bad message raises
 PlanEpochError with a fixed reason word to count it by.
 """
 from __future__ import annotations
@@ -22,11 +26,17 @@ import struct
 from typing import NamedTuple
 
 MAGIC = b"QBPE"
+PLAN_BINDING = "QB_PLAN"   # NAMED_VALUE_INT's name (10 characters at most) for the plan id
 VERSION = 1
 _LAYOUT = struct.Struct("<4sB3xdII")
 SIZE = _LAYOUT.size
 # A zero more than a day from the receiver's clock is not a plan for this flight.
 MAX_CLOCK_DISTANCE_S = 86400.0
+
+
+def binding_value(plan_id: int) -> int:
+    """The plan id (u32) as NAMED_VALUE_INT's int32 carries it (the receiver masks it back to u32)."""
+    return plan_id - (1 << 32) if plan_id >= 1 << 31 else plan_id
 
 
 class PlanEpochError(ValueError):

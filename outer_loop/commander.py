@@ -21,6 +21,7 @@ from bridge import frames, mavlink_signing
 from bridge.clock import SYSTEM
 from bridge.identities import SYSTEM_IDS
 from bridge.mavlink_v2 import mavutil
+from bridge.plan_epoch import PLAN_BINDING, binding_value
 
 M = mavutil.mavlink
 GUIDED_NOGPS, LAND = 20, 9
@@ -263,6 +264,11 @@ class Commander:
     def send_direct(self, controls) -> None:
         self._may_command("SET_ACTUATOR_CONTROL_TARGET")
         self.conn.mav.set_actuator_control_target_send(0, 0, self.target, 1, list(controls))
+
+    def send_plan_binding(self, plan_id: int) -> None:
+        """The flight plan's id over MAVLink (bridge.plan_epoch: a simulator takes only this plan)."""
+        self._may_command("NAMED_VALUE_INT")
+        self.conn.mav.named_value_int_send(0, PLAN_BINDING.encode(), binding_value(plan_id))
 
     def land(self) -> None:
         self._may_command("LAND")

@@ -570,10 +570,12 @@ class OuterLoop:
                 if t >= next_status:
                     next_status = t + 0.2
                     self._status(PHASES[phase], FAILSAFES[failsafe], est, ref_now, clock, sched)
-                if self.pub_plan is not None and t >= next_plan_put and plan.track_start_s is not None:
+                if self.pub_plan is not None and t >= next_plan_put:
                     next_plan_put = t + 1.0   # again each second, for a simulator that joins late
-                    self.pub_plan.put(plan_epoch.encode(plan_epoch.PlanEpoch(
-                        plan0_realtime + plan.track_start_s, self.plan_id)))
+                    c.send_plan_binding(self.plan_id)   # whose plan it is, over MAVLink, from arming on
+                    if plan.track_start_s is not None:
+                        self.pub_plan.put(plan_epoch.encode(plan_epoch.PlanEpoch(
+                            plan0_realtime + plan.track_start_s, self.plan_id)))
         finally:
             self.log.close()
             self.final = {"timing": clock.stats.summary() | overruns.summary(), "scheduling": sched.describe()}

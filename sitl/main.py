@@ -210,13 +210,17 @@ class SitlProcess:
         }
 
     def _take_plans(self) -> None:
-        """Plan messages since the last step: the first valid one schedules the scenario's events."""
+        """Plan messages since the last step: the first valid one of the plan the commander bound over MAVLink
+        (bridge.plan_epoch) schedules the scenario's events; any other is refused and counted."""
         while self._plan_inbox:
             data = self._plan_inbox.popleft()
             try:
                 epoch = plan_epoch.decode(data, self.clock.time())
             except plan_epoch.PlanEpochError as e:
-                self.events["rejected"][e.reason] = self.events["rejected"].get(e.reason, 0) + 1
+                self._plan_refused(e.reason)
+                continue
+            if epoch.plan_id != self.server.bound_plan_id and self.events["plan_id"] is None:
+                self._plan_refused("not_the_commanders")   # a stranger's, or the commander's not bound yet
                 continue
             if self.events["plan_id"] is None:
                 zero_sim = self.sim_time_of_realtime(epoch.trajectory_zero_realtime_s)
@@ -227,6 +231,9 @@ class SitlProcess:
                           f"(plan {epoch.plan_id:08x})", flush=True)
             elif epoch.plan_id != self.events["plan_id"]:
                 self.events["plans_ignored"] += 1   # a second flight's plan: the first one's events stand
+
+    def _plan_refused(self, reason: str) -> None:
+        self.events["rejected"][reason] = self.events["rejected"].get(reason, 0) + 1
 
     def _put_status(self) -> None:
         self.pub_status.put(json.dumps(self.status()).encode())

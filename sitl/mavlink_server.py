@@ -27,6 +27,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from bridge import actuator_target, attitude_target
+from bridge.plan_epoch import PLAN_BINDING
 from bridge.external_nav import pose_of_message
 from sitl import mavlink_ftp
 from sitl.autopilot import LAND, CommandRefused
@@ -67,8 +68,12 @@ class MavlinkServer:
             "SET_ACTUATOR_CONTROL_TARGET": self._set_actuator_control_target,
             "VISION_POSITION_ESTIMATE": self._external_nav, "ATT_POS_MOCAP": self._external_nav,
             "SET_GPS_GLOBAL_ORIGIN": self._set_gps_global_origin,
-            "FILE_TRANSFER_PROTOCOL": self._file_transfer,
+            "FILE_TRANSFER_PROTOCOL": self._file_transfer, "NAMED_VALUE_INT": self._named_value_int,
         }
+        # Who armed the vehicle last ((system, component)), and the flight plan it announced over MAVLink
+        # (NAMED_VALUE_INT PLAN_BINDING): sitl times scenario events only from the plan of that id.
+        self.commander: tuple[int, int] | None = None
+        self.bound_plan_id: int | None = None
         # CLOCK_REALTIME [s] -> simulation time; set by the process (it owns the clock). External
         # navigation poses are stamped on the realtime clock, as sitl stamps its mocap poses.
         self.sim_time_of_realtime = lambda t_rt: math.nan
@@ -159,6 +164,9 @@ class MavlinkServer:
             if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
                 if p[0] == 1:
                     ap.arm(sim.t, p[1])
+                    commander = (m.get_srcSystem(), m.get_srcComponent())
+                    if commander != self.commander:   # a new commander: its plan is still to come
+                        self.commander, self.bound_plan_id = commander, None
                 elif p[0] == 0:
                     ap.disarm(sim.t, sim.vehicle.landed, p[1])
                 else:
@@ -329,6 +337,16 @@ class MavlinkServer:
                 self._send(peer, self._param_value(name))
             return
         self.ep.broadcast(self._param_value(name))
+
+    def _named_value_int(self, peer, m) -> None:
+        """PLAN_BINDING: the id of the flight plan (bridge.plan_epoch) whose trajectory zero times the scenario's
+        events; taken only from the system and component that armed the vehicle."""
+        if m.name != PLAN_BINDING:
+            return   # someone's named value: nothing to do with it, as ArduPilot hands it to its scripts
+        if (m.get_srcSystem(), m.get_srcComponent()) != self.commander:
+            self._reject("plan_binding_not_from_commander")
+            return
+        self.bound_plan_id = m.value & 0xFFFF_FFFF
 
     # -- time and missions ------------------------------------------------------------
     def _timesync(self, peer, m) -> None:

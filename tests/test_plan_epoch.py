@@ -58,20 +58,31 @@ def test_events_on_the_simulation_clock_ignore_the_plan(tmp_path):
     assert sim.vehicle.dp.payload_time_s == scenario.values["payload"]["time_s"]
 
 
-def test_sitl_counts_bad_plans_by_reason_and_times_its_events_from_the_first_good_one(tmp_path):
+def test_sitl_counts_bad_and_strangers_plans_and_times_its_events_from_its_commanders(tmp_path):
+    """A stranger's plan published first (it moved the payload event 12.5 s on a5dd7e6) is refused: sitl takes
+    only the plan whose id the system that armed it sent over MAVLink (NAMED_VALUE_INT QB_PLAN)."""
     import time
 
     from bridge.keys import VehicleKeys
     from bridge.zenoh_session import ZenohFlags, open_session
-    from tests.sitl_harness import report, sitl
+    from tests.sitl_harness import arm_with_retries, report, set_mode, sitl
 
     rep_path = tmp_path / "sitl.json"
     with sitl(tmp_path, "--report", str(rep_path), scenario="payload") as v:
         s = open_session(ZenohFlags(connect=(v.zenoh_endpoint,), listen=()))
+        commander, stranger = v.connect(source_system=245), v.connect(source_system=250)
         try:
             pub = s.declare_publisher(VehicleKeys("qball2_0").outer_loop_plan)
             time.sleep(0.5)
             now = time.time()
+            pub.put(plan_epoch.encode(plan_epoch.PlanEpoch(now + 15.5, 99)))   # the stranger's, first
+            time.sleep(0.2)
+            set_mode(commander, "GUIDED_NOGPS")
+            arm_with_retries(commander)
+            stranger.mav.named_value_int_send(0, plan_epoch.PLAN_BINDING.encode(), 99)   # not the commander
+            commander.mav.named_value_int_send(0, plan_epoch.PLAN_BINDING.encode(), plan_epoch.binding_value(7))
+            time.sleep(0.3)
+            pub.put(plan_epoch.encode(plan_epoch.PlanEpoch(now + 15.5, 99)))   # again, after the binding
             good = plan_epoch.encode(plan_epoch.PlanEpoch(now + 3.0, 7))
             for data in (b"junk", good[:8] + np.float64(np.inf).tobytes() + good[16:], good,
                          plan_epoch.encode(plan_epoch.PlanEpoch(now + 9.0, 8))):
@@ -80,8 +91,18 @@ def test_sitl_counts_bad_plans_by_reason_and_times_its_events_from_the_first_goo
             time.sleep(0.5)
         finally:
             s.close()
+            commander.close()
+            stranger.close()
         v.connect().close()        # still serving
-    ev = report(rep_path)["events"]
-    assert ev["rejected"] == {"size": 1, "non_finite": 1}
+    rep = report(rep_path)
+    ev = rep["events"]
+    assert ev["rejected"] == {"size": 1, "non_finite": 1, "not_the_commanders": 2}
     assert ev["plan_id"] == 7 and ev["plans_ignored"] == 1
     assert ev["zero_realtime_s"] == pytest.approx(now + 3.0)
+    assert rep["mavlink"]["rejected"]["plan_binding_not_from_commander"] == 1
+
+
+def test_a_plan_id_above_int32_survives_named_value_ints_signed_field():
+    assert plan_epoch.binding_value(0xFFFF_FFFF) == -1 and plan_epoch.binding_value(-1 & 0xFFFF_FFFF) & 0xFFFF_FFFF \
+        == 0xFFFF_FFFF
+    assert plan_epoch.binding_value(7) == 7 and plan_epoch.binding_value(1 << 31) & 0xFFFF_FFFF == 1 << 31
