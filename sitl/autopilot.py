@@ -60,6 +60,7 @@ class Autopilot:
         self.last_setpoint_t: float | None = None
         self.timed_out = False
         self.direct: np.ndarray | None = None   # (F, tau_x, tau_y, tau_z) when flying direct
+        self.lift_problem = None                 # sitl.lift_limit.TooHeavy: arming is refused
         self._landed_since: float | None = None
         self._idle_since: float | None = None    # armed, landed, no climb asked
         self._armed_t = 0.0
@@ -91,6 +92,8 @@ class Autopilot:
                 self.refuse(f"Arm: Mode not armable ({self.mode_name})")
             if not self.prearm_ok(t):
                 self.refuse("PreArm: waiting for the attitude estimate to settle")
+            if self.lift_problem is not None:
+                self.refuse(f"PreArm: {self.lift_problem.short()}")
         self.armed = True
         self._idle_since = t
         self._armed_t = t

@@ -125,6 +125,8 @@ class SitlProcess:
         rehearse(profile, scenario, args.seed)
         self.sim = Simulation(profile, scenario, args.seed, self.sysid, args.direct, args.warmup,
                            (x0, y0, z0), yaw0, source_id=args.instance)
+        if self.sim.autopilot.lift_problem is not None:
+            print(f"sitl: arming will be refused: {self.sim.autopilot.lift_problem.long()}", file=sys.stderr, flush=True)
         for name, value in args.param:
             try:
                 self.sim.params.set(name, value)

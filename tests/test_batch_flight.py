@@ -106,8 +106,10 @@ def test_rates_that_do_not_divide_are_refused():
 
 
 def test_a_flight_that_comes_down_on_the_floor_is_told_from_one_that_does_not():
-    """The cycle's floor-contact failsafe: never on the paper's flight; when a payload step heavier than the
-    vehicle can lift brings it down mid-trajectory, it lands it, and the flight has no score."""
+    """The cycle's floor-contact failsafe: never on the paper's flight; ANNC's direct thrust, under a 0.4 kg
+    payload picked up mid-trajectory (22 % of the mass; the rotors could hold it), comes down on the floor:
+    the failsafe lands it and the flight has no score. (0.3 kg touches for one step and flies on: a touch
+    shorter than FLOOR_CONTACT_S is no contact.)"""
     import dataclasses
 
     from outer_loop.references import by_name
@@ -121,8 +123,28 @@ def test_a_flight_that_comes_down_on_the_floor_is_told_from_one_that_does_not():
     assert not clean.touched_floor and clean.counters["floor_contact_steps"] == 0
     heavy = load_scenario("payload")
     heavy = dataclasses.replace(heavy, values=dict(heavy.values, payload=dict(heavy.values["payload"],
-                                                                                 added_mass_kg=3.0)))
-    down = fly(FlightSetup(profile, heavy, "ecpd_paper", by_name("lemniscate"), duration_s=15.0))
+                                                                                 added_mass_kg=0.4)))
+    down = fly(FlightSetup(profile, heavy, "annc_rule", by_name("lemniscate"), duration_s=25.0))
     assert down.touched_floor
     assert math.isinf(tracking_rms(down)["x"]) and of_batch(down).status == "floor_contact"
     assert of_batch(down).failsafes["floor_contact"] == 1 and of_batch(down).exit_code == 10
+
+
+def test_a_vehicle_too_heavy_for_its_climb_loop_is_refused_before_it_flies():
+    """The QBall's climb loop holds at most m_e (g + climb limit / climb lag) = 23.7 N: 3 kg of payload is
+    refused with the figures, through the climb loop (ECPD) and not for a law that commands thrust (ANNC:
+    the rotors' 48 N)."""
+    import dataclasses
+
+    from sitl.lift_limit import lift_ceiling_n
+    from tools.flights.batch_flight import FlightRefusedBeforeArming
+
+    profile = load_profile("qball2")
+    heavy = load_scenario("payload")
+    heavy = dataclasses.replace(heavy, values=dict(heavy.values, payload=dict(heavy.values["payload"],
+                                                                                 added_mass_kg=1.0)))
+    ceiling, _ = lift_ceiling_n(profile.embedded(), heavy.plant(profile), True)
+    assert ceiling == pytest.approx(1.79 * (9.81 + 2.5 / 0.728))
+    with pytest.raises(FlightRefusedBeforeArming, match=r"weighs 28\.\d N, above the 23\.7 N of the climb loop"):
+        fly(FlightSetup(profile, heavy, "ecpd_paper", by_name("lemniscate"), duration_s=5.0))
+    fly(FlightSetup(profile, heavy, "annc_rule", by_name("hover"), duration_s=2.0))   # flown: 48 N of rotors

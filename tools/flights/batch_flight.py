@@ -66,6 +66,7 @@ from outer_loop.laws.common import DIRECT as DIRECT_KIND, NORMALIZED, STATE_SIZE
 from outer_loop.laws.dispatch import slots
 from outer_loop.references import Reference
 from sitl.guided_target import GS_SIZE, NO_VERTICAL, armed_step, guided_hold, guided_set, setpoint_timed_out
+from sitl.lift_limit import too_heavy
 from sitl.mocap_emulator import NEED_DRAWS, POSE_SIZE, capture_frames, frame_due
 from sitl.params import ParamStore, climb_scale, direct_scale, vehicle_params
 from sitl.rigid_body import euler_and_rates, hover_state
@@ -98,6 +99,12 @@ COUNTERS = ("frames_captured", "frames_dropped", "frames_delivered", "frames_rej
 # reached the trajectory's start when the take-off timed out, and the plan landed it; FLOOR_CONTACT_LANDED: the
 # cycle's floor-contact failsafe (outer_loop.cycle_step.on_floor) landed it.
 DONE, DIVERGED, POSE_LOST, TAKEOFF_FAILED, FLOOR_CONTACT_LANDED = 1, 2, 3, 4, 5
+
+
+class FlightRefusedBeforeArming(ValueError):
+    """What sitl's pre-arm checks would refuse (a vehicle too heavy to hold): not flown."""
+
+
 DIVERGENCE_M = 10.0  # a position error this large (or a non-finite state) ends the run
 
 # What a command-link sample carries (cmd_kind): SET_ATTITUDE_TARGET's fields, or the actuator controls.
@@ -405,6 +412,11 @@ def fly(setup: FlightSetup) -> FlightResult:
     ep = profile.embedded()
     dp = scenario.disturbances(profile)
     law = Law(setup.gains, rng_law)
+    # refused as sitl refuses to arm it (sitl.lift_limit): a vehicle that cannot hold what it carries
+    heavy = too_heavy(ep, plant, scenario.values["payload"]["added_mass_kg"],
+                      through_climb_loop=profile.values.get("vertical") is None and law.command_kind == NORMALIZED)
+    if heavy is not None:
+        raise FlightRefusedBeforeArming(f"{scenario.name} on {profile.name}: {heavy.long()}")
     wind = DrydenWind(scenario.wind, dt, rng_wind).series(n_steps)
     imu = draw_imu(scenario.imu, rng_imu, n_steps)
     mocap_period = 1.0 / scenario.mocap["rate_hz"]
