@@ -47,6 +47,8 @@ PROFILE_SCHEMA = {
         "tau_yaw_rate_s": Num(0.001, 100.0),
         "input_tc_s": Num(0.0, 10.0),
         "rate_hz": Num(10.0, 10000.0),
+        # GUID_TIMEOUT's default: how long the last setpoint is flown without a new one, before the hold
+        "guid_timeout_s": Num(0.1, 5.0),
     },
     "command_scale": {
         "pitch_max_rad": Num(1e-3, 10.0),

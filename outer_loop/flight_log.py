@@ -64,11 +64,15 @@ class FlightLogWriter:
         self.records += 1
 
     def close(self) -> None:
+        """Idempotent (a killed run's harness closes it again)."""
+        if self.fd < 0:
+            return
         try:
             os.fsync(self.fd)
         except OSError:
             pass   # a device that cannot sync (a full disk, /dev/full): what the kernel has is what there is
         os.close(self.fd)
+        self.fd = -1
 
 
 def _write_all(fd: int, data: bytes) -> None:

@@ -109,12 +109,16 @@ def guided_climb_asked(gs, target):
 
 
 @njit(cache=True)
-def _hold_climb(gs, dt, z_now, zdot_now, landed):
+def _hold_climb(gs, dt, z_now, zdot_now, landed, last_climb):
     if landed:   # on the ground: nothing to hold (and no climb, so the landing checks can disarm)
         gs[GS_Z_HELD] = 0.0
         return 0.0
     if gs[GS_Z_HELD] == 0.0:
-        gs[GS_Z_HELD], gs[GS_Z_HOLD], gs[GS_Z_INT] = 1.0, z_now, 0.0
+        # Bumpless: the integral starts where the last target's climb was (a plant heavier than the embedded
+        # model hovers only on a steady climb request, 0.29 m/s under lab's 4 %; from zero the hold sank first).
+        bound = ALT_HOLD_I_MAX_M_S / ALT_HOLD_KI_PER_S2
+        gs[GS_Z_HELD], gs[GS_Z_HOLD] = 1.0, z_now
+        gs[GS_Z_INT] = min(bound, max(-bound, last_climb / ALT_HOLD_KI_PER_S2))
     e = gs[GS_Z_HOLD] - z_now
     bound = ALT_HOLD_I_MAX_M_S / ALT_HOLD_KI_PER_S2
     gs[GS_Z_INT] = min(bound, max(-bound, gs[GS_Z_INT] + e * dt))
@@ -134,7 +138,8 @@ def guided_inputs(gs, target, vs, vp, tilt_max_rad, thrust_max_n, dt, yaw_now, z
         if vertical:
             out[2] = vertical_thrust(vs, vp, dt, 0.0, z_now, zdot_now, 1.0)
             return ATTITUDE_THRUST
-        out[2] = _hold_climb(gs, dt, z_now, zdot_now, landed)
+        last = 0.0 if int(target[TARGET_FLAGS]) & TARGET_HAS_THRUST else target[TARGET_CLIMB_OR_THRUST]
+        out[2] = _hold_climb(gs, dt, z_now, zdot_now, landed, last)
         return TARGETS
     gs[GS_Z_HELD] = 0.0
     flags = int(target[TARGET_FLAGS])

@@ -86,7 +86,8 @@ def vehicle_params(profile, sysid: int = 1, direct_enabled: bool = False) -> lis
         # 10..1000 cm/s; the vehicle still clamps what it flies to its physical limits.
         ParamSpec("WPNAV_SPEED_UP", up_cm, REAL32, 10, 1000, "climb rate at thrust 1 [cm/s]"),
         ParamSpec("WPNAV_SPEED_DN", dn_cm, REAL32, 10, 500, "descent rate at thrust 0 [cm/s]"),
-        ParamSpec("GUID_TIMEOUT", 3.0, REAL32, 0.1, 5.0, "no setpoint this long [s]: level, zero climb"),
+        ParamSpec("GUID_TIMEOUT", profile.values["embedded"]["guid_timeout_s"], REAL32, 0.1, 5.0,
+                  "no setpoint this long [s]: level, hold the altitude"),
         ParamSpec("GUID_OPTIONS", 0, INT32, 0, 2 ** 16 - 1, "bit 3 (8): thrust is collective thrust"),
         ParamSpec("LAND_SPEED", 50, INT16, 30, 200, "LAND descent rate [cm/s]"),
         ParamSpec("DISARM_DELAY", 10, INT8, 0, 127, "disarm after this long landed without a climb [s]; 0 = never"),

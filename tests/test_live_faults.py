@@ -101,6 +101,39 @@ def test_killing_outer_loop_leaves_sitl_level_and_holding(tmp_path):
     assert len(rows) > 500 and np.isfinite(rows).all()    # SIGKILL lost at most the cycle being written
 
 
+def test_after_the_outer_loop_dies_mid_hover_the_vehicle_holds_within_a_tenth_of_a_metre(tmp_path):
+    """GRNN hovering at 1 m under lab, killed where it stands (in lockstep): the last setpoint runs for
+    GUID_TIMEOUT, then sitl's altitude hold takes over from that climb (bumpless). On a5dd7e6 the vehicle moved
+    0.29 m in the 10 s after the kill (3 s of the last, noisy climb request; a hold that started from zero
+    climb); bound 0.25 m in issue 27, 0.1 m here."""
+    from tools.flights.lockstep import OuterLoopKilled
+
+    flight = LockstepFlight(("--warmup", "0.5", "--scenario", "lab", "--seed", "1"),
+                            ("--scheme", "grnn", "--trajectory", "hover", "--duration", "30", "--settle", "2",
+                             "--log", str(tmp_path / "outer.qblog")))
+    track, killed = [], []
+
+    def kill_six_seconds_into_the_track():
+        if flight.phase() == "track":
+            track.append(flight.t_sim)
+            if flight.t_sim - track[0] >= 6.0:
+                killed.append(flight.t_sim)
+                raise OuterLoopKilled()
+        return True
+
+    flight.every(0.002, kill_six_seconds_into_the_track)
+    r = flight.fly()
+    assert r["returncode"] is None and killed
+    flight.advance(10.5)
+    truth = np.array(sorted(flight.truth))
+    t = truth[:, 0] - flight.sitl.realtime_of(killed[0])
+    z0 = truth[np.argmin(np.abs(t)), 3]
+    after = (t > 0.0) & (t < 10.0)
+    assert after.sum() > 500 and z0 > 0.9
+    assert np.max(np.abs(truth[after, 3] - z0)) < 0.1, np.max(np.abs(truth[after, 3] - z0))
+    assert flight.sitl.sim.autopilot.timed_out and flight.sitl.sim.autopilot.armed
+
+
 def test_a_terminated_live_experiment_stops_every_process_it_started(tmp_path):
     """SIGTERM to a program flying live (kill PID) stops the sitl and the outer loop it started: a
     signal's default action would leave them flying and holding their ports."""
