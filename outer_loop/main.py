@@ -121,6 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="outer-loop", description=__doc__.splitlines()[0])
     ap.add_argument("--scheme", choices=SCHEMES, default="grnn")
     ap.add_argument("--gains", help="gain file or name (default: the one the vehicle profile names for the scheme)")
+    ap.add_argument("--gains-from-another-vehicle", action="store_true",
+                    help="fly a gain set whose `vehicle` is another profile than the one flown (refused otherwise)")
     ap.add_argument("--trajectory", default="lemniscate",
                     help="lemniscate, circle, hover, slow_circle, or a trajectory file (.toml or .csv: docs/MODEL.md)")
     ap.add_argument("--source-system", type=cli.integer(1, 255), default=SYSTEM_IDS["outer-loop"],
@@ -252,10 +254,17 @@ class OuterLoop:
         self.profile = profile
         if self.args.rate is None:   # the rate the profile flies (and its gain sets were analysed) at
             self.args.rate = float(profile.values["outer_loop"]["rate_hz"])
+        # The scheme's refusal on this vehicle holds whatever --gains says; --gains only picks the set.
         gains = self.args.gains or default_gains(profile, self.args.scheme)
+        if self.args.gains:
+            default_gains(profile, self.args.scheme)
         self.law = Law(gains, np.random.default_rng(self.args.seed))
         if self.law.name != self.args.scheme:
             raise FlightRefused(f"gain file {self.law.path} is for {self.law.name}, not {self.args.scheme}")
+        if self.law.vehicle != profile.name and not self.args.gains_from_another_vehicle:
+            raise FlightRefused(f"gain set {self.law.gain_set} was tuned for the vehicle profile {self.law.vehicle}, "
+                                f"not {profile.name}: fly one tuned for it, or pass --gains-from-another-vehicle "
+                                "to fly it anyway")
         self.estimator = PoseEstimator(load_estimator(profile=profile.values))
         self.target_watch = TargetWatch(window_for(profile.values["embedded"]["input_tc_s"]),
                                         profile.values["outer_loop"]["target_thrust_is_sent"])

@@ -4,6 +4,7 @@ The real figures are the profile's [measured] table (outer-loop --identify again
 binary); sitl's are measured by the same identify flight, in process (tools.bench.response_probe)."""
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from sitl.params import vehicle_params
@@ -60,6 +61,31 @@ def test_outer_loop_tells_an_arducopter_by_its_parameters_and_refuses_amrc_there
     assert "profile arducopter_quad (from the vehicle's parameters)" in r["stdout"] + r["stderr"]
     assert "AMRC is not flown on arducopter_quad" in r["stderr"] and "SET_ACTUATOR_CONTROL_TARGET" in r["stderr"]
     assert json.loads(report.read_text())["exit_code"] == 2 and not flight.sitl.sim.autopilot.armed
+
+
+@pytest.mark.parametrize("scheme, gains, why", [
+    ("grnn", "grnn_rule", "gain set grnn_rule was tuned for the vehicle profile qball2, not arducopter_quad"),
+    ("amrc", "amrc_embedded_rule", "AMRC is not flown on arducopter_quad"),   # --gains does not lift a refusal
+])
+def test_a_gain_set_tuned_for_another_vehicle_is_refused_before_arming(tmp_path, scheme, gains, why):
+    """The QBall's rule sets flew ArduCopter without a word on a5dd7e6 (x~ 0.46-0.59 m, pitch commands up to
+    25 deg), and --gains skipped the AMRC/ANNC refusal."""
+    from tools.flights.lockstep import LockstepFlight
+
+    flight = LockstepFlight(("--vehicle", "arducopter_quad"),
+                            ("--scheme", scheme, "--gains", gains, "--log", str(tmp_path / "o.qblog")))
+    r = flight.fly()
+    assert r["returncode"] == 2 and why in r["stderr"], r["stderr"]
+    assert not flight.sitl.sim.autopilot.armed
+
+
+def test_every_gain_set_names_a_vehicle_profile_that_exists():
+    from bridge.vehicle_profile import load_profile as load_vehicle_profile
+    from outer_loop.laws import GAINS_DIR, Law
+
+    for path in sorted(GAINS_DIR.glob("*.toml")):
+        law = Law(path, np.random.default_rng(0))
+        assert load_vehicle_profile(law.vehicle).name == law.vehicle, path
 
 
 def test_outer_loop_refuses_a_vehicle_whose_attitude_shaping_differs_from_its_profile(tmp_path):

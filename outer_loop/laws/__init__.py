@@ -98,6 +98,11 @@ class Law:
         return self.values["name"]
 
     @property
+    def vehicle(self) -> str:
+        """The vehicle profile the gain set was tuned for."""
+        return self.values["vehicle"]
+
+    @property
     def kernel(self) -> Callable:
         return self.spec.kernel
 

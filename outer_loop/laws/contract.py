@@ -50,7 +50,9 @@ class GainDeclaration:
                  check_values: Callable[[dict, str], None] | None = None):
         self.law = law
         self.gains = tuple(gains)
-        self.schema = {"law": Text((law,)), "name": Text(), "source": Text(), **{g.key: g.num for g in gains}}
+        # vehicle: the profile (bridge/vehicles) the set was tuned for; outer-loop refuses it on another
+        self.schema = {"law": Text((law,)), "name": Text(), "vehicle": Text(), "source": Text(),
+                       **{g.key: g.num for g in gains}}
         self.record = collections.namedtuple(record_name, [f for g in gains for f in g.record_fields()],
                                              module=module)
         self._check_values = check_values

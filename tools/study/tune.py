@@ -178,7 +178,7 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
     out = Path(args.out)
     command = "python -m " + ("tools.study.tune" if default_grid is None else "tools.study.tune_grnn") + " " + " ".join(
         shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
-    values = dict(candidates[best], name=args.name or out.stem)
+    values = dict(candidates[best], name=args.name or out.stem, vehicle=load_profile(args.vehicle).name)
     values["source"] = (
         f"Found by `{command.strip()}`: grid {dict(zip(names, (g[2] for g in grid), strict=True))} over {args.base}, "
         f"vehicle {args.vehicle}, scenario {args.scenario}, experiments {experiments}, seeds {seeds}, "

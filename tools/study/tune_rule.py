@@ -242,7 +242,10 @@ class _Compass:
             self.step /= 2.0
 
 
-def tune(rule: dict, schemes: list[str], budget: int, cache: Path | None, workers: int, vehicle: str = "qball2",
+RULE_VEHICLE = "qball2"   # the vehicle profile the rule's sets are tuned on (and recorded in the files)
+
+
+def tune(rule: dict, schemes: list[str], budget: int, cache: Path | None, workers: int, vehicle: str = RULE_VEHICLE,
          progress=print, refine: int | None = None, starts: int | None = None) -> dict[str, list[dict]]:
     """scheme -> its evaluations: the base, the `budget` Sobol candidates, then `refine` points of a compass
     search from each of the `starts` best feasible Sobol points (the rule's by default; fewer if fewer are
@@ -344,7 +347,7 @@ def main(argv=None) -> int:
         if best is not None and args.out_dir:
             out = Path(args.out_dir) / f"{scheme}_rule.toml"
             out.parent.mkdir(parents=True, exist_ok=True)
-            values = dict(best["values"], name=out.stem)
+            values = dict(best["values"], name=out.stem, vehicle=RULE_VEHICLE)
             rule_name = "tools/study/tuning.toml" if Path(args.rule).resolve() == RULE_PATH else args.rule
             where = ("its base set" if best["u"] is None else
                      f"the point u = {best['u']!r} of its box (tools.study.tune_rule.gains_at(rule, {scheme!r}, u))")
