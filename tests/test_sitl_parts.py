@@ -86,13 +86,14 @@ def test_guided_timeout_levels_says_so_keeps_the_mode_and_setpoints_resume():
     tilt = DecodedTarget((0.2, 0.0, 0.0), None, 0.3, None)
     ap.attitude_target(tilt, 0.0)
     out = np.zeros(4)
-    ap.step(2.9, DT, 0.0, 1.0, 0.0, False, out)
+    timeout = ap.params["GUID_TIMEOUT"]   # the profile's (the QBall's 0.5 s)
+    ap.step(timeout - 0.1, DT, 0.0, 1.0, 0.0, False, out)
     assert out[0] == 0.2 and not ap.timed_out
-    ap.step(3.01, DT, 0.0, 1.0, 0.0, False, out)
+    ap.step(timeout + 0.01, DT, 0.0, 1.0, 0.0, False, out)
     assert ap.timed_out and tuple(out[:3]) == (0.0, 0.0, 0.0) and ap.mode == GUIDED_NOGPS
     assert ap.system_status == "CRITICAL"
-    ap.attitude_target(tilt, 4.0)
-    ap.step(4.0, DT, 0.0, 1.0, 0.0, False, out)
+    ap.attitude_target(tilt, timeout + 1.0)
+    ap.step(timeout + 1.0, DT, 0.0, 1.0, 0.0, False, out)
     assert out[0] == 0.2 and not ap.timed_out
     assert [e.text for e in ap.events][-1] == "Guided: setpoints resumed"
 
@@ -194,8 +195,8 @@ def test_live_sim_rests_on_the_floor_disarmed_and_lifts_off_when_asked():
     assert sim.vehicle.landed and sim.vehicle.x[2] == 0.0 and not sim.vehicle.x[13:17].any()
     sim.autopilot.set_mode(GUIDED_NOGPS, sim.t)
     sim.autopilot.arm(sim.t)
-    sim.autopilot.attitude_target(DecodedTarget((0.0, 0.0, 0.0), None, 0.5, None), sim.t)
-    for _ in range(1000):
+    for _ in range(1000):   # a client's stream of setpoints, one a step
+        sim.autopilot.attitude_target(DecodedTarget((0.0, 0.0, 0.0), None, 0.5, None), sim.t)
         sim.step()
     assert not sim.vehicle.landed and sim.vehicle.x[2] > 0.3
 
