@@ -90,7 +90,8 @@ def test_guided_timeout_levels_says_so_keeps_the_mode_and_setpoints_resume():
     ap.step(timeout - 0.1, DT, 0.0, 1.0, 0.0, False, out)
     assert out[0] == 0.2 and not ap.timed_out
     ap.step(timeout + 0.01, DT, 0.0, 1.0, 0.0, False, out)
-    assert ap.timed_out and tuple(out[:3]) == (0.0, 0.0, 0.0) and ap.mode == GUIDED_NOGPS
+    # level; the altitude hold's climb starts at the last one asked (bumpless), and pulls back from there
+    assert ap.timed_out and tuple(out[:2]) == (0.0, 0.0) and out[2] == pytest.approx(0.3) and ap.mode == GUIDED_NOGPS
     assert ap.system_status == "CRITICAL"
     ap.attitude_target(tilt, timeout + 1.0)
     ap.step(timeout + 1.0, DT, 0.0, 1.0, 0.0, False, out)
