@@ -8,7 +8,7 @@ from bridge.lab import runbook
 from bridge.config import ConfigError
 from bridge.external_nav import OriginSetter
 from bridge.frames import LAB_ORIGIN
-from bridge.identities import GROUND_STATION_SYSID, SYSTEM_IDS
+from bridge.identities import GROUND_STATION_SYSID, SYSTEM_IDS, companion_system
 from tests.sitl_harness import ROOT
 
 
@@ -38,8 +38,12 @@ def test_the_parameter_file_is_the_table_and_the_docs_show_it_as_generated():
 def test_the_ground_station_failsafe_watches_outer_loop_and_no_one_else_shares_its_id():
     params = {p.name: p for p in runbook.load_runbook()}
     assert params["MAV_GCS_SYSID"].accept == (SYSTEM_IDS["outer-loop"],)
-    ids = list(SYSTEM_IDS.values()) + [GROUND_STATION_SYSID]
-    assert len(set(ids)) == len(ids)
+    assert params["MAV_OPTIONS"].accept == (1,)        # only outer-loop and the vehicle's own components heard
+    assert SYSTEM_IDS["outer-loop"] != GROUND_STATION_SYSID
+    # the companion programs speak as the vehicle's components, and never under outer-loop's id
+    assert companion_system(None, 1, "vision-forwarder") == 1 and companion_system(7, 1, "telemetry-bridge") == 7
+    with pytest.raises(ValueError, match="mask a dead outer-loop"):
+        companion_system(SYSTEM_IDS["outer-loop"], 1, "vision-forwarder")
 
 
 @pytest.mark.parametrize("text, why", [

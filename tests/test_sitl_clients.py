@@ -80,6 +80,38 @@ def test_mavproxy_shows_mode_armed_state_and_attitude_and_commands_the_vehicle(t
         assert "COMPONENT_ARM_DISARM: ACCEPTED" in con.text and "DO_SET_MODE: ACCEPTED" in con.text
 
 
+def test_the_run_books_routing_serves_each_client_on_an_output_of_its_own(tmp_path):
+    """docs/HARDWARE.md's MAVLink routing: MAVProxy with one --out per client (its tcpin output serves one client
+    only: a second got no heartbeat). Two clients, as outer-loop (245) and as a companion component of the
+    vehicle's own system (vision-forwarder's ids), each hear the vehicle and get their own answers."""
+    from tests.sitl_harness import mavutil
+    from tools.flights.ardupilot_flight import free_udp_port
+
+    ports = [free_udp_port(), free_udp_port()]
+    with sitl(tmp_path, "--warmup", "1") as v:
+        con = Console([str(MAVPROXY), "--master", v.url, "--state-basedir", str(tmp_path),
+                       *(f"--out=udp:127.0.0.1:{p}" for p in ports)], tmp_path)
+        clients = [mavutil.mavlink_connection(f"udpin:127.0.0.1:{ports[0]}", source_system=245, source_component=191),
+                   mavutil.mavlink_connection(f"udpin:127.0.0.1:{ports[1]}", source_system=1, source_component=197)]
+        try:
+            con.wait_for("Detected vehicle 1:1")
+            for c in clients:
+                hb = c.wait_heartbeat(timeout=10)
+                assert hb is not None and c.target_system == 1
+            for c, name in zip(clients, (b"MAV_GCS_SYSID", b"GUID_TIMEOUT"), strict=True):
+                answer = None
+                for _ in range(5):   # a UDP output learns its client from the client's first datagram
+                    c.mav.param_request_read_send(1, 1, name, -1)
+                    answer = c.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0)
+                    if answer is not None and answer.param_id == name.decode():
+                        break
+                assert answer is not None and answer.param_id == name.decode()
+        finally:
+            for c in clients:
+                c.close()
+            con.close()
+
+
 mavsdk = pytest.importorskip("mavsdk")
 
 

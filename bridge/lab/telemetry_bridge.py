@@ -36,7 +36,7 @@ import threading
 import time
 
 from bridge import cli, frames, mavlink_signing
-from bridge.identities import SYSTEM_IDS
+from bridge.identities import companion_system
 from bridge.keys import DEFAULT_PREFIX, VehicleKeys
 from bridge.mavlink_v2 import mavutil
 from bridge.realtime import on_stop_signals
@@ -62,8 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also let this MAV_CMD through in COMMAND_LONG/INT (e.g. COMPONENT_ARM_DISARM, DO_SET_MODE, "
                          "NAV_LAND), repeatable")
     mavlink_signing.key_file_arg(ap, "telemetry-bridge")
-    ap.add_argument("--source-system", type=cli.integer(1, 255), default=SYSTEM_IDS["telemetry-bridge"],
-                    help="MAVLink system id (default %(default)s: not outer-loop's, see bridge.identities)")
+    ap.add_argument("--source-system", type=cli.integer(1, 255),
+                    help="MAVLink system id (default: the vehicle's own, as a companion computer's component: what "
+                         "MAV_OPTIONS bit 0 still hears; never outer-loop's; see bridge.identities)")
     ap.add_argument("--duration", type=cli.number(0.0, 1e7, above=True))
     ap.add_argument("--report", metavar="FILE", type=cli.out_file)
     add_zenoh_args(ap, default_listen=())
@@ -138,7 +139,7 @@ class TelemetryBridge:
         self.args = args
         self.keys = VehicleKeys(args.vehicle_id, args.key_prefix)
         key = mavlink_signing.key_from_args(args)
-        self.conn = mavutil.mavlink_connection(args.mavlink, source_system=args.source_system,
+        self.conn = mavutil.mavlink_connection(args.mavlink, source_system=args.source_system or 1,
                                                source_component=M.MAV_COMP_ID_ONBOARD_COMPUTER2, autoreconnect=False)
         if key is not None:
             mavlink_signing.sign_connection(self.conn, key, mavlink_signing.LINK_IDS["telemetry-bridge"])
@@ -179,9 +180,15 @@ class TelemetryBridge:
         args = self.args
         stop = threading.Event()
         on_stop_signals(lambda _n: stop.set())
-        if self.conn.wait_heartbeat(timeout=10) is None:
+        hb = self.conn.wait_heartbeat(timeout=10)
+        if hb is None:
             print(f"telemetry-bridge: no HEARTBEAT on {args.mavlink}", file=sys.stderr)
             return 3
+        try:   # speak as a component of the vehicle's own system (bridge.identities)
+            self.conn.mav.srcSystem = companion_system(args.source_system, hb.get_srcSystem(), "telemetry-bridge")
+        except ValueError as e:
+            print(e, file=sys.stderr)
+            return 2
         for msg_id, hz in ((M.MAVLINK_MSG_ID_ATTITUDE, args.rate_hz), (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, args.rate_hz),
                            (M.MAVLINK_MSG_ID_SYS_STATUS, 2.0)):
             self._request(msg_id, hz)

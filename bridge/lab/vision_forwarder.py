@@ -31,7 +31,7 @@ from bridge import cli, frames, mavlink_signing, pose_codec
 from bridge.lab import runbook
 from bridge.external_nav import (MESSAGES, VISION_POSITION_ESTIMATE, OriginSetter, ResetCounter, covariance,
                                  message_fields)
-from bridge.identities import SYSTEM_IDS
+from bridge.identities import companion_system
 from bridge.keys import DEFAULT_PREFIX, VehicleKeys
 from bridge.mavlink_v2 import mavutil
 from bridge.realtime import on_stop_signals
@@ -54,8 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--vehicle-id", type=cli.key_chunk, default="qball2_0")
     ap.add_argument("--key-prefix", type=cli.key_chunk, default=DEFAULT_PREFIX)
     ap.add_argument("--pose-key", type=cli.key_expr, help="default {prefix}/{vehicle}/mocap/pose")
-    ap.add_argument("--source-system", type=cli.integer(1, 255), default=SYSTEM_IDS["vision-forwarder"],
-                    help="MAVLink system id (default %(default)s: not outer-loop's, see bridge.identities)")
+    ap.add_argument("--source-system", type=cli.integer(1, 255),
+                    help="MAVLink system id (default: the vehicle's own, as a companion computer's component: what "
+                         "MAV_OPTIONS bit 0 still hears; never outer-loop's; see bridge.identities)")
     ap.add_argument("--origin", type=cli.geodetic_origin, default=frames.LAB_ORIGIN, metavar="LAT,LON,ALT",
                     help="the EKF origin to set (default: the lab's)")
     ap.add_argument("--no-origin", action="store_true", help="do not set the EKF origin (a GPS sets it)")
@@ -78,7 +79,7 @@ class Forwarder:
         self.origin = None if args.no_origin else OriginSetter(*args.origin)
         self.runbook = runbook.load_runbook()
         key = mavlink_signing.key_from_args(args)
-        self.conn = mavutil.mavlink_connection(args.mavlink, source_system=args.source_system,
+        self.conn = mavutil.mavlink_connection(args.mavlink, source_system=args.source_system or 1,
                                                source_component=M.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY,
                                                autoreconnect=False)
         if key is not None:
@@ -149,6 +150,11 @@ class Forwarder:
         if hb is None:
             print(f"vision-forwarder: no HEARTBEAT on {args.mavlink}", file=sys.stderr)
             return 3
+        try:   # speak as a component of the vehicle's own system (bridge.identities)
+            self.conn.mav.srcSystem = companion_system(args.source_system, hb.get_srcSystem(), "vision-forwarder")
+        except ValueError as e:
+            print(e, file=sys.stderr)
+            return 2
         warnings = self.check_parameters()
         print(f"vision-forwarder: {self.key} -> {args.message.upper()} at {args.rate_hz:g} Hz to system "
               f"{self.conn.target_system}; {len(warnings)} parameter warning(s)", flush=True)

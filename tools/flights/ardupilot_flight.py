@@ -53,7 +53,9 @@ LAYOUTS = ("gps", "mocap")
 SIM_STAND_INS = {"gps": {}, "mocap": {"SIM_GPS1_ENABLE": 0}}
 LAND, GUIDED_NOGPS = 9, 20
 LEVEL_TILT_RAD = math.radians(2.0)
-MONITOR_SYSID = 250
+# The monitor speaks as a component of the vehicle's own system: under the run-book's MAV_OPTIONS bit 0 that
+# and outer-loop's id are all ArduCopter hears (bridge.identities).
+MONITOR_SYSID, MONITOR_COMPONENT = 1, 25   # MAV_COMP_ID_USER1
 
 
 def free_udp_port() -> int:
@@ -94,7 +96,8 @@ class Monitor:
     """The vehicle's HEARTBEAT, ATTITUDE and STATUSTEXT, stamped on arrival (CLOCK_REALTIME)."""
 
     def __init__(self, port: int):
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=MONITOR_SYSID)
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=MONITOR_SYSID,
+                                               source_component=MONITOR_COMPONENT)
         self.heartbeats: list[tuple[float, int, bool]] = []
         self.attitude: list[tuple[float, float, float]] = []
         self.texts: list[tuple[float, str]] = []
@@ -122,8 +125,8 @@ class Monitor:
             elif kind == "STATUSTEXT":
                 self.texts.append((now, msg.text))
             if len(self.heartbeats) % 50 == 1 and kind == "HEARTBEAT":
-                self.conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID,
-                                             0, 0, 0)
+                self.conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                             mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
 
     def close(self) -> None:
         self._stop.set()
