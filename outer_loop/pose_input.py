@@ -12,6 +12,10 @@ each refusal counted by reason, and only what passes reaches the estimator:
 2. it is a measurement (not a truth pose) and the source says tracking is valid;
 3. its source id is the pinned one: `source_id` if configured, else the first
    one seen; any other is refused and reported once per id on stderr;
+3b. (after 4's stamps) the pinned source is one publisher
+   (outer_loop.stream_guard): a frame number that comes twice with different
+   contents, or far behind the newest, refuses the whole stream from then on
+   (said once); a byte-identical duplicate is dropped;
 4. its capture time, moved onto this host's clock (+ `clock_offset_s`), is
    not ahead of its arrival by more than `future_s`, nor older than `max_age_s`:
    a sample stamped in the future never reaches the estimator, so it can
@@ -39,6 +43,7 @@ import time
 from collections import Counter, deque
 
 from bridge import frames, pose_codec
+from outer_loop.stream_guard import StreamGuard
 
 RING = 64              # samples zenoh keeps for the loop (the newest; older ones are overwritten)
 MAX_PER_CYCLE = 8      # 30-240 Hz mocap at a 500 Hz loop needs 1; the rest is slack for bursts
@@ -65,6 +70,8 @@ class PoseInput:
         self.flood_cycles = 0
         self.transport_ms: deque = deque(maxlen=100_000)   # publish -> taken here, per accepted pose
         self._other_sources: set[int] = set()
+        self.guard = StreamGuard()             # one publisher per source (outer_loop.stream_guard)
+        self._stream_reported = False
 
     def take(self, receive, now_rt: float | None = None, limit: int | None = None) -> list:
         """At most `limit` (default max_per_cycle) samples from receive() (None when empty), checked, in
@@ -118,6 +125,15 @@ class PoseInput:
             return self._refuse("capture_in_future")
         if t_rx - capture > self.max_age_s:
             return self._refuse("too_old")
+        # One publisher per source (after the stamps: a frame refused for them never enters the guard's memory)
+        why = self.guard.check(pose.seq, pose.capture_time_s,
+                               (*(float(v) for v in pose.position), *(float(v) for v in pose.quaternion)))
+        if why is not None:
+            if why == "stream_refused" and not self._stream_reported:
+                self._stream_reported = True
+                self.report(f"REFUSING the pose stream of source id {self.source_id} from now on: "
+                            f"{self.guard.refused_why}")
+            return self._refuse(why)
         capture = min(capture, t_rx)   # within the tolerance: never younger than its arrival
         if pose.frame != pose_codec.FRAME_WORLD_FLU:
             # NED/FRD sources are converted here, the one place the outer loop meets their frame.
@@ -147,5 +163,6 @@ class PoseInput:
         return {"received": self.received, "accepted": self.accepted, "rejected": dict(self.rejected),
                 "rejected_total": sum(self.rejected.values()), "flood_cycles": self.flood_cycles,
                 "source_id": self.source_id, "clock_offset_s": self.clock_offset_s,
+                "stream_refused": self.guard.refused_why,
                 "clock_offset_measured_s": (self.clock_offset_measured_s
                                             if math.isfinite(self.clock_offset_measured_s) else None)}

@@ -81,18 +81,21 @@ def test_tracking_invalid_poses_and_other_sources_are_refused_and_the_source_is_
 
 
 def test_a_second_publisher_0_3_m_off_never_moves_the_estimate():
+    """Under the same source id, numbering its own frames: the genuine frames are then far behind its newest,
+    and the stream is refused as a whole (outer_loop.stream_guard); numbering them as the genuine stream does,
+    see tests/test_pose_spoofing.py."""
     real = _real(90)
     impostor = [(_pose(5000 + k, t - 0.005, x=0.3), t + 0.0005) for k, (_, t) in enumerate(real)]
     stream = sorted(real + impostor, key=lambda e: e[1])
-    _, est = _fly(stream)
-    assert est.refusals["innovation_gate"] >= 85              # a few before the filter has settled may pass
+    pi, est = _fly(stream)
+    assert pi.counters()["stream_refused"] and pi.rejected["stream_refused"] >= 85
     out, _ = est.output(real[-1][1])
-    assert abs(out[0]) < 0.01                                 # today: 2.7 m off in flight
+    assert abs(out[0]) < 0.01                                 # a5dd7e6: 2.7 m off in flight
 
 
 def test_one_pose_9_km_away_is_refused_and_a_real_stream_is_taken_up_again_after_a_gap():
     stream = _real(30)
-    stream.insert(15, (_pose(999, 1000.0 + 14.5 / RATE, x=9000.0), stream[14][1] + 0.001))
+    stream.insert(15, (_pose(200, 1000.0 + 14.5 / RATE, x=9000.0), stream[14][1] + 0.001))   # a new frame number
     _, est = _fly(stream)
     assert est.refusals["innovation_gate"] == 1
     assert abs(est.output(stream[-1][1])[0][0]) < 0.01
