@@ -12,7 +12,7 @@ from bridge import mavlink_signing
 from bridge.config import ConfigError
 from bridge.identities import SYSTEM_IDS
 from bridge.mavlink_endpoint import Peer, _new_parser, _parse
-from tools.flights.lockstep import LockstepFlight
+from tools.flights.lockstep import LockstepFlight, LockstepSitl
 
 KEY = hashlib.sha256(b"lab passphrase").digest()
 
@@ -201,20 +201,19 @@ def test_a_recorded_session_replayed_to_a_restarted_sitl_does_not_arm_it(tmp_pat
     for msg in (M.MAVLink_command_long_message(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 20, 0, 0, 0, 0, 0),
                 M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)):
         recorded.append(_frame(mav, msg))
-    first = LockstepFlight(("--warmup", "0.1", "--signing-key", str(key_file)), ())
-    link = first.client(source_system=SYSTEM_IDS["outer-loop"])
-    first.advance(0.5)
-    for f in recorded:
-        first.feed(link, f)
-    first.advance(0.2)
+    def boot_and_send(frames):
+        vehicle = LockstepSitl(("--warmup", "0.1", "--signing-key", str(key_file)))
+        link = vehicle.client(source_system=SYSTEM_IDS["outer-loop"])
+        vehicle.advance(0.5)
+        for f in frames:
+            vehicle.feed(link, f)
+        vehicle.advance(0.2)
+        return vehicle
+
+    first = boot_and_send(recorded)
     assert first.sitl.sim.autopilot.armed          # the genuine session armed it
     first.stop_sitl()
-    again = LockstepFlight(("--warmup", "0.1", "--signing-key", str(key_file)), ())
-    link2 = again.client(source_system=SYSTEM_IDS["outer-loop"])
-    again.advance(0.5)
-    for f in recorded:
-        again.feed(link2, f)
-    again.advance(0.2)
+    again = boot_and_send(recorded)                # sitl restarted, the same frames replayed
     status = again.stop_sitl()
     assert not again.sitl.sim.autopilot.armed
     assert status["links"]["bad_signature"] == 2 and status["signing_refused"]["replay"] == 2

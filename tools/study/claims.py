@@ -120,7 +120,8 @@ def adaptation_bounded(summary, exp: str, fam: Family, condition_51: list[bool])
         name.rstrip("~") for (_, name), ok in zip(AXES, condition_51, strict=True) if not ok)
     text = f"{n - cell['failed']} of {n} draws flown to the end on track; (51) {c51}"
     if cell["failed"]:
-        return Verdict(FAILS, text + f"; {cell['diverged']} diverged, {cell['lost_track']} lost the track")
+        return Verdict(FAILS, text + f"; {cell['diverged']} diverged, {cell.get('touched_floor', 0)} came down on "
+                                     f"the floor, {cell['lost_track']} lost the track")
     return Verdict(HOLDS if all(condition_51) else PARTLY, text + ("" if all(condition_51) else
                                                                   " (bounded in flight without the condition)"))
 

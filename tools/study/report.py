@@ -297,7 +297,8 @@ def claim_lines(ensemble_name: str, draws: int, workers) -> list[str]:
     if failed:
         lines += ["", "Failed test flights: " + "; ".join(
             f"`{g}` {exp} {c['failed']} of {c['x'][2]} ({c['diverged']} diverged, {c['pose_lost']} pose lost, "
-            f"{c['takeoff_failed']} no take-off, {c['lost_track']} lost the track: pos~ > "
+            f"{c['touched_floor']} landed on touching the floor, {c['takeoff_failed']} no take-off, "
+            f"{c['lost_track']} lost the track: pos~ > "
             f"{LOST_TRACK_POS_RMS_M:g} m)" for g, exp, c in failed) + "."]
     lines += ["", "### Control effort (the paper's Fig. 6)", "",
               "RMS of the thrust F [N] and the body torques tau [N m] each scheme made the rotors produce, on the "

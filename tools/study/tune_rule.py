@@ -156,9 +156,9 @@ def evaluate(job) -> dict:
         for exp in rule_head["experiments"]:
             r = fly(FlightSetup(profile, draw.scenario, values, by_name(exp), seed=draw.seed))
             p = position_error_rms(tracking_rms(r))
-            if r.diverged or r.pose_lost or r.takeoff_failed or lost_track(p):
+            if r.diverged or r.pose_lost or r.takeoff_failed or r.touched_floor or lost_track(p):
                 why = ("diverged" if r.diverged else "pose lost" if r.pose_lost else "no take-off"
-                       if r.takeoff_failed else "lost the track")
+                       if r.takeoff_failed else "touched the floor" if r.touched_floor else "lost the track")
                 return infeasible(f"{why}: {exp}, {draw.split} draw {draw.index}", len(pos) + 1)
             pos.append(p)
     return entry | {"feasible": True, "why": "", "flights": len(pos),
