@@ -295,6 +295,9 @@ def test_a_mode_switch_by_someone_else_stops_the_outer_loop(tmp_path):
 
 
 @pytest.mark.parametrize("change, code, failsafe", [("disarm", 6, "disarmed"), ("wpnav_speed_up", 7, "param_changed"),
+                                                    ("guid_timeout", 7, "param_changed"),
+                                                    pytest.param("land_speed", 7, "param_changed",
+                                                                 marks=pytest.mark.slow),
                                                     pytest.param("guid_options", 7, "param_changed",
                                                                  marks=pytest.mark.slow)])
 def test_a_disarm_or_a_parameter_change_by_someone_else_is_noticed(tmp_path, change, code, failsafe):
@@ -305,7 +308,9 @@ def test_a_disarm_or_a_parameter_change_by_someone_else_is_noticed(tmp_path, cha
         if change == "disarm":
             other.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0)
         else:
-            name, value = {"guid_options": (b"GUID_OPTIONS", 8), "wpnav_speed_up": (b"WPNAV_SPEED_UP", 100)}[change]
+            # (GUID_TIMEOUT 5 and LAND_SPEED 200 went unremarked on a5dd7e6: the failsafes' parameters are watched too)
+            name, value = {"guid_options": (b"GUID_OPTIONS", 8), "wpnav_speed_up": (b"WPNAV_SPEED_UP", 100),
+                           "guid_timeout": (b"GUID_TIMEOUT", 5), "land_speed": (b"LAND_SPEED", 200)}[change]
             other.mav.param_set_send(1, 1, name, value, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
     rc, err, rep, rows = _interfere_in_track(tmp_path, act)
     assert rc == code, err
