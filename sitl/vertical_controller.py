@@ -28,6 +28,8 @@ import numpy as np
 from numba import njit
 
 ACCEL_FILTER_HZ = 20.0   # PSC_ACCZ_FLTE: the measured acceleration's low-pass
+VEL_ERROR_FILTER_HZ = 5.0   # PSC_VELZ_FLTE: the velocity error's low-pass (POSCONTROL_VEL_Z_FILT_HZ)
+THROTTLE_FILTER_HZ = 2.0    # POSCONTROL_THROTTLE_CUTOFF_FREQ_HZ: the motors' low-pass on the throttle asked
 
 # The controller is compiled kernels on arrays (the batch loop flies it too): its parameters (VP_*) and its state
 # (VS_*); VerticalController is the simulation's face of them.
@@ -36,7 +38,7 @@ ACCEL_FILTER_HZ = 20.0   # PSC_ACCZ_FLTE: the measured acceleration's low-pass
 # the targets, the integrators, the last climb rate and the filtered acceleration; then the take-off gate's
 # (airborne_control: 1 once the controller flies; spool_since: when the motors began spinning up, NaN if not)
 (VS_Z_D, VS_V_D, VS_A_D, VS_VEL_I, VS_ACCEL_I, VS_ZDOT_PREV, VS_ACCEL_MEAS, VS_AIRBORNE, VS_SPOOL_SINCE,
- VS_SIZE) = range(10)
+ VS_VEL_ERR_F, VS_THROTTLE_F, VS_SIZE) = range(12)
 
 
 @njit(cache=True)
@@ -81,6 +83,8 @@ def vertical_reset(vs, vp, z, zdot, throttle_now):
     """Start from where the vehicle is: the targets at its height and climb rate, the throttle where it is."""
     vs[VS_Z_D], vs[VS_V_D], vs[VS_A_D] = z, zdot, 0.0
     vs[VS_VEL_I] = 0.0
+    vs[VS_VEL_ERR_F] = 0.0
+    vs[VS_THROTTLE_F] = throttle_now
     vs[VS_ACCEL_I] = throttle_now - vp[VP_HOVER]
     vs[VS_ZDOT_PREV] = zdot
     vs[VS_ACCEL_MEAS] = 0.0
@@ -100,7 +104,10 @@ def vertical_thrust(vs, vp, dt, climb_asked, z, zdot, cos_tilt):
     vs[VS_V_D] += vs[VS_A_D] * dt
     # 2. position P and velocity PI loops
     vel_target = vp[VP_POS_P] * (vs[VS_Z_D] - z) + vs[VS_V_D]
-    vel_error = vel_target - zdot
+    if dt > 0.0:   # the PID's input filter on the error (ArduPilot's AC_PID, FLTE)
+        vs[VS_VEL_ERR_F] += dt / (dt + 1.0 / (2.0 * math.pi * VEL_ERROR_FILTER_HZ)) * (vel_target - zdot
+                                                                                       - vs[VS_VEL_ERR_F])
+    vel_error = vs[VS_VEL_ERR_F]
     vs[VS_VEL_I] += vp[VP_VEL_I] * vel_error * dt
     accel_target = vp[VP_VEL_P] * vel_error + vs[VS_VEL_I] + vs[VS_A_D]
     # 3. acceleration loop on the throttle, on the measured (filtered) vertical acceleration
@@ -115,7 +122,9 @@ def vertical_thrust(vs, vp, dt, climb_asked, z, zdot, cos_tilt):
     vs[VS_ACCEL_I] += vp[VP_ACCZ_I] * e * dt * 1e-3
     vs[VS_ACCEL_I] = min(0.8, max(-hover, vs[VS_ACCEL_I]))   # PSC_ACCZ_IMAX 800
     throttle = min(1.0, max(0.0, hover + vp[VP_ACCZ_P] * e * 1e-3 + vs[VS_ACCEL_I]))
-    return throttle * vp[VP_THRUST_MAX] / max(0.5, cos_tilt)
+    if dt > 0.0:   # the motors' throttle filter (AP_MotorsMulticopter, set_throttle_out's cutoff)
+        vs[VS_THROTTLE_F] += dt / (dt + 1.0 / (2.0 * math.pi * THROTTLE_FILTER_HZ)) * (throttle - vs[VS_THROTTLE_F])
+    return vs[VS_THROTTLE_F] * vp[VP_THRUST_MAX] / max(0.5, cos_tilt)
 
 
 @njit(cache=True)

@@ -103,3 +103,45 @@ def test_outer_loop_refuses_a_vehicle_whose_attitude_shaping_differs_from_its_pr
     r = flight.fly()
     assert r["returncode"] == 2, r["stderr"]
     assert "ATC_INPUT_TC = 0.15" in r["stderr"] and "analysed for 0.3" in r["stderr"]
+
+
+def _lockstep_takeoff_overshoot(tmp_path, profile_path) -> float:
+    """A hover flown by ECPD on `sitl --vehicle arducopter_quad` (lab) in lockstep, with outer-loop on the
+    profile file given: how far the truth rose above the trajectory's first point before the track began."""
+    from outer_loop.flight_log import COL, PHASES, read_log
+    from tools.flights.lockstep import LockstepFlight
+
+    flight = LockstepFlight(("--vehicle", "arducopter_quad", "--scenario", "lab"),
+                            ("--scheme", "ecpd", "--trajectory", "hover", "--duration", "3", "--settle", "3",
+                             "--vehicle", str(profile_path), "--log", str(tmp_path / "o.qblog")))
+    r = flight.fly()
+    assert r["returncode"] == 0, r["stderr"]
+    _, rows = read_log(r["log"])
+    track = rows[rows[:, COL["phase"]] == PHASES.index("track")]
+    truth = np.array(sorted(flight.truth))
+    before = truth[truth[:, 0] < track[0, COL["realtime"]]]
+    return float(before[:, 3].max() - track[0, COL["z_d"]])
+
+
+# The emulation's take-off overshoot against the binary's (ECPD, hover, lab; the binary's from its flown table and
+# one flight with the ramp, docs/HARDWARE.md): 0.0012 m against 0.013 m without a lift-off climb ramp, 0.077 m
+# against 0.278 m with a8defe9's 0.5 m/s2 (its take-off lifts about 3.5 s in, when 2.2 m/s is being asked, and
+# ArduCopter's climb target runs ahead of the vehicle until then). It is about a quarter of the binary's where it
+# matters, so the lockstep bound is a quarter of the binary test's 0.1 m.
+EMULATED_OVERSHOOT_BOUND_M = 0.025
+
+
+@pytest.mark.parametrize("ramp, caught", [(None, False), (0.5, True)], ids=["profile", "a8defe9_ramp"])
+def test_the_take_off_on_the_arducopter_emulation_catches_a_climb_ramp(tmp_path, ramp, caught):
+    """Without the binary: the profile's take-off stays within the bound; a8defe9's ramp (0.25-0.33 m of
+    overshoot on the binary) is caught."""
+    from sitl.vehicle_profile import VEHICLES_DIR
+
+    path = VEHICLES_DIR / "arducopter_quad.toml"
+    if ramp is not None:
+        text = path.read_text()
+        assert "liftoff_climb_ramp_m_s2 = 0.0" in text
+        path = tmp_path / "arducopter_quad.toml"   # the same name: its gain sets' vehicle
+        path.write_text(text.replace("liftoff_climb_ramp_m_s2 = 0.0", f"liftoff_climb_ramp_m_s2 = {ramp}"))
+    overshoot = _lockstep_takeoff_overshoot(tmp_path, path)
+    assert (overshoot > EMULATED_OVERSHOOT_BOUND_M) == caught, overshoot
