@@ -88,9 +88,11 @@ def test_bridged_poses_match_sitls_own_frame_for_frame(tmp_path, axes):
             time.sleep(4.0)
         finally:
             bridge.send_signal(signal.SIGTERM)
-            bridge.wait(20)
+            # communicate, not wait: it drains both pipes while the bridge shuts down (once, on a busy CI run,
+            # the bridge outlived wait(20) with neither pipe read; a writer blocked on a full pipe is one way)
+            _, err = bridge.communicate(timeout=30)
         col.close()
-    assert bridge.returncode == 0, bridge.stderr.read()
+    assert bridge.returncode == 0, err
 
     # On the wire, the mocap system's convention: y-up streams the height as y, and W's y as -z.
     assert len(raw) >= 3
