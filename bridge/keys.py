@@ -20,9 +20,18 @@ def _check(name: str, what: str) -> str:
     return name
 
 
+DEFAULT_VEHICLE_NAME = "qball2"
+
+
+def default_vehicle_id(instance: int = 0) -> str:
+    """The vehicle id every program takes when none is given: one default for all of them (sitl's --instance N
+    is qball2_N), whatever profile a vehicle flies, so that a flight's programs meet on one key without a flag."""
+    return f"{DEFAULT_VEHICLE_NAME}_{instance}"
+
+
 @dataclass(frozen=True)
 class VehicleKeys:
-    vehicle: str = "qball2_0"
+    vehicle: str = default_vehicle_id()
     prefix: str = DEFAULT_PREFIX
 
     def __post_init__(self):

@@ -55,7 +55,7 @@ from bridge.actuator_target import DirectScale
 from bridge.attitude_target import AttitudeTarget, ClimbScale
 from bridge.command_encoding import CommandScale, NormalizedEncoder
 from bridge.identities import SYSTEM_IDS
-from bridge.keys import VehicleKeys
+from bridge.keys import VehicleKeys, default_vehicle_id
 from bridge.vehicle_profile import VehicleProfile, load_profile
 from bridge.kernel_watch import KernelWatch, OverrunWarning, entry_point
 from bridge.clock import SYSTEM
@@ -144,8 +144,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--pose-clock-offset-s", type=cli.number(-1e6, 1e6), default=0.0,
                     help="(--pose-clock host) add this to every capture time to put it on this host's clock")
     ap.add_argument("--vehicle-id", type=cli.key_chunk,
-                    help="Zenoh vehicle id (default <profile>_0, as sitl names instance 0 of --vehicle; qball2_0 "
-                         "with --vehicle auto)")
+                    help="Zenoh vehicle id (default qball2_0, every program's default and sitl's instance 0, "
+                         "whatever the profile: bridge.keys.default_vehicle_id)")
     ap.add_argument("--key-prefix", type=cli.key_chunk, default="qball")
     ap.add_argument("--rate", type=cli.number(50.0, 2000.0),
                     help="controller rate [Hz] (default: the vehicle profile's outer_loop.rate_hz)")
@@ -221,8 +221,7 @@ class OuterLoop:
         if args.vehicle != AUTO_PROFILE:     # else: once the vehicle's parameters have told which
             self._configure(load_profile(args.vehicle))
         self.trajectory = by_name(args.trajectory)
-        default_id = f"{'qball2' if self.profile is None else self.profile.name}_0"
-        self.keys = VehicleKeys(args.vehicle_id or default_id, args.key_prefix)
+        self.keys = VehicleKeys(args.vehicle_id or default_vehicle_id(), args.key_prefix)
         self.poses = PoseInput(args.pose_source, max_age_s=args.lost_pose_s, clock_offset_s=args.pose_clock_offset_s,
                                measure_clock=args.pose_clock == "stream")
         self.session = session if session is not None else open_session(client_flags_from_args(args))

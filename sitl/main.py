@@ -24,7 +24,7 @@ import numpy as np
 import zenoh
 
 from bridge import cli, frames, mavlink_signing, plan_epoch, pose_codec
-from bridge.keys import VehicleKeys
+from bridge.keys import VehicleKeys, default_vehicle_id
 from bridge.mavlink_endpoint import Endpoint
 from bridge.natnet_server import BodySample, NatNetServer, frame_of_data
 from bridge.clock import SYSTEM
@@ -63,7 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--instance", type=cli.integer(0, 253), default=0,
                     help="vehicle instance: ports, system id, vehicle id")
     ap.add_argument("--sysid", type=cli.integer(1, 254), help="MAVLink system id (default instance + 1)")
-    ap.add_argument("--vehicle-id", type=cli.key_chunk, help="Zenoh vehicle id (default <profile>_<instance>)")
+    ap.add_argument("--vehicle-id", type=cli.key_chunk, help="Zenoh vehicle id (default qball2_<instance>, whatever the profile: every "
+                         "program's default, bridge.keys.default_vehicle_id)")
     ap.add_argument("--key-prefix", type=cli.key_chunk, default="qball", help="Zenoh key prefix")
     # Above ~50 the 500 Hz step no longer fits its period on any machine; below 0.01 a run never ends.
     ap.add_argument("--speed", type=cli.number(0.01, 50.0), default=1.0, help="simulated seconds per wall second")
@@ -119,7 +120,7 @@ class SitlProcess:
         profile = load_profile(args.vehicle)
         scenario = load_scenario(args.scenario)
         self.sysid = args.sysid if args.sysid is not None else args.instance + 1
-        self.keys = VehicleKeys(args.vehicle_id or f"{profile.name}_{args.instance}", args.key_prefix)
+        self.keys = VehicleKeys(args.vehicle_id or default_vehicle_id(args.instance), args.key_prefix)
         x0, y0, z0, yaw0 = args.start
         # Compile (or load from numba's cache) every kernel the loop can call before its clock starts.
         rehearse(profile, scenario, args.seed)

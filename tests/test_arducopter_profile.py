@@ -145,3 +145,17 @@ def test_the_take_off_on_the_arducopter_emulation_catches_a_climb_ramp(tmp_path,
         path.write_text(text.replace("liftoff_climb_ramp_m_s2 = 0.0", f"liftoff_climb_ramp_m_s2 = {ramp}"))
     overshoot = _lockstep_takeoff_overshoot(tmp_path, path)
     assert (overshoot > EMULATED_OVERSHOOT_BOUND_M) == caught, overshoot
+
+
+def test_outer_loop_with_its_defaults_finds_an_arducopters_poses(tmp_path):
+    """Every program's default vehicle id is one (bridge.keys.default_vehicle_id), whatever profile it flies: on
+    a5dd7e6 sitl named an ArduCopter's poses after its profile (arducopter_quad_0) while outer-loop, with --vehicle
+    auto, listened on qball2_0's key and got no pose (exit 4)."""
+    from tools.flights.lockstep import LockstepFlight
+
+    flight = LockstepFlight(("--vehicle", "arducopter_quad"),
+                            ("--scheme", "ecpd", "--trajectory", "hover", "--duration", "2", "--settle", "1",
+                             "--log", str(tmp_path / "o.qblog")))
+    r = flight.fly()
+    assert r["returncode"] == 0, r["stderr"]
+    assert flight.outer.keys == flight.sitl.keys and flight.outer.poses.accepted > 100

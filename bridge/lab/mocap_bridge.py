@@ -29,7 +29,7 @@ from collections import deque
 import zenoh
 
 from bridge import cli, pose_codec
-from bridge.keys import DEFAULT_PREFIX, VehicleKeys
+from bridge.keys import DEFAULT_PREFIX, VehicleKeys, default_vehicle_id
 from bridge.lab.mocap_stream import OK, BodyFrame, MocapConverter, StreamWatch
 from bridge.realtime import on_stop_signals, percentiles
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--axes", choices=("y-up", "z-up"), default="y-up", help="the stream's up axis (Motive's setting)")
     ap.add_argument("--clock-hz", type=cli.number(1.0, 1e12), help="the server's stamp clock rate (default: measured "
                     "from the stream)")
-    ap.add_argument("--vehicle-id", type=cli.key_chunk, default="qball2_0")
+    ap.add_argument("--vehicle-id", type=cli.key_chunk, default=default_vehicle_id())
     ap.add_argument("--key-prefix", type=cli.key_chunk, default=DEFAULT_PREFIX)
     ap.add_argument("--source-id", type=cli.integer(0, 2**32 - 1), default=0, help="the source id the poses carry")
     ap.add_argument("--stale-s", type=cli.number(0.0, 10.0, above=True), default=0.1,

@@ -37,7 +37,7 @@ import time
 
 from bridge import cli, frames, mavlink_signing
 from bridge.identities import companion_system
-from bridge.keys import DEFAULT_PREFIX, VehicleKeys
+from bridge.keys import DEFAULT_PREFIX, VehicleKeys, default_vehicle_id
 from bridge.mavlink_v2 import mavutil
 from bridge.realtime import on_stop_signals
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
@@ -51,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--mavlink", default="tcp:127.0.0.1:5760", type=cli.mavlink_url,
                     help="the vehicle's MAVLink URL (pymavlink form)")
     ap.add_argument("--rate-hz", type=cli.number(0.1, 500.0), default=50.0, help="ATTITUDE and LOCAL_POSITION_NED rate")
-    ap.add_argument("--vehicle-id", type=cli.key_chunk, default="qball2_0")
+    ap.add_argument("--vehicle-id", type=cli.key_chunk, default=default_vehicle_id())
     ap.add_argument("--key-prefix", type=cli.key_chunk, default=DEFAULT_PREFIX)
     ap.add_argument("--allow-commands", action="store_true",
                     help="forward MAVLink frames from {prefix}/{vehicle}/command/mavlink to the vehicle, "

@@ -32,7 +32,7 @@ from bridge.lab import runbook
 from bridge.external_nav import (MESSAGES, VISION_POSITION_ESTIMATE, OriginSetter, ResetCounter, covariance,
                                  message_fields)
 from bridge.identities import companion_system
-from bridge.keys import DEFAULT_PREFIX, VehicleKeys
+from bridge.keys import DEFAULT_PREFIX, VehicleKeys, default_vehicle_id
 from bridge.mavlink_v2 import mavutil
 from bridge.realtime import on_stop_signals
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
@@ -51,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--position-sigma-m", type=cli.number(0.0, 100.0, above=True),
                     help="pose covariance (default: unknown)")
     ap.add_argument("--attitude-sigma-rad", type=cli.number(0.0, 10.0, above=True))
-    ap.add_argument("--vehicle-id", type=cli.key_chunk, default="qball2_0")
+    ap.add_argument("--vehicle-id", type=cli.key_chunk, default=default_vehicle_id())
     ap.add_argument("--key-prefix", type=cli.key_chunk, default=DEFAULT_PREFIX)
     ap.add_argument("--pose-key", type=cli.key_expr, help="default {prefix}/{vehicle}/mocap/pose")
     ap.add_argument("--source-system", type=cli.integer(1, 255),

@@ -40,7 +40,7 @@ import time
 import numpy as np
 
 from bridge import cli, frames, pose_codec
-from bridge.keys import DEFAULT_PREFIX, VehicleKeys
+from bridge.keys import DEFAULT_PREFIX, VehicleKeys, default_vehicle_id
 from bridge.realtime import on_stop_signals
 from bridge.zenoh_session import add_zenoh_args, flags_from_args, open_session
 from sitl.mocap_emulator import MocapEmulator
@@ -168,7 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="ground-truth pose rate [Hz] on the truth key (for scoring), 0 = off")
     ap.add_argument("--seed", type=cli.integer(0, 2**63 - 1), default=0)
     ap.add_argument("--source-id", type=cli.integer(0, 2**32 - 1), default=0)
-    ap.add_argument("--vehicle-id", type=cli.key_chunk, default="qball2_0")
+    ap.add_argument("--vehicle-id", type=cli.key_chunk, default=default_vehicle_id())
     ap.add_argument("--key-prefix", type=cli.key_chunk, default=DEFAULT_PREFIX)
     ap.add_argument("--duration", type=cli.number(0.0, 1e7, above=True))
     ap.add_argument("--report", metavar="FILE", type=cli.out_file)
