@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import time
 import struct
 from dataclasses import dataclass
 
@@ -252,8 +253,44 @@ def aligned_start_ns(now_ns: int, anchor_ns: int, period_ns: int, offset_ns: int
     return base + -(-(now_ns - base) // period_ns) * period_ns
 
 
+class StopFlag:
+    """What a stop signal sets, safe to set inside a signal handler: a plain flag, no lock. A handler runs in the
+    main thread between two bytecodes, possibly while that thread holds a lock it would then wait for forever:
+    threading.Event.set takes the Event's own lock, which the main thread holds for a moment inside Event.wait
+    (a mocap-bridge SIGTERMed in CI hung there for 22 minutes). Its wait() sleeps in short steps instead."""
+
+    POLL_S = 0.05
+
+    def __init__(self):
+        self._set = False
+
+    def set(self) -> None:
+        self._set = True
+
+    def is_set(self) -> bool:
+        return self._set
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Until set or timeout [s] (None: until set); whether it is set."""
+        end = None if timeout is None else time.monotonic() + timeout
+        while not self._set:
+            left = self.POLL_S if end is None else min(self.POLL_S, end - time.monotonic())
+            if left <= 0:
+                break
+            time.sleep(left)
+        return self._set
+
+
+def stop_flag_on_signals() -> StopFlag:
+    """A StopFlag that SIGINT and SIGTERM set."""
+    stop = StopFlag()
+    on_stop_signals(lambda _name: stop.set())
+    return stop
+
+
 def on_stop_signals(callback) -> None:
-    """SIGINT and SIGTERM call callback(signal name): the process ends its loop its own way."""
+    """SIGINT and SIGTERM call callback(signal name): the process ends its loop its own way. The callback runs
+    inside the signal handler: it must take no lock (set a flag: StopFlag, an attribute)."""
     def handler(signum, _frame):
         callback(signal.Signals(signum).name)
     signal.signal(signal.SIGINT, handler)

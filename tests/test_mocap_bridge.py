@@ -204,3 +204,29 @@ def test_converter_stamps_orders_and_refuses():
     assert w.state(0.0) == "waiting"
     w.frame(1.0)
     assert [w.state(t) for t in (1.05, 1.2, 1.6)] == [OK, STALE, LOST]
+
+
+def test_a_stop_signal_sets_a_flag_that_takes_no_lock():
+    """SIGTERM handled while the main thread waits on the flag, many times in a row: each ends the wait at once.
+    threading.Event.set in the handler could wait forever for the lock the interrupted Event.wait holds (a
+    mocap-bridge hung so after SIGTERM in CI); the flag takes none."""
+    import os
+
+    from bridge.realtime import StopFlag, stop_flag_on_signals
+
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        for _ in range(50):
+            stop = stop_flag_on_signals()
+            killer = threading.Timer(0.002, os.kill, (os.getpid(), signal.SIGTERM))
+            killer.start()
+            t0 = time.monotonic()
+            assert stop.wait(5.0) and time.monotonic() - t0 < 1.0
+            killer.join()
+        flag = StopFlag()
+        assert not flag.wait(0.01) and not flag.is_set()
+        flag.set()
+        assert flag.wait(None)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

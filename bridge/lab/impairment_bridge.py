@@ -34,7 +34,7 @@ import time
 from bridge import cli, pose_codec
 from bridge.lab.impaired_relay import ImpairedRelay
 from bridge.impairment import load_impairment
-from bridge.realtime import add_network_priority_arg, on_stop_signals, request_realtime
+from bridge.realtime import add_network_priority_arg, request_realtime, stop_flag_on_signals
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
 
 MAX_STAMP_AGE_S = 0.5   # beyond any hop on a working network; an older stamp is a clock that is not ours
@@ -92,8 +92,7 @@ def main(argv=None) -> int:
                                      lambda sample: submit_pose(relay, bytes(sample.payload.to_bytes()),
                                                                 args.delay_from == "publish"))
     print(f"impairment-bridge: {args.pose_in} -> {args.pose_out} under {imp.name}", flush=True)
-    stop = threading.Event()
-    on_stop_signals(lambda _name: stop.set())
+    stop = stop_flag_on_signals()
     stop.wait(args.duration)
     sub.undeclare()
     time.sleep(0.2)

@@ -32,7 +32,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from bridge import cli
 from bridge.lab.impaired_relay import ImpairedRelay
 from bridge.impairment import LinkImpairment, load_impairment
-from bridge.realtime import add_network_priority_arg, on_stop_signals, request_realtime
+from bridge.realtime import add_network_priority_arg, request_realtime, stop_flag_on_signals
 
 
 
@@ -186,8 +186,7 @@ def main(argv=None) -> int:
         if out is not None:
             with lock:
                 out.write(json.dumps(entry) + "\n")
-    stop = threading.Event()
-    on_stop_signals(lambda _n: stop.set())
+    stop = stop_flag_on_signals()
     if args.transport == "udp":
         print(f"mavlink-impairment-proxy: udp {host}:{port} -> {vhost}:{vport} under {imp.name}", flush=True)
         counts = serve_udp((host, int(port)), (vhost, int(vport)), imp, args.seed, record, stop)

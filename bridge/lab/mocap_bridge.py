@@ -31,7 +31,7 @@ import zenoh
 from bridge import cli, pose_codec
 from bridge.keys import DEFAULT_PREFIX, VehicleKeys, default_vehicle_id
 from bridge.lab.mocap_stream import OK, BodyFrame, MocapConverter, StreamWatch
-from bridge.realtime import on_stop_signals, percentiles
+from bridge.realtime import percentiles, stop_flag_on_signals
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
 
 
@@ -129,8 +129,7 @@ class MocapBridge:
 
     def run(self) -> int:
         args = self.args
-        stop = threading.Event()
-        on_stop_signals(lambda _n: stop.set())
+        stop = stop_flag_on_signals()
         try:
             self.client.connect(timeout=args.connect_timeout_s)
         except TimeoutError:

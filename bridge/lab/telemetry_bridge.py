@@ -39,7 +39,7 @@ from bridge import cli, frames, mavlink_signing
 from bridge.identities import companion_system
 from bridge.keys import DEFAULT_PREFIX, VehicleKeys, default_vehicle_id
 from bridge.mavlink_v2 import mavutil
-from bridge.realtime import on_stop_signals
+from bridge.realtime import stop_flag_on_signals
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, open_session
 
 M = mavutil.mavlink
@@ -178,8 +178,7 @@ class TelemetryBridge:
 
     def run(self) -> int:
         args = self.args
-        stop = threading.Event()
-        on_stop_signals(lambda _n: stop.set())
+        stop = stop_flag_on_signals()
         hb = self.conn.wait_heartbeat(timeout=10)
         if hb is None:
             print(f"telemetry-bridge: no HEARTBEAT on {args.mavlink}", file=sys.stderr)

@@ -11,10 +11,9 @@ from __future__ import annotations
 
 import argparse
 import sys
-import threading
 
 from bridge import cli
-from bridge.realtime import on_stop_signals
+from bridge.realtime import stop_flag_on_signals
 from bridge.zenoh_session import ZenohFlags, open_session
 
 
@@ -24,8 +23,7 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=cli.number(0.0, 1e9, above=True), help="stop after this many seconds")
     args = ap.parse_args(argv)
     session = cli.start("zenoh-router", lambda: open_session(ZenohFlags(config_file=args.config)))
-    stop = threading.Event()
-    on_stop_signals(lambda _name: stop.set())
+    stop = stop_flag_on_signals()
     print(f"zenoh-router: routing with {args.config} (zid {session.zid()})", flush=True)
     stop.wait(args.duration)
     session.close()

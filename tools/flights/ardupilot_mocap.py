@@ -34,14 +34,13 @@ import select
 import socket
 import struct
 import sys
-import threading
 import time
 
 import numpy as np
 
 from bridge import cli, frames, pose_codec
 from bridge.keys import DEFAULT_PREFIX, VehicleKeys, default_vehicle_id
-from bridge.realtime import on_stop_signals
+from bridge.realtime import stop_flag_on_signals
 from bridge.zenoh_session import add_zenoh_args, flags_from_args, open_session
 from sitl.mocap_emulator import MocapEmulator
 from sitl.scenario import load_scenario
@@ -230,8 +229,7 @@ class FdmMocap:
             self.counts["published"] += 1
 
     def run(self) -> int:
-        stop = threading.Event()
-        on_stop_signals(lambda _n: stop.set())
+        stop = stop_flag_on_signals()
         t_end = None if self.args.duration is None else time.monotonic() + self.args.duration
         print(f"ardupilot-mocap: FDM on {self.args.fdm[0]}:{self.args.fdm[1]} -> {self.keys.mocap_pose} at "
               f"{self.mocap['rate_hz']:g} Hz", flush=True)
