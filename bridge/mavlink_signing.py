@@ -99,7 +99,9 @@ class SigningStreams:
             raise ConfigError(f"{self.path}: signing state cannot be read ({e}); remove it to start afresh "
                               "(every stream is then new, as on a first boot)") from None
 
-    def accept(self, key: tuple[int, int, int], timestamp: int, now: int) -> bool:
+    def accept(self, key: tuple[int, int, int], timestamp: int, vehicle_timestamp: int = 0) -> bool:
+        """Whether a frame of stream `key` stamped `timestamp` is new; vehicle_timestamp: the parser's own
+        signing clock (the newest of its clock and what it has seen), beside this host's clock now."""
         last = self.last.get(key)
         if last is not None:
             if timestamp <= last:
@@ -108,7 +110,7 @@ class SigningStreams:
         elif timestamp <= self.restored_newest:
             self.refused["before_restart"] += 1
             return False
-        elif timestamp + NEW_STREAM_MAX_AGE < max(self.newest, now):
+        elif timestamp + NEW_STREAM_MAX_AGE < max(self.newest, vehicle_timestamp, now_timestamp()):
             self.refused["too_old"] += 1   # a new stream that starts more than a minute in the past
             return False
         else:
@@ -149,8 +151,7 @@ def _check_signature(self, msgbuf: bytearray, src_system: int, src_component: in
     link_id = msgbuf[-13]
     tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
     timestamp = tlow + (thigh << 32)
-    if not self.signing_streams.accept((link_id, src_system, src_component), timestamp,
-                                       max(now_timestamp(), self.signing.timestamp)):
+    if not self.signing_streams.accept((link_id, src_system, src_component), timestamp, self.signing.timestamp):
         return False
     self.signing.timestamp = max(self.signing.timestamp, timestamp)
     return True

@@ -16,8 +16,9 @@ new one), and binds the plan to the commander: anyone can publish on a Zenoh
 key, so the outer loop also sends its plan_id over its MAVLink link (signed,
 where signing is on) as NAMED_VALUE_INT PLAN_BINDING, once a second from
 arming, and sitl takes a plan only when its id is the one the system that
-armed it sent (a stranger's plan is refused and counted). Every field is range-checked on decode; a bad message raises
-PlanEpochError with a fixed reason word to count it by.
+armed it sent (a stranger's plan is refused and counted). Every field is
+range-checked on decode; a bad message raises PlanEpochError with a fixed
+reason word to count it by.
 """
 from __future__ import annotations
 

@@ -254,10 +254,8 @@ class OuterLoop:
         if self.args.rate is None:   # the rate the profile flies (and its gain sets were analysed) at
             self.args.rate = float(profile.values["outer_loop"]["rate_hz"])
         # The scheme's refusal on this vehicle holds whatever --gains says; --gains only picks the set.
-        gains = self.args.gains or default_gains(profile, self.args.scheme)
-        if self.args.gains:
-            default_gains(profile, self.args.scheme)
-        self.law = Law(gains, np.random.default_rng(self.args.seed))
+        profile_gains = default_gains(profile, self.args.scheme)
+        self.law = Law(self.args.gains or profile_gains, np.random.default_rng(self.args.seed))
         if self.law.name != self.args.scheme:
             raise FlightRefused(f"gain file {self.law.path} is for {self.law.name}, not {self.args.scheme}")
         if self.law.vehicle != profile.name and not self.args.gains_from_another_vehicle:
@@ -555,7 +553,7 @@ class OuterLoop:
                         c.send_attitude_target(AttitudeTarget.of_fields(0, enc.fields))
                     self.sent += kind != SENT_LEVEL
                     if kind != DIRECT:
-                        self.target_watch.sent(timebase.monotonic(), float(enc.asked[0]), float(enc.asked[1]),
+                        self.target_watch.sent(t0 / 1e9, float(enc.asked[0]), float(enc.asked[1]),
                                                float(enc.fields[7]))
                 t_out = timebase.monotonic_ns()
                 overruns.check(t_out - t0, t_out, lambda p=phase, t=t: f"in {PHASES[p]} at plan time {t:.3f} s")

@@ -113,14 +113,13 @@ def _hold_climb(gs, dt, z_now, zdot_now, landed, last_climb):
     if landed:   # on the ground: nothing to hold (and no climb, so the landing checks can disarm)
         gs[GS_Z_HELD] = 0.0
         return 0.0
+    bound = ALT_HOLD_I_MAX_M_S / ALT_HOLD_KI_PER_S2
     if gs[GS_Z_HELD] == 0.0:
         # Bumpless: the integral starts where the last target's climb was (a plant heavier than the embedded
         # model hovers only on a steady climb request, 0.29 m/s under lab's 4 %; from zero the hold sank first).
-        bound = ALT_HOLD_I_MAX_M_S / ALT_HOLD_KI_PER_S2
         gs[GS_Z_HELD], gs[GS_Z_HOLD] = 1.0, z_now
         gs[GS_Z_INT] = min(bound, max(-bound, last_climb / ALT_HOLD_KI_PER_S2))
     e = gs[GS_Z_HOLD] - z_now
-    bound = ALT_HOLD_I_MAX_M_S / ALT_HOLD_KI_PER_S2
     gs[GS_Z_INT] = min(bound, max(-bound, gs[GS_Z_INT] + e * dt))
     return ALT_HOLD_KP_PER_S * e + ALT_HOLD_KI_PER_S2 * gs[GS_Z_INT] - ALT_HOLD_KD * zdot_now
 

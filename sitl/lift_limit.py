@@ -47,6 +47,13 @@ class TooHeavy:
                 f"{self.ceiling_n:.1f} N of {self.why}")
 
 
+def vehicle_too_heavy(profile, scenario, direct: bool) -> TooHeavy | None:
+    """too_heavy for a profile under a scenario: through the embedded climb loop, unless the profile is
+    ArduCopter-class (a [vertical] controller) or the law commands thrust directly (`direct`)."""
+    return too_heavy(profile.embedded(), scenario.plant(profile), scenario.values["payload"]["added_mass_kg"],
+                     through_climb_loop=profile.values.get("vertical") is None and not direct)
+
+
 def too_heavy(embedded, plant, payload_kg: float, through_climb_loop: bool) -> TooHeavy | None:
     """Why the vehicle cannot hold its heaviest (the plant, plus a payload it picks up), or None."""
     payload = max(0.0, payload_kg)

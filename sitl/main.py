@@ -18,6 +18,7 @@ from collections import deque
 import dataclasses
 import gc
 import json
+import math
 import sys
 
 import numpy as np
@@ -383,16 +384,17 @@ class SitlProcess:
             raise
         return self.shutdown()
 
-    def _check_writes(self) -> None:
+    def _check_writes(self, now_s: float | None = None) -> None:
         """What sitl writes as it flies (the tlog, the signing state) never stops it: a failure is said once
-        (STATUSTEXT and stderr) and counted in the status; the vehicle flies on without it."""
+        (STATUSTEXT and stderr) and counted in the status; the vehicle flies on without it. now_s: the
+        monotonic time the signing state's saving is judged at (inf: save whatever changed)."""
         tlog = self.endpoint.tlog
         if tlog is not None and tlog.failed is not None and "tlog" not in self.write_failures:
             self._write_failed("tlog", f"tlog dropped: {tlog.failed}")
         streams = self.endpoint.signing_streams
         if streams is not None:
             try:
-                streams.save_if_due(self.clock.monotonic())
+                streams.save_if_due(self.clock.monotonic() if now_s is None else now_s)
             except OSError as e:
                 if "signing_state" not in self.write_failures:
                     self._write_failed("signing_state", f"signing state not saved: {e.strerror or e}")
@@ -416,11 +418,7 @@ class SitlProcess:
                 print(f"sitl: the report {self.args.report} could not be written: {e.strerror or e}", file=sys.stderr)
         print(f"sitl: stopped ({self.stop_reason}) after {self.sim.t:.1f} s; {self.scheduling.describe()}; "
               f"{summary}; slips {self.loop.slips}; bad inputs {status['bad_inputs']}", flush=True)
-        if self.endpoint.signing_streams is not None:
-            try:
-                self.endpoint.signing_streams.save_if_due(float("inf"))   # whatever changed since the last save
-            except OSError as e:
-                print(f"sitl: signing state not saved: {e.strerror or e}", file=sys.stderr)
+        self._check_writes(math.inf)   # the signing state: whatever changed since its last save
         self.endpoint.close()
         if self.natnet is not None:
             self.natnet.close()

@@ -17,7 +17,7 @@ from sitl.external_nav_monitor import ExternalNavMonitor, TruthHistory
 from sitl.guided_target import GuidedTranslator
 from sitl.vertical_controller import vertical_controller_of
 from sitl.mocap_emulator import MocapEmulator
-from sitl.lift_limit import too_heavy
+from sitl.lift_limit import vehicle_too_heavy
 from sitl.params import GUID_OPTIONS_THRUST_AS_THRUST, ParamStore, climb_scale, direct_scale, vehicle_params
 from sitl.rigid_body import euler_and_rates
 from sitl.sensors import draw_imu
@@ -46,8 +46,7 @@ class Simulation:
                                    warmup_s)
         # A vehicle that cannot hold what the scenario makes it carry is refused at arming (sitl.lift_limit):
         # through its climb loop, unless it is an ArduCopter-class one or it flies direct thrust.
-        self.autopilot.lift_problem = too_heavy(ep, scenario.plant(profile), scenario.values["payload"]["added_mass_kg"],
-                                                through_climb_loop=vertical is None and not direct_enabled)
+        self.autopilot.lift_problem = vehicle_too_heavy(profile, scenario, direct_enabled)
         # Scenario events on the trajectory's clock wait for the flight plan's zero (schedule_events).
         self.events_zero_s: float | None = None
         if scenario.event_clock == "trajectory":

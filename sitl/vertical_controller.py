@@ -41,6 +41,14 @@ THROTTLE_FILTER_HZ = 2.0    # POSCONTROL_THROTTLE_CUTOFF_FREQ_HZ: the motors' lo
  VS_VEL_ERR_F, VS_THROTTLE_F, VS_SIZE) = range(12)
 
 
+@njit(cache=True, inline="always")
+def _low_pass(previous, value, dt, cutoff_hz):
+    """One step of a first-order low-pass at cutoff_hz (ArduPilot's LowPassFilter); dt 0 holds it."""
+    if dt <= 0.0:
+        return previous
+    return previous + dt / (dt + 1.0 / (2.0 * math.pi * cutoff_hz)) * (value - previous)
+
+
 @njit(cache=True)
 def _sqrt_controller(error, p, second_ord_lim, dt):
     """ArduPilot's square-root controller: linear (p error) near zero, sqrt beyond, never overshooting in dt."""
@@ -104,17 +112,14 @@ def vertical_thrust(vs, vp, dt, climb_asked, z, zdot, cos_tilt):
     vs[VS_V_D] += vs[VS_A_D] * dt
     # 2. position P and velocity PI loops
     vel_target = vp[VP_POS_P] * (vs[VS_Z_D] - z) + vs[VS_V_D]
-    if dt > 0.0:   # the PID's input filter on the error (ArduPilot's AC_PID, FLTE)
-        vs[VS_VEL_ERR_F] += dt / (dt + 1.0 / (2.0 * math.pi * VEL_ERROR_FILTER_HZ)) * (vel_target - zdot
-                                                                                       - vs[VS_VEL_ERR_F])
+    # the PID's input filter on the error (ArduPilot's AC_PID, FLTE)
+    vs[VS_VEL_ERR_F] = _low_pass(vs[VS_VEL_ERR_F], vel_target - zdot, dt, VEL_ERROR_FILTER_HZ)
     vel_error = vs[VS_VEL_ERR_F]
     vs[VS_VEL_I] += vp[VP_VEL_I] * vel_error * dt
     accel_target = vp[VP_VEL_P] * vel_error + vs[VS_VEL_I] + vs[VS_A_D]
     # 3. acceleration loop on the throttle, on the measured (filtered) vertical acceleration
     if dt > 0.0:
-        raw = (zdot - vs[VS_ZDOT_PREV]) / dt
-        alpha = dt / (dt + 1.0 / (2.0 * math.pi * ACCEL_FILTER_HZ))
-        vs[VS_ACCEL_MEAS] += alpha * (raw - vs[VS_ACCEL_MEAS])
+        vs[VS_ACCEL_MEAS] = _low_pass(vs[VS_ACCEL_MEAS], (zdot - vs[VS_ZDOT_PREV]) / dt, dt, ACCEL_FILTER_HZ)
     vs[VS_ZDOT_PREV] = zdot
     # ArduCopter's units: error in cm/s^2, throttle in 1/1000
     e = (accel_target - vs[VS_ACCEL_MEAS]) * 100.0
@@ -122,8 +127,8 @@ def vertical_thrust(vs, vp, dt, climb_asked, z, zdot, cos_tilt):
     vs[VS_ACCEL_I] += vp[VP_ACCZ_I] * e * dt * 1e-3
     vs[VS_ACCEL_I] = min(0.8, max(-hover, vs[VS_ACCEL_I]))   # PSC_ACCZ_IMAX 800
     throttle = min(1.0, max(0.0, hover + vp[VP_ACCZ_P] * e * 1e-3 + vs[VS_ACCEL_I]))
-    if dt > 0.0:   # the motors' throttle filter (AP_MotorsMulticopter, set_throttle_out's cutoff)
-        vs[VS_THROTTLE_F] += dt / (dt + 1.0 / (2.0 * math.pi * THROTTLE_FILTER_HZ)) * (throttle - vs[VS_THROTTLE_F])
+    # the motors' throttle filter (AP_MotorsMulticopter, set_throttle_out's cutoff)
+    vs[VS_THROTTLE_F] = _low_pass(vs[VS_THROTTLE_F], throttle, dt, THROTTLE_FILTER_HZ)
     return vs[VS_THROTTLE_F] * vp[VP_THRUST_MAX] / max(0.5, cos_tilt)
 
 

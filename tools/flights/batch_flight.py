@@ -54,7 +54,8 @@ from bridge.delay_line import delay_pop, delay_push, new_delay_line
 from bridge.frames import yaw_of_quat
 from bridge.impairment import Impairment, LinkDrawStream, rate_capped
 from bridge.realtime import LOOP_JITTER_STREAM
-from outer_loop.cycle import FLOOR_CONTACT, HOLD, LAND_NOW, LOST_POSE_S, NO_ALARM, PLANNED_LAND, SETTLE, STALE_POSE, STALE_POSE_S, WAIT
+from outer_loop.cycle import (FLOOR_CONTACT, HOLD, LAND_NOW, LOST_POSE_S, NO_ALARM, PLANNED_LAND, SETTLE, STALE_POSE,
+                              STALE_POSE_S, WAIT)
 from outer_loop.cycle_step import ACTION, FAILSAFE, FLAGS, LAW_INVALID, OUT_SIZE as CYCLE_OUT_SIZE, PHASE, SENT, \
     cycle_step
 from outer_loop.estimator import (ACCEPTED, EstimatorParams, accel_bound, estimator_output, estimator_update,
@@ -66,7 +67,7 @@ from outer_loop.laws.common import DIRECT as DIRECT_KIND, NORMALIZED, STATE_SIZE
 from outer_loop.laws.dispatch import slots
 from outer_loop.references import Reference
 from sitl.guided_target import GS_SIZE, NO_VERTICAL, armed_step, guided_hold, guided_set, setpoint_timed_out
-from sitl.lift_limit import too_heavy
+from sitl.lift_limit import vehicle_too_heavy
 from sitl.mocap_emulator import NEED_DRAWS, POSE_SIZE, capture_frames, frame_due
 from sitl.params import ParamStore, climb_scale, direct_scale, vehicle_params
 from sitl.rigid_body import euler_and_rates, hover_state
@@ -97,7 +98,7 @@ COUNTERS = ("frames_captured", "frames_dropped", "frames_delivered", "frames_rej
             "commands_invalid", "control_steps", "commands_lost", "stale_pose_cycles", "floor_contact_steps")
 # POSE_LOST: the outer loop's LAND failsafe took over (outer_loop.cycle); TAKEOFF_FAILED: the vehicle had not
 # reached the trajectory's start when the take-off timed out, and the plan landed it; FLOOR_CONTACT_LANDED: the
-# cycle's floor-contact failsafe (outer_loop.cycle_step.on_floor) landed it.
+# cycle's floor-contact failsafe (outer_loop.flight_plan.plan_floor_contact) landed it.
 DONE, DIVERGED, POSE_LOST, TAKEOFF_FAILED, FLOOR_CONTACT_LANDED = 1, 2, 3, 4, 5
 
 
@@ -413,8 +414,7 @@ def fly(setup: FlightSetup) -> FlightResult:
     dp = scenario.disturbances(profile)
     law = Law(setup.gains, rng_law)
     # refused as sitl refuses to arm it (sitl.lift_limit): a vehicle that cannot hold what it carries
-    heavy = too_heavy(ep, plant, scenario.values["payload"]["added_mass_kg"],
-                      through_climb_loop=profile.values.get("vertical") is None and law.command_kind == NORMALIZED)
+    heavy = vehicle_too_heavy(profile, scenario, direct=law.command_kind != NORMALIZED)
     if heavy is not None:
         raise FlightRefusedBeforeArming(f"{scenario.name} on {profile.name}: {heavy.long()}")
     wind = DrydenWind(scenario.wind, dt, rng_wind).series(n_steps)
