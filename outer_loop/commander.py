@@ -17,7 +17,7 @@ from collections import Counter, deque
 
 import numpy as np
 
-from bridge import frames, mavlink_signing
+from bridge import frames, imu, mavlink_signing
 from bridge.clock import SYSTEM
 from bridge.identities import SYSTEM_IDS
 from bridge.mavlink_v2 import mavutil
@@ -28,6 +28,7 @@ GUIDED_NOGPS, LAND = 20, 9
 MY_COMPONENT = M.MAV_COMP_ID_ONBOARD_COMPUTER
 HEARTBEAT_LOST_S = 3.0
 COMMAND_RESEND_S = 0.5   # a COMMAND_LONG without an ACK this long is sent again
+IMU_PAIRING_MS = 30      # a SCALED_IMU is turned into W with an ATTITUDE at most this far from it
 
 
 class VehicleLost(RuntimeError):
@@ -67,6 +68,11 @@ class Commander:
         self.armed = False
         self.landed: bool | None = None
         self.attitude = None          # (t_rx_monotonic, ATTITUDE message)
+        # The accelerometer's readings not yet taken (outer_loop.inertial_check), (t_rx_realtime, message),
+        # and the newest ATTITUDEs, to pair each with the attitude of its instant
+        self.imu_reports: deque = deque(maxlen=64)
+        self.attitudes: deque = deque(maxlen=16)
+        self.unpaired_imu = 0         # readings with no ATTITUDE within IMU_PAIRING_MS of them
         # ATTITUDE_TARGETs not yet judged (outer_loop.target_watch), (t_rx_monotonic, message); a flood keeps
         # the newest
         self.target_reports: deque = deque(maxlen=64)
@@ -154,6 +160,9 @@ class Commander:
                 self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
             elif kind == "ATTITUDE":
                 self.attitude = (now, msg)
+                self.attitudes.append(msg)
+            elif kind == "SCALED_IMU":
+                self.imu_reports.append((self.clock.time(), msg))
             elif kind == "ATTITUDE_TARGET":
                 self.target_reports.append((now, msg))
             elif kind == "EXTENDED_SYS_STATE":
@@ -287,6 +296,21 @@ class Commander:
         tth = math.sin(theta) / cth
         return (phi, theta, psi, wx + sphi * tth * wy + cphi * tth * wz, cphi * wy - sphi * wz,
                 (sphi * wy + cphi * wz) / cth)
+
+    def imu_readings(self) -> list[tuple[float, float, np.ndarray, tuple]]:
+        """The SCALED_IMUs received since the last call, each (t_rx_realtime, boot time [s], specific force
+        [m/s^2, FLU], attitude (phi, theta, psi) in W of the ATTITUDE nearest it in boot time); one with no
+        ATTITUDE within IMU_PAIRING_MS is dropped and counted."""
+        out = []
+        while self.imu_reports:
+            t, m = self.imu_reports.popleft()
+            near = min(self.attitudes, key=lambda a: abs(a.time_boot_ms - m.time_boot_ms), default=None)
+            if near is None or abs(near.time_boot_ms - m.time_boot_ms) > IMU_PAIRING_MS:
+                self.unpaired_imu += 1
+                continue
+            out.append((t, m.time_boot_ms / 1000.0, imu.specific_force_flu(m.xacc, m.yacc, m.zacc),
+                        frames.euler_ned_to_world(near.roll, near.pitch, near.yaw)))
+        return out
 
     def reported_targets_w(self) -> list[tuple[float, float, float, float]]:
         """The ATTITUDE_TARGETs received since the last call, each (t_rx_monotonic, roll, pitch [rad] in W,

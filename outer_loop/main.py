@@ -9,6 +9,9 @@ outer_loop.cycle.decide (the batch loop flies the same function); its table
 of facts and priorities is the reference. In short:
 - newest pose older than --stale-pose-s: level, zero climb, yaw held (alarm);
 - pose age not finite, negative or older than --lost-pose-s: LAND;
+- the poses move in a way the vehicle's own accelerometer (SCALED_IMU) says
+  it did not (outer_loop.inertial_check): the pose stream is refused from
+  then on, so the pose goes stale and lost as above;
 - vehicle silent for --link-timeout-s (a telemetry gap): the normalized laws
   fly on (they need only the poses), the direct laws get the level setpoint;
 - a parameter the command encoding or a failsafe depends on changes
@@ -72,6 +75,7 @@ from outer_loop.cycle_step import (ACTION, FAILSAFE, FLAGS, INVALID_ENCODING, OU
 from outer_loop.estimator import PoseEstimator, load_estimator
 from outer_loop.flight_log import COLUMNS as LOG_COLUMNS, FAILSAFES, PHASES, FlightLogWriter, read_log
 from outer_loop.flight_plan import TAKEOFF_TIMEOUT_S, FlightPlan
+from outer_loop.inertial_check import InertialCheck
 from outer_loop.laws import DIRECT, LAWS, NORMALIZED, Law, NotFlownHere, gains_for
 from outer_loop.laws.dispatch import slots
 from outer_loop.laws.common import STATE_SIZE
@@ -97,6 +101,9 @@ ABSENT_PARAM_WAIT_S = 1.0
 GUID_OPTIONS_THRUST_IS_THRUST = 1 << 3
 LAND_WAIT_S = 30.0
 START_POSES = 10            # consistent poses needed before arming
+IMU_RATE_HZ = 50.0          # SCALED_IMU (and ATTITUDE with it) for the inertial check
+INERTIAL_READINGS = 100     # accelerometer readings at rest before the bias is taken (2 s at 50 Hz) ...
+INERTIAL_WAIT_S = 6.0       # ... waited for at most this long
 START_POSE_TIMEOUT_S = 10.0
 CLOCK_POSES = 30            # poses the clock offset is measured over (--pose-clock stream): the fastest arrival
 
@@ -168,6 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--settle", type=cli.number(0.0, 600.0), default=4.0, help="hover at the start point before it [s]")
     ap.add_argument("--log", default="outer-loop.qblog", type=cli.out_file, help="per-cycle log file")
     ap.add_argument("--seed", type=cli.integer(0, 2**63 - 1), default=0, help="the law's random initialization (GRNN)")
+    ap.add_argument("--no-inertial-check", action="store_true",
+                    help="fly without comparing the poses with the vehicle's accelerometer (SCALED_IMU; "
+                         "outer_loop.inertial_check): for an autopilot that does not send it")
     ap.add_argument("--stale-pose-s", type=cli.number(0.0, 10.0, above=True), default=STALE_POSE_S)
     ap.add_argument("--lost-pose-s", type=cli.number(0.0, 30.0, above=True), default=LOST_POSE_S)
     ap.add_argument("--link-timeout-s", type=cli.number(0.0, 10.0, above=True), default=0.5)
@@ -216,7 +226,7 @@ class OuterLoop:
         self.args = args
         self.clock = clock
         key = mavlink_signing.key_from_args(args)
-        self.profile = self.law = self.estimator = self.target_watch = None
+        self.profile = self.law = self.estimator = self.target_watch = self.inertial = None
         self.direct_scale: DirectScale | None = None   # the vehicle's, for a direct law (_build_encoding)
         if args.vehicle != AUTO_PROFILE:     # else: once the vehicle's parameters have told which
             self._configure(load_profile(args.vehicle))
@@ -283,13 +293,23 @@ class OuterLoop:
         if not self.args.shadow:   # a shadow run asks for nothing: it takes what the vehicle streams anyway
             # The direct laws close their attitude loop on ATTITUDE; the others only need enough traffic
             # to notice a silent vehicle (--link-timeout-s): every message parsed costs the loop time.
-            c.request_stream("ATTITUDE", 500.0 if direct else 100.0 if self.args.identify else 20.0)
+            # The inertial check pairs each SCALED_IMU with an ATTITUDE of its instant: both at IMU_RATE_HZ.
+            inertial = not self.args.no_inertial_check
+            c.request_stream("ATTITUDE", 500.0 if direct else 100.0 if self.args.identify else
+                             IMU_RATE_HZ if inertial else 20.0)
+            if inertial:
+                c.request_stream("SCALED_IMU", IMU_RATE_HZ)
+                # readings gather from now on (the parameter reads, the start poses): the bias is taken from
+                # them at rest just before arming, so the check adds no wait of its own
+                self.inertial = InertialCheck(self.profile.values["body"]["gravity_m_s2"])
             c.request_stream("EXTENDED_SYS_STATE", 4.0)
             if not direct:   # what the autopilot flies, for the command watch (outer_loop.target_watch)
                 c.request_stream("ATTITUDE_TARGET", 20.0)
         self._build_encoding(direct)
         self._wait_start_poses()
         self.start_w = est_start = self.estimator.output(self.clock.time())[0][0:4].copy()
+        if self.inertial is not None:
+            self.inertial.floor_z = float(est_start[2])   # where it rests is the floor
         if self.plan_start_pose is not None:
             self.start_w = self.plan_start_pose
         self.encoder.reset_yaw(float(self.start_w[3]))
@@ -305,6 +325,8 @@ class OuterLoop:
             print(f"outer-loop: SHADOW run, nothing is sent; {self.law.name.upper()}:{self.law.gain_set} on "
                   f"{self.trajectory.name}; start ({where})", flush=True)
             return
+        if self.inertial is not None:
+            self._calibrate_inertial()
         c.set_mode(GUIDED_NOGPS)
         attempts = c.arm(self.args.arm_timeout_s)
         self.armed_by_us = True
@@ -434,6 +456,23 @@ class OuterLoop:
                                 f"passed the checks, {gated} refused by the innovation gate at rest "
                                 f"({self.poses.counters()['rejected'] or 'no other refusals'})")
 
+    def _calibrate_inertial(self) -> None:
+        """The accelerometer's bias at rest, before arming; a vehicle that sends no SCALED_IMU, or whose
+        accelerometer disagrees with gravity at rest, is refused (outer_loop.inertial_check)."""
+        check = self.inertial
+        t_end = self.clock.monotonic() + INERTIAL_WAIT_S
+        while check.readings < INERTIAL_READINGS and self.clock.monotonic() < t_end:
+            self.commander.send_heartbeat_if_due()
+            self.commander.poll()
+            self._feed_poses()
+            self.clock.sleep(0.02)
+        try:
+            bias = check.calibrate()
+        except ValueError as e:
+            raise FlightRefused(f"{e}; or fly with --no-inertial-check") from None
+        self._say(f"accelerometer bias at rest {np.round(bias, 3).tolist()} m/s^2 (FLU), from {check.readings} "
+                  "readings: the poses are checked against it from take-off on")
+
     def _drain_poses(self) -> None:
         """While waiting on the vehicle (parameters, ACKs, arming retries): the whole ring. The bounded
         per-cycle take is the loop's protection against a flood, and a ring left full is 64 old poses.
@@ -445,10 +484,18 @@ class OuterLoop:
             self._feed_poses(POSE_RING)
 
     def _feed_poses(self, limit: int | None = None) -> None:
+        check = self.inertial
+        if check is not None:
+            for t_rx, boot_s, f, eta in self.commander.imu_readings():
+                check.add_reading(check.local_time(boot_s, t_rx), f, eta)
         for capture, pose, seq in self.poses.take(self.sub.try_recv, self.clock.time(), limit=limit):
             if self.estimator.update(capture, np.array(pose)):
                 self.latest_seq = seq
                 self.last_capture_s = capture
+                if check is not None:
+                    check.add_pose(capture, pose)
+        if check is not None and check.failed_why is None and check.check() is not None:
+            self.poses.refuse_stream(check.failed_why)
 
     # -- the loop --------------------------------------------------------------------------------
     def fly(self) -> int:
@@ -723,6 +770,8 @@ def run(loop: OuterLoop) -> int:
                 "log": {} if loop.log is None else {"records": loop.log.records, "failed": loop.log.failed,
                                                     "dropped": loop.log.dropped},
                 "target_watch": loop.target_watch.counters() if loop.target_watch is not None else {},
+                "inertial_check": (loop.inertial.counters() | {"unpaired": loop.commander.unpaired_imu}
+                                   if loop.inertial is not None else {}),
                 "other_systems_heard": {str(k): v for k, v in loop.commander.others_heard.items()},
                 "in_out_us": percentiles(loop.in_out_us),
                 "publish_to_decode_ms": percentiles(loop.poses.transport_ms)}, indent=2))

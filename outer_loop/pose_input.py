@@ -33,7 +33,9 @@ same host, or PTP/NTP), and the measured offset only explains a refusal.
 What passes goes to the estimator as (capture time on this host's clock,
 (x, y, z, psi), seq), in capture order; the estimator's own innovation gate
 (outer_loop.estimator) then refuses what the vehicle cannot physically have
-done. Persistent refusal leaves the pose to go stale, and the failsafes take over.
+done, and outer_loop.inertial_check compares what the estimator took with the
+vehicle's accelerometer (a disagreement refuses the source, `refuse_stream`).
+Persistent refusal leaves the pose to go stale, and the failsafes take over.
 """
 from __future__ import annotations
 
@@ -146,6 +148,12 @@ class PoseInput:
         if pose.publish_time_ns:
             self.transport_ms.append(t_rx * 1e3 - pose.publish_time_ns / 1e6)
         return capture, (float(position[0]), float(position[1]), float(position[2]), yaw), pose.seq
+
+    def refuse_stream(self, why: str) -> None:
+        """Refuse the pinned source from now on for a reason found elsewhere (outer_loop.inertial_check)."""
+        if self.guard.refuse(why) and not self._stream_reported:
+            self._stream_reported = True
+            self.report(f"REFUSING the pose stream of source id {self.source_id} from now on: {why}")
 
     def lock_clock(self) -> float:
         """Take the offset measured so far as the clock offset (measure_clock); returns it."""

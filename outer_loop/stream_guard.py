@@ -57,6 +57,13 @@ class StreamGuard:
         self.newest = seq if self.newest is None else max(self.newest, seq)
         return None
 
+    def refuse(self, why: str) -> bool:
+        """Refuse the stream for a reason found outside the guard; False if it was refused already."""
+        if self.refused_why is not None:
+            return False
+        self.refused_why = why
+        return True
+
     def _refuse(self, why: str) -> str:
         self.refused_why = why
         return "stream_refused"

@@ -67,6 +67,9 @@ SCENARIO_SCHEMA = {
         "angle_noise_rad": Num(0.0, 1.0),
         "gyro_noise_rad_s": Num(0.0, 10.0),
         "climb_rate_noise_m_s": Num(0.0, 10.0),
+        # the accelerometer SCALED_IMU reports (sitl.accelerometer): its filtered reading's noise, its bias (FLU)
+        "accel_noise_m_s2": Num(0.0, 10.0),
+        "accel_bias_m_s2": Num(-5.0, 5.0, length=3),
     },
 }
 

@@ -3,8 +3,9 @@
 Pure of I/O and of the wall clock: the `sitl` process (sitl.main) owns the
 deadlines, the sockets and Zenoh, and calls step() once per tick. Simulated
 time is tick * dt exactly, so a run at any --speed is the same simulation.
-The random streams (gusts, IMU noise, mocap noise/latency/drops) come from
-one seed, split so that changing one never shifts another.
+The random streams (gusts, IMU noise, mocap noise/latency/drops, the
+accelerometer's noise) come from one seed, split so that changing one never
+shifts another.
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import math
 
 import numpy as np
 
+from sitl.accelerometer import Accelerometer
 from sitl.autopilot import Autopilot
 from sitl.external_nav_monitor import ExternalNavMonitor, TruthHistory
 from sitl.guided_target import GuidedTranslator
@@ -30,7 +32,9 @@ _BLOCK = 500  # steps of wind and IMU noise drawn at a time
 class Simulation:
     def __init__(self, profile, scenario, seed: int = 0, sysid: int = 1, direct_enabled: bool = False,
                  warmup_s: float = 1.0, start_w=(0.0, 0.0, 0.0), start_yaw_rad: float = 0.0, source_id: int = 0):
-        rng_wind, rng_imu, rng_mocap = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
+        # spawn(4)'s first three children are spawn(3)'s: the accelerometer's stream shifts none of the others
+        rng_wind, rng_imu, rng_mocap, rng_accel = (np.random.default_rng(s)
+                                                   for s in np.random.SeedSequence(seed).spawn(4))
         self.profile = profile
         self.scenario = scenario
         self.vehicle = Vehicle(profile, scenario, position_w=start_w, yaw_rad=start_yaw_rad,
@@ -63,6 +67,9 @@ class Simulation:
         self.kind = 0
         self.eta = np.zeros(6)
         euler_and_rates(self.vehicle.x, self.eta)
+        # What the autopilot's IMU reads (SCALED_IMU), from the state each step (sitl.accelerometer)
+        self.accelerometer = Accelerometer(scenario.imu, self.dt, self.vehicle.plant.gravity_m_s2, rng_accel,
+                                           self.vehicle.x[3:6])
         # Set by the process each step, read by telemetry (SYS_STATUS).
         self.bad_inputs = 0
         self.load_permille = 0.0
@@ -111,5 +118,6 @@ class Simulation:
         self.vehicle.step(self.cmd, self.kind, self._imu_block[i], self._wind_block[i])
         self.tick += 1
         euler_and_rates(self.vehicle.x, self.eta)
+        self.accelerometer.step(self.vehicle.x[3:6], self.eta)
         self.mocap.capture(self.t, self.vehicle.x)
         self.truth_history.record(self.t, self.vehicle.x[0:3], self.eta[2])

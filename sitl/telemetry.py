@@ -20,6 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from bridge import frames
 from bridge.clock import SYSTEM
 from bridge.attitude_target import climb_rate_to_thrust
+from bridge.imu import scaled_imu_fields
 from sitl.autopilot import GUIDED_MODES
 
 _ENC = mavlink.MAVLink(None)  # message constructors only; packing is per peer
@@ -27,11 +28,12 @@ _ENC = mavlink.MAVLink(None)  # message constructors only; packing is per peer
 ID = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
     "HEARTBEAT", "SYS_STATUS", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED",
     "GLOBAL_POSITION_INT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "EXTENDED_SYS_STATE",
-    "ATTITUDE_TARGET", "VFR_HUD", "SYSTEM_TIME", "AUTOPILOT_VERSION")}
+    "ATTITUDE_TARGET", "VFR_HUD", "SYSTEM_TIME", "AUTOPILOT_VERSION", "SCALED_IMU")}
 
 STREAMABLE = {ID[n] for n in ("HEARTBEAT", "SYS_STATUS", "ATTITUDE", "ATTITUDE_QUATERNION",
                               "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HOME_POSITION",
-                              "EXTENDED_SYS_STATE", "ATTITUDE_TARGET", "VFR_HUD", "SYSTEM_TIME")}
+                              "EXTENDED_SYS_STATE", "ATTITUDE_TARGET", "VFR_HUD", "SYSTEM_TIME",
+                              "SCALED_IMU")}   # SCALED_IMU by SET_MESSAGE_INTERVAL only, as ArduPilot
 REQUESTABLE = STREAMABLE | {ID["AUTOPILOT_VERSION"], ID["GPS_GLOBAL_ORIGIN"]}
 
 STREAM_GROUPS = {
@@ -151,6 +153,13 @@ class Telemetry:
             throttle = int(round(100 * float(np.sum(sim.vehicle.x[13:17])) / sim.thrust_max_n))
             return _ENC.vfr_hud_encode(0.0, float(math.hypot(v[0], v[1])), heading, throttle,
                                        float(self.origin.alt_m - p[2]), float(-v[2]))
+        if msg_id == ID["SCALED_IMU"]:
+            # the accelerometer's filtered reading (sitl.accelerometer); the gyro as the vehicle's rates; no
+            # magnetometer, the board at 25 degC
+            ax, ay, az = scaled_imu_fields(sim.accelerometer.reading_flu)
+            g = frames.flu_to_frd(sim.vehicle.x[10:13]) * 1000.0
+            gx, gy, gz = (int(max(-32767, min(32767, round(v)))) for v in g)
+            return _ENC.scaled_imu_encode(self._boot_ms(), ax, ay, az, gx, gy, gz, 0, 0, 0, 2500)
         if msg_id == ID["SYSTEM_TIME"]:
             return _ENC.system_time_encode(self.clock.time_ns() // 1000, self._boot_ms())
         if msg_id == ID["AUTOPILOT_VERSION"]:

@@ -126,3 +126,20 @@ def test_the_guard_refuses_frames_far_behind_the_newest():
     for seq in range(20, 30):
         g.check(seq, seq / 30, (0.0,) * 7)
     assert g.check(3, 1.0, (0.0,) * 7) == "stream_refused" and "behind the newest" in g.refused_why
+
+
+@pytest.mark.parametrize("axis, kind, size", [(1, "velocity", 0.5), (2, "velocity", 0.5)])
+def test_a_stranger_who_replaces_the_genuine_stream_is_caught_by_the_accelerometer(tmp_path, axis, kind, size):
+    """The genuine publisher silenced, a stranger republishes every pose with an offset that starts moving at
+    0.5 m/s (sideways; up, walking the vehicle down): one clean stream, no frame repeated, every stamp
+    right, so the stream guard sees nothing; the vehicle's accelerometer did not see that velocity
+    (outer_loop.inertial_check). With --no-inertial-check (the pipeline as it was on 8ba9e8e) the sideways
+    one walked the vehicle 11.2 m and the upward one put it on the floor, where it disarmed: failsafe none."""
+    from tools.bench.inertial_margin import spoofed_hover
+
+    row = spoofed_hover(tmp_path, axis, kind, size)
+    assert row["exit"] == 0 and row["failsafes"].get("pose_lost") == 1, row
+    assert row["detected_after_s"] is not None and row["detected_after_s"] <= 1.5, row
+    assert row["away_at_detection_m"] < 0.25, row          # refused before the vehicle had gone far
+    # then the blind level-and-land: the velocity the chase gave it carries on (0.92 / 0.95 m measured)
+    assert row["away_max_m"] < 1.5, row

@@ -40,12 +40,12 @@ def test_experiment_prints_the_table_beside_the_paper_and_writes_results(tmp_pat
 
 
 def test_experiment_reports_the_loss_of_the_printed_gains(tmp_path):
-    """(66) as printed loses the circle: it comes down on the floor, and the floor-contact failsafe lands it."""
+    """(66) as printed loses the circle (this seed's flight diverges; with the plan started 0.74 s earlier it came
+    down on the floor instead): the run is counted as failed, by what ended it, and scores nothing."""
     p = run("tools.study.experiment", "--experiments", "circle", "--gains", "ecpd_paper", "--gains", "grnn_paper",
             "--no-figures", "--workers", "1", "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
-    assert "touched the floor" in p.stdout
-    assert "GRNN:grnn_paper: 1 of 1 runs failed: 0 diverged, 0 ended by the pose's LAND failsafe, 1 by the " \
+    assert "GRNN:grnn_paper: 1 of 1 runs failed: 1 diverged, 0 ended by the pose's LAND failsafe, 0 by the " \
            "floor contact's" in p.stdout
     rows = json.loads((tmp_path / "results.json").read_text())
     assert [r["x"] for r in rows if r["gain_set"] == "grnn_paper"] == [None]

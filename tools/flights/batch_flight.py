@@ -283,10 +283,11 @@ def _fly(law_id, law_gains, law_mem, command_kind,
 
 
 # sitl's boot to the outer loop's plan start, as the lockstep pair runs: sitl's default --warmup (1 s) before
-# it accepts arming, and the outer loop's parameter reads, start poses, mode change and arming retries around
-# it (tools.flights.lockstep; tests/test_live_flight.py checks it). A real-time pair starts later by the outer loop's
+# it accepts arming, and the outer loop's parameter reads, start poses, the accelerometer's 2 s at rest
+# (outer_loop.inertial_check's bias), mode change and arming retries around it (tools.flights.lockstep;
+# tests/test_live_flight.py checks it). A real-time pair starts later by the outer loop's
 # own start-up; live-experiment flies its batch twin from that flight's start (live_experiment.plan_zero_sim_s).
-PREFLIGHT_S = 1.36
+PREFLIGHT_S = 2.1012
 
 
 @dataclass
