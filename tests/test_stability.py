@@ -178,3 +178,21 @@ def test_a_direct_laws_attitude_margin_falls_as_its_attitude_gain_rises_and_is_h
     assert m[0]["roll"] > m[0]["embedded"] > m[2]["roll"]
     assert m[0]["embedded"] == m[2]["embedded"] == attitude_margins("annc_paper")["embedded"]
     assert attitude_margins("ecpd_paper") == {} and attitude_margins("grnn_stable") == {}
+
+
+def test_a_kick_probe_ended_early_by_a_failsafe_is_not_decaying():
+    """A probe flight the floor-contact failsafe landed before the late window has no late samples: it lost
+    its stability (inf), it is not an error (the report's sweep stopped on one)."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from tools.flights.batch_flight import COL
+    from tools.study import kick_probe
+
+    log = np.zeros((240, len(COL)))
+    log[:, COL["t"]] = np.linspace(0.0, 24.0, 240)
+    ended = dict(diverged=False, pose_lost=False, takeoff_failed=False, log=log)
+    assert kick_probe.decay_ratio(SimpleNamespace(**ended, touched_floor=True), "x") == float("inf")
+    with pytest.raises(ValueError, match="no samples"):
+        kick_probe.decay_ratio(SimpleNamespace(**ended, touched_floor=False), "x")

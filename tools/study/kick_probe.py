@@ -52,11 +52,12 @@ def setup(profile, scenario, gains: str, seed: int = 0, impairment=None) -> Flig
 
 
 def decay_ratio(result: FlightResult, axis: str) -> float:
-    """RMS of the axis's error about its late mean, over LATE_S / over EARLY_S (inf if diverged).
+    """RMS of the axis's error about its late mean, over LATE_S / over EARLY_S (inf if it diverged, or a failsafe
+    ended it early: the pose lost, the take-off timed out, or it came down on the floor).
 
     About the late mean: a law without integral action (ECPD) hovers with a steady offset under a
     constant bias, which is not an oscillation."""
-    if result.diverged or result.pose_lost or result.takeoff_failed:
+    if result.diverged or result.pose_lost or result.takeoff_failed or result.touched_floor:
         return float("inf")
     t = result.log[:, COL["t"]]
     e = result.log[:, COL[axis]] - result.log[:, COL[axis + "_d"]]

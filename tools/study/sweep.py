@@ -73,7 +73,7 @@ def _fly(job) -> dict:
     unstable = r.diverged or any(d > kick_probe.SUSTAINED_RATIO for d in decay.values())
     return {"gains": gains, "experiment": exp, "seed": seed, "point": point, "diverged": r.diverged,
             "unstable": bool(unstable), "failsafe": r.failsafe_taken, "pose_lost": r.pose_lost,
-            "takeoff_failed": r.takeoff_failed,
+            "takeoff_failed": r.takeoff_failed, "touched_floor": r.touched_floor,
             "stale_pose_cycles": r.counters["stale_pose_cycles"],
             **{f"decay_{a}": (d if math.isfinite(d) else None) for a, d in decay.items()},
             "pos": position_error_rms(rms) if math.isfinite(rms["x"]) else None,
