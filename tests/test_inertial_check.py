@@ -17,7 +17,7 @@ G = 9.81
 SHORT, LONG = SCALES[0], SCALES[-1]
 
 
-def _fly(check, seconds, offset=lambda t: np.zeros(3), bias=np.zeros(3), noise=0.0, seed=0, start=0.0,
+def _fly(check, seconds, offset=lambda t: np.zeros(3), bias=(0.0, 0.0, 0.0), noise=0.0, seed=0, start=0.0,
          imu_hz=50.0, pose_hz=30.0):
     """A vehicle flying a smooth horizontal figure and a slow vertical wave at 1 m: accelerometer readings at
     imu_hz (level attitude tilted as the acceleration asks, bias and noise added), poses at pose_hz moved by
@@ -37,7 +37,7 @@ def _fly(check, seconds, offset=lambda t: np.zeros(3), bias=np.zeros(3), noise=0
         if t_imu <= t_pose:
             acc = a(t_imu)
             eta = (math.atan2(-acc[1], acc[2] + G), math.atan2(acc[0], acc[2] + G), 0.3)   # lean into it
-            f = imu.specific_force_of(acc, eta, G) + bias + noise * rng.standard_normal(3)
+            f = imu.specific_force_of(acc, eta, G) + np.asarray(bias) + noise * rng.standard_normal(3)
             check.add_reading(t_imu, f, eta)
             t_imu += 1.0 / imu_hz
         else:
@@ -77,7 +77,7 @@ def test_the_simulated_accelerometer_reads_gravity_at_rest_and_the_climb_when_it
 
 def test_poses_that_move_as_the_accelerometer_says_are_never_refused():
     check = InertialCheck(G)
-    assert _fly(check, 120.0, bias=np.zeros(3), noise=0.2, seed=3) is None
+    assert _fly(check, 120.0, noise=0.2, seed=3) is None
     assert check.failed_why is None and check.peak.max() > 0.0      # it did judge, and found nothing
     assert (check.peak < np.array([lim for _, lim in SCALES])).all()
 

@@ -9,20 +9,43 @@ plant ensemble's test draws (sitl.ensemble: draws the tuner never saw), for
 a family of gain sets: as printed, tuned by one rule (tools.study.tune_rule), and
 like for like (every position law through the same embedded attitude loop).
 
-Pure: every function reads experiment.summarize's cells
-(key -> (mean, 95 % half-width, n)), nothing is flown here.
+Every scheme flies the same draws with the same seeds, so every comparison is
+paired, draw by draw (tools.study.paired): the geometric mean of the per-draw
+ratios with its interval, how many draws favour each side, Wilcoxon's
+signed-rank test, and Holm's correction over the whole family of comparisons
+the table reads (`Evidence`: the claims are computed once to collect the
+family, then again with the adjusted p-values). "Clearly better" is an
+adjusted p below paired.ALPHA in that direction. The words:
+
+- holds: every part of the claim (every axis, every rival) clearly as the paper says;
+- does not hold: some part clearly against it;
+- inconclusive: neither (the differences are not clear, or the claim's
+  condition is not met and so it was not tested).
+
+Pure: rows of experiment.run_jobs in, verdicts out; nothing is flown here.
 """
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass
 
+import numpy as np
+
 from tools.flights.metrics import improvement_percent
+from tools.study.paired import ALPHA, Paired, adjusted, compare, p90_difference
 
 AXES = (("x", "x~"), ("y", "y~"), ("z", "z~"), ("psi_deg", "psi~"))
+TORQUES = (("tau_x", "tau_phi"), ("tau_y", "tau_theta"))   # Fig. 6's claim: the roll and pitch torques
 ROLES = ("ecpd", "amrc", "annc", "grnn")
 P_IMP_TOLERANCE_PP = 20.0
-HOLDS, FAILS, PARTLY = "holds", "does not hold", "holds only"
+HOLDS, FAILS, INCONCLUSIVE = "holds", "does not hold", "inconclusive"
+RULE = ("*holds*: every part of the claim (each axis, each rival) clearly as the paper says; *does not hold*: "
+        "some part clearly against it; *inconclusive*: neither. \"Clearly\": paired by draw (the same draws and "
+        "seeds for every scheme), Wilcoxon's signed-rank test on the per-draw log ratio (a failed run loses its "
+        f"draw), Holm-corrected over every comparison in the table, adjusted p < {ALPHA:g}; effects are the "
+        "geometric mean of the per-draw ratios [95 % interval], then the draws each side wins.")
+_FAILED_FLAGS = ("diverged", "pose_lost", "takeoff_failed", "touched_floor")
 
 
 @dataclass(frozen=True)
@@ -34,115 +57,166 @@ class Family:
 
 @dataclass(frozen=True)
 class Verdict:
-    word: str        # HOLDS, FAILS or PARTLY (then `evidence` says when)
+    word: str        # HOLDS, FAILS or INCONCLUSIVE
     evidence: str
 
     def cell(self) -> str:
         return f"**{self.word}**: {self.evidence}"
 
 
-def _fmt(c) -> str:
-    mean, half, n = c
-    if not math.isfinite(mean):
-        return "failed"
-    return f"{mean:.4f} ± {half:.4f}" if n > 1 else f"{mean:.4f}"
+class Evidence:
+    """Per-draw scores of every (experiment, scheme), and the paired comparisons the claims make of them.
+
+    Collecting: `pair` compares and remembers. `close_family()` then adjusts every remembered comparison
+    (Holm), and from then on `pair` returns the adjusted one; a comparison outside the family is an error
+    (the correction would not cover it)."""
+
+    def __init__(self, rows: list[dict]):
+        groups: dict[tuple[str, str], list[dict]] = {}
+        for row in rows:
+            groups.setdefault((row["experiment"], row["scheme"]), []).append(row)
+        self._rows = {k: sorted(rs, key=lambda r: r["seed"]) for k, rs in groups.items()}
+        self._raw: dict[tuple, Paired] = {}
+        self._adjusted: dict[tuple, Paired] | None = None
+
+    def values(self, exp: str, label: str, key: str) -> np.ndarray:
+        """The scores in draw (seed) order; a failed run (no score) is inf."""
+        return np.array([math.inf if any(r.get(f) for f in _FAILED_FLAGS) else float(r[key])
+                         for r in self._rows[(exp, label)]])
+
+    def draws(self, exp: str, label: str) -> int:
+        return len(self._rows[(exp, label)])
+
+    def failed(self, exp: str, label: str) -> dict[str, int]:
+        rs = self._rows[(exp, label)]
+        return {f: sum(bool(r.get(f)) for r in rs) for f in (*_FAILED_FLAGS, "lost_track")}
+
+    def pair(self, exp: str, a: str, b: str, key: str) -> Paired:
+        k = (exp, a, b, key)
+        if self._adjusted is not None:
+            if k not in self._adjusted:
+                raise KeyError(f"{k}: not among the {len(self._adjusted)} comparisons the correction covers")
+            return self._adjusted[k]
+        if k not in self._raw:
+            sa, sb = (self._rows[(exp, lab)] for lab in (a, b))
+            if [r["seed"] for r in sa] != [r["seed"] for r in sb]:
+                raise ValueError(f"{a} and {b} did not fly the same draws on {exp}: no paired comparison")
+            self._raw[k] = compare(self.values(exp, a, key), self.values(exp, b, key))
+        return self._raw[k]
+
+    def close_family(self) -> int:
+        self._adjusted = adjusted(self._raw)
+        return len(self._adjusted)
 
 
-def _short(label: str) -> str:
-    return label.split(":", 1)[1] if ":" in label else label
+def _vs(ev: Evidence, exp: str, fam: Family, role: str, rival: str, key: str) -> Paired:
+    return ev.pair(exp, fam.labels[role], fam.labels[rival], key)
 
 
-def _sorted(summary, exp: str, fam: Family, key: str) -> list[tuple[str, tuple]]:
-    return sorted(((role, summary[(exp, fam.labels[role])][key]) for role in ROLES),
-                  key=lambda rc: rc[1][0])
+def grnn_best_on_every_axis(ev: Evidence, exp: str, fam: Family) -> Verdict:
+    """GRNN's error is clearly below each of the other three's on x, y, z and psi."""
+    return _grnn_smallest(ev, exp, fam, AXES)
 
 
-def _disjoint(a, b) -> bool:
-    return a[0] + a[1] < b[0] - b[1]
+def grnn_smallest_torques(ev: Evidence, exp: str, fam: Family) -> Verdict:
+    """Fig. 6: the roll and pitch torques GRNN makes the rotors produce (RMS) are clearly below each of the
+    other three's."""
+    return _grnn_smallest(ev, exp, fam, TORQUES)
 
 
-def grnn_best_on_every_axis(summary, exp: str, fam: Family) -> Verdict:
-    """GRNN's mean error is the smallest of the four on x, y, z and psi; 'holds' needs its 95 % interval clear
-    of the runner-up's on every axis."""
-    first, clear, notes = [], [], []
-    for key, name in AXES:
-        order = _sorted(summary, exp, fam, key)
-        (best, bc), (second, sc) = order[0], order[1]
-        if best == "grnn":
-            first.append(name)
-            if _disjoint(bc, sc):
-                clear.append(name)
-            else:
-                notes.append(f"{name} GRNN {_fmt(bc)} vs {second.upper()} {_fmt(sc)} overlap")
+def _grnn_smallest(ev: Evidence, exp: str, fam: Family, keys) -> Verdict:
+    parts, held, against = [], 0, 0
+    for key, name in keys:
+        rivals = [(r, _vs(ev, exp, fam, "grnn", r, key)) for r in ROLES if r != "grnn"]
+        worse = [(r, c) for r, c in rivals if c.verdict() == 1]
+        unclear = [(r, c) for r, c in rivals if c.verdict() == 0]
+        if worse:
+            against += 1
+            parts.append(f"{name} against: " + "; ".join(f"vs {r.upper()} {c.text('GRNN', r.upper())}"
+                                                         for r, c in worse))
+        elif unclear:
+            parts.append(f"{name} not clear: " + "; ".join(f"vs {r.upper()} {c.text('GRNN', r.upper())}"
+                                                           for r, c in unclear))
         else:
-            g = summary[(exp, fam.labels["grnn"])][key]
-            notes.append(f"{name} {best.upper()} {_fmt(bc)} < GRNN {_fmt(g)}")
-    if len(clear) == len(AXES):
-        return Verdict(HOLDS, "GRNN first on every axis, intervals clear of the runner-up")
-    if not first:
-        return Verdict(FAILS, "; ".join(notes))
-    clear_text = "" if clear == first else (f" (clear of the runner-up: {', '.join(clear)})" if clear else
-                                            " (no interval clear of the runner-up)")
-    return Verdict(PARTLY, f"on {', '.join(first)}{clear_text}; " + "; ".join(notes))
+            held += 1
+            parts.append(f"{name} clearly below all three")
+    word = HOLDS if held == len(keys) else FAILS if against else INCONCLUSIVE
+    return Verdict(word, "; ".join(parts))
 
 
-def ecpd_worst_on_position(summary, exp: str, fam: Family) -> Verdict:
-    """ECPD's pos~ (the x/y/z RMS combined) is the largest of the four."""
-    order = _sorted(summary, exp, fam, "pos")
-    text = " < ".join(f"{role.upper()} {_fmt(c)}" for role, c in order)
-    if order[-1][0] != "ecpd":
+def ecpd_worst_on_position(ev: Evidence, exp: str, fam: Family) -> Verdict:
+    """ECPD's pos~ (the x/y/z RMS combined) is clearly above each of the other three's."""
+    rivals = [(r, _vs(ev, exp, fam, "ecpd", r, "pos")) for r in ROLES if r != "ecpd"]
+    text = "; ".join(f"vs {r.upper()} {c.text('ECPD', r.upper())}" for r, c in rivals)
+    if any(c.verdict() == -1 for _, c in rivals):
         return Verdict(FAILS, text)
-    return Verdict(HOLDS if _disjoint(order[-2][1], order[-1][1]) else PARTLY,
-                   text + ("" if _disjoint(order[-2][1], order[-1][1]) else " (last two overlap)"))
+    return Verdict(HOLDS if all(c.verdict() == 1 for _, c in rivals) else INCONCLUSIVE, text)
 
 
-def p_imp_as_printed(summary, exp: str, fam: Family, paper: dict) -> Verdict:
-    """GRNN's P_imp% over ECPD per axis within P_IMP_TOLERANCE_PP of the paper's table."""
-    inside, cells = [], []
+def p_imp_as_printed(ev: Evidence, exp: str, fam: Family, paper: dict) -> Verdict:
+    """GRNN's P_imp% over ECPD per axis, (1 - the paired ratio) x 100 with its 95 % interval, against the
+    paper's table +- P_IMP_TOLERANCE_PP: holds when every axis's interval reaches the tolerance band, does not
+    hold when one lies outside it."""
+    outside, cells = [], []
     for key, name in AXES:
-        sim = improvement_percent(summary[(exp, fam.labels["ecpd"])][key][0],
-                                  summary[(exp, fam.labels["grnn"])][key][0])
+        c = _vs(ev, exp, fam, "grnn", "ecpd", key)
         pap = improvement_percent(paper["ecpd"][key], paper["grnn"][key])
-        ok = abs(sim - pap) <= P_IMP_TOLERANCE_PP
-        inside += [name] if ok else []
-        cells.append(f"{name} {sim:.1f} % (paper {pap:.1f})")
-    word = HOLDS if len(inside) == len(AXES) else FAILS if not inside else PARTLY
-    where = "" if word != PARTLY else f"on {', '.join(inside)}: "
+        if not math.isfinite(c.ratio):
+            outside.append(name)
+            cells.append(f"{name} no draw both flew (paper {pap:.1f})")
+            continue
+        lo, mid, hi = ((1.0 - c.hi) * 100.0, (1.0 - c.ratio) * 100.0, (1.0 - c.lo) * 100.0)
+        if hi < pap - P_IMP_TOLERANCE_PP or lo > pap + P_IMP_TOLERANCE_PP:
+            outside.append(name)
+        cells.append(f"{name} {mid:.1f} % [{lo:.1f}, {hi:.1f}] (paper {pap:.1f})")
+    word = FAILS if outside else HOLDS
+    where = f"outside on {', '.join(outside)}: " if outside else ""
     return Verdict(word, where + "; ".join(cells) + f" (tolerance {P_IMP_TOLERANCE_PP:g} pp)")
 
 
-def adaptation_bounded(summary, exp: str, fam: Family, condition_51: list[bool]) -> Verdict:
+def adaptation_bounded(ev: Evidence, exp: str, fam: Family, condition_51: list[bool]) -> Verdict:
     """Every test draw flown by GRNN without divergence or failsafe (the tracking error and the adaptation
-    stayed bounded), and whether (51), the theorem's condition, holds for that set."""
-    cell = summary[(exp, fam.labels["grnn"])]
-    n = cell["x"][2]
+    stayed bounded), under (51), the proposition's condition: a set that violates it does not test it."""
+    label = fam.labels["grnn"]
+    n, f = ev.draws(exp, label), ev.failed(exp, label)
+    failed = sum(f[k] for k in (*_FAILED_FLAGS, "lost_track"))
     c51 = "holds" if all(condition_51) else "violated on " + ", ".join(
         name.rstrip("~") for (_, name), ok in zip(AXES, condition_51, strict=True) if not ok)
-    text = f"{n - cell['failed']} of {n} draws flown to the end on track; (51) {c51}"
-    if cell["failed"]:
-        return Verdict(FAILS, text + f"; {cell['diverged']} diverged, {cell.get('touched_floor', 0)} came down on "
-                                     f"the floor, {cell['lost_track']} lost the track")
-    return Verdict(HOLDS if all(condition_51) else PARTLY, text + ("" if all(condition_51) else
-                                                                  " (bounded in flight without the condition)"))
+    text = f"{n - failed} of {n} draws flown to the end on track; (51) {c51}"
+    if failed:
+        return Verdict(FAILS, text + f"; {f['diverged']} diverged, {f['touched_floor']} came down on the floor, "
+                                     f"{f['pose_lost']} lost the pose, {f['lost_track']} lost the track")
+    if not all(condition_51):
+        return Verdict(INCONCLUSIVE, text + " (bounded in flight, but the proposition's condition is not met: "
+                                            "not a test of it)")
+    return Verdict(HOLDS, text)
 
 
-def most_robust(summary, exp: str, fam: Family) -> Verdict:
+def most_robust(ev: Evidence, exp: str, fam: Family) -> Verdict:
     """Disturbance rejection across plausible labs: GRNN's 90th percentile of pos~ over the ensemble's draws
-    (mass, centre of mass, gusts, rotor lag, mocap noise and latency, IMU noise) is the smallest."""
-    order = sorted(ROLES, key=lambda r: summary[(exp, fam.labels[r])]["pos_p90"])
-    text = " < ".join(f"{r.upper()} {summary[(exp, fam.labels[r])]['pos_p90']:.4f}" for r in order)
-    return Verdict(HOLDS if order[0] == "grnn" else FAILS, "p90 of pos~ " + text)
+    is clearly below each of the other three's (paired bootstrap intervals of the difference, Bonferroni over
+    the three: each at 1 - ALPHA / 3)."""
+    level = 1.0 - ALPHA / 3.0
+    g = ev.values(exp, fam.labels["grnn"], "pos")
+    cells, below, above = [], 0, 0
+    for r in ROLES:
+        if r == "grnn":
+            continue
+        seed = zlib.crc32(f"{exp} {fam.labels['grnn']} {fam.labels[r]}".encode())
+        d, lo, hi = p90_difference(g, ev.values(exp, fam.labels[r], "pos"), level, seed)
+        below += hi < 0
+        above += lo > 0
+        cells.append(f"GRNN - {r.upper()} {d * 1e3:+.1f} mm [{lo * 1e3:+.1f}, {hi * 1e3:+.1f}]")
+    word = HOLDS if below == 3 else FAILS if above else INCONCLUSIVE
+    return Verdict(word, f"p90 of pos~ (GRNN {np.percentile(np.where(np.isfinite(g), g, np.inf), 90):.4f} m): "
+                         + "; ".join(cells) + f" ({level * 100:.1f} % intervals)")
 
 
-def network_helps(summary, exp: str, grnn_label: str, ablated_label: str) -> Verdict:
-    """GRNN against the same law with its network off (its PD part alone): the improvement per axis."""
-    cells, better = [], []
-    for key, name in AXES:
-        on, off = summary[(exp, grnn_label)][key], summary[(exp, ablated_label)][key]
-        p = improvement_percent(off[0], on[0])
-        cells.append(f"{name} {p:+.1f} %")
-        better += [name] if _disjoint(on, off) else []
-    pos = improvement_percent(summary[(exp, ablated_label)]["pos"][0], summary[(exp, grnn_label)]["pos"][0])
-    word = HOLDS if pos > 0 and "x~" in better and "y~" in better else FAILS if pos <= 0 else PARTLY
-    return Verdict(word, f"pos~ {pos:+.1f} % ({'; '.join(cells)}; interval clear of the PD's on "
-                         f"{', '.join(better) or 'no axis'})")
+def network_helps(ev: Evidence, exp: str, grnn_label: str, ablated_label: str) -> Verdict:
+    """GRNN against the same law with its network off (its PD part alone): pos~ clearly better with it."""
+    pos = ev.pair(exp, grnn_label, ablated_label, "pos")
+    cells = [f"{name} {(1.0 - ev.pair(exp, grnn_label, ablated_label, key).ratio) * 100.0:+.1f} %"
+             + (" (clear)" if ev.pair(exp, grnn_label, ablated_label, key).clear else "")
+             for key, name in AXES]
+    word = {-1: HOLDS, 1: FAILS, 0: INCONCLUSIVE}[pos.verdict()]
+    return Verdict(word, f"pos~ {pos.text('on', 'off')} (improvement per axis: {'; '.join(cells)})")

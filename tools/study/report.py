@@ -19,6 +19,7 @@ from the paper, every figure in them read from the files or measured here.
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import sys
 from pathlib import Path
@@ -55,7 +56,7 @@ def _cell(c) -> str:
     return f"{mean:.4f} ± {half:.4f}" if n > 1 else f"{mean:.4f}"
 
 
-def table(summary, schemes, exp: str) -> list[str]:
+def table(summary, schemes, exp: str, rows: list[dict]) -> list[str]:
     paper = paper_results()[exp]
     laws = [s.law for s in schemes]
     paper_cols = [law for law in ("ecpd", "amrc", "annc", "grnn") if law in laws]
@@ -84,12 +85,28 @@ def table(summary, schemes, exp: str) -> list[str]:
             pap = improvement_percent(paper["ecpd"][key], paper[s.law][key])
             cells.append(f"{sim:.1f} ({pap:.1f})")
         lines.append(f"| `{s.gain_set}` | " + " | ".join(cells) + " |")
-    order, separate = ranking(summary, [s for s in schemes if math.isfinite(summary[(exp, s.label)]["pos"][0])],
-                              exp)
+    order, _ = ranking(summary, [s for s in schemes if math.isfinite(summary[(exp, s.label)]["pos"][0])], exp)
     lines.append("")
-    lines.append("Ranking by pos~ (best first): " + " < ".join(f"`{s.gain_set}`" for s in order)
-                 + (" - neighbouring 95 % intervals disjoint." if separate else " - some 95 % intervals overlap."))
+    lines.append("Ranking by pos~ (best first; each neighbour against the next, paired by seed, Holm over the "
+                 "neighbours): " + neighbours_text(rows, exp, order) + ".")
     return lines
+
+
+def neighbours_text(rows: list[dict], exp: str, order: list) -> str:
+    """`a` < `b` (clear) or ~ (not clear), from paired comparisons of each scheme with the next one."""
+    from tools.study import claims
+
+    ev = claims.Evidence(rows)
+    pairs = list(itertools.pairwise(order))
+    for a, b in pairs:
+        ev.pair(exp, a.label, b.label, "pos")
+    ev.close_family()
+    text = f"`{order[0].gain_set}`" if order else ""
+    for a, b in pairs:
+        c = ev.pair(exp, a.label, b.label, "pos")
+        text += (f" < `{b.gain_set}`" if c.verdict() == -1 else f" ~ `{b.gain_set}`") + \
+            f" ({c.a_wins}:{c.b_wins} draws, p_Holm {c.p_adjusted:.2g})"
+    return text
 
 
 def grnn_p_imp_check(summary, schemes, exp: str) -> list[str]:
@@ -199,15 +216,26 @@ def robustness_lines(scenario: str, map_seeds: int, probe_seeds: int, figs: Path
              f"`python -m tools.study.sweep --x {map_x} --y {map_y} --seeds {map_seeds}` inside this report.", "",
              "| scheme | experiment | latency: RMS doubles | latency: diverges | latency: failsafe | "
              "loss: RMS doubles | loss: diverges | loss: failsafe |", "|---|---|---|---|---|---|---|---|"]
+    doubles = {}
     for exp in exps:
         for g in schemes:
             pos, unstable, failsafe = summarize(rows, g, exp, xkey, xs, ykey, ys)
             lat = thresholds(xs, pos[0], unstable[0], failsafe[0])
             loss = thresholds(ys, pos[:, 0], unstable[:, 0], failsafe[:, 0])
+            doubles[(g, exp)] = lat[0]
             lines.append(f"| `{g}` | {exp} | " + " | ".join(ms(v) for v in lat) + " | "
                          + " | ".join(pct(v) for v in loss) + " |")
-    lines += ["", "A loop that loses stability here does not diverge: the tilt clamp and |u| <= 1 hold it in a "
-              "bounded limit cycle, so the trajectories' RMS grows steeply instead. Where stability is lost is "
+    grnn = [g for g in schemes if scheme_of(g).law == "grnn"]
+    others = [g for g in schemes if g not in grnn]
+    for exp in exps:   # the sentence the table's first column says, read from it
+        theirs = [doubles[(g, exp)] for g in others]
+        lines += ["", f"On the {exp}, " + ", ".join(f"`{g}`'s RMS doubles at {ms(doubles[(g, exp)])}" for g in grnn)
+                  + f" of added latency, the others' at {ms(min(theirs))} to {ms(max(theirs))}: "
+                  + ("GRNN's lead is the first to go as the mocap slows." if all(
+                      doubles[(g, exp)] < min(theirs) for g in grnn) else "GRNN is not the first to lose it.")]
+    lines += ["", "A loop that loses stability here need not diverge: the tilt clamp and |u| <= 1 often hold it in "
+              "a bounded limit cycle, so the trajectories' RMS grows steeply first (the table shows the latency at "
+              "which each also diverged, where it did). Where stability is lost is "
               "measured by the kick probe (tools.study.kick_probe: hover under the scenario with its random parts "
               f"off, a push of {kick_probe.KICK['impulse.force_n'][0]:g} N x {kick_probe.KICK['impulse.duration_s']:g} s "
               f"on x and y at {kick_probe.KICK_TIME_S:g} s; unstable when the error's RMS over "
@@ -255,36 +283,50 @@ def claim_lines(ensemble_name: str, draws: int, workers) -> list[str]:
             for name, sets in FAMILIES]
     c51 = {sets["grnn"]: condition_51(load_gains(sets["grnn"])) for _, _, sets in fams}
 
+    ev = claims.Evidence(rows)
+
     def row(claim: str, fam_name: str, sets: dict, fn) -> str:
         cells = [fn(exp).cell() for exp in EXPERIMENTS]
         gains = ", ".join(f"`{sets[r]}`" for r in claims.ROLES)
         return f"| {claim} | {fam_name}: {gains} | " + " | ".join(cells) + " |"
 
+    off = schemes["network_off"]
+
+    def claim_rows() -> list[str]:
+        out = []
+        for name, fam, sets in fams[:4]:
+            out.append(row("GRNN has the smallest x~, y~, z~, psi~ of the four (Section 5)", name, sets,
+                           lambda e, f=fam: claims.grnn_best_on_every_axis(ev, e, f)))
+        for name, fam, sets in fams[:4]:
+            out.append(row("GRNN's roll and pitch torques are the smallest of the four (Fig. 6)", name, sets,
+                           lambda e, f=fam: claims.grnn_smallest_torques(ev, e, f)))
+        for name, fam, sets in fams[:4]:
+            out.append(row("ECPD has the largest position error (Tables 1-2)", name, sets,
+                           lambda e, f=fam: claims.ecpd_worst_on_position(ev, e, f)))
+        for name, fam, sets in (fams[1], fams[2], fams[4]):
+            out.append(row("GRNN improves on ECPD by the P_imp% of Tables 1-2", name, sets,
+                           lambda e, f=fam: claims.p_imp_as_printed(ev, e, f, paper[e])))
+        for name, fam, sets in (fams[0], fams[1], fams[2]):
+            out.append(row("the adaptation stays bounded (Proposition 1, under (51))", name, sets,
+                           lambda e, f=fam, s=sets: claims.adaptation_bounded(ev, e, f, c51[s["grnn"]])))
+        for name, fam, sets in fams[1:4]:
+            out.append(row("GRNN provides effective disturbance rejection (Section 1); read here as: the lowest "
+                           "p90 of pos~ over plausible labs", name,
+                           sets, lambda e, f=fam: claims.most_robust(ev, e, f)))
+        out.append(f"| the network is what improves on a PD (Section 3) | `{ABLATED}` against itself with the "
+                   f"network off (b3 = b4 = b5 = 0, Phi^(0) = 0) | "
+                   + " | ".join(claims.network_helps(ev, e, schemes[ABLATED].label, off.label).cell()
+                                for e in EXPERIMENTS) + " |")
+        return out
+
+    claim_rows()                      # once to collect the family of comparisons the table makes ...
+    family = ev.close_family()        # ... corrected together (Holm) ...
     lines = [f"Each claim of the paper measured on {draws} test draws of the plant ensemble `{ensemble.name}` "
              f"({ensemble.description.rstrip('.')}; sitl/ensembles; the tuning rule never flew them), both experiments, "
-             "RMS over 10-35 s, mean ± 95 % interval over the draws. Verdicts are computed (tools.study.claims): "
-             "*holds*, *does not hold*, or *holds only* where the evidence says.", "",
+             f"RMS over 10-35 s. Verdicts are computed (tools.study.claims) from {family} paired comparisons. "
+             + claims.RULE, "",
              "| claim (the paper's) | gain sets | Exp. 1, lemniscate | Exp. 2, circle |", "|---|---|---|---|"]
-    for name, fam, sets in fams[:4]:
-        lines.append(row("GRNN has the smallest x~, y~, z~, psi~ of the four (Section 5)", name, sets,
-                         lambda e, f=fam: claims.grnn_best_on_every_axis(sm, e, f)))
-    for name, fam, sets in fams[:4]:
-        lines.append(row("ECPD has the largest position error (Tables 1-2)", name, sets,
-                         lambda e, f=fam: claims.ecpd_worst_on_position(sm, e, f)))
-    for name, fam, sets in (fams[1], fams[2], fams[4]):
-        lines.append(row("GRNN improves on ECPD by the P_imp% of Tables 1-2", name, sets,
-                         lambda e, f=fam: claims.p_imp_as_printed(sm, e, f, paper[e])))
-    for name, fam, sets in (fams[0], fams[1], fams[2]):
-        lines.append(row("the adaptation stays bounded (Proposition 1, under (51))", name, sets,
-                         lambda e, f=fam, s=sets: claims.adaptation_bounded(sm, e, f, c51[s["grnn"]])))
-    for name, fam, sets in fams[1:4]:
-        lines.append(row("GRNN rejects disturbances best (Section 1, 5): lowest p90 over plausible labs", name,
-                         sets, lambda e, f=fam: claims.most_robust(sm, e, f)))
-    off = schemes["network_off"]
-    lines.append(f"| the network is what improves on a PD (Section 3) | `{ABLATED}` against itself with the "
-                 f"network off (b3 = b4 = b5 = 0, Phi^(0) = 0) | "
-                 + " | ".join(claims.network_helps(sm, e, schemes[ABLATED].label, off.label).cell()
-                              for e in EXPERIMENTS) + " |")
+    lines += claim_rows()             # ... and the verdicts read the corrected ones
     lines += ["", f"Rankings by pos~ on the same {draws} test draws (mean ± 95 % interval; p90 in brackets):", ""]
     for name, fam, sets in fams[:4]:
         for exp in EXPERIMENTS:
@@ -409,7 +451,7 @@ def main(argv=None) -> int:
             md += rule_lines() + [""]
         for exp in EXPERIMENTS:
             md += [f"### Experiment {'1, lemniscate' if exp == 'lemniscate' else '2, circle'}", ""]
-            md += table(summary, schemes, exp)
+            md += table(summary, schemes, exp, rows)
             if "grnn_stable" in sets:
                 md += ["", "GRNN (`grnn_stable`) P_imp% against the paper's: "
                        + "; ".join(grnn_p_imp_check(summary, schemes, exp)) + "."]
@@ -453,8 +495,12 @@ def departure_lines(scenario_name: str, printed_summary: dict, printed_schemes: 
     from sitl.scenario import load_scenario
     from sitl.vehicle_profile import load_profile
 
+    from sitl.ensemble import load_ensemble
+
     sc, profile = load_scenario(scenario_name), load_profile("qball2")
     plant, embedded = sc.plant(profile), profile.values["embedded"]
+    mass = next(r for r in load_ensemble("lab").ranges if r.keys == ("plant.mass_scale",))
+    mass_range = (mass.low, mass.high)
     paper_g, stable_g = load_gains("grnn_paper"), load_gains("grnn_stable")
     fails = [name.split("~")[0] for (_, name), ok in zip(AXES, condition_51(paper_g), strict=True) if not ok]
     m = sc.mocap
@@ -485,7 +531,10 @@ def departure_lines(scenario_name: str, printed_summary: dict, printed_schemes: 
         f"reason) under the `{scenario_name}` scenario: plant mass {plant.mass_kg:.3f} kg against the "
         f"firmware's {embedded['mass_kg']:g} kg, a centre-of-mass torque of {sc.values['bias']['torque_nm']} "
         f"N m, {m['rate_hz']:g} Hz mocap with {m['latency_s'] * 1e3:g} ms latency and "
-        f"{m['position_noise_m'] * 1e3:g} mm noise. The real vehicle's unmodelled effects (vibration, battery "
+        f"{m['position_noise_m'] * 1e3:g} mm noise. The mass scale {sc.values['plant']['mass_scale']:g} is an "
+        "assumption, not a measurement: the paper gives the firmware's mass only, and markers, cage repairs and a "
+        "fresh battery plausibly add a few per cent (the file says so; the ensemble's draws span "
+        f"{mass_range[0]:g} to {mass_range[1]:g}). The real vehicle's unmodelled effects (vibration, battery "
         "sag, ground effect, propeller wear) are absent. Simulated pos~ over the paper's, printed gain sets, "
         "the seeds above: " + "; ".join(ratio_lines) + f"; ECPD's x and y over the paper's: {ecpd_xy}.",
         "- **Who closes the attitude loop**: AMRC and ANNC close their own on the simulated IMU "
