@@ -148,3 +148,23 @@ def test_a_vehicle_too_heavy_for_its_climb_loop_is_refused_before_it_flies():
     with pytest.raises(FlightRefusedBeforeArming, match=r"weighs 28\.\d N, above the 23\.7 N of the climb loop"):
         fly(FlightSetup(profile, heavy, "ecpd_paper", by_name("lemniscate"), duration_s=5.0))
     fly(FlightSetup(profile, heavy, "annc_rule", by_name("hover"), duration_s=2.0))   # flown: 48 N of rotors
+
+
+@pytest.mark.parametrize("gains", ["grnn_rule", "annc_embedded_rule", "ecpd_rule"])
+def test_the_log_carries_the_norm_of_what_the_law_adapts(gains):
+    """adapted_norm: GRNN's |Phi|_F and ANNC's |W|_F as the law's own memory ends the flight; ECPD adapts
+    nothing. adaptation_growth reads it over the trajectory."""
+    from tools.flights.batch_flight import COL
+    from tools.flights.metrics import adaptation_growth
+
+    r = fly(FlightSetup(load_profile("qball2"), load_scenario("lab"), gains, by_name("lemniscate"), duration_s=12.0))
+    norm = r.log[:, COL["adapted_norm"]]
+    mem = r.law.memory
+    final = (float(np.linalg.norm(mem.phi)) if gains.startswith("grnn") else
+             float(np.linalg.norm(mem.w)) if gains.startswith("annc") else 0.0)
+    assert np.all(np.isfinite(norm)) and norm[-1] == pytest.approx(final, rel=1e-3, abs=1e-9)
+    peak, growth = adaptation_growth(r)
+    assert peak == pytest.approx(norm[r.log[:, COL["t"]] >= 0].max())
+    assert (growth == 0.0) if gains == "ecpd_rule" else math.isfinite(growth)
+    if gains.startswith("annc"):
+        assert norm[0] == 0.0 and peak > 0.0     # its weights start at zero and adapt

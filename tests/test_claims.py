@@ -23,7 +23,8 @@ def _rows(scale: dict | None = None, failed: dict | None = None, noise: float = 
     for role in (*claims.ROLES, "off"):
         for i in range(DRAWS):
             row = {"experiment": "lemniscate", "scheme": role.upper(), "seed": 100 + i, "diverged": False,
-                   "pose_lost": False, "takeoff_failed": False, "touched_floor": False, "lost_track": False}
+                   "pose_lost": False, "takeoff_failed": False, "touched_floor": False, "lost_track": False,
+                   "adapted_norm_peak": 2.0, "adapted_norm_growth": -0.01}
             for k in KEYS:
                 row[k] = float(base[k][i] * (scale or {}).get(role, {}).get(k, 1.0) * math.exp(rng.normal(0, noise)))
             if i < (failed or {}).get(role, 0):
@@ -85,6 +86,12 @@ def test_a_failed_draw_or_a_violated_condition_51_changes_the_bounded_adaptation
     assert v.word == INCONCLUSIVE and "not a test of it" in v.evidence
     v = _verdict(_rows(failed={"grnn": 3}), lambda ev: claims.adaptation_bounded(ev, "lemniscate", FAM, [True] * 4))
     assert v.word == FAILS and "17 of 20" in v.evidence and "3 diverged" in v.evidence
+    climbing = _rows()
+    for r in climbing[60:62]:        # two of GRNN's draws: the norm 20 % above the rest in the last third
+        assert r["scheme"] == "GRNN"
+        r["adapted_norm_growth"] = 0.2
+    v = _verdict(climbing, lambda ev: claims.adaptation_bounded(ev, "lemniscate", FAM, [True] * 4))
+    assert v.word == INCONCLUSIVE and "on 2 of 20 draws the norm was still growing" in v.evidence and "+20.0 %" in v.evidence
 
 
 def test_robustness_needs_a_p90_clearly_below_every_rival_and_a_failed_rival_counts_as_worst():

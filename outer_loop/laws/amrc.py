@@ -188,4 +188,10 @@ def linearize(values: dict) -> Linearization:
     return Linearization(axes, tuple(attitude))
 
 
-SPEC = LawSpec("amrc", amrc_step, GAINS, new_memory, DIRECT, "amrc_paper", linearize)
+@njit(cache=True)
+def adapted_norm(mem) -> float:
+    """|(m_hat, chi_hat)|: the mass and the attitude parameters it estimates."""
+    return np.sqrt(mem.m_hat[0] ** 2 + np.sum(mem.chi_hat * mem.chi_hat))
+
+
+SPEC = LawSpec("amrc", amrc_step, GAINS, new_memory, DIRECT, "amrc_paper", linearize, adapted_norm)

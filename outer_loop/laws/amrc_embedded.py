@@ -71,5 +71,11 @@ def linearize(values: dict) -> Linearization:
                           for i, axis in enumerate(AXES)})
 
 
+@njit(cache=True)
+def adapted_norm(mem) -> float:
+    """|m_hat|: the mass it estimates."""
+    return abs(mem.m_hat[0])
+
+
 SPEC = LawSpec("amrc_embedded", amrc_embedded_step, GAINS, new_memory, NORMALIZED, "amrc_embedded_paper",
-               linearize)
+               linearize, adapted_norm)

@@ -211,4 +211,10 @@ def linearize(values: dict) -> Linearization:
     return Linearization(axes, tuple(attitude))
 
 
-SPEC = LawSpec("annc", annc_step, GAINS, new_memory, DIRECT, "annc_paper", linearize)
+@njit(cache=True)
+def adapted_norm(mem) -> float:
+    """|W_hat|_F, the network's weights."""
+    return np.sqrt(np.sum(mem.w * mem.w))
+
+
+SPEC = LawSpec("annc", annc_step, GAINS, new_memory, DIRECT, "annc_paper", linearize, adapted_norm)

@@ -67,5 +67,11 @@ def linearize(values: dict) -> Linearization:
     return Linearization(axes)
 
 
+@njit(cache=True)
+def adapted_norm(mem) -> float:
+    """|W_hat|_F, the network's weights."""
+    return np.sqrt(np.sum(mem.w * mem.w))
+
+
 SPEC = LawSpec("annc_embedded", annc_embedded_step, GAINS, new_memory, NORMALIZED, "annc_embedded_paper",
-               linearize)
+               linearize, adapted_norm)

@@ -56,3 +56,9 @@ def inputs_finite(state, ref):
         if not math.isfinite(ref[i]):
             return False
     return True
+
+
+@njit(cache=True)
+def no_adaptation(mem) -> float:
+    """adapted_norm of a law that adapts nothing."""
+    return 0.0

@@ -113,6 +113,9 @@ class LawSpec:
     command_kind: int                # common.NORMALIZED (u) or common.DIRECT (F, tau)
     default_gains: str               # the gain set flown when none is named (the paper's vehicle)
     linearization: Callable[[dict], Linearization]   # from the gain file's values (tools.study.stability)
+    # compiled: memory -> the Frobenius norm of what the law adapts (its weights, its estimates; 0 for a fixed law),
+    # logged by the batch flight so Proposition 1's boundedness can be checked flight by flight
+    adapted_norm: Callable
 
 
 def mass_inside_bounds(v: dict, where: str) -> None:

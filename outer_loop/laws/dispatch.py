@@ -43,14 +43,20 @@ def law_step(law_id, gains, memories, state, ref, dt, out):
     return LAWS[ORDER[law_id]].kernel(gains[law_id], memories[law_id], state, ref, dt, out)
 
 
-def _chain(kernels):
+def adapted_norm(law_id, memories) -> float:
+    """The flown law's adapted_norm (outer_loop.laws.contract), pure-Python form."""
+    return float(LAWS[ORDER[law_id]].adapted_norm(memories[law_id]))
+
+
+def _chain(kernels, args: str = "gains, memories, state, ref, dt, out",
+           call: str = "gains[{i}], memories[{i}], state, ref, dt, out", otherwise: str = "False"):
     """impl(law_id, ...): `if law_id == i: return kernel_i(gains[i], memories[i], ...)` for every law. A tuple
     of records of different types is indexed by constants only, hence the generated branches."""
-    lines = ["def impl(law_id, gains, memories, state, ref, dt, out):"]
+    lines = [f"def impl(law_id, {args}):"]
     for i in range(len(kernels)):
         lines += [f"    if law_id == {i}:",
-                  f"        return kernel_{i}(gains[{i}], memories[{i}], state, ref, dt, out)"]
-    lines.append("    return False")
+                  f"        return kernel_{i}({call.format(i=i)})"]
+    lines.append(f"    return {otherwise}")
     namespace = {f"kernel_{i}": k for i, k in enumerate(kernels)}
     exec("\n".join(lines), namespace)   # noqa: S102 (our own text, built from the registry above)
     return namespace["impl"]
@@ -61,3 +67,10 @@ def _law_step(law_id, gains, memories, state, ref, dt, out):
     if not (isinstance(law_id, types.Integer) and isinstance(gains, types.BaseTuple) and len(gains) == len(ORDER)):
         return None
     return _chain([LAWS[name].kernel for name in ORDER])
+
+
+@overload(adapted_norm)
+def _adapted_norm(law_id, memories):
+    if not (isinstance(law_id, types.Integer) and isinstance(memories, types.BaseTuple) and len(memories) == len(ORDER)):
+        return None
+    return _chain([LAWS[name].adapted_norm for name in ORDER], "memories", "memories[{i}]", "0.0")

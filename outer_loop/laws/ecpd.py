@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 from bridge.config import Num
-from outer_loop.laws.common import NORMALIZED, normalized_command, tracking_errors, inputs_finite
+from outer_loop.laws.common import NORMALIZED, no_adaptation, normalized_command, tracking_errors, inputs_finite
 from outer_loop.laws.contract import AXES, AxisModel, Gain, GainDeclaration, LawSpec, Linearization
 
 GAINS = GainDeclaration("ecpd", "EcpdGains", __name__, [
@@ -47,4 +47,4 @@ def ecpd_step(gains, mem, state, ref, dt, out):
     return normalized_command(state[3], gains.k_u, v, out)
 
 
-SPEC = LawSpec("ecpd", ecpd_step, GAINS, new_memory, NORMALIZED, "ecpd_paper", linearize)
+SPEC = LawSpec("ecpd", ecpd_step, GAINS, new_memory, NORMALIZED, "ecpd_paper", linearize, no_adaptation)

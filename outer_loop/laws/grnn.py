@@ -208,4 +208,10 @@ def grnn_step(gains, mem, state, ref, dt, out):
     return True
 
 
-SPEC = LawSpec("grnn", grnn_step, GAINS, memory_from_values, NORMALIZED, "grnn_stable", linearize)
+@njit(cache=True)
+def adapted_norm(mem) -> float:
+    """|Phi_hat|_F, the output weights Proposition 1 bounds."""
+    return np.sqrt(np.sum(mem.phi * mem.phi))
+
+
+SPEC = LawSpec("grnn", grnn_step, GAINS, memory_from_values, NORMALIZED, "grnn_stable", linearize, adapted_norm)

@@ -64,7 +64,7 @@ from outer_loop.flight_plan import HOLD_S, TAKEOFF_TIMEOUT_S, new_plan, plan_sta
     trajectory_time
 from outer_loop.laws import Law
 from outer_loop.laws.common import DIRECT as DIRECT_KIND, NORMALIZED, STATE_SIZE
-from outer_loop.laws.dispatch import slots
+from outer_loop.laws.dispatch import adapted_norm, slots
 from outer_loop.references import Reference
 from sitl.guided_target import GS_SIZE, NO_VERTICAL, armed_step, guided_hold, guided_set, setpoint_timed_out
 from sitl.lift_limit import vehicle_too_heavy
@@ -89,6 +89,7 @@ LOG_COLUMNS = (
     "x_hat", "y_hat", "z_hat", "psi_hat",  # the estimator's output
     "t_sim",                              # simulation time [s] (t is the trajectory's own)
     "phase",                              # the outer loop's (outer_loop.cycle's numbers; WAIT before the plan)
+    "adapted_norm",                       # the law's adapted parameters' norm (outer_loop.laws.contract; 0: none)
 )
 COL = {name: i for i, name in enumerate(LOG_COLUMNS)}
 
@@ -261,6 +262,7 @@ def _fly(law_id, law_gains, law_mem, command_kind,
                 row[19 + k] = est[k]
             row[23] = t
             row[24] = phase
+            row[25] = adapted_norm(law_id, law_mem)
 
         # The scenario's events count from the trajectory's zero (as sitl times them from the plan's), or
         # from the simulation's (event_clock = "simulation").

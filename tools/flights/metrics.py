@@ -58,6 +58,31 @@ def tracking_rms(result: FlightResult, window: tuple[float, float] = WINDOW_S) -
     return out
 
 
+ADAPTATION_GROWTH_MAX = 0.05   # "not growing at the end": the last third's peak within 5 % of the rest's
+
+
+def adaptation_growth(result: FlightResult) -> tuple[float, float]:
+    """(peak, growth) of the law's adapted-parameter norm over the trajectory (log column adapted_norm): the
+    largest norm flown, and how much the peak of the trajectory's last third exceeds that of its first two
+    thirds (relative; inf if the norm went non-finite). A finite flight cannot prove Proposition 1's
+    boundedness; a norm still climbing at the end is what would contradict it."""
+    t = result.log[:, COL["t"]]
+    n = result.log[:, COL["adapted_norm"]]
+    on = t >= 0.0
+    if not on.any():
+        return math.nan, math.nan
+    t, n = t[on], n[on]
+    if not np.all(np.isfinite(n)):
+        return math.inf, math.inf
+    split = t[0] + 2.0 * (t[-1] - t[0]) / 3.0
+    early, late = n[t < split], n[t >= split]
+    if not len(early) or not len(late):
+        return float(n.max()), math.nan
+    peak_early = float(early.max())
+    growth = float(late.max()) / peak_early - 1.0 if peak_early > 0 else (0.0 if late.max() == 0 else math.inf)
+    return float(n.max()), growth
+
+
 def position_error_rms(scores: dict[str, float]) -> float:
     """RMS of the 3-D position error vector [m]: sqrt(x~^2 + y~^2 + z~^2) of the per-axis RMS."""
     return math.sqrt(scores["x"] ** 2 + scores["y"] ** 2 + scores["z"] ** 2)

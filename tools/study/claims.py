@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tools.flights.metrics import improvement_percent
+from tools.flights.metrics import ADAPTATION_GROWTH_MAX, improvement_percent
 from tools.study.paired import ALPHA, Paired, adjusted, compare, p90_difference
 
 AXES = (("x", "x~"), ("y", "y~"), ("z", "z~"), ("psi_deg", "psi~"))
@@ -83,6 +83,10 @@ class Evidence:
         """The scores in draw (seed) order; a failed run (no score) is inf."""
         return np.array([math.inf if any(r.get(f) for f in _FAILED_FLAGS) else float(r[key])
                          for r in self._rows[(exp, label)]])
+
+    def column(self, exp: str, label: str, key: str) -> np.ndarray:
+        """A row field as flown, in draw order (no failure substituted)."""
+        return np.array([float(r.get(key, math.nan)) for r in self._rows[(exp, label)]])
 
     def draws(self, exp: str, label: str) -> int:
         return len(self._rows[(exp, label)])
@@ -175,17 +179,28 @@ def p_imp_as_printed(ev: Evidence, exp: str, fam: Family, paper: dict) -> Verdic
 
 
 def adaptation_bounded(ev: Evidence, exp: str, fam: Family, condition_51: list[bool]) -> Verdict:
-    """Every test draw flown by GRNN without divergence or failsafe (the tracking error and the adaptation
-    stayed bounded), under (51), the proposition's condition: a set that violates it does not test it."""
+    """Proposition 1 under (51): on every test draw GRNN flew to the end on track and its weights' norm
+    (logged each flight) stayed finite and stopped growing (the peak of the trajectory's last third within
+    ADAPTATION_GROWTH_MAX of the first two thirds'). A failed flight contradicts it; a norm still climbing at the
+    end, or a set that violates (51), leaves it untested."""
     label = fam.labels["grnn"]
     n, f = ev.draws(exp, label), ev.failed(exp, label)
     failed = sum(f[k] for k in (*_FAILED_FLAGS, "lost_track"))
     c51 = "holds" if all(condition_51) else "violated on " + ", ".join(
         name.rstrip("~") for (_, name), ok in zip(AXES, condition_51, strict=True) if not ok)
-    text = f"{n - failed} of {n} draws flown to the end on track; (51) {c51}"
+    peak, growth = ev.column(exp, label, "adapted_norm_peak"), ev.column(exp, label, "adapted_norm_growth")
+    flown = np.isfinite(growth)
+    climbing = int(np.sum(~flown | (growth > ADAPTATION_GROWTH_MAX)))
+    norms = (f"the norm of Phi peaks at {np.nanmax(np.where(np.isfinite(peak), peak, np.nan)):.3g}, its last "
+             f"third's peak against the rest's {np.min(growth[flown]) * 100:+.1f} to "
+             f"{np.max(growth[flown]) * 100:+.1f} %" if flown.any() else "the norm of Phi not finite on any draw")
+    text = f"{n - failed} of {n} draws flown to the end on track; {norms}; (51) {c51}"
     if failed:
         return Verdict(FAILS, text + f"; {f['diverged']} diverged, {f['touched_floor']} came down on the floor, "
                                      f"{f['pose_lost']} lost the pose, {f['lost_track']} lost the track")
+    if climbing:
+        return Verdict(INCONCLUSIVE, text + f" (on {climbing} of {n} draws the norm was still growing at the end, "
+                                            f"beyond {ADAPTATION_GROWTH_MAX * 100:g} %)")
     if not all(condition_51):
         return Verdict(INCONCLUSIVE, text + " (bounded in flight, but the proposition's condition is not met: "
                                             "not a test of it)")

@@ -32,7 +32,7 @@ from sitl.ensemble import SPLITS, load_ensemble
 from sitl.scenario import Scenario, load_scenario
 from sitl.vehicle_profile import load_profile
 from tools.flights.batch_flight import FlightSetup, fly
-from tools.flights.metrics import (LOST_TRACK_POS_RMS_M, improvement_percent, lost_track, mean_ci95, position_error_rms,
+from tools.flights.metrics import (LOST_TRACK_POS_RMS_M, adaptation_growth, improvement_percent, lost_track, mean_ci95, position_error_rms,
                            tracking_rms)
 
 PAPER_FILE = Path(__file__).parent / "paper_results.toml"
@@ -72,7 +72,9 @@ def _fly_one(job) -> dict:
     r = fly(FlightSetup(profile, scenario, s.gains, by_name(exp), seed=seed, **setup_kw))
     rms = tracking_rms(r)
     pos = position_error_rms(rms)
+    norm_peak, norm_growth = adaptation_growth(r)
     return {"experiment": exp, "scheme": s.label, "law": s.law, "gain_set": s.gain_set,
+            "adapted_norm_peak": norm_peak, "adapted_norm_growth": norm_growth,
             "gains_file": s.gains, "scenario": scenario.name, "seed": seed,
             "diverged": r.diverged, "pose_lost": r.pose_lost, "takeoff_failed": r.takeoff_failed,
             "lost_track": lost_track(pos), "touched_floor": r.touched_floor, "flown_s": (r.steps - 1) / profile.rate_hz,
