@@ -3,6 +3,7 @@ split only, feasibility by delay margin then flights, and a cache a stopped run 
 from __future__ import annotations
 
 import copy
+import itertools
 import json
 import math
 
@@ -85,7 +86,7 @@ def test_every_shipped_rule_set_is_the_point_its_source_names():
 
     rule = load_rule()
     shipped = sorted(GAINS_DIR.glob("*_rule.toml"))
-    assert {p.stem for p in shipped} == {f"{s}_rule" for s in LAWS}
+    assert {p.stem for p in shipped} == {f"{s}_rule" for s in rule if s != "rule"}   # every law's, and grnn_51
     for path in shipped:
         values = load_toml(path)
         m = re.search(r"the point u = (\[[^]]*\]) of its box \(tools\.study\.tune_rule\.gains_at\(rule, '(\w+)', u\)\)",
@@ -154,3 +155,17 @@ def test_each_start_gets_its_own_compass_search_and_the_same_budget(monkeypatch)
             moved = np.abs(np.array(e["u"]) - np.array(start["u"]))
             assert np.count_nonzero(moved) == 1 and moved.max() <= REFINE_STEP + 1e-12
     assert min(e["objective"] for e in out[9:]) < sampled[0]["objective"]   # the searches found better
+
+
+def test_a_section_that_requires_condition_51_refuses_a_set_that_violates_it_before_flying():
+    """[grnn_51] (Proposition 1's test): (51) is feasibility; its box lies inside (51) everywhere."""
+    from outer_loop.laws.grnn import condition_51
+
+    rule = load_rule()
+    head = rule["rule"] | {"requires": rule["grnn_51"]["requires"]}
+    base = load_toml(gains_path(rule["grnn_51"]["base"]))
+    assert not all(condition_51(base))
+    e = evaluate(("grnn_51", base, head, "qball2"))
+    assert not e["feasible"] and e["why"] == "(51) violated" and e["flights"] == 0
+    corners = [np.array(c, dtype=float) for c in itertools.product((0.0, 1.0), repeat=len(rule["grnn_51"]["space"]))]
+    assert all(all(condition_51(gains_at(rule, "grnn_51", u))) for u in corners)

@@ -44,6 +44,7 @@ FAMILIES = (
                                            "grnn": "grnn_rule"}),
 )
 ABLATED = "grnn_rule"      # flown again with its network off: its PD part alone
+PROPOSITION_1 = "grnn_51_rule"   # the rule's GRNN under (51) (tuning.toml [grnn_51]): Proposition 1 as stated
 EXPERIMENTS = ("lemniscate", "circle")
 AXES = (("x", "x~ [m]"), ("y", "y~ [m]"), ("z", "z~ [m]"), ("psi_deg", "psi~ [deg]"))
 P_IMP_TOLERANCE_PP = 20.0
@@ -272,7 +273,7 @@ def claim_lines(ensemble_name: str, draws: int, workers) -> list[str]:
     from tools.study.experiment import ensemble_jobs
 
     ensemble = load_ensemble(ensemble_name)
-    names = sorted({g for _, sets in FAMILIES for g in sets.values()})
+    names = sorted({g for _, sets in FAMILIES for g in sets.values()} | {PROPOSITION_1})
     schemes = {g: scheme_of(g) for g in names} | {"network_off": network_off(ABLATED)}
     test = ensemble.draws(load_profile("qball2"), "test", draws)
     rows = run_jobs(ensemble_jobs(list(schemes.values()), list(EXPERIMENTS), test), progress=False,
@@ -281,7 +282,7 @@ def claim_lines(ensemble_name: str, draws: int, workers) -> list[str]:
     paper = paper_results()
     fams = [(name, claims.Family(name, {role: schemes[g].label for role, g in sets.items()}), sets)
             for name, sets in FAMILIES]
-    c51 = {sets["grnn"]: condition_51(load_gains(sets["grnn"])) for _, _, sets in fams}
+    c51 = {g: condition_51(load_gains(g)) for g in names if schemes[g].law == "grnn"}
 
     ev = claims.Evidence(rows)
 
@@ -306,7 +307,10 @@ def claim_lines(ensemble_name: str, draws: int, workers) -> list[str]:
         for name, fam, sets in (fams[1], fams[2], fams[4]):
             out.append(row("GRNN improves on ECPD by the P_imp% of Tables 1-2", name, sets,
                            lambda e, f=fam: claims.p_imp_as_printed(ev, e, f, paper[e])))
-        for name, fam, sets in (fams[0], fams[1], fams[2]):
+        prop1 = dict(fams[2][2], grnn=PROPOSITION_1)
+        for name, fam, sets in (fams[0], fams[1], fams[2],
+                                ("the rule under (51)", claims.Family("(51)", {r: schemes[g].label for r, g in
+                                                                              prop1.items()}), prop1)):
             out.append(row("the adaptation stays bounded (Proposition 1, under (51))", name, sets,
                            lambda e, f=fam, s=sets: claims.adaptation_bounded(ev, e, f, c51[s["grnn"]])))
         for name, fam, sets in fams[1:4]:

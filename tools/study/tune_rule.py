@@ -53,6 +53,7 @@ from outer_loop.references import by_name
 from sitl.ensemble import load_ensemble
 from sitl.vehicle_profile import load_profile
 from tools.flights.batch_flight import FlightSetup, fly
+from outer_loop.laws.grnn import condition_51
 from tools.flights.metrics import lost_track, position_error_rms, tracking_rms
 from tools.study.stability import attitude_margins, corner_margin, ensemble_corners, mocap_path_margin, verdicts
 from tools.study.tune import apply, dump_gains, parse_grid
@@ -134,6 +135,8 @@ def evaluate(job) -> dict:
     def infeasible(why: str, flights: int = 0) -> dict:
         return entry | {"feasible": False, "why": why, "objective": math.inf, "flights": flights}
 
+    if "condition_51" in rule_head.get("requires", ()) and not all(condition_51(values)):
+        return infeasible("(51) violated")
     if margin < rule_head["min_delay_margin_ms"] / 1e3:
         return infeasible("delay margin")
     corners = ensemble_corners(ensemble)
@@ -254,7 +257,9 @@ def tune(rule: dict, schemes: list[str], budget: int, cache: Path | None, worker
     head = rule["rule"]
     refine = int(head.get("refine", 0)) if refine is None else refine
     starts = int(head.get("starts", 1)) if starts is None else starts
-    job = lambda scheme, values: (scheme, values, head, vehicle)   # noqa: E731
+    # a section's `requires` (e.g. ["condition_51"]) is feasibility of its own: its scheme name keys its cache lines
+    job = lambda scheme, values: (scheme, values, head | {"requires": rule[scheme].get("requires", [])},  # noqa: E731
+                                  vehicle)
     first: dict[str, list[tuple]] = {}
     for scheme in schemes:
         us = sobol_points(rule, scheme, budget)
@@ -309,9 +314,9 @@ def main(argv=None) -> int:
     try:
         rule = load_rule(Path(args.rule))
         schemes = args.schemes.split(",")
-        unknown = [s for s in schemes if s not in LAWS]
+        unknown = [s for s in schemes if s not in LAWS and "base" not in rule.get(s, {})]
         if unknown:
-            raise ConfigError(f"unknown scheme {unknown[0]} (one of {', '.join(LAWS)})")
+            raise ConfigError(f"unknown scheme {unknown[0]} (one of {', '.join(LAWS)}, or a section of the rule)")
     except (ConfigError, OSError) as exc:
         print(f"tune_rule: {exc}", file=sys.stderr)
         return 2
