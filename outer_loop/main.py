@@ -300,7 +300,7 @@ class OuterLoop:
             if inertial:
                 c.request_stream("SCALED_IMU", IMU_RATE_HZ)
                 # readings gather from now on (the parameter reads, the start poses): the bias is taken from
-                # them at rest just before arming, so the check adds no wait of its own
+                # them at rest once the start poses are in, before arming
                 self.inertial = InertialCheck(self.profile.values["body"]["gravity_m_s2"])
             c.request_stream("EXTENDED_SYS_STATE", 4.0)
             if not direct:   # what the autopilot flies, for the command watch (outer_loop.target_watch)
@@ -310,6 +310,9 @@ class OuterLoop:
         self.start_w = est_start = self.estimator.output(self.clock.time())[0][0:4].copy()
         if self.inertial is not None:
             self.inertial.floor_z = float(est_start[2])   # where it rests is the floor
+            # here, while the poses are being taken: after the rehearsal below, the ring would hold a second of
+            # poses too old to use
+            self._calibrate_inertial()
         if self.plan_start_pose is not None:
             self.start_w = self.plan_start_pose
         self.encoder.reset_yaw(float(self.start_w[3]))
@@ -325,8 +328,6 @@ class OuterLoop:
             print(f"outer-loop: SHADOW run, nothing is sent; {self.law.name.upper()}:{self.law.gain_set} on "
                   f"{self.trajectory.name}; start ({where})", flush=True)
             return
-        if self.inertial is not None:
-            self._calibrate_inertial()
         c.set_mode(GUIDED_NOGPS)
         attempts = c.arm(self.args.arm_timeout_s)
         self.armed_by_us = True
