@@ -442,7 +442,7 @@ def main(argv=None) -> int:
           f"{args.draws} test draws of the ensemble `{args.ensemble}`).",
           "", "## The paper's claims, measured", ""]
     md += claim_lines(args.ensemble, args.draws, args.workers)
-    md += [""]
+    md += ["", "### Where the comparison is not even", ""] + asymmetry_lines(args.seeds) + [""]
     for title, sets in (("The printed gain sets", PRINTED), ("Every scheme tuned by the same rule", TUNED)):
         schemes = [scheme_of(g) for g in sets]
         rows, kept = run_all(schemes, list(EXPERIMENTS), args.scenario, seeds, workers=args.workers,
@@ -492,6 +492,70 @@ def main(argv=None) -> int:
     (out / "REPRODUCTION.md").write_text("\n".join(md) + "\n")
     print(f"report: {out / 'REPRODUCTION.md'}")
     return 0
+
+
+def asymmetry_lines(scored_seeds: int) -> list[str]:
+    """What favours or handicaps one scheme in the tables above, each figure read from the files or computed."""
+    import ast
+    import re
+
+    from outer_loop.laws import GAINS_DIR
+    from outer_loop.laws.grnn import TYPICAL
+    from tools.study.tune_rule import load_rule
+
+    rule = load_rule()
+    head = rule["rule"]
+    out = []
+    stable_src = load_gains("grnn_stable")["source"]
+    seeds = re.search(r"seeds (\[[^]]*\])", stable_src)
+    chosen = ast.literal_eval(seeds.group(1)) if seeds else []
+    overlap = sorted(set(chosen) & set(range(scored_seeds)))
+    out.append(f"- `grnn_stable` was chosen by a grid search on the lab scenario's seeds {chosen} (its file's "
+               f"source) and the scenario tables score it on seeds 0-{scored_seeds - 1} of the same scenario: "
+               f"{len(overlap)} of those {scored_seeds} are seeds it was chosen on. The claim table's draws are "
+               "the ensemble's test split, which no tuner flew.")
+    out.append("- Two of the P_imp% rows pit a tuned GRNN against the printed ECPD: \"GRNN by the rule, ECPD as "
+               "printed\" and \"as printed, GRNN stabilized\" (`grnn_stable` was searched for, `ecpd_paper` was "
+               "not); only the \"one tuning rule\" row tunes both alike.")
+    margins, refused = [], []
+    for g in ("grnn_stable", "grnn_rule", "grnn_51_rule"):
+        _, vs, _ = stability.verdicts(g)
+        typical = [v for v in vs if v.case == TYPICAL]
+        worst = [v for v in vs if v.case == "h=1"]
+
+        def ms(sel):
+            if not all(v.stable for v in sel):
+                return "unstable"
+            return f"{min(v.delay_margin_s for v in sel) * 1e3:.1f} ms"
+        margins.append(f"`{g}` {ms(typical)} at its typical |H|^2, {ms(worst)} at |H|^2 = 1")
+        if not all(v.stable for v in worst) or min(v.delay_margin_s for v in worst) < head["min_delay_margin_ms"] / 1e3:
+            refused.append(f"`{g}`")
+    out.append("- The rule judges GRNN's delay margin at the network's typical activation (its initial centres "
+               "and widths; tools.study.stability), not at its worst case, one neuron winning (|H|^2 = 1, the "
+               "largest integral gain the network can reach): " + "; ".join(margins)
+               + f" (the rule's floor: {head['min_delay_margin_ms']:g} ms). Judged at the worst case, the rule "
+                 f"would refuse {', '.join(refused) or 'none of them'}; the tables keep the typical case, and this "
+                 "line says so.")
+    edges = []
+    for path in sorted(GAINS_DIR.glob("*_rule.toml")):
+        values = load_gains(path.stem)
+        m = re.search(r"the point u = (\[[^]]*\]) of its box \(tools\.study\.tune_rule\.gains_at\(rule, '(\w+)', u\)\)",
+                      values["source"])
+        if not m:
+            continue
+        scheme, u = m.group(2), ast.literal_eval(m.group(1))
+        for (item, low, high), x in zip(rule[scheme]["space"], u, strict=True):
+            if x <= 1e-9 or x >= 1.0 - 1e-9:
+                edges.append(f"`{path.stem}` {item} = {low if x <= 1e-9 else high:g} (its "
+                             f"{'low' if x <= 1e-9 else 'high'} end)")
+    dims = ", ".join(f"{s} {len(rule[s]['space'])}" for s in rule if s != "rule")
+    out.append(f"- Every scheme gets the same budget ({head['budget']} Sobol candidates, then {head['starts']} x "
+               f"{head['refine']} compass-search points) whatever the dimension of its box ({dims} gains): per "
+               "dimension searched the smaller boxes are searched more densely. The ranking at twice the budget "
+               "has not been measured.")
+    out.append("- Winners on the edge of their box (the optimum may lie beyond it): "
+               + ("; ".join(edges) if edges else "none") + ".")
+    return out
 
 
 def departure_lines(scenario_name: str, printed_summary: dict, printed_schemes: list) -> list[str]:
