@@ -57,6 +57,16 @@ def yaw_of_quat(w: float, x: float, y: float, z: float) -> float:
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
+def rotation_of_euler(phi: float, theta: float, psi: float) -> np.ndarray:
+    """R = Rz(psi) Ry(theta) Rx(phi), body -> world, as a 3x3 matrix."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    return np.array([[cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
+                     [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
+                     [-st, ct * sf, ct * cf]])
+
+
 def euler_from_quat(q: np.ndarray) -> tuple[float, float, float]:
     """Unit quaternion (w, x, y, z) -> ZYX Euler (phi, theta, psi) in rad."""
     w, x, y, z = (float(v) for v in q)

@@ -44,7 +44,7 @@ from collections import deque
 
 import numpy as np
 
-from bridge.imu import rotation_of_euler
+from bridge.imu import specific_force_of, world_acceleration
 
 # (half-window [s], limit per axis x, y, z [m/s]): a velocity the poses gained over the half-window that the
 # accelerometer did not see. Set 1.5-1.7 times above the peaks of 40 unspoofed lockstep flights of the lab
@@ -75,7 +75,7 @@ class InertialCheck:
         self.bad_readings = 0
         self.restarts = 0
         self._offsets: deque = deque(maxlen=OFFSET_MEMORY)
-        self._rest: deque = deque(maxlen=REST_MEMORY)   # (t, f, R): the readings calibrate() may take
+        self._rest: deque = deque(maxlen=REST_MEMORY)   # (t, f, eta): the readings calibrate() may take
         self._imu: deque = deque()        # (t, a_w, V, P) on this host's clock
         self._pending: deque = deque()    # poses not yet covered by the readings
         self._residuals = _Series()       # (t, r): the residuals of the last memory_s
@@ -98,10 +98,8 @@ class InertialCheck:
             self.bad_readings += 1        # not after the last one: a repeat or the clock stepped back
             return
         self.readings += 1
-        rot = rotation_of_euler(*eta)
-        a = rot @ (f - self.bias_flu)
-        a[2] -= self.gravity
-        self._rest.append((t, f, rot))
+        a = world_acceleration(f - self.bias_flu, eta, self.gravity)
+        self._rest.append((t, f, eta))
         if self._imu and t - self._imu[-1][0] > MAX_IMU_GAP_S:
             self._restart()
         if not self._imu:
@@ -121,12 +119,13 @@ class InertialCheck:
         if not self._rest:
             raise ValueError("no SCALED_IMU reading from the vehicle: the inertial check cannot run")
         t_end = self._rest[-1][0]
-        rest = [(f, rot) for t, f, rot in self._rest if t >= t_end - CALIBRATION_S]
+        rest = [(f, eta) for t, f, eta in self._rest if t >= t_end - CALIBRATION_S]
         if len(rest) < 20:
             raise ValueError(f"only {len(rest)} SCALED_IMU readings in {CALIBRATION_S:g} s at rest: ask for more "
                              "(the inertial check needs the accelerometer at 50 Hz)")
-        # at rest the reading is R^T (0, 0, g): what is left is the bias (and a constant attitude error)
-        bias = np.mean([f - rot.T @ np.array([0.0, 0.0, self.gravity]) for f, rot in rest], axis=0)
+        # at rest the reading is what a still accelerometer reads: what is left is the bias (and a constant
+        # attitude error)
+        bias = np.mean([f - specific_force_of(np.zeros(3), eta, self.gravity) for f, eta in rest], axis=0)
         size = float(np.linalg.norm(bias))
         if size > BIAS_LIMIT_M_S2:
             raise ValueError(f"the accelerometer reads {size:.2f} m/s^2 off gravity at rest (FLU "

@@ -495,8 +495,8 @@ class OuterLoop:
                 self.last_capture_s = capture
                 if check is not None:
                     check.add_pose(capture, pose)
-        if check is not None and check.failed_why is None and check.check() is not None:
-            self.poses.refuse_stream(check.failed_why)
+        if check is not None and check.check() is not None:
+            self.poses.refuse_stream(check.failed_why)   # said once; a refused stream stays refused
 
     # -- the loop --------------------------------------------------------------------------------
     def fly(self) -> int:

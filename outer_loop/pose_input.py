@@ -131,10 +131,8 @@ class PoseInput:
         why = self.guard.check(pose.seq, pose.capture_time_s,
                                (*(float(v) for v in pose.position), *(float(v) for v in pose.quaternion)))
         if why is not None:
-            if why == "stream_refused" and not self._stream_reported:
-                self._stream_reported = True
-                self.report(f"REFUSING the pose stream of source id {self.source_id} from now on: "
-                            f"{self.guard.refused_why}")
+            if why == "stream_refused":
+                self._say_stream_refused()
             return self._refuse(why)
         capture = min(capture, t_rx)   # within the tolerance: never younger than its arrival
         if pose.frame != pose_codec.FRAME_WORLD_FLU:
@@ -151,9 +149,15 @@ class PoseInput:
 
     def refuse_stream(self, why: str) -> None:
         """Refuse the pinned source from now on for a reason found elsewhere (outer_loop.inertial_check)."""
-        if self.guard.refuse(why) and not self._stream_reported:
+        self.guard.refuse(why)
+        self._say_stream_refused()
+
+    def _say_stream_refused(self) -> None:
+        """Once: that the stream is refused, and the guard's first reason."""
+        if not self._stream_reported:
             self._stream_reported = True
-            self.report(f"REFUSING the pose stream of source id {self.source_id} from now on: {why}")
+            self.report(f"REFUSING the pose stream of source id {self.source_id} from now on: "
+                        f"{self.guard.refused_why}")
 
     def lock_clock(self) -> float:
         """Take the offset measured so far as the clock offset (measure_clock); returns it."""

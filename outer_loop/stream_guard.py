@@ -65,5 +65,5 @@ class StreamGuard:
         return True
 
     def _refuse(self, why: str) -> str:
-        self.refused_why = why
+        self.refuse(why)
         return "stream_refused"

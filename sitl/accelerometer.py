@@ -19,6 +19,7 @@ import math
 import numpy as np
 
 from bridge.imu import specific_force_of
+from sitl.vertical_controller import low_pass_gain
 
 FILTER_HZ = 20.0
 _BLOCK = 500   # noise rows drawn at a time
@@ -29,7 +30,7 @@ class Accelerometer:
         self.dt = dt
         self.gravity = gravity_m_s2
         self.bias = np.array(imu["accel_bias_m_s2"], dtype=float)
-        self.alpha = dt / (dt + 1.0 / (2.0 * math.pi * FILTER_HZ))
+        self.alpha = float(low_pass_gain(dt, FILTER_HZ))   # the filter the vertical controller runs too
         # var(filtered) = var(input) * alpha / (2 - alpha) for this filter
         self._sigma_in = float(imu["accel_noise_m_s2"]) * math.sqrt((2.0 - self.alpha) / self.alpha)
         self._rng = rng

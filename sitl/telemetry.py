@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from bridge import frames
 from bridge.clock import SYSTEM
 from bridge.attitude_target import climb_rate_to_thrust
-from bridge.imu import scaled_imu_fields
+from bridge.imu import scaled_gyro_fields, scaled_imu_fields
 from sitl.autopilot import GUIDED_MODES
 
 _ENC = mavlink.MAVLink(None)  # message constructors only; packing is per peer
@@ -157,8 +157,7 @@ class Telemetry:
             # the accelerometer's filtered reading (sitl.accelerometer); the gyro as the vehicle's rates; no
             # magnetometer, the board at 25 degC
             ax, ay, az = scaled_imu_fields(sim.accelerometer.reading_flu)
-            g = frames.flu_to_frd(sim.vehicle.x[10:13]) * 1000.0
-            gx, gy, gz = (int(max(-32767, min(32767, round(v)))) for v in g)
+            gx, gy, gz = scaled_gyro_fields(sim.vehicle.x[10:13])
             return _ENC.scaled_imu_encode(self._boot_ms(), ax, ay, az, gx, gy, gz, 0, 0, 0, 2500)
         if msg_id == ID["SYSTEM_TIME"]:
             return _ENC.system_time_encode(self.clock.time_ns() // 1000, self._boot_ms())

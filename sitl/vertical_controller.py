@@ -42,11 +42,17 @@ THROTTLE_FILTER_HZ = 2.0    # POSCONTROL_THROTTLE_CUTOFF_FREQ_HZ: the motors' lo
 
 
 @njit(cache=True, inline="always")
+def low_pass_gain(dt, cutoff_hz):
+    """The gain of one step of a first-order low-pass at cutoff_hz (ArduPilot's LowPassFilter): y += gain (x - y)."""
+    return dt / (dt + 1.0 / (2.0 * math.pi * cutoff_hz))
+
+
+@njit(cache=True, inline="always")
 def _low_pass(previous, value, dt, cutoff_hz):
     """One step of a first-order low-pass at cutoff_hz (ArduPilot's LowPassFilter); dt 0 holds it."""
     if dt <= 0.0:
         return previous
-    return previous + dt / (dt + 1.0 / (2.0 * math.pi * cutoff_hz)) * (value - previous)
+    return previous + low_pass_gain(dt, cutoff_hz) * (value - previous)
 
 
 @njit(cache=True)

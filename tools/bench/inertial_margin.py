@@ -38,6 +38,7 @@ from sitl.ensemble import load_ensemble
 from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile
 from tools.flights.lockstep import LockstepFlight
+from tools.study.tune import dump_gains
 
 BEGIN, END = "<!-- inertial-margin:begin -->", "<!-- inertial-margin:end -->"
 MITM_KEY = "qball/stranger/pose"   # what the outer loop listens to in the detection runs
@@ -46,17 +47,11 @@ HOVER_S = 20.0
 
 
 def _toml(values: dict) -> str:
-    """A scenario's values as TOML (sections of numbers, lists of numbers and strings)."""
-    def v(x):
-        if isinstance(x, str):
-            return json.dumps(x)
-        if isinstance(x, (list, tuple)):
-            return "[" + ", ".join(repr(float(e)) for e in x) + "]"
-        return repr(float(x))
-    top = [f"{k} = {v(x)}" for k, x in values.items() if not isinstance(x, dict)]
-    secs = [f"\n[{k}]\n" + "\n".join(f"{f} = {v(x)}" for f, x in sec.items())
-            for k, sec in values.items() if isinstance(sec, dict)]
-    return "\n".join(top) + "\n" + "\n".join(secs) + "\n"
+    """A scenario's values as TOML: its top-level keys, then a table per section (tools.study.tune.dump_gains
+    writes each)."""
+    top = [k for k, v in values.items() if not isinstance(v, dict)]
+    return dump_gains(values, top) + "".join(f"\n[{k}]\n" + dump_gains(sec, list(sec))
+                                             for k, sec in values.items() if isinstance(sec, dict))
 
 
 def _flight(work: Path, scenario_file: str, scheme: str, trajectory: str, seed: int, extra_outer=(),

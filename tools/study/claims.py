@@ -78,15 +78,11 @@ class Evidence:
         self._rows = {k: sorted(rs, key=lambda r: r["seed"]) for k, rs in groups.items()}
         self._raw: dict[tuple, Paired] = {}
         self._adjusted: dict[tuple, Paired] | None = None
+        self._p90: dict[tuple, tuple[float, float, float]] = {}
 
     def values(self, exp: str, label: str, key: str) -> np.ndarray:
-        """The scores in draw (seed) order; a failed run (no score) is inf."""
-        return np.array([math.inf if any(r.get(f) for f in _FAILED_FLAGS) else float(r[key])
-                         for r in self._rows[(exp, label)]])
-
-    def column(self, exp: str, label: str, key: str) -> np.ndarray:
-        """A row field as flown, in draw order (no failure substituted)."""
-        return np.array([float(r.get(key, math.nan)) for r in self._rows[(exp, label)]])
+        """A row field in draw (seed) order: a score is inf where the run failed (metrics.tracking_rms)."""
+        return np.array([float(r[key]) for r in self._rows[(exp, label)]])
 
     def draws(self, exp: str, label: str) -> int:
         return len(self._rows[(exp, label)])
@@ -107,6 +103,15 @@ class Evidence:
                 raise ValueError(f"{a} and {b} did not fly the same draws on {exp}: no paired comparison")
             self._raw[k] = compare(self.values(exp, a, key), self.values(exp, b, key))
         return self._raw[k]
+
+    def p90_difference(self, exp: str, a: str, b: str, confidence: float) -> tuple[float, float, float]:
+        """paired.p90_difference of pos~, a against b, its bootstrap seeded by the pair (so the report repeats)
+        and kept: the claims are computed twice (`close_family`)."""
+        k = (exp, a, b, confidence)
+        if k not in self._p90:
+            seed = zlib.crc32(f"{exp} {a} {b}".encode())
+            self._p90[k] = p90_difference(self.values(exp, a, "pos"), self.values(exp, b, "pos"), confidence, seed)
+        return self._p90[k]
 
     def close_family(self) -> int:
         self._adjusted = adjusted(self._raw)
@@ -188,7 +193,7 @@ def adaptation_bounded(ev: Evidence, exp: str, fam: Family, condition_51: list[b
     failed = sum(f[k] for k in (*_FAILED_FLAGS, "lost_track"))
     c51 = "holds" if all(condition_51) else "violated on " + ", ".join(
         name.rstrip("~") for (_, name), ok in zip(AXES, condition_51, strict=True) if not ok)
-    peak, growth = ev.column(exp, label, "adapted_norm_peak"), ev.column(exp, label, "adapted_norm_growth")
+    peak, growth = ev.values(exp, label, "adapted_norm_peak"), ev.values(exp, label, "adapted_norm_growth")
     flown = np.isfinite(growth)
     climbing = int(np.sum(~flown | (growth > ADAPTATION_GROWTH_MAX)))
     norms = (f"the norm of Phi peaks at {np.nanmax(np.where(np.isfinite(peak), peak, np.nan)):.3g}, its last "
@@ -217,8 +222,7 @@ def most_robust(ev: Evidence, exp: str, fam: Family) -> Verdict:
     for r in ROLES:
         if r == "grnn":
             continue
-        seed = zlib.crc32(f"{exp} {fam.labels['grnn']} {fam.labels[r]}".encode())
-        d, lo, hi = p90_difference(g, ev.values(exp, fam.labels[r], "pos"), level, seed)
+        d, lo, hi = ev.p90_difference(exp, fam.labels["grnn"], fam.labels[r], level)
         below += hi < 0
         above += lo > 0
         cells.append(f"GRNN - {r.upper()} {d * 1e3:+.1f} mm [{lo * 1e3:+.1f}, {hi * 1e3:+.1f}]")

@@ -517,18 +517,14 @@ def asymmetry_lines(scored_seeds: int) -> list[str]:
     out.append("- Two of the P_imp% rows pit a tuned GRNN against the printed ECPD: \"GRNN by the rule, ECPD as "
                "printed\" and \"as printed, GRNN stabilized\" (`grnn_stable` was searched for, `ecpd_paper` was "
                "not); only the \"one tuning rule\" row tunes both alike.")
+    floor = head["min_delay_margin_ms"] / 1e3
     margins, refused = [], []
     for g in ("grnn_stable", "grnn_rule", "grnn_51_rule"):
         _, vs, _ = stability.verdicts(g)
-        typical = [v for v in vs if v.case == TYPICAL]
-        worst = [v for v in vs if v.case == "h=1"]
-
-        def ms(sel):
-            if not all(v.stable for v in sel):
-                return "unstable"
-            return f"{min(v.delay_margin_s for v in sel) * 1e3:.1f} ms"
-        margins.append(f"`{g}` {ms(typical)} at its typical |H|^2, {ms(worst)} at |H|^2 = 1")
-        if not all(v.stable for v in worst) or min(v.delay_margin_s for v in worst) < head["min_delay_margin_ms"] / 1e3:
+        typical, worst = (_case_margin(vs, case) for case in (TYPICAL, "h=1"))
+        margins.append(f"`{g}` {_ms_or_unstable(typical)} at its typical |H|^2, {_ms_or_unstable(worst)} at "
+                       "|H|^2 = 1")
+        if worst < floor:
             refused.append(f"`{g}`")
     out.append("- The rule judges GRNN's delay margin at the network's typical activation (its initial centres "
                "and widths; tools.study.stability), not at its worst case, one neuron winning (|H|^2 = 1, the "
@@ -556,6 +552,16 @@ def asymmetry_lines(scored_seeds: int) -> list[str]:
     out.append("- Winners on the edge of their box (the optimum may lie beyond it): "
                + ("; ".join(edges) if edges else "none") + ".")
     return out
+
+
+def _case_margin(vs, case: str) -> float:
+    """The smallest delay margin [s] of one linearization case's loops; 0 if one of them is unstable."""
+    sel = [v for v in vs if v.case == case]
+    return min(v.delay_margin_s for v in sel) if all(v.stable for v in sel) else 0.0
+
+
+def _ms_or_unstable(margin_s: float) -> str:
+    return f"{margin_s * 1e3:.1f} ms" if margin_s > 0 else "unstable"
 
 
 def departure_lines(scenario_name: str, printed_summary: dict, printed_schemes: list) -> list[str]:
