@@ -104,3 +104,24 @@ def test_direct_law_objects_refuse_non_finite_state():
     state[2] = math.nan
     cmd = law.step(state, np.zeros(12), 0.002)
     assert cmd.kind == 1 and not cmd.valid
+
+
+@pytest.mark.parametrize("gains", ["amrc_paper", "annc_paper"])
+def test_direct_laws_close_yaw_on_the_mocap_yaw_not_the_imus(gains):
+    """The paper's lab measures yaw with the motion capture (its Section 5): the direct laws' yaw error is the
+    estimator's psi (state[3]); the IMU's psi (state[10]) moves nothing, the mocap's moves the yaw torque."""
+    from outer_loop.references import hover
+
+    ref = hover(0.0, 0.0, 1.0).sample(0.0)
+    base = np.zeros(14)
+    base[2] = 1.0
+
+    def torques(state):
+        law = Law(gains, np.random.default_rng(0))
+        return law.step(state, ref, 0.002).values
+
+    imu_yawed, mocap_yawed = base.copy(), base.copy()
+    imu_yawed[10] = 0.2
+    mocap_yawed[3] = 0.2
+    assert torques(imu_yawed) == pytest.approx(torques(base), abs=1e-12)
+    assert torques(mocap_yawed)[3] < torques(base)[3] - 1e-3   # yawed left of the reference: torque to the right

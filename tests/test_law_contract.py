@@ -63,7 +63,7 @@ def test_a_gain_out_of_its_declared_range_is_refused_from_a_file_or_from_values(
     with pytest.raises(ConfigError, match="k_p"):
         Law(bad, np.random.default_rng(0))
     with pytest.raises(ConfigError, match="not one of"):
-        Law(dict(table, law="pid"), np.random.default_rng(0))
+        Law(dict(table, law="lqr"), np.random.default_rng(0))
 
 
 def test_the_paper_vehicle_flies_each_laws_default_set():
@@ -85,9 +85,9 @@ def test_another_vehicle_flies_only_the_sets_its_profile_names():
 
 def test_a_profile_naming_a_law_no_one_registered_is_refused(tmp_path):
     text = (ROOT / "bridge" / "vehicles" / "qball2.toml").read_text().replace(
-        "\n[outer_loop.gains]\n", '\n[outer_loop.gains]\npid = "pid_paper"\n')
+        "\n[outer_loop.gains]\n", '\n[outer_loop.gains]\nlqr = "lqr_paper"\n')
     (tmp_path / "v.toml").write_text(text)
-    with pytest.raises(NotFlownHere, match="pid: no such law"):
+    with pytest.raises(NotFlownHere, match="lqr: no such law"):
         gains_for(load_profile(tmp_path / "v.toml"), "ecpd")
 
 

@@ -148,3 +148,37 @@ def test_grnn_without_network_is_ecpd_near_zero_error():
     ug, ue = grnn.step(s, ref, 0.002).values, ecpd.step(s, ref, 0.002).values
     # |r| < 0.02, so tanh(r) - r < r^3/3 < 3e-6, divided by K_u >= 2.38
     assert ug == pytest.approx(ue, abs=2e-6)
+
+
+def test_grnn_b1_is_per_axis_and_the_yaw_entry_moves_only_yaw():
+    """(30)'s b1 as diag(b1): a larger yaw entry changes the yaw command alone (the rule holds it at the base's)."""
+    from bridge.config import load_toml
+    from outer_loop.laws import gains_path
+
+    table = load_toml(gains_path("grnn_stable"))
+    ref = hover(0.0, 0.0, 1.0).sample(0.0)
+    s = state_at(ref, (0.05, -0.05, 0.05, 0.05))
+    a = Law(table, np.random.default_rng(1)).step(s, ref, 0.002).values
+    b = Law(dict(table, b1=table["b1"][:3] + [2 * table["b1"][3]]), np.random.default_rng(1)).step(s, ref, 0.002).values
+    assert b[:3] == pytest.approx(a[:3], abs=1e-15) and abs(b[3] - a[3]) > 1e-4
+
+
+def test_pid_is_ecpd_plus_a_clamped_integral_of_the_error():
+    """u = K_u^-1 T (x_d'' - K_p e - K_d e' - K_i int e), the integral clamped to +-integral_max."""
+    from bridge.config import load_toml
+    from outer_loop.laws import gains_path
+
+    table = load_toml(gains_path("pid_base"))
+    law = Law(table, np.random.default_rng(0))
+    ecpd = Law({k: v for k, v in table.items() if k not in ("k_i", "integral_max")} | {"law": "ecpd"},
+               np.random.default_rng(0))
+    ref = hover(0.0, 0.0, 1.0).sample(0.0)
+    s = state_at(ref, (0.0, 0.0, -0.1, 0.0))        # 0.1 m low, held
+    dt, k_i, i_max = 0.002, table["k_i"][2], table["integral_max"][2]
+    for _ in range(199):
+        u = law.step(s, ref, dt).values
+    integral = -0.1 * dt * 199
+    assert u[2] == pytest.approx(ecpd.step(s, ref, dt).values[2] - k_i * integral / table["k_u"][2], abs=1e-12)
+    for _ in range(int(2 * i_max / (0.1 * dt))):    # long enough to pass the clamp
+        u = law.step(s, ref, dt).values
+    assert u[2] == pytest.approx(ecpd.step(s, ref, dt).values[2] + k_i * i_max / table["k_u"][2], abs=1e-12)

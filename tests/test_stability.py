@@ -41,7 +41,7 @@ def variant(tmp_path, base: str, **changes) -> str:
 
 @pytest.mark.parametrize("gains, stable", [
     ("ecpd_paper", True), ("grnn_paper", False), ("grnn_stable", True),
-    ("amrc_paper", True), ("amrc_rule", True), ("annc_paper", True),
+    ("amrc_paper", True), ("amrc_rule", True), ("annc_paper", True), ("pid_base", True),
 ])
 def test_verdict_of_named_gain_sets_matches_simulation(gains, stable):
     assert is_stable(gains) is stable
@@ -53,6 +53,7 @@ def test_verdict_of_named_gain_sets_matches_simulation(gains, stable):
     ("amrc_paper", {"k_p": [80.0, 80.0, 6.5]}),
     ("annc_paper", {"k_v": 8.0}),
     ("annc_paper", {"k_v": 0.3}),
+    ("pid_base", {"k_i": [10.0, 10.0, 2.0, 0.0]}),   # the integrator the linear model adds (a_int) destabilizes
 ])
 def test_sets_it_calls_unstable_do_not_settle_in_simulation(tmp_path, base, changes):
     g = variant(tmp_path, base, **changes)
@@ -196,3 +197,16 @@ def test_a_kick_probe_ended_early_by_a_failsafe_is_not_decaying():
     assert kick_probe.decay_ratio(SimpleNamespace(**ended, touched_floor=True), "x") == float("inf")
     with pytest.raises(ValueError, match="no samples"):
         kick_probe.decay_ratio(SimpleNamespace(**ended, touched_floor=False), "x")
+
+
+def test_a_direct_laws_yaw_loop_is_a_mocap_loop_whose_margin_falls_with_the_mocap_latency():
+    """The direct laws close yaw on the mocap's yaw (outer_loop.laws.attitude.measured_attitude): their psi loop
+    is one of the mocap loops, and 10 ms more mocap latency costs its delay margin 10 ms."""
+    from tools.study.stability import verdicts
+
+    def psi_margin(latency):
+        _, vs, _ = verdicts("annc_paper", LAB.with_changes({"mocap.latency_s": latency}))
+        return next(v.delay_margin_s for v in vs if v.axis == "psi")
+
+    assert psi_margin(0.022) == pytest.approx(psi_margin(0.012) - 0.010, abs=0.5e-3)
+

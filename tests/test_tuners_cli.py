@@ -20,7 +20,7 @@ def test_tuner_writes_a_loadable_gain_file_with_its_provenance(tmp_path):
             "--seeds", "1", "--workers", "1", "--out", str(out))
     assert p.returncode == 0, p.stderr
     values = load_toml(out)
-    assert values["name"] == "grnn_try" and values["b1"] == 2.5 and values["b3"] == 2.0
+    assert values["name"] == "grnn_try" and values["b1"] == [2.5] * 4 and values["b3"] == 2.0
     assert "tools.study.tune_grnn --grid b1=2.5" in values["source"]
     assert "network off" in values["source"]
     Law(out, np.random.default_rng(0))  # valid

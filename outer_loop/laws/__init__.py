@@ -4,7 +4,7 @@ Each law module exports one spec (outer_loop.laws.contract.LawSpec): its
 compiled kernel with the contract in outer_loop.laws.common, its gains
 declared once (the file schema and the kernel's record), its memory, its
 command kind, its default gain set and its linearization. `LAWS` is the
-registry: the paper's four and two like-for-like variants; `Law` wraps one with its gains and memory: the batch
+registry: the paper's four, two like-for-like variants and a PID baseline; `Law` wraps one with its gains and memory: the batch
 experiment hands `law.gains` and `law.memory` to its compiled loop
 (outer_loop.laws.dispatch), the live process calls `law.step` - the same
 code either way.
@@ -18,16 +18,17 @@ import numpy as np
 
 from bridge.config import ConfigError, load_toml
 from bridge.kernel_watch import entry_point
-from outer_loop.laws import amrc, amrc_embedded, annc, annc_embedded, ecpd, grnn
+from outer_loop.laws import amrc, amrc_embedded, annc, annc_embedded, ecpd, grnn, pid
 from outer_loop.laws.common import DIRECT, NORMALIZED
 from outer_loop.laws.contract import LawSpec
 
 GAINS_DIR = Path(__file__).resolve().parent.parent / "gains"
 
 # The paper's four in the order of its tables (the baseline first, the paper's law last), then the direct
-# laws' position loops flown through the embedded attitude loop (the like-for-like comparison).
+# laws' position loops flown through the embedded attitude loop (the like-for-like comparison), then the PID
+# baseline (ECPD with integral action: what GRNN's network adds beyond an integrator).
 LAWS: dict[str, LawSpec] = {spec.name: spec for spec in (ecpd.SPEC, amrc.SPEC, annc.SPEC, grnn.SPEC,
-                                                         amrc_embedded.SPEC, annc_embedded.SPEC)}
+                                                         amrc_embedded.SPEC, annc_embedded.SPEC, pid.SPEC)}
 PAPER_SCHEMES = ("ecpd", "amrc", "annc", "grnn")
 
 

@@ -22,6 +22,9 @@ s^T ((J omega) x s) = 0, V = s^T J s / 2 + chi~^T Gamma^-1 chi~ / 2 has
 V' = -s^T (K_s + J D) s <= 0. With omega_r = omega, Y chi is exactly the
 left side of (2) (tested against the model).
 
+The angles are measured as in the paper's lab (outer_loop.laws.attitude.measured_attitude): roll and
+pitch from the IMU, yaw from the motion capture, the rates from the gyroscope.
+
 Reconstructed where the paper is silent (documented in the gain file too):
 eta_d' of the commanded roll and pitch comes from a dirty derivative
 (time constant `derivative_tc_s`), eta_d'' is taken as zero, psi_d' is the
@@ -38,7 +41,7 @@ import numpy as np
 from numba import njit
 
 from bridge.config import Num
-from outer_loop.laws.attitude import commanded_attitude, w_times, w_times_derivative, wrap
+from outer_loop.laws.attitude import commanded_attitude, measured_attitude, w_times, w_times_derivative, wrap
 from outer_loop.laws.common import DIRECT, inputs_finite
 from outer_loop.laws.contract import (AttitudeModel, AxisModel, Gain, GainDeclaration, LawSpec, Linearization,
                                       mass_inside_bounds)
@@ -69,14 +72,14 @@ class AmrcMemory(NamedTuple):
     chi_hat: np.ndarray    # (6,)
     att_d: np.ndarray      # (3,) last commanded (phi_d, theta_d) and a started flag
     att_d_dot: np.ndarray  # (2,) their filtered rates
-    scratch: np.ndarray    # (8, 6)
+    scratch: np.ndarray    # (9, 6)
     y: np.ndarray          # (3, 6) the regressor, kept so the step allocates nothing
 
 
 def new_memory(gains, values: dict, rng=None) -> AmrcMemory:
     j = np.array(values["inertia_kg_m2"])
     chi = np.concatenate([j, j * np.array(values["damping_per_s"])])
-    return AmrcMemory(np.array([values["mass_kg"]]), chi, np.zeros(3), np.zeros(2), np.zeros((8, 6)),
+    return AmrcMemory(np.array([values["mass_kg"]]), chi, np.zeros(3), np.zeros(2), np.zeros((9, 6)),
                       np.zeros((3, 6)))
 
 
@@ -119,8 +122,8 @@ def amrc_step(gains, mem, state, ref, dt, out):
     g = gains.g
     sc = mem.scratch
     f, eta_d, eta_d_dot, eta_r_dot, eta_r_ddot = sc[0, :3], sc[1, :3], sc[2, :3], sc[3, :3], sc[4, :3]
-    omega, omega_r, omega_r_dot = sc[5, :3], sc[6, :3], sc[7, :3]
-    eta = state[8:11]
+    omega, omega_r, omega_r_dot, eta = sc[5, :3], sc[6, :3], sc[7, :3], sc[8, :3]
+    measured_attitude(state, eta)
     eta_dot = state[11:14]
     psi_d = ref[3]
 

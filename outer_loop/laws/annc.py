@@ -19,7 +19,7 @@ omega x J omega) (the form of (4) in docs/MODEL.md), so
 Reconstructed where the paper is partial (documented in the gain file too):
 X_in = (xi~, xi~') in R^6 (the six widths sigma of (74)); the seven scalar
 centres c_i of (74) are points c_i (1, ..., 1) in R^6; W^(0) = 0; A = 0.15 I;
-the tilt uses the measured psi; eta_d' of roll and pitch is a dirty derivative,
+the tilt uses the measured psi (the motion capture's, as the yaw loop: outer_loop.laws.attitude.measured_attitude); eta_d' of roll and pitch is a dirty derivative,
 eta_d'' and the derivative of the sign term are taken as zero; psi_d' is the
 reference's. Safeguards the paper does not have: the integrals are bounded
 (anti-windup), the weights are kept inside |W_ij| <= w_max (projection).
@@ -33,8 +33,8 @@ import numpy as np
 from numba import njit
 
 from bridge.config import Num
-from outer_loop.laws.attitude import (commanded_attitude, w_inverse_transpose_times, w_times,
-                                      w_times_derivative, wrap)
+from outer_loop.laws.attitude import (commanded_attitude, measured_attitude, w_inverse_transpose_times,
+                                      w_times, w_times_derivative, wrap)
 from outer_loop.laws.common import DIRECT, inputs_finite
 from outer_loop.laws.contract import AttitudeModel, AxisModel, Gain, GainDeclaration, LawSpec, Linearization
 
@@ -53,7 +53,7 @@ GAINS = GainDeclaration("annc", "AnncGains", __name__, [
     Gain("gravity_m_s2", Num(0.0, 20.0), fields=("g",)),
     Gain("inertia_kg_m2", Num(1e-5, 10.0, length=3), fields=("j",)),
     *POSITION_GAINS,
-    Gain("k_w", Num(0.0, 1e3)),
+    Gain("k_w", Num(0.0, 1e3, length=3)),   # per angle (roll, pitch, yaw): (74) prints one, on every angle
     Gain("rho_w", Num(0.0, 10.0)),
     Gain("k_eta", Num(0.0, 1e3)),
     Gain("rho_eta", Num(0.0, 10.0)),
@@ -75,12 +75,12 @@ class AnncMemory(NamedTuple):
     att_d: np.ndarray      # (3,) last (phi_d, theta_d) and a started flag
     att_d_dot: np.ndarray  # (2,)
     p: np.ndarray          # (7,) activations
-    scratch: np.ndarray    # (10, 6)
+    scratch: np.ndarray    # (11, 6)
 
 
 def new_memory(gains, values: dict, rng=None) -> AnncMemory:
     return AnncMemory(np.zeros((N_NEURONS, 3)), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(2),
-                      np.zeros(N_NEURONS), np.zeros((10, 6)))
+                      np.zeros(N_NEURONS), np.zeros((11, 6)))
 
 
 @njit(cache=True)
@@ -127,8 +127,8 @@ def annc_step(gains, mem, state, ref, dt, out):
     sc = mem.scratch
     x_in, gamma, acc = sc[0, :6], sc[1, :3], sc[2, :3]
     eta_d, eta_d_dot, v_eta, v_err, a = sc[3, :3], sc[4, :3], sc[5, :3], sc[6, :3], sc[7, :3]
-    wa, wdot, torque = sc[8, :3], sc[9, :3], sc[9, 3:6]
-    eta = state[8:11]
+    wa, wdot, torque, eta = sc[8, :3], sc[9, :3], sc[9, 3:6], sc[10, :3]
+    measured_attitude(state, eta)
     eta_dot = state[11:14]
     m, g = gains.m, gains.g
 
@@ -154,12 +154,12 @@ def annc_step(gains, mem, state, ref, dt, out):
         err = wrap(eta_d[i] - eta[i]) if i == 2 else eta_d[i] - eta[i]
         err_dot = eta_d_dot[i] - eta_dot[i]
         mem.int_eta[i] = min(lim, max(-lim, mem.int_eta[i] + err * dt))
-        s_w = err + gains.k_w * mem.int_eta[i]
-        v_eta[i] = eta_d_dot[i] + gains.k_w * err + gains.rho_w * _sign(s_w)
+        s_w = err + gains.k_w[i] * mem.int_eta[i]
+        v_eta[i] = eta_d_dot[i] + gains.k_w[i] * err + gains.rho_w * _sign(s_w)
         v_err[i] = v_eta[i] - eta_dot[i]
         mem.int_v[i] = min(lim, max(-lim, mem.int_v[i] + v_err[i] * dt))
         # v_eta' with eta_d'' = 0 and the sign term's derivative dropped
-        a[i] = gains.k_w * err_dot + gains.k_eta * v_err[i]
+        a[i] = gains.k_w[i] * err_dot + gains.k_eta * v_err[i]
     w_times_derivative(eta, eta_dot, eta_dot, a, wa)      # W a + W' eta'
     w_times(eta, eta_dot, wdot)                            # omega
     j = gains.j
@@ -201,9 +201,10 @@ def linearize(values: dict) -> Linearization:
     axes = {axis: [AxisModel("", (k_v / v["gravity_m_s2"], adapt * h / v["gravity_m_s2"]), (1.0, 0.0), 1.0,
                              v["lambda"][i])] for i, axis in enumerate(("x", "y"))}
     axes["z"] = [AxisModel("", (k_v * v["mass_kg"], adapt * h * v["mass_kg"]), (1.0, 0.0), 1.0, v["lambda"][2])]
-    kw, ke = v["k_w"], v["k_eta"]
+    ke = v["k_eta"]
     attitude = []
     for i in range(3):
+        kw = v["k_w"][i]
         j = v["inertia_kg_m2"][i]
         den = np.poly1d([v["derivative_tc_s"] if i < 2 else 0.0, 1.0])
         ff = np.poly1d([j * (kw + ke), 0.0]) + np.poly1d([j * ke * kw]) * den

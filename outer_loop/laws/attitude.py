@@ -50,6 +50,14 @@ def w_inverse_transpose_times(eta, v, out):
 
 
 @njit(cache=True)
+def measured_attitude(state, eta):
+    """eta = (phi, theta, psi) as the paper's lab measures them (its Section 5): roll and pitch from the IMU
+    (state[8:10]), yaw from the motion capture (the estimator's psi, state[3]), as ECPD and GRNN read it.
+    The Euler rates stay the IMU's (state[11:14]): the lab's angular velocities are the gyroscope's."""
+    eta[0], eta[1], eta[2] = state[8], state[9], state[3]
+
+
+@njit(cache=True)
 def wrap(a):
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 

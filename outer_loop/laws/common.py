@@ -4,7 +4,8 @@ The contract of a law (see outer_loop.laws): a compiled kernel
     kernel(gains, memory, state, reference, dt, out) -> bool
 with state = float64[14]: the estimator's x^w and its rate (0:8), then the
 vehicle's own attitude (phi, theta, psi) and Euler rates (8:14) from its IMU
-(laws that only command u read 0:8), reference = the references layout
+(laws that only command u read 0:8; the direct laws read roll, pitch and the rates there, and yaw
+from 0:8, as the paper's lab does), reference = the references layout
 (float64[12]), dt the measured period [s], out the command
 (float64[4]); False means the output must not be flown (non-finite), and the
 caller substitutes its failsafe. Kernels never allocate, read a clock or draw

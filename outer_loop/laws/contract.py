@@ -76,14 +76,15 @@ AXES = ("x", "y", "z", "psi")
 
 @dataclass(frozen=True)
 class AxisModel:
-    """One axis of a law about zero error: its command is num(s)/den(s) (a1 s + a0) applied to the axis's
-    error as the estimator senses it (polynomials highest power first; tools.study.stability adds the sensing
-    path and the vehicle). `case` names a variant (the GRNN's |H|^2 bounds), "" if there is one."""
+    """One axis of a law about zero error: its command is num(s)/den(s) (a1 s + a0 + a_int / s) applied to the
+    axis's error as the estimator senses it (polynomials highest power first; tools.study.stability adds the
+    sensing path and the vehicle). `case` names a variant (the GRNN's |H|^2 bounds), "" if there is one."""
     case: str
     num: tuple
     den: tuple
     a1: float
     a0: float
+    a_int: float = 0.0   # an integral of the sensed coordinate (the PID's k_i)
 
 
 @dataclass(frozen=True)

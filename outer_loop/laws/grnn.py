@@ -3,6 +3,8 @@
 Law (25), (30), (34):
     r = e' + alpha e
     u = (T(psi) K_u)^-1 (x_d'' - b1 tanh(b2 r) - delta_hat - K_r sign(r))
+    (b1 per axis, diag(b1): the paper's scalar is the same b1 on every axis; the
+    tuning rule holds the yaw axis's at its base's, as every scheme's yaw gains)
     delta_hat = Phi^T H(rbar),  rbar = [1, r, e, x^w']  (13 inputs)
 Activation (33), read as the normalized Gaussian (the OCR lost the minus sign
 and the squares): a_i = -|rbar - c_i|^2 / (2 rho_i^2), H = softmax(a),
@@ -33,7 +35,7 @@ GAINS = GainDeclaration("grnn", "GrnnGains", __name__, [
     Gain("k_u", Num(1e-3, 1e4, length=4)),
     Gain("alpha", Num(1e-3, 1e3, length=4)),
     Gain("k_r", Num(0.0, 1e3, length=4)),
-    Gain("b1", Num(0.0, 1e4)),
+    Gain("b1", Num(0.0, 1e4, length=4)),      # (30)'s b1 per axis: diag(b1), the paper's scalar on every axis
     Gain("b2", Num(1e-6, 1e4)),
     Gain("b3", Num(0.0, 1e4)),
     Gain("b4", Num(0.0, 1e4)),
@@ -104,17 +106,17 @@ def typical_h(values: dict, draws: int = 200) -> float:
 
 
 def condition_51(values: dict) -> list[bool]:
-    """(51): alpha_i (2 b1 - alpha_i^3) > 1 / b2^2, per axis."""
-    return [a * (2 * values["b1"] - a ** 3) > 1.0 / values["b2"] ** 2 for a in values["alpha"]]
+    """(51): alpha_i (2 b1_i - alpha_i^3) > 1 / b2^2, per axis."""
+    return [a * (2 * b1 - a ** 3) > 1.0 / values["b2"] ** 2
+            for a, b1 in zip(values["alpha"], values["b1"], strict=True)]
 
 
 def linearize(values: dict) -> Linearization:
     """About zero error (tanh(b2 r) ~ b2 r, sign(r) left out: K_r = 0 in every set we fly), per axis:
-    u = (b1 b2 + b3 b2 |H|^2 / s) (e' + alpha e) / k_u, the network an integral action whose gain
+    u = (b1_i b2 + b3 b2 |H|^2 / s) (e' + alpha e) / k_u, the network an integral action whose gain
     depends on |H|^2: at its typical value and at both bounds (1/m, 1)."""
-    kb = values["b1"] * values["b2"]
     cases = ((TYPICAL, typical_h(values)), ("h=1/m", 1.0 / values["neurons"]), ("h=1", 1.0))
-    axes = {axis: [AxisModel(name, (kb / values["k_u"][i], values["b3"] * values["b2"] * h / values["k_u"][i]),
+    axes = {axis: [AxisModel(name, (values["b1"][i] * values["b2"] / values["k_u"][i], values["b3"] * values["b2"] * h / values["k_u"][i]),
                              (1.0, 0.0), 1.0, values["alpha"][i]) for name, h in cases]
             for i, axis in enumerate(AXES)}
     notes = ("(51) alpha_i (2 b1 - alpha_i^3) > 1/b2^2: " + ", ".join(
@@ -187,7 +189,7 @@ def grnn_step(gains, mem, state, ref, dt, out):
             sgn = 1.0
         elif r[j] < 0.0:
             sgn = -1.0
-        v[j] = ref[8 + j] - gains.b1 * th[j] - d - gains.k_r[j] * sgn
+        v[j] = ref[8 + j] - gains.b1[j] * th[j] - d - gains.k_r[j] * sgn
     ok = normalized_command(state[3], gains.k_u, v, out)
     if not ok:
         return False  # do not adapt on garbage either

@@ -9,7 +9,8 @@ typical values) and written as a loop transfer function L(s) = C(s) P(s) e^{-sD}
   embedded controller's tilt loop (6) with rotational damping, its climb (5)
   and yaw-rate loops, for the normalized laws; the bare rigid body (2) with
   rotational damping and (1) with drag, for the direct-torque laws, whose
-  attitude loop is closed here (IMU one step old);
+  attitude loop is closed here (IMU one step old; the yaw angle through the
+  mocap, as they fly it);
 - sensing: the pose estimator as it runs (outer_loop/estimator.py): its
   steady-state Kalman filter on the 30 Hz samples, extrapolated with its
   velocity over the samples' mean age (latency + half a mocap period), behind
@@ -23,10 +24,10 @@ typical values) and written as a loop transfer function L(s) = C(s) P(s) e^{-sD}
   A |P(0)|^2 and its attitude loop (k_w, k_eta), sign terms dropped.
 
 Reported per axis: the closed-loop poles' largest real part (stable if < 0),
-the delay margin (for the mocap loops: the extra mocap latency at which the
-closed loop first goes unstable, the estimator still compensating it as it
-does in flight, since capture times travel with the samples; for the direct
-laws' yaw attitude loop on the IMU: phase margin / crossover frequency) and, for GRNN, condition (51)
+the delay margin (the extra mocap latency at which the closed loop first goes
+unstable, the estimator still compensating it as it does in flight, since
+capture times travel with the samples; a direct law's yaw loop is one of these:
+its angle comes from the mocap) and, for GRNN, condition (51)
 alpha_i (2 b1 - alpha_i^3) > 1 / b2^2. Tests check these verdicts against
 batch simulation (tests/test_stability.py).
 
@@ -88,6 +89,9 @@ class Tf:
 
     def __mul__(self, other: "Tf") -> "Tf":
         return Tf(self.num * other.num, self.den * other.den)
+
+    def __add__(self, other: "Tf") -> "Tf":
+        return Tf(self.num * other.den + other.num * self.den, self.den * other.den)
 
     def feedback(self) -> "Tf":
         """Closed loop y/r of unity negative feedback around self."""
@@ -160,9 +164,9 @@ def _steady_filter(t: float, q: float, r: float) -> tuple[P, P, P]:
     return p_num, v_num, det
 
 
-def estimator_sensing(timing: Timing, q: float, r: float, a1: float, a0: float) -> Tf:
-    """(a1 v_hat + a0 x_hat(now)) / x: what a law's first-order term a1 s + a0 on one coordinate
-    sees through the estimator, per unit of the true coordinate, delays included.
+def estimator_sensing(timing: Timing, q: float, r: float, a1: float, a0: float, a_int: float = 0.0) -> Tf:
+    """(a1 v_hat + a0 x_hat(now) + a_int int x_hat(now)) / x: what a law's term a1 s + a0 (+ a_int / s) on one
+    coordinate sees through the estimator, per unit of the true coordinate, delays included.
 
     The estimator hands the law a position extrapolated to now but a velocity as filtered at
     the newest sample: a PD's derivative part is not latency-compensated, its proportional part is.
@@ -172,7 +176,10 @@ def estimator_sensing(timing: Timing, q: float, r: float, a1: float, a0: float) 
     p/y = ((1 - A22 w) K1 + A12 w K2) / det(I - A w),  v/y = (A21 w K1 + (1 - A11 w) K2) / det(I - A w).
     The output extrapolates p + v age; w becomes the Pade approximant of e^{-sT}."""
     p_num, v_num, det = _steady_filter(timing.mocap_period_s, float(q), float(r))
-    return Tf(a0 * (p_num + timing.mocap_age_s * v_num) + a1 * v_num, det) * delay(timing.mocap_delay_s)
+    x_now = p_num + timing.mocap_age_s * v_num
+    if a_int:
+        return Tf(P([a0, a_int]) * x_now + P([a1, 0.0]) * v_num, det * S) * delay(timing.mocap_delay_s)
+    return Tf(a0 * x_now + a1 * v_num, det) * delay(timing.mocap_delay_s)
 
 
 # -- plants -------------------------------------------------------------------------------
@@ -268,7 +275,6 @@ class Vehicle:
 # -- laws -----------------------------------------------------------------------------------
 
 AXES = ("x", "y", "z", "psi")
-IMU_LOOP = "attitude loop"   # closed on the IMU, not on the mocap: its margin is a phase margin
 
 
 def loops(law: Law, veh: Vehicle, timing: Timing, est, lin=None, axes=AXES) -> dict[str, list[tuple[str, Tf]]]:
@@ -279,7 +285,7 @@ def loops(law: Law, veh: Vehicle, timing: Timing, est, lin=None, axes=AXES) -> d
 
     def controller(i: int, m) -> Tf:
         """The law's command on axis i per unit of the true coordinate, through the estimator."""
-        return Tf(P(list(m.num)), P(list(m.den))) * estimator_sensing(timing, est.q[i], est.r[i], m.a1, m.a0)
+        return Tf(P(list(m.num)), P(list(m.den))) * estimator_sensing(timing, est.q[i], est.r[i], m.a1, m.a0, m.a_int)
     if law.command_kind == NORMALIZED:
         return {axis: [(m.case, controller(i, m) * veh.normalized_plant(axis)) for m in lin.axes[axis]]
                 for i, axis in enumerate(AXES) if axis in axes}
@@ -296,8 +302,17 @@ def loops(law: Law, veh: Vehicle, timing: Timing, est, lin=None, axes=AXES) -> d
         g_att = _attitude_closed_loop(lin.attitude[att], veh, att, inner)
         out[axis] = [(m.case, controller(i, m) * g_att * veh.translation(i)) for m in lin.axes[axis]]
     if "psi" in axes:
-        out["psi"] = [(IMU_LOOP, _attitude_open_loop(lin.attitude[2], veh, 2, inner))]
+        out["psi"] = [("", _direct_yaw_loop(lin.attitude[2], veh, timing, est, inner))]
     return out
+
+
+def _direct_yaw_loop(model, veh: Vehicle, timing: Timing, est, inner: Tf) -> Tf:
+    """A direct law's yaw loop as it is flown (outer_loop.laws.attitude.measured_attitude): its rate term on the
+    gyroscope (one IMU step old), its angle term on the mocap's yaw through the estimator, so a mocap loop."""
+    rate_gain, angle_gain = model.feedback
+    plant = Tf(ONE, P([veh.j[2], veh.j[2] * veh.c[2], 0.0])) * veh.rotor
+    rate = Tf(P([rate_gain, 0.0]), ONE) * inner
+    return (rate + estimator_sensing(timing, est.q[3], est.r[3], 0.0, angle_gain)) * plant
 
 
 def _attitude_open_loop(model, veh: Vehicle, i: int, inner: Tf) -> Tf:
@@ -358,7 +373,7 @@ def latency_margins(law: Law, veh: Vehicle, timing: Timing, est) -> dict[tuple[s
     def unstable_at(extra, axes=AXES):
         return {(axis, case): max_real_pole(loop) >= 0.0
                 for axis, cases in loops(law, veh, timing.with_extra_latency(extra), est, lin, axes).items()
-                for case, loop in cases if case != IMU_LOOP}
+                for case, loop in cases}
 
     first = unstable_at(0.0)
     out = {k: 0.0 for k, bad in first.items() if bad}
@@ -416,17 +431,17 @@ def verdicts(gains: str | dict, scenario: str | Scenario = "lab", vehicle: str =
     out = []
     for axis, cases in loops(law, veh, t, est).items():
         for case, loop in cases:
-            margin = phase_delay_margin(loop) if case == IMU_LOOP else margins[(axis, case)]
-            out.append(AxisVerdict(axis, case, max_real_pole(loop), margin,
+            out.append(AxisVerdict(axis, case, max_real_pole(loop), margins[(axis, case)],
                                    accel_margin if axis == "z" else math.inf))
     return law, out, t
 
 
 def attitude_margins(gains: str | dict, scenario: str | Scenario = "lab", vehicle: str = "qball2",
                      control_rate_hz: float | None = None) -> dict[str, float]:
-    """Delay margins [s] (phase margin / crossover) of the attitude loops on the IMU: a direct law's own roll,
-    pitch and yaw loops, and the vehicle's embedded loop (6) on roll and pitch ("embedded"), which the
-    normalized laws fly through; {} for a normalized law."""
+    """Delay margins [s] (phase margin / crossover) of the attitude loops on the IMU: a direct law's own roll
+    and pitch loops, and the vehicle's embedded loop (6) on roll and pitch ("embedded"), which the normalized
+    laws fly through; {} for a normalized law. (A direct law's yaw loop closes its angle on the mocap: it is
+    one of the mocap loops, in verdicts.)"""
     law = Law(gains, np.random.default_rng(0))
     if law.command_kind == NORMALIZED:
         return {}
@@ -435,23 +450,24 @@ def attitude_margins(gains: str | dict, scenario: str | Scenario = "lab", vehicl
     inner = delay(timing_of(sc, profile, control_rate_hz).inner_delay_s)
     lin = law.spec.linearization(law.values)
     out = {name: phase_delay_margin(_attitude_open_loop(lin.attitude[i], veh, i, inner))
-           for i, name in enumerate(("roll", "pitch", "yaw"))}
+           for i, name in enumerate(("roll", "pitch"))}
     out["embedded"] = min(phase_delay_margin(veh.embedded_attitude_open_loop(i)) for i in (0, 1))
     return out
 
 
 def deciding(vs: list[AxisVerdict]) -> list[AxisVerdict]:
     """The cases the verdict rests on: GRNN at its typical |H|^2 (its bounds are information only)."""
-    return [v for v in vs if v.case in ("", TYPICAL, IMU_LOOP)]
+    return [v for v in vs if v.case in ("", TYPICAL)]
 
 
-def mocap_path_margin(vs: list[AxisVerdict]) -> float:
-    """The smallest delay margin [s] of the loops closed through the mocap (a direct law's attitude loops,
-    closed on the IMU, are not); 0 if any deciding case, those included, is unstable."""
-    sel = deciding(vs)
+def mocap_path_margin(vs: list[AxisVerdict], every_case: bool = False) -> float:
+    """The smallest delay margin [s] of the loops closed through the mocap (a direct law's roll and pitch loops,
+    closed on the IMU, are judged apart: attitude_margins); 0 if any deciding case is unstable. every_case:
+    over every case, GRNN's |H|^2 bounds too, not only the deciding ones."""
+    sel = vs if every_case else deciding(vs)
     if not all(v.stable for v in sel):
         return 0.0
-    return min((v.delay_margin_s for v in sel if v.case != IMU_LOOP), default=math.inf)
+    return min((v.delay_margin_s for v in sel), default=math.inf)
 
 
 def ensemble_corners(ensemble) -> list[Scenario]:

@@ -12,10 +12,10 @@ left sets 30 % better than its winner unfound; one search alone hung on where
 the best Sobol point lay: a GRNN set 18 % better than its winner was left). A candidate is feasible when
 1. every loop is stable, tools.study.stability's delay margin of the loops closed
    through the mocap is at least the rule's floor on every axis of the base
-   plant, and at least the rule's corner floor at every corner of the
+   plant (for GRNN at every activation it reads: typical, |H|^2 = 1/m and 1), and at least the rule's corner floor at every corner of the
    ensemble's ranges that the linear model reads (Ensemble.corners: the
    highest latency, both ends of rotor bandwidth and mass); and a direct
-   law's own roll, pitch and yaw loops keep at least the delay margin of the
+   law's own roll and pitch loops keep at least the delay margin of the
    embedded attitude loop it replaces, on the base plant and at every corner
    (on the IMU: tools.study.stability.attitude_margins); it is not flown otherwise;
 2. it flies every training draw of the ensemble (sitl.ensemble) on every
@@ -113,7 +113,9 @@ def candidates(rule: dict, scheme: str, budget: int) -> list[dict]:
 # 4: the delay-margin floor is the mocap path's only; a direct law's attitude loops, yaw included, are held
 # to the embedded loop's margin (version 3 counted the yaw attitude loop against the mocap floor).
 # 5: the margins are also held at the ensemble's corners, and a flight that loses the track fails.
-RULE_VERSION = 5
+# 6: the direct laws close yaw on the mocap's (their yaw loop is a mocap loop, under the mocap floor); the
+# base plant's margin is every case's (GRNN's at |H|^2 = 1 and 1/m as well as its typical one).
+RULE_VERSION = 6
 # What of the rule's head an evaluation depends on (not the budget, the seed or the search).
 EVALUATION_KEYS = ("ensemble", "split", "draws", "experiments", "min_delay_margin_ms",
                    "corner_min_delay_margin_ms", "objective_percentile")
@@ -129,7 +131,8 @@ def evaluate(job) -> dict:
     """One candidate: its delay margin, then its training flights until the first failure; runs in a worker."""
     scheme, values, rule_head, vehicle = job
     ensemble = load_ensemble(rule_head["ensemble"])
-    margin = mocap_path_margin(verdicts(values, ensemble.base, vehicle)[1])
+    # every case: GRNN's margin at its worst activation (|H|^2 = 1) as well as its typical one
+    margin = mocap_path_margin(verdicts(values, ensemble.base, vehicle)[1], every_case=True)
     entry = {"scheme": scheme, "key": _key(scheme, values, rule_head), "values": values, "delay_margin_s": margin}
 
     def infeasible(why: str, flights: int = 0) -> dict:
@@ -148,7 +151,7 @@ def evaluate(job) -> dict:
         if not att:
             break   # a normalized law: the vehicle's embedded loop closes the attitude
         # a direct law closes its own attitude loops: no less margin there than the embedded loop has
-        own = min(att["roll"], att["pitch"], att["yaw"])
+        own = min(att["roll"], att["pitch"])
         if k == 0:
             entry["attitude_margin_s"] = own
         if own < att["embedded"]:
