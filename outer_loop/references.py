@@ -122,8 +122,30 @@ class TrajectoryError(ValueError):
     """A trajectory file that cannot be flown as written (the message names the file and the field)."""
 
 
+SPEED_MAX = 4.0   # of a path's own speed: beyond, a typo rather than a study
+
+
+def faster(ref: Reference, factor: float) -> Reference:
+    """The same path flown `factor` times as fast (time t of the new one is factor t of the old): harmonic
+    frequencies times factor, the spline's breakpoints divided by it and its coefficients rescaled
+    (c_k s^k with s = factor s_new). Named `<name>@<factor>x`."""
+    if not math.isfinite(factor) or not 0.0 < factor <= SPEED_MAX:
+        raise ValueError(f"speed factor {factor!r}: expected 0 < factor <= {SPEED_MAX:g}")
+    powers = factor ** np.arange(4)
+    return ref._replace(name=f"{ref.name}@{factor:g}x", omega=ref.omega * factor, breaks=ref.breaks / factor,
+                        coeffs=ref.coeffs * powers)
+
+
 def by_name(name: str) -> Reference:
-    """A named preset, or a trajectory file (a path: .toml or .csv)."""
+    """A named preset, or a trajectory file (a path: .toml or .csv); `<either>@<k>x` flies it k times as fast
+    (faster)."""
+    base, at, speed = name.rpartition("@")
+    if at and speed.endswith("x") and base:
+        try:
+            factor = float(speed[:-1])
+        except ValueError:
+            raise ValueError(f"trajectory {name!r}: {speed!r} is not a speed factor such as 1.5x") from None
+        return faster(by_name(base), factor)
     if name in REFERENCES:
         return REFERENCES[name]()
     if name.endswith((".toml", ".csv")) or "/" in name:

@@ -144,3 +144,19 @@ def test_the_report_ranking_says_which_neighbours_are_clearly_apart():
     order = [SimpleNamespace(label=r.upper(), gain_set=r) for r in ("grnn", "annc", "ecpd", "amrc")]
     text = neighbours_text(rows, "lemniscate", order)
     assert text.startswith("`grnn` ~ `annc` (") and ") < `ecpd` (20:0 draws" in text and ") < `amrc` (20:0" in text
+
+
+def test_a_ranking_names_each_neighbour_clear_or_not_from_paired_draws():
+    """claims.ranking_text: a beats b on every one of 12 draws (clear after Holm over the two neighbours), b and c
+    alternate (not clear): 'a < b ~ c', with the draws each side won."""
+    from types import SimpleNamespace
+
+    from tools.study.claims import ranking_text
+
+    b = np.linspace(1.0, 2.0, 12)
+    scores = {"a": 0.5 * b, "b": b, "c": b * np.where(np.arange(12) % 2 == 0, 1.1, 1 / 1.1)}
+    rows = [{"experiment": "lemniscate", "scheme": k, "seed": i, "pos": float(v[i])}
+            for k, v in scores.items() for i in range(12)]
+    order = [SimpleNamespace(label=k) for k in ("a", "b", "c")]
+    text = ranking_text(rows, "lemniscate", order)
+    assert text.startswith("a < b (12:0 draws") and " ~ c (6:6 draws" in text, text

@@ -85,7 +85,7 @@ def test_monte_carlo_reports_95_percent_intervals_that_match_the_runs(tmp_path):
 @pytest.mark.slow   # minutes of batch flights on both cores: by hand, with the report it checks
 def test_report_leads_with_the_claims_regenerates_everything_and_repeats_itself(tmp_path):
     args = ["--seeds", "2", "--draws", "3", "--sensitivity-seeds", "1", "--map-seeds", "1", "--probe-seeds", "1",
-            "--map-x", "mocap.latency_s=0:0.15:4", "--map-y", "mocap.loss=0:0.3:3"]
+            "--domain-seeds", "2", "--map-x", "mocap.latency_s=0:0.15:4", "--map-y", "mocap.loss=0:0.3:3"]
     p = run("tools.study.report", *args, "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
     md = (tmp_path / "REPRODUCTION.md").read_text()
@@ -106,6 +106,8 @@ def test_report_leads_with_the_claims_regenerates_everything_and_repeats_itself(
     assert max(z["1.0"]) < 20 and min(z["1.08"]) > 80, z
     for needle in ("## The printed gain sets", "## Every scheme tuned by the same rule", "## Stability analysis",
                    "## What sets GRNN's P_imp% (measured)", "## Robustness to the timing of a real lab",
+                   "## Where each scheme's lead ends", "#### mocap latency [ms]", "| `pid_rule` |",
+                   "the network adds more than integral action",
                    "| `grnn_rule` | lemniscate |", "kick probe: stability lost at", "- lemniscate x~: ", "paper 51.1 %",
                    "`grnn_paper` 2 of 2 per experiment", "Ranking by pos~", "| paper GRNN |", "(51)"):
         assert needle in md, needle

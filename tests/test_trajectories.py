@@ -192,3 +192,23 @@ def test_a_waypoint_can_carry_a_rest(tmp_path):
     with pytest.raises(ValueError, match="hold_s"):
         path.write_text(text.replace("hold_s = 2.0", "hold_s = 5.0", 1))
         by_name(str(path))
+
+
+def test_a_faster_reference_is_the_same_path_at_that_speed(tmp_path):
+    """by_name('<name>@<k>x') (outer_loop.references.faster): position at t/k is the original's at t, velocity k
+    times, acceleration k^2 times; a spline file's too; a factor out of range is refused."""
+    from outer_loop.references import faster
+
+    square = tmp_path / "square.toml"
+    square.write_text(SQUARE)
+    for ref in (by_name("lemniscate"), load_trajectory(square)):
+        fast = faster(ref, 1.5)
+        for t in (0.0, 1.3, 2.9, 7.7):
+            a, b = ref.sample(t), fast.sample(t / 1.5)
+            assert b[0:4] == pytest.approx(a[0:4], abs=1e-12)
+            assert b[4:8] == pytest.approx(1.5 * a[4:8], abs=1e-12)
+            assert b[8:12] == pytest.approx(2.25 * a[8:12], abs=1e-12)
+    assert by_name("circle@0.5x").name == "circle@0.5x"
+    for bad in ("circle@0x", "circle@fastx", "circle@9x"):
+        with pytest.raises(ValueError):
+            by_name(bad)

@@ -231,11 +231,32 @@ def most_robust(ev: Evidence, exp: str, fam: Family) -> Verdict:
                          + "; ".join(cells) + f" ({level * 100:.1f} % intervals)")
 
 
-def network_helps(ev: Evidence, exp: str, grnn_label: str, ablated_label: str) -> Verdict:
-    """GRNN against the same law with its network off (its PD part alone): pos~ clearly better with it."""
-    pos = ev.pair(exp, grnn_label, ablated_label, "pos")
-    cells = [f"{name} {(1.0 - ev.pair(exp, grnn_label, ablated_label, key).ratio) * 100.0:+.1f} %"
-             + (" (clear)" if ev.pair(exp, grnn_label, ablated_label, key).clear else "")
+def network_helps(ev: Evidence, exp: str, grnn_label: str, rival_label: str,
+                  names: tuple[str, str] = ("on", "off")) -> Verdict:
+    """GRNN against a rival that lacks its network: the same law with the network off (its PD part alone), or a
+    PID (ECPD with integral action, what the network amounts to near zero error); pos~ clearly better with it."""
+    pos = ev.pair(exp, grnn_label, rival_label, "pos")
+    cells = [f"{name} {(1.0 - ev.pair(exp, grnn_label, rival_label, key).ratio) * 100.0:+.1f} %"
+             + (" (clear)" if ev.pair(exp, grnn_label, rival_label, key).clear else "")
              for key, name in AXES]
     word = {-1: HOLDS, 1: FAILS, 0: INCONCLUSIVE}[pos.verdict()]
-    return Verdict(word, f"pos~ {pos.text('on', 'off')} (improvement per axis: {'; '.join(cells)})")
+    return Verdict(word, f"pos~ {pos.text(*names)} (improvement per axis: {'; '.join(cells)})")
+
+
+def ranking_text(rows: list[dict], exp: str, order: list, label=lambda s: s.label, name=lambda s: s.label) -> str:
+    """A ranking (best first) with each neighbour compared to the next, paired by draw and Holm-corrected over
+    the neighbours: `a < b` where a is clearly better, `a ~ b` where not, each with its draws won and p."""
+    import itertools
+
+    ev = Evidence(rows)
+    pairs = list(itertools.pairwise(order))
+    for a, b in pairs:
+        ev.pair(exp, label(a), label(b), "pos")
+    ev.close_family()
+    text = f"{name(order[0])}" if order else ""
+    for a, b in pairs:
+        c = ev.pair(exp, label(a), label(b), "pos")
+        text += (" < " if c.verdict() == -1 else " ~ ") + name(b) + \
+            f" ({c.a_wins}:{c.b_wins} draws, p_Holm {c.p_adjusted:.2g})"
+    return text
+

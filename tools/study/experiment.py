@@ -10,7 +10,6 @@ first seed.
 """
 from __future__ import annotations
 
-import itertools
 import argparse
 import csv
 import json
@@ -169,11 +168,9 @@ def summarize(rows: list[dict]) -> dict:
     return out
 
 
-def ranking(summary: dict, schemes: list, experiment: str, key: str = "pos") -> tuple[list, bool]:
-    """Schemes from best to worst on `key`, and whether neighbouring 95 % intervals are all disjoint."""
-    cells = sorted(((summary[(experiment, s.label)][key], s) for s in schemes), key=lambda c: c[0][0])
-    separate = all(a[0][0] + a[0][1] < b[0][0] - b[0][1] for a, b in itertools.pairwise(cells))
-    return [s for _, s in cells], separate
+def ranking(summary: dict, schemes: list, experiment: str, key: str = "pos") -> list:
+    """Schemes from best to worst on `key`'s mean (how far apart they are: tools.study.claims.ranking_text)."""
+    return [s for _, s in sorted(((summary[(experiment, s.label)][key], s) for s in schemes), key=lambda c: c[0][0])]
 
 
 # What happened to a run with no score, in a table cell's words (a cell's counts of each, summarize()).
@@ -207,9 +204,9 @@ def _fmt_improvement(value: float) -> str:
     return f"{value:6.1f}"
 
 
-def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario: str) -> str:
+def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario: str, rows: list | None = None) -> str:
     """One experiment's table: simulated columns, the paper's beside them (when the paper flew it), P_imp%,
-    the ranking."""
+    the ranking (with `rows`, each neighbour against the next, paired by seed or draw)."""
     paper = paper_results().get(experiment)
     laws = [s for s in _unique_laws(schemes) if s.law in paper] if paper is not None else []   # the paper's
     n = summary[(experiment, schemes[0].label)]["x"][2]
@@ -244,9 +241,14 @@ def format_table(summary: dict, schemes: list[Scheme], experiment: str, scenario
                     cell += f" ({improvement_percent(paper['ecpd'][key], paper[s.law][key]):5.1f})"
                 cells.append(cell)
             lines.append(f"  {s.label:22} " + "   ".join(cells))
-    order, separate = ranking(summary, schemes, experiment)
-    lines.append("ranking by pos~: " + " < ".join(s.label for s in order)
-                 + ("" if n < 2 else ("  (95 % intervals disjoint)" if separate else "  (some 95 % intervals overlap)")))
+    order = ranking(summary, schemes, experiment)
+    if n > 1 and rows is not None:
+        from tools.study.claims import ranking_text
+        lines.append("ranking by pos~ (each against the next, paired by "
+                     + ("draw" if "ensemble" in scenario else "seed") + ", Wilcoxon, Holm over the neighbours): "
+                     + ranking_text(rows, experiment, order))
+    else:
+        lines.append("ranking by pos~ (means): " + " < ".join(s.label for s in order))
     if n > 1:
         lines.append(f"{'pos~ p90':12}" + "".join(f"{summary[(experiment, s.label)]['pos_p90']:>{w}.4f}"
                                                  for s in schemes))
@@ -341,7 +343,7 @@ def main(argv: list[str] | None = None) -> int:
                              workers=args.workers, **setup_kw)
     summary = summarize(rows)
     for exp in experiments:
-        print(format_table(summary, schemes, exp, scenario_name))
+        print(format_table(summary, schemes, exp, scenario_name, rows))
         print()
     out = Path(args.out)
     jpath, cpath = write_results(rows, out)
