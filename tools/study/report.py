@@ -382,8 +382,10 @@ def claim_lines(ensemble_name: str, draws: int, workers) -> list[str]:
                 once = [sets[r] for r in sorted(claims.ROLES, key=lambda r: sm[(exp, fam.labels[r])]["pos"][0])]
                 twice = [sets[r] for r in sorted(claims.ROLES,
                                                  key=lambda r: sm2[(exp, doubled[sets[r]].label)]["pos"][0])]
-                if once != twice:
-                    moved.append(f"{name}, {exp}")
+                swapped = [f"`{a}` and `{b}`" for i, a in enumerate(once) for b in once[i + 1:]
+                           if twice.index(a) > twice.index(b)]
+                if swapped:
+                    moved.append(f"{name}, {exp} ({'; '.join(swapped)} swap)")
         lines += ["", "The order of the means at twice the budget against the rule's: "
                   + (f"moved in {'; '.join(moved)}." if moved else "unchanged in every family and experiment.")]
     failed = [(g, exp, sm[(exp, schemes[g].label)]) for g in names for exp in EXPERIMENTS
