@@ -106,9 +106,9 @@ def test_rates_that_do_not_divide_are_refused():
 
 
 def test_a_flight_that_comes_down_on_the_floor_is_told_from_one_that_does_not():
-    """The cycle's floor-contact failsafe: never on the paper's flight; ANNC's direct thrust, under a 0.4 kg
-    payload picked up mid-trajectory (22 % of the mass; the rotors could hold it), comes down on the floor:
-    the failsafe lands it and the flight has no score. (0.3 kg touches for one step and flies on: a touch
+    """The cycle's floor-contact failsafe: never on the paper's flight; AMRC's direct thrust (amrc_rule), under a
+    0.6 kg payload picked up mid-trajectory (32 % of the mass; the rotors could hold it), comes down on the
+    floor: the failsafe lands it and the flight has no score. (0.4 kg touches for one step and flies on: a touch
     shorter than FLOOR_CONTACT_S is no contact.)"""
     import dataclasses
 
@@ -123,8 +123,8 @@ def test_a_flight_that_comes_down_on_the_floor_is_told_from_one_that_does_not():
     assert not clean.touched_floor and clean.counters["floor_contact_steps"] == 0
     heavy = load_scenario("payload")
     heavy = dataclasses.replace(heavy, values=dict(heavy.values, payload=dict(heavy.values["payload"],
-                                                                                 added_mass_kg=0.4)))
-    down = fly(FlightSetup(profile, heavy, "annc_rule", by_name("lemniscate"), duration_s=25.0))
+                                                                                 added_mass_kg=0.6)))
+    down = fly(FlightSetup(profile, heavy, "amrc_rule", by_name("lemniscate"), duration_s=25.0))
     assert down.touched_floor
     assert math.isinf(tracking_rms(down)["x"]) and of_batch(down).status == "floor_contact"
     assert of_batch(down).failsafes["floor_contact"] == 1 and of_batch(down).exit_code == 10

@@ -33,7 +33,9 @@ def test_experiment_prints_the_table_beside_the_paper_and_writes_results(tmp_pat
         mean_x = np.mean([r["x"] for r in rows if r["scheme"] == scheme])
         assert f"{mean_x:.4f}" in out
     assert (tmp_path / "results.csv").read_text().count("\n") == 5
-    assert "ranking by pos~: GRNN:grnn_stable < ECPD:ecpd_paper" in out
+    # two seeds: paired by seed, GRNN better on both, yet no test can call two draws clear
+    assert "ranking by pos~ (each against the next, paired by seed" in out
+    assert "GRNN:grnn_stable ~ ECPD:ecpd_paper (2:0 draws" in out
     for name in ("path", "errors", "controls"):
         png = tmp_path / f"lemniscate_{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
