@@ -52,6 +52,11 @@ _SENSORS = (S.MAV_SYS_STATUS_SENSOR_3D_GYRO | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | S.MAV_SYS_STATUS_AHRS
             | S.MAV_SYS_STATUS_SENSOR_BATTERY)
 _PREARM = S.MAV_SYS_STATUS_PREARM_CHECK
+# No fence, told as ArduPilot tells it: GEOFENCE is neither present nor enabled, but healthy, since its SYS_STATUS
+# sets the health bit whenever the fence has not failed and an absent fence never has (GCS_MAVLINK,
+# AC_Fence::sys_status_failed). A ground station that reads the health bit alone (MAVProxy's fence module)
+# announced "fence breach" on connect while the bit was clear.
+_FENCE_HEALTHY = S.MAV_SYS_STATUS_GEOFENCE
 _CAPABILITIES = (S.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | S.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                  | S.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | S.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                  | S.MAV_PROTOCOL_CAPABILITY_MISSION_INT
@@ -140,7 +145,7 @@ class Telemetry:
             landed = S.MAV_LANDED_STATE_ON_GROUND if sim.vehicle.landed else S.MAV_LANDED_STATE_IN_AIR
             return _ENC.extended_sys_state_encode(S.MAV_VTOL_STATE_UNDEFINED, landed)
         if msg_id == ID["SYS_STATUS"]:
-            health = _SENSORS | (_PREARM if sim.autopilot.prearm_ok(sim.t) else 0)
+            health = _SENSORS | _FENCE_HEALTHY | (_PREARM if sim.autopilot.prearm_ok(sim.t) else 0)
             errors = min(sim.bad_inputs, 65535)
             return _ENC.sys_status_encode(_SENSORS | _PREARM, _SENSORS | _PREARM, health,
                                           int(min(1000, sim.load_permille)), BATTERY_MV, -1, -1, 0, errors,

@@ -142,7 +142,10 @@ def test_timesync_missions_home_and_health(client):
                                  M.MAVLINK_MSG_ID_SYS_STATUS, 0, 0, 0, 0, 0, 0)
     st = recv(client, "SYS_STATUS", cond=lambda s: s.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK)
     assert st is not None
-    assert st.onboard_control_sensors_health == st.onboard_control_sensors_present
+    # every present sensor healthy, and the absent fence healthy too, as ArduPilot reports it (no "fence breach")
+    fence = M.MAV_SYS_STATUS_GEOFENCE
+    assert st.onboard_control_sensors_health == st.onboard_control_sensors_present | fence
+    assert not st.onboard_control_sensors_present & fence and not st.onboard_control_sensors_enabled & fence
 
 
 def test_mavlink_ftp_gets_the_answers_of_a_vehicle_without_files(client):
