@@ -169,3 +169,23 @@ def test_a_section_that_requires_condition_51_refuses_a_set_that_violates_it_bef
     assert not e["feasible"] and e["why"] == "(51) violated" and e["flights"] == 0
     corners = [np.array(c, dtype=float) for c in itertools.product((0.0, 1.0), repeat=len(rule["grnn_51"]["space"]))]
     assert all(all(condition_51(gains_at(rule, "grnn_51", u))) for u in corners)
+
+
+def test_the_rules_budgets_are_per_dimension_of_each_box(monkeypatch):
+    """tuning.toml's budget_per_dimension and refine_per_dimension: a 4-gain box gets 4 x each, a 7-gain box 7 x,
+    and a run with no budget given spends exactly that per scheme (an injected objective: no flights)."""
+    import tools.study.tune_rule as tr
+
+    rule = load_rule()
+    per_b, per_r = rule["rule"]["budget_per_dimension"], rule["rule"]["refine_per_dimension"]
+    assert tr.budgets(rule, "ecpd") == (4 * per_b, 4 * per_r) and tr.budgets(rule, "amrc") == (7 * per_b, 7 * per_r)
+
+    def fake(job):
+        scheme, values, head, _ = job
+        return {"scheme": scheme, "key": tr._key(scheme, values, head), "values": values, "delay_margin_s": 0.1,
+                "feasible": True, "why": "", "objective": math.log(values["k_p"][0] / 5.0) ** 2, "flights": 0}
+    monkeypatch.setattr(tr, "evaluate", fake)
+    small = copy.deepcopy(rule)
+    small["rule"] |= {"budget_per_dimension": 2, "refine_per_dimension": 1}
+    out = tune(small, ["ecpd", "pid"], None, None, workers=1, progress=lambda m: None, starts=1)
+    assert len(out["ecpd"]) == 1 + 2 * 4 + 1 * 4 and len(out["pid"]) == 1 + 2 * 6 + 1 * 6

@@ -260,8 +260,8 @@ DOUBLE_BUDGET_DIR = Path(__file__).resolve().parents[2] / "outer_loop" / "gains"
 
 
 def double_budget_schemes() -> dict:
-    """The rule's sets tuned again at twice its budget (DOUBLE_BUDGET_DIR: gain set -> its Scheme, named
-    `<set>_2x`), {} if that run has not been made."""
+    """The rule's sets tuned at one larger budget for every box, twice the equal budget the rule had before its
+    budgets were per dimension (DOUBLE_BUDGET_DIR: gain set -> its Scheme, named `<set>_2x`), {} if absent."""
     from tools.study.experiment import Scheme
 
     out = {}
@@ -372,8 +372,9 @@ def claim_lines(ensemble_name: str, draws: int, workers) -> list[str]:
         rows2 = run_jobs(ensemble_jobs(list(doubled.values()), list(EXPERIMENTS), test), progress=False,
                          workers=workers)
         sm2 = summarize(rows2)
-        lines += ["", f"The same rankings with every scheme tuned at twice the rule's budget (`{DOUBLE_BUDGET_DIR.name}`, "
-                  "its command in each file's source), on the same draws:", ""]
+        lines += ["", f"The same rankings with every scheme tuned at one larger budget for every box, 256 Sobol and "
+                  f"2 x 128 compass points (`{DOUBLE_BUDGET_DIR.name}`: twice the equal budget the rule had before its "
+                  "budgets were per dimension; the command in each file's source), on the same draws:", ""]
         moved = []
         for name, fam, sets in fams[2:4]:
             for exp in EXPERIMENTS:
@@ -386,7 +387,7 @@ def claim_lines(ensemble_name: str, draws: int, workers) -> list[str]:
                            if twice.index(a) > twice.index(b)]
                 if swapped:
                     moved.append(f"{name}, {exp} ({'; '.join(swapped)} swap)")
-        lines += ["", "The order of the means at twice the budget against the rule's: "
+        lines += ["", "The order of the means at that budget against the rule's: "
                   + (f"moved in {'; '.join(moved)}." if moved else "unchanged in every family and experiment.")]
     failed = [(g, exp, sm[(exp, schemes[g].label)]) for g in names for exp in EXPERIMENTS
               if sm[(exp, schemes[g].label)]["failed"]]
@@ -436,8 +437,9 @@ def rule_lines() -> list[str]:
     from tools.study.tune_rule import load_rule
     head = load_rule()["rule"]
     return [f"The rule (tools/study/tuning.toml, `python -m tools.study.tune_rule`; each file's `source` records its "
-            f"command and its point in the box): every scheme evaluates its base set, {head['budget']} Sobol "
-            f"points of its box (seeded {head['seed']}) and {head.get('refine', 0)} points of each of "
+            f"command and its point in the box): every scheme evaluates its base set, "
+            f"{head['budget_per_dimension']} Sobol points per dimension of its box (seeded {head['seed']}) and "
+            f"{head.get('refine_per_dimension', 0)} points per dimension for each of "
             f"{head.get('starts', 1)} compass searches (from its best feasible Sobol points) on "
             f"{head['draws']} {head['split']} draws of the ensemble `{head['ensemble']}` ({', '.join(head['experiments'])}); "
             f"feasible only with a mocap-path delay margin of at least {head['min_delay_margin_ms']:g} ms on the "
@@ -611,12 +613,15 @@ def asymmetry_lines(scored_seeds: int) -> list[str]:
             if x <= 1e-9 or x >= 1.0 - 1e-9:
                 edges.append(f"`{path.stem}` {item} = {low if x <= 1e-9 else high:g} (its "
                              f"{'low' if x <= 1e-9 else 'high'} end)")
-    dims = ", ".join(f"{s} {len(rule[s]['space'])}" for s in rule if s != "rule")
-    out.append(f"- Every scheme gets the same budget ({head['budget']} Sobol candidates, then {head['starts']} x "
-               f"{head['refine']} compass-search points) whatever the dimension of its box ({dims} gains): per "
-               "dimension searched the smaller boxes are searched more densely. "
-               + ("The rankings at twice the budget are beside the rule's in the claims section."
-                  if double_budget_schemes() else "The ranking at twice the budget has not been measured."))
+    from tools.study.tune_rule import budgets
+    spent = "; ".join(f"{s} {len(rule[s]['space'])} gains: {budgets(rule, s)[0]} + {head['starts']} x "
+                      f"{budgets(rule, s)[1]}" for s in rule if s != "rule")
+    out.append(f"- Budgets are per dimension searched ({head['budget_per_dimension']} Sobol candidates and "
+               f"{head['starts']} compass searches of {head['refine_per_dimension']} points per gain of the box: "
+               f"{spent}), so no box is searched more densely than another. Under one budget for every box the "
+               "ranking was not robust: "
+               + ("the sets tuned at a fixed 256 + 2 x 128 for every scheme rank as the claims section shows."
+                  if double_budget_schemes() else "not measured here."))
     out.append("- Winners on the edge of their box (the optimum may lie beyond it): "
                + ("; ".join(edges) if edges else "none") + ".")
     return out

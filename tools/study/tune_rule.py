@@ -4,7 +4,8 @@
                               [--cache results/tune_rule.jsonl] [--out-dir DIR]
 
 Two stages, the same number of evaluations for every scheme. First, its base
-gain set and `budget` candidates from a scrambled Sobol sequence (seeded) over
+gain set and `budget` candidates (the rule's per dimension of the box, times its dimensions) from a scrambled
+Sobol sequence (seeded) over
 its search box, log-uniform in every gain; a component list (`k_p[0,1]`) sets
 those components together. Then `refine` more from each of `starts` compass
 searches, started at the best feasible Sobol points (a global sample alone
@@ -41,6 +42,7 @@ import os
 import shlex
 import sys
 import time
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -99,7 +101,11 @@ def sobol_points(rule: dict, scheme: str, budget: int) -> np.ndarray:
     sobol = qmc.Sobol(dims, scramble=True, seed=int(rule["rule"]["seed"]))
     if budget > 0 and budget & (budget - 1) == 0:   # a power of two keeps Sobol's balance
         return sobol.random_base2(int(math.log2(budget)))
-    return sobol.random(budget) if budget > 0 else np.zeros((0, dims))
+    if budget <= 0:
+        return np.zeros((0, dims))
+    with warnings.catch_warnings():   # budgets per dimension are not powers of two: the first n points, knowingly
+        warnings.filterwarnings("ignore", message="The balance properties of Sobol")
+        return sobol.random(budget)
 
 
 def candidates(rule: dict, scheme: str, budget: int) -> list[dict]:
@@ -251,21 +257,30 @@ class _Compass:
 RULE_VEHICLE = "qball2"   # the vehicle profile the rule's sets are tuned on (and recorded in the files)
 
 
-def tune(rule: dict, schemes: list[str], budget: int, cache: Path | None, workers: int, vehicle: str = RULE_VEHICLE,
-         progress=print, refine: int | None = None, starts: int | None = None) -> dict[str, list[dict]]:
-    """scheme -> its evaluations: the base, the `budget` Sobol candidates, then `refine` points of a compass
-    search from each of the `starts` best feasible Sobol points (the rule's by default; fewer if fewer are
-    feasible), each entry with its unit coordinates `u` (None for the base)."""
+def budgets(rule: dict, scheme: str) -> tuple[int, int]:
+    """(Sobol candidates, evaluations of each compass search) of a scheme under the rule: the rule's numbers per
+    dimension of the scheme's box times its dimensions, so that every dimension searched costs the same."""
+    head, dims = rule["rule"], len(rule[scheme]["space"])
+    return int(head["budget_per_dimension"]) * dims, int(head.get("refine_per_dimension", 0)) * dims
+
+
+def tune(rule: dict, schemes: list[str], budget: int | None, cache: Path | None, workers: int,
+         vehicle: str = RULE_VEHICLE, progress=print, refine: int | None = None,
+         starts: int | None = None) -> dict[str, list[dict]]:
+    """scheme -> its evaluations: the base, `budget` Sobol candidates, then `refine` points of a compass search
+    from each of the `starts` best feasible Sobol points (fewer if fewer are feasible), each entry with its unit
+    coordinates `u` (None for the base). None: the rule's, per scheme (budgets)."""
     done = _read_cache(cache)
     head = rule["rule"]
-    refine = int(head.get("refine", 0)) if refine is None else refine
     starts = int(head.get("starts", 1)) if starts is None else starts
+    spend = {s: (budgets(rule, s)[0] if budget is None else budget,
+                 budgets(rule, s)[1] if refine is None else refine) for s in schemes}
     # a section's `requires` (e.g. ["condition_51"]) is feasibility of its own: its scheme name keys its cache lines
     job = lambda scheme, values: (scheme, values, head | {"requires": rule[scheme].get("requires", [])},  # noqa: E731
                                   vehicle)
     first: dict[str, list[tuple]] = {}
     for scheme in schemes:
-        us = sobol_points(rule, scheme, budget)
+        us = sobol_points(rule, scheme, spend[scheme][0])
         first[scheme] = [(None, candidates(rule, scheme, 0)[0])] + [(u, gains_at(rule, scheme, u)) for u in us]
     n_first = sum(len(v) for v in first.values())
     cached = sum(_key(s, v, head) in done for s, c in first.items() for _, v in c)
@@ -282,9 +297,9 @@ def tune(rule: dict, schemes: list[str], budget: int, cache: Path | None, worker
             out[scheme] = [dict(done[_key(scheme, v, head)], u=None if u is None else [float(x) for x in u])
                            for u, v in cands]
             sampled = sorted((e for e in out[scheme][1:] if e["feasible"]), key=lambda e: e["objective"])
-            if refine > 0:   # one search per start: a single one hung on where the best Sobol point lay
+            if spend[scheme][1] > 0:   # one search per start: a single one hung on where the best Sobol point lay
                 for k, start in enumerate(sampled[:starts]):
-                    searches[(scheme, k)] = _Compass(start["u"], start["objective"], refine)
+                    searches[(scheme, k)] = _Compass(start["u"], start["objective"], spend[scheme][1])
         while True:
             polls = {key: c.poll() for key, c in searches.items()}
             polls = {key: p for key, p in polls.items() if p}
@@ -305,9 +320,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rule", default=str(RULE_PATH), help="the rule file (default: tools/study/tuning.toml)")
     ap.add_argument("--schemes", default=",".join(LAWS))
-    ap.add_argument("--budget", type=int, help="Sobol candidates per scheme (default: the rule's)")
+    ap.add_argument("--budget", type=int, help="Sobol candidates of every scheme (default: the rule's, per "
+                                               "dimension of each box)")
     ap.add_argument("--refine", type=int, help="evaluations of each compass search after them (default: the "
-                                               "rule's)")
+                                               "rule's, per dimension)")
     ap.add_argument("--starts", type=int, help="compass searches per scheme, from its best feasible Sobol points "
                                                "(default: the rule's)")
     ap.add_argument("--cache", default="results/tune_rule.jsonl", help="evaluations so far ('' for none)")
@@ -323,18 +339,20 @@ def main(argv=None) -> int:
     except (ConfigError, OSError) as exc:
         print(f"tune_rule: {exc}", file=sys.stderr)
         return 2
-    budget = int(rule["rule"]["budget"]) if args.budget is None else args.budget
-    refine = int(rule["rule"].get("refine", 0)) if args.refine is None else args.refine
     starts = int(rule["rule"].get("starts", 1)) if args.starts is None else args.starts
     cache = Path(args.cache) if args.cache else None
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    results = tune(rule, schemes, budget, cache, args.workers,
-                   progress=lambda m: print(m, file=sys.stderr, flush=True), refine=refine, starts=starts)
+    results = tune(rule, schemes, args.budget, cache, args.workers,
+                   progress=lambda m: print(m, file=sys.stderr, flush=True), refine=args.refine, starts=starts)
+    spend = {s: (budgets(rule, s)[0] if args.budget is None else args.budget,
+                 budgets(rule, s)[1] if args.refine is None else args.refine) for s in schemes}
+    per = ("the rule's per dimension" if args.budget is None and args.refine is None else "as asked")
     head = rule["rule"]
     print(f"rule: {head['ensemble']} {head['split']} draws 0-{head['draws'] - 1}, {', '.join(head['experiments'])}; "
-          f"the base, {budget} Sobol candidates and {starts} x {refine} compass-search points per scheme; "
+          f"the base, Sobol candidates and {starts} compass searches per scheme ({per}: "
+          + ", ".join(f"{s} {b} + {starts} x {r}" for s, (b, r) in spend.items()) + "); "
           f"feasible: delay margin >= {head['min_delay_margin_ms']:g} ms "
           f"(>= {head['corner_min_delay_margin_ms']:g} ms at the ensemble's corners) and no failed flight; "
           f"objective: p{head['objective_percentile']} of pos~  "
@@ -344,6 +362,7 @@ def main(argv=None) -> int:
     command = "python -m tools.study.tune_rule " + " ".join(shlex.quote(a) for a in (argv if argv is not None
                                                                                  else sys.argv[1:]))
     for scheme, entries in results.items():
+        budget, refine = spend[scheme]
         feasible = [e for e in entries if e["feasible"]]
         base = entries[0]
         best = min(feasible, key=lambda e: e["objective"]) if feasible else None
