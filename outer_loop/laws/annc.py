@@ -19,8 +19,9 @@ omega x J omega) (the form of (4) in docs/MODEL.md), so
 Reconstructed where the paper is partial (documented in the gain file too):
 X_in = (xi~, xi~') in R^6 (the six widths sigma of (74)); the seven scalar
 centres c_i of (74) are points c_i (1, ..., 1) in R^6; W^(0) = 0; A = 0.15 I;
-the tilt uses the measured psi (the motion capture's, as the yaw loop: outer_loop.laws.attitude.measured_attitude); eta_d' of roll and pitch is a dirty derivative,
-eta_d'' and the derivative of the sign term are taken as zero; psi_d' is the
+the tilt uses the measured psi (the motion capture's, as the yaw loop:
+outer_loop.laws.attitude.measured_attitude); eta_d' of roll and pitch is a
+dirty derivative, eta_d'' and the derivative of the sign term are taken as zero; psi_d' is the
 reference's. Safeguards the paper does not have: the integrals are bounded
 (anti-windup), the weights are kept inside |W_ij| <= w_max (projection).
 """

@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 
 from bridge.config import Num
-from outer_loop.laws.annc import N_NEURONS, POSITION_GAINS, network_h, position_acceleration
+from outer_loop.laws.annc import N_NEURONS, POSITION_GAINS, adapted_norm, network_h, position_acceleration
 from outer_loop.laws.common import NORMALIZED, inputs_finite, normalized_command, tracking_errors
 from outer_loop.laws.contract import AXES, AxisModel, Gain, GainDeclaration, LawSpec, Linearization
 
@@ -66,11 +66,6 @@ def linearize(values: dict) -> Linearization:
     axes["psi"] = [AxisModel("", (1.0 / v["k_u"][3],), (1.0,), v["k_d_yaw"], v["k_p_yaw"])]
     return Linearization(axes)
 
-
-@njit(cache=True)
-def adapted_norm(mem) -> float:
-    """|W_hat|_F, the network's weights."""
-    return np.sqrt(np.sum(mem.w * mem.w))
 
 
 SPEC = LawSpec("annc_embedded", annc_embedded_step, GAINS, new_memory, NORMALIZED, "annc_embedded_paper",

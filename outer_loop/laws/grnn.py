@@ -116,8 +116,9 @@ def linearize(values: dict) -> Linearization:
     u = (b1_i b2 + b3 b2 |H|^2 / s) (e' + alpha e) / k_u, the network an integral action whose gain
     depends on |H|^2: at its typical value and at both bounds (1/m, 1)."""
     cases = ((TYPICAL, typical_h(values)), ("h=1/m", 1.0 / values["neurons"]), ("h=1", 1.0))
-    axes = {axis: [AxisModel(name, (values["b1"][i] * values["b2"] / values["k_u"][i], values["b3"] * values["b2"] * h / values["k_u"][i]),
-                             (1.0, 0.0), 1.0, values["alpha"][i]) for name, h in cases]
+    b1, b2, b3, k_u = values["b1"], values["b2"], values["b3"], values["k_u"]
+    axes = {axis: [AxisModel(name, (b1[i] * b2 / k_u[i], b3 * b2 * h / k_u[i]), (1.0, 0.0), 1.0, values["alpha"][i])
+                   for name, h in cases]
             for i, axis in enumerate(AXES)}
     notes = ("(51) alpha_i (2 b1 - alpha_i^3) > 1/b2^2: " + ", ".join(
         f"{a}: {'holds' if ok else 'violated'}" for a, ok in zip(AXES, condition_51(values), strict=True)),)

@@ -69,9 +69,10 @@ class Dimension:
     points: tuple
     ensemble_key: str = ""   # the scenario key an ensemble range draws, if one does
     fixed: str = ""          # what it is in every draw otherwise
+    shown: float = 1.0       # a value is written (and drawn) times this: the latency in ms
 
     def text(self, v: float) -> str:
-        return self.unit.format(v=v * (1e3 if self.key == "latency" else 1.0))
+        return self.unit.format(v=v * self.shown)
 
 
 def dimensions(scenario: str = "lab", vehicle: str = "qball2") -> list[Dimension]:
@@ -92,7 +93,7 @@ def dimensions(scenario: str = "lab", vehicle: str = "qball2") -> list[Dimension
 
     return [
         Dimension("latency", "mocap latency [ms]", "{v:.0f} ms",
-                  pts(np.linspace(lat0, LATENCY_MAX_S, POINTS), "mocap.latency_s"), "mocap.latency_s"),
+                  pts(np.linspace(lat0, LATENCY_MAX_S, POINTS), "mocap.latency_s"), "mocap.latency_s", shown=1e3),
         Dimension("speed", "trajectory speed [x the paper's]", "{v:g}x", pts(SPEEDS), fixed="the paper's speed"),
         Dimension("payload", f"payload picked up at {PAYLOAD_TIME_S:g} s [kg]", "{v:.2f} kg",
                   pts(np.linspace(0.0, heaviest - plant.mass_kg, POINTS), "payload.added_mass_kg",
@@ -141,9 +142,8 @@ def fly_all(dims: list[Dimension], seeds: int, workers=None, progress=False) -> 
                 keys.append((k, s.gain_set))
     rows = run_jobs(jobs, progress=progress, workers=workers)
     out: dict = {}
-    for key, row in zip(keys, rows, strict=True):
-        failed = row["diverged"] or row["pose_lost"] or row["takeoff_failed"] or row["touched_floor"]
-        out.setdefault(key, []).append(math.inf if failed else row["pos"])
+    for key, row in zip(keys, rows, strict=True):   # a failed run's pos~ is inf (metrics.tracking_rms)
+        out.setdefault(key, []).append(row["pos"])
     return {k: np.array(v) for k, v in out.items()}
 
 
@@ -223,9 +223,8 @@ def draw(scores: dict, dims: list[Dimension], figs: Path) -> list[Path]:
     figs.mkdir(parents=True, exist_ok=True)
     paths = []
     for d in dims:
-        scale = 1e3 if d.key == "latency" else 1.0
         fig, ax = plt.subplots(figsize=(7.0, 4.2))
-        xs = np.array([p.value * scale for p in d.points])
+        xs = np.array([p.value * d.shown for p in d.points])
         for g in SCHEMES:
             ms = [mean_ci95(scores[(_point_key(p), g)]) for p in d.points]
             mean = np.array([m for m, _ in ms])

@@ -31,8 +31,8 @@ from sitl.ensemble import SPLITS, load_ensemble
 from sitl.scenario import Scenario, load_scenario
 from sitl.vehicle_profile import load_profile
 from tools.flights.batch_flight import FlightSetup, fly
-from tools.flights.metrics import (LOST_TRACK_POS_RMS_M, adaptation_growth, improvement_percent, lost_track, mean_ci95, position_error_rms,
-                           tracking_rms)
+from tools.flights.metrics import (LOST_TRACK_POS_RMS_M, adaptation_growth, improvement_percent, lost_track,
+                                   mean_ci95, position_error_rms, tracking_rms)
 
 PAPER_FILE = Path(__file__).parent / "paper_results.toml"
 _CELL = {"x": Num(0, 10), "y": Num(0, 10), "z": Num(0, 10), "psi_deg": Num(0, 100)}

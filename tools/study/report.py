@@ -582,7 +582,8 @@ def asymmetry_lines(scored_seeds: int) -> list[str]:
     margins, refused = [], []
     for g in ("grnn_stable", "grnn_rule", "grnn_51_rule"):
         _, vs, _ = stability.verdicts(g)
-        typical, worst = (_case_margin(vs, case) for case in (TYPICAL, "h=1"))
+        typical, worst = (stability.mocap_path_margin([v for v in vs if v.case == case], every_case=True)
+                          for case in (TYPICAL, "h=1"))
         margins.append(f"`{g}` {_ms_or_unstable(typical)} at its typical |H|^2, {_ms_or_unstable(worst)} at "
                        "|H|^2 = 1")
         if worst < floor:
@@ -639,12 +640,6 @@ def _yaw_pd(gain_sets) -> list[tuple[str, tuple[float, float]]]:
         k = values["k_u"][3] * m.num[0] / m.den[0]
         out.append((g, (k * m.a0, k * m.a1)))
     return out
-
-
-def _case_margin(vs, case: str) -> float:
-    """The smallest delay margin [s] of one linearization case's loops; 0 if one of them is unstable."""
-    sel = [v for v in vs if v.case == case]
-    return min(v.delay_margin_s for v in sel) if all(v.stable for v in sel) else 0.0
 
 
 def _ms_or_unstable(margin_s: float) -> str:

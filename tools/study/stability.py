@@ -177,7 +177,7 @@ def estimator_sensing(timing: Timing, q: float, r: float, a1: float, a0: float, 
     The output extrapolates p + v age; w becomes the Pade approximant of e^{-sT}."""
     p_num, v_num, det = _steady_filter(timing.mocap_period_s, float(q), float(r))
     x_now = p_num + timing.mocap_age_s * v_num
-    if a_int:
+    if a_int:   # only then over s: the other laws' polynomials (and so their margins) stay exactly as they were
         return Tf(P([a0, a_int]) * x_now + P([a1, 0.0]) * v_num, det * S) * delay(timing.mocap_delay_s)
     return Tf(a0 * x_now + a1 * v_num, det) * delay(timing.mocap_delay_s)
 
@@ -285,7 +285,8 @@ def loops(law: Law, veh: Vehicle, timing: Timing, est, lin=None, axes=AXES) -> d
 
     def controller(i: int, m) -> Tf:
         """The law's command on axis i per unit of the true coordinate, through the estimator."""
-        return Tf(P(list(m.num)), P(list(m.den))) * estimator_sensing(timing, est.q[i], est.r[i], m.a1, m.a0, m.a_int)
+        sensed = estimator_sensing(timing, est.q[i], est.r[i], m.a1, m.a0, m.a_int)
+        return Tf(P(list(m.num)), P(list(m.den))) * sensed
     if law.command_kind == NORMALIZED:
         return {axis: [(m.case, controller(i, m) * veh.normalized_plant(axis)) for m in lin.axes[axis]]
                 for i, axis in enumerate(AXES) if axis in axes}
@@ -310,14 +311,17 @@ def _direct_yaw_loop(model, veh: Vehicle, timing: Timing, est, inner: Tf) -> Tf:
     """A direct law's yaw loop as it is flown (outer_loop.laws.attitude.measured_attitude): its rate term on the
     gyroscope (one IMU step old), its angle term on the mocap's yaw through the estimator, so a mocap loop."""
     rate_gain, angle_gain = model.feedback
-    plant = Tf(ONE, P([veh.j[2], veh.j[2] * veh.c[2], 0.0])) * veh.rotor
     rate = Tf(P([rate_gain, 0.0]), ONE) * inner
-    return (rate + estimator_sensing(timing, est.q[3], est.r[3], 0.0, angle_gain)) * plant
+    return (rate + estimator_sensing(timing, est.q[3], est.r[3], 0.0, angle_gain)) * _rigid_attitude(veh, 2)
+
+
+def _rigid_attitude(veh: Vehicle, i: int) -> Tf:
+    """Angle i of the bare rigid body (2) with rotational damping, per unit torque, behind the rotors' lag."""
+    return Tf(ONE, P([veh.j[i], veh.j[i] * veh.c[i], 0.0])) * veh.rotor
 
 
 def _attitude_open_loop(model, veh: Vehicle, i: int, inner: Tf) -> Tf:
-    plant = Tf(ONE, P([veh.j[i], veh.j[i] * veh.c[i], 0.0])) * veh.rotor
-    return Tf(P(list(model.feedback)), ONE) * plant * inner
+    return Tf(P(list(model.feedback)), ONE) * _rigid_attitude(veh, i) * inner
 
 
 def _attitude_closed_loop(model, veh: Vehicle, i: int, inner: Tf) -> Tf:

@@ -1,19 +1,19 @@
-"""The one tuning rule (tools/study/tuning.toml) for all four schemes: equal budget, seeded, on the training ensemble.
+"""The one tuning rule (tools/study/tuning.toml): the same budget per dimension searched, seeded, training draws.
 
     python -m tools.study.tune_rule [--schemes ecpd,grnn,amrc,annc] [--budget N] [--refine N] [--starts N]
                               [--cache results/tune_rule.jsonl] [--out-dir DIR]
 
-Two stages, the same number of evaluations for every scheme. First, its base
-gain set and `budget` candidates (the rule's per dimension of the box, times its dimensions) from a scrambled
-Sobol sequence (seeded) over
-its search box, log-uniform in every gain; a component list (`k_p[0,1]`) sets
-those components together. Then `refine` more from each of `starts` compass
+Two stages, the same number of evaluations per dimension searched for every
+scheme (budgets). First, its base gain set and `budget` candidates from a
+scrambled Sobol sequence (seeded) over its search box, log-uniform in every
+gain; a component list (`k_p[0,1]`) sets those components together. Then `refine` more from each of `starts` compass
 searches, started at the best feasible Sobol points (a global sample alone
 left sets 30 % better than its winner unfound; one search alone hung on where
 the best Sobol point lay: a GRNN set 18 % better than its winner was left). A candidate is feasible when
 1. every loop is stable, tools.study.stability's delay margin of the loops closed
    through the mocap is at least the rule's floor on every axis of the base
-   plant (for GRNN at every activation it reads: typical, |H|^2 = 1/m and 1), and at least the rule's corner floor at every corner of the
+   plant (for GRNN at every activation it reads: typical, |H|^2 = 1/m and 1),
+   and at least the rule's corner floor at every corner of the
    ensemble's ranges that the linear model reads (Ensemble.corners: the
    highest latency, both ends of rotor bandwidth and mass); and a direct
    law's own roll and pitch loops keep at least the delay margin of the
@@ -264,6 +264,13 @@ def budgets(rule: dict, scheme: str) -> tuple[int, int]:
     return int(head["budget_per_dimension"]) * dims, int(head.get("refine_per_dimension", 0)) * dims
 
 
+def spending(rule: dict, schemes: list[str], budget: int | None, refine: int | None) -> dict[str, tuple[int, int]]:
+    """scheme -> (Sobol candidates, evaluations of each compass search): the asked numbers for every scheme, or
+    where one is None the rule's for that scheme (budgets)."""
+    return {s: (budgets(rule, s)[0] if budget is None else budget, budgets(rule, s)[1] if refine is None else refine)
+            for s in schemes}
+
+
 def tune(rule: dict, schemes: list[str], budget: int | None, cache: Path | None, workers: int,
          vehicle: str = RULE_VEHICLE, progress=print, refine: int | None = None,
          starts: int | None = None) -> dict[str, list[dict]]:
@@ -273,8 +280,7 @@ def tune(rule: dict, schemes: list[str], budget: int | None, cache: Path | None,
     done = _read_cache(cache)
     head = rule["rule"]
     starts = int(head.get("starts", 1)) if starts is None else starts
-    spend = {s: (budgets(rule, s)[0] if budget is None else budget,
-                 budgets(rule, s)[1] if refine is None else refine) for s in schemes}
+    spend = spending(rule, schemes, budget, refine)
     # a section's `requires` (e.g. ["condition_51"]) is feasibility of its own: its scheme name keys its cache lines
     job = lambda scheme, values: (scheme, values, head | {"requires": rule[scheme].get("requires", [])},  # noqa: E731
                                   vehicle)
@@ -346,8 +352,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     results = tune(rule, schemes, args.budget, cache, args.workers,
                    progress=lambda m: print(m, file=sys.stderr, flush=True), refine=args.refine, starts=starts)
-    spend = {s: (budgets(rule, s)[0] if args.budget is None else args.budget,
-                 budgets(rule, s)[1] if args.refine is None else args.refine) for s in schemes}
+    spend = spending(rule, schemes, args.budget, args.refine)
     per = ("the rule's per dimension" if args.budget is None and args.refine is None else "as asked")
     head = rule["rule"]
     print(f"rule: {head['ensemble']} {head['split']} draws 0-{head['draws'] - 1}, {', '.join(head['experiments'])}; "
