@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 EXTRA = "tools"
-EXTRA_MODULES = ("matplotlib", "tqdm")   # pyproject.toml's [tools] extra
+EXTRA_MODULES = ("matplotlib", "tqdm", "foxglove", "mcap", "mcap_ros2")   # pyproject.toml's [tools] extra
 
 
 def missing_modules() -> list[str]:
@@ -36,6 +36,7 @@ def _command(module: str):
 
 experiment = _command("tools.study.experiment")
 live_experiment = _command("tools.flights.live_experiment")
+flight_log = _command("tools.flight_export")
 report = _command("tools.study.report")
 stability = _command("tools.study.stability")
 tune = _command("tools.study.tune")
