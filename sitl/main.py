@@ -36,7 +36,7 @@ from bridge.kernel_watch import KernelWatch, OverrunWarning
 from sitl.autopilot import CRITICAL, INFO
 from sitl.simulation import Simulation
 from sitl.mavlink_server import MavlinkServer
-from sitl.params import SetRefused, parse_assignment
+from sitl.params import SetRefused, load_param_files, parse_assignment, vehicle_params
 from sitl.mocap_emulator import truth_pose
 from sitl.rehearsal import rehearse
 from sitl.scenario import load_scenario
@@ -73,8 +73,16 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=cli.integer(0, 2**63 - 1), default=0)
     ap.add_argument("--direct", action="store_true",
                     help="accept SET_ACTUATOR_CONTROL_TARGET (sets QB_DIRECT_ENABLE=1) for AMRC/ANNC")
+    ap.add_argument("--defaults", metavar="FILE[,FILE...]", type=lambda text: [p for p in text.split(",") if p],
+                    default=[], help="ArduPilot-format parameter files (.parm: NAME VALUE or NAME,VALUE a line, '#' "
+                                     "comments), loaded at boot in order as ArduPilot SITL's --defaults; an unknown "
+                                     "name, a read-only one, a bad value or a garbled line refuses the start, each "
+                                     "named with its file and line")
+    ap.add_argument("--param-metadata", metavar="FILE", type=cli.out_file,
+                    help="write the parameters' documentation (units, ranges, descriptions) as ArduPilot's "
+                         "apm.pdef.xml for ground stations (MAVProxy: param set_xml_filepath FILE) and exit")
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", type=_assignment,
-                    help="set a parameter at boot, as ArduPilot SITL's --defaults file does (repeatable; checked "
+                    help="set a parameter at boot, after --defaults (repeatable; checked "
                          "against the parameter's range; e.g. MAV_GCS_SYSID=245 MAV_OPTIONS=1 refuses everyone else)")
     ap.add_argument("--warmup", type=cli.number(0.0, 600.0), default=1.0,
                     help="seconds after boot before arming is allowed")
@@ -129,6 +137,8 @@ class SitlProcess:
                            (x0, y0, z0), yaw0, source_id=args.instance)
         if self.sim.autopilot.lift_problem is not None:
             print(f"sitl: arming will be refused: {self.sim.autopilot.lift_problem.long()}", file=sys.stderr, flush=True)
+        for line in load_param_files(self.sim.params, args.defaults):
+            print(f"sitl: defaults {line}", file=sys.stderr, flush=True)
         for name, value in args.param:
             try:
                 self.sim.params.set(name, value)
@@ -426,9 +436,24 @@ class SitlProcess:
         return 0
 
 
+def write_param_metadata(args) -> None:
+    """The parameter table this sitl would serve (the same flags), as apm.pdef.xml."""
+    from pathlib import Path
+
+    from sitl.param_metadata import pdef_xml
+
+    sysid = args.sysid if args.sysid is not None else args.instance + 1
+    specs = vehicle_params(load_profile(args.vehicle), sysid, args.direct)
+    Path(args.param_metadata).write_bytes(pdef_xml(specs))
+    print(f"sitl: {len(specs)} parameters documented in {args.param_metadata}")
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if args.param_metadata is not None:
+            write_param_metadata(args)
+            return 0
         proc = SitlProcess(args)
     except cli.SETUP_ERRORS as e:
         print(f"sitl: {e}", file=sys.stderr)

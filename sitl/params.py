@@ -12,6 +12,7 @@ converted to float (not its bytes reinterpreted), and so do we.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -147,6 +148,85 @@ class ParamStore:
             raise SetRefused(f"{name}: {value:g} outside [{spec.lo:g}, {spec.hi:g}]")
         self.values[name] = float(value)
         return self.values[name]
+
+
+# ArduPilot's longest parameter name (AP_MAX_NAME_SIZE): a longer one is no parameter of any ArduPilot.
+NAME_MAX = 16
+
+
+class ParamFileError(ValueError):
+    """Every refused line of a parameter file, each as FILE:LINE: why."""
+
+
+def read_param_file(path) -> list[tuple[int, str, float]]:
+    """(line number, NAME, value) of an ArduPilot-format parameter file (.parm, .param, MAVProxy's `param
+    save`), split as ArduPilot's AP_Param::parse_param_line splits a defaults file: a line whose first
+    character is '#' is a comment, the name and value are separated by any of ", =\\t", and a third word
+    may be @READONLY (ArduPilot's mark for a value the vehicle keeps; here every loaded value may still be
+    set over MAVLink, so it is accepted and noted). Stricter than ArduPilot, which skips what it cannot
+    read: a garbled line, a name longer than 16 characters or a value that is not a finite number is an
+    error, all of them reported at once (ParamFileError), because a skipped line is a setting the flight
+    silently lacks. A missing or unreadable file raises OSError."""
+    rows, errors = _parse_param_file(path)
+    if errors:
+        raise ParamFileError("\n".join(errors))
+    return rows
+
+
+def _parse_param_file(path) -> tuple[list[tuple[int, str, float]], list[str]]:
+    """read_param_file's rows and its errors (FILE:LINE: why), both."""
+    rows, errors = [], []
+    try:
+        with open(path, encoding="utf-8", errors="strict") as f:
+            lines = f.read().splitlines()
+    except UnicodeDecodeError as e:
+        return [], [f"{path}: not text ({e.reason} at byte {e.start})"]
+    for n, raw in enumerate(lines, 1):
+        if raw.startswith("#") or not raw.strip():
+            continue
+        words = [w for w in re.split(r"[, =\t]+", raw.strip()) if w]
+        if len(words) == 3 and words[2] == "@READONLY":
+            words = words[:2]
+        if len(words) != 2:
+            errors.append(f"{path}:{n}: {raw.strip()!r}: expected NAME VALUE")
+            continue
+        name, text = words
+        if len(name) > NAME_MAX or not re.fullmatch(r"[A-Z][A-Z0-9_]*", name):
+            errors.append(f"{path}:{n}: {name!r} is no parameter name (A-Z, 0-9, _; at most {NAME_MAX})")
+            continue
+        try:
+            value = float(text)
+        except ValueError:
+            errors.append(f"{path}:{n}: {name}: {text!r} is not a number")
+            continue
+        if not math.isfinite(value):
+            errors.append(f"{path}:{n}: {name}: {text!r} is not finite")
+            continue
+        rows.append((n, name, value))
+    return rows, errors
+
+
+def load_param_files(store: ParamStore, paths) -> list[str]:
+    """Each file's values set in order (a later file, or a later line, wins, as ArduPilot's --defaults list
+    does); every unknown name, read-only parameter or out-of-range value is refused with its file and line,
+    all at once, and nothing is set unless every line of every file is good. Returns one line per file
+    (what it set), for the start-up log."""
+    parsed, errors = [], []
+    trial = ParamStore(list(store.specs.values()))
+    trial.values = dict(store.values)
+    for path in paths:
+        rows, bad = _parse_param_file(path)
+        errors += bad
+        for n, name, value in rows:
+            try:
+                trial.set(name, value)
+            except SetRefused as e:
+                errors.append(f"{path}:{n}: {e}")
+        parsed.append((path, rows))
+    if errors:
+        raise ParamFileError("\n".join(errors))
+    store.values = trial.values
+    return [f"{path}: {len(rows)} parameters" for path, rows in parsed]
 
 
 def parse_assignment(text: str) -> tuple[str, float]:

@@ -57,12 +57,26 @@ class Console:
 
 
 def test_mavproxy_shows_mode_armed_state_and_attitude_and_commands_the_vehicle(tmp_path):
-    with sitl(tmp_path, "--warmup", "1") as v:
+    """Also what a ground station shows of the parameters: a value from sitl's --defaults file, and the units
+    and range of sitl --param-metadata's apm.pdef.xml (MAVProxy's own reader); and no fence message."""
+    defaults = tmp_path / "lab.parm"
+    defaults.write_text("# a lab's defaults, as MAVProxy's param save writes them\r\nGUID_TIMEOUT     2.500000\r\n")
+    metadata = tmp_path / "apm.pdef.xml"
+    from sitl.main import main as sitl_main
+    assert sitl_main(["--param-metadata", str(metadata)]) == 0
+    with sitl(tmp_path, "--warmup", "1", "--defaults", str(defaults)) as v:
         con = Console([str(MAVPROXY), "--master", v.url, "--state-basedir", str(tmp_path)], tmp_path)
         try:
             con.wait_for("Detected vehicle 1:1")
             con.wait_for("STABILIZE>")                 # the prompt is the mode, by ArduCopter's table
             con.wait_for(f"Received {len(vehicle_params(load_profile('qball2')))} parameters")
+            con.type(f"param set_xml_filepath {metadata}")
+            con.type("param help WPNAV_SPEED_UP")
+            con.wait_for("Units : cm/s")
+            up = next(p for p in vehicle_params(load_profile("qball2")) if p.name == "WPNAV_SPEED_UP")
+            assert f"Range : {up.lo:g} {up.hi:g}" in con.text
+            con.type("param show GUID_TIMEOUT")
+            con.wait_for("GUID_TIMEOUT     2.5")
             con.type("set streamrate 10")              # MAVProxy's REQUEST_DATA_STREAM
             time.sleep(1.5)
             con.type("status ATTITUDE")
@@ -78,6 +92,7 @@ def test_mavproxy_shows_mode_armed_state_and_attitude_and_commands_the_vehicle(t
         finally:
             con.close()
         assert "COMPONENT_ARM_DISARM: ACCEPTED" in con.text and "DO_SET_MODE: ACCEPTED" in con.text
+        assert "fence" not in con.text.lower(), con.text
 
 
 def test_the_run_books_routing_serves_each_client_on_an_output_of_its_own(tmp_path):
