@@ -92,3 +92,32 @@ def read_log(path: str | Path) -> tuple[dict, np.ndarray]:
     body = data[nl + 1:]
     n = len(body) // width
     return meta, np.frombuffer(body[:n * width], dtype="<f8").reshape(n, len(meta["columns"]))
+
+
+class LogTail:
+    """The newest whole record of a log another process is writing (live-experiment's progress line): the
+    header read once, then only the last record's bytes each call. None until the header is there."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.header_end: int | None = None
+        self.width = 0
+
+    def last(self) -> np.ndarray | None:
+        try:
+            with open(self.path, "rb") as f:
+                if self.header_end is None:
+                    head = f.read(1 << 16)
+                    if not head.startswith(MAGIC) or b"\n" not in head:
+                        return None
+                    nl = head.index(b"\n")
+                    self.width = len(json.loads(head[len(MAGIC):nl])["columns"]) * 8
+                    self.header_end = nl + 1
+                n = (os.fstat(f.fileno()).st_size - self.header_end) // self.width
+                if n <= 0:
+                    return None
+                f.seek(self.header_end + (n - 1) * self.width)
+                data = f.read(self.width)
+        except (OSError, ValueError):
+            return None   # not there yet, or gone: the progress line waits
+        return np.frombuffer(data, dtype="<f8") if len(data) == self.width else None

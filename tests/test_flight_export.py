@@ -175,3 +175,29 @@ def test_a_tlog_becomes_one_channel_and_one_csv_per_message_type(tmp_path):
     assert len(att) == 50 and att["roll"].iloc[10] == pytest.approx(0.1)
     assert att["time_unix_s"].iloc[1] == pytest.approx(t0 + 0.02, abs=1e-6)
     assert (tmp_path / "sitl.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_progress_line_reads_the_newest_whole_record_of_a_growing_log(tmp_path):
+    """live-experiment's progress (tools.flights.flight_progress) tails the log the outer loop writes: nothing
+    before the header, then always the last whole record, a torn one ignored."""
+    from outer_loop.flight_log import LogTail
+    from tools.flights.flight_progress import describe
+
+    path = tmp_path / "growing.qblog"
+    tail = LogTail(path)
+    assert tail.last() is None and describe(None, 35.0) == ("connecting", 0.0)
+    writer = FlightLogWriter(path, {"scheme": "grnn"})
+    assert tail.last() is None
+    for phase, t_traj in (("takeoff", -9.0), ("track", 12.5), ("land", 35.0)):
+        writer.row[:] = 0.0
+        writer.row[COL["phase"]], writer.row[COL["t_traj"]], writer.row[COL["z_hat"]] = PHASES.index(phase), t_traj, 0.4
+        writer.write()
+        assert np.array_equal(tail.last(), writer.row)
+    with open(path, "ab") as f:
+        f.write(b"\x00" * 17)   # a record being written
+    assert describe(tail.last(), 35.0) == ("landing", 35.0)
+    writer.close()
+    writer.row[COL["phase"]], writer.row[COL["t_traj"]] = PHASES.index("track"), 12.5
+    assert describe(writer.row, 35.0) == ("tracking", 12.5)
+    writer.row[COL["phase"]] = PHASES.index("takeoff")
+    assert describe(writer.row, 35.0) == ("take-off (z 0.40 m)", 0.0)

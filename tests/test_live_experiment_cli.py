@@ -7,10 +7,21 @@ from tools.flights.live_experiment import main, score_window
 
 
 def test_a_12_s_flight_is_scored_over_its_last_two_thirds(tmp_path, capsys):
+    """And the run keeps what a user looks at afterwards in a folder of its own, and says where it got to as
+    it flies (on a pipe: one line per phase, in the order flown)."""
     code = main(["--scheme", "ecpd", "--trajectory", "lemniscate", "--duration", "12", "--out", str(tmp_path)])
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
     assert code == 0, out
     assert "RMS over 4-12 s" in out
+    (run,) = tmp_path.iterdir()
+    assert run.name.endswith("-ecpd-lemniscate") and f"run folder {run}" in out
+    for name in ("sitl.tlog", "outer-ecpd-lemniscate.qblog", "outer-ecpd-lemniscate.mcap", "live_lemniscate.png"):
+        assert (run / name).stat().st_size > 1000, name
+    phases = re.findall(r"^live-experiment: \[\s*[0-9.]+ s\] (\S+)", captured.err, re.M)
+    flown = [p for p in ("connecting", "take-off", "settle", "tracking", "hold", "landing", "landed") if p in phases]
+    assert phases[0] == "connecting" and phases[-1] == "landed" and flown == [p for p in phases if p in flown]
+    assert {"take-off", "tracking", "landing"} <= set(phases), captured.err
     rows = {m.group(1): (float(m.group(2)), float(m.group(3))) for m in
             re.finditer(r"^(x~|y~|z~) \[m\]\s+(\S+)\s+(\S+)", out, re.M)}
     assert set(rows) == {"x~", "y~", "z~"}

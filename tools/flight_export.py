@@ -290,25 +290,33 @@ def export_tlog(tlog: Path, out_mcap: Path, out_csv_dir: Path, out_png: Path) ->
     return {k: len(v) for k, v in by_type.items()}
 
 
+# What a tlog's summary plots, where the log has it: (message, fields, axis label).
+TLOG_PANELS = (("ATTITUDE", ("roll", "pitch", "yaw"), "attitude [rad] (FRD)"),
+               ("LOCAL_POSITION_NED", ("x", "y", "z"), "position [m] (NED)"),
+               ("SET_ATTITUDE_TARGET", ("thrust",), "thrust field sent (0..1)"),
+               ("VFR_HUD", ("alt", "climb"), "altitude [m], climb [m/s]"))
+
+
 def _tlog_png(by_type: dict, out: Path, title: str) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = [("ATTITUDE", ("roll", "pitch", "yaw"), "attitude [rad] (FRD)"),
-              ("LOCAL_POSITION_NED", ("x", "y", "z"), "position [m] (NED)")]
-    fig, axes = plt.subplots(len(panels), 1, figsize=(10, 6), sharex=True, layout="constrained")
+    panels = [p for p in TLOG_PANELS if by_type.get(p[0])] or [TLOG_PANELS[0]]
+    fig, axes = plt.subplots(len(panels), 1, figsize=(10, 2.2 + 2.2 * len(panels)), sharex=True,
+                             layout="constrained", squeeze=False)
     t0 = min((msgs[0][0] for msgs in by_type.values()), default=0.0)
-    for ax, (kind, fields, label) in zip(axes, panels, strict=True):
+    for ax, (kind, fields, label) in zip(axes[:, 0], panels, strict=True):
         msgs = by_type.get(kind, [])
         if not msgs:
-            ax.text(0.5, 0.5, f"no {kind} in this log", ha="center", va="center", transform=ax.transAxes)
+            ax.text(0.5, 0.5, f"none of {', '.join(p[0] for p in TLOG_PANELS)} in this log", ha="center",
+                    va="center", transform=ax.transAxes)
         for name in fields if msgs else ():
             ax.plot([t - t0 for t, _ in msgs], [m[name] for _, m in msgs], lw=1, label=name)
-        ax.set(ylabel=label, title=kind)
+        ax.set(ylabel=label, title=f"{kind} ({len(msgs)} messages)")
         if msgs:
             ax.legend(loc="upper right", ncols=3)
-    axes[-1].set_xlabel("time from the log's first message [s]")
+    axes[-1, 0].set_xlabel("time from the log's first message [s]")
     fig.suptitle(title)
     fig.savefig(out, dpi=110)
     plt.close(fig)

@@ -33,6 +33,7 @@ from outer_loop.flight_log import COL, read_log
 from outer_loop.laws import DIRECT, LAWS
 from outer_loop.main import QBALL_PROFILE, SCHEMES, default_gains
 from outer_loop.references import by_name, check_feasible
+from tools.flights.flight_progress import FlightProgress
 from tools.flights.host_cpu import cpu_ticks, percent, stolen_share
 from tools.flights.metrics import WINDOW_S, position_error_rms, tracking_scores, window_mask
 
@@ -440,12 +441,13 @@ def main(argv=None) -> int:
                     "command and telemetry links, loop jitter and CPU load")
     ap.add_argument("--layout", choices=LAYOUTS, default="direct",
                     help="hardware: sitl as the autopilot with a NatNet mocap server, and the lab's bridges")
-    ap.add_argument("--out", default="results/live")
+    ap.add_argument("--out", default="results/live",
+                    help="where each run's folder goes (<out>/<date>-<time>-<scheme>-<trajectory>/: the tlog, the "
+                         "outer loop's log and its MCAP, the reports, the figure)")
     ap.add_argument("--gcs", metavar="URL", type=cli.mavlink_url, action="append", default=[],
                     help="one more MAVLink link of sitl's for a ground station (udpout:127.0.0.1:14550 for "
                          "MAVProxy's or QGroundControl's default), repeatable")
     args = ap.parse_args(argv)
-    out = Path(args.out)
     from sitl.scenario import load_scenario
     from sitl.vehicle_profile import load_profile
 
@@ -457,12 +459,18 @@ def main(argv=None) -> int:
     except (ValueError, OSError) as e:
         print(f"live-experiment: {e}", file=sys.stderr)
         return 2
+    label = run_label(args.scheme, args.trajectory)
+    out = run_folder(Path(args.out), label)
     print(f"live flight: {args.scheme.upper()}:{gains} on {trajectory.name}, scenario {scenario.name}, "
-          f"seed {args.seed} (take-off, settle, {args.duration:g} s of trajectory, landing) ...", flush=True)
-    r = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, out, args.gains, args.duration,
-                 impairment=args.impairment, layout=args.layout,
-                 extra_sitl=tuple(a for url in args.gcs for a in ("--mavlink", url)))
+          f"seed {args.seed} (take-off, settle, {args.duration:g} s of trajectory, landing); run folder {out}",
+          flush=True)
+    with FlightProgress(out / f"outer-{label}.qblog", args.duration):
+        r = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, out, args.gains, args.duration,
+                     impairment=args.impairment, layout=args.layout,
+                     extra_sitl=("--tlog", str(out / "sitl.tlog"),
+                                 *(a for url in args.gcs for a in ("--mavlink", url))))
     print(r["stdout"].strip())
+    keep_viewable(Path(r["log"]))
     if "warning" in r.get("events", {}):
         print(f"live-experiment: WARNING: {r['events']['warning']}", file=sys.stderr)
     if r["returncode"] != 0:
@@ -486,8 +494,35 @@ def main(argv=None) -> int:
         print(f"{name:12}{live[key]:12.4f}{batch[key]:12.4f}{live[key] / batch[key]:12.2f}")
     path = figure(r, args.trajectory, out, f"{args.scheme.upper()} ({gains}) live, {trajectory.name}, {scenario.name}")
     print(describe_host(r["host"]))
-    print(f"\nlogs: {r['log']}  figure: {path}")
+    print(f"\nrun folder {out}: the figure {path.name}, the outer loop's log {Path(r['log']).name} and its "
+          f"MCAP (Foxglove: File > Open local file), sitl's tlog sitl.tlog (flight-log converts both)")
     return 0
+
+
+def run_folder(base: Path, label: str) -> Path:
+    """A new folder for one run, <base>/<local date>-<time>-<label> (a second run in the same second gets -2...)."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    for n in range(1, 1000):
+        path = base / (f"{stamp}-{label}" + (f"-{n}" if n > 1 else ""))
+        try:
+            path.mkdir(parents=True)
+            return path
+        except FileExistsError:
+            continue
+    raise RuntimeError(f"{base}: no free run folder name for {stamp}-{label}")
+
+
+def keep_viewable(log_path: Path) -> None:
+    """The flight log's Foxglove MCAP beside it; a log that cannot be converted is said, never fatal (the
+    flight and its table stand without it)."""
+    from tools.flight_export import export_mcap
+
+    if not log_path.exists():
+        return
+    try:
+        export_mcap(log_path, log_path.with_suffix(".mcap"))
+    except (OSError, ValueError, KeyError) as e:
+        print(f"live-experiment: no MCAP of {log_path}: {e}", file=sys.stderr)
 
 
 if __name__ == "__main__":
