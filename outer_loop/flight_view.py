@@ -161,3 +161,34 @@ def _pose(x, y, z, roll, pitch, yaw):
     if not all(math.isfinite(a) for a in (x, y, z, w)):
         x = y = z = math.nan   # a non-finite record is shown as absent, never as the origin
     return Pose(position=Vector3(x=float(x), y=float(y), z=float(z)), orientation=Quaternion(x=qx, y=qy, z=qz, w=w))
+
+
+class LiveFlight:
+    """The live view's handler (bridge.live_view.serve): each record on its channels, and the reference
+    tracked so far re-sent as the path once a second (a viewer that joins late still sees it)."""
+
+    PATH_EVERY_S = 1.0
+
+    def __init__(self, header: dict, context):
+        self.flight = FlightChannels(header["columns"], context)
+        self.track = PHASES.index("track")
+        self.points: list[tuple[float, float, float, float]] = []
+        self.next_path = 0.0
+
+    def __call__(self, row) -> None:
+        c = self.flight.col
+        self.flight.record(row)
+        if int(row[c["phase"]]) == self.track:
+            self.points.append((row[c["x_d"]], row[c["y_d"]], row[c["z_d"]], row[c["psi_d"]]))
+        t = float(row[c["t_plan"]])
+        if self.points and t >= self.next_path:
+            self.flight.reference_path(t, np.array(self.points))
+            self.next_path = t + self.PATH_EVERY_S
+
+
+if __name__ == "__main__":
+    import sys
+
+    from bridge.live_view import serve
+
+    sys.exit(serve(LiveFlight))

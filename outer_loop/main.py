@@ -73,6 +73,7 @@ from outer_loop.cycle import (DISARMED, DONE, EXIT_DISARMED, EXIT_FAILED_AFTER_A
 from outer_loop.cycle_step import (ACTION, FAILSAFE, FLAGS, INVALID_ENCODING, OUT_SIZE as CYCLE_OUT_SIZE, PHASE, SENT,
                                    SENT_CLIMB, SENT_LEVEL, SENT_NOTHING, cycle_step)
 from outer_loop.estimator import PoseEstimator, load_estimator
+from bridge.live_view import LiveFeed, LiveViewError, add_foxglove_args
 from outer_loop.flight_log import COLUMNS as LOG_COLUMNS, FAILSAFES, PHASES, FlightLogWriter, read_log
 from outer_loop.flight_plan import TAKEOFF_TIMEOUT_S, FlightPlan
 from outer_loop.inertial_check import InertialCheck
@@ -174,6 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "write the autopilot's measured lean and climb lags and lift-off delay to FILE (TOML)")
     ap.add_argument("--settle", type=cli.number(0.0, 600.0), default=4.0, help="hover at the start point before it [s]")
     ap.add_argument("--log", default="outer-loop.qblog", type=cli.out_file, help="per-cycle log file")
+    add_foxglove_args(ap, "the flight (outer_loop.flight_view's channels)")
+    ap.add_argument("--foxglove-rate", type=cli.number(1.0, 500.0), default=50.0,
+                    help="records a second the live view gets [Hz] (the log keeps every cycle's)")
     ap.add_argument("--seed", type=cli.integer(0, 2**63 - 1), default=0, help="the law's random initialization (GRNN)")
     ap.add_argument("--no-inertial-check", action="store_true",
                     help="fly without comparing the poses with the vehicle's accelerometer (SCALED_IMU; "
@@ -256,6 +260,7 @@ class OuterLoop:
         self.sent = 0
         self.armed_by_us = False
         self.log: FlightLogWriter | None = None
+        self.view: LiveFeed | None = None
         self.final: dict = {}
 
     def _configure(self, profile: VehicleProfile) -> None:
@@ -359,6 +364,14 @@ class OuterLoop:
                 "phases": PHASES, "failsafes": FAILSAFES, "shadow": args.shadow}, on_failure=self._say)
         except OSError as e:
             raise FlightRefused(f"cannot write the log {args.log}: {e.strerror or e}") from None
+        if args.foxglove is not None:   # like the log: a view that cannot start is a refusal, before arming
+            try:
+                self.view = LiveFeed("outer_loop.flight_view", {"columns": LOG_COLUMNS, "name": "outer-loop"},
+                                     args.foxglove_host, args.foxglove, every=round(args.rate / args.foxglove_rate),
+                                     on_failure=self._say)
+            except (LiveViewError, OSError) as e:
+                raise FlightRefused(str(e)) from None
+            self._say(f"live view for Foxglove on {self.view.url}")
 
     def _build_encoding(self, direct: bool) -> None:
         """The command encoding from the vehicle's parameters, each checked against the profile."""
@@ -614,6 +627,8 @@ class OuterLoop:
                           (t_out - t0) / 1e3, (t0 - clock.deadline_ns(clock.tick)) / 1e3, failsafe,
                           *sent, *((att[0], att[1]) if att is not None else (0.0, 0.0)))
                 self.log.write()
+                if self.view is not None:
+                    self.view.offer(row)
                 if action in (STOP, DONE):
                     code = exit_code(action, failsafe)
                     if failsafe == MODE_CHANGED:
@@ -633,6 +648,8 @@ class OuterLoop:
         finally:
             self.log.close()
             self.final = {"timing": clock.stats.summary() | overruns.summary(), "scheduling": sched.describe()}
+            if self.view is not None:
+                self.final["live_view"] = self.view.close()
         self._status("done", "none", est, np.zeros(12), clock, sched)
         return code
 
@@ -693,6 +710,8 @@ class OuterLoop:
               f"lift-off delay {found['liftoff_delay_s']:.2f} s -> {path}", flush=True)
 
     def close(self) -> None:
+        if self.view is not None:
+            self.view.close()
         self.commander.close()
         try:
             self.sub.undeclare()

@@ -33,6 +33,7 @@ from bridge.realtime import (LOOP_JITTER_STREAM, DeadlineClock, add_cpu_latency_
                              request_realtime)
 from bridge.zenoh_session import add_zenoh_args, flags_from_args, open_session
 from bridge.kernel_watch import KernelWatch, OverrunWarning
+from bridge.live_view import LiveFeed, add_foxglove_args
 from sitl.autopilot import CRITICAL, INFO
 from sitl.simulation import Simulation
 from sitl.mavlink_server import MavlinkServer
@@ -42,6 +43,9 @@ from sitl.rehearsal import rehearse
 from sitl.scenario import load_scenario
 from sitl.telemetry import Origin, Telemetry
 from sitl.vehicle_profile import load_profile
+from sitl import truth_view
+
+VIEW_RATE_HZ = 50.0   # sitl --foxglove's records a second: a viewer's frame rate, not the loop's
 
 # ArduPilot SITL's default home (CMAC, Canberra); any lab can set its own.
 NATNET_BODY_ID = 1
@@ -101,6 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="stop streaming NatNet frames after this many simulated seconds (a mocap outage)")
     ap.add_argument("--no-zenoh-poses", action="store_true",
                     help="do not publish mocap poses on Zenoh (the hardware layout: a mocap bridge does)")
+    add_foxglove_args(ap, "the simulated vehicle's true state (sitl.truth_view's channels, at 50 Hz)")
     ap.add_argument("--loop-jitter-s", type=cli.number(0.0, 0.1), default=0.0,
                     help="put each loop wake off by |N(0, this)| (an impairment file's process.loop_jitter_s)")
     ap.add_argument("--rt-priority", type=cli.integer(0, 99), default=50,
@@ -173,6 +178,14 @@ class SitlProcess:
         self.sub_plan = self.session.declare_subscriber(
             self.keys.outer_loop_plan, lambda sample: self._plan_inbox.append(sample.payload.to_bytes()))
         self.published = {"mocap": 0, "truth": 0, "encode_errors": 0, "natnet": 0}
+        self.view = None
+        if args.foxglove is not None:   # before the loop: a view that cannot start stops sitl here (LiveViewError)
+            self.view = LiveFeed("sitl.truth_view", {"columns": truth_view.COLUMNS, "name": "sitl"},
+                                 args.foxglove_host, args.foxglove,
+                                 on_failure=lambda text: print(f"sitl: {text}", file=sys.stderr, flush=True))
+            self.view_every = max(1, round(1.0 / (VIEW_RATE_HZ * self.sim.dt)))
+            self.view_row = np.zeros(len(truth_view.COLUMNS))
+            print(f"sitl: live view for Foxglove on {self.view.url}", file=sys.stderr, flush=True)
         self.natnet = None
         self._natnet_zero_ns: int | None = None   # the NatNet frames' timestamp zero (the first frame's stamp)
         if args.natnet:
@@ -219,6 +232,7 @@ class SitlProcess:
             "mocap": self.published | {"dropped": sim.mocap.dropped},
             "external_nav": sim.external_nav.summary(),
             "natnet": None if self.natnet is None else self.natnet.counts | {"clients": len(self.natnet.clients)},
+            "live_view": None if self.view is None else dict(self.view.counts),
             "bad_inputs": self.bad_inputs(),
             "events": self.events,
         }
@@ -268,6 +282,9 @@ class SitlProcess:
             if sim.tick % every == 0:
                 self._put(self.pub_truth, truth_pose(sim.tick // every, sim.t, sim.vehicle.x, self.args.instance),
                           "truth")
+        if self.view is not None and sim.tick % self.view_every == 0:
+            truth_view.fill(self.view_row, sim.t, sim.vehicle.x, sim.autopilot.armed, sim.autopilot.mode)
+            self.view.offer(self.view_row)
 
     def realtime_of(self, t_sim: float) -> float:
         """The CLOCK_REALTIME instant [s] at which the simulation reaches t_sim (poses are stamped with it,
@@ -432,6 +449,8 @@ class SitlProcess:
         self.endpoint.close()
         if self.natnet is not None:
             self.natnet.close()
+        if self.view is not None:
+            self.view.close()
         self.session.close()
         return 0
 

@@ -16,9 +16,10 @@ SETTLE_S = 2.0
 AXES = ("x", "y", "z", "psi_deg")
 
 
-def fly(out, scheme, trajectory="lemniscate"):
+def fly(out, scheme, trajectory="lemniscate", extra_outer=()):
     return lockstep.fly(scheme, trajectory, "lab", 0, out, duration=LIVE_S,
-                        extra_outer=("--settle", str(SETTLE_S), "--report", str(out / f"{scheme}-{trajectory}.json")))
+                        extra_outer=("--settle", str(SETTLE_S), "--report", str(out / f"{scheme}-{trajectory}.json"),
+                                     *extra_outer))
 
 
 def lands_disarms_and_matches_the_batch_run(r, scheme, out, trajectory="lemniscate"):

@@ -447,6 +447,8 @@ def main(argv=None) -> int:
     ap.add_argument("--gcs", metavar="URL", type=cli.mavlink_url, action="append", default=[],
                     help="one more MAVLink link of sitl's for a ground station (udpout:127.0.0.1:14550 for "
                          "MAVProxy's or QGroundControl's default), repeatable")
+    ap.add_argument("--foxglove", metavar="PORT", type=cli.integer(0, 65535),
+                    help="serve the flight live to Foxglove on ws://127.0.0.1:PORT (outer-loop --foxglove)")
     args = ap.parse_args(argv)
     from sitl.scenario import load_scenario
     from sitl.vehicle_profile import load_profile
@@ -467,6 +469,7 @@ def main(argv=None) -> int:
     with FlightProgress(out / f"outer-{label}.qblog", args.duration):
         r = fly_live(args.scheme, args.trajectory, args.scenario, args.seed, out, args.gains, args.duration,
                      impairment=args.impairment, layout=args.layout,
+                     extra_outer=() if args.foxglove is None else ("--foxglove", str(args.foxglove)),
                      extra_sitl=("--tlog", str(out / "sitl.tlog"),
                                  *(a for url in args.gcs for a in ("--mavlink", url))))
     print(r["stdout"].strip())
