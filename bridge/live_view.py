@@ -34,6 +34,11 @@ class LiveFeed:
     """The loop's end: start(), then offer(row) each cycle, close() at the end. Never raises once started."""
 
     def __init__(self, module: str, header: dict, host: str, port: int, every: int = 1, on_failure=None):
+        import importlib.util
+
+        if importlib.util.find_spec("foxglove") is None:
+            raise LiveViewError("--foxglove needs the [view] extra (foxglove-sdk): pip install 'qball-sitl[view]' "
+                                "(in a checkout: .venv/bin/pip install -e '.[view]')")
         self.width = len(header["columns"]) * 8
         self.every = max(1, int(every))
         self.on_failure = on_failure or (lambda message: None)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import re
 import signal
 import socket
@@ -110,24 +111,36 @@ def score_window(duration: float) -> tuple[float, float]:
     return WINDOW_S[0], min(WINDOW_S[1], duration)
 
 
-def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int, impairment=None,
-                duration: float = WINDOW_S[1], settle_s: float = 4.0, preflight_s: float | None = None) -> dict:
+def batch_twin(scheme_gains: str, trajectory: str, scenario: str, seed: int, impairment=None,
+               duration: float = WINDOW_S[1], settle_s: float = 4.0, preflight_s: float | None = None):
     """The batch flight standing for a live one (the same plan: settle_s as outer-loop's --settle; preflight_s
     when the live plan started on sitl's clock, plan_zero_sim_s: tools.flights.batch_flight.PREFLIGHT_S, the lockstep
-    pair's, by default), scored over the same window. impairment: a name, a file or a loaded Impairment."""
+    pair's, by default): its FlightResult. impairment: a name, a file or a loaded Impairment."""
     from sitl.scenario import load_scenario
     from sitl.vehicle_profile import load_profile
     from tools.flights.batch_flight import FlightSetup, fly
-    from tools.flights.metrics import tracking_rms
 
     from bridge.impairment import load_impairment
 
     timing = {} if preflight_s is None else {"preflight_s": preflight_s}
-    r = fly(FlightSetup(load_profile("qball2"), load_scenario(scenario), scheme_gains, by_name(trajectory), seed=seed,
-                        duration_s=duration, settle_s=settle_s, **timing,
-                        impairment=load_impairment(impairment) if isinstance(impairment, (str, Path)) else impairment))
-    rms = tracking_rms(r, score_window(duration))
-    return rms | {"pos": position_error_rms(rms), "diverged": r.diverged}
+    return fly(FlightSetup(load_profile("qball2"), load_scenario(scenario), scheme_gains, by_name(trajectory),
+                           seed=seed, duration_s=duration, settle_s=settle_s, **timing,
+                           impairment=load_impairment(impairment) if isinstance(impairment, (str, Path)) else impairment))
+
+
+def twin_score(twin, duration: float) -> dict:
+    """A batch twin's RMS over the live flight's window (score_window), and its position RMS."""
+    from tools.flights.metrics import tracking_rms
+
+    rms = tracking_rms(twin, score_window(duration))
+    return rms | {"pos": position_error_rms(rms), "diverged": twin.diverged}
+
+
+def batch_score(scheme_gains: str, trajectory: str, scenario: str, seed: int, impairment=None,
+                duration: float = WINDOW_S[1], settle_s: float = 4.0, preflight_s: float | None = None) -> dict:
+    """The batch twin's score (batch_twin, twin_score)."""
+    return twin_score(batch_twin(scheme_gains, trajectory, scenario, seed, impairment, duration, settle_s,
+                                 preflight_s), duration)
 
 
 class Started:
@@ -393,33 +406,65 @@ def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 60.0) -> None
     raise RuntimeError(f"sitl did not open port {port}")
 
 
-def figure(result: dict, trajectory: str, out: Path, title: str) -> Path:
+def figure(result: dict, twin_log: np.ndarray, trajectory: str, duration: float, out: Path, title: str) -> Path:
+    """The live flight (sitl's truth) over its batch twin and the reference: the path, x, y, height and yaw
+    from the plan's start (take-off, settle, the trajectory, hold, landing), and the errors over the
+    trajectory's time; the scored window shaded."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from tools.flights.batch_flight import COL as BCOL, PREFLIGHT_S
+
     _, log = read_log(result["log"])
     truth = result["truth"]
-    tt = np.interp(truth[:, 0], log[:, COL["realtime"]], log[:, COL["t_traj"]])
+    plan_zero_rt = log[0, COL["realtime"]] - log[0, COL["t_plan"]]
+    tp = truth[:, 0] - plan_zero_rt                                          # live: plan time
+    tt = np.interp(truth[:, 0], log[:, COL["realtime"]], log[:, COL["t_traj"]])   # live: trajectory time
+    track = log[:, COL["t_traj"]] >= 0
+    traj_zero = float(np.median(log[track, COL["t_plan"]] - log[track, COL["t_traj"]])) if track.any() else 0.0
+    bp = twin_log[:, BCOL["t_sim"]] - result.get("plan_zero_sim_s", PREFLIGHT_S)   # twin: plan time
+    bt = twin_log[:, BCOL["t"]]
     ref = by_name(trajectory)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
-    m = (tt >= 0) & (tt <= 35)
-    d = np.array([ref.sample(t) for t in np.linspace(0, 35, 700)])
-    axes[0].plot(d[:, 0], d[:, 1], "k--", lw=1, label="reference")
-    axes[0].plot(truth[:, 1], truth[:, 2], lw=0.8, label="live (truth), take-off and landing included")
-    axes[0].set_xlabel("x [m]")
-    axes[0].set_ylabel("y [m]")
-    axes[0].axis("equal")
-    axes[0].legend(fontsize=7)
-    refs = np.array([ref.sample(t) for t in tt[m]])
-    for i, a in enumerate(("x", "y", "z")):
-        axes[1].plot(tt[m], truth[m, 1 + i] - refs[:, i], lw=0.8, label=f"{a}~")
-    axes[1].set_xlabel("trajectory time [s]")
-    axes[1].set_ylabel("error [m]")
-    axes[1].legend(fontsize=7)
-    fig.suptitle(title)
-    fig.tight_layout()
+    w0, w1 = score_window(duration)
+    flying, twin_flying = (tt >= 0) & (tt <= duration), (bt >= 0) & (bt <= duration)
+    d = np.array([ref.sample(t) for t in np.linspace(0, duration, 1000)])
+    live_style = dict(color="C0", lw=2.0, alpha=0.7, label="live (sitl's truth)")
+    twin_style = dict(color="C1", lw=1.0, ls="--", label="batch twin")
+    ref_style = dict(color="k", lw=0.8, ls=":", label="reference")
+
+    fig = plt.figure(figsize=(13, 9.5), layout="constrained")
+    grid = fig.add_gridspec(3, 3, height_ratios=(1, 1, 1.1))
+    ax = fig.add_subplot(grid[0:2, 0])
+    ax.plot(d[:, 0], d[:, 1], **ref_style)
+    ax.plot(truth[flying, 1], truth[flying, 2], **live_style)
+    ax.plot(twin_log[twin_flying, BCOL["x"]], twin_log[twin_flying, BCOL["y"]], **twin_style)
+    ax.set(xlabel="x [m]", ylabel="y [m]", title=f"path, trajectory time 0-{duration:g} s", aspect="equal")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncols=2, fontsize=10)
+    ts = np.linspace(min(tp.min(), 0.0), tp.max(), 3000)
+    refs = np.array([ref.sample(min(max(t - traj_zero, 0.0), duration)) for t in ts])
+    for spec, key, i, label in ((grid[0, 1], "x", 1, "x [m]"), (grid[0, 2], "y", 2, "y [m]"),
+                                (grid[1, 1], "z", 3, "height z [m]"), (grid[1, 2], "psi", 4, "yaw psi [deg]")):
+        a = fig.add_subplot(spec)
+        scale = math.degrees(1.0) if key == "psi" else 1.0
+        a.plot(ts, refs[:, i - 1] * scale, **ref_style)
+        a.plot(tp, truth[:, i] * scale, **live_style)
+        a.plot(bp, twin_log[:, BCOL[key]] * scale, **twin_style)
+        a.axvspan(traj_zero + w0, traj_zero + w1, color="0.9", zorder=0)
+        a.axvline(traj_zero, color="0.6", lw=0.8, zorder=0)
+        a.set(xlabel="plan time [s] (take-off first; grey line: trajectory time 0)", ylabel=label)
+    a = fig.add_subplot(grid[2, :])
+    live_ref = np.array([ref.sample(t) for t in tt[flying]])
+    for i, axis in enumerate(("x", "y", "z")):
+        a.plot(tt[flying], truth[flying, 1 + i] - live_ref[:, i], color=f"C{i + 2}", lw=2.0, alpha=0.6,
+               label=f"{axis}~ live")
+        a.plot(bt[twin_flying], twin_log[twin_flying, BCOL[axis]] - twin_log[twin_flying, BCOL[f"{axis}_d"]],
+               color=f"C{i + 2}", lw=0.9, ls="--", label=f"{axis}~ batch twin")
+    a.axvspan(w0, w1, color="0.9", zorder=0, label=f"scored window {w0:g}-{w1:g} s")
+    a.set(xlabel="trajectory time [s]", ylabel="error [m]", title="tracking errors, truth minus reference")
+    a.legend(loc="upper right", ncols=4, fontsize=9)
+    fig.suptitle(title, fontsize=13)
     path = out / f"live_{run_label('x', trajectory)[2:]}.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -474,6 +519,9 @@ def main(argv=None) -> int:
                                  *(a for url in args.gcs for a in ("--mavlink", url))))
     print(r["stdout"].strip())
     keep_viewable(Path(r["log"]))
+    if r.get("truth") is not None and len(r["truth"]):   # sitl's truth as recorded from Zenoh: the scored poses
+        np.savetxt(out / "truth.csv", r["truth"], delimiter=",", fmt="%.17g",
+                   header="realtime_s,x_m,y_m,z_m,psi_rad (sitl's true pose, world frame W, z up)", comments="")
     if "warning" in r.get("events", {}):
         print(f"live-experiment: WARNING: {r['events']['warning']}", file=sys.stderr)
     if r["returncode"] != 0:
@@ -485,8 +533,9 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 1
     # the batch flight of this one: its plan starts when the live one's did on sitl's clock
-    batch = batch_score(gains, args.trajectory, args.scenario, args.seed, args.impairment,
-                        duration=args.duration, preflight_s=r.get("plan_zero_sim_s"))
+    twin = batch_twin(gains, args.trajectory, args.scenario, args.seed, args.impairment,
+                      duration=args.duration, preflight_s=r.get("plan_zero_sim_s"))
+    batch = twin_score(twin, args.duration)
     w0, w1 = score_window(args.duration)
     print(f"\nExperiment {trajectory.name} - scenario {scenario.name} - seed {args.seed} - RMS over {w0:g}-{w1:g} s"
           + (f" (the plan began at t_sim {r['plan_zero_sim_s']:.2f} s on sitl's clock, live and batch)"
@@ -495,10 +544,12 @@ def main(argv=None) -> int:
     for key, name in (("x", "x~ [m]"), ("y", "y~ [m]"), ("z", "z~ [m]"), ("psi_deg", "psi~ [deg]"),
                       ("pos", "pos~ [m]")):
         print(f"{name:12}{live[key]:12.4f}{batch[key]:12.4f}{live[key] / batch[key]:12.2f}")
-    path = figure(r, args.trajectory, out, f"{args.scheme.upper()} ({gains}) live, {trajectory.name}, {scenario.name}")
+    path = figure(r, twin.log, args.trajectory, args.duration, out,
+                  f"{args.scheme.upper()} ({gains}) on the {trajectory.name}, scenario {scenario.name}, seed {args.seed}")
     print(describe_host(r["host"]))
     print(f"\nrun folder {out}: the figure {path.name}, the outer loop's log {Path(r['log']).name} and its "
-          f"MCAP (Foxglove: File > Open local file), sitl's tlog sitl.tlog (flight-log converts both)")
+          f"MCAP (Foxglove: File > Open local file), sitl's tlog sitl.tlog (flight-log converts both), sitl's "
+          f"truth truth.csv")
     return 0
 
 

@@ -136,51 +136,78 @@ def decay_series(rows, gains, xkey, xs) -> np.ndarray:
     return out
 
 
+def _cell_edges(v: np.ndarray) -> np.ndarray:
+    """Edges of the cells centred on the grid values v (a map's cell sits on its value, not beside it)."""
+    if len(v) == 1:
+        return np.array([v[0] - 0.5, v[0] + 0.5])
+    mid = (v[1:] + v[:-1]) / 2
+    return np.r_[2 * v[0] - mid[0], mid, 2 * v[-1] - mid[-1]]
+
+
 def draw(rows, schemes, experiments, xkey, xs, ykey, ys, scenario, out: Path) -> list[Path]:
+    """One figure an experiment: each scheme's map of pos~ RMS on one shared log colour scale (so the maps
+    compare by eye; x: unstable, o: a pose failsafe took over; the dashed line: the scheme's predicted delay
+    margin where latency is swept), and the first row of every map as lines (the kick probe: its decay ratio)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
 
+    margins = {g: predicted_margin_s(g, scenario) for g in schemes} if xkey == "latency_s" else {}
     paths = []
     for exp in experiments:
-        fig, axes = plt.subplots(1, len(schemes) + 1, figsize=(5 * (len(schemes) + 1), 4.2), squeeze=False)
-        for k, g in enumerate(schemes):
-            pos, div, fs = summarize(rows, g, exp, xkey, xs, ykey, ys)
-            ax = axes[0, k]
-            if ykey is not None:
-                im = ax.imshow(np.log10(pos), origin="lower", aspect="auto", cmap="viridis",
-                               extent=(xs[0], xs[-1], ys[0], ys[-1]) if len(xs) > 1 and len(ys) > 1 else None)
+        grids = {g: summarize(rows, g, exp, xkey, xs, ykey, ys) for g in schemes}
+        maps = ykey is not None
+        ncols = 3 if maps else 1
+        nrows = -(-(len(schemes) + 1) // ncols) if maps else 1
+        fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 4.4 * nrows), squeeze=False,
+                                 layout="constrained")
+        flat = list(axes.flat)
+        line = flat[len(schemes)] if maps else flat[0]
+        if maps:
+            finite = np.concatenate([p[np.isfinite(p) & (p > 0)] for p, _, _ in grids.values()])
+            norm = LogNorm(vmin=finite.min(), vmax=finite.max()) if len(finite) else None
+            cmap = plt.get_cmap("viridis").with_extremes(bad="white")
+            xe, ye = _cell_edges(np.asarray(xs, float)), _cell_edges(np.asarray(ys, float))
+            for ax, g in zip(flat, schemes, strict=False):
+                pos, div, fs = grids[g]
+                mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(pos), cmap=cmap, norm=norm, shading="flat")
                 for j, yv in enumerate(ys):
                     for i, xv in enumerate(xs):
                         if fs[j, i] > 0:
                             ax.plot(xv, yv, "wo", ms=7, mfc="none")
                         if div[j, i] > 0:
-                            ax.plot(xv, yv, "rx", ms=6)
-                fig.colorbar(im, ax=ax, label="log10 pos~ RMS [m]")
-                ax.set_ylabel(ykey)
-            ax.set_xlabel(xkey)
-            ax.set_title(f"{g} - {exp} (x: unstable, o: failsafe)", fontsize=9)
-            line = axes[0, -1]
-            row0, div0 = (decay_series(rows, g, xkey, xs) if exp == kick_probe.NAME else pos[0]), div[0]
+                            ax.plot(xv, yv, "rx", ms=7, mew=2)
+                if g in margins and math.isfinite(margins[g]):
+                    ax.axvline(margins[g], color="w", ls="--", lw=1.5)
+                    ax.text(margins[g], ye[-1], f" predicted\n margin {margins[g] * 1e3:.0f} ms", color="w",
+                            va="top", ha="left", fontsize=9)
+                ax.set(xlabel=xkey, ylabel=ykey, title=g)
+            for ax in flat[len(schemes) + 1:]:
+                ax.axis("off")
+            fig.colorbar(mesh, ax=flat[:len(schemes)], label="pos~ RMS [m], one log scale for every map",
+                         shrink=0.9)
+        for g in schemes:
+            pos, div, _ = grids[g]
+            row0 = decay_series(rows, g, xkey, xs) if exp == kick_probe.NAME else pos[0]
             line.plot(xs, row0, "o-", label=g)
-            if xkey == "latency_s":
-                m = predicted_margin_s(g, scenario)
-                line.axvline(m, ls="--", color=line.lines[-1].get_color(), lw=1,
-                             label=f"{g}: predicted delay margin {m * 1e3:.0f} ms")
-            for xv, d in zip(xs, div0, strict=True):
+            if g in margins:
+                line.axvline(margins[g], ls="--", color=line.lines[-1].get_color(), lw=1)
+            for xv, d in zip(xs, div[0], strict=True):
                 if d > 0:
                     line.plot(xv, np.nanmax(row0[np.isfinite(row0)]) if np.isfinite(row0).any() else 0, "rx")
-        axes[0, -1].set_yscale("log")
-        axes[0, -1].set_xlabel(xkey + (f" ({ykey} = {ys[0]:g})" if ykey else ""))
+        line.set_yscale("log")
+        line.set_xlabel(xkey + (f" ({ykey} = {ys[0]:g})" if ykey else ""))
         if exp == kick_probe.NAME:
-            axes[0, -1].axhline(kick_probe.SUSTAINED_RATIO, color="k", lw=0.8, label="no decay")
-            axes[0, -1].set_ylabel("decay ratio, late / early RMS (max of x, y)")
+            line.axhline(kick_probe.SUSTAINED_RATIO, color="k", lw=0.8, label="no decay")
+            line.set_ylabel("decay ratio, late / early RMS (max of x, y)")
         else:
-            axes[0, -1].set_ylabel("pos~ RMS [m]")
-        axes[0, -1].legend(fontsize=7)
-        fig.suptitle(f"Robustness, {exp}, scenario {scenario}")
-        fig.tight_layout()
+            line.set_ylabel("pos~ RMS [m]")
+        line.set_title("first row of each map" + ("; dashed: predicted delay margins" if margins else ""))
+        line.legend(fontsize=9)
+        fig.suptitle(f"Robustness, {exp}, scenario {scenario} (x: unstable, o: a pose failsafe took over)",
+                     fontsize=13)
         p = out / f"sweep_{exp if exp == kick_probe.NAME else by_name(exp).name}.png"
         fig.savefig(p, dpi=100)
         plt.close(fig)
