@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 from pathlib import Path
 
 from outer_loop.cycle import LOST_POSE_S, STALE_POSE_S
@@ -497,9 +498,12 @@ def main(argv=None) -> int:
           f"{args.seeds} seeds, RMS over 10-35 s, mean ± 95 % confidence interval over seeds; the claims on "
           f"{args.draws} test draws of the ensemble `{args.ensemble}`).",
           "", "## The paper's claims, measured", ""]
+    stage = Stages(7)
+    stage("the paper's claims on the ensemble's test draws")
     md += claim_lines(args.ensemble, args.draws, args.workers)
     md += ["", "### Where the comparison is not even", ""] + asymmetry_lines(args.seeds) + [""]
     for title, sets in (("The printed gain sets", PRINTED), ("Every scheme tuned by the same rule", TUNED_TABLES)):
+        stage(title.lower())
         schemes = [scheme_of(g) for g in sets]
         rows, kept = run_all(schemes, list(EXPERIMENTS), args.scenario, seeds, workers=args.workers,
                              keep_results_for_seed=0)
@@ -527,6 +531,7 @@ def main(argv=None) -> int:
 
     from tools.study import domain
     dims = domain.dimensions(args.scenario)
+    stage("where each scheme's lead ends")
     md += ["## Where each scheme's lead ends", ""]
     md += domain.report_lines(domain.fly_all(dims, args.domain_seeds, args.workers), dims, figs / "domain", out,
                               args.domain_seeds)
@@ -536,8 +541,10 @@ def main(argv=None) -> int:
            f"moving one of them over a plausible range moves a cell by more than the {P_IMP_TOLERANCE_PP:g} pp "
            f"tolerance, agreement within {P_IMP_TOLERANCE_PP:g} pp is a statement about the scenario, not about "
            "the law:", ""]
+    stage("what sets GRNN's P_imp%")
     md += sensitivity_lines(args.scenario, args.sensitivity_seeds, args.workers)
     md += ["", "## Robustness to the timing of a real lab (tools.study.sweep)", ""]
+    stage("the robustness maps and the kick probe")
     md += robustness_lines(args.scenario, args.map_seeds, args.probe_seeds, figs, out, args.workers, args.map_x,
                            args.map_y)
     md += ["", "## Stability analysis (tools.study.stability)", "",
@@ -546,13 +553,29 @@ def main(argv=None) -> int:
            "velocity not) behind the scenario's delays; the delay margin is the added mocap latency at which "
            "the loop goes unstable. Verdicts and margins checked against simulation by tests/test_stability.py.",
            ""]
+    stage("the stability analysis and the departures")
     md += stability_lines(sorted(set(PRINTED) | set(TUNED_TABLES)), args.scenario)
     md += ["", "## Where the simulation departs from the paper, and why", ""]
     md += departure_lines(args.scenario, *printed)
     out.mkdir(parents=True, exist_ok=True)
     (out / "REPRODUCTION.md").write_text("\n".join(md) + "\n")
-    print(f"report: {out / 'REPRODUCTION.md'}")
+    print(f"report: {out / 'REPRODUCTION.md'} ({stage.elapsed():.0f} s)")
     return 0
+
+
+class Stages:
+    """The report's progress, one line a stage on stderr (each stage's flights have their own bar)."""
+
+    def __init__(self, total: int):
+        self.total, self.done, self.t0 = total, 0, time.monotonic()
+
+    def __call__(self, what: str) -> None:
+        self.done += 1
+        print(f"report: stage {self.done}/{self.total}, {what} ({self.elapsed():.0f} s so far)", file=sys.stderr,
+              flush=True)
+
+    def elapsed(self) -> float:
+        return time.monotonic() - self.t0
 
 
 def asymmetry_lines(scored_seeds: int) -> list[str]:

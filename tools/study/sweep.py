@@ -161,8 +161,8 @@ def draw(rows, schemes, experiments, xkey, xs, ykey, ys, scenario, out: Path) ->
         maps = ykey is not None
         ncols = 3 if maps else 1
         nrows = -(-(len(schemes) + 1) // ncols) if maps else 1
-        fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 4.4 * nrows), squeeze=False,
-                                 layout="constrained")
+        fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 4.4 * nrows) if maps else (10, 6),
+                                 squeeze=False, layout="constrained")
         flat = list(axes.flat)
         line = flat[len(schemes)] if maps else flat[0]
         if maps:
@@ -204,7 +204,8 @@ def draw(rows, schemes, experiments, xkey, xs, ykey, ys, scenario, out: Path) ->
             line.set_ylabel("decay ratio, late / early RMS (max of x, y)")
         else:
             line.set_ylabel("pos~ RMS [m]")
-        line.set_title("first row of each map" + ("; dashed: predicted delay margins" if margins else ""))
+        line.set_title(("first row of each map" if maps else "each latency (x: unstable)")
+                       + ("; dashed: predicted delay margins" if margins else ""))
         line.legend(fontsize=9)
         fig.suptitle(f"Robustness, {exp}, scenario {scenario} (x: unstable, o: a pose failsafe took over)",
                      fontsize=13)
