@@ -442,8 +442,9 @@ def figure(result: dict, twin_log: np.ndarray, trajectory: str, duration: float,
     ax.plot(twin_log[twin_flying, BCOL["x"]], twin_log[twin_flying, BCOL["y"]], **twin_style)
     ax.set(xlabel="x [m]", ylabel="y [m]", title=f"path, trajectory time 0-{duration:g} s", aspect="equal")
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncols=2, fontsize=10)
-    ts = np.linspace(min(tp.min(), 0.0), tp.max(), 3000)
-    refs = np.array([ref.sample(min(max(t - traj_zero, 0.0), duration)) for t in ts])
+    ts = np.linspace(-1.0, tp.max(), 3000)
+    refs = np.array([ref.sample(min(t - traj_zero, duration)) if t >= traj_zero else np.full(12, np.nan)
+                     for t in ts])   # the trajectory's reference from its time 0 (the take-off has its own)
     for spec, key, i, label in ((grid[0, 1], "x", 1, "x [m]"), (grid[0, 2], "y", 2, "y [m]"),
                                 (grid[1, 1], "z", 3, "height z [m]"), (grid[1, 2], "psi", 4, "yaw psi [deg]")):
         a = fig.add_subplot(spec)
@@ -453,7 +454,8 @@ def figure(result: dict, twin_log: np.ndarray, trajectory: str, duration: float,
         a.plot(bp, twin_log[:, BCOL[key]] * scale, **twin_style)
         a.axvspan(traj_zero + w0, traj_zero + w1, color="0.9", zorder=0)
         a.axvline(traj_zero, color="0.6", lw=0.8, zorder=0)
-        a.set(xlabel="plan time [s] (take-off first; grey line: trajectory time 0)", ylabel=label)
+        a.set(xlabel="plan time [s] (grey line: trajectory time 0)", ylabel=label,
+              xlim=(-1.0, ts[-1]))   # from the plan's start: before it the vehicle sat while the programs started
     a = fig.add_subplot(grid[2, :])
     live_ref = np.array([ref.sample(t) for t in tt[flying]])
     for i, axis in enumerate(("x", "y", "z")):
