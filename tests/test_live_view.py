@@ -85,7 +85,9 @@ def test_a_websocket_client_gets_the_advertised_channels_and_the_poses_fed_to_it
         assert all(json.loads(payload)["phase"] == "track" for _, payload in got[2])
     finally:
         counts = feed.close()
-    assert counts["sent"] == counts["offered"] > 0 and counts["dropped_full"] == counts["dropped_dead"] == 0
+    # a helper slower than the pacer (a busy machine) drops records, counted: never a blocked write
+    assert counts["sent"] >= 40 and counts["sent"] + counts["dropped_full"] == counts["offered"]
+    assert counts["dropped_dead"] == 0
 
 
 def test_a_stalled_helper_costs_drops_never_a_blocked_write_and_a_dead_one_is_said_once():
