@@ -17,7 +17,7 @@ import pytest
 # The files that take longest (pytest --durations=0 beside bridge.lab.cpu_load, 2 cores), longest first: the
 # workers take whole files in this order, then the rest in collection order, so no long file starts last and
 # leaves the other workers idle. Only the order depends on this list: a stale entry costs time, never a result.
-LONGEST_FIRST = ("test_live_experiment_cli.py", "test_tune_rule_command.py", "test_no_compile_in_loop.py", "test_live_flight.py", "test_sweep.py", "test_live_stress.py",
+LONGEST_FIRST = ("test_tune_rule_command.py", "test_no_compile_in_loop.py", "test_live_flight.py", "test_sweep.py", "test_live_stress.py",
                  "test_tuners_cli.py", "test_live_flight_circle.py", "test_live_faults.py", "test_tools_cli.py",
                  "test_trajectories.py", "test_tune_rule.py", "test_sitl_clients.py", "test_mocap_bridge.py",
                  "test_mavlink_impairment_proxy.py", "test_sitl_protocol.py", "test_vision_forwarder.py",
