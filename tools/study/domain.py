@@ -36,6 +36,7 @@ from sitl.lift_limit import lift_ceiling_n
 from sitl.scenario import Scenario, load_scenario
 from sitl.vehicle_profile import load_profile
 from tools.flights.metrics import mean_ci95
+from tools.study.executor import add_executor_args, workers_of
 from tools.study.paired import compare
 
 EXPERIMENT = "lemniscate"
@@ -250,10 +251,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=6)
     ap.add_argument("--scenario", default="lab")
     ap.add_argument("--out", default="results/domain", help="directory for the figures and domain.md")
-    ap.add_argument("--workers", type=int)
+    add_executor_args(ap)
     args = ap.parse_args(argv)
     dims = dimensions(args.scenario)
-    scores = fly_all(dims, args.seeds, args.workers, progress=True)
+    scores = fly_all(dims, args.seeds, workers_of(args), progress=True)
     out = Path(args.out)
     lines = report_lines(scores, dims, out, out, args.seeds)
     (out / "domain.md").write_text("\n".join(lines) + "\n")

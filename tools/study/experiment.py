@@ -14,10 +14,7 @@ import argparse
 import csv
 import json
 import math
-import multiprocessing
-import os
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +28,7 @@ from sitl.ensemble import SPLITS, load_ensemble
 from sitl.scenario import Scenario, load_scenario
 from sitl.vehicle_profile import load_profile
 from tools.flights.batch_flight import FlightSetup, fly
+from tools.study.executor import add_executor_args, flight_pool, is_cluster, run_map, workers_of
 from tools.flights.metrics import (LOST_TRACK_POS_RMS_M, adaptation_growth, improvement_percent, lost_track,
                                    mean_ci95, position_error_rms, tracking_rms)
 
@@ -121,21 +119,14 @@ def run_all(schemes, experiments, scenario, seeds, vehicle="qball2", progress=Tr
     return rows, kept
 
 
-def run_jobs(jobs: list[tuple], progress=True, workers: int | None = None) -> list[dict]:
-    """Fly the jobs (flight_jobs) in one pool of worker processes; rows in job order."""
-    workers = workers or os.cpu_count() or 1
+def run_jobs(jobs: list[tuple], progress=True, workers: int | str | None = None) -> list[dict]:
+    """Fly the jobs (flight_jobs) where `workers` says (tools.study.executor: a local pool, or a cluster's
+    address); rows in job order."""
     bar = tqdm(total=len(jobs), desc="flights", disable=not progress or len(jobs) < 2, file=sys.stderr)
-    if workers > 1 and len(jobs) > 1:
-        # spawn, not fork: the parent may hold Zenoh or numba threads that fork would copy half-alive.
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            rows = []
-            for row in pool.map(_fly_one, jobs, chunksize=max(1, len(jobs) // (8 * workers))):
-                rows.append(row)
-                bar.update()
-    else:
-        rows = []
-        for job in jobs:
-            rows.append(_fly_one(job))
+    rows = []
+    with flight_pool(workers if len(jobs) > 1 or is_cluster(workers) else 1) as pool:
+        for row in run_map(pool, _fly_one, jobs):
+            rows.append(row)
             bar.update()
     bar.close()
     return rows
@@ -313,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--control-rate", type=float, help="outer-loop rate [Hz] (default: the vehicle profile's)")
     ap.add_argument("--out", default="results/experiment", help="directory for JSON, CSV and figures")
     ap.add_argument("--no-figures", action="store_true")
-    ap.add_argument("--workers", type=int, help="processes to fly in (default: every core)")
+    add_executor_args(ap)
     args = ap.parse_args(argv)
 
     try:
@@ -335,12 +326,12 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         draws = ensemble.draws(profile, args.split, args.draws)
         rows, kept = run_jobs(ensemble_jobs(schemes, experiments, draws, args.vehicle, **setup_kw),
-                              workers=args.workers), {}
+                              workers=workers_of(args)), {}
         scenario_name = f"ensemble {ensemble.name}, {args.split} draws 0-{args.draws - 1}"
     else:
         rows, kept = run_all(schemes, experiments, args.scenario, seeds, vehicle=args.vehicle,
                              keep_results_for_seed=None if args.no_figures else seeds[0],
-                             workers=args.workers, **setup_kw)
+                             workers=workers_of(args), **setup_kw)
     summary = summarize(rows)
     for exp in experiments:
         print(format_table(summary, schemes, exp, scenario_name, rows))

@@ -29,6 +29,7 @@ from pathlib import Path
 
 from outer_loop.cycle import LOST_POSE_S, STALE_POSE_S
 from outer_loop.laws.grnn import condition_51
+from tools.study.executor import add_executor_args, workers_of
 from tools.study import stability
 from tools.study.experiment import flight_jobs, paper_results, ranking, run_all, run_jobs, scheme_of, summarize
 from tools.flights.metrics import LOST_TRACK_POS_RMS_M, improvement_percent
@@ -485,7 +486,7 @@ def main(argv=None) -> int:
     ap.add_argument("--ensemble", default="lab", help="the plant ensemble the claims are measured on")
     ap.add_argument("--draws", type=int, default=20, help="test draws of it per gain set and experiment")
     ap.add_argument("--out", default="docs")
-    ap.add_argument("--workers", type=int)
+    add_executor_args(ap)
     args = ap.parse_args(argv)
     out = Path(args.out)
     figs = out / "figures"
@@ -500,12 +501,12 @@ def main(argv=None) -> int:
           "", "## The paper's claims, measured", ""]
     stage = Stages(7)
     stage("the paper's claims on the ensemble's test draws")
-    md += claim_lines(args.ensemble, args.draws, args.workers)
+    md += claim_lines(args.ensemble, args.draws, workers_of(args))
     md += ["", "### Where the comparison is not even", ""] + asymmetry_lines(args.seeds) + [""]
     for title, sets in (("The printed gain sets", PRINTED), ("Every scheme tuned by the same rule", TUNED_TABLES)):
         stage(title.lower())
         schemes = [scheme_of(g) for g in sets]
-        rows, kept = run_all(schemes, list(EXPERIMENTS), args.scenario, seeds, workers=args.workers,
+        rows, kept = run_all(schemes, list(EXPERIMENTS), args.scenario, seeds, workers=workers_of(args),
                              keep_results_for_seed=0)
         summary = summarize(rows)
         if sets is PRINTED:
@@ -533,7 +534,7 @@ def main(argv=None) -> int:
     dims = domain.dimensions(args.scenario)
     stage("where each scheme's lead ends")
     md += ["## Where each scheme's lead ends", ""]
-    md += domain.report_lines(domain.fly_all(dims, args.domain_seeds, args.workers), dims, figs / "domain", out,
+    md += domain.report_lines(domain.fly_all(dims, args.domain_seeds, workers_of(args)), dims, figs / "domain", out,
                               args.domain_seeds)
     md += ["## What sets GRNN's P_imp% (measured)", "",
            "P_imp% is the ratio of two errors, and each error is set by disturbances the paper does not "
@@ -542,10 +543,10 @@ def main(argv=None) -> int:
            f"tolerance, agreement within {P_IMP_TOLERANCE_PP:g} pp is a statement about the scenario, not about "
            "the law:", ""]
     stage("what sets GRNN's P_imp%")
-    md += sensitivity_lines(args.scenario, args.sensitivity_seeds, args.workers)
+    md += sensitivity_lines(args.scenario, args.sensitivity_seeds, workers_of(args))
     md += ["", "## Robustness to the timing of a real lab (tools.study.sweep)", ""]
     stage("the robustness maps and the kick probe")
-    md += robustness_lines(args.scenario, args.map_seeds, args.probe_seeds, figs, out, args.workers, args.map_x,
+    md += robustness_lines(args.scenario, args.map_seeds, args.probe_seeds, figs, out, workers_of(args), args.map_x,
                            args.map_y)
     md += ["", "## Stability analysis (tools.study.stability)", "",
            "Each axis linearized about hover on the reference with the inner loops, rotor lag, and the pose "

@@ -22,10 +22,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import multiprocessing
-import os
 import sys
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import fields
 from functools import lru_cache
 from pathlib import Path
@@ -35,6 +33,7 @@ from tqdm import tqdm
 
 from bridge.impairment import LinkImpairment, load_impairment
 from outer_loop.references import by_name, check_trajectories
+from tools.study.executor import add_executor_args, flight_pool, workers_of
 from tools.study import kick_probe
 from tools.flights.metrics import position_error_rms, tracking_rms
 
@@ -232,11 +231,12 @@ def run_sweep(schemes, experiments, x: str, y: str | None, seeds: int, base: str
             for s in range(seeds) if _key(g, e, s, p) not in done]
     print(f"sweep: {len(jobs)} flights to fly ({len(done)} already in {store})", file=sys.stderr)
     if jobs:
-        with ProcessPoolExecutor(workers or os.cpu_count(), mp_context=multiprocessing.get_context("spawn")) as pool, \
-                store.open("a") as f:
-            futures = [pool.submit(_fly, j) for j in jobs]
-            for fut in tqdm(as_completed(futures), total=len(futures), desc="flights", file=sys.stderr):
-                row = fut.result()
+        with flight_pool(workers) as pool, store.open("a") as f:
+            # appended as they finish (a run stopped half way resumes from them); every reader keys rows by
+            # their job, so the file's order is the only thing a pool, a cluster or a restart changes
+            done_rows = map(_fly, jobs) if pool is None else (
+                fut.result() for fut in as_completed([pool.submit(_fly, j) for j in jobs]))
+            for row in tqdm(done_rows, total=len(jobs), desc="flights", file=sys.stderr):
                 rows.append(row)
                 f.write(json.dumps(row) + "\n")
                 f.flush()
@@ -271,7 +271,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--base", default="clean_lab", help="impairment file the grid starts from")
     ap.add_argument("--scenario", default="lab")
-    ap.add_argument("--workers", type=int)
+    add_executor_args(ap)
     ap.add_argument("--out", default="results/sweep")
     args = ap.parse_args(argv)
     schemes, experiments = args.schemes.split(","), args.experiments.split(",")
@@ -283,7 +283,7 @@ def main(argv=None) -> int:
         raise SystemExit(f"sweep: {e}") from None
     out = Path(args.out)
     rows, xkey, xs, ykey, ys = run_sweep(schemes, experiments, args.x, args.y, args.seeds, args.base,
-                                         args.scenario, out, args.workers)
+                                         args.scenario, out, workers_of(args))
     paths = draw(rows, schemes, experiments, xkey, xs, ykey, ys, args.scenario, out)
     print("\n".join(threshold_lines(rows, schemes, experiments, xkey, xs, ykey, ys, args.scenario)))
     print("maps: " + " ".join(str(p) for p in paths))

@@ -24,12 +24,9 @@ from __future__ import annotations
 import argparse
 import itertools
 import math
-import multiprocessing
-import os
 import re
 import shlex
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +38,7 @@ from outer_loop.references import by_name, check_trajectories
 from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile
 from tools.flights.batch_flight import FlightSetup, fly
+from tools.study.executor import add_executor_args, flight_pool, run_map, workers_of
 from tools.flights.metrics import position_rms, tracking_rms
 
 _ITEM = re.compile(r"^([a-z_0-9]+)(?:\[([0-9,]+)\])?=(.+)$")
@@ -111,9 +109,8 @@ def _score(job) -> tuple[float, bool]:
 def score_all(candidates: list[dict], vehicle, scenario, experiments, seeds, workers=None, desc="candidates",
               control_rate_hz: float | None = None):
     jobs = [(c, vehicle, scenario, experiments, seeds, control_rate_hz) for c in candidates]
-    workers = workers or os.cpu_count() or 1
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        return list(tqdm(pool.map(_score, jobs), total=len(jobs), desc=desc, file=sys.stderr))
+    with flight_pool(workers) as pool:
+        return list(tqdm(run_map(pool, _score, jobs), total=len(jobs), desc=desc, file=sys.stderr))
 
 
 def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
@@ -131,7 +128,7 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
     ap.add_argument("--control-rate", type=float,
                     help="outer-loop rate [Hz] of the batch flights and the analysis; must divide the vehicle's rate "
                          "(default: the vehicle profile's)")
-    ap.add_argument("--workers", type=int)
+    add_executor_args(ap)
     ap.add_argument("--out", required=True)
     ap.add_argument("--name", default=None, help="gain-set name (default: the output file's stem)")
     args = ap.parse_args(argv)
@@ -157,7 +154,7 @@ def main(argv: list[str] | None = None, default_grid: list[str] | None = None,
     margins = [robust_margin(t, args.scenario, args.vehicle, args.control_rate) for t in tables[:len(combos)]]
     robust = [m >= args.min_delay_margin / 1e3 for m in margins]
     todo = [t for i, t in enumerate(tables) if robust[i % len(combos)]]
-    flown = iter(score_all(todo, args.vehicle, args.scenario, experiments, seeds, args.workers,
+    flown = iter(score_all(todo, args.vehicle, args.scenario, experiments, seeds, workers_of(args),
                            control_rate_hz=args.control_rate) if todo else [])
     scores = [next(flown) if robust[i % len(combos)] else (math.inf, True) for i in range(len(tables))]
     plain = scores[:len(combos)]

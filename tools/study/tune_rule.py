@@ -37,13 +37,11 @@ import contextlib
 import hashlib
 import json
 import math
-import multiprocessing
 import os
 import shlex
 import sys
 import time
 import warnings
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +55,7 @@ from sitl.vehicle_profile import load_profile
 from tools.flights.batch_flight import FlightSetup, fly
 from outer_loop.laws.grnn import condition_51
 from tools.flights.metrics import lost_track, position_error_rms, tracking_rms
+from tools.study.executor import add_executor_args, flight_pool, run_map, workers_of
 from tools.study.stability import attitude_margins, corner_margin, ensemble_corners, mocap_path_margin, verdicts
 from tools.study.tune import apply, dump_gains, parse_grid
 
@@ -195,7 +194,7 @@ def _evaluate_all(jobs: list, done: dict, cache: Path | None, pool, progress, st
     todo = [j for j in jobs if _key(j[0], j[1], j[2]) not in done]
     if not todo:
         return
-    evaluated = pool.map(evaluate, todo) if pool is not None else map(evaluate, todo)
+    evaluated = run_map(pool, evaluate, todo)
     out = cache.open("a") if cache is not None else None
     try:
         for n, entry in enumerate(evaluated, 1):
@@ -294,9 +293,7 @@ def tune(rule: dict, schemes: list[str], budget: int | None, cache: Path | None,
              + (f" ({len(done)} cached in {cache})" if done else ""))
     out: dict[str, list[dict]] = {}
     with contextlib.ExitStack() as stack:
-        pool = None
-        if workers > 1:   # spawn, not fork: the parent may hold numba threads fork would copy half-alive
-            pool = stack.enter_context(ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")))
+        pool = stack.enter_context(flight_pool(workers))
         _evaluate_all([job(s, v) for s, c in first.items() for _, v in c], done, cache, pool, progress, "sampled")
         searches = {}
         for scheme, cands in first.items():
@@ -334,7 +331,7 @@ def main(argv=None) -> int:
                                                "(default: the rule's)")
     ap.add_argument("--cache", default="results/tune_rule.jsonl", help="evaluations so far ('' for none)")
     ap.add_argument("--out-dir", help="write each scheme's winner here as <scheme>_rule.toml")
-    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    add_executor_args(ap, os.cpu_count() or 1)
     args = ap.parse_args(argv)
     try:
         rule = load_rule(Path(args.rule))
@@ -350,7 +347,7 @@ def main(argv=None) -> int:
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    results = tune(rule, schemes, args.budget, cache, args.workers,
+    results = tune(rule, schemes, args.budget, cache, workers_of(args),
                    progress=lambda m: print(m, file=sys.stderr, flush=True), refine=args.refine, starts=starts)
     spend = spending(rule, schemes, args.budget, args.refine)
     per = ("the rule's per dimension" if args.budget is None and args.refine is None else "as asked")

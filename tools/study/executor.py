@@ -1,0 +1,135 @@
+"""Where a multi-flight tool's jobs run: in this process, in a local pool of processes, or on a Dask cluster.
+
+Every multi-flight tool (experiment, sweep, tune, tune_rule, report) takes `--workers N` and `--cluster
+ADDRESS`; both end here as one value, `workers`: an int (a local pool of that many spawned processes;
+1: this process), None (one process a core) or a scheduler address (`tcp://host:8786`: a running
+dask.distributed scheduler and its workers, docs/CLUSTER.md). The tools hand the executor jobs that
+are data (gains, scenario or ensemble draw, trajectory, seed) to module-level functions, and read
+the results in job order, so a cluster run writes what a local one writes, bit for bit.
+
+On a cluster: the client refuses workers that run other code than its own (the package version and a
+digest of every source and data file of its packages, compared on each worker before any job is sent);
+each worker loads the compiled kernels once, when it joins (a worker plugin flies a short batch flight),
+never per job; a worker that dies has its jobs re-run on the others by the scheduler.
+"""
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import importlib.metadata
+import multiprocessing
+import os
+from concurrent.futures import Executor, ProcessPoolExecutor
+from pathlib import Path
+
+PACKAGES = ("bridge", "outer_loop", "sitl", "tools")
+CONNECT_TIMEOUT_S = 30
+
+
+class ClusterMismatch(RuntimeError):
+    """Workers that would compute with other code than the client's."""
+
+
+def is_cluster(workers) -> bool:
+    return isinstance(workers, str)
+
+
+def add_executor_args(ap, default_workers=None) -> None:
+    """--workers and --cluster; resolve them with `workers_of(args)`."""
+    ap.add_argument("--workers", type=int, default=default_workers,
+                    help="local worker processes (default: one a core; 1: this process)")
+    ap.add_argument("--cluster", metavar="ADDRESS",
+                    help="run the flights on a dask.distributed cluster instead (tcp://host:8786; docs/CLUSTER.md)")
+
+
+def workers_of(args):
+    """The one value the tools pass around: the cluster's address, or the local worker count."""
+    return args.cluster if getattr(args, "cluster", None) else args.workers
+
+
+def code_identity() -> dict:
+    """This installation's package version and a digest of its packages' files (*.py, *.toml)."""
+    root = Path(__file__).resolve().parents[2]
+    h = hashlib.sha256()
+    for package in PACKAGES:
+        for path in sorted((root / package).rglob("*")):
+            if path.suffix in (".py", ".toml") and "__pycache__" not in path.parts:
+                h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
+    try:
+        version = importlib.metadata.version("qball-sitl")
+    except importlib.metadata.PackageNotFoundError:
+        version = "not installed"
+    return {"version": version, "digest": h.hexdigest()}
+
+
+def warm_kernels() -> None:
+    """Load (or compile into numba's cache) the batch flight's kernels: a second of one flight per command kind."""
+    from outer_loop.references import by_name
+    from sitl.scenario import load_scenario
+    from sitl.vehicle_profile import load_profile
+    from tools.flights.batch_flight import FlightSetup, fly
+
+    profile, scenario = load_profile("qball2"), load_scenario("lab")
+    for gains in ("ecpd_paper", "amrc_paper"):
+        fly(FlightSetup(profile, scenario, gains, by_name("lemniscate"), duration_s=1.0))
+
+
+try:   # the [cluster] extra; without it only the local executors exist
+    from distributed import WorkerPlugin as _WorkerPlugin
+except ImportError:
+    _WorkerPlugin = object
+
+
+class WarmKernels(_WorkerPlugin):
+    """warm_kernels once in each worker as it starts (and in every worker that joins later)."""
+
+    name = "qball-warm-kernels"
+    idempotent = True
+
+    def setup(self, worker) -> None:
+        warm_kernels()
+
+
+def check_cluster(client) -> dict:
+    """The workers' code identity against ours; ClusterMismatch names every worker that differs."""
+    mine = code_identity()
+    theirs = client.run(code_identity)
+    if not theirs:
+        raise ClusterMismatch(f"the cluster at {client.scheduler.address} has no workers")
+    wrong = {w: ident for w, ident in theirs.items() if ident != mine}
+    if wrong:
+        lines = [f"{w}: version {i['version']}, digest {i['digest'][:12]}" for w, i in sorted(wrong.items())]
+        raise ClusterMismatch(f"{len(wrong)} of {len(theirs)} workers run other code than this client (version "
+                              f"{mine['version']}, digest {mine['digest'][:12]}): " + "; ".join(lines)
+                              + ": install the same commit on every host (pip install 'qball-sitl[cluster]')")
+    return {"workers": len(theirs)} | mine
+
+
+@contextlib.contextmanager
+def flight_pool(workers):
+    """An Executor for the jobs (None where they run in this process), closed on exit."""
+    if is_cluster(workers):
+        try:
+            from distributed import Client
+        except ImportError:
+            raise RuntimeError("--cluster needs the [cluster] extra: pip install 'qball-sitl[cluster]'") from None
+        client = Client(workers, timeout=CONNECT_TIMEOUT_S)
+        try:
+            check_cluster(client)
+            client.register_plugin(WarmKernels())
+            yield client.get_executor()
+        finally:
+            client.close()
+        return
+    n = workers or os.cpu_count() or 1
+    if n <= 1:
+        yield None
+        return
+    # spawn, not fork: the parent may hold Zenoh or numba threads that fork would copy half-alive
+    with ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn")) as pool:
+        yield pool
+
+
+def run_map(pool: Executor | None, fn, jobs: list):
+    """fn over the jobs, results in job order (an iterator): in the pool, or here."""
+    return map(fn, jobs) if pool is None else pool.map(fn, jobs)
