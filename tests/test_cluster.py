@@ -31,7 +31,9 @@ def test_experiment_on_the_cluster_writes_the_local_pools_files(cluster, tmp_pat
 
     args = ["--gains", "ecpd_paper", "--gains", "grnn_stable", "--experiments", "lemniscate", "--seeds", "3",
             "--duration", "12", "--no-figures"]
-    assert main([*args, "--out", str(tmp_path / "local"), "--workers", "2"]) == 0
+    # the local side in this process (no pool of processes to start: the suite's time); that where a job runs
+    # changes nothing of its result is what this file tests
+    assert main([*args, "--out", str(tmp_path / "local"), "--workers", "1"]) == 0
     local_table = capsys.readouterr().out
     assert main([*args, "--out", str(tmp_path / "cluster"), "--cluster", cluster[0]]) == 0
     cluster_table = capsys.readouterr().out

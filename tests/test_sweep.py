@@ -7,7 +7,7 @@ import sys
 
 def test_sweep_writes_maps_and_resumes_from_its_results(tmp_path):
     args = [sys.executable, "-m", "tools.study.sweep", "--schemes", "ecpd_paper", "--experiments", "circle",
-            "--x", "mocap.latency_s=0,0.1", "--y", "mocap.loss=0,0.2", "--seeds", "1", "--out", str(tmp_path)]
+            "--x", "mocap.latency_s=0,0.1", "--y", "mocap.loss=0,0.2", "--seeds", "1", "--workers", "1", "--out", str(tmp_path)]
     p = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert "4 flights to fly" in p.stderr
