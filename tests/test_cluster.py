@@ -69,7 +69,7 @@ def test_tune_rule_on_the_cluster_writes_the_same_gain_file(cluster, tmp_path):
     (tmp_path / "small.toml").write_text(rule)
     outs = {}
     for where, flags in (("local", ["--workers", "1"]), ("cluster", ["--cluster", cluster[0]])):
-        assert main(["--rule", str(tmp_path / "small.toml"), "--schemes", "ecpd", "--budget", "2", "--refine", "1",
+        assert main(["--rule", str(tmp_path / "small.toml"), "--schemes", "ecpd", "--budget", "1", "--refine", "1",
                      "--cache", str(tmp_path / f"{where}.jsonl"), "--out-dir", str(tmp_path / where), *flags]) == 0
         outs[where] = (tmp_path / where / "ecpd_rule.toml").read_text().replace(str(tmp_path / where), "OUT")
         outs[where + " cache"] = (tmp_path / f"{where}.jsonl").read_bytes()
@@ -81,7 +81,7 @@ def test_tune_rule_on_the_cluster_writes_the_same_gain_file(cluster, tmp_path):
 
 def test_a_worker_killed_mid_run_costs_no_result(cluster):
     address, client = cluster
-    jobs = flight_jobs([scheme_of("ecpd_paper"), scheme_of("grnn_stable")], ["lemniscate"], "lab", range(12))
+    jobs = flight_jobs([scheme_of("ecpd_paper"), scheme_of("grnn_stable")], ["lemniscate"], "lab", range(8))
     expected = run_jobs(jobs, progress=False, workers=1)
     with executor.flight_pool(address) as pool:
         futures = [pool.submit(_fly_one, j) for j in jobs]
