@@ -1,6 +1,7 @@
 """--cluster: the multi-flight tools on a Dask cluster write what the local pool writes, byte for byte; a worker that
 dies costs no result; workers running other code are refused. The cluster is a LocalCluster on loopback (two
-worker processes, 127.0.0.1, no dashboard), started once for the file and stopped after it."""
+worker processes, 127.0.0.1, no dashboard), started once for the file and stopped after it; the worker-kill test
+is the file's last (the killed worker's restart is the fixture's teardown's to stop)."""
 from __future__ import annotations
 
 import os
@@ -79,22 +80,6 @@ def test_tune_rule_on_the_cluster_writes_the_same_gain_file(cluster, tmp_path):
     assert outs["local cache"] == outs["cluster cache"]
 
 
-def test_a_worker_killed_mid_run_costs_no_result(cluster):
-    address, client = cluster
-    jobs = flight_jobs([scheme_of("ecpd_paper"), scheme_of("grnn_stable")], ["lemniscate"], "lab", range(8))
-    expected = run_jobs(jobs, progress=False, workers=1)
-    with executor.flight_pool(address) as pool:
-        futures = [pool.submit(_fly_one, j) for j in jobs]
-        next(as_completed(futures))           # the cluster is flying
-        pids = client.run(os.getpid)
-        os.kill(sorted(pids.values())[0], signal.SIGKILL)
-        unfinished = sum(not f.done() for f in futures)
-        rows = [f.result() for f in futures]  # the scheduler re-runs the dead worker's jobs elsewhere
-    assert unfinished > 0, "every job had finished before the kill: the test killed nothing"
-    assert rows == expected
-    client.wait_for_workers(2, timeout=60)    # its nanny restarts it for the tests after this one
-
-
 def test_workers_running_other_code_are_refused_by_name(cluster):
     address, client = cluster
     victim = sorted(client.scheduler_info()["workers"])[0]
@@ -114,3 +99,18 @@ def test_workers_running_other_code_are_refused_by_name(cluster):
     finally:
         client.run(restore, workers=[victim])
     assert executor.check_cluster(client)["workers"] == 2
+
+
+def test_a_worker_killed_mid_run_costs_no_result(cluster):
+    address, client = cluster
+    jobs = flight_jobs([scheme_of("ecpd_paper"), scheme_of("grnn_stable")], ["lemniscate"], "lab", range(8))
+    expected = run_jobs(jobs, progress=False, workers=1)
+    with executor.flight_pool(address) as pool:
+        futures = [pool.submit(_fly_one, j) for j in jobs]
+        next(as_completed(futures))           # the cluster is flying
+        pids = client.run(os.getpid)
+        os.kill(sorted(pids.values())[0], signal.SIGKILL)
+        unfinished = sum(not f.done() for f in futures)
+        rows = [f.result() for f in futures]  # the scheduler re-runs the dead worker's jobs elsewhere
+    assert unfinished > 0, "every job had finished before the kill: the test killed nothing"
+    assert rows == expected
