@@ -18,6 +18,10 @@ def test_a_12_s_flight_is_scored_over_its_last_two_thirds(tmp_path, capsys):
     assert run.name.endswith("-ecpd-lemniscate") and f"run folder {run}" in out
     for name in ("sitl.tlog", "outer-ecpd-lemniscate.qblog", "outer-ecpd-lemniscate.mcap", "live_lemniscate.png"):
         assert (run / name).stat().st_size > 1000, name
+    # one clock, one name: the table's trajectory zero is the one sitl's log gives
+    ours = float(re.search(r"the trajectory at ([0-9.]+) s", out).group(1))
+    sitls = float(re.search(r"trajectory's zero, t_sim ([0-9.]+) s", (run / "sitl-ecpd-lemniscate.log").read_text()).group(1))
+    assert abs(ours - sitls) < 0.01
     phases = re.findall(r"^live-experiment: \[\s*[0-9.]+ s\] (\S+)", captured.err, re.M)
     flown = [p for p in ("connecting", "take-off", "settle", "tracking", "hold", "landing", "landed") if p in phases]
     assert phases[0] == "connecting" and phases[-1] == "landed" and flown == [p for p in phases if p in flown]

@@ -540,8 +540,10 @@ def main(argv=None) -> int:
     batch = twin_score(twin, args.duration)
     w0, w1 = score_window(args.duration)
     print(f"\nExperiment {trajectory.name} - scenario {scenario.name} - seed {args.seed} - RMS over {w0:g}-{w1:g} s"
-          + (f" (the plan began at t_sim {r['plan_zero_sim_s']:.2f} s on sitl's clock, live and batch)"
-             if "plan_zero_sim_s" in r else ""))
+          + (f" (on sitl's clock t_sim: the plan began at {r['plan_zero_sim_s']:.2f} s"
+             + (f", the trajectory at {r['events']['zero_sim_s']:.2f} s"
+                if (r.get("events") or {}).get("zero_sim_s") is not None else "")
+             + ", live and batch)" if "plan_zero_sim_s" in r else ""))
     print(f"{'':12}{'live':>12}{'batch':>12}{'live/batch':>12}")
     for key, name in (("x", "x~ [m]"), ("y", "y~ [m]"), ("z", "z~ [m]"), ("psi_deg", "psi~ [deg]"),
                       ("pos", "pos~ [m]")):
