@@ -35,20 +35,26 @@ def collect(endpoint: str, keys: list[str], seconds: float) -> dict[str, list[tu
     return got
 
 
+# sitl stamps each pose on CLOCK_REALTIME, reading its offset from the monotonic clock at every stamp (sitl.main,
+# _realtime_offset_ns): the offset moves with the realtime clock's slew (NTP slews at most 500 ppm) and by the
+# time between the two reads (a preemption on a busy machine). A stamp may sit off the monotonic grid by that much.
+STEP_S, SLEW, READ_JITTER_S = 0.002, 500e-6, 50e-6
+
+
 def _steady_stretches(seq: np.ndarray, cap: np.ndarray, rate_hz: float, slips: int) -> list[slice]:
     """The stretches between sitl's loop slips: frame k is captured at the first 2 ms step at or after k / rate
     on a clock whose zero moves forward at each slip (bridge.realtime.DeadlineClock re-anchors once it is too
     far behind to catch up: a busy machine's doing, counted in sitl's report, not an error). Within a stretch
-    the stamps sit within one step of the grid; between stretches they only move forward, and never more
-    often than sitl slipped."""
+    the stamps sit within one step of the grid (and the realtime clock's slew and read jitter: STEP_S above);
+    between stretches they only move forward, and never more often than sitl slipped."""
     offset = cap - seq / rate_hz
-    jumps = np.nonzero(np.abs(np.diff(offset)) > 0.002 + 1e-6)[0]
+    jumps = np.nonzero(np.abs(np.diff(offset)) > STEP_S + SLEW / rate_hz + READ_JITTER_S)[0]
     assert np.all(np.diff(offset)[jumps] > 0), "a capture stamp went back in time"
     assert len(jumps) <= slips, (len(jumps), slips)
     edges = [0, *(jumps + 1), len(seq)]
     stretches = [slice(a, b) for a, b in itertools.pairwise(edges) if b - a >= 2]
     for st in stretches:
-        assert np.ptp(offset[st]) < 0.002 + 1e-6
+        assert np.ptp(offset[st]) < STEP_S + SLEW * (cap[st][-1] - cap[st][0]) + READ_JITTER_S
     return stretches
 
 
