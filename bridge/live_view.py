@@ -26,6 +26,18 @@ READY = "foxglove live view on "   # the helper's first line on stdout, then its
 START_TIMEOUT_S = 60.0   # the helper's imports (numpy, the SDK, the compiled frames) on a cold, busy machine
 
 
+def nanoseconds(t_s: float) -> int:
+    """A flight clock's seconds as the integer nanoseconds MCAP and Foxglove index messages by."""
+    return int(round(t_s * 1e9))
+
+
+def foxglove_timestamp(t_s: float):
+    """The same instant as a foxglove Timestamp (seconds and nanoseconds)."""
+    from foxglove.messages import Timestamp
+
+    return Timestamp(*divmod(nanoseconds(t_s), 1_000_000_000))
+
+
 class LiveViewError(OSError):
     """The helper could not start (before arming: a refusal, as for the flight log)."""
 
@@ -39,7 +51,6 @@ class LiveFeed:
         if importlib.util.find_spec("foxglove") is None:
             raise LiveViewError("--foxglove needs the [view] extra (foxglove-sdk): pip install 'qball-sitl[view]' "
                                 "(in a checkout: .venv/bin/pip install -e '.[view]')")
-        self.width = len(header["columns"]) * 8
         self.every = max(1, int(every))
         self.on_failure = on_failure or (lambda message: None)
         self.counts = {"offered": 0, "sent": 0, "dropped_full": 0, "dropped_dead": 0}
@@ -120,7 +131,8 @@ def add_foxglove_args(ap: argparse.ArgumentParser, what: str) -> None:
                     help=f"serve {what} live to Foxglove on this WebSocket port (0: any free one; off unless "
                          "given), from a helper process the loop only writes to")
     ap.add_argument("--foxglove-host", default="127.0.0.1",
-                    help="the address the live view listens on (default loopback; 0.0.0.0 exposes it to the network)")
+                    help="the address the live view listens on (default loopback; another interface's address "
+                         "exposes it to that network)")
 
 
 def serve(handler_factory, argv=None) -> int:

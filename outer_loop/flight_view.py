@@ -30,6 +30,7 @@ import math
 import numpy as np
 
 from bridge.frames import quat_of_euler, wrap_angle
+from bridge.live_view import foxglove_timestamp, nanoseconds
 from outer_loop.flight_log import FAILSAFES, PHASES
 
 FRAME = "world"
@@ -62,8 +63,10 @@ def name_of(names: tuple, value: float) -> str:
     return names[i] if 0 <= i < len(names) else f"unknown({i})"
 
 
-def log_time_ns(t_plan: float) -> int:
-    return int(round(t_plan * 1e9))
+def kind_name(value: float) -> str:
+    """The name of the log's `kind` (what the cycle sent); a value outside the table is said, not raised."""
+    i = int(value)
+    return KIND_NAMES.get(i, f"unknown({i})")
 
 
 class FlightChannels:
@@ -90,27 +93,26 @@ class FlightChannels:
         """The tracked reference (rows x, y, z, psi) as one PosesInFrame."""
         from foxglove.messages import PosesInFrame
 
-        self.path.log(PosesInFrame(timestamp=_stamp(t_plan), frame_id=FRAME,
+        self.path.log(PosesInFrame(timestamp=foxglove_timestamp(t_plan), frame_id=FRAME,
                                    poses=[_pose(x, y, z, 0.0, 0.0, psi) for x, y, z, psi in points]),
-                      log_time=log_time_ns(t_plan))
+                      log_time=nanoseconds(t_plan))
 
     def record(self, row) -> None:
-        from foxglove.messages import FrameTransform, Log, LogLevel, PoseInFrame, Quaternion, Vector3
+        from foxglove.messages import FrameTransform, Log, LogLevel, Pose, PoseInFrame
 
         v = {c: float(row[i]) for c, i in self.col.items()}
         t = v["t_plan"]
-        ns, stamp = log_time_ns(t), _stamp(t)
+        ns, stamp = nanoseconds(t), foxglove_timestamp(t)
         roll, pitch = v.get("phi_imu", 0.0), v.get("theta_imu", 0.0)
         est = (v["x_hat"], v["y_hat"], v["z_hat"], v["psi_hat"])
         ref = (v["x_d"], v["y_d"], v["z_d"], v["psi_d"])
+        position, orientation = _pose_parts(*est[:3], roll, pitch, est[3])   # the quaternion once, for both
         self.pose["/vehicle/pose"].log(PoseInFrame(timestamp=stamp, frame_id=FRAME,
-                                                   pose=_pose(*est[:3], roll, pitch, est[3])), log_time=ns)
+                                                   pose=Pose(position=position, orientation=orientation)), log_time=ns)
         self.pose["/reference/pose"].log(PoseInFrame(timestamp=stamp, frame_id=FRAME,
                                                      pose=_pose(*ref[:3], 0.0, 0.0, ref[3])), log_time=ns)
-        w, qx, qy, qz = quat_of_euler(roll, pitch, est[3])
         self.tf.log(FrameTransform(timestamp=stamp, parent_frame_id=FRAME, child_frame_id=VEHICLE_FRAME,
-                                   translation=Vector3(x=est[0], y=est[1], z=est[2]),
-                                   rotation=Quaternion(x=qx, y=qy, z=qz, w=w)), log_time=ns)
+                                   translation=position, rotation=orientation), log_time=ns)
         for topic, msg in self.messages(v).items():
             self.json[topic].log(msg, log_time=ns)
         phase, failsafe = name_of(PHASES, v["phase"]), name_of(FAILSAFES, v["failsafe"])
@@ -124,7 +126,7 @@ class FlightChannels:
     def messages(v: dict) -> dict:
         """The JSON messages of one record (v: column -> value), by topic: JSON_TOPICS' fields, each present."""
         return {
-            "/command": {"kind": KIND_NAMES.get(int(v["kind"]), f"unknown({int(v['kind'])})"),
+            "/command": {"kind": kind_name(v["kind"]),
                          "c0": v["c0"], "c1": v["c1"], "c2": v["c2"], "c3": v["c3"],
                          "roll_sent": v.get("phi_sent", 0.0), "pitch_sent": v.get("theta_sent", 0.0),
                          "climb_sent": v.get("climb_sent", 0.0)},
@@ -147,20 +149,21 @@ def tracked_reference(columns, log: np.ndarray) -> tuple[float, np.ndarray] | No
     return float(track[0, col["t_plan"]]), track[:, [col["x_d"], col["y_d"], col["z_d"], col["psi_d"]]]
 
 
-def _stamp(t_plan: float):
-    from foxglove.messages import Timestamp
-
-    ns = log_time_ns(t_plan)
-    return Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
-
-
-def _pose(x, y, z, roll, pitch, yaw):
-    from foxglove.messages import Pose, Quaternion, Vector3
+def _pose_parts(x, y, z, roll, pitch, yaw):
+    """(foxglove Vector3, Quaternion) of a pose given by position and ZYX Euler angles."""
+    from foxglove.messages import Quaternion, Vector3
 
     w, qx, qy, qz = quat_of_euler(float(roll), float(pitch), float(yaw))
     if not all(math.isfinite(a) for a in (x, y, z, w)):
         x = y = z = math.nan   # a non-finite record is shown as absent, never as the origin
-    return Pose(position=Vector3(x=float(x), y=float(y), z=float(z)), orientation=Quaternion(x=qx, y=qy, z=qz, w=w))
+    return Vector3(x=float(x), y=float(y), z=float(z)), Quaternion(x=qx, y=qy, z=qz, w=w)
+
+
+def _pose(x, y, z, roll, pitch, yaw):
+    from foxglove.messages import Pose
+
+    position, orientation = _pose_parts(x, y, z, roll, pitch, yaw)
+    return Pose(position=position, orientation=orientation)
 
 
 class LiveFlight:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import sys
 
+from bridge.live_view import foxglove_timestamp, nanoseconds
+
 COLUMNS = ("t_sim", "x", "y", "z", "qw", "qx", "qy", "qz", "vx", "vy", "vz", "armed", "mode")
 STATE_SCHEMA = {"title": "qball_sitl.SitlState", "type": "object",
                 "properties": {name: {"type": "number"} for name in ("vx", "vy", "vz", "armed", "mode")}}
@@ -34,10 +36,9 @@ class TruthView:
         self.state = foxglove.Channel("/sitl/state", schema=STATE_SCHEMA, context=context)
 
     def __call__(self, row) -> None:
-        from foxglove.messages import FrameTransform, Pose, PoseInFrame, Quaternion, Timestamp, Vector3
+        from foxglove.messages import FrameTransform, Pose, PoseInFrame, Quaternion, Vector3
 
-        ns = int(round(row[0] * 1e9))
-        stamp = Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
+        ns, stamp = nanoseconds(row[0]), foxglove_timestamp(row[0])
         position = Vector3(x=float(row[1]), y=float(row[2]), z=float(row[3]))
         rotation = Quaternion(w=float(row[4]), x=float(row[5]), y=float(row[6]), z=float(row[7]))
         self.pose.log(PoseInFrame(timestamp=stamp, frame_id="world", pose=Pose(position=position, orientation=rotation)),

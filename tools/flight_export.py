@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from outer_loop.flight_log import FAILSAFES, PHASES, read_log
-from outer_loop.flight_view import KIND_NAMES, FlightChannels, log_time_ns, name_of, tracked_reference
+from bridge.live_view import nanoseconds
+from outer_loop.flight_view import FlightChannels, kind_name, name_of, tracked_reference
 
 ROS2_PREFIX = "/qball"
 # ROS 2 message definitions (ros2msg, as `ros2 interface show` prints them, dependencies after a line of =),
@@ -71,11 +72,16 @@ ROS2_MSGDEFS = {
 
 # -- the outer loop's log --------------------------------------------------------------------------
 
+def _flight(qblog) -> tuple[dict, np.ndarray]:
+    """A qblog's (metadata, records): read from its path, or as already read (flight-log reads it once for all)."""
+    return qblog if isinstance(qblog, tuple) else read_log(qblog)
+
+
 def export_mcap(qblog: Path, out: Path) -> int:
     """The Foxglove MCAP of a qblog; returns the number of records written."""
     import foxglove
 
-    meta, log = read_log(qblog)
+    meta, log = _flight(qblog)
     out.unlink(missing_ok=True)
     ctx = foxglove.Context()
     with foxglove.open_mcap(out, context=ctx) as writer:
@@ -99,15 +105,15 @@ def _ros2_pose(t: float, x, y, z, roll, pitch, yaw) -> dict:
 
 
 def _ros2_header(t: float) -> dict:
-    ns = log_time_ns(t)
-    return {"stamp": {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}, "frame_id": "world"}
+    sec, nanosec = divmod(nanoseconds(t), 1_000_000_000)
+    return {"stamp": {"sec": sec, "nanosec": nanosec}, "frame_id": "world"}
 
 
 def export_ros2(qblog: Path, out: Path) -> int:
     """The ROS 2 MCAP of a qblog (CDR, ros2msg schemas); returns the number of records written."""
     from mcap_ros2.writer import Writer
 
-    meta, log = read_log(qblog)
+    meta, log = _flight(qblog)
     col = {c: i for i, c in enumerate(meta["columns"])}
 
     def c(row, name):
@@ -125,10 +131,10 @@ def export_ros2(qblog: Path, out: Path) -> int:
             writer.write_message(f"{ROS2_PREFIX}/reference_path", path, {
                 "header": _ros2_header(t0),
                 "poses": [_ros2_pose(t0, x, y, z, 0.0, 0.0, psi) for x, y, z, psi in ref[1]]},
-                log_time=log_time_ns(t0), publish_time=log_time_ns(t0))
+                log_time=nanoseconds(t0), publish_time=nanoseconds(t0))
         for row in log:
             t = c(row, "t_plan")
-            ns = log_time_ns(t)
+            ns = nanoseconds(t)
             writer.write_message(f"{ROS2_PREFIX}/pose", pose, _ros2_pose(
                 t, c(row, "x_hat"), c(row, "y_hat"), c(row, "z_hat"), c(row, "phi_imu"), c(row, "theta_imu"),
                 c(row, "psi_hat")), log_time=ns, publish_time=ns)
@@ -136,7 +142,7 @@ def export_ros2(qblog: Path, out: Path) -> int:
                 t, c(row, "x_d"), c(row, "y_d"), c(row, "z_d"), 0.0, 0.0, c(row, "psi_d")),
                 log_time=ns, publish_time=ns)
             writer.write_message(f"{ROS2_PREFIX}/command", command, {
-                "header": _ros2_header(t), "kind": KIND_NAMES.get(int(c(row, "kind")), "unknown"),
+                "header": _ros2_header(t), "kind": kind_name(c(row, "kind")),
                 "u": [c(row, f"c{i}") for i in range(4)], "roll_sent": c(row, "phi_sent"),
                 "pitch_sent": c(row, "theta_sent"), "climb_sent": c(row, "climb_sent"),
                 "phase": name_of(PHASES, c(row, "phase")), "failsafe": name_of(FAILSAFES, c(row, "failsafe"))},
@@ -147,17 +153,17 @@ def export_ros2(qblog: Path, out: Path) -> int:
                 "header": _ros2_header(t_end),
                 "poses": [_ros2_pose(c(r, "t_plan"), c(r, "x_hat"), c(r, "y_hat"), c(r, "z_hat"), 0.0, 0.0,
                                      c(r, "psi_hat")) for r in log]},
-                log_time=log_time_ns(t_end), publish_time=log_time_ns(t_end))
+                log_time=nanoseconds(t_end), publish_time=nanoseconds(t_end))
         writer.finish()
     return len(log)
 
 
 def export_csv(qblog: Path, out: Path) -> int:
     """Every column at full precision (%.17g reads back to the same float64), then the names."""
-    meta, log = read_log(qblog)
+    meta, log = _flight(qblog)
     col = {c: i for i, c in enumerate(meta["columns"])}
     names = [[name_of(PHASES, r[col["phase"]]), name_of(FAILSAFES, r[col["failsafe"]]),
-              KIND_NAMES.get(int(r[col["kind"]]), "unknown")] for r in log]
+              kind_name(r[col["kind"]])] for r in log]
     with open(out, "w", newline="") as f:
         f.write(",".join([*meta["columns"], "phase_name", "failsafe_name", "kind_name"]) + "\n")
         for row, named in zip(log, names, strict=True):
@@ -171,7 +177,7 @@ def export_png(qblog: Path, out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    meta, log = read_log(qblog)
+    meta, log = _flight(qblog)
     col = {c: i for i, c in enumerate(meta["columns"])}
     t = log[:, col["t_plan"]]
     fig = plt.figure(figsize=(12, 8), layout="constrained")
@@ -195,7 +201,7 @@ def export_png(qblog: Path, out: Path) -> None:
     ax_err.set(xlabel="plan time [s]", ylabel="error [m]")
     ax_err.legend(loc="upper right", ncols=3)
     fig.suptitle(f"{meta.get('scheme', '?')} ({meta.get('gain_set', '?')}) on {meta.get('trajectory', '?')}: "
-                 f"{len(log)} records, {Path(qblog).name}")
+                 f"{len(log)} records, {Path(out).stem}")
     fig.savefig(out, dpi=110)
     plt.close(fig)
 
@@ -346,7 +352,7 @@ def main(argv=None) -> int:
             print(f"{args.log}: {sum(counts.values())} messages of {len(counts)} types -> "
                   f"{stem.with_suffix('.mcap')}, {out_dir / (args.log.stem + '-csv')}/, {stem.with_suffix('.png')}")
             return 0
-        records = len(read_log(args.log)[1])   # a file that is not a flight log is refused before any is written
+        flight = read_log(args.log)   # a file that is not a flight log is refused before any is written
         exports = {"mcap": (export_mcap, stem.with_suffix(".mcap")),
                    "ros2": (export_ros2, stem.with_name(stem.name + "-ros2.mcap")),
                    "csv": (export_csv, stem.with_suffix(".csv")), "png": (export_png, stem.with_suffix(".png"))}
@@ -354,12 +360,12 @@ def main(argv=None) -> int:
         for what in ("mcap", "ros2", "csv", "png"):
             if what in wanted or (what == "ros2" and args.ros2):
                 export, path = exports[what]
-                export(args.log, path)
+                export(flight, path)
                 written.append(path)
     except (ValueError, KeyError, OSError) as e:
         print(f"flight-log: {args.log}: {e}", file=sys.stderr)
         return 2
-    print(f"{args.log}: {records} records -> " + ", ".join(str(p) for p in written))
+    print(f"{args.log}: {len(flight[1])} records -> " + ", ".join(str(p) for p in written))
     return 0
 
 
