@@ -130,6 +130,7 @@ def flight_pool(workers):
         yield pool
 
 
-def run_map(pool: Executor | None, fn, jobs: list):
-    """fn over the jobs, results in job order (an iterator): in the pool, or here."""
-    return map(fn, jobs) if pool is None else pool.map(fn, jobs)
+def run_map(pool: Executor | None, fn, jobs: list, chunksize: int = 1):
+    """fn over the jobs, results in job order (an iterator): in the pool, or here. chunksize: jobs a local pool
+    ships to a process at once (Dask's executor schedules each job alone and ignores it)."""
+    return map(fn, jobs) if pool is None else pool.map(fn, jobs, chunksize=chunksize)

@@ -14,6 +14,7 @@ import argparse
 import csv
 import json
 import math
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -124,8 +125,10 @@ def run_jobs(jobs: list[tuple], progress=True, workers: int | str | None = None)
     address); rows in job order."""
     bar = tqdm(total=len(jobs), desc="flights", disable=not progress or len(jobs) < 2, file=sys.stderr)
     rows = []
+    local = 1 if is_cluster(workers) else workers or os.cpu_count() or 1
     with flight_pool(workers if len(jobs) > 1 or is_cluster(workers) else 1) as pool:
-        for row in run_map(pool, _fly_one, jobs):
+        # in chunks a local pool's process flies at once (a flight is tens of ms: one round trip each would show)
+        for row in run_map(pool, _fly_one, jobs, chunksize=max(1, len(jobs) // (8 * local))):
             rows.append(row)
             bar.update()
     bar.close()

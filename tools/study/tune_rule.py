@@ -33,7 +33,6 @@ command, the rule and the winner's point in its box.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import hashlib
 import json
 import math
@@ -266,8 +265,11 @@ def budgets(rule: dict, scheme: str) -> tuple[int, int]:
 def spending(rule: dict, schemes: list[str], budget: int | None, refine: int | None) -> dict[str, tuple[int, int]]:
     """scheme -> (Sobol candidates, evaluations of each compass search): the asked numbers for every scheme, or
     where one is None the rule's for that scheme (budgets)."""
-    return {s: (budgets(rule, s)[0] if budget is None else budget, budgets(rule, s)[1] if refine is None else refine)
-            for s in schemes}
+    out = {}
+    for s in schemes:
+        sobol, compass = budgets(rule, s)
+        out[s] = (sobol if budget is None else budget, compass if refine is None else refine)
+    return out
 
 
 def tune(rule: dict, schemes: list[str], budget: int | None, cache: Path | None, workers: int,
@@ -292,8 +294,7 @@ def tune(rule: dict, schemes: list[str], budget: int | None, cache: Path | None,
     progress(f"tune_rule: {n_first} candidates, {n_first - cached} to evaluate"
              + (f" ({len(done)} cached in {cache})" if done else ""))
     out: dict[str, list[dict]] = {}
-    with contextlib.ExitStack() as stack:
-        pool = stack.enter_context(flight_pool(workers))
+    with flight_pool(workers) as pool:
         _evaluate_all([job(s, v) for s, c in first.items() for _, v in c], done, cache, pool, progress, "sampled")
         searches = {}
         for scheme, cands in first.items():
