@@ -273,6 +273,17 @@ def double_budget_schemes() -> dict:
     return out
 
 
+def double_budget_spend(form: str = "{s} Sobol and {n} x {r} compass points") -> str:
+    """What the double-budget sets were tuned with (Sobol candidates s, n compass searches of r points), read
+    from their files' sources and written in `form`; each different one listed if they differ."""
+    import re
+
+    found = sorted({re.search(r"(\d+) Sobol candidates seeded \d+, (\d+) compass searches of (\d+) points",
+                              load_gains(str(p))["source"]).groups()
+                    for p in sorted(DOUBLE_BUDGET_DIR.glob("*_rule.toml"))})
+    return " / ".join(form.format(s=s, n=n, r=r) for s, n, r in found)
+
+
 def network_off(gain_set: str):
     """A GRNN set's PD part alone: the network's adaptation gains and initial weights zero (Phi^ stays 0)."""
     from tools.study.experiment import Scheme
@@ -374,8 +385,8 @@ def claim_lines(ensemble_name: str, draws: int, workers) -> list[str]:
         rows2 = run_jobs(ensemble_jobs(list(doubled.values()), list(EXPERIMENTS), test), progress=False,
                          workers=workers)
         sm2 = summarize(rows2)
-        lines += ["", f"The same rankings with every scheme tuned at one larger budget for every box, 256 Sobol and "
-                  f"2 x 128 compass points (`{DOUBLE_BUDGET_DIR.name}`: twice the equal budget the rule had before its "
+        lines += ["", f"The same rankings with every scheme tuned at one larger budget for every box, "
+                  f"{double_budget_spend()} (`{DOUBLE_BUDGET_DIR.name}`: twice the equal budget the rule had before its "
                   "budgets were per dimension; the command in each file's source), on the same draws:", ""]
         moved = []
         for name, fam, sets in fams[2:4]:
@@ -645,7 +656,8 @@ def asymmetry_lines(scored_seeds: int) -> list[str]:
                f"{head['starts']} compass searches of {head['refine_per_dimension']} points per gain of the box: "
                f"{spent}), so no box is searched more densely than another. Under one budget for every box the "
                "ranking was not robust: "
-               + ("the sets tuned at a fixed 256 + 2 x 128 for every scheme rank as the claims section shows."
+               + (f"the sets tuned at a fixed {double_budget_spend('{s} + {n} x {r}')} for every scheme rank as the claims section "
+                  "shows."
                   if double_budget_schemes() else "not measured here."))
     out.append("- Winners on the edge of their box (the optimum may lie beyond it): "
                + ("; ".join(edges) if edges else "none") + ".")
