@@ -43,7 +43,6 @@ class FlightProgress:
         self.period_s = period_s
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="flight-progress", daemon=True)
-        self.seen: list[str] = []   # the phases shown, in order (what a pipe's reader got)
 
     def __enter__(self):
         self._thread.start()
@@ -60,13 +59,13 @@ class FlightProgress:
             from tqdm import tqdm
             bar = tqdm(total=self.duration_s, file=self.stream, dynamic_ncols=True, leave=True,
                        bar_format="{desc:<22} {bar} {n:5.1f}/{total:.0f} s of trajectory  [{elapsed}]")
-        t0 = time.monotonic()
+        t0, shown = time.monotonic(), None
         while True:
             stopping = self._stop.is_set()
             text, done = describe(self.tail.last(), self.duration_s)
             phase = text.split(" (")[0]
-            if not self.seen or self.seen[-1] != phase:
-                self.seen.append(phase)
+            if phase != shown:
+                shown = phase
                 if bar is None:
                     print(f"live-experiment: [{time.monotonic() - t0:6.1f} s] {phase}", file=self.stream,
                           flush=True)

@@ -336,13 +336,17 @@ def describe_host(host: dict) -> str:
             f"sitl {ms(host['sitl_lateness_p99_ms'])}, outer loop {ms(host['outer_lateness_p99_ms'])}")
 
 
+def plan_zero_realtime(log: np.ndarray) -> float:
+    """When the outer loop's plan started, on its realtime clock [s] (its log's first record, less its plan time)."""
+    return float(log[0, COL["realtime"]] - log[0, COL["t_plan"]])
+
+
 def plan_zero_sim_s(sitl_report: dict, log: np.ndarray) -> float:
     """When the outer loop's plan started, on sitl's simulation clock [s]: the batch flight's preflight_s for
     this flight. Its seeded gusts and sensor noise run from sitl's boot, so a batch flight whose plan starts
     elsewhere flies them against other moments of the trajectory (real time: the outer loop's start-up)."""
-    plan_zero_rt = log[0, COL["realtime"]] - log[0, COL["t_plan"]]
     clock = sitl_report["clock"]
-    return float((plan_zero_rt - clock["sim_zero_realtime_ns"] / 1e9) * clock["speed"])
+    return float((plan_zero_realtime(log) - clock["sim_zero_realtime_ns"] / 1e9) * clock["speed"])
 
 
 def events_alignment(sitl_report: dict, scenario: str) -> dict:
@@ -419,8 +423,7 @@ def figure(result: dict, twin_log: np.ndarray, trajectory: str, duration: float,
 
     _, log = read_log(result["log"])
     truth = result["truth"]
-    plan_zero_rt = log[0, COL["realtime"]] - log[0, COL["t_plan"]]
-    tp = truth[:, 0] - plan_zero_rt                                          # live: plan time
+    tp = truth[:, 0] - plan_zero_realtime(log)                               # live: plan time
     tt = np.interp(truth[:, 0], log[:, COL["realtime"]], log[:, COL["t_traj"]])   # live: trajectory time
     track = log[:, COL["t_traj"]] >= 0
     traj_zero = float(np.median(log[track, COL["t_plan"]] - log[track, COL["t_traj"]])) if track.any() else 0.0
