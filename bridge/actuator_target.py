@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 from bridge import frames
 
@@ -40,7 +40,7 @@ class RejectedControls(ValueError):
     pass
 
 
-@njit(cache=True)
+@kernel
 def encode_controls(thrust_n, tau_x, tau_y, tau_z, thrust_max_n, torque_max_nm, controls):
     """controls[0:4] of group 0 for a thrust [N] and FLU body torques [N m], saturated to full scale."""
     tau_frd = frames.frd_of_flu(tau_x, tau_y, tau_z)
@@ -49,7 +49,7 @@ def encode_controls(thrust_n, tau_x, tau_y, tau_z, thrust_max_n, torque_max_nm, 
     controls[THROTTLE] = min(1.0, max(0.0, thrust_n / thrust_max_n))
 
 
-@njit(cache=True)
+@kernel
 def decode_controls(controls, thrust_max_n, torque_max_nm, wrench):
     """wrench = (thrust [N], FLU body torques [N m]) from controls[0:4] of group 0; False (wrench untouched) for a
     non-finite or out-of-range control."""

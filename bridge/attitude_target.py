@@ -26,7 +26,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 from bridge import frames
 
@@ -59,7 +59,7 @@ class ClimbScale:
     down_m_s: float
 
 
-@njit(cache=True)
+@kernel
 def thrust_to_climb_rate(thrust: float, up_m_s: float, down_m_s: float) -> float:
     """ArduCopter's reading of the thrust field as a climb rate [m/s] (up positive)."""
     t = min(1.0, max(0.0, thrust))
@@ -70,7 +70,7 @@ def thrust_to_climb_rate(thrust: float, up_m_s: float, down_m_s: float) -> float
     return -(0.5 - t) * 2.0 * down_m_s
 
 
-@njit(cache=True)
+@kernel
 def climb_rate_to_thrust(zdot_m_s: float, up_m_s: float, down_m_s: float) -> float:
     """Inverse of thrust_to_climb_rate, saturating at the vehicle's climb limits."""
     if zdot_m_s >= 0.0:
@@ -78,7 +78,7 @@ def climb_rate_to_thrust(zdot_m_s: float, up_m_s: float, down_m_s: float) -> flo
     return 0.5 - min(1.0, -zdot_m_s / down_m_s) * 0.5
 
 
-@njit(cache=True)
+@kernel
 def encode_fields(roll_w, pitch_w, yaw_w, yaw_rate_w, climb_rate_m_s, up_m_s, down_m_s, fields):
     """An absolute attitude (W, yaw included) with the yaw rate as body-rate feed-forward, into the wire fields.
 
@@ -96,14 +96,14 @@ def encode_fields(roll_w, pitch_w, yaw_w, yaw_rate_w, climb_rate_m_s, up_m_s, do
     fields[WIRE_THRUST] = climb_rate_to_thrust(climb_rate_m_s, up_m_s, down_m_s)
 
 
-@njit(cache=True)
+@kernel
 def to_wire_float32(fields):
     """Each field as MAVLink carries it (float32), in place: what the receiving end reads."""
     for k in range(fields.shape[0]):
         fields[k] = np.float32(fields[k])
 
 
-@njit(cache=True)
+@kernel
 def decode_fields(type_mask, fields, up_m_s, down_m_s, thrust_is_thrust, target):
     """ArduCopter's reading of the wire fields into target (TARGET_*); returns ACCEPTED or why not."""
     if type_mask & THROTTLE_IGNORE:

@@ -24,7 +24,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 from bridge import actuator_target, attitude_target
 from bridge.attitude_target import WIRE_SIZE, encode_fields
@@ -46,7 +46,7 @@ class NonFiniteCommand(ValueError):
     pass
 
 
-@njit(cache=True)
+@kernel
 def encode_normalized(scale, u, extra, dt, yaw_target, fields, sent):
     """u (+ extra: d_phi, d_theta, d_zdot, an identification's excitation) -> the wire fields; False (nothing
     written) when u is not finite. The lean is clamped to scale's tilt; the yaw target yaw_target[0] advances
@@ -70,7 +70,7 @@ def encode_normalized(scale, u, extra, dt, yaw_target, fields, sent):
     return True
 
 
-@njit(cache=True)
+@kernel
 def encode_level_climb(scale, climb_m_s, yaw_target, fields, sent):
     """Level, yaw held, this climb rate (0: the failsafe setpoint; a take-off's climb on the ground)."""
     sent[0] = sent[1] = 0.0

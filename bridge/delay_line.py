@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 # A sample due within this of now is due now: due times are sums of floats (capture time + latency), and a
 # sample must not wait a whole step for a rounding error.
@@ -29,7 +29,7 @@ def new_delay_line(capacity: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, n
             np.zeros(1, dtype=np.int64))
 
 
-@njit(cache=True)
+@kernel
 def delay_push(due, order, used, counter, t_due):
     """Hold a sample until t_due; its slot, or -1 when the line is full."""
     for k in range(used.shape[0]):
@@ -42,7 +42,7 @@ def delay_push(due, order, used, counter, t_due):
     return -1
 
 
-@njit(cache=True)
+@kernel
 def delay_pop(due, order, used, t):
     """The slot of the sample to release at t (the earliest due, the first pushed among equals), freed; -1 if
     none is due."""
@@ -56,7 +56,7 @@ def delay_pop(due, order, used, t):
     return best
 
 
-@njit(cache=True)
+@kernel
 def delay_next_due(due, used):
     """The earliest due time held (inf when empty)."""
     t = math.inf

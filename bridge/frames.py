@@ -24,16 +24,21 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 
-@njit(cache=True)
+@kernel
 def wrap_angle(a: float) -> float:
-    """Angle in radians wrapped to [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    """Angle in radians wrapped to [-pi, pi): (a + pi) mod 2 pi - pi. The modulo (a library call every
+    cycle, several times) is taken only outside its principal range, where it would return its argument
+    unchanged: the same bits either way."""
+    s = a + math.pi
+    if not (0.0 <= s < 2.0 * math.pi):   # also NaN and infinities, which the modulo turns into NaN
+        s = s % (2.0 * math.pi)
+    return s - math.pi
 
 
-@njit(cache=True)
+@kernel
 def quat_of_euler(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
     """ZYX Euler (rad) -> unit quaternion (w, x, y, z) of R = Rz Ry Rx (the compiled form; quat_from_euler
     is its array face)."""
@@ -51,7 +56,7 @@ def quat_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
     return np.array(quat_of_euler(float(phi), float(theta), float(psi)))
 
 
-@njit(cache=True)
+@kernel
 def yaw_of_quat(w: float, x: float, y: float, z: float) -> float:
     """The ZYX yaw psi [rad] of a unit quaternion (w, x, y, z)."""
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
@@ -95,13 +100,13 @@ def frd_to_flu(v: np.ndarray) -> np.ndarray:
     return world_to_ned(v)
 
 
-@njit(cache=True)
+@kernel
 def frd_of_flu(x: float, y: float, z: float) -> tuple[float, float, float]:
     """flu_to_frd for three floats, without numpy (the 500 Hz command path)."""
     return x, -y, -z
 
 
-@njit(cache=True)
+@kernel
 def quat_ned_of_euler_world(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
     """The quaternion of FRD in NED for an attitude of FLU in W, as floats, without numpy.
 
@@ -117,7 +122,7 @@ def quat_ned_of_euler_world(phi: float, theta: float, psi: float) -> tuple[float
     return w, x, -y, -z
 
 
-@njit(cache=True)
+@kernel
 def euler_world_of_quat_ned(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
     """The attitude of FLU in W (phi, theta, psi) of a unit quaternion of FRD in NED, as floats:
     euler_from_quat(quat_ned_to_world(q)) without numpy."""
@@ -209,7 +214,7 @@ def world_to_mocap(axes: str, position, quat_wxyz) -> tuple[np.ndarray, tuple[fl
     return p, (float(q[1]), float(q[2]), float(q[3]), float(q[0]))
 
 
-@njit(cache=True)
+@kernel
 def quat_product(aw, ax, ay, az, bw, bx, by, bz) -> tuple[float, float, float, float]:
     """The Hamilton product a b of two quaternions (w, x, y, z) (the compiled form; quat_multiply is its
     array face)."""

@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from bridge.kernel import kernel
 
 # The pose failsafes' defaults (the process's --stale-pose-s, --lost-pose-s; the batch loop's FlightSetup).
 STALE_POSE_S = 0.2   # six 30 Hz frames, or 190 ms of added latency at 30 Hz
@@ -59,13 +59,13 @@ _EXIT_OF_ALARM = {PARAM_CHANGED: EXIT_PARAM_CHANGED, FOREIGN_COMMAND: EXIT_FOREI
                   FLOOR_CONTACT: EXIT_FLOOR_CONTACT}
 
 
-@njit(cache=True)
+@kernel
 def pose_usable(age_s: float, lost_s: float) -> bool:
     """A pose age the loop may fly on: finite, not negative, not past the lost bound."""
     return math.isfinite(age_s) and 0.0 <= age_s <= lost_s
 
 
-@njit(cache=True)
+@kernel
 def decide(plan_phase: int, pose_age_s: float, stale_s: float, lost_s: float, command_valid: bool,
            telemetry_gap: bool, direct: bool, armed: bool, landing_cause: int, taken_over: bool,
            alarm: int, stop_signal: bool, shadow: bool):

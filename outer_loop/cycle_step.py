@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from bridge.kernel import kernel
 
 from bridge.actuator_target import encode_controls
 from bridge.command_encoding import SCALE_UP, encode_level_climb, encode_normalized
@@ -45,10 +45,9 @@ PHASE, FAILSAFE, ACTION, SENT, FLAGS, OUT_SIZE = range(6)
 LAW_STEPPED, LAW_INVALID, INVALID_ENCODING = 1, 2, 4
 
 
-# inline="always": the batch loop calls this every control step, and a call passes every law's gains and memory
-# (tuples of records holding arrays), each array reference-counted on the way in and out (the capture
-# kernel, called the same way every step, cost the batch flight 6 % before it was called only when due).
-@njit(cache=True, inline="always")
+# inline="always" (numba's typed-IR inlining, bridge.kernel): the batch loop calls this every control step, and a
+# call would pass every law's gains and memory (tuples of records holding arrays) field by field.
+@kernel(inline="always")
 def cycle_step(law_id, law_gains, law_mem, command_kind, plan, ref, t, dt_law, dt_encode, state, age_s,
                stale_s, lost_s, telemetry_gap, armed, landing_cause, taken_over, alarm, stop, shadow,
                enc_scale, enc_direct, yaw_target, extra, r12, cmd, values, fields, asked, out):

@@ -26,9 +26,10 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 from bridge.config import Num, Text, load
+from bridge.frames import wrap_angle
 from bridge.kernel_watch import entry_point
 
 DEFAULT_FILE = Path(__file__).parent / "estimator.toml"
@@ -91,25 +92,25 @@ def new_memory() -> EstimatorMemory:
     return EstimatorMemory(np.zeros((4, 2)), np.zeros((4, 3)), np.zeros(2))
 
 
-@njit(cache=True)
+@kernel
 def estimator_reset(mem):
     mem.x[:] = 0.0
     mem.p[:] = 0.0
     mem.meta[:] = 0.0
 
 
-@njit(cache=True)
+@kernel
 def _innovation(ep, mem, i, dt, zi):
     """Axis i predicted dt ahead: (the sample's innovation, on the circle for yaw; the predicted variance)."""
     a, b, c = mem.p[i, 0], mem.p[i, 1], mem.p[i, 2]
     a1 = a + 2.0 * dt * b + dt * dt * c + ep.q[i] * dt ** 3 / 3.0
     innov = zi - (mem.x[i, 0] + mem.x[i, 1] * dt)
     if i == 3:
-        innov = (innov + math.pi) % (2.0 * math.pi) - math.pi
+        innov = wrap_angle(innov)
     return innov, a1
 
 
-@njit(cache=True)
+@kernel
 def estimator_update(ep, mem, t_capture, z):
     """Fuse one sample z = (x, y, z, psi) captured at t_capture: ACCEPTED, or why not (nothing changes then)."""
     for i in range(4):
@@ -151,7 +152,7 @@ def estimator_update(ep, mem, t_capture, z):
     return ACCEPTED
 
 
-@njit(cache=True)
+@kernel
 def estimator_output(mem, t_now, out):
     """x^w and its rate predicted to t_now -> out[0:8]; returns the age of the newest sample [s] (inf if none)."""
     if mem.meta[1] == 0.0:

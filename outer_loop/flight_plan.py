@@ -40,7 +40,8 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from bridge.frames import wrap_angle
+from bridge.kernel import kernel
 
 from outer_loop import cycle
 from outer_loop.references import Reference, reference_at
@@ -95,7 +96,7 @@ def new_plan(trajectory: Reference, duration_s: float = 35.0, settle_s: float = 
                     np.zeros(_STATE_SIZE))
 
 
-@njit(cache=True)
+@kernel
 def plan_start(p, start_w, climb_request):
     """Start the plan from where the vehicle rests (x, y, z, psi): its take-off legs, straight up to the
     trajectory's start height, then level to its t = 0 point. climb_request: the caller asks the autopilot
@@ -110,13 +111,9 @@ def plan_start(p, start_w, climb_request):
         p.start_w[i] = start_w[i]
     n = 0
     for k in range(2):
-        a = np.zeros(3)
-        b = np.zeros(3)
-        for i in range(2):
-            a[i] = start_w[i]
-            b[i] = start_w[i] if k == 0 else p.first[i]
-        a[2] = start_w[2] if k == 0 else p.first[2]
-        b[2] = p.first[2]
+        # leg k from a to b: straight up from the rest, then level to the first point
+        a = (start_w[0], start_w[1], start_w[2] if k == 0 else p.first[2])
+        b = (start_w[0], start_w[1], p.first[2]) if k == 0 else (p.first[0], p.first[1], p.first[2])
         length = math.sqrt((b[0] - a[0]) ** 2 + (b[1] - a[1]) ** 2 + (b[2] - a[2]) ** 2)
         if length > 1e-6:
             for i in range(3):
@@ -127,10 +124,10 @@ def plan_start(p, start_w, climb_request):
     st[_N_LEGS] = n
     st[_TAKEOFF_S] = 0.0 if n == 0 else math.nan
     st[_ON_GROUND] = 1.0 if n > 0 and climb_request else 0.0
-    st[_DYAW] = (p.first[3] - start_w[3] + math.pi) % (2 * math.pi) - math.pi
+    st[_DYAW] = wrap_angle(p.first[3] - start_w[3])
 
 
-@njit(cache=True)
+@kernel
 def plan_advance(p, t, position_w, velocity_w):
     """Move the take-off reference to plan time t, given the vehicle's measured position and velocity (W)."""
     st = p.state
@@ -172,7 +169,7 @@ def plan_advance(p, t, position_w, velocity_w):
             st[_TAKEOFF_S] = t
 
 
-@njit(cache=True)
+@kernel
 def plan_floor_contact(p, t, phase, usable, z_w, z_ref):
     """Down on the floor after the take-off for FLOOR_CONTACT_S: the measured height z_w [m] below the
     lift-off height over where the vehicle rested, from settle to hold, while the reference z_ref is well
@@ -190,25 +187,25 @@ def plan_floor_contact(p, t, phase, usable, z_w, z_ref):
     return t - st[_FLOOR_SINCE] >= FLOOR_CONTACT_S
 
 
-@njit(cache=True)
+@kernel
 def plan_on_ground(p):
     """The take-off has not seen the vehicle leave the ground yet (the caller asks for a plain climb)."""
     return p.state[_ON_GROUND] != 0.0
 
 
-@njit(cache=True)
+@kernel
 def plan_takeoff_failed(p):
     """The vehicle had not reached the start point when the take-off timed out (the plan lands)."""
     return p.state[_FAILED] != 0.0
 
 
-@njit(cache=True)
+@kernel
 def liftoff_climb(p, t, climb_max_m_s):
     """The plain climb rate to ask for at plan time t while the vehicle is still on the ground."""
     return min(climb_max_m_s, TAKEOFF_SPEED_M_S + p.times[4] * max(0.0, t))
 
 
-@njit(cache=True)
+@kernel
 def plan_phase(p, t):
     """The phase at plan time t (outer_loop.cycle's numbers)."""
     takeoff_s = p.state[_TAKEOFF_S]
@@ -226,7 +223,7 @@ def plan_phase(p, t):
     return cycle.LAND
 
 
-@njit(cache=True)
+@kernel
 def trajectory_time(p, t):
     """Time on the trajectory's own clock: negative before tracking starts (-settle_s until the take-off
     has ended, when the clock's zero is not known yet)."""
@@ -234,7 +231,7 @@ def trajectory_time(p, t):
     return -p.times[0] if math.isnan(takeoff_s) else t - takeoff_s - p.times[0]
 
 
-@njit(cache=True)
+@kernel
 def plan_reference(p, ph, out):
     """The 12-vector (x^w_d, its rate, its acceleration) in phase ph (plan_phase's, now) into out, but
     while tracking: then True, and the caller samples the trajectory at trajectory_time (compiled or not,

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 AXES = ("x", "y", "z", "psi")
 MAX_OFFSET_M = 100.0       # a reference further than this from the lab's origin is a typo
@@ -46,7 +46,7 @@ class Reference(NamedTuple):
         return out
 
 
-@njit(cache=True)
+@kernel
 def reference_at(ref, t, out):
     """Sample the reference at time t [s] into out[0:12]."""
     for i in range(12):

@@ -20,12 +20,12 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from bridge.kernel import kernel
 
 ROLL, PITCH, CLIMB, YAW_RATE = 0, 1, 2, 3
 
 
-@njit(cache=True)
+@kernel
 def targets_from_normalized(u, ep, out):
     """(7)-(10): u = (u_theta, u_phi, u_zdot, u_psidot) -> out = (phi_d, theta_d, zdot_d, psidot_d).
 
@@ -38,7 +38,7 @@ def targets_from_normalized(u, ep, out):
     out[YAW_RATE] = ep.scale[3] * u[3]
 
 
-@njit(cache=True)
+@kernel
 def clamp_targets(t, ep):
     """Clamp targets in place to the vehicle's physical limits; NaN becomes level/hold."""
     for i in range(4):
@@ -53,7 +53,7 @@ def clamp_targets(t, ep):
     t[YAW_RATE] = min(ep.yaw_rate_limit_rad_s, max(-ep.yaw_rate_limit_rad_s, t[YAW_RATE]))
 
 
-@njit(cache=True)
+@kernel
 def shape_lean_targets(ep, targets, shaped, dt):
     """Roll and pitch targets through a first-order filter of time constant ep.input_tc_s, in place.
 
@@ -70,7 +70,7 @@ def shape_lean_targets(ep, targets, shaped, dt):
         targets[k] = shaped[k]
 
 
-@njit(cache=True)
+@kernel
 def attitude_control(ep, eta, omega, zdot, targets, wrench):
     """(3)-(6): thrust and body torques from the IMU's attitude and the targets.
 
@@ -105,7 +105,7 @@ def attitude_control(ep, eta, omega, zdot, targets, wrench):
     wrench[3] = j[2] * a2 + (wx * jy - wy * jx)
 
 
-@njit(cache=True)
+@kernel
 def mix(ep, wrench, rotor_cmd):
     """Allocate (F, tau_x, tau_y, tau_z) to the four rotors' normalized inputs in [0, 1].
 

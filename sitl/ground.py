@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from bridge.kernel import kernel
 
 
-@njit(cache=True)
+@kernel
 def ground_contact(x, ground_z):
     """Apply the floor at height ground_z [m, W z up] to the state x in place; True when resting on it."""
     if x[2] > ground_z or (x[2] == ground_z and x[5] > 0.0):

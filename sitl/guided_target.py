@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 from bridge.attitude_target import (TARGET_CLIMB_OR_THRUST, TARGET_EULER, TARGET_FLAGS, TARGET_HAS_ATTITUDE,
                                     TARGET_HAS_RATES, TARGET_HAS_THRUST, TARGET_RATES, TARGET_SIZE, DecodedTarget)
@@ -67,7 +67,7 @@ def check_ranges(target: DecodedTarget) -> None:
         raise TargetOutOfRange(f"body rate beyond {MAX_BODY_RATE_RAD_S} rad/s")
 
 
-@njit(cache=True)
+@kernel
 def euler_rates_of(phi, theta, wx, wy, wz):
     """Euler angle rates (dphi, dtheta, dpsi) of body rates (wx, wy, wz) FLU at attitude (phi, theta)."""
     sphi, cphi = math.sin(phi), math.cos(phi)
@@ -82,23 +82,24 @@ GS_HAS_TARGET, GS_ROLL_T, GS_PITCH_T, GS_YAW_T, GS_YAW_GOAL, GS_Z_HELD, GS_Z_HOL
 NO_VERTICAL = np.zeros(0)   # the parameter array of a vehicle without ArduCopter's vertical controller
 
 
-@njit(cache=True)
+@kernel
 def guided_set(gs, target, new_target):
     """Take a decoded target (bridge.attitude_target's TARGET_* array) as the one to fly."""
-    target[:] = new_target
+    for k in range(target.shape[0]):
+        target[k] = new_target[k]
     gs[GS_HAS_TARGET] = 1.0
     if int(target[TARGET_FLAGS]) & TARGET_HAS_ATTITUDE:
         gs[GS_YAW_GOAL] = target[TARGET_EULER + 2]
 
 
-@njit(cache=True)
+@kernel
 def guided_hold(gs):
     """Drop the target: level, zero yaw rate, this altitude held, until the next one."""
     gs[GS_HAS_TARGET] = 0.0
     gs[GS_Z_HELD] = 0.0
 
 
-@njit(cache=True)
+@kernel
 def guided_climb_asked(gs, target):
     """The climb rate the current target asks for (0 without one; a thrust above zero counts as a climb)."""
     if gs[GS_HAS_TARGET] == 0.0:
@@ -108,7 +109,7 @@ def guided_climb_asked(gs, target):
     return target[TARGET_CLIMB_OR_THRUST]
 
 
-@njit(cache=True)
+@kernel
 def _hold_climb(gs, dt, z_now, zdot_now, landed, last_climb):
     if landed:   # on the ground: nothing to hold (and no climb, so the landing checks can disarm)
         gs[GS_Z_HELD] = 0.0
@@ -124,7 +125,7 @@ def _hold_climb(gs, dt, z_now, zdot_now, landed, last_climb):
     return ALT_HOLD_KP_PER_S * e + ALT_HOLD_KI_PER_S2 * gs[GS_Z_INT] - ALT_HOLD_KD * zdot_now
 
 
-@njit(cache=True)
+@kernel
 def guided_inputs(gs, target, vs, vp, tilt_max_rad, thrust_max_n, dt, yaw_now, z_now, zdot_now, landed, yaw_tc_s,
                   out):
     """Write this step's embedded inputs into out[4]; return the vehicle_step kind. vp: the vertical controller's
@@ -174,13 +175,13 @@ def guided_inputs(gs, target, vs, vp, tilt_max_rad, thrust_max_n, dt, yaw_now, z
     return TARGETS
 
 
-@njit(cache=True)
+@kernel
 def setpoint_timed_out(t, last_setpoint_t, timeout_s):
     """GUID_TIMEOUT: a setpoint was taken (last_setpoint_t, NaN for none yet) and none since for timeout_s."""
     return not math.isnan(last_setpoint_t) and t - last_setpoint_t > timeout_s
 
 
-@njit(cache=True)
+@kernel
 def armed_step(gs, target, vs, vp, tilt_max_rad, thrust_max_n, land, land_speed_m_s, direct_active, wrench,
                t_since_armed, t, dt, yaw_now, z_now, zdot_now, landed, yaw_tc_s, out):
     """An armed vehicle's step in a guided mode (or LAND: `land`): what it flies, into out[4]; returns the

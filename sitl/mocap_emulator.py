@@ -16,7 +16,7 @@ steps with the same noise.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 from bridge.delay_line import delay_pop, delay_push, new_delay_line
 from bridge.frames import quat_of_euler, quat_product
@@ -30,13 +30,13 @@ POSE_SIZE = 7   # a captured pose: position (3) and attitude quaternion (w, x, y
 CAPTURED, NEED_DRAWS, LINE_FULL = 0, 1, 2   # why capture_frames returned
 
 
-@njit(cache=True)
+@kernel
 def frame_due(frame, period_s, t):
     """Frame k is captured at the first step whose time t has k * period <= t (within the tolerance)."""
     return frame * period_s <= t + CAPTURE_TOLERANCE_S
 
 
-@njit(cache=True)
+@kernel
 def measured_pose(x, noise, out):
     """The pose a camera reports of state x: its position plus the position noise, its attitude turned by
     the (roll, pitch, yaw) noise in the body frame, renormalized. out: (POSE_SIZE,)."""
@@ -48,7 +48,7 @@ def measured_pose(x, noise, out):
     out[3], out[4], out[5], out[6] = w / norm, qx / norm, qy / norm, qz / norm
 
 
-@njit(cache=True)
+@kernel
 def capture_frames(frame, draw_base, t, x, period_s, latency, dropped, noise, due, order, used, counter,
                    capture_t, seqs, poses, drop_when_full, out):
     """Capture every frame due at step time t into the delay line (due, order, used, counter; the payloads

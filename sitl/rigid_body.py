@@ -18,13 +18,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 N_STATE = 17
 P, V, Q, W, F = 0, 3, 6, 10, 13
 
 
-@njit(cache=True)
+@kernel
 def rotor_wrench(f, arm, k_yaw, out):
     """Total thrust [N] and body torques [N m] from the four rotor thrusts -> out[0:4]."""
     out[0] = f[0] + f[1] + f[2] + f[3]
@@ -33,7 +33,7 @@ def rotor_wrench(f, arm, k_yaw, out):
     out[3] = k_yaw * (f[0] + f[2] - f[1] - f[3])
 
 
-@njit(cache=True)
+@kernel
 def derivative(x, rotor_cmd, params, mass, wind_w, force_w, torque_b, dx):
     """dx/dt of the rigid body.
 
@@ -84,7 +84,7 @@ def derivative(x, rotor_cmd, params, mass, wind_w, force_w, torque_b, dx):
         dx[13 + i] = bw * (fmax * u - x[13 + i])
 
 
-@njit(cache=True)
+@kernel
 def rk4_step(x, rotor_cmd, params, mass, wind_w, force_w, torque_b, h, work):
     """Advance x in place by h seconds (classical RK4, inputs held); renormalize q.
 
@@ -108,21 +108,24 @@ def rk4_step(x, rotor_cmd, params, mass, wind_w, force_w, torque_b, h, work):
         x[i] /= n
 
 
-@njit(cache=True)
+@kernel
+def euler_angles(x, out):
+    """ZYX Euler angles of the state's attitude -> out[0:3] = (phi, theta, psi)."""
+    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+    out[0] = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+    s = 2.0 * (qw * qy - qz * qx)
+    out[1] = math.asin(min(1.0, max(-1.0, s)))
+    out[2] = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+
+
+@kernel
 def euler_and_rates(x, out):
     """ZYX Euler angles and their rates from the state -> out[0:6] = (phi, theta, psi, dphi, dtheta, dpsi)."""
-    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-    phi = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
-    s = 2.0 * (qw * qy - qz * qx)
-    theta = math.asin(min(1.0, max(-1.0, s)))
-    psi = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    out[0] = phi
-    out[1] = theta
-    out[2] = psi
-    euler_rates(phi, theta, x[10], x[11], x[12], out)
+    euler_angles(x, out)
+    euler_rates(out[0], out[1], x[10], x[11], x[12], out)
 
 
-@njit(cache=True)
+@kernel
 def euler_rates(phi, theta, wx, wy, wz, out):
     """eta_dot = W(eta)^-1 omega -> out[3:6]. cos(theta) is floored near +-90 deg
     so the value stays finite (the rates are undefined there; the quaternion state is fine)."""

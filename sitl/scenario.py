@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 from bridge.config import ConfigError, Num, Text, check, load
 from sitl.vehicle_profile import VehicleProfile, resolve
@@ -87,7 +87,7 @@ class DisturbanceParams(NamedTuple):
     impulse_force_w: np.ndarray    # (3,) [N]
 
 
-@njit(cache=True)
+@kernel
 def external_inputs(dp, t, force_w, torque_b):
     """Force and torque acting at time t (written in place); returns the mass [kg]."""
     for i in range(3):

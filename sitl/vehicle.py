@@ -12,11 +12,11 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 from sitl.embedded_controller import attitude_control, clamp_targets, mix, shape_lean_targets
 from sitl.ground import ground_contact
-from sitl.rigid_body import N_STATE, euler_and_rates, euler_rates, hover_state, rk4_step
+from sitl.rigid_body import N_STATE, euler_and_rates, euler_angles, euler_rates, hover_state, rk4_step
 from sitl.scenario import external_inputs
 
 TARGETS = 0  # cmd = (phi_d, theta_d, zdot_d, psidot_d) for the embedded controller
@@ -28,7 +28,7 @@ class VehicleScratch(NamedTuple):
     """Preallocated work arrays (the hot loop allocates nothing)."""
 
     work: np.ndarray      # (5, 17) RK4 stages
-    eta: np.ndarray       # (6,) true Euler angles and rates
+    eta: np.ndarray       # (6,) true Euler angles in 0:3 (the firmware's rates are its gyro's: see vehicle_step)
     eta_meas: np.ndarray  # (6,) the IMU's
     omega: np.ndarray     # (3,) measured body rates
     targets: np.ndarray   # (4,) clamped targets flown
@@ -45,14 +45,14 @@ def new_scratch() -> VehicleScratch:
                           np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(3), np.zeros(3), np.zeros(2))
 
 
-@njit(cache=True)
+@kernel
 def vehicle_step(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps, s):
     """Advance the vehicle state x in place from t to t + dt under cmd.
 
     imu_noise: (7,) angle, gyro and climb-rate noise for this step (sitl.sensors);
     wind_w: (3,) air velocity in W. Returns the plant mass flown [kg].
     """
-    euler_and_rates(x, s.eta)
+    euler_angles(x, s.eta)
     for k in range(3):
         s.eta_meas[k] = s.eta[k] + imu_noise[k]
         s.omega[k] = x[10 + k] + imu_noise[3 + k]
@@ -81,7 +81,7 @@ def vehicle_step(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps
     return mass
 
 
-@njit(cache=True)
+@kernel
 def vehicle_step_on_floor(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps, s, ground_z, landed):
     """vehicle_step over a floor at ground_z (sitl.ground): returns whether the vehicle rests on it after the
     step. A vehicle that rested on it before and after keeps its x, y (static friction: resting skids do not

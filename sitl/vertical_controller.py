@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 ACCEL_FILTER_HZ = 20.0   # PSC_ACCZ_FLTE: the measured acceleration's low-pass
 VEL_ERROR_FILTER_HZ = 5.0   # PSC_VELZ_FLTE: the velocity error's low-pass (POSCONTROL_VEL_Z_FILT_HZ)
@@ -41,13 +41,13 @@ THROTTLE_FILTER_HZ = 2.0    # POSCONTROL_THROTTLE_CUTOFF_FREQ_HZ: the motors' lo
  VS_VEL_ERR_F, VS_THROTTLE_F, VS_SIZE) = range(12)
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def low_pass_gain(dt, cutoff_hz):
     """The gain of one step of a first-order low-pass at cutoff_hz (ArduPilot's LowPassFilter): y += gain (x - y)."""
     return dt / (dt + 1.0 / (2.0 * math.pi * cutoff_hz))
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def _low_pass(previous, value, dt, cutoff_hz):
     """One step of a first-order low-pass at cutoff_hz (ArduPilot's LowPassFilter); dt 0 holds it."""
     if dt <= 0.0:
@@ -55,7 +55,7 @@ def _low_pass(previous, value, dt, cutoff_hz):
     return previous + low_pass_gain(dt, cutoff_hz) * (value - previous)
 
 
-@njit(cache=True)
+@kernel
 def _sqrt_controller(error, p, second_ord_lim, dt):
     """ArduPilot's square-root controller: linear (p error) near zero, sqrt beyond, never overshooting in dt."""
     if second_ord_lim <= 0.0 or p <= 0.0:
@@ -85,14 +85,13 @@ def vertical_params(vertical: dict, climb_up_max_m_s: float, climb_down_max_m_s:
     return p
 
 
-@njit(cache=True)
-def new_vertical_state():
+def new_vertical_state() -> np.ndarray:
     s = np.zeros(VS_SIZE)
     s[VS_SPOOL_SINCE] = np.nan
     return s
 
 
-@njit(cache=True)
+@kernel
 def vertical_reset(vs, vp, z, zdot, throttle_now):
     """Start from where the vehicle is: the targets at its height and climb rate, the throttle where it is."""
     vs[VS_Z_D], vs[VS_V_D], vs[VS_A_D] = z, zdot, 0.0
@@ -104,7 +103,7 @@ def vertical_reset(vs, vp, z, zdot, throttle_now):
     vs[VS_ACCEL_MEAS] = 0.0
 
 
-@njit(cache=True)
+@kernel
 def vertical_thrust(vs, vp, dt, climb_asked, z, zdot, cos_tilt):
     """This step's thrust [N] for the climb rate asked for."""
     climb = min(vp[VP_UP], max(-vp[VP_DOWN], climb_asked))
@@ -138,7 +137,7 @@ def vertical_thrust(vs, vp, dt, climb_asked, z, zdot, cos_tilt):
     return vs[VS_THROTTLE_F] * vp[VP_THRUST_MAX] / max(0.5, cos_tilt)
 
 
-@njit(cache=True)
+@kernel
 def takeoff_gate(vs, vp, t_since_armed, t, climb_asked, landed, z, zdot):
     """ArduCopter's take-off: True once the vertical controller flies the vehicle (then for good).
 

@@ -12,10 +12,10 @@ flight speed). The process starts in its stationary distribution.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 
-@njit(cache=True)
+@kernel
 def _gauss_markov(a, b, noise, y0, out):
     """out[k] = a out[k-1] + b noise[k] per column, from out[-1] = y0 (scipy's lfilter, same operations;
     compiled here because importing scipy.signal costs every sitl start a second)."""

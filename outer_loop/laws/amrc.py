@@ -38,11 +38,12 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from bridge.frames import wrap_angle
+from bridge.kernel import kernel
 
 from bridge.config import Num
-from outer_loop.laws.attitude import commanded_attitude, measured_attitude, w_times, w_times_derivative, wrap
-from outer_loop.laws.common import DIRECT, inputs_finite
+from outer_loop.laws.attitude import commanded_attitude, measured_attitude, w_times, w_times_derivative
+from outer_loop.laws.common import DIRECT, inputs_finite, sum_of_squares
 from outer_loop.laws.contract import (AttitudeModel, AxisModel, Gain, GainDeclaration, LawSpec, Linearization,
                                       mass_inside_bounds)
 
@@ -83,7 +84,7 @@ def new_memory(gains, values: dict, rng=None) -> AmrcMemory:
                       np.zeros((3, 6)))
 
 
-@njit(cache=True)
+@kernel
 def regressor(omega, omega_r, omega_r_dot, y):
     """Y (3x6) with Y chi = J omega_r' - (J omega) x omega_r + J D omega_r, chi = (J, J c)."""
     wx, wy, wz = omega[0], omega[1], omega[2]
@@ -96,7 +97,7 @@ def regressor(omega, omega_r, omega_r_dot, y):
     y[2, 0], y[2, 1], y[2, 2], y[2, 5] = -wx * ry, wy * rx, omega_r_dot[2], rz
 
 
-@njit(cache=True)
+@kernel
 def position_force(gains, m_hat, state, ref, dt, f):
     """Position loop (69): the force f asked for (world frame, N), and the mass adaptation of m_hat[0] (kept
     inside its bounds). Shared by AMRC and its position loop flown through the embedded attitude loop
@@ -115,7 +116,7 @@ def position_force(gains, m_hat, state, ref, dt, f):
     m_hat[0] = min(gains.mass_hi, max(gains.mass_lo, m))
 
 
-@njit(cache=True)
+@kernel
 def amrc_step(gains, mem, state, ref, dt, out):
     if not inputs_finite(state, ref):
         return False
@@ -141,7 +142,7 @@ def amrc_step(gains, mem, state, ref, dt, out):
 
     # Attitude loop (70), Slotine-Li in body rates.
     for i in range(3):
-        err = wrap(eta_d[i] - eta[i]) if i == 2 else eta_d[i] - eta[i]
+        err = wrap_angle(eta_d[i] - eta[i]) if i == 2 else eta_d[i] - eta[i]
         err_dot = eta_d_dot[i] - eta_dot[i]
         eta_r_dot[i] = eta_d_dot[i] + gains.lam[i] * err
         eta_r_ddot[i] = gains.lam[i] * err_dot     # eta_d'' taken as zero
@@ -191,10 +192,10 @@ def linearize(values: dict) -> Linearization:
     return Linearization(axes, tuple(attitude))
 
 
-@njit(cache=True)
+@kernel
 def adapted_norm(mem) -> float:
     """|(m_hat, chi_hat)|: the mass and the attitude parameters it estimates."""
-    return np.sqrt(mem.m_hat[0] ** 2 + np.sum(mem.chi_hat * mem.chi_hat))
+    return math.sqrt(mem.m_hat[0] ** 2 + sum_of_squares(mem.chi_hat))
 
 
 SPEC = LawSpec("amrc", amrc_step, GAINS, new_memory, DIRECT, "amrc_paper", linearize, adapted_norm)

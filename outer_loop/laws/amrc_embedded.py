@@ -17,7 +17,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 from bridge.config import Num
 from outer_loop.laws.amrc import position_force
@@ -47,7 +47,7 @@ def new_memory(gains, values: dict, rng=None) -> AmrcEmbeddedMemory:
     return AmrcEmbeddedMemory(np.array([values["mass_kg"]]), np.zeros((4, 4)))
 
 
-@njit(cache=True)
+@kernel
 def amrc_embedded_step(gains, mem, state, ref, dt, out):
     if not inputs_finite(state, ref):
         return False
@@ -71,7 +71,7 @@ def linearize(values: dict) -> Linearization:
                           for i, axis in enumerate(AXES)})
 
 
-@njit(cache=True)
+@kernel
 def adapted_norm(mem) -> float:
     """|m_hat|: the mass it estimates."""
     return abs(mem.m_hat[0])

@@ -31,12 +31,12 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from bridge.frames import wrap_angle
+from bridge.kernel import kernel
 
 from bridge.config import Num
-from outer_loop.laws.attitude import (commanded_attitude, measured_attitude, w_inverse_transpose_times,
-                                      w_times, w_times_derivative, wrap)
-from outer_loop.laws.common import DIRECT, inputs_finite
+from outer_loop.laws.attitude import (commanded_attitude, measured_attitude, w_inverse_transpose_times, w_times, w_times_derivative)
+from outer_loop.laws.common import DIRECT, inputs_finite, sum_of_squares
 from outer_loop.laws.contract import AttitudeModel, AxisModel, Gain, GainDeclaration, LawSpec, Linearization
 
 # The position loop's gains (72), (74): ANNC's and those of its position loop through the embedded attitude
@@ -84,7 +84,7 @@ def new_memory(gains, values: dict, rng=None) -> AnncMemory:
                       np.zeros(N_NEURONS), np.zeros((11, 6)))
 
 
-@njit(cache=True)
+@kernel
 def activations(gains, x_in, p):
     """P_i = exp(-sum_j (x_j - c_i)^2 / sigma_j^2) for the 7 neurons."""
     for i in range(N_NEURONS):
@@ -94,12 +94,12 @@ def activations(gains, x_in, p):
         p[i] = math.exp(-d)
 
 
-@njit(cache=True)
+@kernel
 def _sign(v):
     return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
 
 
-@njit(cache=True)
+@kernel
 def position_acceleration(gains, w, p, state, ref, dt, x_in, gamma, acc):
     """Position loop (72): the acceleration asked for, acc = f^(X_in) + k_v gamma + xi_d'' (world frame,
     without gravity), and the weights' adaptation (kept inside |W_ij| <= w_max). Shared by ANNC and its
@@ -121,7 +121,7 @@ def position_acceleration(gains, w, p, state, ref, dt, x_in, gamma, acc):
             w[i, k] = min(gains.w_max, max(-gains.w_max, wik))
 
 
-@njit(cache=True)
+@kernel
 def annc_step(gains, mem, state, ref, dt, out):
     if not inputs_finite(state, ref):
         return False
@@ -152,7 +152,7 @@ def annc_step(gains, mem, state, ref, dt, out):
     # Attitude loop (73), integral sliding mode, applied in body torques.
     lim = gains.int_max
     for i in range(3):
-        err = wrap(eta_d[i] - eta[i]) if i == 2 else eta_d[i] - eta[i]
+        err = wrap_angle(eta_d[i] - eta[i]) if i == 2 else eta_d[i] - eta[i]
         err_dot = eta_d_dot[i] - eta_dot[i]
         mem.int_eta[i] = min(lim, max(-lim, mem.int_eta[i] + err * dt))
         s_w = err + gains.k_w[i] * mem.int_eta[i]
@@ -213,10 +213,10 @@ def linearize(values: dict) -> Linearization:
     return Linearization(axes, tuple(attitude))
 
 
-@njit(cache=True)
+@kernel
 def adapted_norm(mem) -> float:
     """|W_hat|_F, the network's weights."""
-    return np.sqrt(np.sum(mem.w * mem.w))
+    return math.sqrt(sum_of_squares(mem.w))
 
 
 SPEC = LawSpec("annc", annc_step, GAINS, new_memory, DIRECT, "annc_paper", linearize, adapted_norm)

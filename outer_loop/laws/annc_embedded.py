@@ -14,7 +14,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 from bridge.config import Num
 from outer_loop.laws.annc import N_NEURONS, POSITION_GAINS, adapted_norm, network_h, position_acceleration
@@ -41,7 +41,7 @@ def new_memory(gains, values: dict, rng=None) -> AnncEmbeddedMemory:
     return AnncEmbeddedMemory(np.zeros((N_NEURONS, 3)), np.zeros(N_NEURONS), np.zeros((6, 6)))
 
 
-@njit(cache=True)
+@kernel
 def annc_embedded_step(gains, mem, state, ref, dt, out):
     if not inputs_finite(state, ref):
         return False

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from bridge.kernel import kernel
 
 
-@njit(cache=True)
+@kernel
 def w_times(eta, x, out):
     """out = W(eta) x."""
     sphi, cphi = math.sin(eta[0]), math.cos(eta[0])
@@ -25,7 +25,7 @@ def w_times(eta, x, out):
     out[2] = -sphi * x[1] + cphi * cth * x[2]
 
 
-@njit(cache=True)
+@kernel
 def w_times_derivative(eta, eta_dot, x, x_dot, out):
     """out = d/dt (W(eta) x) = W_dot x + W x_dot."""
     sphi, cphi = math.sin(eta[0]), math.cos(eta[0])
@@ -38,7 +38,7 @@ def w_times_derivative(eta, eta_dot, x, x_dot, out):
               - cphi * dphi * x[1] + (-sphi * cth * dphi - cphi * sth * dth) * x[2])
 
 
-@njit(cache=True)
+@kernel
 def w_inverse_transpose_times(eta, v, out):
     """out = W(eta)^-T v (theta away from +-90 deg: cos(theta) is floored)."""
     sphi, cphi = math.sin(eta[0]), math.cos(eta[0])
@@ -49,7 +49,7 @@ def w_inverse_transpose_times(eta, v, out):
     out[2] = cphi * tth * v[0] - sphi * v[1] + cphi / cth * v[2]
 
 
-@njit(cache=True)
+@kernel
 def measured_attitude(state, eta):
     """eta = (phi, theta, psi) as the paper's lab measures them (its Section 5): roll and pitch from the IMU
     (state[8:10]), yaw from the motion capture (the estimator's psi, state[3]), as ECPD and GRNN read it.
@@ -57,12 +57,7 @@ def measured_attitude(state, eta):
     eta[0], eta[1], eta[2] = state[8], state[9], state[3]
 
 
-@njit(cache=True)
-def wrap(a):
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-@njit(cache=True)
+@kernel
 def commanded_attitude(phi_d, theta_d, psi_d, psi_d_dot, dt, tc, last, rates, eta_d, eta_d_dot):
     """eta_d and eta_d' of the commanded attitude, for the direct laws' attitude loops.
 

@@ -15,23 +15,26 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+import numpy as np
+
+from bridge.frames import wrap_angle
+from bridge.kernel import kernel
 
 NORMALIZED = 0   # out = u in [-1, 1]^4 for the embedded controller, (22)
 DIRECT = 1       # out = (F [N], tau_x, tau_y, tau_z [N m], FLU body) bypassing it (AMRC, ANNC)
 STATE_SIZE = 14
 
 
-@njit(cache=True)
+@kernel
 def tracking_errors(state, ref, e, edot):
     """(24): e = x^w - x^w_d and its rate; the yaw error is wrapped to [-pi, pi)."""
     for i in range(4):
         e[i] = state[i] - ref[i]
         edot[i] = state[4 + i] - ref[4 + i]
-    e[3] = (e[3] + math.pi) % (2.0 * math.pi) - math.pi
+    e[3] = wrap_angle(e[3])
 
 
-@njit(cache=True)
+@kernel
 def normalized_command(psi, k_u, v, u):
     """u = (T(psi) K_u)^-1 v = K_u^-1 T(psi) v (T^-1 = T), clamped to [-1, 1]^4. False if non-finite."""
     c, s = math.cos(psi), math.sin(psi)
@@ -47,7 +50,7 @@ def normalized_command(psi, k_u, v, u):
     return ok
 
 
-@njit(cache=True)
+@kernel
 def inputs_finite(state, ref):
     """A kernel checks this first: a non-finite input must neither be flown nor reach the law's memory."""
     for i in range(state.shape[0]):
@@ -59,7 +62,18 @@ def inputs_finite(state, ref):
     return True
 
 
-@njit(cache=True)
+@kernel
+def sum_of_squares(a) -> float:
+    """The sum of a's entries squared, in C order: np.sum(a * a) without its temporary (kernels do not
+    allocate), to the same bits (numba's np.sum adds in that order too)."""
+    total = 0.0
+    for v in np.nditer(a):
+        x = v.item()
+        total += x * x
+    return total
+
+
+@kernel
 def no_adaptation(mem) -> float:
     """adapted_norm of a law that adapts nothing."""
     return 0.0

@@ -62,14 +62,14 @@ def _chain(kernels, args: str = "gains, memories, state, ref, dt, out",
     return namespace["impl"]
 
 
-@overload(law_step)
+@overload(law_step, inline="always")
 def _law_step(law_id, gains, memories, state, ref, dt, out):
     if not (isinstance(law_id, types.Integer) and isinstance(gains, types.BaseTuple) and len(gains) == len(ORDER)):
         return None
     return _chain([LAWS[name].kernel for name in ORDER])
 
 
-@overload(adapted_norm)
+@overload(adapted_norm, inline="always")
 def _adapted_norm(law_id, memories):
     if not (isinstance(law_id, types.Integer) and isinstance(memories, types.BaseTuple) and len(memories) == len(ORDER)):
         return None

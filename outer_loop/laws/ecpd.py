@@ -8,7 +8,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 from bridge.config import Num
 from outer_loop.laws.common import NORMALIZED, no_adaptation, normalized_command, tracking_errors, inputs_finite
@@ -36,7 +36,7 @@ def linearize(values: dict) -> Linearization:
                           for i, axis in enumerate(AXES)})
 
 
-@njit(cache=True)
+@kernel
 def ecpd_step(gains, mem, state, ref, dt, out):
     if not inputs_finite(state, ref):
         return False

@@ -23,10 +23,10 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 from bridge.config import Num
-from outer_loop.laws.common import NORMALIZED, normalized_command, tracking_errors, inputs_finite
+from outer_loop.laws.common import NORMALIZED, normalized_command, tracking_errors, inputs_finite, sum_of_squares
 from outer_loop.laws.contract import AXES, AxisModel, Gain, GainDeclaration, LawSpec, Linearization
 
 N_IN = 13  # [1, r (4), e (4), x^w' (4)]
@@ -125,7 +125,7 @@ def linearize(values: dict) -> Linearization:
     return Linearization(axes, notes=notes)
 
 
-@njit(cache=True)
+@kernel
 def activation(rbar, c, rho, h):
     """(33) as a softmax of a_i = -|rbar - c_i|^2 / (2 rho_i^2) -> h."""
     m = c.shape[0]
@@ -146,7 +146,7 @@ def activation(rbar, c, rho, h):
         h[i] /= total
 
 
-@njit(cache=True)
+@kernel
 def jacobian_products(rbar, c, rho, h, g, dc, drho):
     """(Delta H_c^T g) -> dc (m, 13) and (Delta H_rho^T g) -> drho (m,), in O(13 m)."""
     m = c.shape[0]
@@ -164,7 +164,7 @@ def jacobian_products(rbar, c, rho, h, g, dc, drho):
         drho[i] = w * d2 * inv2 / rho[i]
 
 
-@njit(cache=True)
+@kernel
 def grnn_step(gains, mem, state, ref, dt, out):
     if not inputs_finite(state, ref):
         return False
@@ -211,10 +211,10 @@ def grnn_step(gains, mem, state, ref, dt, out):
     return True
 
 
-@njit(cache=True)
+@kernel
 def adapted_norm(mem) -> float:
     """|Phi_hat|_F, the output weights Proposition 1 bounds."""
-    return np.sqrt(np.sum(mem.phi * mem.phi))
+    return math.sqrt(sum_of_squares(mem.phi))
 
 
 SPEC = LawSpec("grnn", grnn_step, GAINS, memory_from_values, NORMALIZED, "grnn_stable", linearize, adapted_norm)

@@ -14,7 +14,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from bridge.kernel import kernel
 
 from bridge.config import Num
 from outer_loop.laws.common import NORMALIZED, inputs_finite, no_adaptation, normalized_command, tracking_errors
@@ -39,7 +39,7 @@ def new_memory(gains=None, values=None, rng: np.random.Generator | None = None) 
     return PidMemory(np.zeros(4), np.zeros((3, 4)))
 
 
-@njit(cache=True)
+@kernel
 def pid_step(gains, mem, state, ref, dt, out):
     if not inputs_finite(state, ref):
         return False

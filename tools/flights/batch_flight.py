@@ -41,10 +41,11 @@ disturbances live and in batch.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
-from numba import njit
+
+from bridge.kernel import kernel
 
 from bridge.actuator_target import decode_controls
 from bridge.attitude_target import (ACCEPTED as ATTITUDE_ACCEPTED, TARGET_SIZE, WIRE_SIZE, ClimbScale, decode_fields,
@@ -70,7 +71,7 @@ from sitl.guided_target import GS_SIZE, NO_VERTICAL, armed_step, guided_hold, gu
 from sitl.lift_limit import vehicle_too_heavy
 from sitl.mocap_emulator import NEED_DRAWS, POSE_SIZE, capture_frames, frame_due
 from sitl.params import ParamStore, climb_scale, direct_scale, vehicle_params
-from sitl.rigid_body import euler_and_rates, hover_state
+from sitl.rigid_body import euler_angles, hover_state
 from sitl.scenario import Scenario
 from sitl.sensors import MocapDraws, draw_imu, draw_mocap_frames
 from sitl.vehicle import DIRECT, new_scratch, vehicle_step_on_floor
@@ -113,40 +114,21 @@ DIVERGENCE_M = 10.0  # a position error this large (or a non-finite state) ends 
 _WIRE_ATTITUDE, _WIRE_CONTROLS = 0, 1
 
 
-@njit(cache=True)
+@kernel
 def _fly(law_id, law_gains, law_mem, command_kind,
          plant, ep, dp, est_params, est_mem, ref, plan, start_w, preflight_s, events_on_trajectory,
          enc_scale, enc_direct, veh_climb, veh_direct, yaw_tc_s, guid_timeout_s, thrust_max_n, vp,
          x, n_steps, dt, substeps, control_divider, log_divider, mocap_period,
          wind, imu_noise, mocap_latency, mocap_dropped, mocap_noise, cmd_delay, cmd_lost,
          stale_pose_s, lost_pose_s, pose_line, pose_capture, pose_values, cmd_line, cmd_kind, cmd_fields,
-         s, log, counters):
-    eta = np.zeros(6)
-    est = np.zeros(STATE_SIZE)
-    r12 = np.zeros(12)
-    cmd = np.zeros(4)
-    targets = np.zeros(4)
-    meas = np.zeros(4)
-    zero3 = np.zeros(3)
-    values = np.zeros(4)
-    cycle_out = np.zeros(CYCLE_OUT_SIZE, dtype=np.int64)
-    # The outer loop's encoder: its yaw target, the wire fields of this cycle, what it asked (phi, theta, zdot).
-    yaw_target = np.zeros(1)
-    fields = np.zeros(WIRE_SIZE)
-    asked = np.zeros(3)
-    # The vehicle: sitl's guided translator, its vertical controller (ArduCopter class), a direct wrench.
-    gs = np.zeros(GS_SIZE)
-    target = np.zeros(TARGET_SIZE)
-    decoded = np.zeros(TARGET_SIZE)
-    vs = new_vertical_state()
-    wrench = np.zeros(4)
+         s, w, log, counters):
+    (eta, est, r12, cmd, targets, meas, zero3, values, cycle_out, yaw_target, fields, asked,
+     gs, target, decoded, vs, wrench, capture, pose_seq) = w
     direct_active = False
     last_arrival = np.nan   # the last setpoint's arrival (NaN: none yet)
     timed_out = False
     p_due, p_order, p_used, p_count = pose_line
     c_due, c_order, c_used, c_count = cmd_line
-    capture = np.zeros(2, dtype=np.int64)   # the next mocap frame, frames dropped (capture_frames)
-    pose_seq = np.zeros(pose_capture.shape[0], dtype=np.int64)
     n_frames = mocap_latency.shape[0]
     dt_control = dt * control_divider
     ground_z = x[2]
@@ -156,7 +138,7 @@ def _fly(law_id, law_gains, law_mem, command_kind,
     for i in range(n_steps):
         t = i * dt
         tp = t - preflight_s   # plan time: the plan starts once the vehicle is armed (live: prepare())
-        euler_and_rates(x, eta)
+        psi = yaw_of_quat(x[6], x[7], x[8], x[9])   # the true heading, for the autopilot's take-off gate
 
         # Motion capture (sitl's own kernel, sitl.mocap_emulator), then deliver what has arrived by now (in
         # arrival order): the position and the yaw of the pose's quaternion, as the live outer loop reads them.
@@ -248,12 +230,13 @@ def _fly(law_id, law_gains, law_mem, command_kind,
                 guided_hold(gs)
             # armed at the plan's start: the take-off gate counts from there (plan time)
             vehicle_kind = armed_step(gs, target, vs, vp, ep.tilt_max_rad, thrust_max_n, False, 0.0, direct_active,
-                                      wrench, tp, t, dt, eta[2], x[2], x[5], landed, yaw_tc_s, targets)
+                                      wrench, tp, t, dt, psi, x[2], x[5], landed, yaw_tc_s, targets)
 
         row_index = i // log_divider if i % log_divider == 0 else -1
         if row_index >= 0:  # the state at t, before this step moves it
             row = log[row_index]
             row[0] = trajectory_time(plan, tp) if started else -plan.times[0]
+            euler_angles(x, eta)
             row[1], row[2], row[3], row[4] = x[0], x[1], x[2], eta[2]
             row[9], row[10] = eta[0], eta[1]
             for k in range(4):
@@ -282,6 +265,41 @@ def _fly(law_id, law_gains, law_mem, command_kind,
         if started and not (err < DIVERGENCE_M * DIVERGENCE_M):  # also catches NaN
             return i + 1, DIVERGED
     return n_steps, DONE
+
+
+class LoopScratch(NamedTuple):
+    """The loop's work arrays (its kernels allocate nothing: bridge.kernel), in the order _fly unpacks them."""
+
+    eta: np.ndarray         # (3,) true Euler angles (logged)
+    est: np.ndarray         # (STATE_SIZE,) the estimate the cycle flies on
+    r12: np.ndarray         # (12,) the reference
+    cmd: np.ndarray         # (4,) the law's output
+    targets: np.ndarray     # (4,) what the vehicle's autopilot flies
+    meas: np.ndarray        # (4,) a delivered pose (x, y, z, yaw)
+    zero3: np.ndarray       # (3,) no identification excitation
+    values: np.ndarray      # (4,) what the cycle sent
+    cycle_out: np.ndarray   # (CYCLE_OUT_SIZE,) int64, outer_loop.cycle_step's out
+    # the outer loop's encoder: its yaw target, the wire fields of this cycle, what it asked (phi, theta, zdot)
+    yaw_target: np.ndarray  # (1,)
+    fields: np.ndarray      # (WIRE_SIZE,)
+    asked: np.ndarray       # (3,)
+    # the vehicle: sitl's guided translator, its decoded targets, its vertical controller (ArduCopter class),
+    # a direct wrench
+    gs: np.ndarray          # (GS_SIZE,)
+    target: np.ndarray      # (TARGET_SIZE,)
+    decoded: np.ndarray     # (TARGET_SIZE,)
+    vs: np.ndarray          # the vertical controller's state
+    wrench: np.ndarray      # (4,)
+    capture: np.ndarray     # (2,) int64: the next mocap frame, frames dropped (capture_frames)
+    pose_seq: np.ndarray    # (pose capacity,) int64
+
+
+def new_loop_scratch(pose_capacity: int) -> LoopScratch:
+    return LoopScratch(np.zeros(3), np.zeros(STATE_SIZE), np.zeros(12), np.zeros(4), np.zeros(4), np.zeros(4),
+                       np.zeros(3), np.zeros(4), np.zeros(CYCLE_OUT_SIZE, dtype=np.int64), np.zeros(1),
+                       np.zeros(WIRE_SIZE), np.zeros(3), np.zeros(GS_SIZE), np.zeros(TARGET_SIZE),
+                       np.zeros(TARGET_SIZE), new_vertical_state(), np.zeros(4), np.zeros(2, dtype=np.int64),
+                       np.zeros(pose_capacity, dtype=np.int64))
 
 
 # sitl's boot to the outer loop's plan start, as the lockstep pair runs: sitl's default --warmup (1 s) before
@@ -464,7 +482,7 @@ def fly(setup: FlightSetup) -> FlightResult:
                          setup.stale_pose_s, setup.lost_pose_s,
                          new_delay_line(pose_cap), np.zeros(pose_cap), np.zeros((pose_cap, POSE_SIZE)),
                          new_delay_line(cmd_cap), np.zeros(cmd_cap, dtype=np.int64), np.zeros((cmd_cap, WIRE_SIZE)),
-                         new_scratch(), log, counters)
+                         new_scratch(), new_loop_scratch(pose_cap), log, counters)
     rows = (steps - 1) // log_div + 1
     if np.isnan(log[rows - 1, COL["t_sim"]]):   # ended inside the control step, before its row was written
         rows -= 1
