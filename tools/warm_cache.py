@@ -1,4 +1,4 @@
-"""Compile the numba kernels once, into their on-disk cache (__pycache__), before anything else needs them.
+"""Compile the numba kernels once, into their on-disk cache (bridge.kernel), before anything else needs them.
 
     python -m tools.warm_cache
 

@@ -15,14 +15,13 @@ never per job; a worker that dies has its jobs re-run on the others by the sched
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import importlib.metadata
 import multiprocessing
 import os
 from concurrent.futures import Executor, ProcessPoolExecutor
-from pathlib import Path
 
-PACKAGES = ("bridge", "outer_loop", "sitl", "tools")
+from bridge.kernel import PACKAGES, sources_digest
+
 CONNECT_TIMEOUT_S = 30
 
 
@@ -49,17 +48,11 @@ def workers_of(args):
 
 def code_identity() -> dict:
     """This installation's package version and a digest of its packages' files (*.py, *.toml)."""
-    root = Path(__file__).resolve().parents[2]
-    h = hashlib.sha256()
-    for package in PACKAGES:
-        for path in sorted((root / package).rglob("*")):
-            if path.suffix in (".py", ".toml") and "__pycache__" not in path.parts:
-                h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
     try:
         version = importlib.metadata.version("qball-sitl")
     except importlib.metadata.PackageNotFoundError:
         version = "not installed"
-    return {"version": version, "digest": h.hexdigest()}
+    return {"version": version, "digest": sources_digest((".py", ".toml"), PACKAGES)}
 
 
 def warm_kernels() -> None:
