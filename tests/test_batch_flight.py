@@ -76,6 +76,24 @@ def test_a_seeded_run_repeats_bit_for_bit_and_another_seed_differs():
     assert not np.array_equal(a.log, c.log)
 
 
+def test_a_flight_drawn_short_and_flown_again_is_the_flight_drawn_whole(monkeypatch):
+    """fly() draws for a likely take-off and flies again, drawn for the whole time-out, when the draws run out:
+    a take-off allowed 1 s of draws (so flown twice) and one drawn whole fly the default flight to the bit,
+    on an impaired pose link (its own blocks of draws) as on a clean one."""
+    from bridge.impairment import load_impairment
+    from tools.flights import batch_flight
+    s = setup("grnn_stable", by_name("lemniscate"), "gusty", seed=5, duration_s=6.0)
+    s.impairment = load_impairment("poor_wifi")
+    flights = []
+    for likely in (batch_flight.LIKELY_TAKEOFF_S, 1.0, s.takeoff_timeout_s):
+        monkeypatch.setattr(batch_flight, "LIKELY_TAKEOFF_S", likely)
+        flights.append(fly(s))
+    first = flights[0]
+    assert first.status == batch_flight.DONE and first.counters["frames_duplicated"] > 0
+    for r in flights[1:]:
+        assert np.array_equal(r.log, first.log, equal_nan=True) and r.counters == first.counters
+
+
 def test_mocap_timing_counters_are_consistent():
     r = fly(setup("ecpd_paper", by_name("circle"), "lab", duration_s=35.0))
     c = r.counters

@@ -416,14 +416,35 @@ def command_path(profile: VehicleProfile, ep) -> tuple:
             vertical.params if vertical is not None else NO_VERTICAL)
 
 
+# A take-off reaches the trajectory's start well inside its time-out (the plan's, TAKEOFF_TIMEOUT_S): a flight is
+# drawn for a take-off this long first, and flown again, drawn for the whole time-out, only if it is still flying
+# when those draws run out. Every stream draws its samples in order (the first n of a longer draw are the shorter
+# draw; the mocap and link streams draw whole blocks), so the flight is the same to the bit either way.
+LIKELY_TAKEOFF_S = 12.0
+
+
 def fly(setup: FlightSetup) -> FlightResult:
     """Fly one batch flight and return its log."""
+    likely = min(setup.takeoff_timeout_s, LIKELY_TAKEOFF_S)
+    result = _fly_drawn(setup, likely)
+    if result.steps == _length_of(setup, likely)[1] and likely < setup.takeoff_timeout_s:   # its draws ran out
+        result = _fly_drawn(setup, setup.takeoff_timeout_s)
+    return result
+
+
+def _length_of(setup: FlightSetup, takeoff_s: float) -> tuple[float, int]:
+    """A flight whose take-off lasts takeoff_s (rest, take-off, settle, trajectory, hold): seconds, steps."""
+    flight_s = setup.preflight_s + takeoff_s + setup.settle_s + setup.duration_s + setup.hold_s
+    return flight_s, int(round(flight_s * setup.profile.rate_hz)) + 1
+
+
+def _fly_drawn(setup: FlightSetup, takeoff_s: float) -> FlightResult:
+    """The flight, its random draws made for a take-off of takeoff_s (the plan's time-out stays the setup's)."""
     profile, scenario = setup.profile, setup.scenario
     rate = profile.rate_hz
     dt = 1.0 / rate
     control_div, log_div = _dividers(rate, setup)
-    flight_s = setup.preflight_s + setup.takeoff_timeout_s + setup.settle_s + setup.duration_s + setup.hold_s
-    n_steps = int(round(flight_s * rate)) + 1
+    flight_s, n_steps = _length_of(setup, takeoff_s)
     # The live streams, spawned as sitl spawns them (sitl.simulation: wind, IMU, mocap) and the law's generator as
     # outer-loop seeds it. Each impaired link has its own stream (bridge.impairment.LinkDrawStream, numbered as
     # the live relays number it), so impairing a link reshuffles nothing.
@@ -443,7 +464,7 @@ def fly(setup: FlightSetup) -> FlightResult:
     mocap_period = 1.0 / scenario.mocap["rate_hz"]
     n_frames = int(flight_s / mocap_period) + 2
     mocap = draw_mocap_frames(scenario.mocap, rng_mocap, n_frames)
-    duplicated = 0
+    duplicated = np.zeros(0, dtype=bool)
     n_control = (n_steps - 1) // control_div + 1
     cmd_delay, cmd_lost = np.zeros(n_control), np.zeros(n_control, dtype=np.bool_)
     if setup.impairment is not None and not setup.impairment.mocap.is_clean:
@@ -487,7 +508,8 @@ def fly(setup: FlightSetup) -> FlightResult:
     if np.isnan(log[rows - 1, COL["t_sim"]]):   # ended inside the control step, before its row was written
         rows -= 1
     return FlightResult(setup, law.name, law.gain_set, status, steps, log[:rows],
-                        dict(zip(COUNTERS, (int(c) for c in counters), strict=True)) | {"frames_duplicated": duplicated}, law)
+                        dict(zip(COUNTERS, (int(c) for c in counters), strict=True))
+                        | {"frames_duplicated": int(np.sum(duplicated[:counters[0]]))}, law)
 
 
 def impair_mocap(mocap: MocapDraws, stream: LinkDrawStream, period_s: float):
@@ -496,10 +518,11 @@ def impair_mocap(mocap: MocapDraws, stream: LinkDrawStream, period_s: float):
 
     A duplicate arrives after its original with the same capture time, so the
     estimator refuses it as not newer: it changes nothing flown and is only
-    counted (returned), as the live bridge's duplicates are."""
+    counted, as the live bridge's duplicates are: returned is which frames have a duplicate (the flight counts
+    those it captured)."""
     n = len(mocap.latency_s)
     d = stream.first(n)
     keep = rate_capped(np.arange(n) * period_s, stream.link.rate_cap_hz)
     dropped = mocap.dropped | d.lost | ~keep
     return (MocapDraws(mocap.latency_s + d.added_latency_s, dropped, mocap.noise),
-            int(np.sum(d.duplicated & ~dropped)))
+            d.duplicated & ~dropped)
