@@ -182,3 +182,16 @@ def test_pid_is_ecpd_plus_a_clamped_integral_of_the_error():
     for _ in range(int(2 * i_max / (0.1 * dt))):    # long enough to pass the clamp
         u = law.step(s, ref, dt).values
     assert u[2] == pytest.approx(ecpd.step(s, ref, dt).values[2] + k_i * i_max / table["k_u"][2], abs=1e-12)
+
+
+def test_a_gain_file_is_parsed_once_per_version_and_read_again_after_an_edit(tmp_path):
+    from outer_loop.laws import gain_table, gains_path
+    text = gains_path("ecpd_paper").read_text()
+    path = tmp_path / "ecpd_edited.toml"
+    path.write_text(text)
+    first = gain_table(path)
+    first["k_p"] = "changed by a caller"   # a copy: the next reader is not affected
+    assert gain_table(path)["k_p"] != "changed by a caller"
+    assert Law(path, np.random.default_rng(0)).values["name"] == "ecpd_paper"
+    path.write_text(text.replace('name = "ecpd_paper"', 'name = "ecpd_edited"'))
+    assert Law(path, np.random.default_rng(0)).values["name"] == "ecpd_edited"

@@ -11,6 +11,8 @@ code either way.
 """
 from __future__ import annotations
 
+import copy
+import functools
 from pathlib import Path
 from typing import Callable, NamedTuple
 
@@ -69,6 +71,21 @@ def gains_path(name_or_path: str | Path) -> Path:
     return Path(text)
 
 
+@functools.lru_cache(maxsize=64)
+def _parsed(path: str, stamp: tuple[int, int]) -> dict:
+    return load_toml(path)
+
+
+def gain_table(path: Path) -> dict:
+    """A gain file's table, parsed once per version of the file (a study builds a Law for every flight, and
+    parsing was a fortieth of a batch flight); a copy, so the caller may change it."""
+    try:
+        st = path.stat()
+    except OSError:
+        return load_toml(path)   # says what is wrong with it
+    return copy.deepcopy(_parsed(str(path), (st.st_mtime_ns, st.st_size)))
+
+
 class Law:
     """A law with its gains and its adaptive memory; step() is pure given that memory.
 
@@ -80,7 +97,7 @@ class Law:
             table, self.path = gains, f"<{gains.get('name', 'unnamed')} gains>"
         else:
             path = gains_path(gains)
-            table, self.path = load_toml(path), str(path)
+            table, self.path = gain_table(path), str(path)
         kind = table.get("law")
         if not isinstance(kind, str) or kind not in LAWS:
             raise ConfigError(f"{self.path}: law = {kind!r} is not one of {sorted(LAWS)}")
