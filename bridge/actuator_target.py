@@ -19,9 +19,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from bridge.kernel import kernel
 
 from bridge import frames
+from bridge.kernel import kernel
 
 CONTROL_GROUP_FLIGHT = 0
 ROLL, PITCH, YAW, THROTTLE = 0, 1, 2, 3

@@ -26,9 +26,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from bridge.kernel import kernel
 
 from bridge import frames
+from bridge.kernel import kernel
 
 BODY_ROLL_RATE_IGNORE = 1
 BODY_PITCH_RATE_IGNORE = 2

@@ -24,11 +24,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from bridge.kernel import kernel
 
 from bridge import actuator_target, attitude_target
 from bridge.attitude_target import WIRE_SIZE, encode_fields
 from bridge.frames import wrap_angle
+from bridge.kernel import kernel
 
 # encode_normalized's scale array: the command scale, then the sender's tilt clamp and the climb scale [m/s]
 SCALE_PITCH, SCALE_ROLL, SCALE_CLIMB, SCALE_YAW_RATE, SCALE_TILT_MAX, SCALE_UP, SCALE_DOWN, SCALE_SIZE = range(8)

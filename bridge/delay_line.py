@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from bridge.kernel import kernel
 
 # A sample due within this of now is due now: due times are sums of floats (capture time + latency), and a

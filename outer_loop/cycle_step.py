@@ -26,10 +26,9 @@ from __future__ import annotations
 
 import math
 
-from bridge.kernel import kernel
-
 from bridge.actuator_target import encode_controls
 from bridge.command_encoding import SCALE_UP, encode_level_climb, encode_normalized
+from bridge.kernel import kernel
 from outer_loop.cycle import FLOOR_CONTACT, HOLD, LAW, LEVEL, TAKEOFF, WAIT, decide, pose_usable
 from outer_loop.flight_plan import liftoff_climb, plan_advance, plan_floor_contact, plan_on_ground, plan_phase, \
     plan_reference, trajectory_time

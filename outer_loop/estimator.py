@@ -26,10 +26,10 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-from bridge.kernel import kernel
 
 from bridge.config import Num, Text, load
 from bridge.frames import wrap_angle
+from bridge.kernel import kernel
 from bridge.kernel_watch import entry_point
 
 DEFAULT_FILE = Path(__file__).parent / "estimator.toml"

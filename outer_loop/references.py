@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+
 from bridge.kernel import kernel
 
 AXES = ("x", "y", "z", "psi")

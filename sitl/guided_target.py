@@ -38,11 +38,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from bridge.kernel import kernel
 
 from bridge.attitude_target import (TARGET_CLIMB_OR_THRUST, TARGET_EULER, TARGET_FLAGS, TARGET_HAS_ATTITUDE,
                                     TARGET_HAS_RATES, TARGET_HAS_THRUST, TARGET_RATES, TARGET_SIZE, DecodedTarget)
 from bridge.frames import wrap_angle
+from bridge.kernel import kernel
 from sitl.vertical_controller import takeoff_gate, vertical_thrust
 from sitl.vehicle import ATTITUDE_THRUST, DIRECT, TARGETS
 

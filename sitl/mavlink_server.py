@@ -30,7 +30,7 @@ from bridge import actuator_target, attitude_target
 from bridge.plan_epoch import PLAN_BINDING
 from bridge.external_nav import pose_of_message
 from sitl import mavlink_ftp
-from sitl.autopilot import LAND, CommandRefused
+from sitl.autopilot import LAND, WARNING, CommandRefused
 from sitl.guided_target import TargetOutOfRange, check_ranges
 from sitl.params import MAV_OPTIONS_GCS_SYSID_ENFORCE, SetRefused
 from sitl.telemetry import ID, REQUESTABLE, STREAM_GROUPS, STREAMABLE
@@ -41,6 +41,7 @@ MIN_INTERVAL_US = 2000           # 500 Hz: the loop rate, the fastest anything c
 MAX_INTERVAL_US = 60_000_000     # ArduPilot caps a requested interval at 60 s
 MAX_MESSAGE_INTERVAL_ID = 0xFFFF  # MESSAGE_INTERVAL carries the id as uint16 (ArduPilot refuses larger ids)
 PARAMS_PER_STEP = 8              # a PARAM_REQUEST_LIST is answered over a few steps, not in one burst
+POSITION_TARGET_NOTICE_S = 5.0   # a STATUSTEXT about unflown position targets at most this often
 ACCEPTED, DENIED, FAILED, UNSUPPORTED = (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_DENIED, M.MAV_RESULT_FAILED,
                                          M.MAV_RESULT_UNSUPPORTED)
 
@@ -66,6 +67,8 @@ class MavlinkServer:
             "REQUEST_DATA_STREAM": self._request_data_stream,
             "SET_ATTITUDE_TARGET": self._set_attitude_target,
             "SET_ACTUATOR_CONTROL_TARGET": self._set_actuator_control_target,
+            "SET_POSITION_TARGET_LOCAL_NED": self._position_target,
+            "SET_POSITION_TARGET_GLOBAL_INT": self._position_target,
             "VISION_POSITION_ESTIMATE": self._external_nav, "ATT_POS_MOCAP": self._external_nav,
             "SET_GPS_GLOBAL_ORIGIN": self._set_gps_global_origin,
             "FILE_TRANSFER_PROTOCOL": self._file_transfer, "NAMED_VALUE_INT": self._named_value_int,
@@ -73,6 +76,7 @@ class MavlinkServer:
         # Who armed the vehicle last ((system, component)), and the flight plan it announced over MAVLink
         # (NAMED_VALUE_INT PLAN_BINDING): sitl times scenario events only from the plan of that id.
         self.commander: tuple[int, int] | None = None
+        self._position_notice_t = -math.inf
         self.bound_plan_id: int | None = None
         # CLOCK_REALTIME [s] -> simulation time; set by the process (it owns the clock). External
         # navigation poses are stamped on the realtime clock, as sitl stamps its mocap poses.
@@ -400,6 +404,18 @@ class MavlinkServer:
             ap.reject_target()
             return
         ap.attitude_target(target, self.sim.t)
+
+    def _position_target(self, peer, m) -> None:
+        """Not flown: sitl has no position controller (the outer loop is the position controller). Counted,
+        and said in a STATUSTEXT at most every POSITION_TARGET_NOTICE_S, so a client that starts with one is
+        told why the vehicle does not move, without a flood."""
+        if not self._for_us(m):
+            self._reject("not_for_us")
+            return
+        self._reject("position_target_not_flown")
+        if self.sim.t >= self._position_notice_t + POSITION_TARGET_NOTICE_S:
+            self._position_notice_t = self.sim.t
+            self.statustext(WARNING, "Position targets not flown: SET_ATTITUDE_TARGET")
 
     def _set_actuator_control_target(self, peer, m) -> None:
         if not self._for_us(m):

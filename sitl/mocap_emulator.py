@@ -16,10 +16,10 @@ steps with the same noise.
 from __future__ import annotations
 
 import numpy as np
-from bridge.kernel import kernel
 
 from bridge.delay_line import delay_pop, delay_push, new_delay_line
 from bridge.frames import quat_of_euler, quat_product
+from bridge.kernel import kernel
 from bridge.pose_codec import FLAG_TRACKING_VALID, FLAG_TRUTH, FRAME_WORLD_FLU, Pose
 from sitl.sensors import MOCAP_BLOCK as _BLOCK, draw_mocap
 

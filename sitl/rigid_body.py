@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from bridge.kernel import kernel
 
 N_STATE = 17

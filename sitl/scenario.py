@@ -13,9 +13,9 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
-from bridge.kernel import kernel
 
 from bridge.config import ConfigError, Num, Text, check, load
+from bridge.kernel import kernel
 from sitl.vehicle_profile import VehicleProfile, resolve
 
 SCENARIOS_DIR = Path(__file__).parent / "scenarios"

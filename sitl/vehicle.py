@@ -12,8 +12,8 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from bridge.kernel import kernel
 
+from bridge.kernel import kernel
 from sitl.embedded_controller import attitude_control, clamp_targets, mix, shape_lean_targets
 from sitl.ground import ground_contact
 from sitl.rigid_body import N_STATE, euler_and_rates, euler_angles, euler_rates, hover_state, rk4_step

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from bridge.kernel import kernel
 
 ACCEL_FILTER_HZ = 20.0   # PSC_ACCZ_FLTE: the measured acceleration's low-pass

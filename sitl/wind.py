@@ -12,6 +12,7 @@ flight speed). The process starts in its stationary distribution.
 from __future__ import annotations
 
 import numpy as np
+
 from bridge.kernel import kernel
 
 

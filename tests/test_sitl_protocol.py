@@ -53,6 +53,24 @@ def latest(m, kind: str, timeout: float = 3.0):
     return last if last is not None else recv(m, kind, timeout)
 
 
+def test_takeoff_and_position_targets_are_refused_with_a_reason(client):
+    """Only attitude targets are flown (README): a MAVSDK-style take-off fails with a STATUSTEXT saying why, and a
+    position target is not flown, counted, and said once (not once per setpoint)."""
+    ack = command(client, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.0)
+    assert ack is not None and ack.result == M.MAV_RESULT_FAILED
+    assert recv(client, "STATUSTEXT", cond=lambda t: t.text.startswith("Takeoff")) is not None
+    for _ in range(5):
+        client.mav.set_position_target_local_ned_send(0, client.target_system, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000,
+                                                      1.0, 0.0, -1.0, 0, 0, 0, 0, 0, 0, 0, 0)
+    notices = []
+    t_end = time.monotonic() + 1.5
+    while time.monotonic() < t_end:
+        t = client.recv_match(type="STATUSTEXT", blocking=True, timeout=0.2)
+        if t is not None and t.text.startswith("Position targets not flown"):
+            notices.append(t)
+    assert len(notices) == 1 and notices[0].severity == M.MAV_SEVERITY_WARNING
+
+
 def test_heartbeat_reads_as_a_disarmed_arducopter_in_stabilize(client):
     hb = client.messages["HEARTBEAT"]
     assert (hb.type, hb.autopilot) == (M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA)
@@ -344,6 +362,7 @@ def test_shutdown_reports_timing_and_the_tlog_holds_both_directions(vehicle):
     rep = report(vehicle.tmp / "report.json")
     assert rep["timing"]["samples"] == pytest.approx(rep["t_sim_s"] / 0.002, abs=1)   # one per step
     assert rep["timing"]["lateness_us"]["p99"] > 0
+    assert rep["mavlink"]["rejected"]["position_target_not_flown"] == 5   # the take-off test's, every one counted
     log = mavutil.mavlink_connection(str(vehicle.tmp / "run.tlog"))
     kinds = set()
     while (msg := log.recv_match()) is not None:

@@ -17,9 +17,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from bridge.kernel import kernel
 
 from bridge.config import Num
+from bridge.kernel import kernel
 from outer_loop.laws.amrc import position_force
 from outer_loop.laws.common import NORMALIZED, inputs_finite, normalized_command, tracking_errors
 from outer_loop.laws.contract import (AXES, AxisModel, Gain, GainDeclaration, LawSpec, Linearization,

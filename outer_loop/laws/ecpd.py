@@ -8,9 +8,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from bridge.kernel import kernel
 
 from bridge.config import Num
+from bridge.kernel import kernel
 from outer_loop.laws.common import NORMALIZED, no_adaptation, normalized_command, tracking_errors, inputs_finite
 from outer_loop.laws.contract import AXES, AxisModel, Gain, GainDeclaration, LawSpec, Linearization
 

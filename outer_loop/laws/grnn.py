@@ -23,9 +23,9 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from bridge.kernel import kernel
 
 from bridge.config import Num
+from bridge.kernel import kernel
 from outer_loop.laws.common import NORMALIZED, normalized_command, tracking_errors, inputs_finite, sum_of_squares
 from outer_loop.laws.contract import AXES, AxisModel, Gain, GainDeclaration, LawSpec, Linearization
 

@@ -14,9 +14,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from bridge.kernel import kernel
 
 from bridge.config import Num
+from bridge.kernel import kernel
 from outer_loop.laws.common import NORMALIZED, inputs_finite, no_adaptation, normalized_command, tracking_errors
 from outer_loop.laws.contract import AXES, AxisModel, Gain, GainDeclaration, LawSpec, Linearization
 

@@ -45,8 +45,6 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from bridge.kernel import kernel
-
 from bridge.actuator_target import decode_controls
 from bridge.attitude_target import (ACCEPTED as ATTITUDE_ACCEPTED, TARGET_SIZE, WIRE_SIZE, ClimbScale, decode_fields,
                                     to_wire_float32)
@@ -54,6 +52,7 @@ from bridge.command_encoding import CommandScale, scale_array
 from bridge.delay_line import delay_pop, delay_push, new_delay_line
 from bridge.frames import yaw_of_quat
 from bridge.impairment import Impairment, LinkDrawStream, rate_capped
+from bridge.kernel import kernel
 from bridge.realtime import LOOP_JITTER_STREAM
 from outer_loop.cycle import (FLOOR_CONTACT, HOLD, LAND_NOW, LOST_POSE_S, NO_ALARM, PLANNED_LAND, SETTLE, STALE_POSE,
                               STALE_POSE_S, WAIT)
