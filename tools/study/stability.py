@@ -50,8 +50,9 @@ from outer_loop.laws import NORMALIZED, Law
 from outer_loop.laws.grnn import TYPICAL
 from sitl.scenario import Scenario, load_scenario
 from sitl.vehicle_profile import load_profile
+from tools.study.polynomial import Poly
 
-P = np.poly1d
+P = Poly
 S = P([1.0, 0.0])
 ONE = P([1.0])
 
