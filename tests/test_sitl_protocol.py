@@ -62,13 +62,10 @@ def test_takeoff_and_position_targets_are_refused_with_a_reason(client):
     for _ in range(5):
         client.mav.set_position_target_local_ned_send(0, client.target_system, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000,
                                                       1.0, 0.0, -1.0, 0, 0, 0, 0, 0, 0, 0, 0)
-    notices = []
-    t_end = time.monotonic() + 1.5
-    while time.monotonic() < t_end:
-        t = client.recv_match(type="STATUSTEXT", blocking=True, timeout=0.2)
-        if t is not None and t.text.startswith("Position targets not flown"):
-            notices.append(t)
-    assert len(notices) == 1 and notices[0].severity == M.MAV_SEVERITY_WARNING
+    first = recv(client, "STATUSTEXT", 10.0, cond=lambda t: t.text.startswith("Position targets not flown"))
+    assert first is not None and first.severity == M.MAV_SEVERITY_WARNING
+    # the other four came within the same few milliseconds: no second notice for them
+    assert recv(client, "STATUSTEXT", 1.5, cond=lambda t: t.text.startswith("Position targets not flown")) is None
 
 
 def test_heartbeat_reads_as_a_disarmed_arducopter_in_stabilize(client):
