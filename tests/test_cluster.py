@@ -80,6 +80,19 @@ def test_tune_rule_on_the_cluster_writes_the_same_gain_file(cluster, tmp_path):
     assert outs["local cache"] == outs["cluster cache"]
 
 
+def test_a_cluster_gets_its_jobs_in_chunks_and_gives_them_back_in_order(cluster):
+    """run_map sends a cluster chunks of jobs (a task each costs the scheduler milliseconds), results in job order."""
+    address, client = cluster
+    pool = executor.ClusterPool(client.get_executor(), 2)
+    tasks = []
+    real_map = pool.map
+    pool.map = lambda fn, items: (tasks.append(len(items)), real_map(fn, items))[1]
+    jobs = list(range(-40, 41))   # 81 jobs on 2 workers: chunks of CLUSTER_CHUNK
+    assert list(executor.run_map(pool, abs, jobs)) == [abs(j) for j in jobs]
+    assert tasks == [-(-len(jobs) // executor.CLUSTER_CHUNK)]
+    assert list(executor.run_map(pool, abs, jobs[:5])) == [abs(j) for j in jobs[:5]] and tasks[-1] == 5   # too few
+
+
 def test_workers_running_other_code_are_refused_by_name(cluster):
     address, client = cluster
     victim = sorted(client.scheduler_info()["workers"])[0]

@@ -15,7 +15,9 @@ never per job; a worker that dies has its jobs re-run on the others by the sched
 from __future__ import annotations
 
 import contextlib
+import functools
 import importlib.metadata
+import itertools
 import multiprocessing
 import os
 from concurrent.futures import Executor, ProcessPoolExecutor
@@ -108,9 +110,9 @@ def flight_pool(workers):
             raise RuntimeError("--cluster needs the [cluster] extra: pip install 'qball-sitl[cluster]'") from None
         client = Client(workers, timeout=CONNECT_TIMEOUT_S)
         try:
-            check_cluster(client)
+            info = check_cluster(client)
             client.register_plugin(WarmKernels())
-            yield client.get_executor()
+            yield ClusterPool(client.get_executor(), info["workers"])
         finally:
             client.close()
         return
@@ -123,7 +125,41 @@ def flight_pool(workers):
         yield pool
 
 
-def run_map(pool: Executor | None, fn, jobs: list, chunksize: int = 1):
+# Dask schedules each job as a task of its own and its executor ignores chunksize; a task and its result cost
+# the scheduler and the worker milliseconds, not small against a flight (python -m tools.bench.bench_cluster
+# prints both), so run_map sends a cluster its jobs in chunks: at most CLUSTER_CHUNK a task, and at least
+# TASKS_PER_WORKER tasks a worker, so the last tasks still spread over every worker.
+CLUSTER_CHUNK = 8
+TASKS_PER_WORKER = 4
+
+
+class ClusterPool:
+    """Dask's concurrent.futures executor and its cluster's worker count (run_map sizes its chunks by it)."""
+
+    def __init__(self, executor: Executor, workers: int):
+        self._executor, self.workers = executor, workers
+
+    def submit(self, fn, *args, **kwargs):
+        return self._executor.submit(fn, *args, **kwargs)
+
+    def map(self, fn, *iterables):
+        return self._executor.map(fn, *iterables)
+
+
+def _apply_each(fn, jobs: list) -> list:
+    return [fn(job) for job in jobs]
+
+
+def run_map(pool: Executor | ClusterPool | None, fn, jobs: list, chunksize: int = 1):
     """fn over the jobs, results in job order (an iterator): in the pool, or here. chunksize: jobs a local pool
-    ships to a process at once (Dask's executor schedules each job alone and ignores it)."""
-    return map(fn, jobs) if pool is None else pool.map(fn, jobs, chunksize=chunksize)
+    ships to a process at once; a cluster's chunks are sized as above (at least chunksize)."""
+    if pool is None:
+        return map(fn, jobs)
+    if not isinstance(pool, ClusterPool):
+        return pool.map(fn, jobs, chunksize=chunksize)
+    jobs = list(jobs)
+    size = max(chunksize, min(CLUSTER_CHUNK, len(jobs) // (TASKS_PER_WORKER * max(1, pool.workers))))
+    if size <= 1:
+        return pool.map(fn, jobs)
+    chunks = [jobs[i:i + size] for i in range(0, len(jobs), size)]
+    return itertools.chain.from_iterable(pool.map(functools.partial(_apply_each, fn), chunks))
