@@ -93,6 +93,18 @@ def test_a_cluster_gets_its_jobs_in_chunks_and_gives_them_back_in_order(cluster)
     assert list(executor.run_map(pool, abs, jobs[:5])) == [abs(j) for j in jobs[:5]] and tasks[-1] == 5   # too few
 
 
+def test_a_cluster_gives_back_every_result_as_chunks_finish(cluster):
+    """run_as_finished (the sweep's: rows stored as they come) sends a cluster chunks too, and loses no job."""
+    address, client = cluster
+    pool = executor.ClusterPool(client.get_executor(), 2)
+    submitted = []
+    real_submit = pool.submit
+    pool.submit = lambda fn, *args: (submitted.append(args), real_submit(fn, *args))[1]
+    jobs = list(range(-40, 41))
+    assert sorted(executor.run_as_finished(pool, abs, jobs)) == sorted(abs(j) for j in jobs)
+    assert len(submitted) == -(-len(jobs) // executor.CLUSTER_CHUNK)
+
+
 def test_workers_running_other_code_are_refused_by_name(cluster):
     address, client = cluster
     victim = sorted(client.scheduler_info()["workers"])[0]

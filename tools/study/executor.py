@@ -20,7 +20,7 @@ import importlib.metadata
 import itertools
 import multiprocessing
 import os
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 
 from bridge.kernel import PACKAGES, sources_digest
 
@@ -157,9 +157,28 @@ def run_map(pool: Executor | ClusterPool | None, fn, jobs: list, chunksize: int 
         return map(fn, jobs)
     if not isinstance(pool, ClusterPool):
         return pool.map(fn, jobs, chunksize=chunksize)
-    jobs = list(jobs)
-    size = max(chunksize, min(CLUSTER_CHUNK, len(jobs) // (TASKS_PER_WORKER * max(1, pool.workers))))
-    if size <= 1:
+    chunks = _cluster_chunks(pool, list(jobs), chunksize)
+    if chunks is None:
         return pool.map(fn, jobs)
-    chunks = [jobs[i:i + size] for i in range(0, len(jobs), size)]
     return itertools.chain.from_iterable(pool.map(functools.partial(_apply_each, fn), chunks))
+
+
+def run_as_finished(pool: Executor | ClusterPool | None, fn, jobs: list):
+    """fn over the jobs, results as they finish (any order; a caller that stores them as they come keys them
+    by their job): in the pool, or here in job order. A cluster gets its jobs in chunks, as run_map's."""
+    if pool is None:
+        yield from map(fn, jobs)
+        return
+    chunks = _cluster_chunks(pool, list(jobs), 1) if isinstance(pool, ClusterPool) else None
+    if chunks is None:
+        for fut in as_completed([pool.submit(fn, job) for job in jobs]):
+            yield fut.result()
+        return
+    for fut in as_completed([pool.submit(_apply_each, fn, chunk) for chunk in chunks]):
+        yield from fut.result()
+
+
+def _cluster_chunks(pool: ClusterPool, jobs: list, chunksize: int) -> list[list] | None:
+    """The jobs in chunks for a cluster (sized as above), or None where one job a task is as good."""
+    size = max(chunksize, min(CLUSTER_CHUNK, len(jobs) // (TASKS_PER_WORKER * max(1, pool.workers))))
+    return None if size <= 1 else [jobs[i:i + size] for i in range(0, len(jobs), size)]

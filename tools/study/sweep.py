@@ -23,7 +23,6 @@ import argparse
 import json
 import math
 import sys
-from concurrent.futures import as_completed
 from dataclasses import fields
 from functools import lru_cache
 from pathlib import Path
@@ -33,7 +32,7 @@ from tqdm import tqdm
 
 from bridge.impairment import LinkImpairment, load_impairment
 from outer_loop.references import by_name, check_trajectories
-from tools.study.executor import add_executor_args, flight_pool, workers_of
+from tools.study.executor import add_executor_args, flight_pool, run_as_finished, workers_of
 from tools.study import kick_probe
 from tools.flights.metrics import position_error_rms, tracking_rms
 
@@ -234,9 +233,7 @@ def run_sweep(schemes, experiments, x: str, y: str | None, seeds: int, base: str
         with flight_pool(workers) as pool, store.open("a") as f:
             # appended as they finish (a run stopped half way resumes from them); every reader keys rows by
             # their job, so the file's order is the only thing a pool, a cluster or a restart changes
-            done_rows = map(_fly, jobs) if pool is None else (
-                fut.result() for fut in as_completed([pool.submit(_fly, j) for j in jobs]))
-            for row in tqdm(done_rows, total=len(jobs), desc="flights", file=sys.stderr):
+            for row in tqdm(run_as_finished(pool, _fly, jobs), total=len(jobs), desc="flights", file=sys.stderr):
                 rows.append(row)
                 f.write(json.dumps(row) + "\n")
                 f.flush()
