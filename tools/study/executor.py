@@ -157,7 +157,8 @@ def run_map(pool: Executor | ClusterPool | None, fn, jobs: list, chunksize: int 
         return map(fn, jobs)
     if not isinstance(pool, ClusterPool):
         return pool.map(fn, jobs, chunksize=chunksize)
-    chunks = _cluster_chunks(pool, list(jobs), chunksize)
+    jobs = list(jobs)
+    chunks = _cluster_chunks(pool, jobs, chunksize)
     if chunks is None:
         return pool.map(fn, jobs)
     return itertools.chain.from_iterable(pool.map(functools.partial(_apply_each, fn), chunks))
@@ -169,7 +170,8 @@ def run_as_finished(pool: Executor | ClusterPool | None, fn, jobs: list):
     if pool is None:
         yield from map(fn, jobs)
         return
-    chunks = _cluster_chunks(pool, list(jobs), 1) if isinstance(pool, ClusterPool) else None
+    jobs = list(jobs)
+    chunks = _cluster_chunks(pool, jobs, 1) if isinstance(pool, ClusterPool) else None
     if chunks is None:
         for fut in as_completed([pool.submit(fn, job) for job in jobs]):
             yield fut.result()
