@@ -74,6 +74,5 @@ numba.config.CACHE_DIR = _cache_dir()
 
 def kernel(fn=None, *, inline: str = "never"):
     """@kernel or @kernel(inline="always"): an allocation-free compiled function (see the module)."""
-    if fn is None:
-        return njit(inline=inline, **_OPTIONS)
-    return njit(inline=inline, **_OPTIONS)(fn)
+    decorate = njit(inline=inline, **_OPTIONS)
+    return decorate if fn is None else decorate(fn)

@@ -35,7 +35,8 @@ from bridge.frames import wrap_angle
 
 from bridge.config import Num
 from bridge.kernel import kernel
-from outer_loop.laws.attitude import (commanded_attitude, measured_attitude, w_inverse_transpose_times, w_times, w_times_derivative)
+from outer_loop.laws.attitude import (commanded_attitude, measured_attitude, w_inverse_transpose_times, w_times,
+                                      w_times_derivative)
 from outer_loop.laws.common import DIRECT, inputs_finite, sum_of_squares
 from outer_loop.laws.contract import AttitudeModel, AxisModel, Gain, GainDeclaration, LawSpec, Linearization
 
