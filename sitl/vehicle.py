@@ -53,6 +53,14 @@ def vehicle_step(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps
     wind_w: (3,) air velocity in W. Returns the plant mass flown [kg].
     """
     euler_angles(x, s.eta)
+    return step_from_attitude(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps, s)
+
+
+@kernel
+def step_from_attitude(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps, s):
+    """vehicle_step for a caller that has put x's Euler angles in s.eta[0:3] already (sitl.rigid_body.euler_angles):
+    the batch loop needs them before the step, for the autopilot's heading and the log, and three inverse
+    trigonometric calls a step are a twentieth of its flight."""
     for k in range(3):
         s.eta_meas[k] = s.eta[k] + imu_noise[k]
         s.omega[k] = x[10 + k] + imu_noise[3 + k]
@@ -82,12 +90,16 @@ def vehicle_step(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps
 
 
 @kernel
-def vehicle_step_on_floor(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps, s, ground_z, landed):
+def vehicle_step_on_floor(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps, s, ground_z, landed,
+                          attitude_known):
     """vehicle_step over a floor at ground_z (sitl.ground): returns whether the vehicle rests on it after the
     step. A vehicle that rested on it before and after keeps its x, y (static friction: resting skids do not
-    creep). The one form of it: the live Vehicle and the batch flight both call it."""
+    creep). attitude_known: s.eta[0:3] holds x's Euler angles already (step_from_attitude). The one form of it:
+    the live Vehicle and the batch flight both call it."""
     x0, y0 = x[0], x[1]
-    vehicle_step(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps, s)
+    if not attitude_known:
+        euler_angles(x, s.eta)
+    step_from_attitude(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps, s)
     now = ground_contact(x, ground_z)
     if landed and now:
         x[0], x[1] = x0, y0
@@ -130,7 +142,7 @@ class Vehicle:
         if self.ground_z is None:
             vehicle_step(*inputs)
         else:
-            self.landed = bool(vehicle_step_on_floor(*inputs, float(self.ground_z), bool(self.landed)))
+            self.landed = bool(vehicle_step_on_floor(*inputs, float(self.ground_z), bool(self.landed), False))
         self.t += self.dt
 
     def euler(self) -> np.ndarray:

@@ -121,7 +121,7 @@ def _fly(law_id, law_gains, law_mem, command_kind,
          wind, imu_noise, mocap_latency, mocap_dropped, mocap_noise, cmd_delay, cmd_lost,
          stale_pose_s, lost_pose_s, pose_line, pose_capture, pose_values, cmd_line, cmd_kind, cmd_fields,
          s, w, log, counters):
-    (eta, est, r12, cmd, targets, meas, zero3, values, cycle_out, yaw_target, fields, asked,
+    (est, r12, cmd, targets, meas, zero3, values, cycle_out, yaw_target, fields, asked,
      gs, target, decoded, vs, wrench, capture, pose_seq) = w
     direct_active = False
     last_arrival = np.nan   # the last setpoint's arrival (NaN: none yet)
@@ -137,7 +137,10 @@ def _fly(law_id, law_gains, law_mem, command_kind,
     for i in range(n_steps):
         t = i * dt
         tp = t - preflight_s   # plan time: the plan starts once the vehicle is armed (live: prepare())
-        psi = yaw_of_quat(x[6], x[7], x[8], x[9])   # the true heading, for the autopilot's take-off gate
+        # The true attitude at t, once: the autopilot's heading, the log's angles, the IMU's truth (the vehicle's
+        # step reads it from s.eta: step_from_attitude).
+        euler_angles(x, s.eta)
+        psi = s.eta[2]
 
         # Motion capture (sitl's own kernel, sitl.mocap_emulator), then deliver what has arrived by now (in
         # arrival order): the position and the yaw of the pose's quaternion, as the live outer loop reads them.
@@ -235,9 +238,8 @@ def _fly(law_id, law_gains, law_mem, command_kind,
         if row_index >= 0:  # the state at t, before this step moves it
             row = log[row_index]
             row[0] = trajectory_time(plan, tp) if started else -plan.times[0]
-            euler_angles(x, eta)
-            row[1], row[2], row[3], row[4] = x[0], x[1], x[2], eta[2]
-            row[9], row[10] = eta[0], eta[1]
+            row[1], row[2], row[3], row[4] = x[0], x[1], x[2], s.eta[2]
+            row[9], row[10] = s.eta[0], s.eta[1]
             for k in range(4):
                 row[5 + k] = r12[k]
                 row[11 + k] = cmd[k]
@@ -250,7 +252,7 @@ def _fly(law_id, law_gains, law_mem, command_kind,
         # from the simulation's (event_clock = "simulation").
         t_events = (trajectory_time(plan, tp) if started else -plan.times[0]) if events_on_trajectory else t
         landed = vehicle_step_on_floor(plant, ep, dp, x, t_events, targets, vehicle_kind, imu_noise[i], wind[i], dt,
-                                       substeps, s, ground_z, landed)
+                                       substeps, s, ground_z, landed, True)
         if landed and SETTLE <= cycle_out[PHASE] <= HOLD:
             counters[8] += 1
 
@@ -269,7 +271,6 @@ def _fly(law_id, law_gains, law_mem, command_kind,
 class LoopScratch(NamedTuple):
     """The loop's work arrays (its kernels allocate nothing: bridge.kernel), in the order _fly unpacks them."""
 
-    eta: np.ndarray         # (3,) true Euler angles (logged)
     est: np.ndarray         # (STATE_SIZE,) the estimate the cycle flies on
     r12: np.ndarray         # (12,) the reference
     cmd: np.ndarray         # (4,) the law's output
@@ -294,7 +295,7 @@ class LoopScratch(NamedTuple):
 
 
 def new_loop_scratch(pose_capacity: int) -> LoopScratch:
-    return LoopScratch(np.zeros(3), np.zeros(STATE_SIZE), np.zeros(12), np.zeros(4), np.zeros(4), np.zeros(4),
+    return LoopScratch(np.zeros(STATE_SIZE), np.zeros(12), np.zeros(4), np.zeros(4), np.zeros(4),
                        np.zeros(3), np.zeros(4), np.zeros(CYCLE_OUT_SIZE, dtype=np.int64), np.zeros(1),
                        np.zeros(WIRE_SIZE), np.zeros(3), np.zeros(GS_SIZE), np.zeros(TARGET_SIZE),
                        np.zeros(TARGET_SIZE), new_vertical_state(), np.zeros(4), np.zeros(2, dtype=np.int64),
