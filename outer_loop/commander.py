@@ -1,8 +1,10 @@
-"""The outer loop's MAVLink side: what a real ArduCopter in GUIDED_NOGPS needs from a companion computer.
+"""The outer loop's MAVLink side: what a real autopilot flying attitude targets needs from a companion computer.
 
-Its own heartbeat (1 Hz, as an onboard controller); waiting for the vehicle's;
-asking for the streams it uses (nothing is streamed unasked); reading the
-parameters that set the command scale; modes by ArduCopter's table; arming
+Its own heartbeat (1 Hz, as an onboard controller); waiting for the vehicle's,
+whose autopilot type names the dialect its modes are spoken in
+(bridge.autopilot_dialect: ArduCopter's GUIDED_NOGPS, PX4's OFFBOARD; any
+other is refused); asking for the streams it uses (nothing is streamed
+unasked); reading the parameters that set the command scale; modes; arming
 with retries (a real autopilot refuses until its checks pass); setpoints;
 landing. The vehicle counts as lost when no HEARTBEAT came for 3 s or when
 the TCP link closed. Silence shorter than that (nothing at all for more than
@@ -18,13 +20,13 @@ from collections import Counter, deque
 import numpy as np
 
 from bridge import frames, imu, mavlink_signing
+from bridge.autopilot_dialect import AutopilotDialect, dialect_of
 from bridge.clock import SYSTEM
 from bridge.identities import SYSTEM_IDS
 from bridge.mavlink_v2 import mavutil
 from bridge.plan_epoch import PLAN_BINDING, binding_value
 
 M = mavutil.mavlink
-GUIDED_NOGPS, LAND = 20, 9
 MY_COMPONENT = M.MAV_COMP_ID_ONBOARD_COMPUTER
 HEARTBEAT_LOST_S = 3.0
 COMMAND_RESEND_S = 0.5   # a COMMAND_LONG without an ACK this long is sent again
@@ -65,6 +67,8 @@ class Commander:
         self.last_rx = 0.0
         self.last_heartbeat = 0.0
         self.custom_mode = -1
+        self.autopilot = -1           # the vehicle's HEARTBEAT.autopilot (MAV_AUTOPILOT)
+        self.dialect: AutopilotDialect | None = None   # its dialect, from wait_vehicle on
         self.armed = False
         self.landed: bool | None = None
         self.attitude = None          # (t_rx_monotonic, ATTITUDE message)
@@ -92,13 +96,16 @@ class Commander:
         self.idle = lambda: None      # called while waiting for answers (the loop drains its poses there)
 
     # -- link ------------------------------------------------------------------------------
-    def wait_vehicle(self, timeout_s: float) -> None:
+    def wait_vehicle(self, timeout_s: float) -> AutopilotDialect:
+        """The vehicle's first HEARTBEAT, and the dialect its autopilot type names (UnknownAutopilot for one
+        this outer loop has none for: bridge.autopilot_dialect)."""
         t_end = self.clock.monotonic() + timeout_s
         while self.clock.monotonic() < t_end:
             self.send_heartbeat_if_due()
             self.poll()
             if self.last_heartbeat:
-                return
+                self.dialect = dialect_of(self.autopilot)
+                return self.dialect
             self.clock.sleep(0.05)
         raise VehicleLost(f"no HEARTBEAT from a vehicle on {self.url} within {timeout_s:g} s")
 
@@ -157,6 +164,7 @@ class Commander:
                 self.target = msg.get_srcSystem()
                 self.last_heartbeat = now
                 self.custom_mode = msg.custom_mode
+                self.autopilot = msg.autopilot
                 self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
             elif kind == "ATTITUDE":
                 self.attitude = (now, msg)
@@ -246,9 +254,10 @@ class Commander:
         return -1
 
     def set_mode(self, custom_mode: int) -> None:
-        result = self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
+        """Ask for a mode (a heartbeat custom_mode, in the vehicle's dialect), waiting for the ACK."""
+        result = self.command(M.MAV_CMD_DO_SET_MODE, *self.dialect.set_mode_params(custom_mode))
         if result != M.MAV_RESULT_ACCEPTED:
-            raise Refused(f"mode {custom_mode} refused (MAV_RESULT {result})")
+            raise Refused(f"mode {self.dialect.mode_name(custom_mode)} refused (MAV_RESULT {result})")
         self.custom_mode = custom_mode
 
     def arm(self, timeout_s: float) -> int:
@@ -280,9 +289,10 @@ class Commander:
         self.conn.mav.named_value_int_send(0, PLAN_BINDING.encode(), binding_value(plan_id))
 
     def land(self) -> None:
+        """Ask for the dialect's landing mode, without waiting (the caller repeats it until the heartbeat says so)."""
         self._may_command("LAND")
         self.conn.mav.command_long_send(self.target, 1, M.MAV_CMD_DO_SET_MODE, 0,
-                                        M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LAND, 0, 0, 0, 0, 0)
+                                        *self.dialect.set_mode_params(self.dialect.land_mode), 0, 0, 0, 0)
 
     def attitude_w(self):
         """(phi, theta, psi, dphi, dtheta, dpsi) in W from the newest ATTITUDE, or None."""

@@ -22,7 +22,7 @@ of facts and priorities is the reference. In short:
   (outer_loop.target_watch: another commander): LAND, exit 9;
 - down on the floor after the take-off, the reference above it: LAND, exit 10;
 - the vehicle disarmed by someone else: stop commanding, exit 6;
-- the vehicle taken out of GUIDED_NOGPS for anything but LAND (the safety
+- the vehicle taken out of its flown mode (GUIDED_NOGPS) for anything but LAND (the safety
   pilot's switch): stop commanding, exit 5;
 - the vehicle's heartbeat gone for 3 s or its TCP link closed: stop
   commanding (the vehicle's GUID_TIMEOUT levels it), exit 3;
@@ -54,6 +54,7 @@ from pathlib import Path
 import numpy as np
 
 from bridge import cli, mavlink_signing, plan_epoch
+from bridge.autopilot_dialect import ARDUPILOT, UnknownAutopilot
 from bridge.actuator_target import DirectScale
 from bridge.attitude_target import AttitudeTarget, ClimbScale
 from bridge.command_encoding import CommandScale, NormalizedEncoder
@@ -65,7 +66,7 @@ from bridge.clock import SYSTEM
 from bridge.realtime import (LOOP_JITTER_STREAM, DeadlineClock, add_cpu_latency_arg, aligned_start_ns,
                              on_stop_signals, percentiles, request_realtime)
 from bridge.zenoh_session import add_zenoh_args, client_flags_from_args, declare_ring_subscriber, open_session
-from outer_loop.commander import GUIDED_NOGPS, LAND as LAND_MODE, Commander, Refused, VehicleLost
+from outer_loop.commander import Commander, Refused, VehicleLost
 from outer_loop.cycle import (DISARMED, DONE, EXIT_DISARMED, EXIT_FAILED_AFTER_ARMING, EXIT_FLOWN,
                               EXIT_MODE_TAKEN, EXIT_NO_POSES, EXIT_REFUSED, EXIT_VEHICLE_LOST, FOREIGN_COMMAND,
                               LAND_NOW, LAW, LEVEL, LOST_POSE_S, MODE_CHANGED, NO_ALARM, NONE, PARAM_CHANGED,
@@ -291,7 +292,13 @@ class OuterLoop:
     # -- before take-off: everything that can fail fails here, before arming ---------------------
     def prepare(self) -> None:
         c = self.commander
-        c.wait_vehicle(30.0)
+        try:
+            dialect = c.wait_vehicle(30.0)
+        except UnknownAutopilot as e:
+            raise FlightRefused(str(e)) from None
+        if dialect is not ARDUPILOT:   # every profile in bridge/vehicles speaks ArduCopter's modes
+            raise FlightRefused(f"the vehicle is a {dialect.name} autopilot: no vehicle profile of this project "
+                                "flies one yet (bridge/vehicles); refusing to guess its modes and responses")
         if self.profile is None:
             self._configure(self._detect_profile())
         direct = self.law.command_kind != NORMALIZED
@@ -333,7 +340,7 @@ class OuterLoop:
             print(f"outer-loop: SHADOW run, nothing is sent; {self.law.name.upper()}:{self.law.gain_set} on "
                   f"{self.trajectory.name}; start ({where})", flush=True)
             return
-        c.set_mode(GUIDED_NOGPS)
+        c.set_mode(dialect.flown_mode)
         attempts = c.arm(self.args.arm_timeout_s)
         self.armed_by_us = True
         # From here on a change of any parameter the encoding was built on is a failsafe.
@@ -534,6 +541,7 @@ class OuterLoop:
         last_ns = clock.start_ns
         landing_cause, landing_since = -1, 0.0
         seen_guided = False
+        flown_mode, land_mode = c.dialect.flown_mode, c.dialect.land_mode   # the vehicle's (bridge.autopilot_dialect)
         next_land_command = 0.0
         next_status = 0.0
         est = np.zeros(8)
@@ -558,8 +566,8 @@ class OuterLoop:
                 c.check_link()
                 # The mode we set is confirmed by a heartbeat first, so the one still showing the old mode does
                 # not count as someone else's switch; LAND is ours (or the vehicle's own failsafe's).
-                seen_guided |= c.custom_mode == GUIDED_NOGPS
-                taken_over = seen_guided and c.custom_mode not in (GUIDED_NOGPS, LAND_MODE)
+                seen_guided |= c.custom_mode == flown_mode
+                taken_over = seen_guided and c.custom_mode not in (flown_mode, land_mode)
                 self._feed_poses()
                 now = timebase.time()
                 est, age = self.estimator.output(now)
@@ -600,7 +608,7 @@ class OuterLoop:
                                       f"heard on this link: {heard}; landing")
                     if mono - landing_since > LAND_WAIT_S:
                         raise VehicleLost(f"still armed {LAND_WAIT_S:g} s after LAND")
-                    if mono >= next_land_command and c.custom_mode != LAND_MODE:
+                    if mono >= next_land_command and c.custom_mode != land_mode:
                         c.land()   # repeated each second until the heartbeat says LAND: a command can be lost
                         next_land_command = mono + 1.0
                 elif failsafe != NONE and action in (LEVEL, LAW, STOP) and (action != STOP or landing_cause < 0):
@@ -632,7 +640,8 @@ class OuterLoop:
                 if action in (STOP, DONE):
                     code = exit_code(action, failsafe)
                     if failsafe == MODE_CHANGED:
-                        raise ModeTakenOver(f"the vehicle left GUIDED_NOGPS (now mode {c.custom_mode})")
+                        raise ModeTakenOver(f"the vehicle left {c.dialect.mode_name(flown_mode)} (now "
+                                            f"{c.dialect.mode_name(c.custom_mode)})")
                     if failsafe == DISARMED:
                         raise Disarmed("the vehicle was disarmed by someone else while flying")
                     break
@@ -658,7 +667,7 @@ class OuterLoop:
         autopilot flying a target we did not send. Reports are judged only while we fly it in our mode."""
         c = self.commander
         reports = c.reported_targets_w()
-        if landing_cause < 0 and c.custom_mode == GUIDED_NOGPS:
+        if landing_cause < 0 and c.custom_mode == c.dialect.flown_mode:
             for report in reports:
                 self.target_watch.reported(*report)
             self.target_watch.confirm(c.last_heartbeat, True)

@@ -25,12 +25,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from bridge.attitude_target import DecodedTarget
+from bridge.autopilot_dialect import (ARDUCOPTER_GUIDED, ARDUCOPTER_GUIDED_NOGPS, ARDUCOPTER_LAND, ARDUCOPTER_STABILIZE,
+                                      ARDUPILOT)
 from sitl.guided_target import GuidedTranslator, setpoint_timed_out
 from sitl.params import FORCE_ARM_MAGIC, ParamStore
 from sitl.vehicle import DIRECT, TARGETS
 
-STABILIZE, GUIDED, LAND, GUIDED_NOGPS = 0, 4, 9, 20
-MODE_NAMES = {STABILIZE: "STABILIZE", GUIDED: "GUIDED", LAND: "LAND", GUIDED_NOGPS: "GUIDED_NOGPS"}
+# ArduCopter's modes, the ones sitl answers to (bridge.autopilot_dialect holds their numbers and names)
+STABILIZE, GUIDED, LAND, GUIDED_NOGPS = ARDUCOPTER_STABILIZE, ARDUCOPTER_GUIDED, ARDUCOPTER_LAND, ARDUCOPTER_GUIDED_NOGPS
+MODE_NAMES = ARDUPILOT.mode_names
 GUIDED_MODES = (GUIDED, GUIDED_NOGPS)
 ARMABLE_MODES = (STABILIZE, GUIDED, GUIDED_NOGPS)
 LAND_DISARM_DELAY_S = 1.0  # ArduCopter's landing detector needs ~1 s on the ground

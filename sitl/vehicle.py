@@ -59,8 +59,8 @@ def vehicle_step(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps
 @kernel
 def step_from_attitude(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, substeps, s):
     """vehicle_step for a caller that has put x's Euler angles in s.eta[0:3] already (sitl.rigid_body.euler_angles):
-    the batch loop needs them before the step, for the autopilot's heading and the log, and three inverse
-    trigonometric calls a step are a twentieth of its flight."""
+    the batch loop needs them before the step, for the autopilot's heading and the log (converting once took
+    3 % off a batch flight)."""
     for k in range(3):
         s.eta_meas[k] = s.eta[k] + imu_noise[k]
         s.omega[k] = x[10 + k] + imu_noise[3 + k]
