@@ -16,13 +16,15 @@ must already be streaming before the switch into the flown mode.
   and a sub mode in bits 24-31; DO_SET_MODE takes them apart (param2 main,
   param3 sub). Attitude targets are flown in OFFBOARD (main 6), which PX4
   enters only while offboard setpoints arrive (at least 2 Hz, within
-  COM_OF_LOSS_T); it lands in AUTO.LAND (main 4, sub 6).
+  COM_OF_LOSS_T); it lands in AUTO.LAND (main 4, sub 6). Its PARAM_VALUEs
+  carry an integer parameter's bytes in the float field.
 
 A heartbeat from any other autopilot type is refused (UnknownAutopilot): the
 outer loop flies only what it knows the rules of.
 """
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass, field
 
 from bridge.mavlink_v2 import mavutil
@@ -36,6 +38,11 @@ ARDUCOPTER_STABILIZE, ARDUCOPTER_GUIDED, ARDUCOPTER_LAND, ARDUCOPTER_GUIDED_NOGP
 PX4_MAIN_MANUAL, PX4_MAIN_ALTCTL, PX4_MAIN_POSCTL, PX4_MAIN_AUTO, PX4_MAIN_ACRO, PX4_MAIN_OFFBOARD, \
     PX4_MAIN_STABILIZED = range(1, 8)
 PX4_AUTO_READY, PX4_AUTO_TAKEOFF, PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_RTL, PX4_AUTO_LAND = range(1, 7)
+
+
+# MAV_PARAM_TYPE of the integer types, and how their bytes read
+_BYTEWISE_FORMATS = {M.MAV_PARAM_TYPE_UINT8: "<B", M.MAV_PARAM_TYPE_INT8: "<b", M.MAV_PARAM_TYPE_UINT16: "<H",
+                     M.MAV_PARAM_TYPE_INT16: "<h", M.MAV_PARAM_TYPE_UINT32: "<I", M.MAV_PARAM_TYPE_INT32: "<i"}
 
 
 class UnknownAutopilot(ValueError):
@@ -59,7 +66,20 @@ class AutopilotDialect:
     flown_mode: int                   # the heartbeat's custom_mode while attitude targets are flown
     land_mode: int                    # ... while the vehicle lands itself
     setpoints_before_switch: bool     # the flown mode is entered only while setpoints stream (PX4's OFFBOARD)
+    # PARAM_VALUE carries an integer parameter's bits in its float (PX4: MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_
+    # BYTEWISE), not its value cast to float (ArduPilot)
+    params_bytewise: bool
     mode_names: dict[int, str] = field(default_factory=dict)
+
+    def param_value(self, value: float, param_type: int) -> float:
+        """A PARAM_VALUE's value as the number the parameter holds."""
+        if not self.params_bytewise or param_type not in _BYTEWISE_FORMATS:
+            return value
+        # the float's four bytes, little-endian as MAVLink sends them, read as the integer type they hold
+        # (a NaN's payload survives float32 -> float -> float32 on these machines; no integer PX4 sets is one)
+        raw = struct.pack("<f", value)
+        fmt = _BYTEWISE_FORMATS[param_type]
+        return float(struct.unpack_from(fmt, raw)[0])
 
     def set_mode_params(self, custom_mode: int) -> tuple[float, float, float]:
         """MAV_CMD_DO_SET_MODE's param1..param3 asking for custom_mode."""
@@ -75,13 +95,13 @@ class AutopilotDialect:
 
 
 ARDUPILOT = AutopilotDialect(
-    "ArduCopter", M.MAV_AUTOPILOT_ARDUPILOTMEGA, ARDUCOPTER_GUIDED_NOGPS, ARDUCOPTER_LAND, False,
+    "ArduCopter", M.MAV_AUTOPILOT_ARDUPILOTMEGA, ARDUCOPTER_GUIDED_NOGPS, ARDUCOPTER_LAND, False, False,
     {ARDUCOPTER_STABILIZE: "STABILIZE", ARDUCOPTER_GUIDED: "GUIDED", ARDUCOPTER_LAND: "LAND",
      ARDUCOPTER_GUIDED_NOGPS: "GUIDED_NOGPS"})
 
 PX4 = AutopilotDialect(
     "PX4", M.MAV_AUTOPILOT_PX4, px4_custom_mode(PX4_MAIN_OFFBOARD), px4_custom_mode(PX4_MAIN_AUTO, PX4_AUTO_LAND),
-    True,
+    True, True,
     {px4_custom_mode(PX4_MAIN_MANUAL): "MANUAL", px4_custom_mode(PX4_MAIN_ALTCTL): "ALTCTL",
      px4_custom_mode(PX4_MAIN_POSCTL): "POSCTL", px4_custom_mode(PX4_MAIN_ACRO): "ACRO",
      px4_custom_mode(PX4_MAIN_OFFBOARD): "OFFBOARD", px4_custom_mode(PX4_MAIN_STABILIZED): "STABILIZED",

@@ -176,10 +176,12 @@ class Commander:
             elif kind == "EXTENDED_SYS_STATE":
                 self.landed = msg.landed_state == M.MAV_LANDED_STATE_ON_GROUND
             elif kind == "PARAM_VALUE" and (msg.param_id in self._wanted or msg.param_id in self.watched):
-                self.params[msg.param_id] = msg.param_value
+                value = msg.param_value if self.dialect is None else self.dialect.param_value(msg.param_value,
+                                                                                              msg.param_type)
+                self.params[msg.param_id] = value
                 was = self.watched.get(msg.param_id)
-                if was is not None and not _same(msg.param_value, was):
-                    self.changed_params[msg.param_id] = msg.param_value
+                if was is not None and not _same(value, was):
+                    self.changed_params[msg.param_id] = value
             elif kind == "STATUSTEXT":
                 self.texts.append(msg.text)
             got.append(msg)
