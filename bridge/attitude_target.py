@@ -104,6 +104,20 @@ def to_wire_float32(fields):
 
 
 @kernel
+def read_wire_attitude(fields, out, at):
+    """The wire's quaternion (FRD in NED) as Euler angles in W -> out[at:at + 3]; False (nothing written) when
+    it is further from unit norm than QUATERNION_NORM_TOLERANCE. Both autopilots' readings take it so."""
+    w, x, y, z = fields[WIRE_Q], fields[WIRE_Q + 1], fields[WIRE_Q + 2], fields[WIRE_Q + 3]
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+        return False
+    e = frames.euler_world_of_quat_ned(w / norm, x / norm, y / norm, z / norm)
+    for k in range(3):
+        out[at + k] = e[k]
+    return True
+
+
+@kernel
 def decode_fields(type_mask, fields, up_m_s, down_m_s, thrust_is_thrust, target):
     """ArduCopter's reading of the wire fields into target (TARGET_*); returns ACCEPTED or why not."""
     if type_mask & THROTTLE_IGNORE:
@@ -116,13 +130,8 @@ def decode_fields(type_mask, fields, up_m_s, down_m_s, thrust_is_thrust, target)
         return REJECT_PARTIAL_RATES
     flags = 0
     if not type_mask & ATTITUDE_IGNORE:
-        w, x, y, z = fields[0], fields[1], fields[2], fields[3]
-        norm = math.sqrt(w * w + x * x + y * y + z * z)
-        if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+        if not read_wire_attitude(fields, target, TARGET_EULER):
             return REJECT_QUATERNION_NORM
-        e = frames.euler_world_of_quat_ned(w / norm, x / norm, y / norm, z / norm)
-        for k in range(3):
-            target[TARGET_EULER + k] = e[k]
         flags |= TARGET_HAS_ATTITUDE
     if rate_bits == 0:
         r = frames.frd_of_flu(fields[WIRE_RATES], fields[WIRE_RATES + 1], fields[WIRE_RATES + 2])  # its own inverse

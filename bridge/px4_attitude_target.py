@@ -29,8 +29,8 @@ import math
 
 from bridge import frames
 from bridge.attitude_target import (ATTITUDE_IGNORE, BODY_PITCH_RATE_IGNORE, BODY_ROLL_RATE_IGNORE,
-                                    BODY_YAW_RATE_IGNORE, QUATERNION_NORM_TOLERANCE, THROTTLE_IGNORE,
-                                    THRUST_BODY_SET, WIRE_Q, WIRE_RATES, WIRE_SIZE, WIRE_THRUST)
+                                    BODY_YAW_RATE_IGNORE, THROTTLE_IGNORE, THRUST_BODY_SET, WIRE_Q, WIRE_RATES,
+                                    WIRE_SIZE, WIRE_THRUST, read_wire_attitude)
 from bridge.kernel import kernel
 
 # What this encoder sends: attitude and thrust, the yaw rate as feed-forward, no rate setpoint of its own
@@ -76,13 +76,8 @@ def decode_px4(type_mask, fields, target):
     for k in range(WIRE_SIZE):
         if not math.isfinite(fields[k]):
             return PX4_NON_FINITE
-    w, x, y, z = fields[0], fields[1], fields[2], fields[3]
-    norm = math.sqrt(w * w + x * x + y * y + z * z)
-    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+    if not read_wire_attitude(fields, target, PX4_EULER):
         return PX4_QUATERNION_NORM
-    e = frames.euler_world_of_quat_ned(w / norm, x / norm, y / norm, z / norm)
-    for k in range(3):
-        target[PX4_EULER + k] = e[k]
     target[PX4_YAW_RATE] = math.nan if type_mask & BODY_YAW_RATE_IGNORE else -fields[WIRE_RATES + 2]
     target[PX4_THRUST] = min(1.0, max(0.0, fields[WIRE_THRUST]))
     return PX4_ATTITUDE

@@ -132,3 +132,25 @@ def set_mode(m, name: str) -> None:
     mode_id = m.mode_mapping()[name]
     ack = command(m, mavutil.mavlink.MAV_CMD_DO_SET_MODE, mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode_id)
     assert ack is not None and ack.result == 0, ack
+
+
+@contextmanager
+def vehicle_heartbeating_to_commander(autopilot: int):
+    """A Commander listening on a free loopback UDP port and a vehicle's socket that has sent it one HEARTBEAT of
+    this MAV_AUTOPILOT type (system 1, component 1), as ArduPilot SITL's udpclient port speaks first; yields
+    (commander, vehicle socket, the vehicle's MAVLink encoder). The caller waits for the vehicle."""
+    from outer_loop.commander import Commander
+
+    port = free_port()
+    c = Commander(f"udpin:127.0.0.1:{port}")
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    vehicle.settimeout(2.0)
+    mav = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    try:
+        vehicle.sendto(mav.heartbeat_encode(mavutil.mavlink.MAV_TYPE_QUADROTOR, autopilot, 0, 4, 3).pack(mav),
+                       ("127.0.0.1", port))
+        yield c, vehicle, mav
+    finally:
+        vehicle.close()
+        c.close()

@@ -1,7 +1,6 @@
 """The autopilot dialects (bridge.autopilot_dialect): which family a heartbeat names, how each carries a mode."""
 from __future__ import annotations
 
-import socket
 import time
 
 import pytest
@@ -9,8 +8,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from bridge.autopilot_dialect import (ARDUPILOT, PX4, PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_MAIN_AUTO,
                                       PX4_MAIN_OFFBOARD, UnknownAutopilot, dialect_of, px4_custom_mode, px4_main_sub)
-from outer_loop.commander import Commander
-from tests.sitl_harness import free_port
+from tests.sitl_harness import vehicle_heartbeating_to_commander
 
 
 def test_px4_custom_mode_packs_main_and_sub_mode_as_its_heartbeat_does():
@@ -44,14 +42,8 @@ def test_a_heartbeat_names_its_dialect_and_any_other_autopilot_is_refused():
 def _commands_sent(autopilot: int, act) -> list:
     """A vehicle of this autopilot type heartbeats to a Commander over UDP; `act(commander)` runs; the
     COMMAND_LONGs the vehicle received are returned."""
-    port = free_port()
-    c = Commander(f"udpin:127.0.0.1:{port}")
-    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    vehicle.bind(("127.0.0.1", 0))
-    vehicle.settimeout(0.05)
-    mav = M.MAVLink(None, srcSystem=1, srcComponent=1)
-    try:
-        vehicle.sendto(mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, autopilot, 0, 0, 3).pack(mav), ("127.0.0.1", port))
+    with vehicle_heartbeating_to_commander(autopilot) as (c, vehicle, _):
+        vehicle.settimeout(0.05)
         dialect = c.wait_vehicle(2.0)
         assert dialect is dialect_of(autopilot) and c.dialect is dialect
         act(c)
@@ -63,9 +55,6 @@ def _commands_sent(autopilot: int, act) -> list:
             except TimeoutError:
                 pass
         return [m for m in got if m.get_type() == "COMMAND_LONG"]
-    finally:
-        vehicle.close()
-        c.close()
 
 
 @pytest.mark.parametrize("autopilot, dialect", [(M.MAV_AUTOPILOT_PX4, PX4),

@@ -201,24 +201,14 @@ def test_the_commander_records_a_change_of_any_watched_parameter_and_only_those(
 def test_over_udp_the_commander_replies_to_the_vehicle_it_heard_and_heartbeats_as_outer_loop():
     """udpin: the vehicle (ArduPilot SITL's udpclient serial port) speaks first; every reply must go back to
     the address it spoke from, under outer-loop's own system id (bridge.identities)."""
-    import socket
     import time
 
     from pymavlink.dialects.v20 import ardupilotmega as M
 
     from bridge.identities import SYSTEM_IDS
-    from outer_loop.commander import Commander
-    from tests.sitl_harness import free_port
+    from tests.sitl_harness import vehicle_heartbeating_to_commander
 
-    port = free_port()
-    c = Commander(f"udpin:127.0.0.1:{port}")
-    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    vehicle.bind(("127.0.0.1", 0))
-    vehicle.settimeout(2.0)
-    mav = M.MAVLink(None, srcSystem=1, srcComponent=1)
-    try:
-        vehicle.sendto(mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 4, 3).pack(mav),
-                       ("127.0.0.1", port))
+    with vehicle_heartbeating_to_commander(M.MAV_AUTOPILOT_ARDUPILOTMEGA) as (c, vehicle, _):
         c.wait_vehicle(2.0)
         c.conn.mav.param_request_read_send(1, 1, b"WPNAV_SPEED_UP", -1)
         parser = M.MAVLink(None)
@@ -228,9 +218,6 @@ def test_over_udp_the_commander_replies_to_the_vehicle_it_heard_and_heartbeats_a
             got += parser.parse_buffer(vehicle.recv(4096)) or []
         assert any(m.get_type() == "PARAM_REQUEST_READ" for m in got)
         assert {m.get_srcSystem() for m in got} == {SYSTEM_IDS["outer-loop"]}
-    finally:
-        vehicle.close()
-        c.conn.close()
 
 
 @pytest.mark.parametrize("now_ns, anchor_ns", [(10_000_000, 3_000_000), (10_000_000, 10_000_000),
