@@ -5,8 +5,8 @@ its own, numbered its own way, and each reads the message its own way. One
 record a family (AutopilotDialect) says what the outer loop's MAVLink side
 needs to know of it: the heartbeat's autopilot type that names it, the custom
 mode the attitude targets are flown in and the one that lands, how
-MAV_CMD_DO_SET_MODE carries a mode, the modes' names, and whether setpoints
-must already be streaming before the switch into the flown mode.
+MAV_CMD_DO_SET_MODE carries a mode, the modes' names, and how its
+parameters travel.
 
 - ArduCopter (docs/ARCHITECTURE.md): GUIDED_NOGPS (custom mode 20) and LAND
   (9), DO_SET_MODE param2 = the custom mode number; setpoints are taken once
@@ -65,7 +65,6 @@ class AutopilotDialect:
     autopilot: int                    # HEARTBEAT.autopilot (MAV_AUTOPILOT) that names the family
     flown_mode: int                   # the heartbeat's custom_mode while attitude targets are flown
     land_mode: int                    # ... while the vehicle lands itself
-    setpoints_before_switch: bool     # the flown mode is entered only while setpoints stream (PX4's OFFBOARD)
     # PARAM_VALUE carries an integer parameter's bits in its float (PX4: MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_
     # BYTEWISE), not its value cast to float (ArduPilot)
     params_bytewise: bool
@@ -95,13 +94,13 @@ class AutopilotDialect:
 
 
 ARDUPILOT = AutopilotDialect(
-    "ArduCopter", M.MAV_AUTOPILOT_ARDUPILOTMEGA, ARDUCOPTER_GUIDED_NOGPS, ARDUCOPTER_LAND, False, False,
+    "ArduCopter", M.MAV_AUTOPILOT_ARDUPILOTMEGA, ARDUCOPTER_GUIDED_NOGPS, ARDUCOPTER_LAND, False,
     {ARDUCOPTER_STABILIZE: "STABILIZE", ARDUCOPTER_GUIDED: "GUIDED", ARDUCOPTER_LAND: "LAND",
      ARDUCOPTER_GUIDED_NOGPS: "GUIDED_NOGPS"})
 
 PX4 = AutopilotDialect(
     "PX4", M.MAV_AUTOPILOT_PX4, px4_custom_mode(PX4_MAIN_OFFBOARD), px4_custom_mode(PX4_MAIN_AUTO, PX4_AUTO_LAND),
-    True, True,
+    True,
     {px4_custom_mode(PX4_MAIN_MANUAL): "MANUAL", px4_custom_mode(PX4_MAIN_ALTCTL): "ALTCTL",
      px4_custom_mode(PX4_MAIN_POSCTL): "POSCTL", px4_custom_mode(PX4_MAIN_ACRO): "ACRO",
      px4_custom_mode(PX4_MAIN_OFFBOARD): "OFFBOARD", px4_custom_mode(PX4_MAIN_STABILIZED): "STABILIZED",

@@ -40,8 +40,8 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from bridge.frames import wrap_angle
 
+from bridge.frames import wrap_angle
 from bridge.kernel import kernel
 from outer_loop import cycle
 from outer_loop.references import Reference, reference_at

@@ -54,9 +54,9 @@ from pathlib import Path
 import numpy as np
 
 from bridge import cli, mavlink_signing, plan_epoch
-from bridge.autopilot_dialect import ARDUPILOT, UnknownAutopilot
 from bridge.actuator_target import DirectScale
 from bridge.attitude_target import AttitudeTarget, ClimbScale
+from bridge.autopilot_dialect import ARDUPILOT, UnknownAutopilot
 from bridge.command_encoding import CommandScale, NormalizedEncoder
 from bridge.identities import SYSTEM_IDS
 from bridge.keys import VehicleKeys, default_vehicle_id

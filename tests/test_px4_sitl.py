@@ -7,6 +7,7 @@ then arming; a climb to 1 m through the PX4 encoding's own climb loop (bridge.px
 PX4's LOCAL_POSITION_NED; then it lands, or the stream stops and PX4's offboard-loss failsafe takes over."""
 from __future__ import annotations
 
+import math
 import struct
 import time
 
@@ -58,7 +59,7 @@ class Offboard:
         if not self.streaming or now < self._next:
             return
         self._next = now + SETPOINT_PERIOD_S
-        vz = self.vz if self.vz == self.vz else 0.0
+        vz = 0.0 if math.isnan(self.vz) else self.vz   # none heard yet
         thrust = px4_thrust(self.climb, vz, 0.0, 0.0, self.hover, TAU_CLIMB_S, GRAVITY, TILT_MAX) if self.c.armed else 0.0
         encode_px4_fields(0.0, 0.0, 0.0, 0.0, thrust, self._fields)
         to_wire_float32(self._fields)

@@ -64,7 +64,7 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def _port_free(port: int, kind: int) -> bool:
+def port_free(port: int, kind: int) -> bool:
     with socket.socket(socket.AF_INET, kind) as s:
         try:
             s.bind(("127.0.0.1", port))
@@ -77,8 +77,8 @@ def free_instance() -> int:
     """An ArduPilot SITL instance number whose fixed ports (5760 + 10 I for TCP serials, 5501/5503 + 10 I
     for RC input and the FDM output) are free here."""
     for i in range(1, 60):
-        if all(_port_free(5760 + 10 * i + k, socket.SOCK_STREAM) for k in range(3)) and \
-                all(_port_free(p + 10 * i, socket.SOCK_DGRAM) for p in (5501, 5503)):
+        if all(port_free(5760 + 10 * i + k, socket.SOCK_STREAM) for k in range(3)) and \
+                all(port_free(p + 10 * i, socket.SOCK_DGRAM) for p in (5501, 5503)):
             return i
     raise RuntimeError("no free ArduPilot SITL instance number")
 

@@ -8,8 +8,8 @@ posix start-up script: its onboard MAVLink link (the one an offboard
 computer speaks on, MAV_1 "Onboard" mode) sends from UDP 14580 + I to
 127.0.0.1:14540 + I, so a Commander listens with udpin on 14540 + I. The
 ports are fixed by PX4's start-up script: free_instance picks an I whose
-ports are free here. PX4 is stopped through its process group (it starts
-a few threads and no children of its own, but the group is what we own).
+ports are free here. PX4 runs in a session of its own and is stopped
+through its process group, whatever it started with it.
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from tools.flights.ardupilot_flight import _port_free
+from tools.flights.ardupilot_flight import port_free
 
 # PX4's posix start-up script (ROMFS/px4fmu_common/init.d-posix/rcS): instance I's UDP ports
 ONBOARD_REMOTE, ONBOARD_LOCAL, GCS_LOCAL, GCS_REMOTE = 14540, 14580, 18570, 14550
@@ -40,7 +40,7 @@ def usable_build(build: Path | None) -> bool:
 def free_instance() -> int:
     """A PX4 SITL instance number whose UDP ports are free here."""
     for i in range(0, 40):
-        if all(_port_free(p + i, socket.SOCK_DGRAM) for p in (ONBOARD_REMOTE, ONBOARD_LOCAL, GCS_LOCAL, GCS_REMOTE)):
+        if all(port_free(p + i, socket.SOCK_DGRAM) for p in (ONBOARD_REMOTE, ONBOARD_LOCAL, GCS_LOCAL, GCS_REMOTE)):
             return i
     raise RuntimeError("no free PX4 SITL instance number")
 
