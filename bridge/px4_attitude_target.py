@@ -26,6 +26,7 @@ Both ends are compiled kernels on the same flat wire arrays as ArduCopter's
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from bridge import frames
 from bridge.attitude_target import (ATTITUDE_IGNORE, BODY_PITCH_RATE_IGNORE, BODY_ROLL_RATE_IGNORE,
@@ -40,6 +41,16 @@ PX4_TYPE_MASK = BODY_ROLL_RATE_IGNORE | BODY_PITCH_RATE_IGNORE
 PX4_EULER, PX4_YAW_RATE, PX4_THRUST, PX4_TARGET_SIZE = 0, 3, 4, 5
 # decode_px4's verdicts: flown as attitude; or not flown as one (PX4 would take it otherwise, or not at all)
 PX4_ATTITUDE, PX4_NOT_ATTITUDE, PX4_NON_FINITE, PX4_QUATERNION_NORM = range(4)
+
+
+@dataclass(frozen=True)
+class ThrustClimb:
+    """The climb loop the sender closes on collective thrust: the vehicle's hover thrust (MPC_THR_HOVER, 0..1),
+    the loop's time constant [s] (the embedded climb loop's tau of (5), which the laws were designed on), g."""
+
+    hover_thrust: float
+    tau_climb_s: float
+    gravity_m_s2: float
 
 
 @kernel

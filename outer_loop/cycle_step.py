@@ -16,7 +16,8 @@ cycle, not two kept in step:
 3. outer_loop.cycle.decide: the phase, the failsafe, the action;
 4. the command: LEVEL is the level, zero-climb setpoint; LAW is the lift-off
    climb, the law's normalized command (bridge.command_encoding, with the
-   lean clamped and the encoder's own yaw target) or its direct thrust and
+   lean clamped, the encoder's own yaw target, and for PX4 the climb loop
+   closed on the estimate's zdot) or its direct thrust and
    torques (bridge.actuator_target); a command that is not finite is never
    encoded: the level setpoint goes instead (flag INVALID_ENCODING).
 What the caller does with a LAND, a STOP or a DONE (the commander's land,
@@ -88,11 +89,11 @@ def cycle_step(law_id, law_gains, law_mem, command_kind, plan, ref, t, dt_law, d
         values[k] = 0.0
     if action == LAW and lifting:   # on the ground: a plain climb request, the law not stepped
         climb = liftoff_climb(plan, t, enc_scale[SCALE_UP])
-        encode_level_climb(enc_scale, climb, yaw_target, fields, asked)
+        encode_level_climb(enc_scale, climb, state[6], yaw_target, fields, asked)
         values[2] = climb
         sent = SENT_CLIMB
     elif action == LAW and command_kind == NORMALIZED:
-        if encode_normalized(enc_scale, cmd, extra, dt_encode, yaw_target, fields, asked):
+        if encode_normalized(enc_scale, cmd, extra, dt_encode, state[6], yaw_target, fields, asked):
             for k in range(4):
                 values[k] = cmd[k]
             sent = NORMALIZED
@@ -112,6 +113,6 @@ def cycle_step(law_id, law_gains, law_mem, command_kind, plan, ref, t, dt_law, d
         else:
             flags |= INVALID_ENCODING
     if action == LEVEL or flags & INVALID_ENCODING:   # any law: level, through the vehicle's own attitude loop
-        encode_level_climb(enc_scale, 0.0, yaw_target, fields, asked)
+        encode_level_climb(enc_scale, 0.0, state[6], yaw_target, fields, asked)
         sent = SENT_LEVEL
     out[PHASE], out[FAILSAFE], out[ACTION], out[SENT], out[FLAGS] = phase, failsafe, action, sent, flags

@@ -53,7 +53,7 @@ def test_the_batch_loops_wire_is_the_mavlink_frame(u):
     live = NormalizedEncoder(scale, climb, 0.61, yaw0_rad=3.0)
     sent = _over_mavlink(live.encode(u, 0.002))
     fields, asked, yaw = np.zeros(attitude_target.WIRE_SIZE), np.zeros(3), np.array([3.0])
-    assert encode_normalized(scale_array(scale, climb, 0.61), np.array(u, dtype=float), np.zeros(3), 0.002, yaw,
+    assert encode_normalized(scale_array(scale, climb, 0.61), np.array(u, dtype=float), np.zeros(3), 0.002, 0.0, yaw,
                              fields, asked)
     attitude_target.to_wire_float32(fields)
     assert np.array_equal(fields, sent.fields())
