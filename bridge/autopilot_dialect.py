@@ -80,6 +80,20 @@ class AutopilotDialect:
         fmt = _BYTEWISE_FORMATS[param_type]
         return float(struct.unpack_from(fmt, raw)[0])
 
+    def param_wire(self, value: float, param_type: int) -> float:
+        """The float PARAM_VALUE carries for a parameter holding `value`: param_value's inverse (the vehicle's end)."""
+        if not self.params_bytewise or param_type not in _BYTEWISE_FORMATS:
+            return value
+        raw = struct.pack(_BYTEWISE_FORMATS[param_type], int(value)).ljust(4, b"\0")
+        return struct.unpack("<f", raw)[0]
+
+    def custom_mode_of(self, param2: float, param3: float) -> int:
+        """The custom mode MAV_CMD_DO_SET_MODE's param2 and param3 ask for (set_mode_params' inverse); the params
+        are finite (the caller checks)."""
+        if self.autopilot == M.MAV_AUTOPILOT_PX4:
+            return px4_custom_mode(int(param2), int(param3))
+        return int(param2)
+
     def set_mode_params(self, custom_mode: int) -> tuple[float, float, float]:
         """MAV_CMD_DO_SET_MODE's param1..param3 asking for custom_mode."""
         if self.autopilot == M.MAV_AUTOPILOT_PX4:

@@ -155,6 +155,15 @@ class NormalizedEncoder:
         """Level, zero climb, yaw held: the failsafe setpoint."""
         return self.climb_level(0.0, zdot_m_s)
 
+    def idle(self) -> attitude_target.AttitudeTarget:
+        """Level, yaw held, no thrust: the setpoint PX4 is streamed before OFFBOARD and arming, on the floor (a
+        thrust-climb encoder's only: ArduCopter's thrust is a climb rate)."""
+        if self.thrust_climb is None:
+            raise ValueError("idle(): only a collective-thrust (PX4) encoder sends thrust itself")
+        fields = np.zeros(WIRE_SIZE)
+        encode_px4_fields(0.0, 0.0, self.yaw_target, 0.0, 0.0, fields)
+        return attitude_target.AttitudeTarget.of_fields(self.type_mask, fields)
+
 
 def encode_direct(values, scale: actuator_target.DirectScale) -> list[float]:
     """(F [N], tau FLU [N m]) -> the 8 controls of SET_ACTUATOR_CONTROL_TARGET group 0."""

@@ -17,12 +17,16 @@ from typing import Any
 from bridge.config import ConfigError, Flag, Num, OptionalTable, Text, TextTable, load
 
 VEHICLES_DIR = Path(__file__).parent / "vehicles"
+AUTOPILOTS = ("ardupilot", "px4")
 
 _POS = Num(1e-6, 1e6)
 _VEC3_POS = Num(1e-6, 1e6, length=3)
 
 PROFILE_SCHEMA = {
     "name": Text(),
+    # Whose MAVLink the vehicle speaks (bridge.autopilot_dialect): ArduCopter's (the QBall's firmware answers as
+    # ArduCopter does) or PX4's (OFFBOARD, collective thrust: the sender closes the climb loop)
+    "autopilot": Text(AUTOPILOTS),
     "body": {
         "mass_kg": Num(0.01, 100.0),
         "gravity_m_s2": Num(0.1, 30.0),
@@ -110,6 +114,11 @@ class VehicleProfile:
     @property
     def name(self) -> str:
         return self.values["name"]
+
+    @property
+    def autopilot(self) -> str:
+        """"ardupilot" or "px4" (AUTOPILOTS)."""
+        return self.values["autopilot"]
 
     @property
     def vertical(self) -> dict | None:

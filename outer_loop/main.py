@@ -1,4 +1,4 @@
-"""`outer-loop --scheme grnn`: fly a vehicle from Zenoh mocap poses over MAVLink, against sitl or a real ArduCopter.
+"""`outer-loop --scheme grnn`: fly a vehicle from Zenoh mocap poses over MAVLink: sitl, a real ArduCopter or PX4.
 
 Wiring around tested parts: poses (outer_loop.pose_input) -> estimator ->
 flight plan (take-off, settle, trajectory, hold, land) -> law -> command
@@ -22,14 +22,20 @@ of facts and priorities is the reference. In short:
   (outer_loop.target_watch: another commander): LAND, exit 9;
 - down on the floor after the take-off, the reference above it: LAND, exit 10;
 - the vehicle disarmed by someone else: stop commanding, exit 6;
-- the vehicle taken out of its flown mode (GUIDED_NOGPS) for anything but LAND (the safety
-  pilot's switch): stop commanding, exit 5;
+- the vehicle taken out of its flown mode (ArduCopter's GUIDED_NOGPS, PX4's OFFBOARD) for
+  anything but its landing mode (the safety pilot's switch, PX4's offboard-loss fallback):
+  stop commanding, exit 5;
 - the vehicle's heartbeat gone for 3 s or its TCP link closed: stop
   commanding (the vehicle's GUID_TIMEOUT levels it), exit 3;
 - SIGINT/SIGTERM: LAND, wait for the disarm, exit 0;
 - a law output that is not finite is never sent: the level setpoint is;
 - anything unexpected after arming: the level setpoint and LAND are sent
   before the process exits 8.
+The vehicle's heartbeat names its autopilot (bridge.autopilot_dialect); a PX4
+is flown in OFFBOARD with collective thrust (the climb loop closed here,
+bridge.px4_attitude_target), its setpoints streamed before the switch and
+while it arms, and its parameters (MPC_THR_HOVER, the tilt and climb limits,
+COM_OF_LOSS_T and the offboard-loss action) read and watched as ArduCopter's are.
 Every flag is checked before anything connects (bridge.cli; exit 2), and
 everything that can fail - the vehicle, its parameters, the poses, the log
 file - is checked or opened before arming. Each cycle goes to the log
@@ -56,8 +62,9 @@ import numpy as np
 from bridge import cli, mavlink_signing, plan_epoch
 from bridge.actuator_target import DirectScale
 from bridge.attitude_target import AttitudeTarget, ClimbScale
-from bridge.autopilot_dialect import ARDUPILOT, UnknownAutopilot
+from bridge.autopilot_dialect import PX4, UnknownAutopilot
 from bridge.command_encoding import CommandScale, NormalizedEncoder
+from bridge.px4_attitude_target import ThrustClimb
 from bridge.identities import SYSTEM_IDS
 from bridge.keys import VehicleKeys, default_vehicle_id
 from bridge.vehicle_profile import VehicleProfile, load_profile
@@ -99,6 +106,14 @@ FAILSAFE_PARAMS = ("GUID_TIMEOUT", "LAND_SPEED", "MAV_GCS_SYSID", "MAV_OPTIONS")
 # it, its absence only costs the read's time-out)
 ARDUCOPTER_FAILSAFE_PARAMS = ("FS_THR_ENABLE", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_EKF_ACTION", "FS_CRASH_CHECK",
                               "FS_OPTIONS", "FENCE_ENABLE", "FENCE_ALT_MAX")
+# PX4's (sitl.px4_params): the hover thrust its collective thrust is normalized to and the limits the encoder
+# clamps to; then its offboard-loss failsafe and its landing, watched as ArduCopter's failsafes are
+PX4_ENCODING_PARAMS = ("MPC_THR_HOVER", "MPC_TILTMAX_AIR", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN")
+PX4_FAILSAFE_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_LAND", "MPC_LAND_SPEED", "NAV_DLL_ACT")
+# PX4 enters OFFBOARD only while setpoints arrive: this long of them first, one each period (and on through the
+# switch and the arming, from the commander's waits)
+OFFBOARD_STREAM_S = 1.0
+OFFBOARD_STREAM_PERIOD_S = 0.05
 ABSENT_PARAM_WAIT_S = 1.0
 GUID_OPTIONS_THRUST_IS_THRUST = 1 << 3
 LAND_WAIT_S = 30.0
@@ -115,7 +130,7 @@ class FlightRefused(RuntimeError):
 
 
 AUTO_PROFILE = "auto"
-QBALL_PROFILE, ARDUCOPTER_PROFILE = "qball2", "arducopter_quad"
+QBALL_PROFILE, ARDUCOPTER_PROFILE, PX4_PROFILE = "qball2", "arducopter_quad", "px4_quad"
 
 
 def default_gains(profile: VehicleProfile, scheme: str) -> str:
@@ -141,8 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="pymavlink URL of the vehicle's MAVLink link")
     ap.add_argument("--vehicle", default=AUTO_PROFILE,
                     help="vehicle profile (its command scale, limits and gain sets): a name in bridge/vehicles or a file;"
-                         f" {AUTO_PROFILE} (default): {QBALL_PROFILE} if the vehicle reports the QBall's QB_* command "
-                         f"scale, else {ARDUCOPTER_PROFILE}")
+                         f" {AUTO_PROFILE} (default): {PX4_PROFILE} if its heartbeat says PX4, {QBALL_PROFILE} if it "
+                         f"reports the QBall's QB_* command scale, else {ARDUCOPTER_PROFILE}")
     ap.add_argument("--pose-key", type=cli.key_expr, help="Zenoh key of the poses (default: the vehicle id's mocap key)")
     ap.add_argument("--pose-source", type=cli.integer(0, 2**32 - 1),
                     help="the source id poses must carry (default: the first one seen; any other is refused)")
@@ -251,7 +266,9 @@ class OuterLoop:
                                    clock=clock, connect=connect)
         self.commander.read_only = args.shadow
         self.plan_start_pose = None if not args.plan_start_pose else np.array(args.plan_start_pose)
-        self.commander.idle = self._drain_poses
+        self.commander.idle = self._idle
+        self.offboard_setpoint: AttitudeTarget | None = None   # streamed from the waits before OFFBOARD (PX4)
+        self._next_offboard_s = 0.0
         self.stop_signal: str | None = None
         self.failsafe_events: dict[str, int] = {}
         self.in_out_us: deque = deque(maxlen=200_000)
@@ -283,9 +300,14 @@ class OuterLoop:
                                         profile.values["outer_loop"]["target_thrust_is_sent"])
 
     def _detect_profile(self) -> VehicleProfile:
-        """--vehicle auto: the QBall's embedded controller reports its QB_* command scale; ArduCopter has none."""
-        name = QBALL_PROFILE if SCALE_PARAMS[0] in self.commander.read_params([SCALE_PARAMS[0]], 3.0) \
-            else ARDUCOPTER_PROFILE
+        """--vehicle auto: PX4 from its heartbeat; the QBall's embedded controller reports its QB_* command scale,
+        ArduCopter has none."""
+        if self.commander.dialect is PX4:
+            name = PX4_PROFILE
+        elif SCALE_PARAMS[0] in self.commander.read_params([SCALE_PARAMS[0]], 3.0):
+            name = QBALL_PROFILE
+        else:
+            name = ARDUCOPTER_PROFILE
         self._say(f"profile {name} (from the vehicle's parameters)")
         return load_profile(name)
 
@@ -296,11 +318,13 @@ class OuterLoop:
             dialect = c.wait_vehicle(30.0)
         except UnknownAutopilot as e:
             raise FlightRefused(str(e)) from None
-        if dialect is not ARDUPILOT:   # every profile in bridge/vehicles speaks ArduCopter's modes
-            raise FlightRefused(f"the vehicle is a {dialect.name} autopilot: no vehicle profile of this project "
-                                "flies one yet (bridge/vehicles); refusing to guess its modes and responses")
         if self.profile is None:
             self._configure(self._detect_profile())
+        speaks = PX4 if self.profile.autopilot == "px4" else None
+        if (dialect is PX4) != (speaks is PX4):
+            raise FlightRefused(f"the vehicle's heartbeat says {dialect.name}, but profile {self.profile.path} "
+                                f"describes a vehicle with autopilot = {self.profile.autopilot!r}: its responses and "
+                                "gain sets are another vehicle's")
         direct = self.law.command_kind != NORMALIZED
         if not self.args.shadow:   # a shadow run asks for nothing: it takes what the vehicle streams anyway
             # The direct laws close their attitude loop on ATTITUDE; the others only need enough traffic
@@ -340,6 +364,9 @@ class OuterLoop:
             print(f"outer-loop: SHADOW run, nothing is sent; {self.law.name.upper()}:{self.law.gain_set} on "
                   f"{self.trajectory.name}; start ({where})", flush=True)
             return
+        if dialect is PX4:   # OFFBOARD needs its setpoints first: level, yaw held, no thrust (it rests on the floor)
+            self.offboard_setpoint = self.encoder.idle()
+            c.wait(OFFBOARD_STREAM_S)
         c.set_mode(dialect.flown_mode)
         attempts = c.arm(self.args.arm_timeout_s)
         self.armed_by_us = True
@@ -380,8 +407,55 @@ class OuterLoop:
                 raise FlightRefused(str(e)) from None
             self._say(f"live view for Foxglove on {self.view.url}")
 
+    def _idle(self) -> None:
+        """While the commander waits: the poses drained, and PX4's setpoints streamed until the loop sends its own."""
+        self._drain_poses()
+        if self.offboard_setpoint is not None and self.clock.monotonic() >= self._next_offboard_s:
+            self._next_offboard_s = self.clock.monotonic() + OFFBOARD_STREAM_PERIOD_S
+            self.commander.send_attitude_target(self.offboard_setpoint)
+
+    def _command_scale(self) -> CommandScale:
+        """The profile's command scale (7)-(10), once the trajectory is checked within its limits."""
+        prof = self.profile.values
+        try:   # the trajectory within the vehicle's limits, before anything is armed
+            check_feasible(self.trajectory, prof["limits"], self.args.duration)
+        except TrajectoryError as e:
+            raise FlightRefused(str(e)) from None
+        return CommandScale(**{k: prof["command_scale"][k] for k in
+                               ("pitch_max_rad", "roll_max_rad", "climb_max_m_s", "yaw_rate_max_rad_s")})
+
+    def _build_px4_encoding(self) -> None:
+        """PX4's: collective thrust on its MPC_THR_HOVER, closing the climb loop of the profile's tau here; the tilt
+        and climb limits its own (MPC_*), the climb limits checked against the profile's."""
+        c, prof, path = self.commander, self.profile.values, self.profile.path
+        p = c.read_params([*PX4_ENCODING_PARAMS, *PX4_FAILSAFE_PARAMS])
+        for need in (*PX4_ENCODING_PARAMS, "COM_OF_LOSS_T"):
+            if need not in p:
+                raise FlightRefused(f"the vehicle did not report {need}: cannot scale the thrust/tilt command")
+        lim = prof["limits"]
+        for name, value in (("MPC_Z_VEL_MAX_UP", lim["climb_up_max_m_s"]), ("MPC_Z_VEL_MAX_DN", lim["climb_down_max_m_s"])):
+            if abs(p[name] - value) > 0.01 * value:
+                raise FlightRefused(f"the vehicle's {name} = {p[name]:g} but profile {path} was analysed for "
+                                    f"{value:g}: set it, or fly a profile identified with it (outer-loop --identify)")
+        if not 0.1 <= p["MPC_THR_HOVER"] <= 0.8:
+            raise FlightRefused(f"the vehicle's MPC_THR_HOVER = {p['MPC_THR_HOVER']:g}: outside PX4's own 0.1..0.8")
+        if not p["COM_OF_LOSS_T"] > 0:
+            raise FlightRefused(f"the vehicle's COM_OF_LOSS_T = {p['COM_OF_LOSS_T']:g}: OFFBOARD could never be "
+                                "entered (its setpoints count as lost at once)")
+        scale = self._command_scale()
+        tilt = min(math.radians(p["MPC_TILTMAX_AIR"]), lim["tilt_max_rad"])
+        climb = ThrustClimb(p["MPC_THR_HOVER"], prof["embedded"]["tau_climb_s"], prof["body"]["gravity_m_s2"])
+        self.encoder = NormalizedEncoder(scale, ClimbScale(p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"]), tilt,
+                                         thrust_climb=climb)
+        self.flown_params = dict(p)
+        self._say(f"PX4: hover thrust {p['MPC_THR_HOVER']:g}, offboard loss after {p['COM_OF_LOSS_T']:g} s -> "
+                  f"COM_OBL_RC_ACT {int(p.get('COM_OBL_RC_ACT', -1))}")
+
     def _build_encoding(self, direct: bool) -> None:
         """The command encoding from the vehicle's parameters, each checked against the profile."""
+        if self.commander.dialect is PX4:
+            self._build_px4_encoding()
+            return
         wanted = [*ENCODING_PARAMS, *SCALE_PARAMS, *(DIRECT_PARAMS if direct else ())]
         p = self.commander.read_params(wanted)
         for need in ENCODING_PARAMS:
@@ -395,12 +469,7 @@ class OuterLoop:
                 raise FlightRefused(f"the vehicle's {name} = {p[name]:g}: must be positive to scale the command")
         prof = self.profile.values
         self._check_profile_params(p, prof)
-        try:   # the trajectory within the vehicle's limits, before anything is armed
-            check_feasible(self.trajectory, prof["limits"], self.args.duration)
-        except TrajectoryError as e:
-            raise FlightRefused(str(e)) from None
-        scale = CommandScale(**{k: prof["command_scale"][k] for k in
-                                ("pitch_max_rad", "roll_max_rad", "climb_max_m_s", "yaw_rate_max_rad_s")})
+        scale = self._command_scale()
         for name, mine in zip(SCALE_PARAMS, (scale.pitch_max_rad, scale.roll_max_rad, scale.climb_max_m_s,
                                              scale.yaw_rate_max_rad_s), strict=True):
             if name in p and abs(p[name] - mine) > 1e-4 * max(1.0, abs(mine)):
@@ -521,6 +590,9 @@ class OuterLoop:
     # -- the loop --------------------------------------------------------------------------------
     def fly(self) -> int:
         args, plan, c = self.args, self.plan, self.commander
+        # From the first cycle the loop's own setpoints stream; the waits after it stream none (a PX4 whose
+        # landing was not taken falls back from OFFBOARD on its own, instead of flying an idle thrust)
+        self.offboard_setpoint = None
         sched = request_realtime(args.rt_priority or None, args.cpu_latency_us)
         period_ns = int(round(1e9 / args.rate))
         start_ns = None
@@ -619,7 +691,7 @@ class OuterLoop:
                     if kind == DIRECT:
                         c.send_direct(enc.fields)
                     else:
-                        c.send_attitude_target(AttitudeTarget.of_fields(0, enc.fields))
+                        c.send_attitude_target(AttitudeTarget.of_fields(enc.type_mask, enc.fields))
                     self.sent += kind != SENT_LEVEL
                     if kind != DIRECT:
                         self.target_watch.sent(t0 / 1e9, float(enc.asked[0]), float(enc.asked[1]),

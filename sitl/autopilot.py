@@ -24,11 +24,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bridge import attitude_target
 from bridge.attitude_target import DecodedTarget
 from bridge.autopilot_dialect import (ARDUCOPTER_GUIDED, ARDUCOPTER_GUIDED_NOGPS, ARDUCOPTER_LAND, ARDUCOPTER_STABILIZE,
                                       ARDUPILOT)
-from sitl.guided_target import GuidedTranslator, setpoint_timed_out
-from sitl.params import FORCE_ARM_MAGIC, ParamStore
+from sitl.guided_target import GuidedTranslator, TargetOutOfRange, check_ranges, setpoint_timed_out
+from sitl.params import FORCE_ARM_MAGIC, GUID_OPTIONS_THRUST_AS_THRUST, ParamStore, climb_scale
 from sitl.vehicle import DIRECT, TARGETS
 
 # ArduCopter's modes, the ones sitl answers to (bridge.autopilot_dialect holds their numbers and names)
@@ -53,6 +54,8 @@ class CommandRefused(Exception):
 
 
 class Autopilot:
+    dialect = ARDUPILOT
+
     def __init__(self, params: ParamStore, translator: GuidedTranslator, warmup_s: float = 1.0):
         self.params = params
         self.translator = translator
@@ -76,6 +79,11 @@ class Autopilot:
     @property
     def mode_name(self) -> str:
         return MODE_NAMES[self.mode]
+
+    @property
+    def guided(self) -> bool:
+        """In a mode that flies a companion computer's setpoints (the heartbeat's GUIDED flag)."""
+        return self.mode in GUIDED_MODES
 
     def _say(self, severity: int, text: str) -> None:
         self.events.append(Event(severity, text))
@@ -133,6 +141,22 @@ class Autopilot:
         self._say(INFO, f"Mode {self.mode_name}")
 
     # -- setpoints ----------------------------------------------------------------
+    def wire_target(self, msg: attitude_target.AttitudeTarget, t: float) -> str | None:
+        """A SET_ATTITUDE_TARGET as ArduCopter reads it (bridge.attitude_target, its climb scale and GUID_OPTIONS):
+        flown, None; or refused (levelled and held), the reason the server counts."""
+        thrust_is_thrust = bool(int(self.params["GUID_OPTIONS"]) & GUID_OPTIONS_THRUST_AS_THRUST)
+        try:
+            target = attitude_target.decode(msg, climb_scale(self.params), thrust_is_thrust)
+            check_ranges(target)
+        except attitude_target.RejectedTarget as e:
+            self.reject_target()
+            return "attitude_target_nonfinite" if "non-finite" in str(e) else "attitude_target_invalid"
+        except TargetOutOfRange:
+            self.reject_target()
+            return "attitude_target_out_of_range"
+        self.attitude_target(target, t)
+        return None
+
     def attitude_target(self, target: DecodedTarget, t: float) -> None:
         if self.mode not in GUIDED_MODES:
             self._refuse_quietly()

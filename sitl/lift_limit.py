@@ -49,9 +49,11 @@ class TooHeavy:
 
 def vehicle_too_heavy(profile, scenario, direct: bool) -> TooHeavy | None:
     """too_heavy for a profile under a scenario: through the embedded climb loop, unless the profile is
-    ArduCopter-class (a [vertical] controller) or the law commands thrust directly (`direct`)."""
+    ArduCopter-class (a [vertical] controller), PX4's (collective thrust: the sender closes the climb) or the
+    law commands thrust directly (`direct`)."""
+    climb_loop = profile.values.get("vertical") is None and profile.autopilot != "px4" and not direct
     return too_heavy(profile.embedded(), scenario.plant(profile), scenario.values["payload"]["added_mass_kg"],
-                     through_climb_loop=profile.values.get("vertical") is None and not direct)
+                     through_climb_loop=climb_loop)
 
 
 def too_heavy(embedded, plant, payload_kg: float, through_climb_loop: bool) -> TooHeavy | None:

@@ -35,9 +35,9 @@ from bridge.zenoh_session import add_zenoh_args, flags_from_args, open_session
 from bridge.kernel_watch import KernelWatch, OverrunWarning
 from bridge.live_view import LiveFeed, add_foxglove_args
 from sitl.autopilot import CRITICAL, INFO
-from sitl.simulation import Simulation
+from sitl.simulation import Simulation, param_table
 from sitl.mavlink_server import MavlinkServer
-from sitl.params import SetRefused, load_param_files, parse_assignment, vehicle_params
+from sitl.params import SetRefused, load_param_files, parse_assignment
 from sitl.mocap_emulator import truth_pose
 from sitl.rehearsal import rehearse
 from sitl.scenario import load_scenario
@@ -462,7 +462,7 @@ def write_param_metadata(args) -> None:
     from sitl.param_metadata import pdef_xml
 
     sysid = args.sysid if args.sysid is not None else args.instance + 1
-    specs = vehicle_params(load_profile(args.vehicle), sysid, args.direct)
+    specs = param_table(load_profile(args.vehicle), sysid, args.direct)
     Path(args.param_metadata).write_bytes(pdef_xml(specs))
     print(f"sitl: {len(specs)} parameters documented in {args.param_metadata}")
 

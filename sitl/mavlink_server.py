@@ -27,11 +27,11 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from bridge import actuator_target, attitude_target
+from bridge.autopilot_dialect import PX4
 from bridge.plan_epoch import PLAN_BINDING
 from bridge.external_nav import pose_of_message
 from sitl import mavlink_ftp
-from sitl.autopilot import LAND, WARNING, CommandRefused
-from sitl.guided_target import TargetOutOfRange, check_ranges
+from sitl.autopilot import WARNING, CommandRefused
 from sitl.params import MAV_OPTIONS_GCS_SYSID_ENFORCE, SetRefused
 from sitl.telemetry import ID, REQUESTABLE, STREAM_GROUPS, STREAMABLE
 
@@ -93,6 +93,8 @@ class MavlinkServer:
         own messages; anyone else only while MAV_OPTIONS bit 0 (GCS_SYSID_ENFORCE) is clear."""
         src = msg.get_srcSystem()
         params = self.sim.params
+        if "MAV_GCS_SYSID" not in params.specs:   # PX4: no such option, every sender is heard
+            return True
         if src == self.sysid or src == int(params["MAV_GCS_SYSID"]):
             return True
         if msg.get_msgId() in (M.MAVLINK_MSG_ID_RADIO, M.MAVLINK_MSG_ID_RADIO_STATUS):
@@ -176,14 +178,15 @@ class MavlinkServer:
                 else:
                     result = DENIED
             elif command == M.MAV_CMD_DO_SET_MODE:
-                if int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                    ap.set_mode(int(p[1]), sim.t)
+                mode = _requested_mode(ap.dialect, p[1], p[2])
+                if int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and mode is not None:
+                    ap.set_mode(mode, sim.t)
                 else:
                     result = DENIED
             elif command == M.MAV_CMD_NAV_LAND:
-                ap.set_mode(LAND, sim.t)
+                ap.set_mode(ap.dialect.land_mode, sim.t)
             elif command == M.MAV_CMD_NAV_TAKEOFF:
-                ap.refuse("Takeoff: needs a position controller; fly up in GUIDED_NOGPS with thrust > 0.5")
+                ap.refuse(f"Takeoff: needs a position controller; fly up in {ap.dialect.mode_name(ap.dialect.flown_mode)}")
             elif command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
                 msg_id = _message_id(p[0])
                 result = DENIED if msg_id is None else self._set_interval(peer, msg_id, p[1])
@@ -288,7 +291,8 @@ class MavlinkServer:
     def _param_value(self, name: str):
         store = self.sim.params
         spec = store.specs[name]
-        return _ENC.param_value_encode(name.encode(), store[name], spec.ptype, len(store), store.index(name))
+        wire = self.sim.dialect.param_wire(store[name], spec.ptype)   # PX4's integers travel byte-wise
+        return _ENC.param_value_encode(name.encode(), wire, spec.ptype, len(store), store.index(name))
 
     def _param_request_list(self, peer, m) -> None:
         if not self._for_us(m):
@@ -332,8 +336,10 @@ class MavlinkServer:
             self._reject("not_for_us")
             return
         name = m.param_id
+        spec = self.sim.params.specs.get(name)
+        value = m.param_value if spec is None else self.sim.dialect.param_value(m.param_value, spec.ptype)
         try:
-            self.sim.params.set(name, m.param_value)
+            self.sim.params.set(name, value)
         except SetRefused:
             # No STATUSTEXT: a flood of bad sets must not become a flood to every client.
             self._reject("parameter_refused")
@@ -389,21 +395,11 @@ class MavlinkServer:
         if not self._for_us(m):
             self._reject("not_for_us")
             return
-        ap = self.sim.autopilot
         msg = attitude_target.AttitudeTarget(m.type_mask, tuple(m.q),
                                              (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate), m.thrust)
-        try:
-            target = attitude_target.decode(msg, self.sim.climb_scale(), self.sim.thrust_is_thrust())
-            check_ranges(target)
-        except attitude_target.RejectedTarget as e:
-            self._reject("attitude_target_nonfinite" if "non-finite" in str(e) else "attitude_target_invalid")
-            ap.reject_target()
-            return
-        except TargetOutOfRange:
-            self._reject("attitude_target_out_of_range")
-            ap.reject_target()
-            return
-        ap.attitude_target(target, self.sim.t)
+        reason = self.sim.autopilot.wire_target(msg, self.sim.t)   # each autopilot reads it its own way
+        if reason is not None:
+            self._reject(reason)
 
     def _position_target(self, peer, m) -> None:
         """Not flown: sitl has no position controller (the outer loop is the position controller). Counted,
@@ -432,6 +428,16 @@ class MavlinkServer:
     def counters(self) -> dict:
         return {"rejected": dict(self.rejected), "handled": dict(self.handled),
                 "refused_sources": {str(k): v for k, v in self.refused_sources.items()}}
+
+
+def _requested_mode(dialect, param2: float, param3: float) -> int | None:
+    """The custom mode DO_SET_MODE asks for in the vehicle's dialect, or None when a field it reads is not a
+    whole number a mode can be (ArduPilot reads param2; PX4 param2 and param3, its main and sub mode bytes)."""
+    fields = (param2, param3) if dialect is PX4 else (param2,)
+    if not all(math.isfinite(v) and v == int(v) and 0 <= v <= (0xFF if dialect is PX4 else 0xFFFF_FFFF)
+               for v in fields):
+        return None
+    return dialect.custom_mode_of(param2, param3)
 
 
 def _message_id(value: float) -> int | None:

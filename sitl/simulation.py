@@ -21,12 +21,22 @@ from sitl.vertical_controller import vertical_controller_of
 from sitl.mocap_emulator import MocapEmulator
 from sitl.lift_limit import vehicle_too_heavy
 from sitl.params import GUID_OPTIONS_THRUST_AS_THRUST, ParamStore, climb_scale, direct_scale, vehicle_params
+from sitl.px4_autopilot import Px4Autopilot
+from sitl.px4_params import px4_vehicle_params
 from sitl.rigid_body import euler_and_rates
 from sitl.sensors import draw_imu
 from sitl.vehicle import Vehicle
 from sitl.wind import DrydenWind
 
 _BLOCK = 500  # steps of wind and IMU noise drawn at a time
+
+
+def param_table(profile, sysid: int = 1, direct_enabled: bool = False) -> list:
+    """The parameters the vehicle serves: PX4's for a PX4 profile (sitl.px4_params), else ArduCopter's names with
+    the QBall's own (sitl.params)."""
+    if profile.autopilot == "px4":
+        return px4_vehicle_params(profile, sysid)
+    return vehicle_params(profile, sysid, direct_enabled)
 
 
 class Simulation:
@@ -41,13 +51,16 @@ class Simulation:
                                ground_z=float(start_w[2]), on_ground=True)
         self.dt = self.vehicle.dt
         self.dt_ns = int(round(self.dt * 1e9))
-        self.params = ParamStore(vehicle_params(profile, sysid, direct_enabled))
+        px4 = profile.autopilot == "px4"
+        self.params = ParamStore(param_table(profile, sysid, direct_enabled))
         ep = self.vehicle.ep
         self.thrust_max_n = 4.0 * ep.rotor_force_max_n
-        # An ArduCopter-class autopilot (a [vertical] profile): its climb path and take-off.
+        # An ArduCopter-class autopilot (a [vertical] profile): its climb path and take-off. PX4's rules for a
+        # PX4 profile (sitl.px4_autopilot); the QBall's firmware answers as ArduCopter does.
         vertical = vertical_controller_of(profile, ep)
-        self.autopilot = Autopilot(self.params, GuidedTranslator(ep.tilt_max_rad, self.thrust_max_n, vertical),
-                                   warmup_s)
+        translator = GuidedTranslator(ep.tilt_max_rad, self.thrust_max_n, vertical)
+        self.autopilot = (Px4Autopilot if px4 else Autopilot)(self.params, translator, warmup_s)
+        self.dialect = self.autopilot.dialect
         # A vehicle that cannot hold what the scenario makes it carry is refused at arming (sitl.lift_limit):
         # through its climb loop, unless it is an ArduCopter-class one or it flies direct thrust.
         self.autopilot.lift_problem = vehicle_too_heavy(profile, scenario, direct_enabled)

@@ -20,8 +20,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from bridge import frames
 from bridge.clock import SYSTEM
 from bridge.attitude_target import climb_rate_to_thrust
+from bridge.autopilot_dialect import PX4
 from bridge.imu import scaled_gyro_fields, scaled_imu_fields
-from sitl.autopilot import GUIDED_MODES
+from sitl.vehicle import ATTITUDE_THRUST
 
 _ENC = mavlink.MAVLink(None)  # message constructors only; packing is per peer
 
@@ -61,7 +62,11 @@ _CAPABILITIES = (S.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | S.MAV_PROTOCOL_CAPABILITY_
                  | S.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | S.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                  | S.MAV_PROTOCOL_CAPABILITY_MISSION_INT
                  | S.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)  # values are cast to float, as ArduPilot
+# PX4 sends its integer parameters' bytes in the float and says so
+_PX4_CAPABILITIES = (_CAPABILITIES & ~S.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                     | S.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
 FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (0 << 8) | 255  # reads as ArduCopter 4.5.0 (official)
+PX4_FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255  # reads as PX4 v1.14.0 (official)
 _SYSTEM_STATUS = {"STANDBY": S.MAV_STATE_STANDBY, "ACTIVE": S.MAV_STATE_ACTIVE, "CRITICAL": S.MAV_STATE_CRITICAL}
 BATTERY_MV = 12000  # no battery model: a constant, healthy 3S pack
 
@@ -104,11 +109,11 @@ class Telemetry:
         ap = self.sim.autopilot
         base = (S.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | S.MAV_MODE_FLAG_STABILIZE_ENABLED
                 | S.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
-        if ap.mode in GUIDED_MODES:
+        if ap.guided:
             base |= S.MAV_MODE_FLAG_GUIDED_ENABLED
         if ap.armed:
             base |= S.MAV_MODE_FLAG_SAFETY_ARMED
-        return _ENC.heartbeat_encode(S.MAV_TYPE_QUADROTOR, S.MAV_AUTOPILOT_ARDUPILOTMEGA, base, ap.mode,
+        return _ENC.heartbeat_encode(S.MAV_TYPE_QUADROTOR, ap.dialect.autopilot, base, ap.mode,
                                      _SYSTEM_STATUS[ap.system_status], 3)
 
     def build(self, msg_id: int):
@@ -167,8 +172,10 @@ class Telemetry:
         if msg_id == ID["SYSTEM_TIME"]:
             return _ENC.system_time_encode(self.clock.time_ns() // 1000, self._boot_ms())
         if msg_id == ID["AUTOPILOT_VERSION"]:
-            return _ENC.autopilot_version_encode(_CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8,
-                                                 [0] * 8, 0, 0, self.uid)
+            px4 = sim.dialect is PX4
+            return _ENC.autopilot_version_encode(_PX4_CAPABILITIES if px4 else _CAPABILITIES,
+                                                 PX4_FLIGHT_SW_VERSION if px4 else FLIGHT_SW_VERSION, 0, 0, 0,
+                                                 [0] * 8, [0] * 8, [0] * 8, 0, 0, self.uid)
         return None
 
     def attitude_target(self):
@@ -178,6 +185,10 @@ class Telemetry:
         q = frames.quat_world_to_ned(frames.quat_from_euler(tr.roll_t, tr.pitch_t, tr.yaw_t))
         flown = sim.flown
         rates = frames.flu_to_frd(np.array([0.0, 0.0, flown[3]]))
-        climb = sim.climb_scale()
-        thrust = climb_rate_to_thrust(float(flown[2]), climb.up_m_s, climb.down_m_s)
+        if sim.dialect is PX4:   # the collective thrust flown (PX4: the attitude setpoint's), or the rotors' now
+            thrust = float(sim.cmd[2] if sim.kind == ATTITUDE_THRUST else np.sum(sim.vehicle.x[13:17]))
+            thrust /= sim.thrust_max_n
+        else:
+            climb = sim.climb_scale()
+            thrust = climb_rate_to_thrust(float(flown[2]), climb.up_m_s, climb.down_m_s)
         return _ENC.attitude_target_encode(self._boot_ms(), 0, q, rates[0], rates[1], rates[2], thrust)
