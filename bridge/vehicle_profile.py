@@ -93,6 +93,14 @@ PROFILE_SCHEMA = {
         "target_thrust_is_sent": Flag(),
         "gains": TextTable(),
     },
+    # The pose/accelerometer check's limits (outer_loop.inertial_check.SCALES), for a vehicle whose accelerometer
+    # is noisier than the lab model's: the velocity gap per axis [m/s] allowed over a 1 s and a 4 s half-window,
+    # set above the peaks of unspoofed flights of this vehicle (source says which). Absent: the check's own.
+    "inertial_check": OptionalTable({
+        "limits_1s_m_s": Num(0.05, 10.0, length=3),
+        "limits_4s_m_s": Num(0.05, 20.0, length=3),
+        "source": Text(),
+    }),
     # The responses measured on the vehicle this profile describes (outer_loop.identify): sitl's emulation
     # is checked against them (tests/test_arducopter_profile.py).
     "measured": OptionalTable({
@@ -123,6 +131,14 @@ class VehicleProfile:
     @property
     def vertical(self) -> dict | None:
         return self.values["vertical"]
+
+    @property
+    def inertial_scales(self) -> tuple | None:
+        """outer_loop.inertial_check's scales for this vehicle, or None for the check's own."""
+        limits = self.values["inertial_check"]
+        if limits is None:
+            return None
+        return (1.0, tuple(limits["limits_1s_m_s"])), (4.0, tuple(limits["limits_4s_m_s"]))
 
     @property
     def rate_hz(self) -> float:

@@ -337,7 +337,7 @@ class OuterLoop:
                 c.request_stream("SCALED_IMU", IMU_RATE_HZ)
                 # readings gather from now on (the parameter reads, the start poses): the bias is taken from
                 # them at rest once the start poses are in, before arming
-                self.inertial = InertialCheck(self.profile.values["body"]["gravity_m_s2"])
+                self.inertial = InertialCheck(self.profile.values["body"]["gravity_m_s2"], self.profile.inertial_scales)
             c.request_stream("EXTENDED_SYS_STATE", 4.0)
             if not direct:   # what the autopilot flies, for the command watch (outer_loop.target_watch)
                 c.request_stream("ATTITUDE_TARGET", 20.0)

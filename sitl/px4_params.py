@@ -51,5 +51,7 @@ def px4_vehicle_params(profile, sysid: int = 1) -> list[ParamSpec]:
         ParamSpec("EKF2_EV_CTRL", 15, INT32, 0, 15, "external vision: 1 horizontal, 2 vertical, 4 velocity, 8 yaw"),
         ParamSpec("EKF2_HGT_REF", 1, INT32, 0, 3, "height reference: 0 baro, 1 GPS, 2 range, 3 vision"),
         ParamSpec("EKF2_GPS_CTRL", 7, INT32, 0, 15, "GPS aiding: 0 none"),
+        ParamSpec("EKF2_MAG_TYPE", 0, INT32, 0, 6, "magnetometer fusion: 0 automatic, 5 none"),
+        ParamSpec("EKF2_EV_DELAY", 0.0, REAL32, 0.0, 300.0, "external vision's delay [ms]"),
         ParamSpec("SDLOG_MODE", 0, INT32, -1, 4, "flight log: 0 from arming to disarming"),
     ]

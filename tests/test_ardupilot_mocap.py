@@ -14,7 +14,8 @@ import pytest
 from bridge import frames, pose_codec
 from bridge.keys import VehicleKeys
 from bridge.zenoh_session import ZenohFlags, open_session
-from tools.flights.ardupilot_mocap import FDM_VERSION, FdmError, StepClock, StepLine, parse_fdm, state_of_fdm
+from tools.flights.ardupilot_mocap import FDM_VERSION, FdmError, parse_fdm, state_of_fdm
+from tools.flights.sim_mocap import StepClock, StepLine
 from tests.sitl_harness import ROOT
 from tools.flights.live_experiment import free_port
 

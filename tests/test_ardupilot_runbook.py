@@ -49,7 +49,7 @@ def test_the_ground_station_failsafe_watches_outer_loop_and_no_one_else_shares_i
 @pytest.mark.parametrize("text, why", [
     ('[[param]]\nname = "X"\nvalue = 1\nwhy = "w"\n', "exactly one of accept, range"),
     ('[[param]]\nname = "X"\nvalue = 5\nrange = [0, 1]\nwhy = "w"\n', "not accepted by its own check"),
-    ('[[param]]\nname = "lower"\nvalue = 1\naccept = [1]\nwhy = "w"\n', "not a new ArduPilot parameter name"),
+    ('[[param]]\nname = "lower"\nvalue = 1\naccept = [1]\nwhy = "w"\n', "is not a new parameter name"),
     ('[[param]]\nname = "X"\nvalue = inf\naccept = [1]\nwhy = "w"\n', "finite number"),
     ('[[param]]\nname = "X"\nvalue = 1\naccept = [1]\nwhy = "w"\nextra = 2\n', "nothing else"),
     ("[other]\n", "expected only"),

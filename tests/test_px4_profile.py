@@ -6,9 +6,25 @@ import numpy as np
 import pytest
 
 from outer_loop.flight_log import COL, PHASES, read_log
+from sitl.vehicle_profile import load_profile
+from tools.bench.response_probe import measure
 from tools.flights.lockstep import LockstepFlight, OuterLoopKilled
 
 PX4_SITL = ("--vehicle", "px4_quad", "--scenario", "lab")
+
+
+@pytest.fixture(scope="module")
+def px4_responses():
+    return measure("px4_quad"), load_profile("px4_quad").values["measured"]
+
+
+@pytest.mark.parametrize("key", ["lean_lag_s", "climb_lag_s", "liftoff_delay_s"])
+def test_sitl_reproduces_px4s_lean_lag_climb_lag_and_lift_off_delay_within_20_percent(px4_responses, key):
+    """The profile's [measured] figures are outer-loop --identify on PX4 SIH; sitl's the same flight in process
+    (tools.bench.response_probe), the encoder on the run-book's hover thrust as on the binary."""
+    sitl_got, real = px4_responses
+    assert sitl_got[key] == pytest.approx(real[key], rel=0.2)
+    assert sitl_got["takeoff_overshoot_m"] <= 0.1
 
 
 def _truth(flight) -> np.ndarray:

@@ -1,10 +1,13 @@
-"""The Commander speaking PX4's dialect to the real PX4 SITL (SIH), with PX4's reading of SET_ATTITUDE_TARGET.
+"""outer-loop and its Commander speaking PX4's dialect to the real PX4 SITL (SIH) in OFFBOARD.
 
 Run by hand: PX4_SITL=<PX4-Autopilot>/build/px4_sitl_default python -m pytest -m px4 -n0 tests/test_px4_sitl.py
-(about 30 s a test; docs/HARDWARE.md says how to build PX4). Without PX4_SITL every test here is skipped,
-saying so. Each test flies OFFBOARD as PX4 requires it: setpoints streamed before the switch, OFFBOARD,
-then arming; a climb to 1 m through the PX4 encoding's own climb loop (bridge.px4_attitude_target) on
-PX4's LOCAL_POSITION_NED; then it lands, or the stream stops and PX4's offboard-loss failsafe takes over."""
+(30-90 s a test; docs/HARDWARE.md says how to build PX4). Without PX4_SITL every test here is skipped,
+saying so. The first two fly the Commander alone as PX4 requires it: setpoints streamed before the switch,
+OFFBOARD, then arming; a climb to 1 m through the PX4 encoding's own climb loop (bridge.px4_attitude_target)
+on PX4's LOCAL_POSITION_NED; then it lands, or the stream stops and PX4's offboard-loss failsafe takes over.
+The rest fly `outer-loop` itself (tools.flights.px4_flight: px4-mocap's poses from SIH's ground truth, the
+run-book's parameters): ECPD and GRNN on both of the paper's trajectories, z~ at most 5 cm and a take-off at
+most 10 cm above the start height; killed mid-flight, PX4's offboard-loss failsafe lands it."""
 from __future__ import annotations
 
 import math
@@ -18,8 +21,9 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from bridge.attitude_target import WIRE_SIZE, to_wire_float32
 from bridge.autopilot_dialect import PX4
 from bridge.px4_attitude_target import PX4_TYPE_MASK, encode_px4_fields, px4_thrust
+from bridge.lab import runbook
 from outer_loop.commander import Commander
-from tools.flights import px4_sitl
+from tools.flights import px4_flight, px4_sitl
 
 BUILD = px4_sitl.default_build()
 pytestmark = [pytest.mark.px4,
@@ -145,3 +149,27 @@ def test_when_the_setpoints_stop_px4s_offboard_loss_failsafe_lands_it(vehicle):
     # in the next HEARTBEAT, which its onboard link sends at 1 Hz
     assert left < loss_s + 1.0 + 1.0
     assert not vehicle.c.armed
+
+
+@pytest.mark.parametrize("scheme", ["ecpd", "grnn"])
+@pytest.mark.parametrize("trajectory", ["lemniscate", "circle"])
+def test_outer_loop_flies_the_papers_trajectories_on_px4(tmp_path, scheme, trajectory):
+    r = px4_flight.fly(BUILD, "gps", scheme, tmp_path, trajectory)
+    assert r["returncode"] == 0, r["stdout"]
+    s = r["score"]
+    print(f"PX4 SIH {scheme} {trajectory}: x~ {s['x']:.4f} y~ {s['y']:.4f} z~ {s['z']:.4f} m, take-off overshoot "
+          f"{r['takeoff_overshoot_m']:.3f} m")
+    assert s["z"] <= 0.05
+    assert r["takeoff_overshoot_m"] <= 0.1
+    assert r["outer_loop"]["inertial_check"]["failed"] is None
+
+
+def test_killed_mid_flight_px4s_offboard_loss_failsafe_lands_it(tmp_path):
+    params = {p.name: p.value for p in runbook.load_runbook(runbook.PX4_RUNBOOK)}
+    r = px4_flight.fly(BUILD, "gps", "ecpd", tmp_path, kill_after_s=20.0)
+    k = r["after_kill"]
+    print(f"PX4 SIH after SIGKILL: {k}")
+    # PX4 declares the signal lost COM_OF_LOSS_T after the last setpoint; the monitor sees the mode in the next
+    # HEARTBEAT (1 Hz on PX4's ground-station link)
+    assert k["land_mode_s"] is not None and k["land_mode_s"] <= params["COM_OF_LOSS_T"] + 1.0 + 0.2
+    assert k["disarmed_s"] is not None and k["max_climb_m"] < 0.2

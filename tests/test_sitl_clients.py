@@ -100,7 +100,7 @@ def test_the_run_books_routing_serves_each_client_on_an_output_of_its_own(tmp_pa
     only: a second got no heartbeat). Two clients, as outer-loop (245) and as a companion component of the
     vehicle's own system (vision-forwarder's ids), each hear the vehicle and get their own answers."""
     from tests.sitl_harness import mavutil
-    from tools.flights.ardupilot_flight import free_udp_port
+    from tools.flights.binary_flight import free_udp_port
 
     ports = [free_udp_port(), free_udp_port()]
     with sitl(tmp_path, "--warmup", "1") as v:

@@ -1,10 +1,11 @@
-"""The mocap-only lab's ArduCopter parameters as data (bridge/lab/ardupilot_runbook.toml).
+"""The mocap-only lab's autopilot parameters as data (bridge/lab/ardupilot_runbook.toml, px4_runbook.toml).
 
 One table serves three readers, so the run-book cannot drift from what is checked
 and flown: vision-forwarder compares the vehicle's parameters with it at start
-(`check`), the tests marked `ardupilot` fly the SITL binary with its values
-(`parm_text`, ArduPilot's defaults-file format), and docs/HARDWARE.md shows it
-(`markdown`, between the markers, rewritten by `python -m bridge.lab.runbook --update FILE`).
+(`check`), the tests marked `ardupilot` and `px4` fly the SITL binaries with its
+values (`parm_text`, ArduPilot's defaults-file format; tools.flights.px4_flight sets
+PX4's over MAVLink), and docs/HARDWARE.md shows each (`markdown`, between its
+markers, rewritten by `python -m bridge.lab.runbook [--runbook FILE] --update DOC`).
 """
 from __future__ import annotations
 
@@ -18,7 +19,8 @@ from pathlib import Path
 from bridge.config import ConfigError, load_toml
 
 RUNBOOK = Path(__file__).with_name("ardupilot_runbook.toml")
-_NAME = re.compile(r"^[A-Z][A-Z0-9_]{0,15}$")   # ArduPilot's parameter names: 16 characters at most
+PX4_RUNBOOK = Path(__file__).with_name("px4_runbook.toml")
+_NAME = re.compile(r"^[A-Z][A-Z0-9_]{0,15}$")   # ArduPilot's and PX4's parameter names: 16 characters at most
 BEGIN, END = "<!-- runbook-table:begin -->", "<!-- runbook-table:end -->"
 
 
@@ -55,7 +57,7 @@ def load_runbook(path: str | Path = RUNBOOK) -> list[Param]:
             raise ConfigError(f"{where}: needs name, value, why and one of accept / range, nothing else")
         name, value, why = entry["name"], entry["value"], entry["why"]
         if not isinstance(name, str) or not _NAME.match(name) or name in seen:
-            raise ConfigError(f"{where}: name {name!r} is not a new ArduPilot parameter name")
+            raise ConfigError(f"{where}: name {name!r} is not a new parameter name (A-Z, 0-9, _; 16 at most)")
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ConfigError(f"{where} ({name}): value must be a finite number")
         if ("accept" in entry) == ("range" in entry):
@@ -102,14 +104,23 @@ def markdown(params: list[Param] | None = None) -> str:
     return "\n".join(rows) + "\n"
 
 
-def update_doc(path: Path) -> bool:
-    """Rewrite the table between the markers; True if the file changed."""
+def markers(runbook: Path = RUNBOOK) -> tuple[str, str]:
+    """The comments a document's copy of this run-book's table sits between."""
+    if Path(runbook).resolve() == RUNBOOK.resolve():
+        return BEGIN, END
+    stem = Path(runbook).stem.replace("_", "-")
+    return f"<!-- {stem}-table:begin -->", f"<!-- {stem}-table:end -->"
+
+
+def update_doc(path: Path, runbook: Path = RUNBOOK) -> bool:
+    """Rewrite the run-book's table between its markers; True if the file changed."""
+    begin, end = markers(runbook)
     text = path.read_text(encoding="utf-8")
-    if BEGIN not in text or END not in text:
-        raise ConfigError(f"{path}: no {BEGIN} ... {END} block to rewrite")
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    new = f"{head}{BEGIN}\n{markdown()}{END}{tail}"
+    if begin not in text or end not in text:
+        raise ConfigError(f"{path}: no {begin} ... {end} block to rewrite")
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    new = f"{head}{begin}\n{markdown(load_runbook(runbook))}{end}{tail}"
     if new != text:
         path.write_text(new, encoding="utf-8")
     return new != text
@@ -121,11 +132,14 @@ def main(argv=None) -> int:
     g.add_argument("--markdown", action="store_true", help="print the table")
     g.add_argument("--parm", action="store_true", help="print it as an ArduPilot parameter file")
     g.add_argument("--update", type=Path, metavar="FILE", help="rewrite the table block in FILE")
+    ap.add_argument("--runbook", type=Path, default=RUNBOOK, help=f"the table (default {RUNBOOK.name}; PX4's: "
+                    f"{PX4_RUNBOOK.name})")
     args = ap.parse_args(argv)
     if args.update:
-        print(f"{args.update}: {'updated' if update_doc(args.update) else 'unchanged'}")
+        print(f"{args.update}: {'updated' if update_doc(args.update, args.runbook) else 'unchanged'}")
     else:
-        sys.stdout.write(markdown() if args.markdown else parm_text())
+        params = load_runbook(args.runbook)
+        sys.stdout.write(markdown(params) if args.markdown else parm_text(params))
     return 0
 
 

@@ -1,6 +1,6 @@
 """sitl's own inner-loop responses, measured exactly as `outer-loop --identify` measures a real autopilot's.
 
-    python -m tools.bench.response_probe --vehicle arducopter_quad
+    python -m tools.bench.response_probe --vehicle arducopter_quad     (or px4_quad)
 
 In process, on the simulated clock (no sockets, no real time), the identify
 flight of outer-loop is flown against sitl's vehicle and autopilot
@@ -20,19 +20,35 @@ import sys
 import numpy as np
 
 from bridge import frames
-from bridge.attitude_target import ClimbScale, decode
+from bridge.attitude_target import ClimbScale
+from bridge.autopilot_dialect import PX4
 from bridge.command_encoding import CommandScale, NormalizedEncoder
+from bridge.lab import runbook
+from bridge.px4_attitude_target import ThrustClimb
 from outer_loop import identify
 from outer_loop.estimator import PoseEstimator, load_estimator
 from outer_loop.flight_log import COL, COLUMNS, PHASES
 from outer_loop.flight_plan import TRACK, FlightPlan
 from outer_loop.laws import Law, gains_for
 from outer_loop.references import by_name
-from sitl.autopilot import GUIDED_NOGPS
 from sitl.simulation import Simulation
 from sitl.scenario import load_scenario
 from sitl.vehicle_profile import load_profile
 
+
+
+def encoder_of(profile, sim) -> NormalizedEncoder:
+    """The encoder outer-loop builds for this vehicle: a PX4's with the run-book's hover thrust (as flown on the
+    binary), ArduCopter's otherwise."""
+    v = profile.values
+    climb = ClimbScale(v["limits"]["climb_up_max_m_s"], v["limits"]["climb_down_max_m_s"])
+    thrust_climb = None
+    if sim.dialect is PX4:
+        hover = {p.name: p.value for p in runbook.load_runbook(runbook.PX4_RUNBOOK)}["MPC_THR_HOVER"]
+        sim.params.set("MPC_THR_HOVER", hover)
+        thrust_climb = ThrustClimb(hover, v["embedded"]["tau_climb_s"], v["body"]["gravity_m_s2"])
+    return NormalizedEncoder(CommandScale(**v["command_scale"]), climb, v["limits"]["tilt_max_rad"], float(sim.eta[2]),
+                             thrust_climb=thrust_climb)
 
 
 def measure(vehicle: str, scenario: str = "nominal", seed: int = 0) -> dict:
@@ -40,15 +56,17 @@ def measure(vehicle: str, scenario: str = "nominal", seed: int = 0) -> dict:
     v = profile.values
     sim = Simulation(profile, load_scenario(scenario), seed, warmup_s=0.0)
     ap = sim.autopilot
-    ap.set_mode(GUIDED_NOGPS, 0.0)
+    enc = encoder_of(profile, sim)
+    climb = enc.climb
+    if sim.dialect is PX4:   # its setpoints first, or OFFBOARD is refused
+        ap.wire_target(enc.idle(), 0.0)
+    ap.set_mode(sim.dialect.flown_mode, 0.0)
     ap.arm(0.0)
     law = Law(gains_for(profile, "ecpd"), np.random.default_rng(seed))
     est = PoseEstimator(load_estimator(profile=v))
     x0 = sim.vehicle.x
     plan = FlightPlan(by_name("hover"), np.array([x0[0], x0[1], x0[2], sim.eta[2]]), identify.EXCITATION_S + 1.0,
                       liftoff_ramp_m_s2=v["outer_loop"]["liftoff_climb_ramp_m_s2"])
-    climb = ClimbScale(v["limits"]["climb_up_max_m_s"], v["limits"]["climb_down_max_m_s"])
-    enc = NormalizedEncoder(CommandScale(**v["command_scale"]), climb, v["limits"]["tilt_max_rad"], float(sim.eta[2]))
     state = np.zeros(14)
     rows = []
     highest_before_track = -math.inf
@@ -64,13 +82,13 @@ def measure(vehicle: str, scenario: str = "nominal", seed: int = 0) -> dict:
         if phase not in ("takeoff", "settle", "track"):
             break
         if plan.on_ground:
-            msg = enc.climb_level(plan.liftoff_climb(t, climb.up_m_s))
+            msg = enc.climb_level(plan.liftoff_climb(t, climb.up_m_s), out[6])
         else:
             state[0:8] = out
             cmd = law.step(state, plan.reference(t), dt)
             extra = identify.excitation(plan.trajectory_time(t)) if phase == TRACK else (0.0, 0.0, 0.0)
-            msg = enc.encode(cmd.values, dt, extra)
-        ap.attitude_target(decode(msg, climb), t)
+            msg = enc.encode(cmd.values, dt, extra, out[6])
+        ap.wire_target(msg, t)   # read as the vehicle's autopilot reads it
         row[COL["t_plan"]], row[COL["t_traj"]], row[COL["phase"]] = t, plan.trajectory_time(t), PHASES.index(phase)
         row[COL["z_hat"]], row[COL["vz_hat"]] = out[2], out[6]
         row[[COL["phi_sent"], COL["theta_sent"], COL["climb_sent"]]] = enc.sent

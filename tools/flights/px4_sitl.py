@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from tools.flights.ardupilot_flight import port_free
+from tools.flights.binary_flight import port_free
 
 # PX4's posix start-up script (ROMFS/px4fmu_common/init.d-posix/rcS): instance I's UDP ports
 ONBOARD_REMOTE, ONBOARD_LOCAL, GCS_LOCAL, GCS_REMOTE = 14540, 14580, 18570, 14550

@@ -1,0 +1,163 @@
+"""Fly `outer-loop` against the real PX4 SITL (SIH) in OFFBOARD, and score it.
+
+    PX4_SITL=<PX4-Autopilot>/build/px4_sitl_default python -m tools.flights.px4_flight --scheme grnn
+    python -m tools.flights.px4_flight --scheme ecpd --kill-after-s 20        # SIGKILL outer-loop mid-flight
+
+PX4 is the binary built outside this repository (docs/HARDWARE.md), started
+headless with its built-in simulator (tools.flights.px4_sitl: a working
+directory of its own, PX4's own parameter defaults for sihsim_quadx). Its
+ground truth (HIL_STATE_QUATERNION on its SIH display link) reaches
+`px4-mocap` (tools/flights/px4_mocap.py), which publishes camera-like poses
+(50 Hz, the lab scenario's latency and noise) and the truth on Zenoh.
+Before anything flies, a monitor here (on PX4's ground-station link, as a
+ground station would) sets the PX4 run-book's parameters
+(bridge/lab/px4_runbook.toml) over MAVLink, PX4's integers byte-wise, and
+reads each back; it records HEARTBEAT, ATTITUDE and STATUSTEXT throughout.
+outer-loop speaks on PX4's onboard link (UDP 14540 + instance), as a
+companion computer does.
+
+Layouts:
+- gps: the run-book's offboard and landing parameters; PX4's EKF on SIH's
+  GPS, barometer and magnetometer (the run-book's EKF2 entries replaced by
+  GPS_STAND_INS), since nothing here forwards the mocap to it.
+
+Scored as tools.flights.ardupilot_flight scores (RMS of x~, y~, z~ [m], psi~
+[deg] over 10-35 s, truth against the reference; the take-off overshoot).
+With --kill-after-s the outer loop is SIGKILLed that long after arming and
+the monitor measures PX4's own offboard-loss failsafe: when the vehicle is
+level, when its heartbeat says AUTO.LAND (COM_OBL_RC_ACT 4, COM_OF_LOSS_T
+after the last setpoint), when it disarms, and how far it went meanwhile.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from bridge.autopilot_dialect import PX4
+from bridge.lab import runbook
+from bridge.mavlink_v2 import mavutil
+from tools.flights import binary_flight, px4_sitl
+from tools.flights.binary_flight import Monitor, run_outer
+from tools.flights.live_experiment import ROOT, TruthRecorder, free_port, stop_process
+
+M = mavutil.mavlink
+LAYOUTS = ("gps",)
+MOCAPS = ("lab", "ideal")
+# The gps layout flies on SIH's own sensors: the run-book's vision entries replaced by PX4's defaults for them
+GPS_STAND_INS = {"EKF2_EV_CTRL": 0, "EKF2_HGT_REF": 1, "EKF2_GPS_CTRL": 7, "EKF2_MAG_TYPE": 0}
+RUNS_BEGIN, RUNS_END = "<!-- px4-runs:begin -->", "<!-- px4-runs:end -->"
+LAND_COLUMN = "AUTO.LAND (COM_OBL_RC_ACT)"
+SIH_DISPLAY_PORT, GCS_PORT = 19410, 18570   # + the instance (PX4's px4-rc.mavlink)
+
+
+def layout_params(layout: str) -> dict[str, float]:
+    """What the run-book sets, with the layout's stand-ins."""
+    values = {p.name: p.value for p in runbook.load_runbook(runbook.PX4_RUNBOOK)}
+    if layout == "gps":
+        values |= GPS_STAND_INS
+    return values
+
+
+def set_params(monitor: Monitor, values: dict[str, float]) -> dict[str, float]:
+    """Each parameter set as PX4 takes it (its type read first: an integer's bytes travel in the float) and read
+    back from PX4's echo; the values PX4 holds now."""
+    held = {}
+    for name, value in values.items():
+        _, ptype = monitor.read_param(name)
+        echo, ptype = monitor.set_param(name, PX4.param_wire(value, ptype), ptype)
+        held[name] = PX4.param_value(echo, ptype)
+        if abs(held[name] - value) > 1e-6 * max(1.0, abs(value)):
+            raise RuntimeError(f"PX4 holds {name} = {held[name]:g} after it was set to {value:g}")
+    return held
+
+
+def fly(build: Path, layout: str, scheme: str, out: Path, trajectory: str = "lemniscate", duration: float = 35.0,
+        kill_after_s: float | None = None, extra_outer: tuple = (), mocap: str = "lab") -> dict:
+    """One flight; returns the score, exit code, what the vehicle did after a kill, and the log paths."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout {layout!r}: not one of {LAYOUTS}")
+    out.mkdir(parents=True, exist_ok=True)
+    zen = f"tcp/127.0.0.1:{free_port()}"
+    procs: list[subprocess.Popen] = []
+    logs = []
+    px4 = px4_sitl.start(build, out / "px4")
+    monitor = truth = None
+    result: dict = {"layout": layout, "scheme": scheme, "trajectory": trajectory, "mocap": mocap,
+                    "instance": px4.instance}
+    try:
+        f = open(out / "px4_mocap.log", "w")
+        logs.append(f)
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "tools.flights.px4_mocap", "--mavlink",
+             f"udpin:127.0.0.1:{SIH_DISPLAY_PORT + px4.instance}", "--rate-hz", "50", "--zenoh-listen", zen,
+             *(("--ideal",) if mocap == "ideal" else ()), "--report", str(out / "px4_mocap.json")],
+            cwd=ROOT, stdout=f, stderr=subprocess.STDOUT))
+        monitor = Monitor(f"udpout:127.0.0.1:{GCS_PORT + px4.instance}", vehicle_sysid=px4.instance + 1)
+        result["params"] = set_params(monitor, layout_params(layout))
+        truth = TruthRecorder(zen)
+        time.sleep(1.0)
+        land_mode = PX4.land_mode
+        result |= run_outer(out, scheme, trajectory, duration, px4.commander_url, zen, monitor, truth, land_mode,
+                            kill_after_s, extra_outer)
+    finally:
+        if truth is not None:
+            truth.close()
+        if monitor is not None:
+            monitor.close()
+        for p in reversed(procs):
+            stop_process(p)
+        px4.stop()
+        for f in logs:
+            f.close()
+    for name in ("px4_mocap", "outer_loop"):   # each program writes its report as it stops
+        path = out / f"{name}.json"
+        if path.exists():
+            result[name] = json.loads(path.read_text())
+    return result
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.flights.px4_flight", description=__doc__.splitlines()[0])
+    ap.add_argument("--build", type=Path, default=px4_sitl.default_build(),
+                    help="PX4's build folder, <PX4-Autopilot>/build/px4_sitl_default (default $PX4_SITL)")
+    ap.add_argument("--layout", choices=LAYOUTS, default="gps")
+    ap.add_argument("--scheme", default="ecpd")
+    ap.add_argument("--trajectory", default="lemniscate")
+    ap.add_argument("--duration", type=float, default=35.0)
+    ap.add_argument("--kill-after-s", type=float, help="SIGKILL outer-loop this long after it armed")
+    ap.add_argument("--mocap", choices=MOCAPS, default="lab", help="camera model (default: the lab scenario's)")
+    ap.add_argument("--out", type=Path, default=Path("px4_flight"))
+    ap.add_argument("--record", type=Path, metavar="JSON", help="keep the figures in this runs file")
+    ap.add_argument("--update-doc", type=Path, metavar="MD", help="rewrite the runs table of this file from --record")
+    ap.add_argument("outer_args", nargs="*", help="extra outer-loop flags, after --")
+    args = ap.parse_args(argv)
+    # SIGTERM ends the flight through fly()'s clean-up, which stops every process it started
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    if not px4_sitl.usable_build(args.build):
+        print("px4_flight: no PX4 SITL build: give --build or set PX4_SITL (docs/HARDWARE.md)", file=sys.stderr)
+        return 2
+    r = fly(args.build, args.layout, args.scheme, args.out, args.trajectory, args.duration, args.kill_after_s,
+            tuple(args.outer_args), args.mocap)
+    (args.out / "result.json").write_text(json.dumps(r, indent=2, default=str))
+    if args.kill_after_s is not None:
+        r["kill_after_s"] = args.kill_after_s
+    if args.record:
+        binary_flight.record(r, args.record, f"PX4 SITL {args.build}")
+        if args.update_doc:
+            binary_flight.update_doc(args.update_doc, args.record, RUNS_BEGIN, RUNS_END, LAND_COLUMN)
+    s = r.get("score") or {}
+    print(f"{args.layout} {args.scheme} {args.trajectory}: exit {r['returncode']}; " + (
+        f"x~ {s['x']:.4f} y~ {s['y']:.4f} z~ {s['z']:.4f} m psi~ {s['psi_deg']:.2f} deg; " if s else "no score; ")
+        + (f"take-off overshoot {r['takeoff_overshoot_m']:.3f} m" if "takeoff_overshoot_m" in r else ""))
+    if "after_kill" in r:
+        print(f"after SIGKILL: {json.dumps({k: v for k, v in r['after_kill'].items() if k != 'texts'})}")
+    return 0 if r["returncode"] == 0 or args.kill_after_s is not None else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,142 @@
+"""`px4-mocap`: motion capture of a vehicle flown by PX4's SITL with its built-in simulator (SIH), on Zenoh.
+
+    px4 ... (PX4_SIM_MODEL=sihsim_quadx)                   # the real autopilot and its physics
+    px4-mocap --mavlink udpin:127.0.0.1:19410 --rate-hz 50  # -> qball/qball2_0/mocap/pose
+
+SIH publishes its physics state as PX4's ground-truth topics, and PX4's SIH
+display link (UDP from 19450 + I to 127.0.0.1:19410 + I, started by its
+start-up script for sihsim) streams them as HIL_STATE_QUATERNION: the
+attitude as a quaternion (FRD in NED), the position geodetic (latitude and
+longitude in 1e-7 deg, altitude in mm); its time_usec is left 0 by PX4 1.14's
+stream (HIL_STATE_QUATERNION.hpp sets no time).
+This program asks for the stream at STATE_RATE_HZ, takes each message as the
+truth a motion-capture system would see and hands it to the camera model
+(tools.flights.sim_mocap: the one ardupilot-mocap uses), in W about the
+origin (bridge.frames: x north, y west, z up).
+
+So each state is stamped from its arrival as ardupilot-mocap stamps its
+packets (tools.flights.sim_mocap.StepClock: the stream is evenly spaced, and
+the lower envelope of arrival - k T takes the link's queueing out). Latitude
+and longitude sit on a grid of about 1.1 cm and 0.8 cm here (1e-7 deg):
+StepLine takes a least-squares line through the last 80 ms of states, lag-free
+for uniform motion, as ardupilot-mocap does for its grid.
+Every message is range-checked before use; a bad one is counted by reason and
+dropped.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections import deque
+
+import numpy as np
+
+from bridge import cli, frames
+from bridge.mavlink_v2 import mavutil
+from bridge.realtime import stop_flag_on_signals
+from tools.flights.sim_mocap import SimMocap, StepClock, StepLine, add_camera_args
+
+M = mavutil.mavlink
+# SIH's default location (SIH_LOC_LAT0, SIH_LOC_LON0, SIH_LOC_H0 at release/1.14): where it starts, W's zero here
+SIH_ORIGIN = (45.4671160, -73.7578370, 32.34)
+SIH_DISPLAY_PORT = 19410   # + the instance: where PX4's SIH display link sends
+STATE_RATE_HZ = 250.0      # HIL_STATE_QUATERNION asked for at this rate (25 Hz by default)
+ASK_AGAIN_S = 2.0          # ... again this often until it arrives that fast
+MAX_OFFSET_M = 1e4         # the codec's own position bound
+QUATERNION_NORM_TOLERANCE = 1e-3
+
+
+class StateError(ValueError):
+    """A message that is not a usable state: `reason` is a fixed word to count it by."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+def state_of_hil(msg, origin) -> np.ndarray:
+    """The sitl state layout (position W at 0:3, quaternion FLU->W at 6:10) of one HIL_STATE_QUATERNION, checked."""
+    q = np.array(msg.attitude_quaternion, dtype=float)
+    if not np.all(np.isfinite(q)):
+        raise StateError("non_finite")
+    if abs(float(np.linalg.norm(q)) - 1.0) > QUATERNION_NORM_TOLERANCE:
+        raise StateError("quaternion_norm")
+    lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
+    if abs(lat) > 90.0 or abs(lon) > 180.0 or not -1000.0 <= alt <= 20000.0:
+        raise StateError("position_range")
+    ned = frames.geodetic_to_ned(*origin, lat, lon, alt)
+    if float(np.max(np.abs(ned))) > MAX_OFFSET_M:
+        raise StateError("far_from_origin")
+    x = np.zeros(13)
+    x[0:3] = frames.ned_to_world(ned)
+    x[6:10] = frames.quat_ned_to_world(q / np.linalg.norm(q))
+    return x
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="px4-mocap", description=__doc__.splitlines()[0])
+    ap.add_argument("--mavlink", type=cli.mavlink_url, default=f"udpin:127.0.0.1:{SIH_DISPLAY_PORT}",
+                    help="where PX4's SIH display link sends (udpin:127.0.0.1:19410 + its instance)")
+    add_camera_args(ap, origin_default=SIH_ORIGIN)
+    return ap
+
+
+class Px4Mocap(SimMocap):
+    def __init__(self, args):
+        super().__init__(args)
+        self.conn = mavutil.mavlink_connection(args.mavlink, source_system=255, source_component=197)
+        # the stream's states are evenly spaced at STATE_RATE_HZ: half a second of them for the clock's fit, 80 ms
+        # for the position's line
+        self.clock = StepClock(window=int(STATE_RATE_HZ / 2), refresh=int(STATE_RATE_HZ / 10))
+        self.line = StepLine(window=int(0.08 * STATE_RATE_HZ))
+        self._asked = -math.inf
+        self._recent: deque[float] = deque(maxlen=50)   # arrival times, for the stream's rate
+
+    def handle(self, msg, t_rx: float) -> None:
+        """One HIL_STATE_QUATERNION that arrived at t_rx (CLOCK_REALTIME)."""
+        self.counts["packets"] += 1
+        self._recent.append(t_rx)
+        try:
+            x = state_of_hil(msg, self.args.origin)
+        except StateError as e:
+            self.refuse(e.reason)
+            return
+        t = self.clock.stamp(t_rx)
+        x[0:3] = self.line.update(x[0:3])
+        self.capture(t, x)
+
+    def _ask_rate(self, now: float) -> None:
+        """SET_MESSAGE_INTERVAL for the state, until it arrives at least at 80 % of STATE_RATE_HZ."""
+        fast = len(self._recent) == self._recent.maxlen and \
+            (self._recent[-1] - self._recent[0]) / (len(self._recent) - 1) < 1.25 / STATE_RATE_HZ
+        if fast or now - self._asked < ASK_AGAIN_S or self.counts["packets"] == 0:
+            return
+        self._asked = now
+        self.conn.mav.command_long_send(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                        M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, 1e6 / STATE_RATE_HZ, 0, 0, 0, 0, 0)
+
+    def run(self) -> int:
+        stop = stop_flag_on_signals()
+        t_end = None if self.args.duration is None else time.monotonic() + self.args.duration
+        print(f"px4-mocap: HIL_STATE_QUATERNION on {self.args.mavlink} -> {self.keys.mocap_pose} at "
+              f"{self.mocap['rate_hz']:g} Hz", flush=True)
+        while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
+            msg = self.conn.recv_match(type="HIL_STATE_QUATERNION", blocking=True, timeout=0.05)
+            now = time.time()
+            if msg is not None:
+                self.handle(msg, now)
+            self._ask_rate(now)
+        self.conn.close()
+        self.close("px4-mocap")
+        return 0
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return cli.start("px4-mocap", lambda: Px4Mocap(args)).run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
