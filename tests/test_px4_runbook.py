@@ -12,7 +12,7 @@ from sitl.params import ParamStore
 from sitl.px4_params import px4_vehicle_params
 from sitl.vehicle_profile import load_profile as load_sim_profile
 from tests.sitl_harness import ROOT
-from tools.flights.px4_flight import GPS_STAND_INS, layout_params
+from tools.flights.px4_flight import STAND_INS, layout_params
 
 
 def test_the_docs_show_the_px4_runbook_as_generated():
@@ -25,15 +25,16 @@ def test_the_docs_show_the_px4_runbook_as_generated():
 
 
 def test_every_runbook_value_is_one_px4_in_sitl_takes():
-    """sitl's PX4 table has each run-book parameter, its range admits the value, and the gps layout's stand-ins
-    replace only run-book entries."""
+    """sitl's PX4 table has each run-book parameter, its range admits the value; the gps layout's stand-ins replace
+    only run-book entries, the mocap layout's only add the simulator's own GPS switch."""
     store = ParamStore(px4_vehicle_params(load_sim_profile("px4_quad")))
     params = runbook.load_runbook(runbook.PX4_RUNBOOK)
     for p in params:
         assert p.name in store.specs, p.name
         assert store.set(p.name, p.value) == pytest.approx(p.value, rel=1e-6)
-    assert set(GPS_STAND_INS) <= {p.name for p in params}
+    assert set(STAND_INS["gps"]) <= {p.name for p in params}
     assert layout_params("gps")["EKF2_EV_CTRL"] == 0 and layout_params("gps")["COM_OBL_RC_ACT"] == 4
+    assert layout_params("mocap") == {p.name: p.value for p in params} | {"SENS_EN_GPSSIM": 0}
 
 
 def test_a_profiles_inertial_limits_replace_the_checks_own():

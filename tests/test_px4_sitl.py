@@ -153,20 +153,28 @@ def test_when_the_setpoints_stop_px4s_offboard_loss_failsafe_lands_it(vehicle):
 
 @pytest.mark.parametrize("scheme", ["ecpd", "grnn"])
 @pytest.mark.parametrize("trajectory", ["lemniscate", "circle"])
-def test_outer_loop_flies_the_papers_trajectories_on_px4(tmp_path, scheme, trajectory):
-    r = px4_flight.fly(BUILD, "gps", scheme, tmp_path, trajectory)
+@pytest.mark.parametrize("layout", px4_flight.LAYOUTS)
+def test_outer_loop_flies_the_papers_trajectories_on_px4(tmp_path, layout, scheme, trajectory):
+    r = px4_flight.fly(BUILD, layout, scheme, tmp_path, trajectory)
     assert r["returncode"] == 0, r["stdout"]
     s = r["score"]
-    print(f"PX4 SIH {scheme} {trajectory}: x~ {s['x']:.4f} y~ {s['y']:.4f} z~ {s['z']:.4f} m, take-off overshoot "
-          f"{r['takeoff_overshoot_m']:.3f} m")
+    print(f"PX4 SIH {layout} {scheme} {trajectory}: x~ {s['x']:.4f} y~ {s['y']:.4f} z~ {s['z']:.4f} m, take-off "
+          f"overshoot {r['takeoff_overshoot_m']:.3f} m; PX4's estimate RMS {r['estimate_rms_m']} m")
     assert s["z"] <= 0.05
     assert r["takeoff_overshoot_m"] <= 0.1
     assert r["outer_loop"]["inertial_check"]["failed"] is None
+    if layout == "mocap":   # the run-book as written, and PX4's EKF on the forwarded poses, not on SIH's GPS
+        assert r["vision_forwarder"]["parameter_warnings"] == []
+        assert r["vision_forwarder"]["counts"]["sent"] > 1000
+        # on SIH's GPS its estimate sat 0.2-0.5 m RMS off the truth on some axis in every flight; on the poses
+        # within 0.05 m in x and z, and within 0.14 m in y on the lemniscate (its fastest axis: the lag of the
+        # estimate, the monitor stamping on arrival, included)
+        assert max(r["estimate_rms_m"]) < 0.2
 
 
 def test_killed_mid_flight_px4s_offboard_loss_failsafe_lands_it(tmp_path):
     params = {p.name: p.value for p in runbook.load_runbook(runbook.PX4_RUNBOOK)}
-    r = px4_flight.fly(BUILD, "gps", "ecpd", tmp_path, kill_after_s=20.0)
+    r = px4_flight.fly(BUILD, "mocap", "grnn", tmp_path, kill_after_s=20.0)
     k = r["after_kill"]
     print(f"PX4 SIH after SIGKILL: {k}")
     # PX4 declares the signal lost COM_OF_LOSS_T after the last setpoint; the monitor sees the mode in the next

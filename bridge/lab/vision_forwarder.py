@@ -9,9 +9,10 @@ asks of an external navigation source; 30-50 Hz typical) sends the newest pose
 not yet sent as VISION_POSITION_ESTIMATE or ATT_POS_MOCAP (bridge.external_nav:
 NED/FRD, the capture time as the timestamp, a reset counter, the covariance
 from --position-sigma-m / --attitude-sigma-rad or "unknown"). At start it reads
-every parameter of the run-book (bridge/lab/ardupilot_runbook.toml) and warns, by
+every parameter of the autopilot's run-book (bridge/lab/ardupilot_runbook.toml) and warns, by
 name, about each that disagrees (it never writes them: that is the operator's
-call). It sets the EKF origin (--origin, the lab's by default; SET_GPS_GLOBAL_ORIGIN
+call; PX4's run-book, bridge/lab/px4_runbook.toml, when the heartbeat says PX4, its
+integers read byte-wise). On ArduPilot it sets the EKF origin (--origin, the lab's by default; SET_GPS_GLOBAL_ORIGIN
 until the vehicle echoes it, warning if the vehicle holds another) unless
 --no-origin. It heartbeats as its own system (bridge.identities), never as
 outer-loop's, whose heartbeat the ground-station failsafe watches. Only
@@ -28,6 +29,7 @@ import threading
 import time
 
 from bridge import cli, frames, mavlink_signing, pose_codec
+from bridge.autopilot_dialect import ARDUPILOT, PX4, UnknownAutopilot, dialect_of
 from bridge.lab import runbook
 from bridge.external_nav import (MESSAGES, VISION_POSITION_ESTIMATE, OriginSetter, ResetCounter, covariance,
                                  message_fields)
@@ -77,7 +79,8 @@ class Forwarder:
         self.newest = None
         self.counts = {"received": 0, "refused": 0, "sent": 0, "truth_ignored": 0}
         self.origin = None if args.no_origin else OriginSetter(*args.origin)
-        self.runbook = runbook.load_runbook()
+        self.runbook = runbook.load_runbook()   # ArduPilot's until the heartbeat says otherwise
+        self.dialect = ARDUPILOT
         key = mavlink_signing.key_from_args(args)
         self.conn = mavutil.mavlink_connection(args.mavlink, source_system=args.source_system or 1,
                                                source_component=M.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY,
@@ -114,7 +117,7 @@ class Forwarder:
                 next_ask = time.monotonic() + 1.0
             msg = self.conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
             if msg is not None and msg.param_id in names:
-                read[msg.param_id] = float(msg.param_value)
+                read[msg.param_id] = self.dialect.param_value(float(msg.param_value), msg.param_type)
         warnings = runbook.check(read, self.runbook)
         for w in warnings:
             print(f"vision-forwarder: WARNING {w}", file=sys.stderr, flush=True)
@@ -151,9 +154,19 @@ class Forwarder:
             return 3
         try:   # speak as a component of the vehicle's own system (bridge.identities)
             self.conn.mav.srcSystem = companion_system(args.source_system, hb.get_srcSystem(), "vision-forwarder")
-        except ValueError as e:
-            print(e, file=sys.stderr)
+            self.dialect = dialect_of(hb.autopilot)
+        except (ValueError, UnknownAutopilot) as e:
+            print(f"vision-forwarder: {e}", file=sys.stderr)
             return 2
+        if self.dialect is PX4:
+            self.runbook = runbook.load_runbook(runbook.PX4_RUNBOOK)
+            if self.origin is not None:
+                # PX4 flies a vision-only EKF in its local frame and needs no origin; it resets its NED origin on
+                # every SET_GPS_GLOBAL_ORIGIN, and the echo the setter waits for did not come on a busy link (PX4
+                # SIH: 67 resets in a flight, its height estimate 0.8 m RMS off)
+                self.origin = None
+                print("vision-forwarder: PX4: no EKF origin set (its vision-only EKF flies in its local frame)",
+                      flush=True)
         warnings = self.check_parameters()
         print(f"vision-forwarder: {self.key} -> {args.message.upper()} at {args.rate_hz:g} Hz to system "
               f"{self.conn.target_system}; {len(warnings)} parameter warning(s)", flush=True)

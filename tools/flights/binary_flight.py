@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bridge import frames
 from bridge.mavlink_v2 import mavutil
 from outer_loop.flight_log import COL, PHASES, read_log
 from outer_loop.references import by_name
@@ -58,6 +59,7 @@ class Monitor:
         self.heartbeats: list[tuple[float, int, bool]] = []
         self.attitude: list[tuple[float, float, float]] = []
         self.texts: list[tuple[float, str]] = []
+        self.local: list[tuple[float, float, float, float]] = []   # the autopilot's LOCAL_POSITION_NED, if streamed
         self.params: dict[str, tuple[float, int]] = {}   # PARAM_VALUE as it came: (value field, type)
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -91,6 +93,8 @@ class Monitor:
                 self.attitude.append((now, msg.roll, msg.pitch))
             elif kind == "STATUSTEXT":
                 self.texts.append((now, msg.text))
+            elif kind == "LOCAL_POSITION_NED":
+                self.local.append((now, msg.x, msg.y, msg.z))
             elif kind == "PARAM_VALUE":
                 self.params[msg.param_id] = (msg.param_value, msg.param_type)
 
@@ -145,6 +149,21 @@ def after_kill(monitor: Monitor, truth: np.ndarray, t_kill: float, land_mode: in
         out["max_climb_m"] = float(np.max(seg[:, 3]) - p0[2])
         out["max_horizontal_m"] = float(np.max(np.hypot(seg[:, 1] - p0[0], seg[:, 2] - p0[1])))
     return out
+
+
+def estimate_error(monitor: Monitor, truth: np.ndarray) -> list[float] | None:
+    """RMS per axis (W) of the autopilot's own position estimate (LOCAL_POSITION_NED, stamped on arrival) against
+    the truth at the same instant, while both were recorded: whether its EKF followed the poses it was fed."""
+    if len(monitor.local) < 10 or len(truth) < 10:
+        return None
+    local = np.array(monitor.local)
+    inside = (local[:, 0] >= truth[0, 0]) & (local[:, 0] <= truth[-1, 0])
+    if inside.sum() < 10:
+        return None
+    local = local[inside]
+    w = np.array([frames.ned_to_world(p) for p in local[:, 1:4]])
+    at = np.column_stack([np.interp(local[:, 0], truth[:, 0], truth[:, k]) for k in (1, 2, 3)])
+    return np.sqrt(np.mean((w - at) ** 2, axis=0)).round(4).tolist()
 
 
 def takeoff_overshoot(truth: np.ndarray, log: np.ndarray, trajectory: str) -> float:
@@ -205,6 +224,7 @@ def run_outer(out: Path, scheme: str, trajectory: str, duration: float, mavlink_
         except ValueError as exc:
             result["score"], result["score_error"] = None, str(exc)
     result["texts"] = [txt for _, txt in monitor.texts]
+    result["estimate_rms_m"] = estimate_error(monitor, samples)
     return result
 
 

@@ -11,15 +11,26 @@ ground truth (HIL_STATE_QUATERNION on its SIH display link) reaches
 (50 Hz, the lab scenario's latency and noise) and the truth on Zenoh.
 Before anything flies, a monitor here (on PX4's ground-station link, as a
 ground station would) sets the PX4 run-book's parameters
-(bridge/lab/px4_runbook.toml) over MAVLink, PX4's integers byte-wise, and
-reads each back; it records HEARTBEAT, ATTITUDE and STATUSTEXT throughout.
+(bridge/lab/px4_runbook.toml) over MAVLink, PX4's integers byte-wise, reading
+each back, and PX4 is restarted in the same working directory, as a user
+reboots a flight controller after changing its estimator's sources (PX4 saves
+its parameters as they change and loads them at boot; sensors it starts at
+boot, and an EKF that started on other sources, need the reboot). The
+monitor then reads every value back again and records HEARTBEAT, ATTITUDE,
+STATUSTEXT and LOCAL_POSITION_NED throughout (PX4's own estimate, scored
+against the truth: whether its EKF follows the poses).
 outer-loop speaks on PX4's onboard link (UDP 14540 + instance), as a
 companion computer does.
 
 Layouts:
 - gps: the run-book's offboard and landing parameters; PX4's EKF on SIH's
   GPS, barometer and magnetometer (the run-book's EKF2 entries replaced by
-  GPS_STAND_INS), since nothing here forwards the mocap to it.
+  GPS_STAND_INS), since nothing forwards the mocap to it.
+- mocap: the run-book's table exactly, and SIH's simulated GPS receiver off
+  (SENS_EN_GPSSIM 0: the lab has none); `vision-forwarder` sends the poses to
+  PX4's EKF as VISION_POSITION_ESTIMATE on PX4's payload link (UDP 14030 +
+  instance), checking PX4's run-book as it starts (PX4 needs no EKF origin:
+  its vision-only EKF flies in its local frame).
 
 Scored as tools.flights.ardupilot_flight scores (RMS of x~, y~, z~ [m], psi~
 [deg] over 10-35 s, truth against the reference; the take-off overshoot).
@@ -46,34 +57,60 @@ from tools.flights.binary_flight import Monitor, run_outer
 from tools.flights.live_experiment import ROOT, TruthRecorder, free_port, stop_process
 
 M = mavutil.mavlink
-LAYOUTS = ("gps",)
+LAYOUTS = ("gps", "mocap")
 MOCAPS = ("lab", "ideal")
-# The gps layout flies on SIH's own sensors: the run-book's vision entries replaced by PX4's defaults for them
-GPS_STAND_INS = {"EKF2_EV_CTRL": 0, "EKF2_HGT_REF": 1, "EKF2_GPS_CTRL": 7, "EKF2_MAG_TYPE": 0}
+# What each layout sets beside the run-book: the gps layout flies on SIH's own sensors (the run-book's vision
+# entries replaced by PX4's defaults for them); the mocap layout removes SIH's GPS receiver, as the lab has none
+STAND_INS = {"gps": {"EKF2_EV_CTRL": 0, "EKF2_HGT_REF": 1, "EKF2_GPS_CTRL": 7, "EKF2_MAG_TYPE": 0},
+             "mocap": {"SENS_EN_GPSSIM": 0}}
+PARAM_SAVE_S = 3.0   # PX4 saves a changed parameter within 2.3 s (a 300 ms delay, at most every 2 s)
 RUNS_BEGIN, RUNS_END = "<!-- px4-runs:begin -->", "<!-- px4-runs:end -->"
 LAND_COLUMN = "AUTO.LAND (COM_OBL_RC_ACT)"
-SIH_DISPLAY_PORT, GCS_PORT = 19410, 18570   # + the instance (PX4's px4-rc.mavlink)
+SIH_DISPLAY_PORT, GCS_PORT, PAYLOAD_PORT = 19410, 18570, 14030   # + the instance (PX4's px4-rc.mavlink)
 
 
 def layout_params(layout: str) -> dict[str, float]:
     """What the run-book sets, with the layout's stand-ins."""
-    values = {p.name: p.value for p in runbook.load_runbook(runbook.PX4_RUNBOOK)}
-    if layout == "gps":
-        values |= GPS_STAND_INS
-    return values
+    return {p.name: p.value for p in runbook.load_runbook(runbook.PX4_RUNBOOK)} | STAND_INS[layout]
 
 
-def set_params(monitor: Monitor, values: dict[str, float]) -> dict[str, float]:
-    """Each parameter set as PX4 takes it (its type read first: an integer's bytes travel in the float) and read
-    back from PX4's echo; the values PX4 holds now."""
-    held = {}
+def set_params(monitor: Monitor, values: dict[str, float]) -> None:
+    """Each parameter set as PX4 takes it (its type read first: an integer's bytes travel in the float), checked
+    against PX4's echo."""
     for name, value in values.items():
         _, ptype = monitor.read_param(name)
         echo, ptype = monitor.set_param(name, PX4.param_wire(value, ptype), ptype)
-        held[name] = PX4.param_value(echo, ptype)
-        if abs(held[name] - value) > 1e-6 * max(1.0, abs(value)):
-            raise RuntimeError(f"PX4 holds {name} = {held[name]:g} after it was set to {value:g}")
+        _check_held(name, PX4.param_value(echo, ptype), value)
+
+
+def read_params(monitor: Monitor, values: dict[str, float]) -> dict[str, float]:
+    """The values PX4 holds for these parameters, each checked against the one wanted."""
+    held = {}
+    for name, value in values.items():
+        wire, ptype = monitor.read_param(name)
+        held[name] = _check_held(name, PX4.param_value(wire, ptype), value)
     return held
+
+
+def _check_held(name: str, held: float, value: float) -> float:
+    if abs(held - value) > 1e-6 * max(1.0, abs(value)):
+        raise RuntimeError(f"PX4 holds {name} = {held:g}, not the {value:g} it was set to")
+    return held
+
+
+def configured_px4(build: Path, work: Path, values: dict[str, float]) -> px4_sitl.Px4Sitl:
+    """PX4 started, the parameters set, PX4 stopped once they are saved, and started again on them."""
+    px4 = px4_sitl.start(build, work)
+    monitor = None
+    try:
+        monitor = Monitor(f"udpout:127.0.0.1:{GCS_PORT + px4.instance}", vehicle_sysid=px4.instance + 1)
+        set_params(monitor, values)
+        time.sleep(PARAM_SAVE_S)
+    finally:
+        if monitor is not None:
+            monitor.close()
+        px4.stop()
+    return px4_sitl.start(build, work, instance=px4.instance)
 
 
 def fly(build: Path, layout: str, scheme: str, out: Path, trajectory: str = "lemniscate", duration: float = 35.0,
@@ -85,7 +122,8 @@ def fly(build: Path, layout: str, scheme: str, out: Path, trajectory: str = "lem
     zen = f"tcp/127.0.0.1:{free_port()}"
     procs: list[subprocess.Popen] = []
     logs = []
-    px4 = px4_sitl.start(build, out / "px4")
+    values = layout_params(layout)
+    px4 = configured_px4(build, out / "px4", values)
     monitor = truth = None
     result: dict = {"layout": layout, "scheme": scheme, "trajectory": trajectory, "mocap": mocap,
                     "instance": px4.instance}
@@ -98,8 +136,15 @@ def fly(build: Path, layout: str, scheme: str, out: Path, trajectory: str = "lem
              *(("--ideal",) if mocap == "ideal" else ()), "--report", str(out / "px4_mocap.json")],
             cwd=ROOT, stdout=f, stderr=subprocess.STDOUT))
         monitor = Monitor(f"udpout:127.0.0.1:{GCS_PORT + px4.instance}", vehicle_sysid=px4.instance + 1)
-        result["params"] = set_params(monitor, layout_params(layout))
+        result["params"] = read_params(monitor, values)
         truth = TruthRecorder(zen)
+        if layout == "mocap":
+            f = open(out / "vision_forwarder.log", "w")
+            logs.append(f)
+            procs.append(subprocess.Popen(
+                [sys.executable, "-m", "bridge.lab.vision_forwarder", "--mavlink",
+                 f"udpin:127.0.0.1:{PAYLOAD_PORT + px4.instance}", "--rate-hz", "50", "--zenoh-connect", zen,
+                 "--report", str(out / "vision_forwarder.json")], cwd=ROOT, stdout=f, stderr=subprocess.STDOUT))
         time.sleep(1.0)
         land_mode = PX4.land_mode
         result |= run_outer(out, scheme, trajectory, duration, px4.commander_url, zen, monitor, truth, land_mode,
@@ -114,7 +159,7 @@ def fly(build: Path, layout: str, scheme: str, out: Path, trajectory: str = "lem
         px4.stop()
         for f in logs:
             f.close()
-    for name in ("px4_mocap", "outer_loop"):   # each program writes its report as it stops
+    for name in ("vision_forwarder", "px4_mocap", "outer_loop"):   # each program writes its report as it stops
         path = out / f"{name}.json"
         if path.exists():
             result[name] = json.loads(path.read_text())
@@ -147,13 +192,14 @@ def main(argv=None) -> int:
     if args.kill_after_s is not None:
         r["kill_after_s"] = args.kill_after_s
     if args.record:
-        binary_flight.record(r, args.record, f"PX4 SITL {args.build}")
+        binary_flight.record(r, args.record, f"PX4 SITL ({args.build.name})")
         if args.update_doc:
             binary_flight.update_doc(args.update_doc, args.record, RUNS_BEGIN, RUNS_END, LAND_COLUMN)
     s = r.get("score") or {}
     print(f"{args.layout} {args.scheme} {args.trajectory}: exit {r['returncode']}; " + (
         f"x~ {s['x']:.4f} y~ {s['y']:.4f} z~ {s['z']:.4f} m psi~ {s['psi_deg']:.2f} deg; " if s else "no score; ")
         + (f"take-off overshoot {r['takeoff_overshoot_m']:.3f} m" if "takeoff_overshoot_m" in r else ""))
+    print(f"PX4's own position estimate against the truth, RMS x, y, z: {r.get('estimate_rms_m')} m")
     if "after_kill" in r:
         print(f"after SIGKILL: {json.dumps({k: v for k, v in r['after_kill'].items() if k != 'texts'})}")
     return 0 if r["returncode"] == 0 or args.kill_after_s is not None else 1
