@@ -112,6 +112,10 @@ PX4_ENCODING_PARAMS = ("MPC_THR_HOVER", "MPC_TILTMAX_AIR", "MPC_Z_VEL_MAX_UP", "
 PX4_FAILSAFE_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_LAND", "MPC_LAND_SPEED", "NAV_DLL_ACT")
 # PX4 enters OFFBOARD only while setpoints arrive: this long of them first, one each period (and on through the
 # switch and the arming, from the commander's waits)
+# COM_OBL_RC_ACT's fallbacks that keep a vehicle without an outer loop in the air or land it (Position, Altitude,
+# Land, Hold); the others drop it (Manual with no pilot's throttle, Terminate, Disarm) or fly it far away (Return
+# climbs to RTL_RETURN_ALT): a PX4 set to one of them is refused before arming
+PX4_SAFE_OFFBOARD_LOSS = {0: "Position", 1: "Altitude", 4: "Land", 5: "Hold"}
 OFFBOARD_STREAM_S = 1.0
 OFFBOARD_STREAM_PERIOD_S = 0.05
 ABSENT_PARAM_WAIT_S = 1.0
@@ -439,6 +443,11 @@ class OuterLoop:
                                     f"{value:g}: set it, or fly a profile identified with it (outer-loop --identify)")
         if not 0.1 <= p["MPC_THR_HOVER"] <= 0.8:
             raise FlightRefused(f"the vehicle's MPC_THR_HOVER = {p['MPC_THR_HOVER']:g}: outside PX4's own 0.1..0.8")
+        action = p.get("COM_OBL_RC_ACT")
+        if action is None or int(action) not in PX4_SAFE_OFFBOARD_LOSS:
+            raise FlightRefused(f"the vehicle's COM_OBL_RC_ACT = {action}: when this outer loop's setpoints stop, PX4 "
+                                "would not hold or land it; set one of " + ", ".join(
+                                    f"{k} ({v})" for k, v in PX4_SAFE_OFFBOARD_LOSS.items()))
         if not p["COM_OF_LOSS_T"] > 0:
             raise FlightRefused(f"the vehicle's COM_OF_LOSS_T = {p['COM_OF_LOSS_T']:g}: OFFBOARD could never be "
                                 "entered (its setpoints count as lost at once)")

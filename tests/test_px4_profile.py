@@ -63,11 +63,16 @@ def test_what_cannot_fly_px4_is_refused_before_arming(tmp_path, outer, why):
     assert not flight.sitl.sim.autopilot.armed
 
 
-def test_a_mismatched_climb_limit_is_refused(tmp_path):
-    flight = LockstepFlight((*PX4_SITL, "--param", "MPC_Z_VEL_MAX_UP=2.0"),
-                            ("--scheme", "ecpd", "--log", str(tmp_path / "o.qblog")))
+@pytest.mark.parametrize("param, why", [
+    ("MPC_Z_VEL_MAX_UP=2.0", "MPC_Z_VEL_MAX_UP = 2 but profile"),
+    ("COM_OBL_RC_ACT=7", "COM_OBL_RC_ACT = 7.0: when this outer loop's setpoints stop"),   # Disarm: it would fall
+    ("COM_OBL_RC_ACT=3", "COM_OBL_RC_ACT = 3.0"),                                          # Return: climbs away
+], ids=["climb_limit", "disarm_on_loss", "return_on_loss"])
+def test_a_vehicle_set_up_otherwise_is_refused(tmp_path, param, why):
+    flight = LockstepFlight((*PX4_SITL, "--param", param), ("--scheme", "ecpd", "--log", str(tmp_path / "o.qblog")))
     r = flight.fly()
-    assert r["returncode"] == 2 and "MPC_Z_VEL_MAX_UP = 2 but profile" in r["stderr"], r["stderr"]
+    assert r["returncode"] == 2 and why in r["stderr"], r["stderr"]
+    assert not flight.sitl.sim.autopilot.armed
 
 
 def test_killed_mid_flight_px4s_offboard_loss_failsafe_lands_it(tmp_path):
