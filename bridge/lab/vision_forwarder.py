@@ -9,12 +9,13 @@ asks of an external navigation source; 30-50 Hz typical) sends the newest pose
 not yet sent as VISION_POSITION_ESTIMATE or ATT_POS_MOCAP (bridge.external_nav:
 NED/FRD, the capture time as the timestamp, a reset counter, the covariance
 from --position-sigma-m / --attitude-sigma-rad or "unknown"). At start it reads
-every parameter of the autopilot's run-book (bridge/lab/ardupilot_runbook.toml) and warns, by
-name, about each that disagrees (it never writes them: that is the operator's
-call; PX4's run-book, bridge/lab/px4_runbook.toml, when the heartbeat says PX4, its
-integers read byte-wise). On ArduPilot it sets the EKF origin (--origin, the lab's by default; SET_GPS_GLOBAL_ORIGIN
-until the vehicle echoes it, warning if the vehicle holds another) unless
---no-origin. It heartbeats as its own system (bridge.identities), never as
+every parameter of the autopilot's run-book (bridge/lab/ardupilot_runbook.toml;
+PX4's, bridge/lab/px4_runbook.toml, when the heartbeat says PX4, its integers
+read byte-wise) and warns, by name, about each that disagrees (it never writes
+them: that is the operator's call). On ArduPilot it sets the EKF origin
+(--origin, the lab's by default; SET_GPS_GLOBAL_ORIGIN until the vehicle echoes
+it, warning if the vehicle holds another) unless --no-origin; PX4's vision-only
+EKF needs none. It heartbeats as its own system (bridge.identities), never as
 outer-loop's, whose heartbeat the ground-station failsafe watches. Only
 HEARTBEAT, PARAM_REQUEST_READ, SET_GPS_GLOBAL_ORIGIN, REQUEST_MESSAGE (the
 origin) and the pose messages leave it.

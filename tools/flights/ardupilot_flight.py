@@ -29,7 +29,6 @@ disarms, and how far it went meanwhile.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import signal
 import socket
@@ -43,7 +42,7 @@ from bridge.autopilot_dialect import ARDUCOPTER_LAND
 from bridge.lab import runbook
 from tools.flights import binary_flight
 from tools.flights.binary_flight import Monitor, free_udp_port, port_free, run_outer
-from tools.flights.live_experiment import ROOT, TruthRecorder, free_port, stop_process
+from tools.flights.live_experiment import ROOT, TruthRecorder, free_port
 
 LAYOUTS = ("gps", "mocap")
 SIM_STAND_INS = {"gps": {}, "mocap": {"SIM_GPS1_ENABLE": 0}}
@@ -79,7 +78,6 @@ def parameter_file(layout: str, out: Path) -> Path:
     return path
 
 
-MOCAPS = ("lab", "ideal")   # the lab scenario's cameras, or the physics state itself (ardupilot-mocap --ideal)
 
 
 def fly(binary: Path, layout: str, scheme: str, out: Path, trajectory: str = "lemniscate", duration: float = 35.0,
@@ -128,36 +126,15 @@ def fly(binary: Path, layout: str, scheme: str, out: Path, trajectory: str = "le
         result |= run_outer(out, scheme, trajectory, duration, f"udpin:127.0.0.1:{ports['outer']}", zen, monitor,
                             truth, ARDUCOPTER_LAND, kill_after_s, extra_outer)
     finally:
-        if truth is not None:
-            truth.close()
-        if monitor is not None:
-            monitor.close()
-        for p in reversed(procs):
-            stop_process(p)
-        for f in logs:
-            f.close()
-    # each program writes its report as it stops
-    for name in ("vision_forwarder", "ardupilot_mocap", "outer_loop"):
-        path = out / f"{name}.json"
-        if path.exists():
-            result[name] = json.loads(path.read_text())
-    return result
+        binary_flight.close_flight(truth, monitor, procs, logs)
+    return result | binary_flight.read_reports(out, ("vision_forwarder", "ardupilot_mocap", "outer_loop"))
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.flights.ardupilot_flight", description=__doc__.splitlines()[0])
     ap.add_argument("--binary", default=default_binary(), help="the arducopter SITL binary (default $ARDUPILOT_SITL)")
     ap.add_argument("--defaults", type=Path, help="copter default parameters (default: the binary's source tree's)")
-    ap.add_argument("--layout", choices=LAYOUTS, default="mocap")
-    ap.add_argument("--scheme", default="ecpd")
-    ap.add_argument("--trajectory", default="lemniscate")
-    ap.add_argument("--duration", type=float, default=35.0)
-    ap.add_argument("--kill-after-s", type=float, help="SIGKILL outer-loop this long after it armed")
-    ap.add_argument("--mocap", choices=MOCAPS, default="lab", help="camera model (default: the lab scenario's)")
-    ap.add_argument("--out", type=Path, default=Path("ardupilot_flight"))
-    ap.add_argument("--record", type=Path, metavar="JSON", help="keep the figures in this runs file")
-    ap.add_argument("--update-doc", type=Path, metavar="MD", help="rewrite the runs table of this file from --record")
-    ap.add_argument("outer_args", nargs="*", help="extra outer-loop flags, after --")
+    binary_flight.add_flight_args(ap, LAYOUTS, "mocap", "ardupilot_flight")
     args = ap.parse_args(argv)
     # SIGTERM ends the flight through fly()'s clean-up, which stops every process it started by PID
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
@@ -166,20 +143,7 @@ def main(argv=None) -> int:
         return 2
     r = fly(Path(args.binary), args.layout, args.scheme, args.out, args.trajectory, args.duration, args.kill_after_s,
             tuple(args.outer_args), args.defaults, args.mocap)
-    (args.out / "result.json").write_text(json.dumps(r, indent=2, default=str))
-    if args.kill_after_s is not None:
-        r["kill_after_s"] = args.kill_after_s
-    if args.record:
-        binary_flight.record(r, args.record, Path(args.binary).name)
-        if args.update_doc:
-            binary_flight.update_doc(args.update_doc, args.record, RUNS_BEGIN, RUNS_END, LAND_COLUMN)
-    s = r.get("score") or {}
-    print(f"{args.layout} {args.scheme}: exit {r['returncode']}; " + (
-        f"x~ {s['x']:.4f} y~ {s['y']:.4f} z~ {s['z']:.4f} m psi~ {s['psi_deg']:.2f} deg; " if s else "no score; ")
-        + (f"take-off overshoot {r['takeoff_overshoot_m']:.3f} m" if "takeoff_overshoot_m" in r else ""))
-    if "after_kill" in r:
-        print(f"after SIGKILL: {json.dumps({k: v for k, v in r['after_kill'].items() if k != 'texts'})}")
-    return 0 if r["returncode"] == 0 or args.kill_after_s is not None else 1
+    return binary_flight.finish(r, args, Path(args.binary).name, RUNS_BEGIN, RUNS_END, LAND_COLUMN)
 
 
 if __name__ == "__main__":

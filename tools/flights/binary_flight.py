@@ -8,6 +8,7 @@ take-off overshoot and, after a kill, what the vehicle did on its own.
 """
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -28,6 +29,7 @@ from outer_loop.references import by_name
 from tools.flights.live_experiment import ROOT, run_label, score, score_window, stop_process
 
 M = mavutil.mavlink
+MOCAPS = ("lab", "ideal")   # the lab scenario's cameras, or the simulator's state itself (the mocap's --ideal)
 LEVEL_TILT_RAD = math.radians(2.0)
 # The monitor speaks as a component of the vehicle's own system: under ArduPilot's run-book MAV_OPTIONS bit 0 that
 # and outer-loop's id are all ArduCopter hears (bridge.identities).
@@ -228,6 +230,23 @@ def run_outer(out: Path, scheme: str, trajectory: str, duration: float, mavlink_
     return result
 
 
+def close_flight(truth, monitor: Monitor | None, procs: list, logs: list) -> None:
+    """A flight's own parts stopped, newest first: the truth recorder, the monitor, its programs, their logs."""
+    if truth is not None:
+        truth.close()
+    if monitor is not None:
+        monitor.close()
+    for p in reversed(procs):
+        stop_process(p)
+    for f in logs:
+        f.close()
+
+
+def read_reports(out: Path, names: tuple[str, ...]) -> dict:
+    """The reports the flight's programs wrote into `out` as they stopped (NAME.json), by name, where written."""
+    return {name: json.loads((out / f"{name}.json").read_text()) for name in names if (out / f"{name}.json").exists()}
+
+
 def record(result: dict, path: Path, binary: str) -> None:
     """Keep this flight's figures in the runs file (one entry per layout, scheme and kind of run)."""
     runs = json.loads(path.read_text()) if path.exists() else {}
@@ -277,3 +296,37 @@ def update_doc(doc: Path, runs_path: Path, begin: str, end: str, land_column: st
     _, tail = rest.split(end, 1)
     doc.write_text(f"{head}{begin}\n{runs_markdown(json.loads(runs_path.read_text()), land_column)}{end}{tail}",
                    encoding="utf-8")
+
+
+def add_flight_args(ap: argparse.ArgumentParser, layouts: tuple, default_layout: str, out: str) -> None:
+    """The flags every flight against a binary takes (after the binary's own)."""
+    ap.add_argument("--layout", choices=layouts, default=default_layout)
+    ap.add_argument("--scheme", default="ecpd")
+    ap.add_argument("--trajectory", default="lemniscate")
+    ap.add_argument("--duration", type=float, default=35.0)
+    ap.add_argument("--kill-after-s", type=float, help="SIGKILL outer-loop this long after it armed")
+    ap.add_argument("--mocap", choices=MOCAPS, default="lab", help="camera model (default: the lab scenario's)")
+    ap.add_argument("--out", type=Path, default=Path(out))
+    ap.add_argument("--record", type=Path, metavar="JSON", help="keep the figures in this runs file")
+    ap.add_argument("--update-doc", type=Path, metavar="MD", help="rewrite the runs table of this file from --record")
+    ap.add_argument("outer_args", nargs="*", help="extra outer-loop flags, after --")
+
+
+def finish(r: dict, args, binary: str, begin: str, end: str, land_column: str) -> int:
+    """A flight's result written (result.json), recorded (--record, --update-doc) and printed; the exit code."""
+    (args.out / "result.json").write_text(json.dumps(r, indent=2, default=str))
+    if args.kill_after_s is not None:
+        r["kill_after_s"] = args.kill_after_s
+    if args.record:
+        record(r, args.record, binary)
+        if args.update_doc:
+            update_doc(args.update_doc, args.record, begin, end, land_column)
+    s = r.get("score") or {}
+    print(f"{args.layout} {args.scheme} {args.trajectory}: exit {r['returncode']}; " + (
+        f"x~ {s['x']:.4f} y~ {s['y']:.4f} z~ {s['z']:.4f} m psi~ {s['psi_deg']:.2f} deg; " if s else "no score; ")
+        + (f"take-off overshoot {r['takeoff_overshoot_m']:.3f} m" if "takeoff_overshoot_m" in r else ""))
+    if r.get("estimate_rms_m") is not None:
+        print(f"the autopilot's own position estimate against the truth, RMS x, y, z: {r['estimate_rms_m']} m")
+    if "after_kill" in r:
+        print(f"after SIGKILL: {json.dumps({k: v for k, v in r['after_kill'].items() if k != 'texts'})}")
+    return 0 if r["returncode"] == 0 or args.kill_after_s is not None else 1

@@ -42,7 +42,6 @@ after the last setpoint), when it disarms, and how far it went meanwhile.
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import subprocess
 import sys
@@ -54,11 +53,10 @@ from bridge.lab import runbook
 from bridge.mavlink_v2 import mavutil
 from tools.flights import binary_flight, px4_sitl
 from tools.flights.binary_flight import Monitor, run_outer
-from tools.flights.live_experiment import ROOT, TruthRecorder, free_port, stop_process
+from tools.flights.live_experiment import ROOT, TruthRecorder, free_port
 
 M = mavutil.mavlink
 LAYOUTS = ("gps", "mocap")
-MOCAPS = ("lab", "ideal")
 # What each layout sets beside the run-book: the gps layout flies on SIH's own sensors (the run-book's vision
 # entries replaced by PX4's defaults for them); the mocap layout removes SIH's GPS receiver, as the lab has none
 STAND_INS = {"gps": {"EKF2_EV_CTRL": 0, "EKF2_HGT_REF": 1, "EKF2_GPS_CTRL": 7, "EKF2_MAG_TYPE": 0},
@@ -150,36 +148,16 @@ def fly(build: Path, layout: str, scheme: str, out: Path, trajectory: str = "lem
         result |= run_outer(out, scheme, trajectory, duration, px4.commander_url, zen, monitor, truth, land_mode,
                             kill_after_s, extra_outer)
     finally:
-        if truth is not None:
-            truth.close()
-        if monitor is not None:
-            monitor.close()
-        for p in reversed(procs):
-            stop_process(p)
+        binary_flight.close_flight(truth, monitor, procs, logs)
         px4.stop()
-        for f in logs:
-            f.close()
-    for name in ("vision_forwarder", "px4_mocap", "outer_loop"):   # each program writes its report as it stops
-        path = out / f"{name}.json"
-        if path.exists():
-            result[name] = json.loads(path.read_text())
-    return result
+    return result | binary_flight.read_reports(out, ("vision_forwarder", "px4_mocap", "outer_loop"))
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.flights.px4_flight", description=__doc__.splitlines()[0])
     ap.add_argument("--build", type=Path, default=px4_sitl.default_build(),
                     help="PX4's build folder, <PX4-Autopilot>/build/px4_sitl_default (default $PX4_SITL)")
-    ap.add_argument("--layout", choices=LAYOUTS, default="gps")
-    ap.add_argument("--scheme", default="ecpd")
-    ap.add_argument("--trajectory", default="lemniscate")
-    ap.add_argument("--duration", type=float, default=35.0)
-    ap.add_argument("--kill-after-s", type=float, help="SIGKILL outer-loop this long after it armed")
-    ap.add_argument("--mocap", choices=MOCAPS, default="lab", help="camera model (default: the lab scenario's)")
-    ap.add_argument("--out", type=Path, default=Path("px4_flight"))
-    ap.add_argument("--record", type=Path, metavar="JSON", help="keep the figures in this runs file")
-    ap.add_argument("--update-doc", type=Path, metavar="MD", help="rewrite the runs table of this file from --record")
-    ap.add_argument("outer_args", nargs="*", help="extra outer-loop flags, after --")
+    binary_flight.add_flight_args(ap, LAYOUTS, "gps", "px4_flight")
     args = ap.parse_args(argv)
     # SIGTERM ends the flight through fly()'s clean-up, which stops every process it started
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
@@ -188,21 +166,7 @@ def main(argv=None) -> int:
         return 2
     r = fly(args.build, args.layout, args.scheme, args.out, args.trajectory, args.duration, args.kill_after_s,
             tuple(args.outer_args), args.mocap)
-    (args.out / "result.json").write_text(json.dumps(r, indent=2, default=str))
-    if args.kill_after_s is not None:
-        r["kill_after_s"] = args.kill_after_s
-    if args.record:
-        binary_flight.record(r, args.record, f"PX4 SITL ({args.build.name})")
-        if args.update_doc:
-            binary_flight.update_doc(args.update_doc, args.record, RUNS_BEGIN, RUNS_END, LAND_COLUMN)
-    s = r.get("score") or {}
-    print(f"{args.layout} {args.scheme} {args.trajectory}: exit {r['returncode']}; " + (
-        f"x~ {s['x']:.4f} y~ {s['y']:.4f} z~ {s['z']:.4f} m psi~ {s['psi_deg']:.2f} deg; " if s else "no score; ")
-        + (f"take-off overshoot {r['takeoff_overshoot_m']:.3f} m" if "takeoff_overshoot_m" in r else ""))
-    print(f"PX4's own position estimate against the truth, RMS x, y, z: {r.get('estimate_rms_m')} m")
-    if "after_kill" in r:
-        print(f"after SIGKILL: {json.dumps({k: v for k, v in r['after_kill'].items() if k != 'texts'})}")
-    return 0 if r["returncode"] == 0 or args.kill_after_s is not None else 1
+    return binary_flight.finish(r, args, f"PX4 SITL ({args.build.name})", RUNS_BEGIN, RUNS_END, LAND_COLUMN)
 
 
 if __name__ == "__main__":
