@@ -110,12 +110,12 @@ ARDUCOPTER_FAILSAFE_PARAMS = ("FS_THR_ENABLE", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT"
 # clamps to; then its offboard-loss failsafe and its landing, watched as ArduCopter's failsafes are
 PX4_ENCODING_PARAMS = ("MPC_THR_HOVER", "MPC_TILTMAX_AIR", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN")
 PX4_FAILSAFE_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_LAND", "MPC_LAND_SPEED", "NAV_DLL_ACT")
-# PX4 enters OFFBOARD only while setpoints arrive: this long of them first, one each period (and on through the
-# switch and the arming, from the commander's waits)
 # COM_OBL_RC_ACT's fallbacks that keep a vehicle without an outer loop in the air or land it (Position, Altitude,
 # Land, Hold); the others drop it (Manual with no pilot's throttle, Terminate, Disarm) or fly it far away (Return
 # climbs to RTL_RETURN_ALT): a PX4 set to one of them is refused before arming
 PX4_SAFE_OFFBOARD_LOSS = {0: "Position", 1: "Altitude", 4: "Land", 5: "Hold"}
+# PX4 enters OFFBOARD only while setpoints arrive: this long of them first, one each period (and on through the
+# switch and the arming, from the commander's waits)
 OFFBOARD_STREAM_S = 1.0
 OFFBOARD_STREAM_PERIOD_S = 0.05
 ABSENT_PARAM_WAIT_S = 1.0
@@ -324,8 +324,7 @@ class OuterLoop:
             raise FlightRefused(str(e)) from None
         if self.profile is None:
             self._configure(self._detect_profile())
-        speaks = PX4 if self.profile.autopilot == "px4" else None
-        if (dialect is PX4) != (speaks is PX4):
+        if (dialect is PX4) != (self.profile.autopilot == "px4"):
             raise FlightRefused(f"the vehicle's heartbeat says {dialect.name}, but profile {self.profile.path} "
                                 f"describes a vehicle with autopilot = {self.profile.autopilot!r}: its responses and "
                                 "gain sets are another vehicle's")

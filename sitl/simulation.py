@@ -20,7 +20,7 @@ from sitl.guided_target import GuidedTranslator
 from sitl.vertical_controller import vertical_controller_of
 from sitl.mocap_emulator import MocapEmulator
 from sitl.lift_limit import vehicle_too_heavy
-from sitl.params import GUID_OPTIONS_THRUST_AS_THRUST, ParamStore, climb_scale, direct_scale, vehicle_params
+from sitl.params import ParamStore, climb_scale, direct_scale, vehicle_params
 from sitl.px4_autopilot import Px4Autopilot
 from sitl.px4_params import px4_vehicle_params
 from sitl.rigid_body import euler_and_rates
@@ -114,9 +114,6 @@ class Simulation:
 
     def direct_scale(self):
         return direct_scale(self.params)
-
-    def thrust_is_thrust(self) -> bool:
-        return bool(int(self.params["GUID_OPTIONS"]) & GUID_OPTIONS_THRUST_AS_THRUST)
 
     def step(self) -> None:
         if self._block_i >= _BLOCK:
