@@ -128,7 +128,9 @@ def test_offboard_after_streamed_setpoints_then_the_dialects_land_disarms_it(veh
     took = vehicle.wait_disarmed(40.0)
     print(f"PX4 SIH: AUTO.LAND disarmed it {took:.1f} s after land()")
     assert not vehicle.c.armed
-    assert vehicle.z - up["z0"] < 0.15
+    # down on the floor by PX4's own land detector (EXTENDED_SYS_STATE), not by its height estimate: on SIH's
+    # GPS that drifted 0.26 m between the take-off and the landing in one run
+    assert vehicle.c.landed is True
 
 
 def test_when_the_setpoints_stop_px4s_offboard_loss_failsafe_lands_it(vehicle):
