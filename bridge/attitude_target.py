@@ -88,9 +88,8 @@ def encode_fields(roll_w, pitch_w, yaw_w, yaw_rate_w, climb_rate_m_s, up_m_s, do
     q = frames.quat_ned_of_euler_world(roll_w, pitch_w, yaw_w)
     for k in range(4):
         fields[WIRE_Q + k] = q[k]
-    sphi, cphi = math.sin(roll_w), math.cos(roll_w)
-    sth, cth = math.sin(pitch_w), math.cos(pitch_w)
-    rates = frames.frd_of_flu(-sth * yaw_rate_w, sphi * cth * yaw_rate_w, cphi * cth * yaw_rate_w)
+    w = frames.body_rates_of_yaw_rate(roll_w, pitch_w, yaw_rate_w)
+    rates = frames.frd_of_flu(w[0], w[1], w[2])
     for k in range(3):
         fields[WIRE_RATES + k] = rates[k]
     fields[WIRE_THRUST] = climb_rate_to_thrust(climb_rate_m_s, up_m_s, down_m_s)

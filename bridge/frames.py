@@ -108,6 +108,14 @@ def frd_of_flu(x: float, y: float, z: float) -> tuple[float, float, float]:
 
 
 @kernel
+def body_rates_of_yaw_rate(phi: float, theta: float, psidot: float) -> tuple[float, float, float]:
+    """The body rates (FLU) at attitude (phi, theta) of a pure Euler yaw rate psidot: omega = W(eta) (0, 0, psidot),
+    the rates of a vehicle holding its roll and pitch while it turns."""
+    cth = math.cos(theta)
+    return -math.sin(theta) * psidot, math.sin(phi) * cth * psidot, math.cos(phi) * cth * psidot
+
+
+@kernel
 def quat_ned_of_euler_world(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
     """The quaternion of FRD in NED for an attitude of FLU in W, as floats, without numpy.
 

@@ -430,16 +430,13 @@ class OuterLoop:
     def _build_px4_encoding(self) -> None:
         """PX4's: collective thrust on its MPC_THR_HOVER, closing the climb loop of the profile's tau here; the tilt
         and climb limits its own (MPC_*), the climb limits checked against the profile's."""
-        c, prof, path = self.commander, self.profile.values, self.profile.path
+        c, prof = self.commander, self.profile.values
         p = c.read_params([*PX4_ENCODING_PARAMS, *PX4_FAILSAFE_PARAMS])
         for need in (*PX4_ENCODING_PARAMS, "COM_OF_LOSS_T"):
             if need not in p:
                 raise FlightRefused(f"the vehicle did not report {need}: cannot scale the thrust/tilt command")
         lim = prof["limits"]
-        for name, value in (("MPC_Z_VEL_MAX_UP", lim["climb_up_max_m_s"]), ("MPC_Z_VEL_MAX_DN", lim["climb_down_max_m_s"])):
-            if abs(p[name] - value) > 0.01 * value:
-                raise FlightRefused(f"the vehicle's {name} = {p[name]:g} but profile {path} was analysed for "
-                                    f"{value:g}: set it, or fly a profile identified with it (outer-loop --identify)")
+        self._check_analysed(p, {"MPC_Z_VEL_MAX_UP": lim["climb_up_max_m_s"], "MPC_Z_VEL_MAX_DN": lim["climb_down_max_m_s"]})
         if not 0.1 <= p["MPC_THR_HOVER"] <= 0.8:
             raise FlightRefused(f"the vehicle's MPC_THR_HOVER = {p['MPC_THR_HOVER']:g}: outside PX4's own 0.1..0.8")
         action = p.get("COM_OBL_RC_ACT")
@@ -457,7 +454,7 @@ class OuterLoop:
                                          thrust_climb=climb)
         self.flown_params = dict(p)
         self._say(f"PX4: hover thrust {p['MPC_THR_HOVER']:g}, offboard loss after {p['COM_OF_LOSS_T']:g} s -> "
-                  f"COM_OBL_RC_ACT {int(p.get('COM_OBL_RC_ACT', -1))}")
+                  f"{PX4_SAFE_OFFBOARD_LOSS[int(action)]} (COM_OBL_RC_ACT {int(action)})")
 
     def _build_encoding(self, direct: bool) -> None:
         """The command encoding from the vehicle's parameters, each checked against the profile."""
@@ -509,13 +506,18 @@ class OuterLoop:
         ANGLE_MAX is absorbed (the encoder clamps to the smaller tilt); the climb limits, the climb's
         acceleration limit and the attitude input shaping shape the responses the gains were analysed for,
         so a mismatch is refused."""
-        lim, path = prof["limits"], self.profile.path
+        lim = prof["limits"]
         wanted = {"WPNAV_SPEED_UP": lim["climb_up_max_m_s"] * 100.0,
                   "WPNAV_SPEED_DN": lim["climb_down_max_m_s"] * 100.0}
         if prof["vertical"] is not None:
             wanted["WPNAV_ACCEL_Z"] = prof["vertical"]["accel_max_m_s2"] * 100.0
         if prof["embedded"]["input_tc_s"] > 0:   # ArduCopter's attitude input shaping: most of its lean lag
             wanted["ATC_INPUT_TC"] = prof["embedded"]["input_tc_s"]
+        self._check_analysed(p, wanted)
+
+    def _check_analysed(self, p: dict, wanted: dict[str, float]) -> None:
+        """Each parameter in `wanted` (read now if not in p) within 1 % of the value the profile was analysed for."""
+        path = self.profile.path
         unread = [n for n in wanted if n not in p]
         if unread:
             p.update(self.commander.read_params(unread))

@@ -76,14 +76,6 @@ def euler_rates_of(phi, theta, wx, wy, wz):
     return wx + sphi * tth * wy + cphi * tth * wz, cphi * wy - sphi * wz, (sphi * wy + cphi * wz) / cth
 
 
-@kernel
-def body_rates_of_yaw_rate(phi, theta, psidot):
-    """The body rates (wx, wy, wz) FLU at attitude (phi, theta) of a pure Euler yaw rate psidot: euler_rates_of's
-    inverse for (0, 0, psidot) (PX4's yaw feed-forward is a yaw rate, not a body rate)."""
-    cth = math.cos(theta)
-    return -math.sin(theta) * psidot, math.sin(phi) * cth * psidot, math.cos(phi) * cth * psidot
-
-
 # The translator's state (GS_*): a target held (1/0), the attitude target (roll, pitch, yaw), psi_q carried
 # forward at the feed-forward rate, and the altitude hold without a target (held: 1/0, the height, its integral).
 GS_HAS_TARGET, GS_ROLL_T, GS_PITCH_T, GS_YAW_T, GS_YAW_GOAL, GS_Z_HELD, GS_Z_HOLD, GS_Z_INT, GS_SIZE = range(9)

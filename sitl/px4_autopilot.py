@@ -41,11 +41,11 @@ from bridge.attitude_target import (DecodedTarget, TARGET_CLIMB_OR_THRUST, TARGE
 from bridge.autopilot_dialect import (PX4, PX4_AUTO_LOITER, PX4_MAIN_ALTCTL,
                                       PX4_MAIN_AUTO, PX4_MAIN_MANUAL, PX4_MAIN_POSCTL,
                                       PX4_MAIN_STABILIZED, px4_custom_mode)
+from bridge.frames import body_rates_of_yaw_rate
 from bridge.kernel import kernel
 from bridge.px4_attitude_target import (PX4_ATTITUDE, PX4_EULER, PX4_NON_FINITE, PX4_QUATERNION_NORM, PX4_TARGET_SIZE,
                                         PX4_THRUST, PX4_YAW_RATE, decode_px4)
 from sitl.autopilot import CRITICAL, INFO, NOTICE, WARNING, Autopilot
-from sitl.guided_target import body_rates_of_yaw_rate
 from sitl.params import FORCE_ARM_MAGIC
 from sitl.px4_params import (OBL_ALTITUDE, OBL_DISARM, OBL_HOLD, OBL_LAND, OBL_MANUAL, OBL_POSITION, OBL_RETURN,
                              OBL_TERMINATE)
@@ -248,9 +248,3 @@ class Px4Autopilot(Autopilot):
         super()._disarm(why)
         if self.mode == AUTO_LAND and self.user_mode != AUTO_LAND:   # a fallback's landing ends with the disarm
             self.mode = self.user_mode
-
-    @property
-    def system_status(self) -> str:
-        if not self.armed:
-            return "STANDBY"
-        return "CRITICAL" if self.timed_out else "ACTIVE"

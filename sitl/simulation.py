@@ -51,7 +51,6 @@ class Simulation:
                                ground_z=float(start_w[2]), on_ground=True)
         self.dt = self.vehicle.dt
         self.dt_ns = int(round(self.dt * 1e9))
-        px4 = profile.autopilot == "px4"
         self.params = ParamStore(param_table(profile, sysid, direct_enabled))
         ep = self.vehicle.ep
         self.thrust_max_n = 4.0 * ep.rotor_force_max_n
@@ -59,7 +58,7 @@ class Simulation:
         # PX4 profile (sitl.px4_autopilot); the QBall's firmware answers as ArduCopter does.
         vertical = vertical_controller_of(profile, ep)
         translator = GuidedTranslator(ep.tilt_max_rad, self.thrust_max_n, vertical)
-        self.autopilot = (Px4Autopilot if px4 else Autopilot)(self.params, translator, warmup_s)
+        self.autopilot = (Px4Autopilot if profile.autopilot == "px4" else Autopilot)(self.params, translator, warmup_s)
         self.dialect = self.autopilot.dialect
         # A vehicle that cannot hold what the scenario makes it carry is refused at arming (sitl.lift_limit):
         # through its climb loop, unless it is an ArduCopter-class one or it flies direct thrust.

@@ -99,6 +99,7 @@ def test_killed_mid_flight_px4s_offboard_loss_failsafe_lands_it(tmp_path):
     flight.advance(12.0)
     land_s = next(t for t, mode, _ in modes if mode == "AUTO.LAND")
     disarmed_s = next(t for t, _, armed in modes if not armed)
-    assert 1.0 <= land_s <= 1.1          # COM_OF_LOSS_T (1 s) after the last setpoint
+    loss_s = flight.sitl.sim.params["COM_OF_LOSS_T"]
+    assert loss_s <= land_s <= loss_s + 0.1   # COM_OF_LOSS_T after the last setpoint, within a few steps
     assert disarmed_s < 10.0 and flight.sitl.sim.vehicle.landed
     assert ap.counters["offboard_losses"] == 1

@@ -169,7 +169,7 @@ def test_outer_loop_flies_the_papers_trajectories_on_px4(tmp_path, layout, schem
         assert r["vision_forwarder"]["parameter_warnings"] == []
         assert r["vision_forwarder"]["counts"]["sent"] > 1000
         # on SIH's GPS its estimate sat 0.2-0.5 m RMS off the truth on some axis in every flight; on the poses
-        # within 0.05 m in x and z, and within 0.14 m in y on the lemniscate (its fastest axis: the lag of the
+        # within about 0.05 m in x and z, and within 0.14 m in y on the lemniscate (its fastest axis: the lag of the
         # estimate, the monitor stamping on arrival, included)
         assert max(r["estimate_rms_m"]) < 0.2
 

@@ -41,8 +41,8 @@ from bridge import frames
 from bridge.autopilot_dialect import ARDUCOPTER_LAND
 from bridge.lab import runbook
 from tools.flights import binary_flight
-from tools.flights.binary_flight import Monitor, free_udp_port, port_free, run_outer
-from tools.flights.live_experiment import ROOT, TruthRecorder, free_port
+from tools.flights.binary_flight import Monitor, free_udp_port, port_free, run_outer, start_logged
+from tools.flights.live_experiment import TruthRecorder, free_port
 
 LAYOUTS = ("gps", "mocap")
 SIM_STAND_INS = {"gps": {}, "mocap": {"SIM_GPS1_ENABLE": 0}}
@@ -78,8 +78,6 @@ def parameter_file(layout: str, out: Path) -> Path:
     return path
 
 
-
-
 def fly(binary: Path, layout: str, scheme: str, out: Path, trajectory: str = "lemniscate", duration: float = 35.0,
         kill_after_s: float | None = None, extra_outer: tuple = (), defaults: Path | None = None,
         mocap: str = "lab") -> dict:
@@ -97,32 +95,26 @@ def fly(binary: Path, layout: str, scheme: str, out: Path, trajectory: str = "le
     procs: list[subprocess.Popen] = []
     logs = []
 
-    def start(name: str, cmd: list[str], cwd: Path = ROOT) -> subprocess.Popen:
-        f = open(out / f"{name}.log", "w")
-        logs.append(f)
-        p = subprocess.Popen(cmd, cwd=cwd, stdout=f, stderr=subprocess.STDOUT)
-        procs.append(p)
-        return p
-
-    start("arducopter", [str(binary), "--model", "quad", "-I", str(instance), "-w", "--home", home,
-                         "--defaults", f"{defaults},{parameter_file(layout, out)}", "--enable-fgview",
-                         "--serial0", f"udpclient:127.0.0.1:{ports['outer']}",
-                         "--serial1", f"udpclient:127.0.0.1:{ports['vision']}",
-                         "--serial2", f"udpclient:127.0.0.1:{ports['monitor']}"], cwd=scratch)
+    start_logged(out, "arducopter", [str(binary), "--model", "quad", "-I", str(instance), "-w", "--home", home,
+                                     "--defaults", f"{defaults},{parameter_file(layout, out)}", "--enable-fgview",
+                                     "--serial0", f"udpclient:127.0.0.1:{ports['outer']}",
+                                     "--serial1", f"udpclient:127.0.0.1:{ports['vision']}",
+                                     "--serial2", f"udpclient:127.0.0.1:{ports['monitor']}"], procs, logs, cwd=scratch)
     monitor = truth = None
     result: dict = {"layout": layout, "scheme": scheme, "trajectory": trajectory, "mocap": mocap}
     try:
-        start("ardupilot_mocap", [sys.executable, "-m", "tools.flights.ardupilot_mocap", "--fdm",
-                                  f"127.0.0.1:{5503 + 10 * instance}", "--rate-hz", "50", "--zenoh-listen", zen,
-                                  *(("--ideal",) if mocap == "ideal" else ()),
-                                  "--report", str(out / "ardupilot_mocap.json")])
+        start_logged(out, "ardupilot_mocap", [sys.executable, "-m", "tools.flights.ardupilot_mocap", "--fdm",
+                                              f"127.0.0.1:{5503 + 10 * instance}", "--rate-hz", "50",
+                                              "--zenoh-listen", zen, *(("--ideal",) if mocap == "ideal" else ()),
+                                              "--report", str(out / "ardupilot_mocap.json")], procs, logs)
         monitor = Monitor(f"udpin:127.0.0.1:{ports['monitor']}")
         time.sleep(1.0)
         truth = TruthRecorder(zen)
         if layout == "mocap":
-            start("vision_forwarder", [sys.executable, "-m", "bridge.lab.vision_forwarder", "--mavlink",
-                                       f"udpin:127.0.0.1:{ports['vision']}", "--rate-hz", "50", "--zenoh-connect",
-                                       zen, "--report", str(out / "vision_forwarder.json")])
+            start_logged(out, "vision_forwarder", [sys.executable, "-m", "bridge.lab.vision_forwarder", "--mavlink",
+                                                   f"udpin:127.0.0.1:{ports['vision']}", "--rate-hz", "50",
+                                                   "--zenoh-connect", zen, "--report", str(out / "vision_forwarder.json")],
+                         procs, logs)
         result |= run_outer(out, scheme, trajectory, duration, f"udpin:127.0.0.1:{ports['outer']}", zen, monitor,
                             truth, ARDUCOPTER_LAND, kill_after_s, extra_outer)
     finally:

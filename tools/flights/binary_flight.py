@@ -51,6 +51,15 @@ def port_free(port: int, kind: int) -> bool:
             return False
 
 
+def start_logged(out: Path, name: str, cmd: list[str], procs: list, logs: list, cwd: Path = ROOT) -> subprocess.Popen:
+    """One of a flight's programs started, its output in out/NAME.log; it and its log kept for close_flight."""
+    f = open(out / f"{name}.log", "w")
+    logs.append(f)
+    p = subprocess.Popen(cmd, cwd=cwd, stdout=f, stderr=subprocess.STDOUT)
+    procs.append(p)
+    return p
+
+
 class Monitor:
     """The vehicle's HEARTBEAT, ATTITUDE and STATUSTEXT, stamped on arrival (CLOCK_REALTIME), on its own link
     (`url`: udpin where the autopilot sends to a port of ours, udpout where it answers whoever spoke first)."""

@@ -52,8 +52,8 @@ from bridge.autopilot_dialect import PX4
 from bridge.lab import runbook
 from bridge.mavlink_v2 import mavutil
 from tools.flights import binary_flight, px4_sitl
-from tools.flights.binary_flight import Monitor, run_outer
-from tools.flights.live_experiment import ROOT, TruthRecorder, free_port
+from tools.flights.binary_flight import Monitor, run_outer, start_logged
+from tools.flights.live_experiment import TruthRecorder, free_port
 
 M = mavutil.mavlink
 LAYOUTS = ("gps", "mocap")
@@ -64,7 +64,6 @@ STAND_INS = {"gps": {"EKF2_EV_CTRL": 0, "EKF2_HGT_REF": 1, "EKF2_GPS_CTRL": 7, "
 PARAM_SAVE_S = 3.0   # PX4 saves a changed parameter within 2.3 s (a 300 ms delay, at most every 2 s)
 RUNS_BEGIN, RUNS_END = "<!-- px4-runs:begin -->", "<!-- px4-runs:end -->"
 LAND_COLUMN = "AUTO.LAND (COM_OBL_RC_ACT)"
-SIH_DISPLAY_PORT, GCS_PORT, PAYLOAD_PORT = 19410, 18570, 14030   # + the instance (PX4's px4-rc.mavlink)
 
 
 def layout_params(layout: str) -> dict[str, float]:
@@ -101,7 +100,7 @@ def configured_px4(build: Path, work: Path, values: dict[str, float]) -> px4_sit
     px4 = px4_sitl.start(build, work)
     monitor = None
     try:
-        monitor = Monitor(f"udpout:127.0.0.1:{GCS_PORT + px4.instance}", vehicle_sysid=px4.instance + 1)
+        monitor = Monitor(px4.gcs_url, vehicle_sysid=px4.sysid)
         set_params(monitor, values)
         time.sleep(PARAM_SAVE_S)
     finally:
@@ -126,26 +125,19 @@ def fly(build: Path, layout: str, scheme: str, out: Path, trajectory: str = "lem
     result: dict = {"layout": layout, "scheme": scheme, "trajectory": trajectory, "mocap": mocap,
                     "instance": px4.instance}
     try:
-        f = open(out / "px4_mocap.log", "w")
-        logs.append(f)
-        procs.append(subprocess.Popen(
-            [sys.executable, "-m", "tools.flights.px4_mocap", "--mavlink",
-             f"udpin:127.0.0.1:{SIH_DISPLAY_PORT + px4.instance}", "--rate-hz", "50", "--zenoh-listen", zen,
-             *(("--ideal",) if mocap == "ideal" else ()), "--report", str(out / "px4_mocap.json")],
-            cwd=ROOT, stdout=f, stderr=subprocess.STDOUT))
-        monitor = Monitor(f"udpout:127.0.0.1:{GCS_PORT + px4.instance}", vehicle_sysid=px4.instance + 1)
+        start_logged(out, "px4_mocap", [sys.executable, "-m", "tools.flights.px4_mocap", "--mavlink",
+                                        px4.sih_display_url, "--rate-hz", "50", "--zenoh-listen", zen,
+                                        *(("--ideal",) if mocap == "ideal" else ()),
+                                        "--report", str(out / "px4_mocap.json")], procs, logs)
+        monitor = Monitor(px4.gcs_url, vehicle_sysid=px4.sysid)
         result["params"] = read_params(monitor, values)
         truth = TruthRecorder(zen)
         if layout == "mocap":
-            f = open(out / "vision_forwarder.log", "w")
-            logs.append(f)
-            procs.append(subprocess.Popen(
-                [sys.executable, "-m", "bridge.lab.vision_forwarder", "--mavlink",
-                 f"udpin:127.0.0.1:{PAYLOAD_PORT + px4.instance}", "--rate-hz", "50", "--zenoh-connect", zen,
-                 "--report", str(out / "vision_forwarder.json")], cwd=ROOT, stdout=f, stderr=subprocess.STDOUT))
+            start_logged(out, "vision_forwarder", [sys.executable, "-m", "bridge.lab.vision_forwarder", "--mavlink",
+                                                   px4.payload_url, "--rate-hz", "50", "--zenoh-connect", zen,
+                                                   "--report", str(out / "vision_forwarder.json")], procs, logs)
         time.sleep(1.0)
-        land_mode = PX4.land_mode
-        result |= run_outer(out, scheme, trajectory, duration, px4.commander_url, zen, monitor, truth, land_mode,
+        result |= run_outer(out, scheme, trajectory, duration, px4.commander_url, zen, monitor, truth, PX4.land_mode,
                             kill_after_s, extra_outer)
     finally:
         binary_flight.close_flight(truth, monitor, procs, logs)

@@ -36,12 +36,12 @@ import numpy as np
 from bridge import cli, frames
 from bridge.mavlink_v2 import mavutil
 from bridge.realtime import stop_flag_on_signals
+from tools.flights.px4_sitl import SIH_DISPLAY_REMOTE
 from tools.flights.sim_mocap import SimMocap, StepClock, StepLine, add_camera_args
 
 M = mavutil.mavlink
 # SIH's default location (SIH_LOC_LAT0, SIH_LOC_LON0, SIH_LOC_H0 at release/1.14): where it starts, W's zero here
 SIH_ORIGIN = (45.4671160, -73.7578370, 32.34)
-SIH_DISPLAY_PORT = 19410   # + the instance: where PX4's SIH display link sends
 STATE_RATE_HZ = 250.0      # HIL_STATE_QUATERNION asked for at this rate (25 Hz by default)
 ASK_AGAIN_S = 2.0          # ... again this often until it arrives that fast
 MAX_OFFSET_M = 1e4         # the codec's own position bound
@@ -77,7 +77,7 @@ def state_of_hil(msg, origin) -> np.ndarray:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="px4-mocap", description=__doc__.splitlines()[0])
-    ap.add_argument("--mavlink", type=cli.mavlink_url, default=f"udpin:127.0.0.1:{SIH_DISPLAY_PORT}",
+    ap.add_argument("--mavlink", type=cli.mavlink_url, default=f"udpin:127.0.0.1:{SIH_DISPLAY_REMOTE}",
                     help="where PX4's SIH display link sends (udpin:127.0.0.1:19410 + its instance)")
     add_camera_args(ap, origin_default=SIH_ORIGIN)
     return ap

@@ -23,8 +23,12 @@ from pathlib import Path
 
 from tools.flights.binary_flight import port_free
 
-# PX4's posix start-up script (ROMFS/px4fmu_common/init.d-posix/rcS): instance I's UDP ports
+# PX4's posix start-up script (ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink): instance I's UDP ports, each + I.
+# The onboard (offboard API) link sends from 14580 to 14540; the ground-station link listens on 18570 and answers
+# whoever spoke first; the camera-payload link sends from 14280 to 14030; SIH's display link sends to 19410.
 ONBOARD_REMOTE, ONBOARD_LOCAL, GCS_LOCAL, GCS_REMOTE = 14540, 14580, 18570, 14550
+PAYLOAD_REMOTE, SIH_DISPLAY_REMOTE = 14030, 19410
+_PORTS = (ONBOARD_REMOTE, ONBOARD_LOCAL, GCS_LOCAL, GCS_REMOTE, PAYLOAD_REMOTE, SIH_DISPLAY_REMOTE)
 MODEL = "sihsim_quadx"     # SIH's quadrotor (SYS_AUTOSTART 10040)
 
 
@@ -40,7 +44,7 @@ def usable_build(build: Path | None) -> bool:
 def free_instance() -> int:
     """A PX4 SITL instance number whose UDP ports are free here."""
     for i in range(0, 40):
-        if all(port_free(p + i, socket.SOCK_DGRAM) for p in (ONBOARD_REMOTE, ONBOARD_LOCAL, GCS_LOCAL, GCS_REMOTE)):
+        if all(port_free(p + i, socket.SOCK_DGRAM) for p in _PORTS):
             return i
     raise RuntimeError("no free PX4 SITL instance number")
 
@@ -52,9 +56,29 @@ class Px4Sitl:
     work_dir: Path
 
     @property
+    def sysid(self) -> int:
+        """PX4's MAV_SYS_ID: its start-up script sets instance + 1."""
+        return self.instance + 1
+
+    @property
     def commander_url(self) -> str:
         """Where an offboard computer listens for this instance's onboard link."""
         return f"udpin:127.0.0.1:{ONBOARD_REMOTE + self.instance}"
+
+    @property
+    def gcs_url(self) -> str:
+        """This instance's ground-station link, which answers whoever speaks to it first."""
+        return f"udpout:127.0.0.1:{GCS_LOCAL + self.instance}"
+
+    @property
+    def payload_url(self) -> str:
+        """Where a companion program listens for this instance's camera-payload link (vision-forwarder's)."""
+        return f"udpin:127.0.0.1:{PAYLOAD_REMOTE + self.instance}"
+
+    @property
+    def sih_display_url(self) -> str:
+        """Where SIH's display link (its ground truth, HIL_STATE_QUATERNION) is listened for."""
+        return f"udpin:127.0.0.1:{SIH_DISPLAY_REMOTE + self.instance}"
 
     def stop(self, timeout_s: float = 10.0) -> None:
         if self.process.poll() is not None:
