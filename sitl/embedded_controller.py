@@ -71,16 +71,15 @@ def shape_lean_targets(ep, targets, shaped, dt):
 
 
 @kernel
-def attitude_control(ep, eta, omega, zdot, targets, wrench):
+def attitude_control(ep, sphi, cphi, sth, cth, eta, omega, zdot, targets, wrench):
     """(3)-(6): thrust and body torques from the IMU's attitude and the targets.
 
-    eta = (phi, theta, psi, dphi, dtheta, dpsi); omega: body rates FLU;
+    eta = (phi, theta, psi, dphi, dtheta, dpsi), and sphi ... cth the sines and cosines of its phi and theta
+    (the caller has them from its Euler rates: sitl.vehicle); omega: body rates FLU;
     zdot: climb rate [m/s] (the vehicle's own estimate); wrench out = (F, tau_x, tau_y, tau_z).
     """
     phi, theta = eta[0], eta[1]
     dphi, dtheta, dpsi = eta[3], eta[4], eta[5]
-    cphi, sphi = math.cos(phi), math.sin(phi)
-    cth, sth = math.cos(theta), math.sin(theta)
 
     # (3), (5); the tilt compensation is floored so a large tilt cannot ask for infinite thrust.
     zstar = (targets[CLIMB] - zdot) / ep.tau_climb_s

@@ -130,9 +130,15 @@ def euler_and_rates(x, out):
 def euler_rates(phi, theta, wx, wy, wz, out):
     """eta_dot = W(eta)^-1 omega -> out[3:6]. cos(theta) is floored near +-90 deg
     so the value stays finite (the rates are undefined there; the quaternion state is fine)."""
-    sphi, cphi = math.sin(phi), math.cos(phi)
-    cth = max(math.cos(theta), 1e-6)
-    tth = math.sin(theta) / cth
+    euler_rates_of(math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta), wx, wy, wz, out)
+
+
+@kernel
+def euler_rates_of(sphi, cphi, sth, cos_theta, wx, wy, wz, out):
+    """euler_rates from the angles' sines and cosines, for a caller that needs them too (sitl.vehicle: the
+    embedded controller's): a sine or cosine is a fifth of a vehicle step's time."""
+    cth = max(cos_theta, 1e-6)
+    tth = sth / cth
     out[3] = wx + sphi * tth * wy + cphi * tth * wz
     out[4] = cphi * wy - sphi * wz
     out[5] = (sphi * wy + cphi * wz) / cth

@@ -1,8 +1,10 @@
 """Sensor models: motion capture (rate, latency, noise, dropouts) and the IMU.
 
-The draws are made here, from the caller's generator, as arrays: the batch
-run draws a whole flight at once, the live simulator a sample at a time, and
-both feed the same compiled loop code. Nothing here keeps a clock.
+The draws are made here, from the caller's generator. The IMU's are one
+compiled kernel (imu_noise_row), called a step at a time by the batch loop
+inside its compiled code and a block at a time by the live simulator (draw_imu),
+so both draw the same numbers in the same order. Motion capture draws blocks as
+arrays. Nothing here keeps a clock.
 
 Motion capture (OptiTrack-like): the k-th frame is captured at
 t_k = k / rate; it carries the true pose at t_k plus noise, and reaches the
@@ -11,9 +13,12 @@ below zero, so jitter can reorder frames); a dropped frame never arrives.
 """
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
+
+from bridge.kernel import kernel
 
 # Columns of MocapDraws.noise: position x, y, z [m] then roll, pitch, yaw [rad].
 MOCAP_NOISE_COLS = 6
@@ -28,27 +33,68 @@ class MocapDraws(NamedTuple):
 
 
 def draw_mocap(mocap: dict, rng: np.random.Generator, n: int) -> MocapDraws:
-    """Random parts of n successive mocap frames."""
-    latency = mocap["latency_s"] + mocap["latency_jitter_s"] * rng.standard_normal(n)
-    np.maximum(latency, 0.0, out=latency)
-    dropped = rng.random(n) < mocap["dropout_probability"]
-    scale = np.array([mocap["position_noise_m"]] * 3
-                     + [mocap["tilt_noise_rad"]] * 2 + [mocap["yaw_noise_rad"]])
-    noise = rng.standard_normal((n, MOCAP_NOISE_COLS)) * scale
-    return MocapDraws(latency, dropped, noise)
+    """Random parts of n successive mocap frames: n latencies (latency + jitter N(0, 1), never below zero),
+    then n dropouts, then n noise rows, in that order from rng."""
+    return _draw_blocks(mocap, rng, n, n)
 
 
 MOCAP_BLOCK = 512   # frames drawn at a time, live and in batch, so one seed draws the same frames both ways
+STEP_BLOCK = 500    # steps of IMU noise and wind drawn at a time, live (sitl.simulation) and in batch
 
 
 def draw_mocap_frames(mocap: dict, rng: np.random.Generator, n: int) -> MocapDraws:
-    """At least n frames' draws, made MOCAP_BLOCK at a time as the live emulator makes them."""
-    blocks = [draw_mocap(mocap, rng, MOCAP_BLOCK) for _ in range(max(1, -(-n // MOCAP_BLOCK)))]
-    return MocapDraws(*(np.concatenate([getattr(b, f) for b in blocks]) for f in MocapDraws._fields))
+    """At least n frames' draws, made MOCAP_BLOCK at a time as the live emulator makes them (draw_mocap's)."""
+    return _draw_blocks(mocap, rng, max(1, -(-n // MOCAP_BLOCK)) * MOCAP_BLOCK, MOCAP_BLOCK)
+
+
+def _draw_blocks(mocap: dict, rng: np.random.Generator, n: int, block: int) -> MocapDraws:
+    draws = MocapDraws(np.empty(n), np.empty(n, dtype=np.bool_), np.empty((n, MOCAP_NOISE_COLS)))
+    scale = np.array([mocap["position_noise_m"]] * 3 + [mocap["tilt_noise_rad"]] * 2 + [mocap["yaw_noise_rad"]])
+    _mocap_blocks(rng, float(mocap["latency_s"]), float(mocap["latency_jitter_s"]),
+                  float(mocap["dropout_probability"]), scale, block, *draws)
+    return draws
+
+
+@kernel
+def _mocap_blocks(rng, latency_s, jitter_s, p_drop, scale, block, latency, dropped, noise):
+    """Fill the draws block by block (n a multiple of block), each as numpy drew it: its latencies
+    (np.maximum(latency, 0): NaN kept), its dropouts (rng.random() < p), its noise rows (scaled normals).
+    numba's Generator draws numpy's numbers from the generator's own state (tests/test_estimator_and_sensors.py)."""
+    for start in range(0, latency.shape[0], block):
+        for i in range(start, start + block):
+            v = latency_s + jitter_s * rng.standard_normal()
+            latency[i] = v if (v >= 0.0 or math.isnan(v)) else 0.0
+        for i in range(start, start + block):
+            dropped[i] = rng.random() < p_drop
+        for i in range(start, start + block):
+            for k in range(MOCAP_NOISE_COLS):
+                noise[i, k] = rng.standard_normal() * scale[k]
+
+
+def imu_noise_scale(imu: dict) -> np.ndarray:
+    """The standard deviation of each IMU noise column (IMU_NOISE_COLS), from the scenario's imu table."""
+    return np.array([imu["angle_noise_rad"]] * 3 + [imu["gyro_noise_rad_s"]] * 3 + [imu["climb_rate_noise_m_s"]])
+
+
+@kernel
+def imu_noise_row(rng, scale, out):
+    """One step's IMU noise into out (IMU_NOISE_COLS): a standard normal from rng per column, times its scale.
+
+    numba's Generator.standard_normal is numpy's algorithm on the same bit generator's state (the same numbers:
+    tests/test_estimator_and_sensors.py), and inside the batch loop it costs a third of drawing the flight's
+    rows with numpy first (tools/bench/bench_batch.py)."""
+    for k in range(IMU_NOISE_COLS):
+        out[k] = rng.standard_normal() * scale[k]
+
+
+@kernel
+def imu_noise_rows(rng, scale, out):
+    for i in range(out.shape[0]):
+        imu_noise_row(rng, scale, out[i])
 
 
 def draw_imu(imu: dict, rng: np.random.Generator, n: int) -> np.ndarray:
-    """IMU noise for n steps, shape (n, 7) (see IMU_NOISE_COLS)."""
-    scale = np.array([imu["angle_noise_rad"]] * 3 + [imu["gyro_noise_rad_s"]] * 3
-                     + [imu["climb_rate_noise_m_s"]])
-    return rng.standard_normal((n, IMU_NOISE_COLS)) * scale
+    """IMU noise for n steps, shape (n, 7) (see IMU_NOISE_COLS): n rows of imu_noise_row."""
+    out = np.empty((n, IMU_NOISE_COLS))
+    imu_noise_rows(rng, imu_noise_scale(imu), out)
+    return out

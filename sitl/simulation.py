@@ -24,11 +24,10 @@ from sitl.params import ParamStore, climb_scale, direct_scale, vehicle_params
 from sitl.px4_autopilot import Px4Autopilot
 from sitl.px4_params import px4_vehicle_params
 from sitl.rigid_body import euler_and_rates
-from sitl.sensors import draw_imu
+from sitl.sensors import STEP_BLOCK as _BLOCK, draw_imu
 from sitl.vehicle import Vehicle
 from sitl.wind import DrydenWind
 
-_BLOCK = 500  # steps of wind and IMU noise drawn at a time
 
 
 def param_table(profile, sysid: int = 1, direct_enabled: bool = False) -> list:

@@ -16,7 +16,7 @@ import numpy as np
 from bridge.kernel import kernel
 from sitl.embedded_controller import attitude_control, clamp_targets, mix, shape_lean_targets
 from sitl.ground import ground_contact
-from sitl.rigid_body import N_STATE, euler_and_rates, euler_angles, euler_rates, hover_state, rk4_step
+from sitl.rigid_body import N_STATE, euler_and_rates, euler_angles, euler_rates_of, hover_state, rk4_step
 from sitl.scenario import external_inputs
 
 TARGETS = 0  # cmd = (phi_d, theta_d, zdot_d, psidot_d) for the embedded controller
@@ -64,8 +64,11 @@ def step_from_attitude(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, su
     for k in range(3):
         s.eta_meas[k] = s.eta[k] + imu_noise[k]
         s.omega[k] = x[10 + k] + imu_noise[3 + k]
-    # The firmware's Euler rates come from its own (noisy) gyro and attitude.
-    euler_rates(s.eta_meas[0], s.eta_meas[1], s.omega[0], s.omega[1], s.omega[2], s.eta_meas)
+    # The firmware's Euler rates come from its own (noisy) gyro and attitude; its attitude loop uses the same
+    # sines and cosines.
+    phi, theta = s.eta_meas[0], s.eta_meas[1]
+    sphi, cphi, sth, cth = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
+    euler_rates_of(sphi, cphi, sth, cth, s.omega[0], s.omega[1], s.omega[2], s.eta_meas)
     zdot_meas = x[5] + imu_noise[6]
     if kind == TARGETS or kind == ATTITUDE_THRUST:
         for k in range(4):
@@ -74,7 +77,7 @@ def step_from_attitude(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, su
             s.targets[2] = 0.0
         clamp_targets(s.targets, ep)
         shape_lean_targets(ep, s.targets, s.shaped, dt)
-        attitude_control(ep, s.eta_meas, s.omega, zdot_meas, s.targets, s.wrench)
+        attitude_control(ep, sphi, cphi, sth, cth, s.eta_meas, s.omega, zdot_meas, s.targets, s.wrench)
         if kind == ATTITUDE_THRUST:
             f = cmd[2] if math.isfinite(cmd[2]) else 0.0
             s.wrench[0] = min(4.0 * ep.rotor_force_max_n, max(0.0, f))

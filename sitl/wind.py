@@ -17,18 +17,23 @@ from bridge.kernel import kernel
 
 
 @kernel
-def _gauss_markov(a, b, noise, y0, out):
-    """out[k] = a out[k-1] + b noise[k] per column, from out[-1] = y0 (scipy's lfilter, same operations;
-    compiled here because importing scipy.signal costs every sitl start a second)."""
-    for i in range(noise.shape[1]):
-        y = y0[i]
-        for k in range(noise.shape[0]):
-            y = b[i] * noise[k, i] + a[i] * y
-            out[k, i] = y
+def gust_step(rng, a, b, gust, mean, out):
+    """One step of the three gust processes in place, gust = a gust + b n (n: 3 standard normals from rng, in
+    axis order), and the air velocity out = mean + gust. DrydenWind steps through it, and the batch loop calls it
+    inside its compiled code: one kernel, the same numbers both ways."""
+    for i in range(3):
+        gust[i] = b[i] * rng.standard_normal() + a[i] * gust[i]
+        out[i] = gust[i] + mean[i]
+
+
+@kernel
+def gust_series(rng, a, b, gust, mean, out):
+    for k in range(out.shape[0]):
+        gust_step(rng, a, b, gust, mean, out[k])
 
 
 class DrydenWind:
-    """Gust state for one run; step() needs 3 standard normals per call."""
+    """Gust state for one run (gust, advanced in place); step() needs 3 standard normals per call."""
 
     def __init__(self, wind: dict, dt: float, rng: np.random.Generator):
         self.mean = np.asarray(wind["mean_m_s"], dtype=float)
@@ -41,14 +46,12 @@ class DrydenWind:
 
     def step(self) -> np.ndarray:
         """Air velocity in W [m/s] for the next step."""
-        self.gust = self.a * self.gust + self.b * self.rng.standard_normal(3)
-        return self.mean + self.gust
+        out = np.empty(3)
+        gust_step(self.rng, self.a, self.b, self.gust, self.mean, out)
+        return out
 
     def series(self, n: int) -> np.ndarray:
         """n successive air velocities, shape (n, 3); the same draws step() would make."""
-        noise = self.rng.standard_normal((n, 3))
         out = np.empty((n, 3))
-        _gauss_markov(self.a, self.b, noise, self.gust, out)
-        if n:
-            self.gust = out[-1].copy()
-        return out + self.mean
+        gust_series(self.rng, self.a, self.b, self.gust, self.mean, out)
+        return out

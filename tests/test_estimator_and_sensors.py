@@ -8,7 +8,8 @@ import pytest
 
 from outer_loop.estimator import PoseEstimator, load_estimator
 from sitl.scenario import load_scenario
-from sitl.sensors import draw_mocap
+from sitl.sensors import (IMU_NOISE_COLS, MOCAP_BLOCK, MOCAP_NOISE_COLS, draw_imu, draw_mocap, draw_mocap_frames,
+                          imu_noise_scale)
 from sitl.wind import DrydenWind
 
 
@@ -70,7 +71,7 @@ def test_dryden_wind_statistics_and_series_equals_steps():
     b = DrydenWind(wind, dt, np.random.default_rng(4))
     series = a.series(500)
     steps = np.array([b.step() for _ in range(500)])
-    assert np.allclose(series, steps, atol=1e-12)
+    assert np.array_equal(series, steps)
     long = DrydenWind(wind, 0.05, np.random.default_rng(5)).series(200_000)
     assert long.mean(0) == pytest.approx(wind["mean_m_s"], abs=0.03)
     assert long.std(0) == pytest.approx(wind["gust_sigma_m_s"], rel=0.05)
@@ -78,3 +79,51 @@ def test_dryden_wind_statistics_and_series_equals_steps():
     g = long[:, 0] - long[:, 0].mean()
     lag = int(round(wind["gust_length_m"][0] / wind["airspeed_ref_m_s"] / 0.05))
     assert np.corrcoef(g[:-lag], g[lag:])[0, 1] == pytest.approx(math.exp(-1), abs=0.05)
+
+
+def test_compiled_draws_are_numpys_numbers():
+    """The IMU and gust draws are compiled (numba's Generator.standard_normal on the generator's own state):
+    they must be numpy's numbers, in numpy's order, or the same seed would fly other disturbances than the
+    numpy draws sitl made before (and a numba upgrade could change every study result unnoticed)."""
+    scenario = load_scenario("gusty")
+    rng = np.random.default_rng(11)
+    rng.standard_normal(5)   # a generator numpy has drawn from: the kernel continues its stream
+    imu = draw_imu(scenario.imu, rng, 300)
+    after = rng.standard_normal()
+    ref = np.random.default_rng(11)
+    ref.standard_normal(5)
+    assert imu.shape == (300, IMU_NOISE_COLS)
+    assert np.array_equal(imu, ref.standard_normal((300, IMU_NOISE_COLS)) * imu_noise_scale(scenario.imu))
+    assert after == ref.standard_normal()
+
+    dt = 0.002
+    wind = DrydenWind(scenario.wind, dt, np.random.default_rng(12))
+    series = wind.series(400)
+    ref = np.random.default_rng(12)
+    tau = np.asarray(scenario.wind["gust_length_m"]) / scenario.wind["airspeed_ref_m_s"]
+    a = np.exp(-dt / tau)
+    b = np.asarray(scenario.wind["gust_sigma_m_s"]) * np.sqrt(1.0 - a ** 2)
+    gust = np.asarray(scenario.wind["gust_sigma_m_s"]) * ref.standard_normal(3)
+    expected = []
+    for n in ref.standard_normal((400, 3)):
+        gust = b * n + a * gust
+        expected.append(gust + np.asarray(scenario.wind["mean_m_s"]))
+    assert np.array_equal(series, np.array(expected))
+    assert np.array_equal(wind.gust, gust)
+
+
+def test_compiled_mocap_draws_are_numpys_numbers():
+    """draw_mocap_frames draws MOCAP_BLOCK frames at a time, each block as numpy would: latencies, dropouts,
+    noise rows (the order the live emulator and earlier results rest on)."""
+    mocap = dict(load_scenario("lab").mocap, latency_jitter_s=0.01, dropout_probability=0.2)
+    d = draw_mocap_frames(mocap, np.random.default_rng(21), MOCAP_BLOCK + 1)
+    assert len(d.latency_s) == 2 * MOCAP_BLOCK
+    ref = np.random.default_rng(21)
+    scale = np.array([mocap["position_noise_m"]] * 3 + [mocap["tilt_noise_rad"]] * 2 + [mocap["yaw_noise_rad"]])
+    for b in range(2):
+        part = slice(b * MOCAP_BLOCK, (b + 1) * MOCAP_BLOCK)
+        lat = np.maximum(mocap["latency_s"] + mocap["latency_jitter_s"] * ref.standard_normal(MOCAP_BLOCK), 0.0)
+        assert np.array_equal(d.latency_s[part], lat)
+        assert np.array_equal(d.dropped[part], ref.random(MOCAP_BLOCK) < mocap["dropout_probability"])
+        assert np.array_equal(d.noise[part], ref.standard_normal((MOCAP_BLOCK, MOCAP_NOISE_COLS)) * scale)
+    assert d.dropped.any() and (d.latency_s >= 0).all() and (d.latency_s == 0).any()   # some were clamped

@@ -72,11 +72,11 @@ from sitl.mocap_emulator import NEED_DRAWS, POSE_SIZE, capture_frames, frame_due
 from sitl.params import ParamStore, climb_scale, direct_scale, vehicle_params
 from sitl.rigid_body import euler_angles, hover_state
 from sitl.scenario import Scenario
-from sitl.sensors import MocapDraws, draw_imu, draw_mocap_frames
+from sitl.sensors import IMU_NOISE_COLS, STEP_BLOCK, MocapDraws, draw_mocap_frames, imu_noise_rows, imu_noise_scale
 from sitl.vehicle import DIRECT, new_scratch, vehicle_step_on_floor
 from sitl.vehicle_profile import VehicleProfile
 from sitl.vertical_controller import new_vertical_state, vertical_controller_of
-from sitl.wind import DrydenWind
+from sitl.wind import DrydenWind, gust_series
 
 # Log columns (one row every `log_divider` steps).
 LOG_COLUMNS = (
@@ -118,11 +118,12 @@ def _fly(law_id, law_gains, law_mem, command_kind,
          plant, ep, dp, est_params, est_mem, ref, plan, start_w, preflight_s, events_on_trajectory,
          enc_scale, enc_direct, veh_climb, veh_direct, yaw_tc_s, guid_timeout_s, thrust_max_n, vp,
          x, n_steps, dt, substeps, control_divider, log_divider, mocap_period,
-         wind, imu_noise, mocap_latency, mocap_dropped, mocap_noise, cmd_delay, cmd_lost,
+         rng_wind, gust_a, gust_b, gust, wind_mean, rng_imu, imu_scale,
+         mocap_latency, mocap_dropped, mocap_noise, cmd_delay, cmd_lost,
          stale_pose_s, lost_pose_s, pose_line, pose_capture, pose_values, cmd_line, cmd_kind, cmd_fields,
          s, w, log, counters):
     (est, r12, cmd, targets, meas, zero3, values, cycle_out, yaw_target, fields, asked,
-     gs, target, decoded, vs, wrench, capture, pose_seq) = w
+     gs, target, decoded, vs, wrench, capture, pose_seq, imu_block, wind_block) = w
     direct_active = False
     last_arrival = np.nan   # the last setpoint's arrival (NaN: none yet)
     timed_out = False
@@ -251,8 +252,13 @@ def _fly(law_id, law_gains, law_mem, command_kind,
         # The scenario's events count from the trajectory's zero (as sitl times them from the plan's), or
         # from the simulation's (event_clock = "simulation").
         t_events = (trajectory_time(plan, tp) if started else -plan.times[0]) if events_on_trajectory else t
-        landed = vehicle_step_on_floor(plant, ep, dp, x, t_events, targets, vehicle_kind, imu_noise[i], wind[i], dt,
-                                       substeps, s, ground_z, landed, True)
+        # The IMU noise and the air velocity, drawn STEP_BLOCK steps at a time as sitl draws them (sitl.simulation).
+        b = i % STEP_BLOCK
+        if b == 0:
+            imu_noise_rows(rng_imu, imu_scale, imu_block)
+            gust_series(rng_wind, gust_a, gust_b, gust, wind_mean, wind_block)
+        landed = vehicle_step_on_floor(plant, ep, dp, x, t_events, targets, vehicle_kind, imu_block[b], wind_block[b],
+                                       dt, substeps, s, ground_z, landed, True)
         if landed and SETTLE <= cycle_out[PHASE] <= HOLD:
             counters[8] += 1
 
@@ -292,6 +298,8 @@ class LoopScratch(NamedTuple):
     wrench: np.ndarray      # (4,)
     capture: np.ndarray     # (2,) int64: the next mocap frame, frames dropped (capture_frames)
     pose_seq: np.ndarray    # (pose capacity,) int64
+    imu_block: np.ndarray   # (STEP_BLOCK, IMU_NOISE_COLS) the IMU noise of this block of steps (sitl.sensors)
+    wind_block: np.ndarray  # (STEP_BLOCK, 3) the air velocity in W of this block of steps (sitl.wind)
 
 
 def new_loop_scratch(pose_capacity: int) -> LoopScratch:
@@ -299,7 +307,8 @@ def new_loop_scratch(pose_capacity: int) -> LoopScratch:
                        np.zeros(3), np.zeros(4), np.zeros(CYCLE_OUT_SIZE, dtype=np.int64), np.zeros(1),
                        np.zeros(WIRE_SIZE), np.zeros(3), np.zeros(GS_SIZE), np.zeros(TARGET_SIZE),
                        np.zeros(TARGET_SIZE), new_vertical_state(), np.zeros(4), np.zeros(2, dtype=np.int64),
-                       np.zeros(pose_capacity, dtype=np.int64))
+                       np.zeros(pose_capacity, dtype=np.int64), np.zeros((STEP_BLOCK, IMU_NOISE_COLS)),
+                       np.zeros((STEP_BLOCK, 3)))
 
 
 # sitl's boot to the outer loop's plan start, as the lockstep pair runs: sitl's default --warmup (1 s) before
@@ -416,10 +425,11 @@ def command_path(profile: VehicleProfile, ep) -> tuple:
             vertical.params if vertical is not None else NO_VERTICAL)
 
 
-# A take-off reaches the trajectory's start well inside its time-out (the plan's, TAKEOFF_TIMEOUT_S): a flight is
-# drawn for a take-off this long first, and flown again, drawn for the whole time-out, only if it is still flying
-# when those draws run out. Every stream draws its samples in order (the first n of a longer draw are the shorter
-# draw; the mocap and link streams draw whole blocks), so the flight is the same to the bit either way.
+# A take-off reaches the trajectory's start well inside its time-out (the plan's, TAKEOFF_TIMEOUT_S): a flight's
+# mocap and link draws and its log are sized for a take-off this long first, and it is flown again, sized for the
+# whole time-out, only if it is still flying when they run out. Every stream draws its samples in order (the first
+# n of a longer draw are the shorter draw; the mocap and link streams draw whole blocks; the loop draws the IMU's
+# and the wind's as it goes), so the flight is the same to the bit either way.
 LIKELY_TAKEOFF_S = 12.0
 
 
@@ -459,8 +469,7 @@ def _fly_drawn(setup: FlightSetup, takeoff_s: float) -> FlightResult:
     heavy = vehicle_too_heavy(profile, scenario, direct=law.command_kind != NORMALIZED)
     if heavy is not None:
         raise FlightRefusedBeforeArming(f"{scenario.name} on {profile.name}: {heavy.long()}")
-    wind = DrydenWind(scenario.wind, dt, rng_wind).series(n_steps)
-    imu = draw_imu(scenario.imu, rng_imu, n_steps)
+    wind = DrydenWind(scenario.wind, dt, rng_wind)   # its gusts' start drawn; the loop steps them
     mocap_period = 1.0 / scenario.mocap["rate_hz"]
     n_frames = int(flight_s / mocap_period) + 2
     mocap = draw_mocap_frames(scenario.mocap, rng_mocap, n_frames)
@@ -499,7 +508,8 @@ def _fly_drawn(setup: FlightSetup, takeoff_s: float) -> FlightResult:
                          est_mem, setup.reference, plan, np.zeros(4), setup.preflight_s,
                          scenario.event_clock == "trajectory", *path,
                          x, n_steps, dt, setup.substeps, control_div, log_div, mocap_period,
-                         wind, imu, mocap.latency_s, mocap.dropped, mocap.noise, cmd_delay, cmd_lost,
+                         rng_wind, wind.a, wind.b, wind.gust, wind.mean, rng_imu, imu_noise_scale(scenario.imu),
+                         mocap.latency_s, mocap.dropped, mocap.noise, cmd_delay, cmd_lost,
                          setup.stale_pose_s, setup.lost_pose_s,
                          new_delay_line(pose_cap), np.zeros(pose_cap), np.zeros((pose_cap, POSE_SIZE)),
                          new_delay_line(cmd_cap), np.zeros(cmd_cap, dtype=np.int64), np.zeros((cmd_cap, WIRE_SIZE)),
