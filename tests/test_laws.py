@@ -65,10 +65,12 @@ def test_output_is_clamped_and_non_finite_input_is_refused(gains):
 def test_grnn_activation_is_a_softmax_and_never_overflows():
     rng = np.random.default_rng(3)
     c, rho, h = rng.uniform(-1, 1, (5, 13)), np.ones(5), np.zeros(5)
-    activation(np.full(13, 1e6), c, rho, h)
+    activation(np.full(13, 1e6), c, rho, h, np.zeros(5))
     assert np.isfinite(h).all() and h.sum() == pytest.approx(1.0)
     rbar = rng.normal(size=13)
-    activation(rbar, c, rho, h)
+    d2 = np.zeros(5)
+    activation(rbar, c, rho, h, d2)
+    assert d2 == pytest.approx(((rbar - c) ** 2).sum(1), rel=1e-14)   # kept for jacobian_products
     a = -((rbar - c) ** 2).sum(1) / 2
     assert h == pytest.approx(np.exp(a) / np.exp(a).sum(), rel=1e-12)
 
@@ -82,13 +84,13 @@ def test_grnn_jacobians_match_finite_differences(seed):
 
     def gh(c_, rho_):
         h = np.zeros(m)
-        activation(rbar, c_, rho_, h)
+        activation(rbar, c_, rho_, h, np.zeros(m))
         return g @ h
 
-    h = np.zeros(m)
-    activation(rbar, c, rho, h)
+    h, d2 = np.zeros(m), np.zeros(m)
+    activation(rbar, c, rho, h, d2)
     dc, drho = np.zeros((m, 13)), np.zeros(m)
-    jacobian_products(rbar, c, rho, h, g, dc, drho)
+    jacobian_products(rbar, c, rho, h, d2, g, dc, drho)
     eps = 1e-6
     num_c = np.zeros((m, 13))
     for i in range(m):

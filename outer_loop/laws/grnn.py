@@ -57,6 +57,7 @@ class GrnnMemory(NamedTuple):
     rbar: np.ndarray     # (13,) scratch
     h: np.ndarray        # (m,) scratch: activations
     g: np.ndarray        # (m,) scratch: Phi tanh(b2 r)
+    d2: np.ndarray       # (m,) scratch: |rbar - c_i|^2 (activation's, reused by jacobian_products)
     dc: np.ndarray       # (m, 13) scratch: Delta H_c^T g
     drho: np.ndarray     # (m,) scratch: Delta H_rho^T g
     vec: np.ndarray      # (5, 4) scratch: e, e', r, tanh(b2 r), v
@@ -70,7 +71,7 @@ def new_memory(gains, rng: np.random.Generator, neurons: int = 5,
         phi=rng.uniform(-weight_range, weight_range, (neurons, 4)),
         c=rng.uniform(-centre_range, centre_range, (neurons, N_IN)),
         rho=np.full(neurons, rho0),
-        rbar=np.zeros(N_IN), h=np.zeros(neurons), g=np.zeros(neurons),
+        rbar=np.zeros(N_IN), h=np.zeros(neurons), g=np.zeros(neurons), d2=np.zeros(neurons),
         dc=np.zeros((neurons, N_IN)), drho=np.zeros(neurons),
         vec=np.zeros((5, 4)), delta_hat=np.zeros(4),
     )
@@ -126,8 +127,8 @@ def linearize(values: dict) -> Linearization:
 
 
 @kernel
-def activation(rbar, c, rho, h):
-    """(33) as a softmax of a_i = -|rbar - c_i|^2 / (2 rho_i^2) -> h."""
+def activation(rbar, c, rho, h, d2sq):
+    """(33) as a softmax of a_i = -|rbar - c_i|^2 / (2 rho_i^2) -> h; the |rbar - c_i|^2 -> d2sq."""
     m = c.shape[0]
     amax = -math.inf
     for i in range(m):
@@ -135,6 +136,7 @@ def activation(rbar, c, rho, h):
         for k in range(rbar.shape[0]):
             d = rbar[k] - c[i, k]
             d2 += d * d
+        d2sq[i] = d2
         a = -d2 / (2.0 * rho[i] * rho[i])
         h[i] = a
         amax = max(amax, a)
@@ -147,8 +149,9 @@ def activation(rbar, c, rho, h):
 
 
 @kernel
-def jacobian_products(rbar, c, rho, h, g, dc, drho):
-    """(Delta H_c^T g) -> dc (m, 13) and (Delta H_rho^T g) -> drho (m,), in O(13 m)."""
+def jacobian_products(rbar, c, rho, h, d2sq, g, dc, drho):
+    """(Delta H_c^T g) -> dc (m, 13) and (Delta H_rho^T g) -> drho (m,), in O(13 m); d2sq: activation's
+    |rbar - c_i|^2 (the same c and rbar)."""
     m = c.shape[0]
     hg = 0.0
     for i in range(m):
@@ -156,12 +159,9 @@ def jacobian_products(rbar, c, rho, h, g, dc, drho):
     for i in range(m):
         w = h[i] * (g[i] - hg)
         inv2 = 1.0 / (rho[i] * rho[i])
-        d2 = 0.0
         for k in range(rbar.shape[0]):
-            d = rbar[k] - c[i, k]
-            dc[i, k] = w * d * inv2
-            d2 += d * d
-        drho[i] = w * d2 * inv2 / rho[i]
+            dc[i, k] = w * (rbar[k] - c[i, k]) * inv2
+        drho[i] = w * d2sq[i] * inv2 / rho[i]
 
 
 @kernel
@@ -179,7 +179,7 @@ def grnn_step(gains, mem, state, ref, dt, out):
         rbar[5 + j] = e[j]
         rbar[9 + j] = state[4 + j]
     m = mem.c.shape[0]
-    activation(rbar, mem.c, mem.rho, mem.h)
+    activation(rbar, mem.c, mem.rho, mem.h, mem.d2)
     for j in range(4):
         d = 0.0
         for i in range(m):
@@ -201,7 +201,7 @@ def grnn_step(gains, mem, state, ref, dt, out):
         for j in range(4):
             gi += mem.phi[i, j] * th[j]
         mem.g[i] = gi
-    jacobian_products(rbar, mem.c, mem.rho, mem.h, mem.g, mem.dc, mem.drho)
+    jacobian_products(rbar, mem.c, mem.rho, mem.h, mem.d2, mem.g, mem.dc, mem.drho)
     for i in range(m):
         for k in range(N_IN):
             mem.c[i, k] += dt * gains.b4 * mem.dc[i, k]
