@@ -136,7 +136,7 @@ def euler_rates(phi, theta, wx, wy, wz, out):
 @kernel
 def euler_rates_of(sphi, cphi, sth, cos_theta, wx, wy, wz, out):
     """euler_rates from the angles' sines and cosines, for a caller that needs them too (sitl.vehicle: the
-    embedded controller's): a sine or cosine is a fifth of a vehicle step's time."""
+    embedded controller takes the same ones)."""
     cth = max(cos_theta, 1e-6)
     tth = sth / cth
     out[3] = wx + sphi * tth * wy + cphi * tth * wz

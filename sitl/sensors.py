@@ -1,10 +1,12 @@
 """Sensor models: motion capture (rate, latency, noise, dropouts) and the IMU.
 
-The draws are made here, from the caller's generator. The IMU's are one
-compiled kernel (imu_noise_row), called a step at a time by the batch loop
-inside its compiled code and a block at a time by the live simulator (draw_imu),
-so both draw the same numbers in the same order. Motion capture draws blocks as
-arrays. Nothing here keeps a clock.
+The draws are made here, from the caller's generator, by compiled kernels
+(numba's Generator: numpy's algorithms on the generator's own state, so numpy's
+numbers, tests/test_estimator_and_sensors.py). The IMU's kernel draws
+STEP_BLOCK steps at a time, called by the batch loop inside its compiled code
+and by the live simulator through draw_imu; motion capture draws MOCAP_BLOCK
+frames at a time, live and in batch. So one seed draws the same numbers in the
+same order both ways. Nothing here keeps a clock.
 
 Motion capture (OptiTrack-like): the k-th frame is captured at
 t_k = k / rate; it carries the true pose at t_k plus noise, and reaches the
@@ -57,9 +59,8 @@ def _draw_blocks(mocap: dict, rng: np.random.Generator, n: int, block: int) -> M
 
 @kernel
 def _mocap_blocks(rng, latency_s, jitter_s, p_drop, scale, block, latency, dropped, noise):
-    """Fill the draws block by block (n a multiple of block), each as numpy drew it: its latencies
-    (np.maximum(latency, 0): NaN kept), its dropouts (rng.random() < p), its noise rows (scaled normals).
-    numba's Generator draws numpy's numbers from the generator's own state (tests/test_estimator_and_sensors.py)."""
+    """Fill the draws block by block (n a multiple of block), each as numpy would draw it: its latencies
+    (np.maximum(latency, 0): NaN kept), its dropouts (rng.random() < p), its noise rows (scaled normals)."""
     for start in range(0, latency.shape[0], block):
         for i in range(start, start + block):
             v = latency_s + jitter_s * rng.standard_normal()
@@ -77,24 +78,16 @@ def imu_noise_scale(imu: dict) -> np.ndarray:
 
 
 @kernel
-def imu_noise_row(rng, scale, out):
-    """One step's IMU noise into out (IMU_NOISE_COLS): a standard normal from rng per column, times its scale.
-
-    numba's Generator.standard_normal is numpy's algorithm on the same bit generator's state (the same numbers:
-    tests/test_estimator_and_sensors.py), and inside the batch loop it costs a third of drawing the flight's
-    rows with numpy first (tools/bench/bench_batch.py)."""
-    for k in range(IMU_NOISE_COLS):
-        out[k] = rng.standard_normal() * scale[k]
-
-
-@kernel
 def imu_noise_rows(rng, scale, out):
+    """Rows of IMU noise into out (n, IMU_NOISE_COLS): a standard normal from rng per column, row by row, times
+    the column's scale (as numpy's rng.standard_normal((n, 7)) * scale)."""
     for i in range(out.shape[0]):
-        imu_noise_row(rng, scale, out[i])
+        for k in range(IMU_NOISE_COLS):
+            out[i, k] = rng.standard_normal() * scale[k]
 
 
 def draw_imu(imu: dict, rng: np.random.Generator, n: int) -> np.ndarray:
-    """IMU noise for n steps, shape (n, 7) (see IMU_NOISE_COLS): n rows of imu_noise_row."""
+    """IMU noise for n steps, shape (n, 7) (see IMU_NOISE_COLS), by imu_noise_rows."""
     out = np.empty((n, IMU_NOISE_COLS))
     imu_noise_rows(rng, imu_noise_scale(imu), out)
     return out

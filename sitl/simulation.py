@@ -29,7 +29,6 @@ from sitl.vehicle import Vehicle
 from sitl.wind import DrydenWind
 
 
-
 def param_table(profile, sysid: int = 1, direct_enabled: bool = False) -> list:
     """The parameters the vehicle serves: PX4's for a PX4 profile (sitl.px4_params), else ArduCopter's names with
     the QBall's own (sitl.params)."""
