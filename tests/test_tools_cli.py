@@ -68,22 +68,23 @@ def test_benchmark_reports_median_and_real_time_factor():
     assert "median of 5:" in p.stdout and "real-time factor" in p.stdout
 
 
-def test_batch_digest_repeats_and_names_a_flight_that_changed(tmp_path):
+def test_batch_digest_repeats_and_names_a_flight_that_changed(tmp_path, capsys):
+    from tools.bench import batch_digest
+
     out = tmp_path / "digest.txt"
-    p = run("tools.bench.batch_digest", "--limit", "2", "--out", str(out))
-    assert p.returncode == 0, p.stderr
+    assert batch_digest.main(["--limit", "2", "--out", str(out)]) == 0
     lines = out.read_text().splitlines()
     assert len(lines) == 3 and lines[-1].startswith("TOTAL 2 ")
     assert lines[0].split()[1] == "lab" and lines[0].split()[3] == "lemniscate"
     assert lines[0].split()[-1] != lines[1].split()[-1]   # two flights, two hashes
-    p = run("tools.bench.batch_digest", "--limit", "2", "--compare", str(out))   # flown again: the same bits
-    assert p.returncode == 0, p.stderr
-    assert "0 of 2 flights differ" in p.stderr
+    capsys.readouterr()
+    assert batch_digest.main(["--limit", "2", "--compare", str(out)]) == 0   # flown again: the same bits
+    assert "0 of 2 flights differ" in capsys.readouterr().err
     case, h = lines[1].rsplit(" ", 1)
     out.write_text("\n".join([lines[0], f"{case} {'0' * len(h)}", lines[2]]) + "\n")
-    p = run("tools.bench.batch_digest", "--limit", "2", "--compare", str(out))
-    assert p.returncode == 1
-    assert f"differs: {case}: {'0' * len(h)} -> {h}" in p.stderr and "1 of 2 flights differ" in p.stderr
+    assert batch_digest.main(["--limit", "2", "--compare", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert f"differs: {case}: {'0' * len(h)} -> {h}" in err and "1 of 2 flights differ" in err
 
 
 def test_monte_carlo_reports_95_percent_intervals_that_match_the_runs(tmp_path):
