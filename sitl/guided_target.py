@@ -43,6 +43,7 @@ from bridge.attitude_target import (TARGET_CLIMB_OR_THRUST, TARGET_EULER, TARGET
                                     TARGET_HAS_RATES, TARGET_HAS_THRUST, TARGET_RATES, TARGET_SIZE, DecodedTarget)
 from bridge.frames import wrap_angle
 from bridge.kernel import kernel
+from sitl.rigid_body import euler_rates
 from sitl.vertical_controller import takeoff_gate, vertical_thrust
 from sitl.vehicle import ATTITUDE_THRUST, DIRECT, TARGETS
 
@@ -65,15 +66,6 @@ def check_ranges(target: DecodedTarget) -> None:
     """Fields ArduPilot's decoding lets through but no vehicle can mean."""
     if target.body_rates_flu is not None and max(abs(r) for r in target.body_rates_flu) > MAX_BODY_RATE_RAD_S:
         raise TargetOutOfRange(f"body rate beyond {MAX_BODY_RATE_RAD_S} rad/s")
-
-
-@kernel
-def euler_rates_of(phi, theta, wx, wy, wz):
-    """Euler angle rates (dphi, dtheta, dpsi) of body rates (wx, wy, wz) FLU at attitude (phi, theta)."""
-    sphi, cphi = math.sin(phi), math.cos(phi)
-    cth = max(math.cos(theta), 1e-6)
-    tth = math.sin(theta) / cth
-    return wx + sphi * tth * wy + cphi * tth * wz, cphi * wy - sphi * wz, (sphi * wy + cphi * wz) / cth
 
 
 # The translator's state (GS_*): a target held (1/0), the attitude target (roll, pitch, yaw), psi_q carried
@@ -149,11 +141,11 @@ def guided_inputs(gs, target, vs, vp, tilt_max_rad, thrust_max_n, dt, yaw_now, z
     wz = target[TARGET_RATES + 2] if has_rates else 0.0
     if flags & TARGET_HAS_ATTITUDE:
         gs[GS_ROLL_T], gs[GS_PITCH_T] = target[TARGET_EULER], target[TARGET_EULER + 1]
-        ff = euler_rates_of(gs[GS_ROLL_T], gs[GS_PITCH_T], wx, wy, wz)
+        ff = euler_rates(gs[GS_ROLL_T], gs[GS_PITCH_T], wx, wy, wz)
         yaw_rate = ff[2] + wrap_angle(gs[GS_YAW_GOAL] - gs[GS_YAW_T]) / yaw_tc_s
         gs[GS_YAW_GOAL] = wrap_angle(gs[GS_YAW_GOAL] + ff[2] * dt)
     else:
-        ff = euler_rates_of(gs[GS_ROLL_T], gs[GS_PITCH_T], wx, wy, wz)
+        ff = euler_rates(gs[GS_ROLL_T], gs[GS_PITCH_T], wx, wy, wz)
         gs[GS_ROLL_T] += ff[0] * dt
         gs[GS_PITCH_T] += ff[1] * dt
         lean = math.sqrt(gs[GS_ROLL_T] ** 2 + gs[GS_PITCH_T] ** 2)

@@ -123,25 +123,24 @@ def euler_angles(x, out):
 def euler_and_rates(x, out):
     """ZYX Euler angles and their rates from the state -> out[0:6] = (phi, theta, psi, dphi, dtheta, dpsi)."""
     euler_angles(x, out)
-    euler_rates(out[0], out[1], x[10], x[11], x[12], out)
+    out[3], out[4], out[5] = euler_rates(out[0], out[1], x[10], x[11], x[12])
 
 
 @kernel
-def euler_rates(phi, theta, wx, wy, wz, out):
-    """eta_dot = W(eta)^-1 omega -> out[3:6]. cos(theta) is floored near +-90 deg
-    so the value stays finite (the rates are undefined there; the quaternion state is fine)."""
-    euler_rates_of(math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta), wx, wy, wz, out)
+def euler_rates(phi, theta, wx, wy, wz):
+    """eta_dot = W(eta)^-1 omega: (dphi, dtheta, dpsi) of body rates (wx, wy, wz) FLU at attitude (phi, theta).
+    cos(theta) is floored near +-90 deg so the value stays finite (the rates are undefined there; the
+    quaternion state is fine)."""
+    return euler_rates_of(math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta), wx, wy, wz)
 
 
 @kernel
-def euler_rates_of(sphi, cphi, sth, cos_theta, wx, wy, wz, out):
+def euler_rates_of(sphi, cphi, sth, cos_theta, wx, wy, wz):
     """euler_rates from the angles' sines and cosines, for a caller that needs them too (sitl.vehicle: the
     embedded controller takes the same ones)."""
     cth = max(cos_theta, 1e-6)
     tth = sth / cth
-    out[3] = wx + sphi * tth * wy + cphi * tth * wz
-    out[4] = cphi * wy - sphi * wz
-    out[5] = (sphi * wy + cphi * wz) / cth
+    return wx + sphi * tth * wy + cphi * tth * wz, cphi * wy - sphi * wz, (sphi * wy + cphi * wz) / cth
 
 
 def hover_state(position_w, yaw_rad: float, params) -> np.ndarray:

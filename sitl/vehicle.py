@@ -68,7 +68,8 @@ def step_from_attitude(plant, ep, dp, x, t, cmd, kind, imu_noise, wind_w, dt, su
     # sines and cosines.
     phi, theta = s.eta_meas[0], s.eta_meas[1]
     sphi, cphi, sth, cth = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
-    euler_rates_of(sphi, cphi, sth, cth, s.omega[0], s.omega[1], s.omega[2], s.eta_meas)
+    s.eta_meas[3], s.eta_meas[4], s.eta_meas[5] = euler_rates_of(sphi, cphi, sth, cth, s.omega[0], s.omega[1],
+                                                                 s.omega[2])
     zdot_meas = x[5] + imu_noise[6]
     if kind == TARGETS or kind == ATTITUDE_THRUST:
         for k in range(4):

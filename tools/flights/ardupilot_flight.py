@@ -103,18 +103,13 @@ def fly(binary: Path, layout: str, scheme: str, out: Path, trajectory: str = "le
     monitor = truth = None
     result: dict = {"layout": layout, "scheme": scheme, "trajectory": trajectory, "mocap": mocap}
     try:
-        start_logged(out, "ardupilot_mocap", [sys.executable, "-m", "tools.flights.ardupilot_mocap", "--fdm",
-                                              f"127.0.0.1:{5503 + 10 * instance}", "--rate-hz", "50",
-                                              "--zenoh-listen", zen, *(("--ideal",) if mocap == "ideal" else ()),
-                                              "--report", str(out / "ardupilot_mocap.json")], procs, logs)
+        binary_flight.start_mocap(out, "ardupilot_mocap", ["--fdm", f"127.0.0.1:{5503 + 10 * instance}"], zen, mocap,
+                                  procs, logs)
         monitor = Monitor(f"udpin:127.0.0.1:{ports['monitor']}")
         time.sleep(1.0)
         truth = TruthRecorder(zen)
         if layout == "mocap":
-            start_logged(out, "vision_forwarder", [sys.executable, "-m", "bridge.lab.vision_forwarder", "--mavlink",
-                                                   f"udpin:127.0.0.1:{ports['vision']}", "--rate-hz", "50",
-                                                   "--zenoh-connect", zen, "--report", str(out / "vision_forwarder.json")],
-                         procs, logs)
+            binary_flight.start_vision_forwarder(out, f"udpin:127.0.0.1:{ports['vision']}", zen, procs, logs)
         result |= run_outer(out, scheme, trajectory, duration, f"udpin:127.0.0.1:{ports['outer']}", zen, monitor,
                             truth, ARDUCOPTER_LAND, kill_after_s, extra_outer)
     finally:

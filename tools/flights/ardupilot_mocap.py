@@ -36,23 +36,15 @@ import time
 import numpy as np
 
 from bridge import cli, frames
-from bridge.realtime import stop_flag_on_signals
-from tools.flights.sim_mocap import SimMocap, StepClock, StepLine, add_camera_args
+from tools.flights.sim_mocap import (POLL_S, SimMocap, StateRefused, StepClock, StepLine, add_camera_args,
+                                    check_geodetic, state_at)
 
 FDM_VERSION = 0x18        # FGNetFDM version 24, the one ArduPilot's SITL writes
 # version, padding, longitude, latitude, altitude (doubles), agl, phi, theta, psi (floats); network order
 _HEAD = struct.Struct(">II3d4f")
 FDM_PORT = 5503           # ArduPilot's default; + 10 x its instance
 MAX_TILT_RAD = math.pi    # any attitude is representable; beyond is garbage
-MAX_OFFSET_M = 1e4        # the codec's own position bound
-
-
-class FdmError(ValueError):
-    """A packet that is not a usable FDM state: `reason` is a fixed word to count it by."""
-
-    def __init__(self, reason: str):
-        super().__init__(reason)
-        self.reason = reason
+FdmError = StateRefused   # a packet that is not a usable FDM state
 
 
 def parse_fdm(packet: bytes) -> tuple[float, float, float, float, float, float]:
@@ -66,23 +58,17 @@ def parse_fdm(packet: bytes) -> tuple[float, float, float, float, float, float]:
     if not all(math.isfinite(v) for v in values):
         raise FdmError("non_finite")
     lat_deg, lon_deg = math.degrees(lat), math.degrees(lon)
-    if abs(lat_deg) > 90.0 or abs(lon_deg) > 180.0 or not -1000.0 <= alt <= 20000.0:
-        raise FdmError("position_range")
+    check_geodetic(lat_deg, lon_deg, alt)
     if max(abs(roll), abs(pitch)) > MAX_TILT_RAD or abs(yaw) > 2 * math.pi:
         raise FdmError("attitude_range")
     return lat_deg, lon_deg, alt, roll, pitch, yaw
 
 
 def state_of_fdm(fields, origin) -> np.ndarray:
-    """The sitl state layout (position W at 0:3, quaternion FLU->W at 6:10) of a parsed packet."""
+    """The sitl state layout (position W at 0:3, quaternion FLU->W at 6:10) of a parsed packet, its position
+    range-checked (sim_mocap.state_at)."""
     lat, lon, alt, roll, pitch, yaw = fields
-    ned = frames.geodetic_to_ned(*origin, lat, lon, alt)
-    if float(np.max(np.abs(ned))) > MAX_OFFSET_M:
-        raise FdmError("far_from_origin")
-    x = np.zeros(13)
-    x[0:3] = frames.ned_to_world(ned)
-    x[6:10] = frames.quat_from_euler(*frames.euler_ned_to_world(roll, pitch, yaw))
-    return x
+    return state_at(origin, lat, lon, alt, frames.quat_from_euler(*frames.euler_ned_to_world(roll, pitch, yaw)))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -94,44 +80,32 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 class FdmMocap(SimMocap):
+    name = "ardupilot-mocap"
+
     def __init__(self, args):
-        super().__init__(args)
+        super().__init__(args, StepClock(), StepLine())
+        self.source = f"FDM on {args.fdm[0]}:{args.fdm[1]}"
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(args.fdm)
         self.sock.setblocking(False)
-        self.clock = StepClock()
-        self.line = StepLine()
 
-    def handle(self, packet: bytes, t_rx: float) -> None:
-        """One FDM packet that arrived at t_rx (CLOCK_REALTIME): capture, then publish what is due."""
-        self.counts["packets"] += 1
-        try:
-            x = state_of_fdm(parse_fdm(packet), self.args.origin)
-        except FdmError as e:
-            self.refuse(e.reason)
+    def poll(self) -> None:
+        """Every FDM packet waiting (or the next within POLL_S)."""
+        ready, _, _ = select.select([self.sock], [], [], POLL_S)
+        if not ready:
             return
-        t_rx = self.clock.stamp(t_rx)
-        x[0:3] = self.line.update(x[0:3])
-        self.capture(t_rx, x)
+        while True:
+            try:
+                packet = self.sock.recv(2048)
+            except BlockingIOError:
+                return
+            self.take(time.time(), packet)
 
-    def run(self) -> int:
-        stop = stop_flag_on_signals()
-        t_end = None if self.args.duration is None else time.monotonic() + self.args.duration
-        print(f"ardupilot-mocap: FDM on {self.args.fdm[0]}:{self.args.fdm[1]} -> {self.keys.mocap_pose} at "
-              f"{self.mocap['rate_hz']:g} Hz", flush=True)
-        while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
-            ready, _, _ = select.select([self.sock], [], [], 0.05)
-            if not ready:
-                continue
-            while True:
-                try:
-                    packet = self.sock.recv(2048)
-                except BlockingIOError:
-                    break
-                self.handle(packet, time.time())
+    def state(self, packet: bytes) -> np.ndarray:
+        return state_of_fdm(parse_fdm(packet), self.args.origin)
+
+    def close_source(self) -> None:
         self.sock.close()
-        self.close("ardupilot-mocap")
-        return 0
 
 
 def main(argv=None) -> int:

@@ -60,6 +60,21 @@ def start_logged(out: Path, name: str, cmd: list[str], procs: list, logs: list, 
     return p
 
 
+def start_mocap(out: Path, name: str, source: list[str], zenoh: str, mocap: str, procs: list, logs: list) -> None:
+    """The simulator's mocap program (tools.flights.NAME: `source` its flags naming where the state comes from),
+    publishing 50 Hz camera-like poses (or --ideal ones) and the truth on the flight's Zenoh endpoint."""
+    start_logged(out, name, [sys.executable, "-m", f"tools.flights.{name}", *source, "--rate-hz", "50",
+                             "--zenoh-listen", zenoh, *(("--ideal",) if mocap == "ideal" else ()),
+                             "--report", str(out / f"{name}.json")], procs, logs)
+
+
+def start_vision_forwarder(out: Path, mavlink_url: str, zenoh: str, procs: list, logs: list) -> None:
+    """vision-forwarder sending the poses to the autopilot's EKF at 50 Hz (the mocap layout)."""
+    start_logged(out, "vision_forwarder", [sys.executable, "-m", "bridge.lab.vision_forwarder", "--mavlink",
+                                           mavlink_url, "--rate-hz", "50", "--zenoh-connect", zenoh,
+                                           "--report", str(out / "vision_forwarder.json")], procs, logs)
+
+
 class Monitor:
     """The vehicle's HEARTBEAT, ATTITUDE and STATUSTEXT, stamped on arrival (CLOCK_REALTIME), on its own link
     (`url`: udpin where the autopilot sends to a port of ours, udpout where it answers whoever spoke first)."""
@@ -323,9 +338,9 @@ def add_flight_args(ap: argparse.ArgumentParser, layouts: tuple, default_layout:
 
 def finish(r: dict, args, binary: str, begin: str, end: str, land_column: str) -> int:
     """A flight's result written (result.json), recorded (--record, --update-doc) and printed; the exit code."""
-    (args.out / "result.json").write_text(json.dumps(r, indent=2, default=str))
     if args.kill_after_s is not None:
         r["kill_after_s"] = args.kill_after_s
+    (args.out / "result.json").write_text(json.dumps(r, indent=2, default=str))
     if args.record:
         record(r, args.record, binary)
         if args.update_doc:

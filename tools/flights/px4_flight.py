@@ -52,7 +52,7 @@ from bridge.autopilot_dialect import PX4
 from bridge.lab import runbook
 from bridge.mavlink_v2 import mavutil
 from tools.flights import binary_flight, px4_sitl
-from tools.flights.binary_flight import Monitor, run_outer, start_logged
+from tools.flights.binary_flight import Monitor, run_outer
 from tools.flights.live_experiment import TruthRecorder, free_port
 
 M = mavutil.mavlink
@@ -125,17 +125,12 @@ def fly(build: Path, layout: str, scheme: str, out: Path, trajectory: str = "lem
     result: dict = {"layout": layout, "scheme": scheme, "trajectory": trajectory, "mocap": mocap,
                     "instance": px4.instance}
     try:
-        start_logged(out, "px4_mocap", [sys.executable, "-m", "tools.flights.px4_mocap", "--mavlink",
-                                        px4.sih_display_url, "--rate-hz", "50", "--zenoh-listen", zen,
-                                        *(("--ideal",) if mocap == "ideal" else ()),
-                                        "--report", str(out / "px4_mocap.json")], procs, logs)
+        binary_flight.start_mocap(out, "px4_mocap", ["--mavlink", px4.sih_display_url], zen, mocap, procs, logs)
         monitor = Monitor(px4.gcs_url, vehicle_sysid=px4.sysid)
         result["params"] = read_params(monitor, values)
         truth = TruthRecorder(zen)
         if layout == "mocap":
-            start_logged(out, "vision_forwarder", [sys.executable, "-m", "bridge.lab.vision_forwarder", "--mavlink",
-                                                   px4.payload_url, "--rate-hz", "50", "--zenoh-connect", zen,
-                                                   "--report", str(out / "vision_forwarder.json")], procs, logs)
+            binary_flight.start_vision_forwarder(out, px4.payload_url, zen, procs, logs)
         time.sleep(1.0)
         result |= run_outer(out, scheme, trajectory, duration, px4.commander_url, zen, monitor, truth, PX4.land_mode,
                             kill_after_s, extra_outer)

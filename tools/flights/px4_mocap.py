@@ -35,25 +35,17 @@ import numpy as np
 
 from bridge import cli, frames
 from bridge.mavlink_v2 import mavutil
-from bridge.realtime import stop_flag_on_signals
 from tools.flights.px4_sitl import SIH_DISPLAY_REMOTE
-from tools.flights.sim_mocap import SimMocap, StepClock, StepLine, add_camera_args
+from tools.flights.sim_mocap import (POLL_S, SimMocap, StateRefused, StepClock, StepLine, add_camera_args,
+                                    check_geodetic, state_at)
 
 M = mavutil.mavlink
 # SIH's default location (SIH_LOC_LAT0, SIH_LOC_LON0, SIH_LOC_H0 at release/1.14): where it starts, W's zero here
 SIH_ORIGIN = (45.4671160, -73.7578370, 32.34)
 STATE_RATE_HZ = 250.0      # HIL_STATE_QUATERNION asked for at this rate (25 Hz by default)
 ASK_AGAIN_S = 2.0          # ... again this often until it arrives that fast
-MAX_OFFSET_M = 1e4         # the codec's own position bound
 QUATERNION_NORM_TOLERANCE = 1e-3
-
-
-class StateError(ValueError):
-    """A message that is not a usable state: `reason` is a fixed word to count it by."""
-
-    def __init__(self, reason: str):
-        super().__init__(reason)
-        self.reason = reason
+StateError = StateRefused   # a message that is not a usable state
 
 
 def state_of_hil(msg, origin) -> np.ndarray:
@@ -64,15 +56,8 @@ def state_of_hil(msg, origin) -> np.ndarray:
     if abs(float(np.linalg.norm(q)) - 1.0) > QUATERNION_NORM_TOLERANCE:
         raise StateError("quaternion_norm")
     lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
-    if abs(lat) > 90.0 or abs(lon) > 180.0 or not -1000.0 <= alt <= 20000.0:
-        raise StateError("position_range")
-    ned = frames.geodetic_to_ned(*origin, lat, lon, alt)
-    if float(np.max(np.abs(ned))) > MAX_OFFSET_M:
-        raise StateError("far_from_origin")
-    x = np.zeros(13)
-    x[0:3] = frames.ned_to_world(ned)
-    x[6:10] = frames.quat_ned_to_world(q / np.linalg.norm(q))
-    return x
+    check_geodetic(lat, lon, alt)
+    return state_at(origin, lat, lon, alt, frames.quat_ned_to_world(q / np.linalg.norm(q)))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -84,28 +69,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 class Px4Mocap(SimMocap):
+    name = "px4-mocap"
+
     def __init__(self, args):
-        super().__init__(args)
-        self.conn = mavutil.mavlink_connection(args.mavlink, source_system=255, source_component=197)
         # the stream's states are evenly spaced at STATE_RATE_HZ: half a second of them for the clock's fit, 80 ms
         # for the position's line
-        self.clock = StepClock(window=int(STATE_RATE_HZ / 2), refresh=int(STATE_RATE_HZ / 10))
-        self.line = StepLine(window=int(0.08 * STATE_RATE_HZ))
+        super().__init__(args, StepClock(window=int(STATE_RATE_HZ / 2), refresh=int(STATE_RATE_HZ / 10)),
+                         StepLine(window=int(0.08 * STATE_RATE_HZ)))
+        self.source = f"HIL_STATE_QUATERNION on {args.mavlink}"
+        self.conn = mavutil.mavlink_connection(args.mavlink, source_system=255, source_component=197)
         self._asked = -math.inf
         self._recent: deque[float] = deque(maxlen=50)   # arrival times, for the stream's rate
-
-    def handle(self, msg, t_rx: float) -> None:
-        """One HIL_STATE_QUATERNION that arrived at t_rx (CLOCK_REALTIME)."""
-        self.counts["packets"] += 1
-        self._recent.append(t_rx)
-        try:
-            x = state_of_hil(msg, self.args.origin)
-        except StateError as e:
-            self.refuse(e.reason)
-            return
-        t = self.clock.stamp(t_rx)
-        x[0:3] = self.line.update(x[0:3])
-        self.capture(t, x)
 
     def _ask_rate(self, now: float) -> None:
         """SET_MESSAGE_INTERVAL for the state, until it arrives at least at 80 % of STATE_RATE_HZ."""
@@ -117,20 +91,20 @@ class Px4Mocap(SimMocap):
         self.conn.mav.command_long_send(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                         M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, 1e6 / STATE_RATE_HZ, 0, 0, 0, 0, 0)
 
-    def run(self) -> int:
-        stop = stop_flag_on_signals()
-        t_end = None if self.args.duration is None else time.monotonic() + self.args.duration
-        print(f"px4-mocap: HIL_STATE_QUATERNION on {self.args.mavlink} -> {self.keys.mocap_pose} at "
-              f"{self.mocap['rate_hz']:g} Hz", flush=True)
-        while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
-            msg = self.conn.recv_match(type="HIL_STATE_QUATERNION", blocking=True, timeout=0.05)
-            now = time.time()
-            if msg is not None:
-                self.handle(msg, now)
-            self._ask_rate(now)
+    def poll(self) -> None:
+        """The next HIL_STATE_QUATERNION within POLL_S; ask for the stream's rate while it is slower."""
+        msg = self.conn.recv_match(type="HIL_STATE_QUATERNION", blocking=True, timeout=POLL_S)
+        now = time.time()
+        if msg is not None:
+            self._recent.append(now)
+            self.take(now, msg)
+        self._ask_rate(now)
+
+    def state(self, msg) -> np.ndarray:
+        return state_of_hil(msg, self.args.origin)
+
+    def close_source(self) -> None:
         self.conn.close()
-        self.close("px4-mocap")
-        return 0
 
 
 def main(argv=None) -> int:

@@ -21,12 +21,42 @@ import numpy as np
 
 from bridge import cli, frames, pose_codec
 from bridge.keys import DEFAULT_PREFIX, VehicleKeys, default_vehicle_id
+from bridge.realtime import stop_flag_on_signals
 from bridge.zenoh_session import add_zenoh_args, flags_from_args, open_session
 from sitl.mocap_emulator import MocapEmulator
 from sitl.scenario import load_scenario
 
 CAMERA_NOISE_KEYS = ("latency_s", "latency_jitter_s", "position_noise_m", "yaw_noise_rad", "tilt_noise_rad",
                      "dropout_probability")
+MAX_OFFSET_M = 1e4        # the codec's own position bound
+POLL_S = 0.05             # a simulator's source is waited on this long at a time (the stop flag's latency)
+
+
+class StateRefused(ValueError):
+    """A simulator's message that is not a usable state: `reason` is a fixed word to count it by."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+def check_geodetic(lat_deg: float, lon_deg: float, alt_m: float) -> None:
+    """StateRefused("position_range") for a position off the globe or out of the air."""
+    if abs(lat_deg) > 90.0 or abs(lon_deg) > 180.0 or not -1000.0 <= alt_m <= 20000.0:
+        raise StateRefused("position_range")
+
+
+def state_at(origin, lat_deg: float, lon_deg: float, alt_m: float, q_world) -> np.ndarray:
+    """The sitl state layout (position W at 0:3, quaternion FLU->W at 6:10) of a geodetic position about the
+    origin (checked with check_geodetic first) and an attitude; StateRefused("far_from_origin") beyond the codec's
+    bound."""
+    ned = frames.geodetic_to_ned(*origin, lat_deg, lon_deg, alt_m)
+    if float(np.max(np.abs(ned))) > MAX_OFFSET_M:
+        raise StateRefused("far_from_origin")
+    x = np.zeros(13)
+    x[0:3] = frames.ned_to_world(ned)
+    x[6:10] = q_world
+    return x
 
 
 def add_camera_args(ap: argparse.ArgumentParser, origin_default=frames.LAB_ORIGIN) -> None:
@@ -113,12 +143,20 @@ class StepLine:
 
 
 class SimMocap:
-    """The camera model and the two publishers; `capture` takes one state of the simulator."""
+    """The camera model and the two publishers; `take` takes one message of the simulator.
 
-    def __init__(self, args):
+    A simulator's program sets `name` and `source` (what it reads, for the start line) and gives `state` (a
+    message's state, or StateRefused), `poll` (wait up to POLL_S for its messages and `take` each) and
+    `close_source`; `run` loops until stopped."""
+
+    name = "sim-mocap"
+    source = "?"
+
+    def __init__(self, args, clock: StepClock, line: StepLine):
         import zenoh
 
         self.args = args
+        self.clock, self.line = clock, line
         mocap = dict(load_scenario(args.scenario).mocap)
         if args.rate_hz is not None:
             mocap["rate_hz"] = args.rate_hz
@@ -139,6 +177,39 @@ class SimMocap:
 
     def refuse(self, reason: str) -> None:
         self.counts["refused"][reason] = self.counts["refused"].get(reason, 0) + 1
+
+    def take(self, t_rx: float, message) -> None:
+        """One message that arrived at t_rx (CLOCK_REALTIME): its state (a StateRefused is counted by its reason
+        and the message dropped), stamped by the step clock, its position smoothed by the step line, captured."""
+        self.counts["packets"] += 1
+        try:
+            x = self.state(message)
+        except StateRefused as e:
+            self.refuse(e.reason)
+            return
+        t = self.clock.stamp(t_rx)
+        x[0:3] = self.line.update(x[0:3])
+        self.capture(t, x)
+
+    def state(self, message) -> np.ndarray:
+        raise NotImplementedError
+
+    def poll(self) -> None:
+        raise NotImplementedError
+
+    def close_source(self) -> None:
+        raise NotImplementedError
+
+    def run(self) -> int:
+        """Poll the simulator until a signal or --duration ends the run; then close both ends."""
+        stop = stop_flag_on_signals()
+        t_end = None if self.args.duration is None else time.monotonic() + self.args.duration
+        print(f"{self.name}: {self.source} -> {self.keys.mocap_pose} at {self.mocap['rate_hz']:g} Hz", flush=True)
+        while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
+            self.poll()
+        self.close_source()
+        self.close(self.name)
+        return 0
 
     def capture(self, t_rt: float, x: np.ndarray) -> None:
         """The vehicle's state x at CLOCK_REALTIME t_rt: the truth when due, the camera's frames when due."""
